@@ -1,0 +1,269 @@
+"""`agent` command line: localize, fly, plan, calibrate-wind, config.
+
+Exit codes: 0 done; 1 mission ended without a usable estimate or on a fault; 2 bad input
+(config, measurement file, arguments) — the message names the file, line, key or column.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .config import Config, ConfigError, config_from_dict, describe, fence_box, load_config
+
+
+def _load_cfg(path: str | None) -> Config:
+    return load_config(path) if path else config_from_dict({})
+
+
+def _summary(result: dict, cfg: Config, report=None) -> str:
+    s = result["source"]
+    a = result["credible_area_m2"]
+    lines = [
+        f"leak estimate   east {s['east_m']:.1f} m, north {s['north_m']:.1f} m "
+        f"(lat {s['lat']:.6f}, lon {s['lon']:.6f})",
+        f"credible area   50%: {a['50']:.0f} m^2   95%: {a['95']:.0f} m^2"
+        f"  (~ +-{math.sqrt(a['95'] / math.pi):.1f} m)",
+        f"release rate    {result['release_rate']:.3g} {result['release_rate_units']}",
+        f"ambient         {result['ambient']:.1f} {cfg.sensor.units}   "
+        f"readings used: {result['n_readings']}",
+    ]
+    if report is not None:
+        lines.append(f"rows read {report.rows_read}, used {report.rows_used}, skipped "
+                     f"{len(report.skipped)}")
+        for line, why in report.skipped[:5]:
+            lines.append(f"  skipped line {line}: {why}")
+        if len(report.skipped) > 5:
+            lines.append(f"  ... and {len(report.skipped) - 5} more")
+    return "\n".join(lines)
+
+
+def cmd_localize(args) -> int:
+    from .flightlog import measurements_from_log, read_flightlog
+    from .geo import Origin
+    from .localize import localize, write_outputs
+    from .measurements import InputError, read_measurements_csv
+    from .wind import WindSeries
+
+    cfg = _load_cfg(args.config)
+    path = Path(args.measurements)
+    report, wind = None, None
+    if path.suffix in (".jsonl", ".json"):
+        if not path.exists():
+            raise InputError(path, "file not found")
+        records, torn = read_flightlog(path)
+        if args.config is None:
+            cfgs = [r for r in records if r.get("type") == "config"]
+            if cfgs:
+                cfg = config_from_dict(cfgs[0]["config"])
+        meas = measurements_from_log(records)
+        if len(meas) == 0:
+            raise InputError(path, "no 'reading' records in the flight log")
+        winds = [r for r in records if r.get("type") == "wind"]
+        if winds:
+            t = [x for r in winds for x in (r["t_start_s"], r["t_end_s"])]
+            e = [r["east_mps"] for r in winds for _ in (0, 1)]
+            n = [r["north_mps"] for r in winds for _ in (0, 1)]
+            wind = WindSeries.from_samples(t, e, n)
+        if torn:
+            print(f"note: {torn} torn/corrupt line(s) in {path} skipped", file=sys.stderr)
+    else:
+        meas, report = read_measurements_csv(path, Origin(cfg.site.origin.lat,
+                                                          cfg.site.origin.lon),
+                                             cfg.east_range, cfg.north_range)
+    t0 = time.perf_counter()
+    post, wind = localize(meas, cfg, wind=wind)
+    elapsed = time.perf_counter() - t0
+    result = write_outputs(args.out, post, wind, cfg, meas, title=f"localize {path.name}",
+                           compute_s=elapsed, input=str(path))
+    print(_summary(result, cfg, report))
+    print(f"wrote {Path(args.out) / 'result.json'}, map.png ({elapsed:.2f} s)")
+    return 0
+
+
+def cmd_fly(args) -> int:
+    from .display import TerminalDisplay
+    from .link_mavsdk import MavsdkLink
+    from .mission import Mission
+
+    cfg = _load_cfg(args.config)
+    url = args.url or cfg.link.url
+    run_dir = Path(args.run_dir or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
+    link = MavsdkLink(url, cfg.sensor.name)
+    display = TerminalDisplay(enabled=not args.quiet)
+
+    async def go():
+        try:
+            return await Mission(cfg, link, run_dir, display=display).run()
+        finally:
+            await link.close()
+
+    result = asyncio.run(go())
+    display.close()
+    print(json.dumps({k: result.get(k) for k in ("source", "credible_area_m2", "release_rate",
+                                                  "iterations", "end_reason", "converged")},
+                     indent=2))
+    print(f"run directory: {run_dir}")
+    return 0 if result.get("source") is not None and result.get("end_reason") in (
+        "converged", "max_iterations", "flight_time") else 1
+
+
+def cmd_plan(args) -> int:
+    cfg = _load_cfg(args.config)
+    f = cfg.flight
+    fe, fn = fence_box(cfg)
+    wps = [tuple(map(float, w)) for w in f.start_waypoints]
+    print(f"site east {cfg.east_range} north {cfg.north_range} m; geofence east {fe} north "
+          f"{fn} m; altitude {f.altitude_m} m in [{cfg.fence.min_alt_m}, "
+          f"{cfg.fence.max_alt_m}] m")
+    total, prev, ok = 0.0, None, True
+    print(" #    east_m   north_m   leg_m   check")
+    for i, (e, n) in enumerate(wps):
+        leg = 0.0 if prev is None else math.hypot(e - prev[0], n - prev[1])
+        notes = []
+        if not (fe[0] <= e <= fe[1] and fn[0] <= n <= fn[1]):
+            notes.append("OUTSIDE FENCE")
+        if leg > f.max_leg_m:
+            notes.append(f"leg over max_leg_m {f.max_leg_m}")
+        ok &= not notes
+        print(f"{i + 1:2d} {e:9.1f} {n:9.1f} {leg:7.1f}   {'; '.join(notes) or 'ok'}")
+        total += leg
+        prev = (e, n)
+    n_hovers = len(wps) + f.max_iterations
+    t_est = total / f.speed_mps + len(wps) * f.hover_s
+    t_max = t_est + f.max_iterations * (f.max_leg_m / f.speed_mps + f.hover_s)
+    print(f"start pattern: {total:.0f} m, ~{t_est:.0f} s; worst case with "
+          f"{f.max_iterations} more hovers ({n_hovers} in all): ~{t_max:.0f} s "
+          f"(budget {f.max_flight_s:.0f} s)")
+    if t_max > f.max_flight_s:
+        print("note: the worst case exceeds flight.max_flight_s; the mission would end on the "
+              "time budget")
+    if args.log:
+        _plan_from_log(cfg, Path(args.log))
+    if args.plot:
+        _plot_plan(cfg, wps, Path(args.plot))
+        print(f"wrote {args.plot}")
+    return 0 if ok else 2
+
+
+def _plan_from_log(cfg: Config, path: Path) -> None:
+    from .flightlog import measurements_from_log, read_flightlog
+    from .ogs import OneShotGridSearch
+    from .planner import choose_next
+    from .wind import WindSeries
+
+    records, _ = read_flightlog(path)
+    meas = measurements_from_log(records)
+    if len(meas) == 0:
+        print(f"{path}: no readings yet; the next waypoint is the first start waypoint")
+        return
+    winds = [r for r in records if r.get("type") == "wind"]
+    wind = WindSeries.from_samples(
+        [x for r in winds for x in (r["t_start_s"], r["t_end_s"])],
+        [r["east_mps"] for r in winds for _ in (0, 1)],
+        [r["north_mps"] for r in winds for _ in (0, 1)])
+    ogs = OneShotGridSearch(cfg, float(meas.t_s[0]),
+                            first_wind_mps=float(np.hypot(*wind(float(meas.t_s[0])))))
+    ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
+    post = ogs.posterior()
+    cur = (float(meas.east_m[-1]), float(meas.north_m[-1]))
+    for rule in ("map", "info"):
+        c = choose_next(rule, ogs, post, cur, fence_box(cfg), cfg.flight.max_leg_m)
+        mark = "  <- configured" if rule == cfg.flight.planner else ""
+        print(f"next waypoint ({rule}): east {c.east_m:.1f} m, north {c.north_m:.1f} m{mark}")
+    print(f"current estimate: ({post.map_east_m:.1f}, {post.map_north_m:.1f}) m, 95% area "
+          f"{post.area95_m2:.0f} m^2 from {len(meas)} readings")
+
+
+def _plot_plan(cfg: Config, wps, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fe, fn = fence_box(cfg)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
+    ax.add_patch(plt.Rectangle((e0, n0), e1 - e0, n1 - n0, fill=False, label="search area"))
+    ax.add_patch(plt.Rectangle((fe[0], fn[0]), fe[1] - fe[0], fn[1] - fn[0], fill=False,
+                               ls="--", ec="r", label="geofence"))
+    a = np.asarray(wps)
+    ax.plot(a[:, 0], a[:, 1], "o-")
+    for i, (e, n) in enumerate(a):
+        ax.annotate(str(i + 1), (e, n), textcoords="offset points", xytext=(4, 4))
+    ax.set_aspect("equal")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.legend()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
+def cmd_calibrate(args) -> int:
+    from .wind import fit_calibration
+
+    data = np.genfromtxt(args.hovers, delimiter=",", names=True)
+    need = ("roll_rad", "pitch_rad", "yaw_rad", "wind_east_mps", "wind_north_mps")
+    missing = [c for c in need if c not in (data.dtype.names or ())]
+    if missing:
+        print(f"{args.hovers}: missing column(s) {', '.join(missing)}; need "
+              f"{','.join(need)} (one row per hover: mean attitude, known wind)",
+              file=sys.stderr)
+        return 2
+    cal = fit_calibration(*(data[c] for c in need))
+    print("wind:")
+    print(f"  k: {cal.k:.4g}")
+    print(f"  p: {cal.p:.4g}")
+    print(f"  roll_bias_deg: {math.degrees(cal.roll_bias_rad):.3f}")
+    print(f"  pitch_bias_deg: {math.degrees(cal.pitch_bias_rad):.3f}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="agent", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("localize", help="estimate the leak from a recorded flight")
+    p.add_argument("--config", help="site.yaml (default: built-in defaults; for a "
+                   "flight.jsonl, the config it recorded)")
+    p.add_argument("--measurements", required=True, help="CSV or flight.jsonl")
+    p.add_argument("--out", required=True, help="output directory")
+    p.set_defaults(fn=cmd_localize)
+    p = sub.add_parser("fly", help="fly a search mission over MAVLink")
+    p.add_argument("--config", required=True)
+    p.add_argument("--url", help="override link.url, e.g. udpin://127.0.0.1:14540")
+    p.add_argument("--run-dir", help="where flight.jsonl, result.json, map.png go")
+    p.add_argument("--quiet", action="store_true", help="no live terminal display")
+    p.set_defaults(fn=cmd_fly)
+    p = sub.add_parser("plan", help="dry run: check and show the start waypoints")
+    p.add_argument("--config", required=True)
+    p.add_argument("--log", help="a flight.jsonl: show the next waypoint from it")
+    p.add_argument("--plot", help="write a PNG of the plan")
+    p.set_defaults(fn=cmd_plan)
+    p = sub.add_parser("calibrate-wind", help="fit the tilt->speed law from known-wind hovers")
+    p.add_argument("--hovers", required=True, help="CSV: roll_rad,pitch_rad,yaw_rad,"
+                   "wind_east_mps,wind_north_mps per hover")
+    p.set_defaults(fn=cmd_calibrate)
+    p = sub.add_parser("config", help="print every config key with its default")
+    p.set_defaults(fn=lambda a: print(describe()) or 0)
+    args = ap.parse_args(argv)
+    from .measurements import InputError
+
+    try:
+        return int(args.fn(args))
+    except (ConfigError, InputError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,346 @@
+"""Site configuration (`site.yaml`): schema, defaults and validation.
+
+Every section is a frozen dataclass; `load_config` checks every key against it and
+raises `ConfigError` naming the key path, the bad value and what is allowed. Unknown
+keys are errors (a typo must not silently fall back to a default).
+
+Units: metres, seconds, m/s, m^2/s. Positions are local east/north metres about
+`site.origin` (WGS84). Wind vectors point where the air moves TOWARD.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A bad site config. The message names the key, the value and the fix."""
+
+
+def _spec(doc: str, *, lo: float | None = None, hi: float | None = None,
+          choices: tuple | None = None, lo_open: bool = False) -> dict:
+    return {"doc": doc, "lo": lo, "hi": hi, "choices": choices, "lo_open": lo_open}
+
+
+def _f(default, doc, **kw):
+    if isinstance(default, list | dict):
+        return field(default_factory=lambda: typing.cast(Any, default).copy(),
+                     metadata=_spec(doc, **kw))
+    return field(default=default, metadata=_spec(doc, **kw))
+
+
+@dataclass(frozen=True)
+class OriginCfg:
+    lat: float = _f(55.9445, "WGS84 latitude of local (0, 0), degrees", lo=-90, hi=90)
+    lon: float = _f(-3.1892, "WGS84 longitude of local (0, 0), degrees", lo=-180, hi=180)
+
+
+@dataclass(frozen=True)
+class SiteCfg:
+    origin: OriginCfg = field(default_factory=OriginCfg, metadata=_spec("site origin"))
+    east_m: list = _f([0.0, 80.0], "search area east range [min, max], local metres")
+    north_m: list = _f([0.0, 80.0], "search area north range [min, max], local metres")
+
+
+@dataclass(frozen=True)
+class SensorCfg:
+    name: str = _f("CO2", "NAMED_VALUE_FLOAT name of the gas reading")
+    units: str = _f("ppm", "sensor units (display only)")
+    ambient: Any = _f("auto", "ambient background in sensor units, or 'auto' (low quantile)")
+    ambient_quantile: float = _f(0.1, "quantile of the readings used as ambient when 'auto'",
+                                 lo=0.0, hi=0.5)
+    noise_fraction: float = _f(0.1, "multiplicative sensor noise (fraction of the reading)",
+                               lo=0.0, hi=2.0)
+    noise_floor: float = _f(2.0, "additive sensor noise floor, sensor units (1 sigma)",
+                            lo=0.0, lo_open=True)
+    min_value: float = _f(-1e9, "lowest plausible reading, sensor units")
+    max_value: float = _f(1e9, "highest plausible reading, sensor units")
+    stale_timeout_s: float = _f(5.0, "no new reading for this long = sensor stale, s",
+                                lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ModelCfg:
+    cell_m: float = _f(1.0, "simulation cell size, m", lo=0.05, hi=20.0)
+    candidate_spacing_m: float = _f(1.0, "spacing of candidate source locations, m",
+                                    lo=0.05, hi=50.0)
+    diffusivity_m2ps: float = _f(1.0, "eddy diffusivity of the gas, m^2/s", lo=0.0,
+                                 lo_open=True, hi=100.0)
+    dt_s: Any = _f("auto", "simulation time step, s, or 'auto' (from the accuracy target)")
+    courant: float = _f(0.5, "accuracy target for 'auto' dt: cells moved per step",
+                        lo=0.05, hi=1.0)
+    max_wind_mps: float = _f(6.0, "wind speed the 'auto' dt is sized for, m/s", lo=0.1)
+    spinup_s: Any = _f("auto", "how long the leak is simulated before the first reading, s")
+    model_error: float = _f(0.5, "fractional model discrepancy added to the noise", lo=0.0,
+                            hi=10.0)
+    correlation_s: float = _f(30.0, "time over which model errors of readings are correlated, s",
+                              lo=0.0)
+
+
+@dataclass(frozen=True)
+class WindCfg:
+    k: float = _f(15.3, "speed = k * tan(tilt)^p, m/s", lo=0.0, lo_open=True)
+    p: float = _f(0.73, "exponent of the tilt law", lo=0.1, hi=3.0)
+    roll_bias_deg: float = _f(0.15, "roll read at zero wind, degrees", lo=-10, hi=10)
+    pitch_bias_deg: float = _f(0.0, "pitch read at zero wind, degrees", lo=-10, hi=10)
+    table_tilt_deg: list = _f([], "optional monotone calibration table: tilts, degrees")
+    table_speed_mps: list = _f([], "optional monotone calibration table: speeds, m/s")
+    max_tilt_deg: float = _f(35.0, "tilts above this are implausible and rejected, degrees",
+                             lo=1.0, hi=80.0)
+    max_accel_mps2: float = _f(0.5, "samples taken while accelerating more are rejected, m/s^2",
+                               lo=0.0, lo_open=True)
+    autopilot: str = _f("record", "use of the autopilot's own wind: record, prefer, fuse",
+                        choices=("record", "prefer", "fuse"))
+
+
+@dataclass(frozen=True)
+class FlightCfg:
+    altitude_m: float = _f(4.0, "flight altitude above home, m", lo=0.5)
+    speed_mps: float = _f(3.0, "cruise speed between waypoints, m/s", lo=0.1, hi=20.0)
+    hover_s: float = _f(20.0, "hover time at each waypoint, s", lo=1.0)
+    min_valid_readings: int = _f(5, "a hover with fewer valid readings is repeated once",
+                                 lo=1)
+    start_waypoints: list = _f([[20.0, 20.0], [60.0, 20.0]],
+                               "first waypoints, [[east_m, north_m], ...] local metres")
+    planner: str = _f("info", "next-waypoint rule: info (entropy) or map (most likely source)",
+                      choices=("info", "map"))
+    max_leg_m: float = _f(40.0, "longest single leg, m", lo=0.0, lo_open=True)
+    takeoff: bool = _f(True, "take off if on the ground (else the vehicle must be airborne)")
+    end_action: str = _f("land", "after the mission: land, rtl or hold",
+                         choices=("land", "rtl", "hold"))
+    max_iterations: int = _f(20, "most hovers after the start waypoints", lo=1)
+    max_flight_s: float = _f(900.0, "flight-time budget, s (vehicle clock)", lo=10.0)
+    min_battery: float = _f(0.25, "end the mission below this battery fraction", lo=0.0, hi=1.0)
+    converge_tol_m: float = _f(3.0, "MAP moved less than this = stable, m", lo=0.0)
+    converge_updates: int = _f(3, "stable for this many updates = converged", lo=1)
+    converge_area95_m2: float = _f(25.0, "or: 95% credible area under this = converged, m^2",
+                                   lo=0.0)
+    arrive_tol_m: float = _f(1.5, "a waypoint is reached within this distance, m", lo=0.1)
+    leg_timeout_s: float = _f(120.0, "a leg not reached in this time ends the mission, s",
+                              lo=1.0)
+
+
+@dataclass(frozen=True)
+class FenceCfg:
+    margin_m: float = _f(10.0, "geofence = search area grown by this margin, m", lo=0.0)
+    min_alt_m: float = _f(2.0, "lowest flight altitude above home, m", lo=0.0)
+    max_alt_m: float = _f(30.0, "highest flight altitude above home, m", lo=0.5)
+
+
+@dataclass(frozen=True)
+class LinkCfg:
+    url: str = _f("udpin://127.0.0.1:14540", "MAVLink connection URL (udpin://, tcpout://, "
+                  "serial:///dev/ttyUSB0:57600)")
+    connect_timeout_s: float = _f(30.0, "give up connecting after this long, s",
+                                  lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Config:
+    site: SiteCfg = field(default_factory=SiteCfg, metadata=_spec("search site"))
+    sensor: SensorCfg = field(default_factory=SensorCfg, metadata=_spec("gas sensor"))
+    model: ModelCfg = field(default_factory=ModelCfg, metadata=_spec("fluid model"))
+    wind: WindCfg = field(default_factory=WindCfg, metadata=_spec("wind from attitude"))
+    flight: FlightCfg = field(default_factory=FlightCfg, metadata=_spec("flight"))
+    fence: FenceCfg = field(default_factory=FenceCfg, metadata=_spec("geofence"))
+    link: LinkCfg = field(default_factory=LinkCfg, metadata=_spec("vehicle link"))
+
+    # Derived views -------------------------------------------------------------
+    @property
+    def east_range(self) -> tuple[float, float]:
+        return (float(self.site.east_m[0]), float(self.site.east_m[1]))
+
+    @property
+    def north_range(self) -> tuple[float, float]:
+        return (float(self.site.north_m[0]), float(self.site.north_m[1]))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _type_of(cls, name: str):
+    hints = typing.get_type_hints(cls)
+    return hints[name]
+
+
+def _convert(value, typ, path: str, meta: dict):
+    """Convert a YAML value to the field's type, or raise ConfigError."""
+    if dataclasses.is_dataclass(typ):
+        return _build(typ, value, path)
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}: got {value!r}; expected true or false")
+        return value
+    if typ is int:
+        if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value):
+            raise ConfigError(f"{path}: got {value!r}; expected a whole number")
+        value = int(value)
+    elif typ is float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(
+                value):
+            raise ConfigError(f"{path}: got {value!r}; expected a finite number")
+        value = float(value)
+    elif typ is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: got {value!r}; expected text")
+    elif typ is list:
+        if not isinstance(value, list):
+            raise ConfigError(f"{path}: got {value!r}; expected a list")
+        return value
+    choices, lo, hi = meta.get("choices"), meta.get("lo"), meta.get("hi")
+    if choices is not None and value not in choices:
+        raise ConfigError(f"{path}: got {value!r}; allowed: {', '.join(map(str, choices))}")
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
+            op = ">" if meta.get("lo_open") else ">="
+            raise ConfigError(f"{path}: got {value!r}; must be {op} {lo}")
+        if hi is not None and value > hi:
+            raise ConfigError(f"{path}: got {value!r}; must be <= {hi}")
+    return value
+
+
+def _build(cls, data, path: str):
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path or 'config'}: got {data!r}; expected a mapping of keys")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = path or "top level"
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; "
+                          f"allowed: {', '.join(fields)}")
+    kwargs = {}
+    for name, f in fields.items():
+        if name in data:
+            typ = _type_of(cls, name)
+            if typ is Any or isinstance(typ, types.UnionType):
+                kwargs[name] = data[name]
+            else:
+                kwargs[name] = _convert(data[name], typ, f"{path}.{name}".lstrip("."),
+                                        dict(f.metadata))
+    return cls(**kwargs)
+
+
+def _number_list(value, path: str, n: int | None = None) -> list[float]:
+    ok = isinstance(value, list) and all(
+        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+        for v in value)
+    if not ok or (n is not None and len(value) != n):
+        size = f"{n} " if n else ""
+        raise ConfigError(f"{path}: got {value!r}; expected a list of {size}finite numbers")
+    return [float(v) for v in value]
+
+
+def _auto_or_number(value, path: str, lo_open: float = 0.0) -> None:
+    if value == "auto":
+        return
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (
+            math.isfinite(value) and value > lo_open):
+        raise ConfigError(f"{path}: got {value!r}; expected 'auto' or a number > {lo_open}")
+
+
+def validate(cfg: Config) -> Config:
+    """Cross-field checks, including the safety ones. Returns cfg or raises ConfigError."""
+    for key in ("east_m", "north_m"):
+        lo, hi = _number_list(getattr(cfg.site, key), f"site.{key}", 2)
+        if not hi > lo:
+            raise ConfigError(f"site.{key}: got [{lo}, {hi}]; expected [min, max] with max > min")
+    amb = cfg.sensor.ambient
+    if amb != "auto" and (isinstance(amb, bool) or not isinstance(amb, int | float)):
+        raise ConfigError(f"sensor.ambient: got {amb!r}; expected 'auto' or a number")
+    if cfg.sensor.max_value <= cfg.sensor.min_value:
+        raise ConfigError("sensor.max_value must be greater than sensor.min_value")
+    _auto_or_number(cfg.model.dt_s, "model.dt_s")
+    if cfg.model.spinup_s != "auto":
+        _auto_or_number(cfg.model.spinup_s, "model.spinup_s", -1e-9)
+    (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
+    if cfg.model.candidate_spacing_m > min(e1 - e0, n1 - n0) / 2:
+        raise ConfigError(f"model.candidate_spacing_m: {cfg.model.candidate_spacing_m} m leaves "
+                          "fewer than 2 candidates across the site; make it smaller")
+    if (e1 - e0) / cfg.model.cell_m * (n1 - n0) / cfg.model.cell_m > 4e6:
+        raise ConfigError(f"model.cell_m: {cfg.model.cell_m} m gives over 4 million cells on "
+                          "this site; use a larger cell")
+    tilts, speeds = cfg.wind.table_tilt_deg, cfg.wind.table_speed_mps
+    if tilts or speeds:
+        t = _number_list(tilts, "wind.table_tilt_deg")
+        s = _number_list(speeds, "wind.table_speed_mps")
+        if len(t) != len(s) or len(t) < 2:
+            raise ConfigError("wind.table_tilt_deg and wind.table_speed_mps: need two or more "
+                              "entries each, of equal length")
+        if any(b <= a for a, b in zip(t, t[1:], strict=False)) or any(
+                b < a for a, b in zip(s, s[1:], strict=False)):
+            raise ConfigError("wind.table_*: tilts must increase and speeds must not decrease")
+    wps = cfg.flight.start_waypoints
+    if not isinstance(wps, list) or not wps:
+        raise ConfigError("flight.start_waypoints: expected a non-empty list of [east_m, north_m]")
+    for i, wp in enumerate(wps):
+        _number_list(wp, f"flight.start_waypoints[{i}]", 2)
+    fence = cfg.fence
+    if fence.max_alt_m <= fence.min_alt_m:
+        raise ConfigError(f"fence.max_alt_m ({fence.max_alt_m}) must exceed fence.min_alt_m "
+                          f"({fence.min_alt_m})")
+    if not fence.min_alt_m <= cfg.flight.altitude_m <= fence.max_alt_m:
+        raise ConfigError(f"flight.altitude_m: {cfg.flight.altitude_m} m is outside the fence's "
+                          f"altitude band [{fence.min_alt_m}, {fence.max_alt_m}] m")
+    fe, fn = fence_box(cfg)
+    for i, (e, n) in enumerate(wps):
+        if not (fe[0] <= e <= fe[1] and fn[0] <= n <= fn[1]):
+            raise ConfigError(f"flight.start_waypoints[{i}]: ({e}, {n}) is outside the geofence "
+                              f"east {fe} north {fn}; move it inside the site")
+    return cfg
+
+
+def fence_box(cfg: Config) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The geofence rectangle (east range, north range), local metres."""
+    m = cfg.fence.margin_m
+    (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
+    return (e0 - m, e1 + m), (n0 - m, n1 + m)
+
+
+def config_from_dict(data: dict | None) -> Config:
+    """Build and validate a Config from a parsed YAML mapping."""
+    return validate(_build(Config, data, ""))
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate `site.yaml`. Raises ConfigError with the file name in the message."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the config ({exc.strerror})") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    try:
+        return config_from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+
+
+def describe() -> str:
+    """Every key with its default and meaning, for docs and `agent config --help`."""
+    lines = []
+
+    def walk(cls, prefix):
+        for f in dataclasses.fields(cls):
+            typ = _type_of(cls, f.name)
+            key = f"{prefix}{f.name}"
+            if dataclasses.is_dataclass(typ):
+                walk(typ, key + ".")
+                continue
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            lines.append(f"{key} = {default!r}  # {f.metadata.get('doc', '')}")
+
+    walk(Config, "")
+    return "\n".join(lines)

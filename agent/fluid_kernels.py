@@ -1,0 +1,212 @@
+"""Numba kernels of the stable-fluids solver (Stam 2003), in Stam's own layout.
+
+Every field is a float64 array of shape (n_north + 2, n_east + 2): the grid's cells
+plus one ring of ghost cells, indexed [j, i] with cell (j, i) of the grid at [j + 1, i + 1].
+Ghost cells carry the boundary condition, written by `set_bnd`:
+  b = 0: Dirichlet zero (gas concentration, pressure): outside the domain is clean air.
+  b = 1: zero-gradient copy of the edge cell (velocity perturbation): an open edge.
+Fractional positions (fx, fy) passed to `splat` / `sample_*` are in grid-cell index
+units (cell (j, i) centre at fx = i, fy = j; the domain spans [-0.5, n - 0.5]).
+
+`fluid_reference` holds numpy versions of the same kernels, with the same signatures and
+the same arithmetic (Jacobi sweeps, same operation order), so both agree to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True)
+def set_bnd(b: int, x: np.ndarray) -> None:
+    """Write the ghost ring of `x` (ny+2, nx+2): b=0 zero, b=1 copy of the edge cell."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    if b == 0:
+        for i in range(nx + 2):
+            x[0, i] = 0.0
+            x[ny + 1, i] = 0.0
+        for j in range(ny + 2):
+            x[j, 0] = 0.0
+            x[j, nx + 1] = 0.0
+        return
+    for i in range(1, nx + 1):
+        x[0, i] = x[1, i]
+        x[ny + 1, i] = x[ny, i]
+    for j in range(1, ny + 1):
+        x[j, 0] = x[j, 1]
+        x[j, nx + 1] = x[j, nx]
+    x[0, 0] = 0.5 * (x[1, 0] + x[0, 1])
+    x[0, nx + 1] = 0.5 * (x[1, nx + 1] + x[0, nx])
+    x[ny + 1, 0] = 0.5 * (x[ny, 0] + x[ny + 1, 1])
+    x[ny + 1, nx + 1] = 0.5 * (x[ny, nx + 1] + x[ny + 1, nx])
+
+
+@njit(cache=True)
+def shift_zero(dst: np.ndarray, src: np.ndarray, kj: int, ki: int) -> None:
+    """dst cell (j, i) := src cell (j - kj, i - ki), or 0 when that is off the grid.
+
+    Moves the content by (+kj, +ki) cells, exactly; gas shifted off the grid is lost and
+    clean air flows in. The ghost ring of `dst` is set to zero.
+    """
+    ny = dst.shape[0] - 2
+    nx = dst.shape[1] - 2
+    for j in range(1, ny + 1):
+        js = j - kj
+        for i in range(1, nx + 1):
+            i_s = i - ki
+            if 1 <= js <= ny and 1 <= i_s <= nx:
+                dst[j, i] = src[js, i_s]
+            else:
+                dst[j, i] = 0.0
+    set_bnd(0, dst)
+
+
+@njit(cache=True)
+def splat(x: np.ndarray, fx: float, fy: float, amount: float) -> None:
+    """Add `amount` at fractional cell position (fx, fy), split bilinearly over the 4 nearest
+    cell centres (weights sum to 1); the parts that fall outside the grid are dropped."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    px = fx + 1.0
+    py = fy + 1.0
+    i0 = int(math.floor(px))
+    j0 = int(math.floor(py))
+    s1 = px - i0
+    t1 = py - j0
+    for dj in range(2):
+        wj = t1 if dj == 1 else 1.0 - t1
+        j = j0 + dj
+        for di in range(2):
+            wi = s1 if di == 1 else 1.0 - s1
+            i = i0 + di
+            if 1 <= j <= ny and 1 <= i <= nx:
+                x[j, i] += amount * wj * wi
+
+
+@njit(cache=True, inline="always")
+def _bilinear(x: np.ndarray, fx: float, fy: float) -> float:
+    """Bilinear read at fractional cell position (fx, fy); 0 outside [-0.5, n-0.5]^2.
+    Between the edge and the last cell centre it interpolates towards the ghost ring."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    if not (fx >= -0.5 and fx <= nx - 0.5 and fy >= -0.5 and fy <= ny - 0.5):
+        return 0.0
+    px = fx + 1.0
+    py = fy + 1.0
+    i0 = int(px)  # px >= 0.5, so int() is floor
+    j0 = int(py)
+    s1 = px - i0
+    t1 = py - j0
+    s0 = 1.0 - s1
+    t0 = 1.0 - t1
+    return t0 * (s0 * x[j0, i0] + s1 * x[j0, i0 + 1]) + t1 * (
+        s0 * x[j0 + 1, i0] + s1 * x[j0 + 1, i0 + 1]
+    )
+
+
+@njit(cache=True)
+def sample_points(x: np.ndarray, fx: np.ndarray, fy: np.ndarray, out: np.ndarray) -> None:
+    """out[k] := bilinear read of x at (fx[k], fy[k]); all 1-D of equal length."""
+    for k in range(fx.shape[0]):
+        out[k] = _bilinear(x, fx[k], fy[k])
+
+
+@njit(cache=True, parallel=True)
+def sample_shifted(
+    x: np.ndarray, fx: np.ndarray, fy: np.ndarray, sx: np.ndarray, sy: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """out[k, m] := bilinear read of x at (fx[k] - sx[m], fy[k] - sy[m]).
+
+    fx, fy: (K,) points, sx, sy: (M,) shifts, all in cell units; out: (K, M). Parallel over k.
+    """
+    for k in prange(fx.shape[0]):
+        for m in range(sx.shape[0]):
+            out[k, m] = _bilinear(x, fx[k] - sx[m], fy[k] - sy[m])
+
+
+@njit(cache=True)
+def lin_solve(
+    b: int, x: np.ndarray, x0: np.ndarray, a: float, c: float, tmp: np.ndarray, n_sweeps: int
+) -> None:
+    """Jacobi sweeps for c*x - a*(sum of the 4 neighbours of x) = x0, starting from x as given.
+
+    `tmp` is a work array of x's shape; ghost rings are written with set_bnd(b) each sweep.
+    """
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    src = x
+    dst = tmp
+    for _ in range(n_sweeps):
+        for j in range(1, ny + 1):
+            for i in range(1, nx + 1):
+                dst[j, i] = (
+                    x0[j, i] + a * (src[j - 1, i] + src[j + 1, i] + src[j, i - 1] + src[j, i + 1])
+                ) / c
+        set_bnd(b, dst)
+        src, dst = dst, src
+    if n_sweeps % 2 == 1:
+        x[:, :] = tmp
+
+
+@njit(cache=True)
+def diffuse(
+    b: int, x: np.ndarray, x0: np.ndarray, a: float, tmp: np.ndarray, n_sweeps: int
+) -> None:
+    """Implicit (backward Euler) diffusion x - a*Laplacian5(x) = x0, a = D*dt/cell^2 (-),
+    by `n_sweeps` Jacobi sweeps from x = x0 (see `fluid.diffusion_sweeps` for the count)."""
+    x[:, :] = x0
+    lin_solve(b, x, x0, a, 1.0 + 4.0 * a, tmp, n_sweeps)
+
+
+@njit(cache=True)
+def advect(
+    b: int, d: np.ndarray, d0: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float
+) -> None:
+    """Semi-Lagrangian advection (Stam's `advect`): d := d0 read bilinearly at the back-traced
+    point x - u*dt. u, v: east/north velocity (m/s); dt_over_h = dt/cell (s/m). Back-traced
+    points are clamped to the ghost-cell centres, so what flows in is the ghost value of d0."""
+    ny = d.shape[0] - 2
+    nx = d.shape[1] - 2
+    for j in range(1, ny + 1):
+        for i in range(1, nx + 1):
+            px = min(max(i - dt_over_h * u[j, i], 0.0), nx + 1.0)
+            py = min(max(j - dt_over_h * v[j, i], 0.0), ny + 1.0)
+            i0 = min(int(px), nx)
+            j0 = min(int(py), ny)
+            s1 = px - i0
+            t1 = py - j0
+            s0 = 1.0 - s1
+            t0 = 1.0 - t1
+            d[j, i] = t0 * (s0 * d0[j0, i0] + s1 * d0[j0, i0 + 1]) + t1 * (
+                s0 * d0[j0 + 1, i0] + s1 * d0[j0 + 1, i0 + 1]
+            )
+    set_bnd(b, d)
+
+
+@njit(cache=True)
+def project(
+    u: np.ndarray, v: np.ndarray, p: np.ndarray, div: np.ndarray, tmp: np.ndarray,
+    h: float, n_sweeps: int,
+) -> None:
+    """Stam's `project`: subtract grad p from (u, v) (m/s), Laplacian(p) = div(u, v) solved by
+    `n_sweeps` Jacobi sweeps warm-started from p (m^2/s; ghost p = 0: open edges). h: cell (m).
+    Central differences on the collocated grid, as in Stam; velocity ghosts set_bnd(1)."""
+    ny = u.shape[0] - 2
+    nx = u.shape[1] - 2
+    for j in range(1, ny + 1):
+        for i in range(1, nx + 1):
+            div[j, i] = -0.5 * h * (u[j, i + 1] - u[j, i - 1] + v[j + 1, i] - v[j - 1, i])
+    set_bnd(0, div)
+    set_bnd(0, p)
+    lin_solve(0, p, div, 1.0, 4.0, tmp, n_sweeps)
+    for j in range(1, ny + 1):
+        for i in range(1, nx + 1):
+            u[j, i] -= 0.5 * (p[j, i + 1] - p[j, i - 1]) / h
+            v[j, i] -= 0.5 * (p[j + 1, i] - p[j - 1, i]) / h
+    set_bnd(1, u)
+    set_bnd(1, v)

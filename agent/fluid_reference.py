@@ -1,0 +1,156 @@
+"""Plain-numpy reference versions of `fluid_kernels` (same names, signatures, semantics).
+
+Vectorised with slicing on the same (ny+2, nx+2) ghost-ring layout and written with the
+same operation order, so results match the numba kernels to rounding. Used by the tests
+as an oracle and by `sim_harness.bench_fluid` for the speed ratio.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def set_bnd(b: int, x: np.ndarray) -> None:
+    """Write the ghost ring of `x` (ny+2, nx+2): b=0 zero, b=1 copy of the edge cell."""
+    if b == 0:
+        x[0, :] = 0.0
+        x[-1, :] = 0.0
+        x[:, 0] = 0.0
+        x[:, -1] = 0.0
+        return
+    x[0, 1:-1] = x[1, 1:-1]
+    x[-1, 1:-1] = x[-2, 1:-1]
+    x[1:-1, 0] = x[1:-1, 1]
+    x[1:-1, -1] = x[1:-1, -2]
+    x[0, 0] = 0.5 * (x[1, 0] + x[0, 1])
+    x[0, -1] = 0.5 * (x[1, -1] + x[0, -2])
+    x[-1, 0] = 0.5 * (x[-2, 0] + x[-1, 1])
+    x[-1, -1] = 0.5 * (x[-2, -1] + x[-1, -2])
+
+
+def shift_zero(dst: np.ndarray, src: np.ndarray, kj: int, ki: int) -> None:
+    """dst cell (j, i) := src cell (j - kj, i - ki), or 0 when that is off the grid."""
+    ny = dst.shape[0] - 2
+    nx = dst.shape[1] - 2
+    dst[:, :] = 0.0
+    if abs(kj) >= ny or abs(ki) >= nx:
+        return
+    d_j = slice(1 + max(kj, 0), 1 + ny + min(kj, 0))
+    s_j = slice(1 + max(-kj, 0), 1 + ny + min(-kj, 0))
+    d_i = slice(1 + max(ki, 0), 1 + nx + min(ki, 0))
+    s_i = slice(1 + max(-ki, 0), 1 + nx + min(-ki, 0))
+    dst[d_j, d_i] = src[s_j, s_i]
+
+
+def splat(x: np.ndarray, fx: float, fy: float, amount: float) -> None:
+    """Add `amount` at fractional cell position (fx, fy), split bilinearly over 4 cells."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    px = fx + 1.0
+    py = fy + 1.0
+    i0 = int(math.floor(px))
+    j0 = int(math.floor(py))
+    s1 = px - i0
+    t1 = py - j0
+    for dj, wj in ((0, 1.0 - t1), (1, t1)):
+        for di, wi in ((0, 1.0 - s1), (1, s1)):
+            j = j0 + dj
+            i = i0 + di
+            if 1 <= j <= ny and 1 <= i <= nx:
+                x[j, i] += amount * wj * wi
+
+
+def _bilinear(x: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
+    """Bilinear read at fractional cell positions (any shape); 0 outside [-0.5, n-0.5]^2."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    inside = (fx >= -0.5) & (fx <= nx - 0.5) & (fy >= -0.5) & (fy <= ny - 0.5)
+    px = np.where(inside, fx + 1.0, 1.0)
+    py = np.where(inside, fy + 1.0, 1.0)
+    i0 = px.astype(np.intp)
+    j0 = py.astype(np.intp)
+    s1 = px - i0
+    t1 = py - j0
+    s0 = 1.0 - s1
+    t0 = 1.0 - t1
+    val = t0 * (s0 * x[j0, i0] + s1 * x[j0, i0 + 1]) + t1 * (
+        s0 * x[j0 + 1, i0] + s1 * x[j0 + 1, i0 + 1]
+    )
+    return np.where(inside, val, 0.0)
+
+
+def sample_points(x: np.ndarray, fx: np.ndarray, fy: np.ndarray, out: np.ndarray) -> None:
+    """out[k] := bilinear read of x at (fx[k], fy[k]); all 1-D of equal length."""
+    out[:] = _bilinear(x, fx, fy)
+
+
+def sample_shifted(
+    x: np.ndarray, fx: np.ndarray, fy: np.ndarray, sx: np.ndarray, sy: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """out[k, m] := bilinear read of x at (fx[k] - sx[m], fy[k] - sy[m]) (cell units)."""
+    out[:, :] = _bilinear(x, fx[:, None] - sx[None, :], fy[:, None] - sy[None, :])
+
+
+def lin_solve(
+    b: int, x: np.ndarray, x0: np.ndarray, a: float, c: float, tmp: np.ndarray, n_sweeps: int
+) -> None:
+    """Jacobi sweeps for c*x - a*(sum of the 4 neighbours of x) = x0, starting from x."""
+    src, dst = x, tmp
+    for _ in range(n_sweeps):
+        dst[1:-1, 1:-1] = (
+            x0[1:-1, 1:-1]
+            + a * (src[:-2, 1:-1] + src[2:, 1:-1] + src[1:-1, :-2] + src[1:-1, 2:])
+        ) / c
+        set_bnd(b, dst)
+        src, dst = dst, src
+    if n_sweeps % 2 == 1:
+        x[:, :] = tmp
+
+
+def diffuse(
+    b: int, x: np.ndarray, x0: np.ndarray, a: float, tmp: np.ndarray, n_sweeps: int
+) -> None:
+    """Implicit diffusion x - a*Laplacian5(x) = x0 by Jacobi sweeps from x = x0."""
+    x[:, :] = x0
+    lin_solve(b, x, x0, a, 1.0 + 4.0 * a, tmp, n_sweeps)
+
+
+def advect(
+    b: int, d: np.ndarray, d0: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float
+) -> None:
+    """Semi-Lagrangian advection: d := d0 read bilinearly at the clamped back-traced point."""
+    ny = d.shape[0] - 2
+    nx = d.shape[1] - 2
+    jj, ii = np.meshgrid(
+        np.arange(1, ny + 1, dtype=float), np.arange(1, nx + 1, dtype=float), indexing="ij"
+    )
+    px = np.minimum(np.maximum(ii - dt_over_h * u[1:-1, 1:-1], 0.0), nx + 1.0)
+    py = np.minimum(np.maximum(jj - dt_over_h * v[1:-1, 1:-1], 0.0), ny + 1.0)
+    i0 = np.minimum(px.astype(np.intp), nx)
+    j0 = np.minimum(py.astype(np.intp), ny)
+    s1 = px - i0
+    t1 = py - j0
+    s0 = 1.0 - s1
+    t0 = 1.0 - t1
+    d[1:-1, 1:-1] = t0 * (s0 * d0[j0, i0] + s1 * d0[j0, i0 + 1]) + t1 * (
+        s0 * d0[j0 + 1, i0] + s1 * d0[j0 + 1, i0 + 1]
+    )
+    set_bnd(b, d)
+
+
+def project(
+    u: np.ndarray, v: np.ndarray, p: np.ndarray, div: np.ndarray, tmp: np.ndarray,
+    h: float, n_sweeps: int,
+) -> None:
+    """Stam's `project`, Jacobi pressure solve warm-started from p (ghost p = 0)."""
+    div[1:-1, 1:-1] = -0.5 * h * (u[1:-1, 2:] - u[1:-1, :-2] + v[2:, 1:-1] - v[:-2, 1:-1])
+    set_bnd(0, div)
+    set_bnd(0, p)
+    lin_solve(0, p, div, 1.0, 4.0, tmp, n_sweeps)
+    u[1:-1, 1:-1] -= 0.5 * (p[1:-1, 2:] - p[1:-1, :-2]) / h
+    v[1:-1, 1:-1] -= 0.5 * (p[2:, 1:-1] - p[:-2, 1:-1]) / h
+    set_bnd(1, u)
+    set_bnd(1, v)

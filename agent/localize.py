@@ -1,0 +1,122 @@
+"""Offline localization: measurements -> wind history -> one simulation -> posterior."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .config import Config
+from .geo import Origin
+from .measurements import Measurements
+from .ogs import OneShotGridSearch, Posterior
+from .wind import WindCalibration, WindSeries, hover_wind
+
+
+def hover_groups(meas: Measurements, max_move_m: float = 3.0, max_gap_s: float = 5.0
+                 ) -> list[np.ndarray]:
+    """Split readings into hovers: runs of readings that stay within `max_move_m` of the run's
+    first point with gaps under `max_gap_s`. Returns index arrays, in time order."""
+    groups, start = [], 0
+    for i in range(1, len(meas) + 1):
+        if i == len(meas):
+            groups.append(np.arange(start, i))
+            break
+        moved = np.hypot(meas.east_m[i] - meas.east_m[start], meas.north_m[i] - meas.north_m[start])
+        if moved > max_move_m or meas.t_s[i] - meas.t_s[i - 1] > max_gap_s:
+            groups.append(np.arange(start, i))
+            start = i
+    return [g for g in groups if len(g)]
+
+
+def wind_series(meas: Measurements, cfg: Config) -> WindSeries:
+    """Dense wind from the readings: the wind columns where given, else one estimate per
+    hover from attitude (bias removed, implausible tilts rejected)."""
+    have_wind = np.isfinite(meas.wind_east_mps) & np.isfinite(meas.wind_north_mps)
+    if have_wind.any():
+        return WindSeries.from_samples(meas.t_s[have_wind], meas.wind_east_mps[have_wind],
+                                       meas.wind_north_mps[have_wind])
+    have_att = np.isfinite(meas.roll_rad) & np.isfinite(meas.pitch_rad) & np.isfinite(
+        meas.yaw_rad)
+    if not have_att.any():
+        return WindSeries.from_samples([], [], [])
+    cal = WindCalibration.from_config(cfg.wind)
+    t, e, n = [], [], []
+    for g in hover_groups(meas.select(have_att)):
+        sub = meas.select(np.flatnonzero(have_att)[g])
+        est = hover_wind(sub.t_s, sub.roll_rad, sub.pitch_rad, sub.yaw_rad, cal,
+                         max_tilt_rad=np.radians(cfg.wind.max_tilt_deg))
+        if est is not None:
+            t.append(est.t_s)
+            e.append(est.east_mps)
+            n.append(est.north_mps)
+    return WindSeries.from_samples(t, e, n)
+
+
+def localize(meas: Measurements, cfg: Config, backend: str = "numba",
+             wind: WindSeries | None = None) -> tuple[Posterior, WindSeries]:
+    """One offline OGS run over all readings (sorted by time). `wind` defaults to the one
+    derived from the readings (`wind_series`)."""
+    if len(meas) == 0:
+        raise ValueError("no readings to localize from")
+    wind = wind if wind is not None else wind_series(meas, cfg)
+    first = wind(float(meas.t_s[0]))
+    ogs = OneShotGridSearch(cfg, float(meas.t_s[0]), first_wind_mps=float(np.hypot(*first)),
+                            backend=backend)
+    ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
+    return ogs.posterior(), wind
+
+
+def result_dict(post: Posterior, cfg: Config, **extra) -> dict:
+    """The `result.json` content: estimate in local metres and WGS84, credible areas, rate."""
+    origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
+    lat, lon = origin.to_wgs84(post.map_east_m, post.map_north_m)
+    mlat, mlon = origin.to_wgs84(post.mean_east_m, post.mean_north_m)
+    out = {
+        "source": {"east_m": post.map_east_m, "north_m": post.map_north_m, "lat": lat,
+                   "lon": lon},
+        "posterior_mean": {"east_m": post.mean_east_m, "north_m": post.mean_north_m,
+                           "lat": mlat, "lon": mlon},
+        "credible_area_m2": {"50": post.area50_m2, "95": post.area95_m2},
+        "release_rate": post.release_rate,
+        "release_rate_90": list(post.release_rate_90),
+        "release_rate_units": f"{cfg.sensor.units}*m^2/s (2-D source at flight height)",
+        "ambient": post.ambient,
+        "n_readings": post.n_readings,
+        "frame": "local east/north metres about site.origin; lat/lon WGS84",
+    }
+    out.update(extra)
+    return out
+
+
+def write_posterior_npz(path: Path, post: Posterior) -> None:
+    np.savez_compressed(path, posterior=post.posterior, east=post.grid.east,
+                        north=post.grid.north, log_likelihood=post.log_likelihood,
+                        release_scale=post.release_scale)
+
+
+def write_outputs(out_dir: str | Path, post: Posterior, wind: WindSeries, cfg: Config,
+                  meas: Measurements | None = None, *, path_en=None, waypoints_en=None,
+                  truth_en=None, title: str = "", **extra) -> dict:
+    """Write result.json, posterior.npz and map.png into out_dir; return the result dict."""
+    from .plotting import plot_map
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    result = result_dict(post, cfg, **extra)
+    tmp = out / "result.json.tmp"
+    tmp.write_text(json.dumps(result, indent=2))
+    tmp.replace(out / "result.json")
+    write_posterior_npz(out / "posterior.npz", post)
+    ee, ne = post.grid.edges()
+    wind_arr = ((wind.t_s, wind.east_mps, wind.north_mps) if len(wind.t_s) else None)
+    plot_map(out / "map.png", east_edges=ee, north_edges=ne, posterior=post.posterior,
+             site_east=cfg.east_range, site_north=cfg.north_range,
+             meas_east=None if meas is None else meas.east_m,
+             meas_north=None if meas is None else meas.north_m,
+             meas_gas=None if meas is None else meas.gas, wind=wind_arr,
+             map_en=(post.map_east_m, post.map_north_m), truth_en=truth_en, path_en=path_en,
+             waypoints_en=waypoints_en, credible95_mask=post.credible_mask(0.95),
+             title=title)
+    return result

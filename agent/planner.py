@@ -1,0 +1,126 @@
+"""Next-waypoint rules and the geometric limits every waypoint obeys.
+
+- `map`: fly to the most likely source location (the paper's rule).
+- `info`: fly to the reachable point whose next hover is expected to reduce the posterior's
+  entropy the most, with predicted readings taken from the same OGS model (every
+  hypothesis's predicted reading there, now, at its fitted release rate).
+Every target is clipped to the geofence rectangle and to the maximum leg length.
+Positions are local east/north metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .ogs import OneShotGridSearch, Posterior
+
+
+@dataclass(frozen=True)
+class Choice:
+    east_m: float
+    north_m: float
+    rule: str
+    expected_gain_nats: float | None = None
+    clipped: bool = False
+
+
+def clip_to_box(e: float, n: float, box) -> tuple[float, float]:
+    (e0, e1), (n0, n1) = box
+    return float(np.clip(e, e0, e1)), float(np.clip(n, n0, n1))
+
+
+def clip_leg(cur: tuple[float, float], target: tuple[float, float], max_leg_m: float
+             ) -> tuple[float, float]:
+    d = np.hypot(target[0] - cur[0], target[1] - cur[1])
+    if d <= max_leg_m:
+        return float(target[0]), float(target[1])
+    f = max_leg_m / d
+    return float(cur[0] + f * (target[0] - cur[0])), float(cur[1] + f * (target[1] - cur[1]))
+
+
+def constrain(cur, target, fence_box, max_leg_m: float) -> tuple[tuple[float, float], bool]:
+    """Fence first, then leg length (a leg from inside the fence stays inside: it's convex).
+    Returns the point and whether it was changed."""
+    t = clip_to_box(target[0], target[1], fence_box)
+    t = clip_leg(cur, t, max_leg_m)
+    t = clip_to_box(t[0], t[1], fence_box)
+    changed = bool(np.hypot(t[0] - target[0], t[1] - target[1]) > 1e-6)
+    return t, changed
+
+
+def entropy(p: np.ndarray) -> float:
+    p = p[p > 0]
+    return float(-(p * np.log(p)).sum())
+
+
+def expected_gain(pred: np.ndarray, prior: np.ndarray, sigma: np.ndarray,
+                  rng: np.random.Generator, n_samples: int = 48) -> np.ndarray:
+    """Expected entropy reduction (nats) of one observation at each of p points.
+
+    pred (p, h) predicted observation under each of h hypotheses; prior (h,) sums to 1;
+    sigma (p, h) observation noise. Monte Carlo over (hypothesis, noise) draws, the same
+    draws for every point so that points compare fairly.
+    """
+    h0 = entropy(prior)
+    cdf = np.cumsum(prior)
+    u = (np.arange(n_samples) + rng.uniform()) / n_samples
+    hyp = np.minimum(np.searchsorted(cdf, u * cdf[-1]), len(prior) - 1)
+    z = rng.standard_normal(n_samples)
+    logp = np.log(np.maximum(prior, 1e-300))
+    gains = np.empty(pred.shape[0])
+    for x in range(pred.shape[0]):
+        y = pred[x, hyp] + sigma[x, hyp] * z  # (s,)
+        r = (y[:, None] - pred[x][None, :]) / sigma[x][None, :]
+        ll = logp[None, :] - 0.5 * r * r - np.log(sigma[x])[None, :]
+        ll -= ll.max(axis=1, keepdims=True)
+        post = np.exp(ll)
+        post /= post.sum(axis=1, keepdims=True)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            hpost = -np.where(post > 0, post * np.log(post), 0.0).sum(axis=1)
+        gains[x] = h0 - hpost.mean()
+    return gains
+
+
+def reachable_points(cur, fence_box, max_leg_m: float, spacing_m: float) -> np.ndarray:
+    """Candidate waypoints on a lattice inside the fence and within one leg, (p, 2)."""
+    (e0, e1), (n0, n1) = fence_box
+    es = np.arange(e0, e1 + 1e-9, spacing_m)
+    ns = np.arange(n0, n1 + 1e-9, spacing_m)
+    ee, nn = np.meshgrid(es, ns)
+    pts = np.stack([ee.ravel(), nn.ravel()], axis=1)
+    d = np.hypot(pts[:, 0] - cur[0], pts[:, 1] - cur[1])
+    return pts[d <= max_leg_m]
+
+
+def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[float, float],
+                fence_box, max_leg_m: float, *, hover_readings: float = 3.0,
+                lattice_m: float | None = None, top_mass: float = 0.999,
+                max_hypotheses: int = 600, seed: int = 0) -> Choice:
+    """The next waypoint under `rule` ('map' or 'info'), constrained to fence and leg."""
+    map_pt = (post.map_east_m, post.map_north_m)
+    if rule == "map":
+        t, clipped = constrain(cur, map_pt, fence_box, max_leg_m)
+        return Choice(t[0], t[1], "map", None, clipped)
+    if rule != "info":
+        raise ValueError(f"unknown planner rule {rule!r}; use 'info' or 'map'")
+    spacing = lattice_m or max(2.0 * post.grid.spacing_m, max_leg_m / 8.0)
+    pts = reachable_points(cur, fence_box, max_leg_m, spacing)
+    mp, _ = constrain(cur, map_pt, fence_box, max_leg_m)
+    pts = np.vstack([pts, [mp], [cur]]) if len(pts) else np.array([mp, cur])
+    flat = post.posterior.ravel()
+    order = np.argsort(flat)[::-1]
+    n_top = int(min(max_hypotheses, np.searchsorted(np.cumsum(flat[order]), top_mass) + 1))
+    keep = order[:max(n_top, 2)]
+    prior = flat[keep] / flat[keep].sum()
+    pred = ogs.predict(pts[:, 0], pts[:, 1], post)[:, keep]  # (p, h) excess readings
+    cfg = ogs.cfg
+    rho2 = cfg.sensor.noise_fraction**2 + cfg.model.model_error**2
+    sigma = np.sqrt(cfg.sensor.noise_floor**2 / hover_readings + rho2 * pred**2)
+    gains = expected_gain(pred, prior, sigma, np.random.default_rng(seed))
+    # prefer the nearer of two equally informative points: 1% of a nat per leg
+    dist = np.hypot(pts[:, 0] - cur[0], pts[:, 1] - cur[1])
+    best = int(np.argmax(gains - 0.01 * dist / max_leg_m))
+    t, clipped = constrain(cur, (pts[best, 0], pts[best, 1]), fence_box, max_leg_m)
+    return Choice(t[0], t[1], "info", float(gains[best]), clipped)

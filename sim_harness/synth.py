@@ -1,0 +1,68 @@
+"""Synthetic recorded flights: a vehicle flies a waypoint pattern through a scenario's truth
+plume, hovering and reading the sensor; attitude comes from the wind through the drag model.
+Used by tests (recovery of a hidden source) and the evaluation."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agent.measurements import Measurements
+from agent.wind import WindCalibration, attitude_for_wind
+
+from .scenario import Scenario, TruthEnvironment
+
+
+def lawnmower(east_range, north_range, n_east: int = 4, n_north: int = 4,
+              inset_m: float | None = None) -> np.ndarray:
+    """A boustrophedon pattern of n_east x n_north waypoints over the area, (w, 2) metres."""
+    (e0, e1), (n0, n1) = east_range, north_range
+    ie = inset_m if inset_m is not None else (e1 - e0) / (2 * n_east)
+    jn = inset_m if inset_m is not None else (n1 - n0) / (2 * n_north)
+    es = np.linspace(e0 + ie, e1 - ie, n_east)
+    pts = []
+    for j, n in enumerate(np.linspace(n0 + jn, n1 - jn, n_north)):
+        row = es if j % 2 == 0 else es[::-1]
+        pts.extend((e, n) for e in row)
+    return np.array(pts)
+
+
+def synth_flight(sc: Scenario, east_range, north_range, waypoints: np.ndarray, *,
+                 hover_s: float = 15.0, speed_mps: float = 3.0, t_start_s: float = 0.0,
+                 attitude_noise_deg: float = 0.3, with_attitude: bool = True,
+                 wind_error: tuple[float, float] = (1.0, 0.0),
+                 env: TruthEnvironment | None = None) -> tuple[Measurements, TruthEnvironment]:
+    """Fly `waypoints` (w, 2) in order; read at sensor.rate_hz while hovering.
+
+    The recorded wind columns carry the true wind scaled by wind_error[0] and rotated by
+    wind_error[1] radians (to study sensitivity); attitude columns come from the true wind.
+    """
+    env = env or TruthEnvironment(sc, east_range, north_range)
+    rng = np.random.default_rng(sc.seed + 31337)
+    cal = WindCalibration()
+    dt_read = 1.0 / sc.sensor.rate_hz
+    t = t_start_s
+    pos = np.asarray(waypoints[0], dtype=float)
+    rows = []
+    for wp in np.asarray(waypoints, dtype=float):
+        t += float(np.hypot(*(wp - pos))) / speed_mps
+        pos = wp
+        for _ in range(int(round(hover_s * sc.sensor.rate_hz))):
+            t += dt_read
+            we, wn = env.wind(t)
+            g = env.gas(t, pos[0], pos[1])
+            yaw = 0.0
+            r, p = attitude_for_wind(we, wn, yaw, cal)
+            r += np.radians(attitude_noise_deg) * rng.standard_normal()
+            p += np.radians(attitude_noise_deg) * rng.standard_normal()
+            sc_, rot = wind_error
+            c, s = np.cos(rot), np.sin(rot)
+            rows.append((t, pos[0], pos[1], g, sc_ * (c * we + s * wn), sc_ * (-s * we + c * wn),
+                         float(r), float(p), yaw))
+    a = np.array(rows)
+    nan = np.full(len(a), np.nan)
+    meas = Measurements(t_s=a[:, 0], east_m=a[:, 1], north_m=a[:, 2], gas=a[:, 3],
+                        wind_east_mps=a[:, 4], wind_north_mps=a[:, 5],
+                        roll_rad=a[:, 6] if with_attitude else nan,
+                        pitch_rad=a[:, 7] if with_attitude else nan,
+                        yaw_rad=a[:, 8] if with_attitude else nan)
+    return meas, env

@@ -1,0 +1,346 @@
+"""Physics tests of the stable-fluids simulators (agent.fluid), against analytic solutions.
+
+Tolerances are stated per test; the observed errors (recorded when the tests were written)
+are in the comments.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from agent import fluid_kernels as nk
+from agent import fluid_reference as rk
+from agent.fluid import (
+    Grid,
+    TurbulentPlume,
+    UniformWindPlume,
+    choose_dt,
+    diffusion_sweeps,
+)
+
+
+def moments(c: np.ndarray, grid: Grid) -> tuple[float, float, float, float, float]:
+    """(mass m^2*units, centroid east m, centroid north m, var east m^2, var north m^2)."""
+    e = grid.east_centres()[None, :]
+    n = grid.north_centres()[:, None]
+    m = c.sum()
+    ce = (c * e).sum() / m
+    cn = (c * n).sum() / m
+    return (m * grid.cell_m**2, ce, cn, (c * (e - ce) ** 2).sum() / m,
+            (c * (n - cn) ** 2).sum() / m)
+
+
+def gaussian(grid: Grid, e0: float, n0: float, sigma: float, mass: float = 1.0) -> np.ndarray:
+    """Free-space 2-D Gaussian puff of `mass` on the cell centres, (n_north, n_east)."""
+    e = grid.east_centres()[None, :]
+    n = grid.north_centres()[:, None]
+    return mass / (2 * np.pi * sigma**2) * np.exp(-((e - e0) ** 2 + (n - n0) ** 2) / (2 * sigma**2))
+
+
+PUFF_GRID = Grid(140, 140, 0.5, -35.0, -35.0)
+PUFF_D, PUFF_SIGMA0, PUFF_T = 0.5, 3.0, 16.0
+
+
+def _tv_wind(t: float) -> tuple[float, float]:
+    w = 2 * math.pi / 8.0
+    return 0.8 + 0.4 * math.sin(w * t), 0.6 * math.cos(w * t)
+
+
+@pytest.mark.parametrize("wind", [(1.0, 0.0), (0.7, -0.7), (-0.3, 1.1), "varying"])
+def test_puff_moves_with_wind_and_spreads_as_2Dt(wind):
+    g, D, s0 = PUFF_GRID, PUFF_D, PUFF_SIGMA0
+    fn = _tv_wind if wind == "varying" else (lambda t: wind)
+    dt = choose_dt(g.cell_m, D, 1.2)
+    # expected displacement: the model's claim is exact transport of the per-step wind
+    # (midpoint rule); also compared with the true integral of the wind below
+    n_steps = math.floor(PUFF_T / dt + 0.5)
+    mids = (np.arange(n_steps) + 0.5) * dt
+    w_mid = np.array([fn(t) for t in mids])
+    disp = w_mid.sum(axis=0) * dt
+    e0, n0 = -disp[0] / 2, -disp[1] / 2
+    sim = UniformWindPlume(g, 0.0, 0.0, 0.0, D, dt)
+    sim.set_field(gaussian(g, e0, n0, s0))
+    m0 = sim.mass()
+    assert sim.advance_to(PUFF_T, fn) == n_steps
+    t = sim.t_s
+    m, ce, cn, ve, vn = moments(sim.field(), g)
+    # mass: conserved (puff > 4 sigma from the edges); observed < 2e-7
+    assert abs(m / m0 - 1) < 1e-6
+    # centroid: exact transport; tolerance 0.01 cell, observed < 1e-5 cell
+    assert abs(ce - (e0 + disp[0])) < 0.01 * g.cell_m
+    assert abs(cn - (n0 + disp[1])) < 0.01 * g.cell_m
+    if wind == "varying":
+        w = 2 * math.pi / 8.0
+        exact = (0.8 * t + 0.4 / w * (1 - math.cos(w * t)), 0.6 / w * math.sin(w * t))
+        assert np.allclose(disp, exact, atol=0.05 * g.cell_m)  # midpoint rule, O(dt^2)
+    # variance: backward Euler adds exactly 2*D*dt per step; the bilinear read of field()
+    # adds f(1-f) cell^2 per axis (f = sub-cell frame offset). Tolerance 1e-3 cell^2 with
+    # that term (observed < 5e-4), and 2% of the variance without it (observed < 0.25%).
+    s2 = s0**2 + 2 * D * t
+    h = g.cell_m
+    for var, r in ((ve, sim.offset_m[0]), (vn, sim.offset_m[1])):
+        f = (r / h) % 1.0
+        assert abs(var - s2 - f * (1 - f) * h**2) < 1e-3 * h**2
+        assert abs(var / s2 - 1) < 0.02
+    # peak vs the analytic Gaussian 1/(2 pi s^2): tolerance 1.5%; observed +0.44..0.52%
+    # (first-order backward-Euler time error, O(D^2 t dt / s^4))
+    peak = sim.sample(np.array(e0 + disp[0]), np.array(n0 + disp[1]))
+    assert abs(peak / (1 / (2 * np.pi * s2)) - 1) < 0.015
+
+
+def test_backward_euler_variance_growth_is_exact_per_step():
+    """No wind, so no read smoothing: variance grows by 2*D*dt per step (observed error
+    6e-8 relative, from the 1e-8 solve tolerance; tolerance 1e-6)."""
+    g = Grid(80, 80, 1.0, -40.0, -40.0)
+    sim = UniformWindPlume(g, 0.0, 0.0, 0.0, 2.0, 0.4)  # a = 0.8
+    sim.set_field(gaussian(g, 0.3, -0.2, 4.0))
+    _, ce0, cn0, ve0, vn0 = moments(sim.field(), g)
+    for _ in range(10):
+        sim.step(0.0, 0.0)
+    _, ce, cn, ve, vn = moments(sim.field(), g)
+    growth = 2 * 2.0 * 0.4 * 10
+    assert abs(ve - ve0 - growth) < 1e-6 * growth
+    assert abs(vn - vn0 - growth) < 1e-6 * growth
+    # centroid fixed to the solve tolerance (1e-8 relative per cell): observed 6e-9 m
+    assert abs(ce - ce0) < 1e-7 and abs(cn - cn0) < 1e-7
+
+
+def test_diffusion_sweeps_reach_the_tolerance():
+    """The a-priori sweep count meets max|x - x*| <= tol*max|x0| against a direct solve."""
+    ny, nx = 30, 40
+    rng = np.random.default_rng(3)
+    x0 = np.zeros((ny + 2, nx + 2))
+    x0[1:-1, 1:-1] = rng.random((ny, nx))
+
+    def lap(n: int) -> sp.spmatrix:
+        return sp.diags([np.ones(n - 1), -2 * np.ones(n), np.ones(n - 1)], [-1, 0, 1])
+
+    lap2 = sp.kronsum(lap(nx), lap(ny))  # 5-point Laplacian, Dirichlet 0 outside
+    for a, tol in ((0.1, 1e-8), (1.0, 1e-8), (3.0, 1e-6)):
+        exact = spla.spsolve((sp.identity(nx * ny) - a * lap2).tocsc(), x0[1:-1, 1:-1].ravel())
+        x = np.zeros_like(x0)
+        nk.diffuse(0, x, x0, a, np.zeros_like(x0), diffusion_sweeps(a, tol))
+        assert np.abs(x[1:-1, 1:-1].ravel() - exact).max() <= tol * x0.max()
+    assert diffusion_sweeps(0.1) == 16 and diffusion_sweeps(1.0) == 86
+    assert diffusion_sweeps(0.0) == 0
+
+
+def test_choose_dt_limits():
+    assert choose_dt(1.0, 1.0, 2.0) == pytest.approx(0.25)  # courant 0.5 cell
+    assert choose_dt(1.0, 4.0, 0.1) == pytest.approx(0.25)  # D*dt/cell^2 <= 1
+    assert choose_dt(1.0, 0.0, 0.0) == 1.0
+
+
+MASS_GRID = Grid(100, 60, 1.0, -50.0, -30.0)
+
+
+def test_mass_balance_with_source():
+    q, t_end = 2.5, 25.0
+    sim = UniformWindPlume(MASS_GRID, -35.3, 0.4, q, 0.5, 0.2)
+    sim.advance_to(t_end, lambda t: (1.5 + 0.3 * math.sin(t / 3), 0.3 * math.cos(t / 2)))
+    # tolerance 1e-6 relative; observed 2e-9 (splat weights sum to 1, Jacobi sweeps from
+    # x = x0 conserve interior mass exactly; the far tails touch the open edges)
+    assert abs(sim.mass() / (q * sim.t_s) - 1) < 1e-6
+    assert sim.field().min() >= -1e-15
+
+
+def test_puff_leaving_domain_loses_mass_through_open_edge():
+    g = MASS_GRID
+    sim = UniformWindPlume(g, 0.0, 0.0, 0.0, 0.3, 0.25)
+    sim.set_field(gaussian(g, 30.0, 0.0, 3.0))
+    masses = [sim.mass()]
+    w = 2.0
+    for k in range(1, 101):
+        sim.step(w, 0.0)
+        masses.append(sim.mass())
+        if k in (10, 20, 30):
+            # advection-dominated: the mass left inside ~ the free Gaussian mass west of the
+            # edge; tolerance 0.02 of the initial mass, observed < 0.004
+            s = math.sqrt(9.0 + 2 * 0.3 * sim.t_s)
+            inside = 0.5 * (1 + math.erf((50.0 - 30.0 - w * sim.t_s) / (s * math.sqrt(2))))
+            assert abs(masses[-1] / masses[0] - inside) < 0.02
+    assert np.all(np.diff(masses) <= 1e-15)
+    assert masses[-1] < 1e-4 * masses[0]
+
+
+def test_shift_invariance_of_source_position():
+    """Field of a source at l+dl == field of a source at l read at s-dl (OGS's premise)."""
+    g = Grid(120, 80, 1.0, -60.0, -40.0)
+
+    def wind(t: float) -> tuple[float, float]:
+        return 1.2 + 0.3 * math.sin(t / 4), 0.5
+
+    l0, dl = np.array([-40.0, -15.0]), np.array([7.3, 4.6])  # dl not a multiple of the cell
+    a = UniformWindPlume(g, *l0, 1.0, 0.5, 0.25)
+    b = UniformWindPlume(g, *(l0 + dl), 1.0, 0.5, 0.25)
+    a.advance_to(30.0, wind)
+    b.advance_to(30.0, wind)
+    e, n = np.meshgrid(np.linspace(-35, 20, 56), np.linspace(-15, 15, 31))
+    dist = np.hypot(e - l0[0] - dl[0], n - l0[1] - dl[1])
+    cb = b.sample(e, n)
+    ca = a.sample(e - dl[0], n - dl[1])
+    # The bilinear splat is exact to first order only: its variance f(1-f) cell^2 depends on
+    # the sub-cell position f, which matters where the plume is narrow (next to the source).
+    # Tolerance, as a fraction of the plume maximum: 5% beyond 4 m from the source (observed
+    # 3.6%), 1% beyond 10 m (observed 0.7%); within 1 m the difference reaches ~20%.
+    err = np.abs(cb - ca) / cb.max()
+    assert err[dist > 4.0].max() < 0.05
+    assert err[dist > 10.0].max() < 0.01
+    # and the OGS read gives the same numbers as the plain read
+    m = a.sample_shifted(e.ravel(), n.ravel(), np.array([dl[0]]), np.array([dl[1]]))
+    assert np.allclose(m[:, 0], ca.ravel(), rtol=1e-12, atol=1e-15 * ca.max())
+
+
+def test_grid_convergence():
+    """Plume at cell 2, 1, 0.5 m (dt ~ cell): the differences at fixed points shrink."""
+    pts_e = np.array([-14.0, -10.0, -6.0, -10.0, -6.0, 0.0])
+    pts_n = np.array([1.0, 2.5, 3.0, 0.5, 5.5, 4.5])
+    vals = []
+    for h in (2.0, 1.0, 0.5):
+        g = Grid.centred(0.0, 0.0, 64.0, 32.0, h)
+        sim = UniformWindPlume(g, -20.0, 0.0, 1.0, 1.0, h / 4)
+        sim.advance_to(20.0, lambda t: (2.0, 0.5))
+        vals.append(sim.sample(pts_e, pts_n))
+    d1 = np.abs(vals[0] - vals[1]).max()
+    d2 = np.abs(vals[1] - vals[2]).max()
+    order = math.log2(d1 / d2)
+    # observed: d1 = 6.0e-3, d2 = 6.1e-4 (0.8% of the plume), order 3.3; adding 0.25 m gives
+    # d3 = 1.1e-4, order 2.5: tending to 2 (near steady state the backward-Euler time error
+    # fades and the midpoint emission is second order). Required > 1.
+    assert order > 1.0, (d1, d2, order)
+    assert d2 < 0.02 * np.abs(vals[2]).max()
+
+
+def test_sample_shifted_equals_loop_of_sample():
+    g = Grid(60, 50, 1.0, -30.0, -25.0)
+    sim = UniformWindPlume(g, -10.0, 0.0, 1.0, 0.5, 0.3)
+    sim.advance_to(12.0, lambda t: (1.3, 0.4))
+    rng = np.random.default_rng(0)
+    pe, pn = rng.uniform(-35, 35, 40), rng.uniform(-30, 30, 40)  # some outside the domain
+    se, sn = rng.uniform(-10, 10, 30), rng.uniform(-10, 10, 30)
+    m = sim.sample_shifted(pe, pn, se, sn)
+    loop = np.stack([sim.sample(pe - se[j], pn - sn[j]) for j in range(se.size)], axis=1)
+    assert m.shape == (40, 30)
+    assert np.allclose(m, loop, rtol=1e-12, atol=1e-14 * loop.max())
+    assert sim.sample(np.array([-31.0, 40.0]), np.array([0.0, 0.0])).tolist() == [0.0, 0.0]
+
+
+def test_state_roundtrip():
+    g = Grid(40, 30, 1.0, -20.0, -15.0)
+    for cls in (UniformWindPlume, TurbulentPlume):
+        a = cls(g, -10.0, 0.0, 1.0, 0.5, 0.3)
+        a.advance_to(5.0, lambda t: (1.1, 0.3))
+        b = cls.from_state(a.get_state())
+        for sim in (a, b):
+            sim.advance_to(8.0, lambda t: (1.1, 0.3))
+        assert b.t_s == a.t_s
+        assert np.array_equal(a.field(), b.field())
+
+
+# ---------------------------------------------------------------- numba == numpy reference
+
+def _rel(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-300))
+
+
+def test_backends_agree_uniform_wind():
+    g = Grid(50, 40, 1.0, -25.0, -20.0)
+    sims = [UniformWindPlume(g, -12.3, 1.7, 1.0, 0.8, 0.3, backend=be)
+            for be in ("numba", "reference")]
+    for sim in sims:
+        sim.advance_to(15.0, lambda t: (1.4 * math.cos(t / 5), 0.9 * math.sin(t / 3)))
+    assert _rel(sims[0].field(), sims[1].field()) < 1e-10  # observed: bit-identical
+    pts = np.linspace(-20, 20, 17)
+    shifts = np.linspace(-5, 5, 9)
+    assert _rel(sims[0].sample_shifted(pts, pts / 2, shifts, -shifts),
+                sims[1].sample_shifted(pts, pts / 2, shifts, -shifts)) < 1e-10
+
+
+def test_backends_agree_kernels():
+    rng = np.random.default_rng(1)
+    shape = (22, 27)
+    d0, u, v, p0 = (rng.standard_normal(shape) for _ in range(4))
+    for k in (nk, rk):
+        k.set_bnd(1, u)
+        k.set_bnd(1, v)
+    outs = {}
+    for name, k in (("n", nk), ("r", rk)):
+        d = np.zeros(shape)
+        k.advect(0, d, d0, 3.0 * u, 3.0 * v, 0.7)
+        uu, vv, p = u.copy(), v.copy(), p0.copy()
+        k.project(uu, vv, p, np.zeros(shape), np.zeros(shape), 0.5, 25)
+        s = np.zeros(shape)
+        k.shift_zero(s, d0, 3, -5)
+        k.splat(s, 4.3, -0.2, 2.0)
+        x = np.zeros(shape)
+        k.diffuse(1, x, d0, 0.6, np.zeros(shape), 7)
+        outs[name] = (d, uu, vv, p, s, x)
+    for a, b in zip(outs["n"], outs["r"], strict=True):
+        assert _rel(a, b) < 1e-12
+
+
+def test_backends_agree_turbulent():
+    g = Grid(48, 36, 1.0, -24.0, -18.0)
+    sims = [TurbulentPlume(g, -15.0, 0.0, 1.0, 0.5, 0.25, backend=be, seed=4)
+            for be in ("numba", "reference")]
+    for sim in sims:
+        sim.advance_to(5.0, lambda t: (2.0, 0.5))
+    assert _rel(sims[0].field(), sims[1].field()) < 1e-10
+    assert _rel(sims[0].velocity()[0], sims[1].velocity()[0]) < 1e-10
+
+
+# ---------------------------------------------------------------- turbulent ground truth
+
+TURB_GRID = Grid(110, 70, 1.0, -55.0, -35.0)
+
+
+def test_turbulent_plume_physics():
+    q, wind, src = 1.0, (2.0, 0.8), (-40.0, -8.0)
+    sim = TurbulentPlume(TURB_GRID, *src, q, 0.5, 0.25, seed=1)
+    sim.advance_to(24.0, lambda t: wind)
+    c = sim.field()
+    assert np.all(np.isfinite(c))
+    assert c.min() >= -1e-12 * c.max()
+    # semi-Lagrangian advection is not conservative where u' keeps residual divergence:
+    # tolerance 5%, observed |error| <= 0.64% over seeds 1..5
+    m, ce, cn, _, _ = moments(c, TURB_GRID)
+    assert abs(m / (q * sim.t_s) - 1) < 0.05
+    # the mean axis follows the wind: bearing of the centroid from the source within 8 deg
+    # (observed <= 1.6 deg over seeds 1..5)
+    ang = math.degrees(math.atan2(cn - src[1], ce - src[0]) - math.atan2(wind[1], wind[0]))
+    assert abs(ang) < 8.0, ang
+    # the perturbation has the requested order of magnitude (rms 0.3 m/s nominal;
+    # observed 0.23..0.30 over seeds 1..5, after viscosity and numerical diffusion)
+    ue, un = sim.velocity()
+    assert 0.1 < np.std(ue) < 0.35 and 0.1 < np.std(un) < 0.35
+    assert abs(ue.mean() - wind[0]) < 0.15 and abs(un.mean() - wind[1]) < 0.15
+    # patchy: not the smooth deterministic plume (observed max difference 14..30% of peak)
+    ref = UniformWindPlume(TURB_GRID, *src, q, 0.5, 0.25)
+    ref.advance_to(24.0, lambda t: wind)
+    assert np.abs(c - ref.field()).max() > 0.1 * c.max()
+
+
+def test_turbulent_plume_without_turbulence_matches_model_centroid():
+    q, src = 1.0, (-40.0, -8.0)
+
+    def wind(t: float) -> tuple[float, float]:
+        return 2.0, 0.6 + 0.3 * math.sin(t / 4)
+
+    tp = TurbulentPlume(TURB_GRID, *src, q, 0.5, 0.25, turbulence_mps=0.0)
+    up = UniformWindPlume(TURB_GRID, *src, q, 0.5, 0.25)
+    tp.advance_to(20.0, wind)
+    up.advance_to(20.0, wind)
+    mt, cet, cnt, vet, _ = moments(tp.field(), TURB_GRID)
+    mu, ceu, cnu, veu, _ = moments(up.field(), TURB_GRID)
+    # centroid within 0.2 cell (observed 3e-7 cell: bilinear semi-Lagrangian advection by a
+    # uniform velocity keeps the first moment); mass conserved in a uniform flow to 1e-6
+    # (observed 8e-9: a little numerical diffusion reaches the edges)
+    assert math.hypot(cet - ceu, cnt - cnu) < 0.2 * TURB_GRID.cell_m
+    assert abs(mt / mu - 1) < 1e-6
+    # semi-Lagrangian numerical diffusion widens the plume along the wind
+    assert vet > veu
