@@ -207,9 +207,16 @@ def _plot_plan(cfg: Config, wps, out: Path) -> None:
 
 
 def cmd_calibrate(args) -> int:
+    from .measurements import InputError
     from .wind import fit_calibration
 
-    data = np.genfromtxt(args.hovers, delimiter=",", names=True)
+    path = Path(args.hovers)
+    if not path.is_file():
+        raise InputError(path, "file not found; give a CSV with one row per hover")
+    try:
+        data = np.genfromtxt(path, delimiter=",", names=True, ndmin=1)
+    except ValueError as exc:
+        raise InputError(path, f"not a readable CSV ({exc})") from None
     need = ("roll_rad", "pitch_rad", "yaw_rad", "wind_east_mps", "wind_north_mps")
     missing = [c for c in need if c not in (data.dtype.names or ())]
     if missing:
@@ -217,7 +224,15 @@ def cmd_calibrate(args) -> int:
               f"{','.join(need)} (one row per hover: mean attitude, known wind)",
               file=sys.stderr)
         return 2
-    cal = fit_calibration(*(data[c] for c in need))
+    for c in need:
+        bad = np.flatnonzero(~np.isfinite(data[c]))
+        if bad.size:
+            raise InputError(path, f"empty or non-numeric cell in data row {bad[0] + 1}; every "
+                             "cell must be a finite number", column=c)
+    try:
+        cal = fit_calibration(*(data[c] for c in need))
+    except ValueError as exc:
+        raise InputError(path, str(exc)) from None
     print("wind:")
     print(f"  k: {cal.k:.4g}")
     print(f"  p: {cal.p:.4g}")

@@ -10,6 +10,7 @@ Units: metres, seconds, m/s, m^2/s. Positions are local east/north metres about
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import types
@@ -32,7 +33,8 @@ def _spec(doc: str, *, lo: float | None = None, hi: float | None = None,
 
 def _f(default, doc, **kw):
     if isinstance(default, list | dict):
-        return field(default_factory=lambda: typing.cast(Any, default).copy(),
+        # deep copy: nested lists (start_waypoints) must not be shared between instances
+        return field(default_factory=lambda: copy.deepcopy(typing.cast(Any, default)),
                      metadata=_spec(doc, **kw))
     return field(default=default, metadata=_spec(doc, **kw))
 
@@ -72,7 +74,7 @@ class ModelCfg:
     cell_m: float = _f(1.0, "simulation cell size, m", lo=0.05, hi=20.0)
     candidate_spacing_m: float = _f(1.0, "spacing of candidate source locations, m",
                                     lo=0.05, hi=50.0)
-    diffusivity_m2ps: float = _f(1.0, "eddy diffusivity of the gas, m^2/s", lo=0.0,
+    diffusivity_m2ps: float = _f(2.0, "eddy diffusivity of the gas, m^2/s", lo=0.0,
                                  lo_open=True, hi=100.0)
     dt_s: Any = _f("auto", "simulation time step, s, or 'auto' (from the accuracy target)")
     courant: float = _f(0.5, "accuracy target for 'auto' dt: cells moved per step",
@@ -81,6 +83,8 @@ class ModelCfg:
     spinup_s: Any = _f("auto", "how long the leak is simulated before the first reading, s")
     model_error: float = _f(0.5, "fractional model discrepancy added to the noise", lo=0.0,
                             hi=10.0)
+    max_release_rate: float = _f(1e5, "upper bound of the release rate, sensor units*m^2/s",
+                                 lo=0.0, lo_open=True)
     correlation_s: float = _f(30.0, "time over which model errors of readings are correlated, s",
                               lo=0.0)
 
@@ -97,6 +101,8 @@ class WindCfg:
                              lo=1.0, hi=80.0)
     max_accel_mps2: float = _f(0.5, "samples taken while accelerating more are rejected, m/s^2",
                                lo=0.0, lo_open=True)
+    window_s: float = _f(5.0, "wind is estimated continuously, one value per window, s",
+                         lo=0.5, hi=120.0)
     autopilot: str = _f("record", "use of the autopilot's own wind: record, prefer, fuse",
                         choices=("record", "prefer", "fuse"))
 
@@ -117,12 +123,16 @@ class FlightCfg:
     end_action: str = _f("land", "after the mission: land, rtl or hold",
                          choices=("land", "rtl", "hold"))
     max_iterations: int = _f(20, "most hovers after the start waypoints", lo=1)
+    min_iterations: int = _f(3, "fewest hovers after the start waypoints before converging",
+                             lo=0)
     max_flight_s: float = _f(900.0, "flight-time budget, s (vehicle clock)", lo=10.0)
     min_battery: float = _f(0.25, "end the mission below this battery fraction", lo=0.0, hi=1.0)
     converge_tol_m: float = _f(3.0, "MAP moved less than this = stable, m", lo=0.0)
     converge_updates: int = _f(3, "stable for this many updates = converged", lo=1)
     converge_area95_m2: float = _f(25.0, "or: 95% credible area under this = converged, m^2",
                                    lo=0.0)
+    converge_max_area95_m2: float = _f(400.0, "a stable MAP counts only with the 95% area "
+                                       "under this, m^2", lo=0.0)
     arrive_tol_m: float = _f(1.5, "a waypoint is reached within this distance, m", lo=0.1)
     leg_timeout_s: float = _f(120.0, "a leg not reached in this time ends the mission, s",
                               lo=1.0)
@@ -180,7 +190,8 @@ def _convert(value, typ, path: str, meta: dict):
             raise ConfigError(f"{path}: got {value!r}; expected true or false")
         return value
     if typ is int:
-        if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value):
+        if (isinstance(value, bool) or not isinstance(value, int | float)
+                or not math.isfinite(value) or value != int(value)):
             raise ConfigError(f"{path}: got {value!r}; expected a whole number")
         value = int(value)
     elif typ is float:
@@ -213,7 +224,7 @@ def _build(cls, data, path: str):
     if not isinstance(data, dict):
         raise ConfigError(f"{path or 'config'}: got {data!r}; expected a mapping of keys")
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
+    unknown = sorted(set(data) - set(fields), key=str)
     if unknown:
         where = path or "top level"
         raise ConfigError(f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; "
@@ -258,7 +269,8 @@ def validate(cfg: Config) -> Config:
     if amb != "auto" and (isinstance(amb, bool) or not isinstance(amb, int | float)):
         raise ConfigError(f"sensor.ambient: got {amb!r}; expected 'auto' or a number")
     if cfg.sensor.max_value <= cfg.sensor.min_value:
-        raise ConfigError("sensor.max_value must be greater than sensor.min_value")
+        raise ConfigError(f"sensor.max_value: got {cfg.sensor.max_value!r}; must be greater than "
+                          f"sensor.min_value ({cfg.sensor.min_value!r})")
     _auto_or_number(cfg.model.dt_s, "model.dt_s")
     if cfg.model.spinup_s != "auto":
         _auto_or_number(cfg.model.spinup_s, "model.spinup_s", -1e-9)
@@ -274,14 +286,16 @@ def validate(cfg: Config) -> Config:
         t = _number_list(tilts, "wind.table_tilt_deg")
         s = _number_list(speeds, "wind.table_speed_mps")
         if len(t) != len(s) or len(t) < 2:
-            raise ConfigError("wind.table_tilt_deg and wind.table_speed_mps: need two or more "
-                              "entries each, of equal length")
+            raise ConfigError(f"wind.table_tilt_deg and wind.table_speed_mps: got {t} and {s}; "
+                              "need two or more entries each, of equal length")
         if any(b <= a for a, b in zip(t, t[1:], strict=False)) or any(
                 b < a for a, b in zip(s, s[1:], strict=False)):
-            raise ConfigError("wind.table_*: tilts must increase and speeds must not decrease")
+            raise ConfigError(f"wind.table_tilt_deg / wind.table_speed_mps: got {t} and {s}; "
+                              "tilts must increase and speeds must not decrease")
     wps = cfg.flight.start_waypoints
     if not isinstance(wps, list) or not wps:
-        raise ConfigError("flight.start_waypoints: expected a non-empty list of [east_m, north_m]")
+        raise ConfigError(f"flight.start_waypoints: got {wps!r}; expected a non-empty list of "
+                          "[east_m, north_m]")
     for i, wp in enumerate(wps):
         _number_list(wp, f"flight.start_waypoints[{i}]", 2)
     fence = cfg.fence

@@ -28,7 +28,7 @@ from .link import LinkError, VehicleLink
 from .localize import write_outputs
 from .ogs import OneShotGridSearch, Posterior
 from .planner import choose_next, constrain
-from .wind import WindCalibration, WindEstimate, WindSeries, hover_wind
+from .wind import WindCalibration, WindSeries, WindTracker
 
 # Modes the vehicle may report while following each of our commands (MAVSDK FlightMode
 # names; ArduCopter GUIDED is reported as OFFBOARD). Any other mode = the pilot took over.
@@ -61,9 +61,7 @@ class Hover:
     north_m: float
     t_s: np.ndarray
     gas: np.ndarray
-    wind: WindEstimate | None
     rejected: int
-    autopilot_wind: tuple[float, float] | None = None
 
 
 @dataclass
@@ -88,6 +86,9 @@ class Mission:
         self.link = link
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        if (self.run_dir / "flight.jsonl").exists():
+            raise FileExistsError(f"{self.run_dir / 'flight.jsonl'} exists: a run directory "
+                                  "holds one mission; choose a new --run-dir")
         self.log = FlightLog(self.run_dir / "flight.jsonl")
         self.origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
         self.fence = fence_box(cfg)
@@ -98,6 +99,9 @@ class Mission:
         self.s = MissionState()
         self.ogs: OneShotGridSearch | None = None
         self.wind = WindSeries.from_samples([], [], [])
+        self.tracker = WindTracker(self.cal, cfg.wind.window_s, cfg.wind.max_accel_mps2,
+                                   math.radians(cfg.wind.max_tilt_deg))
+        self._apw: list = []
         self.home_abs_alt: float | None = None
         self._mode_ok: set[str] = set(_SEARCH)
         self._pilot_check = False
@@ -199,21 +203,19 @@ class Mission:
         self.s.path.append(here)
 
     async def _hover(self) -> Hover:
-        """Hold for hover_s (vehicle clock), collecting readings and attitude. A hover with
-        too few valid readings is extended once by the same time."""
+        """Hold for hover_s (vehicle clock) collecting valid gas readings. A hover with too
+        few is extended once by the same time; still too few = the sensor is dead."""
         f, sen = self.cfg.flight, self.cfg.sensor
         self._phase("hover")
-        self.link.drain_gas()
-        self.link.drain_attitude()
-        self.link.drain_autopilot_wind()
+        self._sense()  # what arrived in transit is not a hover reading
         t0 = self._now()
-        ts, gs, att, apw, rejected = [], [], [], [], 0
+        ts, gs, rejected = [], [], 0
         for _attempt in range(2):
             t_end = self._now() + f.hover_s
             while self._now() < t_end:
                 await asyncio.sleep(self.poll_s)
                 self._check_vehicle()
-                for r in self.link.drain_gas():
+                for r in self._sense():
                     if (r.name == sen.name and math.isfinite(r.value)
                             and sen.min_value <= r.value <= sen.max_value):
                         ts.append(r.t_s)
@@ -221,8 +223,6 @@ class Mission:
                         self.s.last_gas = r.value
                     else:
                         rejected += 1
-                att.extend(self.link.drain_attitude())
-                apw.extend(self.link.drain_autopilot_wind())
                 self._show()
             if len(gs) >= f.min_valid_readings:
                 break
@@ -234,38 +234,44 @@ class Mission:
         here = self._here()
         order = np.argsort(ts, kind="stable")
         return Hover(t0, self._now(), here[0], here[1], np.asarray(ts)[order],
-                     np.asarray(gs)[order], self._wind_from(att), rejected,
-                     self._mean_wind(apw))
+                     np.asarray(gs)[order], rejected)
+
+    def _sense(self) -> list:
+        """Feed attitude to the wind tracker, keep the autopilot's wind; return new gas."""
+        for att, vel in self.link.drain_attitude():
+            self.tracker.add(att.t_s, att.roll_rad, att.pitch_rad, att.yaw_rad,
+                             None if vel is None else vel.east_mps,
+                             None if vel is None else vel.north_mps)
+        self._apw.extend(self.link.drain_autopilot_wind())
+        return self.link.drain_gas()
 
     def _record(self, h: Hover) -> None:
-        """Log the readings and the hover's wind; extend the wind history."""
-        w = h.wind
-        src = "attitude"
-        if h.autopilot_wind is not None and self.cfg.wind.autopilot != "record":
-            ae, an = h.autopilot_wind
-            if self.cfg.wind.autopilot == "prefer" or w is None:
-                we, wn, src = ae, an, "autopilot"
-            else:
-                we, wn, src = (w.east_mps + ae) / 2, (w.north_mps + an) / 2, "fused"
-        elif w is not None:
-            we, wn = w.east_mps, w.north_mps
-        else:
-            we, wn = self.wind(h.t_end_s)
-            src = "held"
+        """Close the wind windows up to now into the wind history; log them and the
+        readings (each with the wind the model uses at its time)."""
+        mode = self.cfg.wind.autopilot
+        for t_a, t_b, w in self.tracker.close(self._now(), partial=True):
+            ap = [x for x in self._apw if t_a <= x.t_s < t_b]
+            ap_en = (float(np.mean([x.east_mps for x in ap])),
+                     float(np.mean([x.north_mps for x in ap]))) if ap else None
+            we, wn, src = w.east_mps, w.north_mps, "attitude"
+            if ap_en is not None and mode == "prefer":
+                (we, wn), src = ap_en, "autopilot"
+            elif ap_en is not None and mode == "fuse":
+                we, wn, src = (we + ap_en[0]) / 2, (wn + ap_en[1]) / 2, "fused"
+            self.log.append("wind", t_b, t_start_s=t_a, t_end_s=t_b, east_mps=we, north_mps=wn,
+                            source=src, n_samples=w.n_used, n_rejected=w.n_rejected,
+                            attitude_east_mps=w.east_mps, attitude_north_mps=w.north_mps,
+                            autopilot=None if ap_en is None else list(ap_en))
+            # the window's mean holds over the window (same history online and offline)
+            self.wind = self.wind.appended(t_a, we, wn).appended(t_b, we, wn)
+        self._apw = [x for x in self._apw if x.t_s >= self._now()]
         alt = self.cfg.flight.altitude_m
         for t, g in zip(h.t_s, h.gas, strict=True):
+            we, wn = self.wind(float(t))
             self.log.append("reading", float(t), east_m=h.east_m, north_m=h.north_m,
                             alt_m=alt, gas=float(g), wind_east_mps=we, wind_north_mps=wn)
-        t_a, t_b = float(h.t_s[0]), float(h.t_s[-1])
-        self.log.append("wind", t_b, t_start_s=t_a, t_end_s=t_b, east_mps=we, north_mps=wn,
-                        source=src, n_samples=0 if w is None else w.n_used,
-                        n_rejected=0 if w is None else w.n_rejected,
-                        attitude_east_mps=None if w is None else w.east_mps,
-                        attitude_north_mps=None if w is None else w.north_mps,
-                        autopilot=None if h.autopilot_wind is None else list(h.autopilot_wind),
-                        rejected_readings=h.rejected)
-        # the hover's mean wind holds over the hover; transit between hovers interpolates
-        self.wind = self.wind.appended(t_a, we, wn).appended(t_b, we, wn)
+        if h.rejected:
+            self.log.append("event", self._now(), kind="readings_rejected", count=h.rejected)
 
     def _update(self, h: Hover) -> Posterior:
         self._phase("update")
@@ -286,12 +292,15 @@ class Mission:
     def _check_converged(self, post: Posterior) -> None:
         f = self.cfg.flight
         hist = self.s.map_history
+        if self.s.iteration < f.min_iterations:
+            return
         if post.area95_m2 <= f.converge_area95_m2:
             raise MissionEnd("converged", f"95% credible area {post.area95_m2:.0f} m^2 <= "
                              f"{f.converge_area95_m2:.0f} m^2")
         if len(hist) > f.converge_updates:
             last = np.asarray(hist[-(f.converge_updates + 1):])
-            if np.hypot(*(last - last[-1]).T).max() <= f.converge_tol_m:
+            stable = np.hypot(*(last - last[-1]).T).max() <= f.converge_tol_m
+            if stable and post.area95_m2 <= f.converge_max_area95_m2:
                 raise MissionEnd("converged", f"MAP stable within {f.converge_tol_m} m for "
                                  f"{f.converge_updates} updates")
         if self.s.iteration >= f.max_iterations:
@@ -361,6 +370,7 @@ class Mission:
             if self._now() > t_end:
                 raise MissionEnd(reason, f"{message} within {timeout_s:.0f} s")
             await asyncio.sleep(self.poll_s)
+            self._sense()
             self._check_vehicle()
             self._show()
 
@@ -376,27 +386,6 @@ class Mission:
         if st.battery_remaining is not None and st.battery_remaining < self.cfg.flight.min_battery:
             raise MissionEnd("battery", f"battery {st.battery_remaining:.0%} under "
                              f"{self.cfg.flight.min_battery:.0%}")
-
-    def _wind_from(self, att) -> WindEstimate | None:
-        if not att:
-            return None
-        a = np.array([(x.t_s, x.roll_rad, x.pitch_rad, x.yaw_rad) for x, _ in att])
-        vel = [v for _, v in att]
-        accel = None
-        if all(v is not None for v in vel) and len(vel) > 2:
-            vv = np.array([(v.t_s, v.north_mps, v.east_mps) for v in vel])
-            dt = np.maximum(np.gradient(vv[:, 0]), 1e-3)
-            accel = np.hypot(np.gradient(vv[:, 1]) / dt, np.gradient(vv[:, 2]) / dt)
-        return hover_wind(a[:, 0], a[:, 1], a[:, 2], a[:, 3], self.cal, accel_mps2=accel,
-                          max_accel_mps2=self.cfg.wind.max_accel_mps2,
-                          max_tilt_rad=math.radians(self.cfg.wind.max_tilt_deg))
-
-    @staticmethod
-    def _mean_wind(apw) -> tuple[float, float] | None:
-        if not apw:
-            return None
-        return (float(np.mean([w.east_mps for w in apw])),
-                float(np.mean([w.north_mps for w in apw])))
 
     def _now(self) -> float:
         t = self.link.state().time_s

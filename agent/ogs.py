@@ -9,7 +9,8 @@ is the release-rate estimate in sensor units * m^2/s.
 
 Likelihood (documented choice; the paper leaves it open):
   g_i   = reading - ambient                      (ambient configured, or a low quantile)
-  a_j   = max(0, argmin_a sum_i w_i (g_i - a M_ij)^2 / s_i^2),  s_i^2 = floor^2 + (rho g_i+)^2
+  a_j   = clip(argmin_a sum_i w_i (g_i - a M_ij)^2 / s_i^2, 0, a_max),
+          s_i^2 = floor^2 + (rho g_i+)^2
   var_ij = floor^2 + (rho^2 + eps^2) (a_j M_ij)^2  (sensor noise rho, model error eps)
   log L_j = -1/2 sum_i w_i [ (g_i - a_j M_ij)^2 / var_ij + log var_ij ]
 with w_i = min(1, dt_i / correlation_s) discounting readings whose errors are correlated
@@ -125,7 +126,7 @@ def correlation_weights(t_s: np.ndarray, correlation_s: float) -> np.ndarray:
 
 
 def score(M: np.ndarray, g: np.ndarray, w: np.ndarray, *, floor: float, rho: float,
-          eps: float) -> tuple[np.ndarray, np.ndarray]:
+          eps: float, a_max: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
     """Log-likelihood (m,) and fitted release scale (m,) of every candidate.
 
     M (k, m) predicted readings for unit release; g (k,) readings minus ambient; w (k,)
@@ -138,6 +139,7 @@ def score(M: np.ndarray, g: np.ndarray, w: np.ndarray, *, floor: float, rho: flo
     num = (ws * g[:, None] * M).sum(axis=0)
     den = (ws * M * M).sum(axis=0)
     a = np.where(den > 0, np.maximum(num, 0.0) / np.where(den > 0, den, 1.0), 0.0)
+    a = np.minimum(a, a_max)  # a candidate whose plume misses every reading is unidentified
     pred = M * a[None, :]
     var = floor**2 + (rho**2 + eps**2) * pred * pred
     ll = -0.5 * (w[:, None] * ((g[:, None] - pred) ** 2 / var + np.log(var))).sum(axis=0)
@@ -258,7 +260,8 @@ class OneShotGridSearch:
         g = np.asarray(self.gas) - ambient
         w = correlation_weights(np.asarray(self.t), self.cfg.model.correlation_s)
         ll, a = score(self.matrix(), g, w, floor=self.cfg.sensor.noise_floor,
-                      rho=self.cfg.sensor.noise_fraction, eps=self.cfg.model.model_error)
+                      rho=self.cfg.sensor.noise_fraction, eps=self.cfg.model.model_error,
+                      a_max=self.cfg.model.max_release_rate)
         return posterior_from_scores(self.grid, ll, a, ambient, self.n)
 
     def predict(self, east_m: np.ndarray, north_m: np.ndarray, post: Posterior) -> np.ndarray:

@@ -222,3 +222,68 @@ class WindSeries:
     def appended(self, t_s: float, east: float, north: float) -> WindSeries:
         return WindSeries.from_samples(np.append(self.t_s, t_s), np.append(self.east_mps, east),
                                        np.append(self.north_mps, north))
+
+
+class WindTracker:
+    """Continuous wind from attitude, in fixed windows of the vehicle clock.
+
+    In steady flight the tilt balances drag from the air-relative velocity (wind minus
+    ground velocity), so each sample gives wind = tilt-wind + ground velocity. Samples
+    taken while accelerating (from successive velocities) or tilted implausibly are
+    rejected. `close(t)` returns the windows that ended by `t`, each as an estimate
+    stamped with its start and end; `close(t, partial=True)` also closes the one running.
+    """
+
+    def __init__(self, cal: WindCalibration, window_s: float = 5.0, max_accel_mps2: float = 0.5,
+                 max_tilt_rad: float = np.radians(35.0)):
+        self.cal, self.window_s = cal, window_s
+        self.max_accel, self.max_tilt = max_accel_mps2, max_tilt_rad
+        self._t: list[float] = []
+        self._e: list[float] = []
+        self._n: list[float] = []
+        self._rejected = 0
+        self._start: float | None = None
+        self._prev_vel = None
+
+    def add(self, t_s: float, roll: float, pitch: float, yaw: float,
+            v_east: float | None, v_north: float | None) -> None:
+        if self._start is None:
+            self._start = t_s
+        accel = 0.0
+        if v_east is not None and self._prev_vel is not None:
+            tp, ve, vn = self._prev_vel
+            if t_s > tp:
+                accel = float(np.hypot(v_east - ve, v_north - vn) / (t_s - tp))
+        if v_east is not None:
+            self._prev_vel = (t_s, v_east, v_north)
+        r, p = roll - self.cal.roll_bias_rad, pitch - self.cal.pitch_bias_rad
+        tilt = float(np.arccos(np.clip(np.cos(r) * np.cos(p), -1, 1)))
+        finite = all(np.isfinite(x) for x in (roll, pitch, yaw))
+        if not finite or tilt > self.max_tilt or accel > self.max_accel or v_east is None:
+            self._rejected += 1
+            return
+        we, wn = wind_from_attitude(roll, pitch, yaw, self.cal)
+        self._t.append(t_s)
+        self._e.append(float(we) + v_east)
+        self._n.append(float(wn) + v_north)
+
+    def close(self, t_s: float, partial: bool = False) -> list[tuple[float, float, WindEstimate]]:
+        """[(t_start, t_end, estimate)] for windows ended by t_s (and the running one)."""
+        out = []
+        while self._start is not None:
+            end = self._start + self.window_s
+            if end > t_s:
+                if not (partial and t_s > self._start):
+                    break
+                end = t_s
+            t = np.asarray(self._t)
+            sel = t < end  # samples arrive in time order, all >= the window start
+            if sel.any():
+                e, n = np.asarray(self._e), np.asarray(self._n)
+                out.append((self._start, end, WindEstimate(
+                    float(t[sel].mean()), float(e[sel].mean()), float(n[sel].mean()),
+                    int(sel.sum()), self._rejected)))
+                self._t, self._e, self._n = list(t[~sel]), list(e[~sel]), list(n[~sel])
+            self._rejected = 0
+            self._start = end
+        return out

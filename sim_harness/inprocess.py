@@ -1,6 +1,7 @@
 """An in-process vehicle implementing `agent.link.VehicleLink`, for mission-loop tests and
 fast evaluation runs: no MAVLink, the same point-mass dynamics and drag-tilt model as the
-scripted MAVLink vehicle, a vehicle clock running `speedup` times faster than the wall.
+scripted MAVLink vehicle, a vehicle clock running `speedup` times faster than the wall (time spent computing the
+truth plume excluded, so a slow truth never makes the clock jump).
 
 Test hooks: `pilot_mode(mode)` (a pilot's mode switch), `link_up` (False = link lost),
 `battery` (set the remaining fraction), `deny` (command kinds to deny).
@@ -71,9 +72,12 @@ class InProcessVehicle:
     def _advance(self) -> None:
         if self._wall0 is None:
             return
-        t_now = (time.monotonic() - self._wall0) * self.speedup
+        wall = time.monotonic()
+        t_now = (wall - self._wall0) * self.speedup
         while self.t + self.step_s <= t_now:
             self._step(self.step_s)
+        # the vehicle's own computing (the truth plume) does not count as elapsed time
+        self._wall0 += time.monotonic() - wall
 
     def _step(self, dt: float) -> None:
         self.t += dt

@@ -1,0 +1,523 @@
+"""`agent.link.VehicleLink` over MAVSDK 4.x (the native ctypes binding, no mavsdk_server).
+
+Sources:
+  - MAVSDK Telemetry callbacks: flight mode (MAVSDK FlightMode name), armed, in-air, health,
+    battery, connection state.
+  - MAVSDK MavlinkDirect subscriptions for everything that needs the vehicle clock or is not
+    in Telemetry: ATTITUDE, GLOBAL_POSITION_INT, LOCAL_POSITION_NED (velocity), HOME_POSITION,
+    NAMED_VALUE_FLOAT (the gas sensor) and ArduPilot's WIND. Every sample carries
+    ``t_s = time_boot_ms / 1000`` of its own message (HOME_POSITION: ``time_usec``; WIND has
+    no stamp and takes the latest vehicle time seen).
+  - MAVSDK Action for arm / takeoff / goto / hold / land / RTL.
+
+The link requests the message rates it needs itself (MAV_CMD_SET_MESSAGE_INTERVAL through
+MavlinkDirect; REQUEST_DATA_STREAM as a fallback for ArduPilot) and never blocks on
+HOME_POSITION: it requests it once, takes it if it comes, else uses the first position as home.
+
+MAVSDK calls block, so they run on a small private thread pool; MAVSDK callbacks run on
+MAVSDK's own thread and only update state under a lock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import bisect
+import json
+import logging
+import math
+import threading
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+from mavsdk import Autopilot, ComponentType, Configuration, LogLevel, Mavsdk, log_subscribe
+from mavsdk.exceptions import MavsdkError
+from mavsdk.plugins.action import Action, ActionError
+from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
+from mavsdk.plugins.telemetry import Telemetry
+
+from agent.link import (
+    Attitude,
+    AutopilotWind,
+    GasReading,
+    LinkError,
+    Position,
+    VehicleState,
+    Velocity,
+)
+
+log = logging.getLogger(__name__)
+_mavsdk_log = logging.getLogger("mavsdk")
+
+MSG_SYS_STATUS = 1
+MSG_LOCAL_POSITION_NED = 32
+MSG_GLOBAL_POSITION_INT = 33
+MSG_ATTITUDE = 30
+MSG_BATTERY_STATUS = 147
+MSG_WIND = 168
+MSG_HOME_POSITION = 242
+MSG_EXTENDED_SYS_STATE = 245
+CMD_SET_MESSAGE_INTERVAL = 511
+CMD_REQUEST_MESSAGE = 512
+
+_LOG_LEVELS = {
+    LogLevel.DEBUG: logging.DEBUG,
+    LogLevel.INFO: logging.INFO,
+    LogLevel.WARN: logging.WARNING,
+    LogLevel.ERROR: logging.ERROR,
+}
+_log_bridge_installed = False
+
+
+def install_mavsdk_log_bridge() -> None:
+    """Send MAVSDK's own log lines to the Python logger "mavsdk" (process-wide, idempotent)."""
+    global _log_bridge_installed
+    if _log_bridge_installed:
+        return
+
+    def on_log(level: LogLevel, message: str, file: str | None, line: int) -> bool:
+        _mavsdk_log.log(_LOG_LEVELS.get(level, logging.INFO), "%s", message)
+        return True  # suppress MAVSDK's own stdout printing
+
+    log_subscribe(on_log)
+    _log_bridge_installed = True
+
+
+class MavsdkLink:
+    """A `VehicleLink` to one autopilot over MAVSDK 4.x.
+
+    url: MAVSDK connection URL; use an explicit ``udpin://127.0.0.1:PORT`` (or
+    ``udpin://0.0.0.0:14540``); ``udp://`` does not connect in 4.x.
+    gas_name: the NAMED_VALUE_FLOAT name of the gas sensor (e.g. "CO2").
+    """
+
+    def __init__(
+        self,
+        url: str,
+        gas_name: str,
+        *,
+        attitude_rate_hz: float = 10.0,
+        position_rate_hz: float = 5.0,
+        status_rate_hz: float = 2.0,
+        battery_rate_hz: float = 1.0,
+        wind_rate_hz: float = 1.0,
+        command_timeout_s: float = 10.0,
+        buffer_len: int = 20_000,
+        bridge_mavsdk_log: bool = True,
+    ) -> None:
+        self.url = url
+        self.gas_name = gas_name
+        self.command_timeout_s = command_timeout_s
+        self._rates = {
+            MSG_ATTITUDE: attitude_rate_hz,
+            MSG_GLOBAL_POSITION_INT: position_rate_hz,
+            MSG_LOCAL_POSITION_NED: position_rate_hz,
+            MSG_SYS_STATUS: status_rate_hz,
+            MSG_EXTENDED_SYS_STATE: status_rate_hz,
+            MSG_BATTERY_STATUS: battery_rate_hz,
+        }
+        self._wind_rate_hz = wind_rate_hz
+        if bridge_mavsdk_log:
+            install_mavsdk_log_bridge()
+        self._lock = threading.Lock()
+        self._pool = ThreadPoolExecutor(max_workers=8, thread_name_prefix="mavsdk-call")
+        self._inflight: set[asyncio.Future[Any]] = set()
+        self._mavsdk: Mavsdk | None = None
+        self._system: Any = None
+        self._telemetry: Telemetry | None = None
+        self._action: Action | None = None
+        self._direct: MavlinkDirect | None = None
+        self._closed = False
+        self.autopilot: str | None = None  # "PX4" | "ARDUPILOT" | ...
+        # State (guarded by _lock).
+        self._connected = False
+        self._armed: bool | None = None
+        self._in_air: bool | None = None
+        self._flight_mode: str | None = None
+        self._health: Any = None
+        self._battery: float | None = None
+        self._position: Position | None = None
+        self._home: Position | None = None  # from HOME_POSITION
+        self._home_fallback: Position | None = None  # first position seen
+        self._attitude: Attitude | None = None
+        self._velocity: Velocity | None = None
+        self._time_s: float | None = None
+        self._vel_from_local = False
+        self._vel_hist: deque[Velocity] = deque(maxlen=4096)
+        self._gas: deque[GasReading] = deque(maxlen=buffer_len)
+        self._att: deque[Attitude] = deque(maxlen=buffer_len)
+        self._wind: deque[AutopilotWind] = deque(maxlen=buffer_len)
+        self._first_position = threading.Event()
+
+    # ------------------------------------------------------------------ connect / close
+    async def connect(self, timeout_s: float) -> None:
+        """Open the connection, wait for the autopilot, request rates, wait for a position."""
+        if self._mavsdk is not None:
+            raise LinkError("already connected (a MavsdkLink connects once)")
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        self._mavsdk = Mavsdk(Configuration.create_with_component_type(
+            ComponentType.GROUND_STATION))
+        try:
+            try:
+                self._mavsdk.add_any_connection_with_handle(self.url)
+            except MavsdkError as e:
+                raise LinkError(f"cannot open MAVLink connection {self.url!r}: {e}") from e
+            system = await self._first_autopilot(max(0.1, deadline - loop.time()))
+            if system is None:
+                raise LinkError(
+                    f"no autopilot heartbeat on {self.url} within {timeout_s:.1f} s")
+            self._system = system
+            self._connected = True
+            self.autopilot = Autopilot(system.autopilot_type()).name
+            self._subscribe(system)
+            await self._request_rates(max(0.5, deadline - loop.time()))
+            remaining = deadline - loop.time()
+            ok = await loop.run_in_executor(
+                self._pool, self._first_position.wait, max(0.0, remaining))
+            if not ok:
+                raise LinkError(
+                    f"autopilot on {self.url} sends no GLOBAL_POSITION_INT "
+                    f"(waited {timeout_s:.1f} s in total)")
+            log.info("connected to %s autopilot on %s", self.autopilot, self.url)
+        except BaseException:
+            await self.close()
+            raise
+
+    async def _first_autopilot(self, timeout_s: float) -> Any:
+        assert self._mavsdk is not None
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[Any] = loop.create_future()
+
+        def on_result(system: Any) -> None:
+            loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(system))
+
+        handle = self._mavsdk.first_autopilot_async(timeout_s, on_result)
+        try:
+            return await asyncio.wait_for(fut, timeout_s + 1.0)
+        except TimeoutError:
+            return None
+        finally:
+            self._mavsdk.cancel_first_autopilot(handle)
+
+    def _subscribe(self, system: Any) -> None:
+        self._telemetry = Telemetry(system)
+        self._action = Action(system)
+        self._direct = MavlinkDirect(system)
+        tel = self._telemetry
+        system.subscribe_is_connected(self._on_connected)
+        tel.subscribe_flight_mode(lambda m, _ud: self._set(_flight_mode=m.name))
+        tel.subscribe_armed(lambda a, _ud: self._set(_armed=bool(a)))
+        tel.subscribe_in_air(lambda a, _ud: self._set(_in_air=bool(a)))
+        tel.subscribe_health(lambda h, _ud: self._set(_health=h))
+        tel.subscribe_battery(self._on_battery)
+        handlers: dict[str, Callable[[dict[str, Any]], None]] = {
+            "ATTITUDE": self._on_attitude,
+            "GLOBAL_POSITION_INT": self._on_global_position,
+            "LOCAL_POSITION_NED": self._on_local_position,
+            "HOME_POSITION": self._on_home,
+            "NAMED_VALUE_FLOAT": self._on_named_value,
+            "WIND": self._on_wind,
+        }
+        for name, handler in handlers.items():
+            self._direct.subscribe_message(name, self._direct_cb(handler))
+
+    def _direct_cb(self, handler: Callable[[dict[str, Any]], None]):
+        def cb(msg: MavlinkMessage, _ud: Any) -> None:
+            if msg.component_id not in (0, 1):
+                return  # only the autopilot component
+            try:
+                handler(json.loads(msg.fields_json))
+            except Exception:
+                log.exception("bad %s message", msg.message_name)
+
+        return cb
+
+    async def close(self) -> None:
+        """Stop callbacks and release MAVSDK. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._inflight:  # MAVSDK calls still blocking in the pool: let them finish first
+            await asyncio.wait(list(self._inflight), timeout=5.0)
+        self._connected = False
+        for plugin in (self._direct, self._action, self._telemetry):
+            if plugin is not None:
+                try:
+                    plugin.destroy()
+                except Exception:
+                    log.debug("plugin destroy failed", exc_info=True)
+        self._direct = self._action = self._telemetry = None
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()
+        self._system = None
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    # ------------------------------------------------------------------ rates
+    async def _request_rates(self, timeout_s: float) -> None:
+        """SET_MESSAGE_INTERVAL for each stream we need; ArduPilot falls back to data streams."""
+        rates = dict(self._rates)
+        if self.autopilot == "ARDUPILOT":
+            rates[MSG_WIND] = self._wind_rate_hz
+        loop = asyncio.get_running_loop()
+        calls = {mid: self._track(loop.run_in_executor(self._pool, self._set_interval, mid, hz))
+                 for mid, hz in rates.items() if hz > 0}
+        done, pending = await asyncio.wait(list(calls.values()), timeout=timeout_s)
+        failed = [mid for mid, f in calls.items()
+                  if f in pending or f.exception() is not None or f.result() != 0]
+        if failed:
+            log.warning("message interval requests not accepted for ids %s", failed)
+            if self.autopilot == "ARDUPILOT":
+                self._request_data_streams()
+        # HOME_POSITION: ask once, do not wait for it (ArduPilot sends it only on request).
+        self._track(loop.run_in_executor(self._pool, self._request_message, MSG_HOME_POSITION))
+
+    def _command_long(self, command: int, *params: float) -> int:
+        """Send a COMMAND_LONG via MavlinkDirect; returns MAV_RESULT, or -1 without final ACK."""
+        direct = self._direct
+        if direct is None:
+            return -1
+        p = list(params) + [0.0] * (7 - len(params))
+        fields = {"target_system": self._system.get_system_id(), "target_component": 1,
+                  "command": command, "confirmation": 0}
+        fields.update({f"param{i + 1}": float(v) for i, v in enumerate(p)})
+        msg = MavlinkMessage("COMMAND_LONG", 0, 0, fields["target_system"], 1,
+                             json.dumps(fields))
+        try:
+            ack = direct.send_command(msg)
+        except MavsdkError as e:
+            log.debug("command %d: %s", command, e)
+            return -1
+        try:
+            return int(json.loads(ack.fields_json).get("result", -1))
+        except (ValueError, AttributeError):
+            return -1
+
+    def _set_interval(self, msg_id: int, rate_hz: float) -> int:
+        return self._command_long(CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
+
+    def _request_message(self, msg_id: int) -> int:
+        return self._command_long(CMD_REQUEST_MESSAGE, msg_id)
+
+    def _request_data_streams(self) -> None:
+        """ArduPilot REQUEST_DATA_STREAM fallback (EXTENDED_STATUS, POSITION, EXTRA1, EXTRA3)."""
+        direct = self._direct
+        if direct is None:
+            return
+        sysid = self._system.get_system_id()
+        streams = ((2, self._rates[MSG_SYS_STATUS]), (6, self._rates[MSG_GLOBAL_POSITION_INT]),
+                   (10, self._rates[MSG_ATTITUDE]), (12, max(self._wind_rate_hz, 1.0)))
+        for stream_id, hz in streams:
+            fields = {"target_system": sysid, "target_component": 1, "req_stream_id": stream_id,
+                      "req_message_rate": max(1, int(round(hz))), "start_stop": 1}
+            try:
+                direct.send_message(MavlinkMessage("REQUEST_DATA_STREAM", 0, 0, sysid, 1,
+                                                   json.dumps(fields)))
+            except MavsdkError as e:
+                log.warning("REQUEST_DATA_STREAM %d failed: %s", stream_id, e)
+
+    # ------------------------------------------------------------------ callbacks
+    def _set(self, **kw: Any) -> None:
+        with self._lock:
+            for k, v in kw.items():
+                setattr(self, k, v)
+
+    def _on_connected(self, connected: bool, _ud: Any) -> None:
+        if not connected:
+            log.warning("vehicle link lost (no heartbeat)")
+        elif not self._connected:
+            log.info("vehicle link (re)established")
+        self._set(_connected=bool(connected))
+
+    def _on_battery(self, b: Any, _ud: Any) -> None:
+        pct = b.remaining_percent
+        if pct is None or not math.isfinite(pct) or pct < 0:
+            return
+        self._set(_battery=min(max(pct / 100.0, 0.0), 1.0))
+
+    def _stamp(self, t_s: float) -> None:
+        # Called under self._lock.
+        if self._time_s is None or t_s > self._time_s:
+            self._time_s = t_s
+
+    def _on_attitude(self, f: dict[str, Any]) -> None:
+        a = Attitude(f["time_boot_ms"] / 1000.0, f["roll"], f["pitch"], f["yaw"])
+        with self._lock:
+            self._attitude = a
+            self._att.append(a)
+            self._stamp(a.t_s)
+
+    def _on_global_position(self, f: dict[str, Any]) -> None:
+        t = f["time_boot_ms"] / 1000.0
+        p = Position(t, f["lat"] / 1e7, f["lon"] / 1e7, f["alt"] / 1000.0,
+                     f["relative_alt"] / 1000.0)
+        with self._lock:
+            self._position = p
+            self._stamp(t)
+            if self._home_fallback is None:
+                self._home_fallback = Position(t, p.lat_deg, p.lon_deg,
+                                               p.abs_alt_m - p.rel_alt_m, 0.0)
+            if not self._vel_from_local:
+                self._add_velocity(Velocity(t, f["vx"] / 100.0, f["vy"] / 100.0,
+                                            f["vz"] / 100.0))
+        self._first_position.set()
+
+    def _on_local_position(self, f: dict[str, Any]) -> None:
+        v = Velocity(f["time_boot_ms"] / 1000.0, f["vx"], f["vy"], f["vz"])
+        with self._lock:
+            if not self._vel_from_local:
+                self._vel_from_local = True
+                self._vel_hist.clear()
+            self._add_velocity(v)
+            self._stamp(v.t_s)
+
+    def _add_velocity(self, v: Velocity) -> None:
+        # Called under self._lock; keeps _vel_hist sorted by time.
+        if self._vel_hist and v.t_s < self._vel_hist[-1].t_s:
+            if self._vel_hist[-1].t_s - v.t_s > 10.0:
+                self._vel_hist.clear()  # vehicle clock restarted (reboot)
+            else:
+                return
+        self._vel_hist.append(v)
+        self._velocity = v
+
+    def _on_home(self, f: dict[str, Any]) -> None:
+        t = f.get("time_usec", 0) / 1e6
+        with self._lock:
+            t = t if t > 0 else (self._time_s or 0.0)
+            self._home = Position(t, f["latitude"] / 1e7, f["longitude"] / 1e7,
+                                  f["altitude"] / 1000.0, 0.0)
+
+    def _on_named_value(self, f: dict[str, Any]) -> None:
+        name = str(f.get("name", "")).rstrip("\x00").strip()
+        if name != self.gas_name:
+            return
+        g = GasReading(f["time_boot_ms"] / 1000.0, name, float(f["value"]))
+        with self._lock:
+            self._gas.append(g)
+            self._stamp(g.t_s)
+
+    def _on_wind(self, f: dict[str, Any]) -> None:
+        # ArduPilot WIND: direction the wind comes FROM (deg), speed m/s. Ours: toward.
+        d = math.radians(float(f["direction"]))
+        s = float(f["speed"])
+        with self._lock:
+            t = self._time_s if self._time_s is not None else 0.0
+            self._wind.append(AutopilotWind(t, -s * math.sin(d), -s * math.cos(d)))
+
+    # ------------------------------------------------------------------ VehicleLink reads
+    def state(self) -> VehicleState:
+        with self._lock:
+            h = self._health
+            home = self._home or self._home_fallback
+            healthy = None
+            if h is not None:
+                healthy = bool(h.is_global_position_ok and h.is_local_position_ok
+                               and h.is_armable and home is not None)
+            return VehicleState(
+                connected=self._connected,
+                armed=self._armed,
+                in_air=self._in_air,
+                flight_mode=self._flight_mode,
+                healthy=healthy,
+                battery_remaining=self._battery,
+                position=self._position,
+                home=home,
+                attitude=self._attitude,
+                velocity=self._velocity,
+                time_s=self._time_s,
+            )
+
+    def home_from_autopilot(self) -> bool:
+        """True once home came from HOME_POSITION (not the first-position fallback)."""
+        with self._lock:
+            return self._home is not None
+
+    def drain_gas(self) -> list[GasReading]:
+        with self._lock:
+            out = list(self._gas)
+            self._gas.clear()
+        return out
+
+    def drain_attitude(self) -> list[tuple[Attitude, Velocity | None]]:
+        with self._lock:
+            atts = list(self._att)
+            self._att.clear()
+            vels = list(self._vel_hist)
+        times = [v.t_s for v in vels]
+        out: list[tuple[Attitude, Velocity | None]] = []
+        for a in atts:
+            out.append((a, _nearest(vels, times, a.t_s)))
+        return out
+
+    def drain_autopilot_wind(self) -> list[AutopilotWind]:
+        with self._lock:
+            out = list(self._wind)
+            self._wind.clear()
+        return out
+
+    # ------------------------------------------------------------------ actions
+    def _track(self, fut: asyncio.Future[Any]) -> asyncio.Future[Any]:
+        self._inflight.add(fut)
+        fut.add_done_callback(self._inflight.discard)
+        return fut
+
+    async def _call(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
+        if self._action is None or self._closed:
+            raise LinkError(f"{what}: not connected (call connect() first)")
+        if not self._connected:
+            raise LinkError(f"{what}: vehicle link lost (no heartbeat)")
+        loop = asyncio.get_running_loop()
+        fut = self._track(loop.run_in_executor(self._pool, fn, *args))
+        try:
+            return await asyncio.wait_for(asyncio.shield(fut), self.command_timeout_s)
+        except TimeoutError:
+            raise LinkError(f"{what}: no result within {self.command_timeout_s:.1f} s") from None
+        except ActionError as e:
+            raise LinkError(f"{what} failed: {e.result.name}") from e
+        except MavsdkError as e:
+            raise LinkError(f"{what} failed: {e}") from e
+
+    async def arm(self) -> None:
+        action = self._action
+        await self._call("arm", lambda: action.arm())
+
+    async def takeoff(self, rel_alt_m: float) -> None:
+        """Set the takeoff altitude (PX4: MIS_TAKEOFF_ALT) and take off. Returns on ACK."""
+        action = self._action
+        await self._call(f"set takeoff altitude {rel_alt_m:.1f} m",
+                         lambda: action.set_takeoff_altitude(float(rel_alt_m)))
+        await self._call("takeoff", lambda: action.takeoff())
+
+    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float, yaw_deg: float) -> None:
+        """Fly to a point and hold there (MAVSDK goto_location). Returns on ACK."""
+        action = self._action
+        await self._call(
+            f"goto ({lat_deg:.7f}, {lon_deg:.7f}, {abs_alt_m:.1f} m AMSL)",
+            lambda: action.goto_location(float(lat_deg), float(lon_deg), float(abs_alt_m),
+                                         float(yaw_deg)))
+
+    async def hold(self) -> None:
+        action = self._action
+        await self._call("hold", lambda: action.hold())
+
+    async def land(self) -> None:
+        action = self._action
+        await self._call("land", lambda: action.land())
+
+    async def return_to_launch(self) -> None:
+        action = self._action
+        await self._call("return to launch", lambda: action.return_to_launch())
+
+
+def _nearest(vels: list[Velocity], times: list[float], t: float) -> Velocity | None:
+    if not vels:
+        return None
+    i = bisect.bisect_left(times, t)
+    if i == 0:
+        return vels[0]
+    if i >= len(vels):
+        return vels[-1]
+    before, after = vels[i - 1], vels[i]
+    return before if t - before.t_s <= after.t_s - t else after

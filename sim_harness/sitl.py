@@ -1,0 +1,171 @@
+"""Software in the loop: the scripted MAVLink vehicle with a hidden leak, and `agent fly`.
+
+`python -m sim_harness.sitl --scenario S.yaml --config site.yaml` starts the vehicle (its
+own process, a free UDP port on 127.0.0.1), runs `agent fly` against it headless, stops
+both, writes the truth into the run directory only at the end, and prints the estimate,
+the truth and the error. Exit code: the agent's (0 on a completed mission).
+
+`python -m sim_harness.sitl vehicle --scenario S.yaml --config site.yaml --port P` is the
+vehicle process alone (for pointing your own `agent fly` or a ground station at it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from agent.config import load_config
+
+from .scenario import Scenario, TruthEnvironment, load_scenario
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing is bound to right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def vehicle_config(sc: Scenario, cfg, port: int):
+    from .vehicle import Fault, VehicleConfig
+
+    faults = [Fault(**f) for f in sc.faults]
+    return VehicleConfig(port=port, flavour=sc.vehicle.flavour, speedup=sc.vehicle.speedup,
+                         origin_lat_deg=cfg.site.origin.lat, origin_lon_deg=cfg.site.origin.lon,
+                         start_east_m=sc.vehicle.east_m, start_north_m=sc.vehicle.north_m,
+                         home_alt_amsl_m=sc.vehicle.home_alt_amsl_m, gas_name=cfg.sensor.name,
+                         gas_rate_hz=sc.sensor.rate_hz, seed=sc.seed, faults=faults)
+
+
+def run_vehicle(args) -> int:
+    from .vehicle import ScriptedVehicle
+
+    sc = _scenario(args)
+    cfg = load_config(args.config)
+    env = TruthEnvironment(sc, cfg.east_range, cfg.north_range)
+    env.concentration(0.0, [0.0], [0.0])  # spin the truth plume up before the clock starts
+    vehicle = ScriptedVehicle(vehicle_config(sc, cfg, args.port), env)
+    def on_term(*_):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    try:
+        vehicle.run_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        vehicle.stop()
+    return 0
+
+
+def _scenario(args) -> Scenario:
+    sc = load_scenario(args.scenario)
+    if getattr(args, "seed", None) is not None:
+        sc = sc.replace(seed=args.seed)
+    return sc
+
+
+def _stop(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def run_sitl(scenario: str, config: str, run_dir: str | Path, *, seed: int | None = None,
+             timeout_s: float = 900.0, quiet: bool = False) -> dict:
+    """Run one SITL mission; return result.json plus truth and error. Stops everything."""
+    sc = load_scenario(scenario)
+    if seed is not None:
+        sc = sc.replace(seed=seed)
+    cfg = load_config(config)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    port = free_udp_port()
+    py = sys.executable
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    vcmd = [py, "-m", "sim_harness.sitl", "vehicle", "--scenario", scenario, "--config", config,
+            "--port", str(port)] + (["--seed", str(seed)] if seed is not None else [])
+    acmd = [py, "-m", "agent.cli", "fly", "--config", config, "--url",
+            f"udpin://127.0.0.1:{port}", "--run-dir", str(run_dir)] + (["--quiet"] if quiet
+                                                                        else [])
+    out = None if not quiet else subprocess.DEVNULL
+    with open(run_dir / "vehicle.log", "w") as vlog:
+        vehicle = subprocess.Popen(vcmd, stdout=vlog, stderr=subprocess.STDOUT, env=env)
+        agent = None
+        try:
+            agent = subprocess.Popen(acmd, env=env, stdout=out, stderr=out)
+            rc = agent.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            rc = -1
+        finally:
+            if agent is not None:
+                _stop(agent)
+            _stop(vehicle)
+    truth = sc.truth()
+    (run_dir / "truth.json").write_text(json.dumps(truth, indent=2))
+    res_path = run_dir / "result.json"
+    result = json.loads(res_path.read_text()) if res_path.exists() else {"source": None}
+    result["agent_exit_code"] = rc
+    result["truth"] = truth
+    if result.get("source"):
+        result["error_m"] = math.hypot(result["source"]["east_m"] - truth["source_east_m"],
+                                       result["source"]["north_m"] - truth["source_north_m"])
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "vehicle":
+        ap = argparse.ArgumentParser(prog="sim_harness.sitl vehicle")
+        ap.add_argument("--scenario", required=True)
+        ap.add_argument("--config", required=True)
+        ap.add_argument("--port", type=int, required=True)
+        ap.add_argument("--seed", type=int)
+        return run_vehicle(ap.parse_args(argv[1:]))
+    ap = argparse.ArgumentParser(prog="sim_harness.sitl", description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="configs/scenario_default.yaml")
+    ap.add_argument("--config", default="configs/site_default.yaml")
+    ap.add_argument("--run-dir", help="default: runs/sitl-<time>")
+    ap.add_argument("--seed", type=int, help="override the scenario's seed")
+    ap.add_argument("--timeout", type=float, default=900.0, help="wall seconds")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    run_dir = args.run_dir or f"runs/sitl-{time.strftime('%Y%m%d-%H%M%S')}"
+    t0 = time.monotonic()
+    r = run_sitl(args.scenario, args.config, run_dir, seed=args.seed, timeout_s=args.timeout,
+                 quiet=args.quiet)
+    wall = time.monotonic() - t0
+    t = r["truth"]
+    print("\n== SITL result ==")
+    if r.get("source"):
+        s = r["source"]
+        print(f"estimate   east {s['east_m']:.1f} m, north {s['north_m']:.1f} m "
+              f"(lat {s['lat']:.6f}, lon {s['lon']:.6f}); 95% area "
+              f"{r['credible_area_m2']['95']:.0f} m^2; release {r['release_rate']:.3g}")
+    else:
+        print("estimate   none")
+    print(f"truth      east {t['source_east_m']:.1f} m, north {t['source_north_m']:.1f} m; "
+          f"release {t['release_rate']:.3g}")
+    if "error_m" in r:
+        print(f"error      {r['error_m']:.1f} m")
+    print(f"iterations {r.get('iterations')}  end {r.get('end_reason')}  flown "
+          f"{r.get('distance_flown_m', 0):.0f} m in {r.get('flight_time_s', 0):.0f} s "
+          f"(vehicle clock); {wall:.0f} s wall")
+    print(f"run dir    {run_dir}")
+    return int(r["agent_exit_code"] != 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
