@@ -104,6 +104,7 @@ class Mission:
         self._apw: list = []
         self.home_abs_alt: float | None = None
         self._mode_ok: set[str] = set(_SEARCH)
+        self._mode_next: set[str] | None = None
         self._pilot_check = False
 
     # ---- the loop, top to bottom -------------------------------------------------------
@@ -116,13 +117,15 @@ class Mission:
             await self._take_off_or_require_airborne()
             queue = [tuple(map(float, wp)) for wp in cfg.flight.start_waypoints]
             while True:
+                planned = not queue  # an iteration = a hover after the start waypoints
                 target = queue.pop(0) if queue else self._plan()
                 await self._fly_to(target)
                 hover = await self._hover()                       # read
                 self._record(hover)                               # estimate wind
                 post = self._update(hover)                        # simulate, score
-                if not queue:
+                if planned:
                     self.s.iteration += 1
+                if not queue:
                     self._check_converged(post)
                 self._check_budget()
         except MissionEnd as e:
@@ -292,17 +295,17 @@ class Mission:
     def _check_converged(self, post: Posterior) -> None:
         f = self.cfg.flight
         hist = self.s.map_history
-        if self.s.iteration < f.min_iterations:
-            return
-        if post.area95_m2 <= f.converge_area95_m2:
-            raise MissionEnd("converged", f"95% credible area {post.area95_m2:.0f} m^2 <= "
-                             f"{f.converge_area95_m2:.0f} m^2")
-        if len(hist) > f.converge_updates:
-            last = np.asarray(hist[-(f.converge_updates + 1):])
-            stable = np.hypot(*(last - last[-1]).T).max() <= f.converge_tol_m
-            if stable and post.area95_m2 <= f.converge_max_area95_m2:
-                raise MissionEnd("converged", f"MAP stable within {f.converge_tol_m} m for "
-                                 f"{f.converge_updates} updates")
+        if self.s.iteration >= f.min_iterations:
+            if post.area95_m2 <= f.converge_area95_m2:
+                raise MissionEnd("converged", f"95% credible area {post.area95_m2:.0f} m^2 <= "
+                                 f"{f.converge_area95_m2:.0f} m^2")
+            if len(hist) > f.converge_updates:
+                last = np.asarray(hist[-(f.converge_updates + 1):])
+                stable = np.hypot(*(last - last[-1]).T).max() <= f.converge_tol_m
+                if stable and post.area95_m2 <= f.converge_max_area95_m2:
+                    raise MissionEnd("converged", f"MAP stable within {f.converge_tol_m} m "
+                                     f"for {f.converge_updates} updates")
+        # the budget holds even when min_iterations >= max_iterations
         if self.s.iteration >= f.max_iterations:
             raise MissionEnd("max_iterations", f"{f.max_iterations} iterations done")
 
@@ -360,7 +363,10 @@ class Mission:
     # ---- helpers -----------------------------------------------------------------------
     async def _command(self, kind: str, coro, **fields) -> None:
         self.log.append("command", self._now(), kind=kind, **fields)
-        self._mode_ok = _MODES_AFTER[kind]
+        # until the vehicle reports one of the new modes, the mode it was in (and the ones
+        # allowed before) may still be reported: mode telemetry lags the commands
+        self._mode_ok = self._mode_ok | {self.link.state().flight_mode} | _MODES_AFTER[kind]
+        self._mode_next = _MODES_AFTER[kind]
         await coro
 
     async def _wait(self, cond, timeout_s: float, reason: str, message: str) -> None:
@@ -379,6 +385,8 @@ class Mission:
         if not st.connected:
             raise MissionEnd("link_lost", "vehicle link lost; the autopilot's own failsafe "
                              "is in charge", command_end=False)
+        if self._mode_next and st.flight_mode in self._mode_next:
+            self._mode_ok, self._mode_next = self._mode_next, None
         if self._pilot_check and st.flight_mode not in self._mode_ok:
             raise MissionEnd("pilot_override", f"flight mode changed to {st.flight_mode} "
                              "by someone else; the agent stopped commanding",

@@ -1,7 +1,7 @@
 """An in-process vehicle implementing `agent.link.VehicleLink`, for mission-loop tests and
 fast evaluation runs: no MAVLink, the same point-mass dynamics and drag-tilt model as the
-scripted MAVLink vehicle, a vehicle clock running `speedup` times faster than the wall (time spent computing the
-truth plume excluded, so a slow truth never makes the clock jump).
+scripted MAVLink vehicle, a vehicle clock running `speedup` times faster than the wall
+(time spent computing the truth plume excluded, so a slow truth never makes it jump).
 
 Test hooks: `pilot_mode(mode)` (a pilot's mode switch), `link_up` (False = link lost),
 `battery` (set the remaining fraction), `deny` (command kinds to deny).

@@ -89,7 +89,7 @@ def run_sitl(scenario: str, config: str, run_dir: str | Path, *, seed: int | Non
     sc = load_scenario(scenario)
     if seed is not None:
         sc = sc.replace(seed=seed)
-    cfg = load_config(config)
+    load_config(config)  # a bad config fails here, before any process starts
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
@@ -118,6 +118,7 @@ def run_sitl(scenario: str, config: str, run_dir: str | Path, *, seed: int | Non
     res_path = run_dir / "result.json"
     result = json.loads(res_path.read_text()) if res_path.exists() else {"source": None}
     result["agent_exit_code"] = rc
+    result["port"] = port
     result["truth"] = truth
     if result.get("source"):
         result["error_m"] = math.hypot(result["source"]["east_m"] - truth["source_east_m"],

@@ -1,0 +1,107 @@
+"""`make bench`: figures for the hot path, numba vs the plain-numpy reference, same run.
+
+Scale (the paper's offline scale): an 80 m x 80 m search area at 1 cell/m^2 (a 165 x 165
+simulation: twice the area per side plus two cells), a 10-minute flight at 0.1 s steps
+(6000 steps), 16 waypoints with 30 readings each (480), an 80 x 80 candidate grid.
+Prints one table and writes bench_results/bench.json.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agent.config import config_from_dict
+from agent.localize import localize
+from agent.measurements import Measurements
+
+from .bench_fluid import bench_step
+from .synth import lawnmower
+
+
+def paper_scale_config():
+    return config_from_dict({
+        "site": {"east_m": [0, 80], "north_m": [0, 80]},
+        "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0, "dt_s": 0.1, "spinup_s": 0.0},
+        "fence": {"margin_m": 0.0},
+        "flight": {"start_waypoints": [[10, 10], [70, 70]]},
+    })
+
+
+def paper_scale_flight(seed: int = 0) -> Measurements:
+    """16 waypoints x 30 readings over 600 s; readings from a Gaussian plume formula
+    (cheap: the benchmark times the agent, not the truth)."""
+    rng = np.random.default_rng(seed)
+    wps = lawnmower((0, 80), (0, 80))
+    t = np.linspace(0.1, 600.0, 480)
+    idx = np.repeat(np.arange(16), 30)
+    e, n = wps[idx, 0], wps[idx, 1]
+    theta = np.pi + 0.5 * np.sin(t / 60.0)
+    we, wn = 2.5 * np.cos(theta), 2.5 * np.sin(theta)
+    dx, dy = e - 50.0, n - 40.0
+    ux, uy = we / 2.5, wn / 2.5
+    along = dx * ux + dy * uy
+    cross = -dx * uy + dy * ux
+    sig = np.sqrt(2 * 2.0 * np.maximum(along, 0.1) / 2.5) + 0.5
+    c = np.where(along > 0, 500 / (np.sqrt(2 * np.pi) * sig * 2.5)
+                 * np.exp(-0.5 * (cross / sig) ** 2), 0.0)
+    gas = 420 + c * (1 + 0.1 * rng.standard_normal(480)) + 2 * rng.standard_normal(480)
+    return Measurements(t_s=t, east_m=e, north_m=n, gas=gas, wind_east_mps=we,
+                        wind_north_mps=wn)
+
+
+def time_localize(backend: str, repeats: int = 1) -> float:
+    cfg, meas = paper_scale_config(), paper_scale_flight()
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        localize(meas, cfg, backend=backend)
+        best = min(best, time.perf_counter() - t0)
+    return float(best)
+
+
+def cold_start_s() -> float:
+    """First call of the numba path in a fresh process (JIT from cache or compile)."""
+    import subprocess
+    import sys
+
+    code = ("import time; t=time.perf_counter(); "
+            "from sim_harness.bench import time_localize; time_localize('numba'); "
+            "print(time.perf_counter()-t)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    cold = cold_start_s()
+    step = bench_step(160, 200)
+    t_fast = time_localize("numba", repeats=3)
+    t_ref = time_localize("reference", repeats=1)
+    rows = [
+        ("UniformWindPlume step, 160x160", step["uniform_numba_ms"], step["uniform_reference_ms"],
+         "ms"),
+        ("OGS read, 480 x 6400", step["sample_shifted_numba_ms"],
+         step["sample_shifted_reference_ms"], "ms"),
+        ("offline localization, paper scale", t_fast, t_ref, "s"),
+    ]
+    print(f"{'figure':<38}{'numba':>12}{'reference':>12}{'ratio':>9}")
+    for name, a, b, unit in rows:
+        print(f"{name:<38}{a:>10.3g}{unit:>2}{b:>10.3g}{unit:>2}{b / a:>8.1f}x")
+    print(f"{'cold start (first localization)':<38}{cold:>10.3g} s")
+    print(f"{'TurbulentPlume step (truth), 160x160':<38}{step['turbulent_numba_ms']:>10.3g}ms")
+    out = {"machine": platform.processor() or platform.machine(), "step": step,
+           "localize_numba_s": t_fast, "localize_reference_s": t_ref, "cold_start_s": cold,
+           "ratio_localize": t_ref / t_fast}
+    Path("bench_results").mkdir(exist_ok=True)
+    Path("bench_results/bench.json").write_text(json.dumps(out, indent=2))
+    print("wrote bench_results/bench.json")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,524 @@
+"""Tests for the mission loop (`agent.mission.Mission`) on the in-process vehicle.
+
+Every test flies a real mission: `Mission(cfg, vehicle, run_dir).run()` on an
+`InProcessVehicle` (vehicle clock `SPEEDUP` x wall) over a 40 m x 40 m site with a coarse
+model (2 m cells and candidates) and short hovers, and checks the result dict, the
+flight.jsonl records and the vehicle's final state. The gas comes from a small analytic
+environment (a steady 2-D Gaussian plume around a hidden source in a constant wind, ambient
+420, seeded noise) except for one end-to-end test on the turbulent `TruthEnvironment`.
+
+Fault tests (pilot switch, link loss) act from a side task as soon as the log holds a
+reading, i.e. while the mission is under way, and then check that no command was sent after.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import copy
+import io
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import agent.mission as mission_mod
+from agent.cli import main as cli_main
+from agent.config import Config, config_from_dict, fence_box
+from agent.flightlog import read_flightlog
+from agent.geo import Origin
+from agent.mission import Mission
+from agent.planner import Choice
+from sim_harness.inprocess import InProcessVehicle
+from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
+
+ORIGIN = (47.3977, 8.5456)
+SITE = (0.0, 40.0)
+SOURCE = (12.0, 22.0)  # the hidden leak of the analytic plume, local metres
+WIND = (2.0, 0.0)  # toward east, m/s
+HOME = (20.0, 5.0)  # vehicle start (home), local metres
+START_WPS = [[30.0, 14.0], [30.0, 28.0]]  # 18 m downwind of the source, either side
+SPEEDUP = 50.0
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+# Bound on the localization error with the analytic plume, m: the model's 2 m candidate
+# grid and its finite-difference plume put the MAP 1-3 m downwind of the true source in
+# trial runs (both planners, several seeds); 6 m is three candidate cells.
+BOUND_M = 6.0
+
+BASE = {
+    "site": {"origin": {"lat": ORIGIN[0], "lon": ORIGIN[1]}, "east_m": list(SITE),
+             "north_m": list(SITE)},
+    "model": {"cell_m": 2.0, "candidate_spacing_m": 2.0},
+    "fence": {"margin_m": 5.0},
+    "flight": {"start_waypoints": START_WPS, "hover_s": 6.0, "max_leg_m": 20.0},
+}
+
+
+def make_cfg(**sections) -> Config:
+    """BASE with `section={key: value}` overrides merged in, validated."""
+    data = copy.deepcopy(BASE)
+    for name, values in sections.items():
+        data.setdefault(name, {}).update(values)
+    return config_from_dict(data)
+
+
+class PlumeEnv:
+    """Analytic truth: wind(t) constant; gas(t, e, n) = ambient 420 + the steady plume of a
+    2-D point source in uniform wind U with diffusivity K (the agent's model equation, in
+    an unbounded plane): c = Q / (2 pi K) exp(U x / 2K) K0(U r / 2K), x downwind of the
+    source, r the distance to it (>= 0.5 m), K0 by quadrature; with 10% multiplicative and
+    2-unit additive seeded noise."""
+
+    _T = np.linspace(0.0, 8.0, 801)  # K0(z) = int_0^inf exp(-z cosh t) dt, z >= 0.1 here
+
+    def __init__(self, source=SOURCE, rate=1500.0, wind=WIND, diffusivity=2.0, seed=0):
+        self.source, self.rate, self.w, self.k = source, rate, wind, diffusivity
+        self.rng = np.random.default_rng(seed)
+
+    def wind(self, t_s: float) -> tuple[float, float]:
+        return self.w
+
+    def concentration(self, east_m: float, north_m: float) -> float:
+        u = math.hypot(*self.w)
+        de, dn = east_m - self.source[0], north_m - self.source[1]
+        x = (de * self.w[0] + dn * self.w[1]) / u
+        r = max(math.hypot(de, dn), 0.5)
+        a = u / (2.0 * self.k)
+        integrand = np.exp(a * x - a * r * np.cosh(self._T))
+        k0_term = float(np.sum(integrand[1:] + integrand[:-1]) * 0.5 * (self._T[1] - self._T[0]))
+        return self.rate / (2.0 * math.pi * self.k) * k0_term
+
+    def gas(self, t_s: float, east_m: float, north_m: float) -> float:
+        c = self.concentration(east_m, north_m)
+        return (420.0 + c * (1.0 + 0.1 * self.rng.standard_normal())
+                + 2.0 * self.rng.standard_normal())
+
+
+class DeadSensorEnv(PlumeEnv):
+    def gas(self, t_s: float, east_m: float, north_m: float) -> float:
+        return math.nan
+
+
+class RecordingVehicle(InProcessVehicle):
+    """Also records, for every goto, where the vehicle was when the target took effect."""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self.goto_from: list[tuple[float, float]] = []
+
+    async def goto(self, lat_deg, lon_deg, abs_alt_m, yaw_deg) -> None:
+        await super().goto(lat_deg, lon_deg, abs_alt_m, yaw_deg)
+        self.goto_from.append((float(self.pos[0]), float(self.pos[1])))
+
+
+def make_vehicle(cfg: Config, env=None, start=HOME, cls=InProcessVehicle, **kw):
+    return cls(env if env is not None else PlumeEnv(), Origin(cfg.site.origin.lat,
+                                                              cfg.site.origin.lon),
+               start, speedup=SPEEDUP, **kw)
+
+
+def fly(cfg: Config, vehicle, run_dir: Path, trigger=None) -> tuple[dict, list[dict], dict]:
+    """Run one mission -> (result, flight.jsonl records, trigger info). `trigger(vehicle)`
+    is called once, from a side task, as soon as the log holds a 'reading' record; the info
+    then holds the number of commands the vehicle had received before it."""
+    info: dict = {}
+
+    async def go() -> dict:
+        mission = Mission(cfg, vehicle, run_dir)
+
+        async def watch() -> None:
+            log = run_dir / "flight.jsonl"
+            while not any(r["type"] == "reading" for r in read_flightlog(log)[0]):
+                await asyncio.sleep(0.005)
+            info["n_commands"] = len(vehicle.commands)
+            trigger(vehicle)
+
+        task = asyncio.create_task(watch()) if trigger is not None else None
+        try:
+            return await mission.run()
+        finally:
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+
+    result = asyncio.run(go())
+    records, torn = read_flightlog(run_dir / "flight.jsonl")
+    assert torn == 0
+    return result, records, info
+
+
+def of_type(records, kind: str) -> list[dict]:
+    return [r for r in records if r["type"] == kind]
+
+
+def gotos(records) -> list[tuple[float, float]]:
+    return [(r["east_m"], r["north_m"]) for r in of_type(records, "command")
+            if r["kind"] == "goto"]
+
+
+def end_event(records) -> dict:
+    (end,) = [r for r in of_type(records, "event") if r["kind"] == "end"]
+    return end
+
+
+def settle(vehicle, cond, vehicle_s: float) -> None:
+    """Let the vehicle clock run on (up to `vehicle_s` more vehicle seconds) until cond()."""
+    t_end = vehicle.t + vehicle_s
+    while not cond() and vehicle.t < t_end:
+        vehicle.state()
+        time.sleep(0.005)
+
+
+def dist(a, b) -> float:
+    return math.hypot(a[0] - b[0], a[1] - b[1])
+
+
+# --- normal missions (one per planner rule, shared) -------------------------------------
+
+
+def _normal_run(tmp_path_factory, planner: str) -> dict:
+    cfg = make_cfg(flight={"planner": planner})
+    vehicle = make_vehicle(cfg)
+    run_dir = tmp_path_factory.mktemp(f"run_{planner}")
+    result, records, _ = fly(cfg, vehicle, run_dir)
+    return {"cfg": cfg, "vehicle": vehicle, "dir": run_dir, "result": result,
+            "records": records}
+
+
+@pytest.fixture(scope="module")
+def map_run(tmp_path_factory) -> dict:
+    return _normal_run(tmp_path_factory, "map")
+
+
+@pytest.fixture(scope="module")
+def info_run(tmp_path_factory) -> dict:
+    return _normal_run(tmp_path_factory, "info")
+
+
+def test_normal_mission_phases_log_and_outputs(map_run) -> None:
+    cfg, vehicle, result, records = (map_run[k] for k in ("cfg", "vehicle", "result",
+                                                          "records"))
+    f = cfg.flight
+    # takes off from the ground, then only gotos, then lands; the log agrees with the vehicle
+    cmds = vehicle.commands
+    assert cmds[:2] == ["arm", "takeoff"] and cmds[-1] == "land"
+    assert set(cmds[2:-1]) == {"goto"}
+    assert [r["kind"] for r in of_type(records, "command")] == cmds
+    # the start waypoints first (inside the fence and one leg each: sent unchanged)
+    targets = gotos(records)
+    assert targets[:2] == [tuple(w) for w in START_WPS]
+    # one hover (readings, then a posterior) per goto
+    posts = of_type(records, "posterior")
+    assert len(posts) == len(targets)
+    readings = of_type(records, "reading")
+    for i, target in enumerate(targets):
+        t_cmd = [r for r in of_type(records, "command") if r["kind"] == "goto"][i]["t_s"]
+        t_post = posts[i]["t_s"]
+        hover = [r for r in readings if t_cmd <= r["t_s"] <= t_post]
+        assert len(hover) >= f.min_valid_readings
+        # readings are taken at the waypoint (arrived within tolerance), at altitude
+        assert all(dist((r["east_m"], r["north_m"]), target) <= f.arrive_tol_m for r in hover)
+        assert all(r["alt_m"] == f.altitude_m for r in hover)
+        # hover_s of vehicle time at 2 readings/s
+        assert len(hover) >= 2 * f.hover_s - 2
+    assert result["n_readings"] == len(readings)
+    # the wind records carry the (constant, eastward) wind the vehicle flew in
+    winds = of_type(records, "wind")
+    assert winds
+    hover_winds = [w for w in winds if w["n_samples"] >= 10]
+    assert hover_winds
+    med = np.median([[w["east_mps"], w["north_mps"]] for w in hover_winds], axis=0)
+    assert dist(med, WIND) < 0.5
+    types = {r["type"] for r in records}
+    assert {"config", "reading", "wind", "posterior", "command", "event", "result"} <= types
+    assert records[0]["type"] == "config" and records[-1]["type"] == "result"
+    assert records[-1]["result"] == json.loads(json.dumps(result))
+    assert end_event(records)["reason"] == result["end_reason"]
+    # the result's budget fields
+    assert result["iterations"] == len(posts) - len(START_WPS) >= 1
+    legs = [dist(HOME, targets[0])] + [dist(a, b) for a, b in zip(targets, targets[1:],
+                                                                    strict=False)]
+    assert result["distance_flown_m"] > 0
+    assert abs(result["distance_flown_m"] - sum(legs)) <= 2 * f.arrive_tol_m * len(legs)
+    t_takeoff_cmd = [r for r in of_type(records, "command") if r["kind"] == "takeoff"][0]["t_s"]
+    assert len(posts) * f.hover_s <= result["flight_time_s"] <= records[-1]["t_s"] - t_takeoff_cmd
+    assert result["converged"] is (result["end_reason"] == "converged")
+    assert result["waypoints"] == [list(t) for t in targets]
+    # outputs on disk
+    d = map_run["dir"]
+    assert json.loads((d / "result.json").read_text()) == json.loads(json.dumps(result))
+    assert (d / "map.png").read_bytes()[:8] == PNG_MAGIC
+    with np.load(d / "posterior.npz") as npz:
+        assert npz["posterior"].sum() == pytest.approx(1.0)
+    # ends landed, disarmed
+    assert result["final_mode"] == "LAND"
+    settle(vehicle, lambda: not vehicle.in_air, 60.0)
+    assert vehicle.in_air is False and vehicle.armed is False
+
+
+def test_easy_plume_converges_near_source(map_run) -> None:
+    cfg, result, records = map_run["cfg"], map_run["result"], map_run["records"]
+    assert result["end_reason"] == "converged" and result["converged"] is True
+    assert cfg.flight.min_iterations <= result["iterations"] < cfg.flight.max_iterations
+    s = result["source"]
+    assert dist((s["east_m"], s["north_m"]), SOURCE) <= BOUND_M, s
+    last = of_type(records, "posterior")[-1]
+    assert (last["map_east_m"], last["map_north_m"]) == (s["east_m"], s["north_m"])
+    # converged = a small 95% area, or a stable MAP with the area under the cap
+    assert last["area95_m2"] <= cfg.flight.converge_max_area95_m2
+
+
+@pytest.mark.parametrize("planner", ["map", "info"])
+def test_both_planner_rules_complete_a_mission(planner, request) -> None:
+    run = request.getfixturevalue(f"{planner}_run")
+    result, records = run["result"], run["records"]
+    assert result["end_reason"] == "converged"
+    plans = of_type(records, "plan")
+    assert len(plans) == result["iterations"] >= 1
+    assert {p["rule"] for p in plans} == {planner}
+    # 'info' scores its choice by expected information gain; 'map' does not
+    assert all((p["expected_gain_nats"] is not None) == (planner == "info") for p in plans)
+    s = result["source"]
+    assert dist((s["east_m"], s["north_m"]), SOURCE) <= BOUND_M, s
+    assert run["vehicle"].commands[-1] == "land"
+
+
+def test_localize_reproduces_the_mission_estimate(map_run, tmp_path) -> None:
+    out = tmp_path / "offline"
+    with contextlib.redirect_stdout(io.StringIO()):
+        rc = cli_main(["localize", "--measurements", str(map_run["dir"] / "flight.jsonl"),
+                       "--out", str(out)])
+    assert rc == 0
+    offline = json.loads((out / "result.json").read_text())
+    online = map_run["result"]
+    assert offline["source"]["east_m"] == online["source"]["east_m"]
+    assert offline["source"]["north_m"] == online["source"]["north_m"]
+    assert offline["n_readings"] == online["n_readings"]
+    assert offline["credible_area_m2"] == online["credible_area_m2"]
+
+
+# --- budgets ------------------------------------------------------------------------------
+
+
+def test_max_iterations_ends_the_mission(tmp_path) -> None:
+    # min_iterations above max_iterations: it cannot converge first
+    cfg = make_cfg(flight={"max_iterations": 2, "min_iterations": 3})
+    vehicle = make_vehicle(cfg)
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "max_iterations" and result["converged"] is False
+    assert result["iterations"] == 2
+    assert len(of_type(records, "posterior")) == len(START_WPS) + 2
+    assert len(gotos(records)) == len(START_WPS) + 2
+    assert vehicle.commands[-1] == "land"
+    assert result["source"] is not None
+
+
+def test_flight_time_budget_ends_the_mission(tmp_path) -> None:
+    cfg = make_cfg(flight={"max_flight_s": 10.0})
+    vehicle = make_vehicle(cfg)
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "flight_time"
+    assert result["flight_time_s"] > 10.0
+    # checked after each hover: the first one already exceeds 10 s
+    assert result["iterations"] == 0
+    assert len(of_type(records, "posterior")) == 1
+    assert vehicle.commands == ["arm", "takeoff", "goto", "land"]
+
+
+def test_low_battery_ends_the_mission_with_the_end_action(tmp_path) -> None:
+    # 1.5 %/s in the air: under min_battery 0.25 about 50 s into the flight
+    cfg = make_cfg(flight={"end_action": "rtl", "min_battery": 0.25})
+    vehicle = make_vehicle(cfg, battery_per_s=0.01)
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "battery"
+    assert of_type(records, "reading")  # it was under way when the battery ran low
+    assert vehicle.battery < 0.25
+    assert vehicle.commands[-1] == "rtl"
+    assert of_type(records, "command")[-1]["kind"] == "rtl"
+    assert vehicle.mode == "RETURN_TO_LAUNCH" and vehicle.in_air
+
+
+# --- end actions, airborne start ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("action", ["land", "rtl", "hold"])
+def test_end_action_is_the_last_command(action, tmp_path) -> None:
+    cfg = make_cfg(flight={"end_action": action, "max_flight_s": 10.0})
+    vehicle = make_vehicle(cfg)
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "flight_time"
+    assert vehicle.commands[-1] == action
+    assert vehicle.commands.count(action) == 1
+    assert of_type(records, "command")[-1]["kind"] == action
+    hover_at = gotos(records)[-1]
+    if action == "hold":
+        assert result["final_mode"] == "HOLD"
+        settle(vehicle, lambda: False, 10.0)
+        assert vehicle.in_air is True
+        e, n, up = vehicle.local_position()
+        assert dist((e, n), hover_at) <= 1.0 and up > 0.9 * cfg.flight.altitude_m
+    else:
+        assert result["final_mode"] == {"land": "LAND", "rtl": "RETURN_TO_LAUNCH"}[action]
+        settle(vehicle, lambda: not vehicle.in_air, 120.0)
+        assert vehicle.in_air is False
+        e, n, _ = vehicle.local_position()
+        # land: where it hovered; rtl: at home
+        assert dist((e, n), hover_at if action == "land" else HOME) <= 1.0
+
+
+def test_on_the_ground_without_takeoff_is_refused(tmp_path) -> None:
+    cfg = make_cfg(flight={"takeoff": False})
+    vehicle = make_vehicle(cfg)
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "on_ground"
+    assert vehicle.commands == []
+    assert of_type(records, "command") == []
+    assert result["source"] is None and result["iterations"] == 0
+    assert vehicle.in_air is False
+    assert json.loads((tmp_path / "run" / "result.json").read_text())["end_reason"] == "on_ground"
+
+
+def test_airborne_vehicle_without_takeoff_flies_without_arming(tmp_path) -> None:
+    cfg = make_cfg(flight={"takeoff": False, "max_flight_s": 10.0})
+    vehicle = make_vehicle(cfg, in_air=True)
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert "arm" not in vehicle.commands and "takeoff" not in vehicle.commands
+    assert vehicle.commands[0] == "goto" and vehicle.commands[-1] == "land"
+    assert gotos(records)[0] == tuple(START_WPS[0])
+    assert of_type(records, "reading")
+    assert result["end_reason"] == "flight_time" and result["source"] is not None
+
+
+# --- geofence and leg length ------------------------------------------------------------------
+
+
+def test_targets_are_clipped_to_fence_and_leg(tmp_path, monkeypatch) -> None:
+    """A start waypoint 62 m from the vehicle and planner targets far outside the fence: every
+    goto is inside the fence and at most one leg from where the vehicle was."""
+    max_leg = 12.0
+    cfg = make_cfg(flight={"start_waypoints": [[44.0, 44.0], [-4.0, 40.0]], "max_leg_m": max_leg,
+                           "max_iterations": 3, "min_iterations": 5})
+    wild = iter([(200.0, 20.0), (-100.0, -100.0), (20.0, 500.0), (300.0, 300.0)])
+    asked: list[tuple[float, float]] = []
+
+    def reckless_planner(*args, **kw) -> Choice:
+        e, n = next(wild)
+        asked.append((e, n))
+        return Choice(e, n, "map")
+
+    monkeypatch.setattr(mission_mod, "choose_next", reckless_planner)
+    start = (0.0, 0.0)
+    vehicle = make_vehicle(cfg, start=start, cls=RecordingVehicle)
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "max_iterations"
+    (fe0, fe1), (fn0, fn1) = fence_box(cfg)
+    targets = gotos(records)
+    assert len(targets) == 5 and len(asked) == 3
+    for e, n in targets:
+        assert fe0 <= e <= fe1 and fn0 <= n <= fn1, (e, n)
+    # every leg from where the vehicle was when the target took effect
+    assert vehicle.goto_from[0] == pytest.approx(start, abs=1e-9)
+    for (e, n), frm in zip(targets, vehicle.goto_from, strict=True):
+        assert dist((e, n), frm) <= max_leg + 1e-6
+    # target to target: the vehicle stops within the simulator's 1 mm deadband of a target
+    for a, b in zip([start, *targets], targets, strict=False):
+        assert dist(a, b) <= max_leg + 1e-2
+    # each of the five was asked outside the fence or beyond a leg: all clipped and logged
+    clipped = [r for r in of_type(records, "event") if r["kind"] == "clipped"]
+    assert [tuple(c["asked"]) for c in clipped] == [(44.0, 44.0), (-4.0, 40.0), *asked]
+    assert [tuple(c["sent"]) for c in clipped] == targets
+    # the first leg goes the full leg length straight toward the far start waypoint
+    e, n = targets[0]
+    assert dist((e, n), start) == pytest.approx(max_leg, abs=1e-6)
+    assert math.atan2(n, e) == pytest.approx(math.atan2(44.0, 44.0), abs=1e-9)
+    # and the vehicle itself never left the fence
+    for r in of_type(records, "reading"):
+        assert fe0 <= r["east_m"] <= fe1 and fn0 <= r["north_m"] <= fn1
+
+
+# --- the pilot, the link, the sensor ------------------------------------------------------------
+
+
+def test_pilot_mode_switch_ends_agent_control(tmp_path) -> None:
+    cfg = make_cfg()
+    vehicle = make_vehicle(cfg)
+    result, records, info = fly(cfg, vehicle, tmp_path / "run",
+                                trigger=lambda v: v.pilot_mode("POSCTL"))
+    assert "n_commands" in info  # the switch happened mid-mission
+    assert result["end_reason"] == "pilot_override"
+    assert len(vehicle.commands) == info["n_commands"]  # nothing sent after the switch
+    assert "land" not in vehicle.commands
+    assert len(of_type(records, "command")) == info["n_commands"]
+    assert vehicle.mode == "POSCTL" and result["final_mode"] == "POSCTL"
+    assert vehicle.in_air is True
+    assert result["source"] is not None  # the readings so far still give an estimate
+
+
+def test_link_loss_ends_the_mission_without_commands(tmp_path) -> None:
+    cfg = make_cfg()
+    vehicle = make_vehicle(cfg)
+
+    def cut(v) -> None:
+        v.link_up = False
+
+    result, records, info = fly(cfg, vehicle, tmp_path / "run", trigger=cut)
+    assert "n_commands" in info
+    assert result["end_reason"] == "link_lost"
+    assert len(vehicle.commands) == info["n_commands"]  # not even attempted
+    assert len(of_type(records, "command")) == info["n_commands"]
+    assert vehicle.in_air is True
+
+
+def test_dead_sensor_ends_with_the_end_action(tmp_path) -> None:
+    cfg = make_cfg()
+    vehicle = make_vehicle(cfg, env=DeadSensorEnv())
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "sensor_dead"
+    assert [r["kind"] for r in of_type(records, "event")].count("hover_extended") == 2
+    assert of_type(records, "reading") == [] and result["source"] is None
+    assert vehicle.commands == ["arm", "takeoff", "goto", "land"]
+
+
+# --- end to end on the turbulent truth ----------------------------------------------------------
+
+
+def test_turbulent_truth_end_to_end(tmp_path) -> None:
+    """The scenario truth (turbulent plume, 1 m cells) instead of the analytic plume. Over
+    seeds 1..8 of this scenario with the info rule every mission converged, within 2 m of
+    the source; the bound is 5 m."""
+    source = (17.0, 13.0)
+    cfg = make_cfg(flight={"start_waypoints": [[8.0, 30.0], [30.0, 30.0], [30.0, 8.0]],
+                           "hover_s": 8.0, "planner": "info", "max_iterations": 8})
+    sc = Scenario(seed=2, source=SourceCfg(east_m=source[0], north_m=source[1],
+                                           release_rate=1000.0),
+                  wind=WindSchedule(kind="constant", speed_mps=2.0, toward_deg=60.0),
+                  plume=PlumeTruth(margin_m=10.0, spinup_s=60.0))
+    env = TruthEnvironment(sc, SITE, SITE)
+    vehicle = make_vehicle(cfg, env=env, start=(5.0, 5.0), seed=2)
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "converged"
+    s = result["source"]
+    assert dist((s["east_m"], s["north_m"]), source) <= 5.0, s
+    assert vehicle.commands[:2] == ["arm", "takeoff"] and vehicle.commands[-1] == "land"
+    assert 0.5 * sc.source.release_rate <= result["release_rate"] <= 2 * sc.source.release_rate
+
+
+# --- the run directory -----------------------------------------------------------------------
+
+
+def test_existing_flight_log_is_refused(tmp_path) -> None:
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    old = b'{"type":"config","t_s":null,"wall":1.0,"config":{}}\n'
+    (run_dir / "flight.jsonl").write_bytes(old)
+    cfg = make_cfg()
+    vehicle = make_vehicle(cfg)
+    with pytest.raises(FileExistsError, match="flight.jsonl"):
+        Mission(cfg, vehicle, run_dir)
+    assert (run_dir / "flight.jsonl").read_bytes() == old
+    assert sorted(p.name for p in run_dir.iterdir()) == ["flight.jsonl"]
+    assert vehicle.commands == []
