@@ -48,9 +48,8 @@ def _summary(result: dict, cfg: Config, report=None) -> str:
 def cmd_localize(args) -> int:
     from .flightlog import measurements_from_log, read_flightlog
     from .geo import Origin
-    from .localize import localize, write_outputs
+    from .localize import localize, wind_from_log, write_outputs
     from .measurements import InputError, read_measurements_csv
-    from .wind import WindSeries
 
     cfg = _load_cfg(args.config)
     path = Path(args.measurements)
@@ -66,12 +65,7 @@ def cmd_localize(args) -> int:
         meas = measurements_from_log(records)
         if len(meas) == 0:
             raise InputError(path, "no 'reading' records in the flight log")
-        winds = [r for r in records if r.get("type") == "wind"]
-        if winds:
-            t = [x for r in winds for x in (r["t_start_s"], r["t_end_s"])]
-            e = [r["east_mps"] for r in winds for _ in (0, 1)]
-            n = [r["north_mps"] for r in winds for _ in (0, 1)]
-            wind = WindSeries.from_samples(t, e, n)
+        wind = wind_from_log(records)
         if torn:
             print(f"note: {torn} torn/corrupt line(s) in {path} skipped", file=sys.stderr)
     else:
@@ -130,9 +124,10 @@ def cmd_plan(args) -> int:
         notes = []
         if not (fe[0] <= e <= fe[1] and fn[0] <= n <= fn[1]):
             notes.append("OUTSIDE FENCE")
-        if leg > f.max_leg_m:
-            notes.append(f"leg over max_leg_m {f.max_leg_m}")
         ok &= not notes
+        if leg > f.max_leg_m:
+            notes.append(f"longer than flight.max_leg_m: the agent flies {f.max_leg_m:.0f} m "
+                         "of it")
         print(f"{i + 1:2d} {e:9.1f} {n:9.1f} {leg:7.1f}   {'; '.join(notes) or 'ok'}")
         total += leg
         prev = (e, n)
@@ -142,9 +137,15 @@ def cmd_plan(args) -> int:
     print(f"start pattern: {total:.0f} m, ~{t_est:.0f} s; worst case with "
           f"{f.max_iterations} more hovers ({n_hovers} in all): ~{t_max:.0f} s "
           f"(budget {f.max_flight_s:.0f} s)")
+    use = f.battery_use_per_min / 60.0
+    print(f"battery: ~{t_est * use:.0%} for the start pattern, ~{t_max * use:.0%} worst case "
+          f"(at {f.battery_use_per_min:.0%}/min; the mission ends at {f.min_battery:.0%} left)")
     if t_max > f.max_flight_s:
         print("note: the worst case exceeds flight.max_flight_s; the mission would end on the "
               "time budget")
+    if t_max * use > 1.0 - f.min_battery:
+        print("note: the worst case would reach flight.min_battery; the mission would end on "
+              "the battery reserve")
     if args.log:
         _plan_from_log(cfg, Path(args.log))
     if args.plot:
@@ -155,6 +156,7 @@ def cmd_plan(args) -> int:
 
 def _plan_from_log(cfg: Config, path: Path) -> None:
     from .flightlog import measurements_from_log, read_flightlog
+    from .localize import wind_from_log
     from .ogs import OneShotGridSearch
     from .planner import choose_next
     from .wind import WindSeries
@@ -164,11 +166,7 @@ def _plan_from_log(cfg: Config, path: Path) -> None:
     if len(meas) == 0:
         print(f"{path}: no readings yet; the next waypoint is the first start waypoint")
         return
-    winds = [r for r in records if r.get("type") == "wind"]
-    wind = WindSeries.from_samples(
-        [x for r in winds for x in (r["t_start_s"], r["t_end_s"])],
-        [r["east_mps"] for r in winds for _ in (0, 1)],
-        [r["north_mps"] for r in winds for _ in (0, 1)])
+    wind = wind_from_log(records) or WindSeries.from_samples([], [], [])
     ogs = OneShotGridSearch(cfg, float(meas.t_s[0]),
                             first_wind_mps=float(np.hypot(*wind(float(meas.t_s[0])))))
     ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)

@@ -126,6 +126,8 @@ class FlightCfg:
     min_iterations: int = _f(3, "fewest hovers after the start waypoints before converging",
                              lo=0)
     max_flight_s: float = _f(900.0, "flight-time budget, s (vehicle clock)", lo=10.0)
+    battery_use_per_min: float = _f(0.03, "battery fraction used per minute (for `agent "
+                                    "plan`)", lo=0.0, hi=1.0)
     min_battery: float = _f(0.25, "end the mission below this battery fraction", lo=0.0, hi=1.0)
     converge_tol_m: float = _f(3.0, "MAP moved less than this = stable, m", lo=0.0)
     converge_updates: int = _f(3, "stable for this many updates = converged", lo=1)

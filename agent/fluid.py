@@ -14,7 +14,8 @@ get_state/from_state):
   integer shifts plus a sub-cell frame offset, implicit diffusion. Shift invariant, so one
   run serves every candidate source (`sample_shifted`, the One-shot Grid Search read).
 * `TurbulentPlume` -- ground truth for the simulator harness: Stam's full velocity step on
-  a random perturbation around the uniform wind, semi-Lagrangian density advection.
+  a random perturbation around the uniform wind; density advected by BFECC-corrected
+  semi-Lagrangian steps (default) or by Stam's plain semi-Lagrangian step.
 
 Implicit diffusion uses Jacobi sweeps (the authors' solver, also vectorisable in numpy);
 the sweep count comes from a tolerance, see `diffusion_sweeps`.
@@ -36,6 +37,8 @@ from agent import fluid_kernels, fluid_reference
 DIFFUSION_TOL = 1e-8
 #: Safety cap on Jacobi sweeps per implicit solve.
 MAX_SWEEPS = 2000
+#: Density advection schemes of `TurbulentPlume`.
+DENSITY_ADVECTION = ("bfecc", "semi_lagrangian")
 
 WindFn = Callable[[float], tuple[float, float]]
 
@@ -381,11 +384,32 @@ class TurbulentPlume(_Plume):
     W = 2 m/s, 1 m cells). It starts stationary (u' = sigma*g_0, no spin-up). Pressure:
     Jacobi, warm-started, `pressure_sweeps` per projection (approximate, like Stam's 20
     Gauss-Seidel sweeps; the forcing itself is divergence-free).
-    Density, per step: semi-Lagrangian advection by the full u (bilinear back-trace, clean air
-    flows in), emit q*dt at source + W*dt/2, implicit diffusion with D. Semi-Lagrangian
-    advection is not conservative where u' has residual divergence, and it adds numerical
-    diffusion ~ |u|*cell/2 (m^2/s), so this plume is smoother along the wind than the model.
-    With turbulence_mps = 0 the perturbation stays identically zero and is not computed.
+    Density, per step: advection by the full u (clean air flows in), emit q*dt at
+    source + W*dt/2, implicit diffusion with D. With turbulence_mps = 0 the perturbation
+    stays identically zero and is not computed.
+
+    Density advection (`density_advection`; the velocity self-advection is always Stam's):
+      "semi_lagrangian": Stam's step, d := d0 read bilinearly at x - u*dt. Each bilinear read
+        at sub-cell fraction f along an axis adds f(1-f) cell^2 of variance on that axis, a
+        numerical diffusivity f(1-f) cell^2/(2 dt) = |u_axis|(1-f) cell/2 per axis (f the
+        fractional cells moved per step), so how much of it lands crosswind depends on the
+        wind's angle to the grid: none for a wind along a grid axis, about 0.6 m^2/s at 45 deg
+        (2.5 m/s, 1 m cells, dt = 1/6 s). Measured crosswind D_eff (the D of the exact-transport
+        `UniformWindPlume` with the same plume width) for D = 1 m^2/s, 1 m cells, 2.5 m/s:
+        1.0 along the grid and 1.6 at 45 deg without turbulence; 1.27 and 1.9 with
+        turbulence_mps = 0.3.
+      "bfecc" (default): BFECC (Dupont & Liu 2003, Kim et al. 2005) around that step, clamped
+        to the min/max of the 4 bilinear stencil values of the old field (Selle et al. 2008;
+        `fluid_kernels.advect_bfecc`): the first-order smoothing cancels, and the clamp keeps
+        the step monotone, so c >= 0 without new extrema. Measured D_eff, same setup: 1.0 at
+        0 and 45 deg without turbulence; ~1.2 in every direction with turbulence_mps = 0.3
+        (the extra ~0.2 is dispersion by u' itself). So the stated diffusivity means what it
+        says, whatever the wind direction, and the truth differs from the model by the
+        turbulence, not by grid artefacts. Cost: 3 bilinear passes and the clamp instead of
+        one, small next to the pressure solves. The clamp is not conservative: mass error
+        < 1% (measured below).
+    Neither scheme is conservative where u' has residual divergence (SL: <= 0.64% of the
+    mass over seeds 1..5 in the tests' setup).
     """
 
     def __init__(
@@ -394,11 +418,16 @@ class TurbulentPlume(_Plume):
         turbulence_mps: float = 0.3, turbulence_length_m: float = 8.0,
         turbulence_time_s: float = 5.0, viscosity_m2ps: float = 0.5, seed: int = 0,
         pressure_sweeps: int = 40, diffusion_tol: float = DIFFUSION_TOL,
+        density_advection: str = "bfecc",
     ) -> None:
         super().__init__(grid, source_east_m, source_north_m, release_rate, diffusivity_m2ps,
                          dt_s, t0_s, backend, diffusion_tol)
         if turbulence_mps < 0 or not turbulence_length_m > 0 or not turbulence_time_s > 0:
             raise ValueError("bad turbulence parameters")
+        if density_advection not in DENSITY_ADVECTION:
+            raise ValueError(f"density_advection must be one of {DENSITY_ADVECTION}, "
+                             f"not {density_advection!r}")
+        self.density_advection = density_advection
         self.turbulence_mps = float(turbulence_mps)
         self.turbulence_length_m = float(turbulence_length_m)
         self.turbulence_time_s = float(turbulence_time_s)
@@ -417,6 +446,8 @@ class TurbulentPlume(_Plume):
         self._vf = np.zeros(padded)
         self._p = np.zeros(padded)  # pressure (m^2/s), warm start between projections
         self._div = np.zeros(padded)
+        self._w1 = np.zeros(padded)  # BFECC work arrays
+        self._w2 = np.zeros(padded)
         self._wind = (0.0, 0.0)
         self._active = self.turbulence_mps > 0
         self._rng = np.random.default_rng(self.seed)
@@ -492,7 +523,11 @@ class TurbulentPlume(_Plume):
         np.add(self._u, we, out=self._uf)
         np.add(self._v, wn, out=self._vf)
         self._c, self._c0 = self._c0, self._c
-        self._k.advect(0, self._c, self._c0, self._uf, self._vf, dt / self.grid.cell_m)
+        if self.density_advection == "bfecc":
+            self._k.advect_bfecc(0, self._c, self._c0, self._uf, self._vf, dt / self.grid.cell_m,
+                                 self._w1, self._w2)
+        else:
+            self._k.advect(0, self._c, self._c0, self._uf, self._vf, dt / self.grid.cell_m)
         self._deposit(self.source_east_m + 0.5 * we * dt, self.source_north_m + 0.5 * wn * dt)
         self._diffuse_density()
         self.n_steps += 1
@@ -522,6 +557,7 @@ class TurbulentPlume(_Plume):
             turbulence_mps=self.turbulence_mps, turbulence_length_m=self.turbulence_length_m,
             turbulence_time_s=self.turbulence_time_s, viscosity_m2ps=self.viscosity_m2ps,
             seed=self.seed, pressure_sweeps=self.pressure_sweeps,
+            density_advection=self.density_advection,
             u=self._u.copy(), v=self._v.copy(), p=self._p.copy(),
             wind=np.array(self._wind), rng_state=self._rng.bit_generator.state,
         )
@@ -529,13 +565,15 @@ class TurbulentPlume(_Plume):
 
     @classmethod
     def from_state(cls, state: dict) -> TurbulentPlume:
-        """Rebuild a simulator from `get_state()` output."""
+        """Rebuild a simulator from `get_state()` output (a state without
+        `density_advection` predates BFECC and is restored as "semi_lagrangian")."""
         sim = cls(
             **cls._base_kwargs(state), turbulence_mps=state["turbulence_mps"],
             turbulence_length_m=state["turbulence_length_m"],
             turbulence_time_s=state["turbulence_time_s"],
             viscosity_m2ps=state["viscosity_m2ps"], seed=state["seed"],
             pressure_sweeps=state["pressure_sweeps"],
+            density_advection=state.get("density_advection", "semi_lagrangian"),
         )
         sim._c[1:-1, 1:-1] = state["c"]
         sim._u[:] = state["u"]

@@ -189,6 +189,62 @@ def advect(
 
 
 @njit(cache=True)
+def clamp_to_stencil(
+    b: int, d: np.ndarray, src: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float
+) -> None:
+    """Clamp each interior d[j, i] to [min, max] of the 4 values of `src` that `advect` would
+    interpolate at (j, i): the bilinear stencil around the clamped back-traced point x - u*dt.
+    The limiter of BFECC / MacCormack advection (Selle et al. 2008): the result stays within
+    the local range of the old field, so it is monotone and keeps d >= 0 if src >= 0."""
+    ny = d.shape[0] - 2
+    nx = d.shape[1] - 2
+    for j in range(1, ny + 1):
+        for i in range(1, nx + 1):
+            px = min(max(i - dt_over_h * u[j, i], 0.0), nx + 1.0)
+            py = min(max(j - dt_over_h * v[j, i], 0.0), ny + 1.0)
+            i0 = min(int(px), nx)
+            j0 = min(int(py), ny)
+            a00 = src[j0, i0]
+            a01 = src[j0, i0 + 1]
+            a10 = src[j0 + 1, i0]
+            a11 = src[j0 + 1, i0 + 1]
+            lo = min(min(a00, a01), min(a10, a11))
+            hi = max(max(a00, a01), max(a10, a11))
+            x = d[j, i]
+            if x < lo:
+                x = lo
+            elif x > hi:
+                x = hi
+            d[j, i] = x
+    set_bnd(b, d)
+
+
+@njit(cache=True)
+def advect_bfecc(
+    b: int, d: np.ndarray, d0: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float,
+    w1: np.ndarray, w2: np.ndarray,
+) -> None:
+    """BFECC advection (back and forth error compensation and correction, Dupont & Liu 2003;
+    Kim et al. 2005) with the min/max limiter of Selle et al. (2008).
+
+    With A the semi-Lagrangian step of `advect` and A' the same by -u:
+      d_hat = A d0;  d_bar = A' d_hat;  d := A (d0 + (d0 - d_bar)/2);  clamp_to_stencil(d, d0).
+    (d0 - d_bar)/2 estimates the error of one bilinear step, so A's first-order smoothing
+    cancels (second order in space and time). w1, w2: work arrays of d's shape.
+    """
+    ny = d.shape[0] - 2
+    nx = d.shape[1] - 2
+    advect(b, w1, d0, u, v, dt_over_h)
+    advect(b, w2, w1, u, v, -dt_over_h)
+    for j in range(1, ny + 1):
+        for i in range(1, nx + 1):
+            w1[j, i] = d0[j, i] + 0.5 * (d0[j, i] - w2[j, i])
+    set_bnd(b, w1)
+    advect(b, d, w1, u, v, dt_over_h)
+    clamp_to_stencil(b, d, d0, u, v, dt_over_h)
+
+
+@njit(cache=True)
 def project(
     u: np.ndarray, v: np.ndarray, p: np.ndarray, div: np.ndarray, tmp: np.ndarray,
     h: float, n_sweeps: int,

@@ -118,10 +118,10 @@ def diffuse(
     lin_solve(b, x, x0, a, 1.0 + 4.0 * a, tmp, n_sweeps)
 
 
-def advect(
-    b: int, d: np.ndarray, d0: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float
-) -> None:
-    """Semi-Lagrangian advection: d := d0 read bilinearly at the clamped back-traced point."""
+def _stencil_index(
+    d: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(i0, j0, s1, t1) of the clamped back-traced points, as in `advect`."""
     ny = d.shape[0] - 2
     nx = d.shape[1] - 2
     jj, ii = np.meshgrid(
@@ -131,14 +131,49 @@ def advect(
     py = np.minimum(np.maximum(jj - dt_over_h * v[1:-1, 1:-1], 0.0), ny + 1.0)
     i0 = np.minimum(px.astype(np.intp), nx)
     j0 = np.minimum(py.astype(np.intp), ny)
-    s1 = px - i0
-    t1 = py - j0
+    return i0, j0, px - i0, py - j0
+
+
+def advect(
+    b: int, d: np.ndarray, d0: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float
+) -> None:
+    """Semi-Lagrangian advection: d := d0 read bilinearly at the clamped back-traced point."""
+    i0, j0, s1, t1 = _stencil_index(d, u, v, dt_over_h)
     s0 = 1.0 - s1
     t0 = 1.0 - t1
     d[1:-1, 1:-1] = t0 * (s0 * d0[j0, i0] + s1 * d0[j0, i0 + 1]) + t1 * (
         s0 * d0[j0 + 1, i0] + s1 * d0[j0 + 1, i0 + 1]
     )
     set_bnd(b, d)
+
+
+def clamp_to_stencil(
+    b: int, d: np.ndarray, src: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float
+) -> None:
+    """Clamp interior d to [min, max] of the 4 bilinear stencil values of src that `advect`
+    reads at each cell (the BFECC limiter)."""
+    i0, j0, _, _ = _stencil_index(d, u, v, dt_over_h)
+    a00 = src[j0, i0]
+    a01 = src[j0, i0 + 1]
+    a10 = src[j0 + 1, i0]
+    a11 = src[j0 + 1, i0 + 1]
+    lo = np.minimum(np.minimum(a00, a01), np.minimum(a10, a11))
+    hi = np.maximum(np.maximum(a00, a01), np.maximum(a10, a11))
+    d[1:-1, 1:-1] = np.minimum(np.maximum(d[1:-1, 1:-1], lo), hi)
+    set_bnd(b, d)
+
+
+def advect_bfecc(
+    b: int, d: np.ndarray, d0: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float,
+    w1: np.ndarray, w2: np.ndarray,
+) -> None:
+    """BFECC advection with the min/max limiter: d := clamp(A(d0 + (d0 - A'A d0)/2))."""
+    advect(b, w1, d0, u, v, dt_over_h)
+    advect(b, w2, w1, u, v, -dt_over_h)
+    w1[1:-1, 1:-1] = d0[1:-1, 1:-1] + 0.5 * (d0[1:-1, 1:-1] - w2[1:-1, 1:-1])
+    set_bnd(b, w1)
+    advect(b, d, w1, u, v, dt_over_h)
+    clamp_to_stencil(b, d, d0, u, v, dt_over_h)
 
 
 def project(

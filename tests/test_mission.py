@@ -43,14 +43,18 @@ HOME = (20.0, 5.0)  # vehicle start (home), local metres
 START_WPS = [[30.0, 14.0], [30.0, 28.0]]  # 18 m downwind of the source, either side
 SPEEDUP = 50.0
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-# Bound on the localization error with the analytic plume, m: the model's 2 m candidate
-# grid and its finite-difference plume put the MAP 1-3 m downwind of the true source in
-# trial runs (both planners, several seeds); 6 m is three candidate cells.
-BOUND_M = 6.0
+# Bound on the localization error with the analytic plume, m. The source sits between
+# candidate centres (odd metres), 1.41 m from the nearest four; in trial runs (seeds 0..5,
+# both planner rules, known ambient) every estimate was one of those. 4 m admits the next
+# ring of candidates and excludes the rest of the 40 m x 40 m site.
+BOUND_M = 4.0
 
 BASE = {
     "site": {"origin": {"lat": ORIGIN[0], "lon": ORIGIN[1]}, "east_m": list(SITE),
              "north_m": list(SITE)},
+    # the ambient is known: with 'auto' (a low quantile) and every start hover inside this
+    # strong plume, the ambient is overestimated and the estimate slides downwind
+    "sensor": {"ambient": 420.0},
     "model": {"cell_m": 2.0, "candidate_spacing_m": 2.0},
     "fence": {"margin_m": 5.0},
     "flight": {"start_waypoints": START_WPS, "hover_s": 6.0, "max_leg_m": 20.0},
@@ -339,7 +343,10 @@ def test_low_battery_ends_the_mission_with_the_end_action(tmp_path) -> None:
     assert vehicle.battery < 0.25
     assert vehicle.commands[-1] == "rtl"
     assert of_type(records, "command")[-1]["kind"] == "rtl"
-    assert vehicle.mode == "RETURN_TO_LAUNCH" and vehicle.in_air
+    assert result["final_mode"] == "RETURN_TO_LAUNCH"
+    settle(vehicle, lambda: not vehicle.in_air, 120.0)  # and it comes home
+    assert vehicle.in_air is False
+    assert dist(vehicle.local_position()[:2], HOME) <= 1.0
 
 
 # --- end actions, airborne start ------------------------------------------------------------
