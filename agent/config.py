@@ -133,7 +133,7 @@ class FlightCfg:
     converge_updates: int = _f(3, "stable for this many updates = converged", lo=1)
     converge_area95_m2: float = _f(25.0, "or: 95% credible area under this = converged, m^2",
                                    lo=0.0)
-    converge_max_area95_m2: float = _f(400.0, "a stable MAP counts only with the 95% area "
+    converge_max_area95_m2: float = _f(150.0, "a stable MAP counts only with the 95% area "
                                        "under this, m^2", lo=0.0)
     arrive_tol_m: float = _f(1.5, "a waypoint is reached within this distance, m", lo=0.1)
     leg_timeout_s: float = _f(120.0, "a leg not reached in this time ends the mission, s",

@@ -384,32 +384,37 @@ class TurbulentPlume(_Plume):
     W = 2 m/s, 1 m cells). It starts stationary (u' = sigma*g_0, no spin-up). Pressure:
     Jacobi, warm-started, `pressure_sweeps` per projection (approximate, like Stam's 20
     Gauss-Seidel sweeps; the forcing itself is divergence-free).
-    Density, per step: advection by the full u (clean air flows in), emit q*dt at
+    Density, per step: advection by the full u (clean air flows in, see below), emit q*dt at
     source + W*dt/2, implicit diffusion with D. With turbulence_mps = 0 the perturbation
     stays identically zero and is not computed.
 
-    Density advection (`density_advection`; the velocity self-advection is always Stam's):
-      "semi_lagrangian": Stam's step, d := d0 read bilinearly at x - u*dt. Each bilinear read
-        at sub-cell fraction f along an axis adds f(1-f) cell^2 of variance on that axis, a
-        numerical diffusivity f(1-f) cell^2/(2 dt) = |u_axis|(1-f) cell/2 per axis (f the
-        fractional cells moved per step), so how much of it lands crosswind depends on the
-        wind's angle to the grid: none for a wind along a grid axis, about 0.6 m^2/s at 45 deg
-        (2.5 m/s, 1 m cells, dt = 1/6 s). Measured crosswind D_eff (the D of the exact-transport
-        `UniformWindPlume` with the same plume width) for D = 1 m^2/s, 1 m cells, 2.5 m/s:
-        1.0 along the grid and 1.6 at 45 deg without turbulence; 1.27 and 1.9 with
-        turbulence_mps = 0.3.
-      "bfecc" (default): BFECC (Dupont & Liu 2003, Kim et al. 2005) around that step, clamped
-        to the min/max of the 4 bilinear stencil values of the old field (Selle et al. 2008;
-        `fluid_kernels.advect_bfecc`): the first-order smoothing cancels, and the clamp keeps
-        the step monotone, so c >= 0 without new extrema. Measured D_eff, same setup: 1.0 at
-        0 and 45 deg without turbulence; ~1.2 in every direction with turbulence_mps = 0.3
-        (the extra ~0.2 is dispersion by u' itself). So the stated diffusivity means what it
-        says, whatever the wind direction, and the truth differs from the model by the
-        turbulence, not by grid artefacts. Cost: 3 bilinear passes and the clamp instead of
-        one, small next to the pressure solves. The clamp is not conservative: mass error
-        < 1% (measured below).
-    Neither scheme is conservative where u' has residual divergence (SL: <= 0.64% of the
-    mass over seeds 1..5 in the tests' setup).
+    Density advection, `density_advection` (the velocity self-advection is always Stam's):
+      "bfecc" (default): BFECC (back and forth error compensation and correction; Dupont &
+        Liu 2003, Kim et al. 2005) around Stam's step, limited to the min/max of the old field
+        over the bilinear stencil (Selle et al. 2008; `fluid_kernels.advect_bfecc`). Why: so
+        that the stated diffusivity D means what it says, independent of the wind direction.
+        Plain semi-Lagrangian advection adds f(1-f) cell^2 of variance per step and axis (f the
+        sub-cell fraction moved per step along that axis), a numerical diffusivity
+        f(1-f) cell^2/(2 dt) ~ |u_axis| cell/2 whose crosswind part depends on the wind's
+        angle to the grid: none along an axis, 0.62 m^2/s at 45 deg (2.5 m/s, 1 m cells,
+        dt = 1/6 s). BFECC cancels that first-order smoothing; the limiter keeps the step
+        free of new extrema, so c >= 0 exactly.
+      "semi_lagrangian": Stam's original step, d := d0 read bilinearly at x - u*dt.
+    Measured crosswind D_match (the D at which the exact-transport `UniformWindPlume` has the
+    same time-averaged crosswind variance) for D = 1 m^2/s, 2.5 m/s, 1 m cells, 8..60 m
+    downwind:
+      no turbulence:        bfecc 0.96..1.00 at 0, 22.5, 30 and 45 deg;
+                            semi_lagrangian 1.01..1.06 at 0 deg, 1.44 at 22.5 deg,
+                            1.57..1.62 at 45 deg;
+      turbulence 0.3 m/s:   bfecc 1.10..1.17 at 0 deg, 1.08..1.20 at 45 deg (the excess over 1
+                            is dispersion by u' itself, the same in every direction);
+                            semi_lagrangian 1.26..1.27 at 0 deg, 1.73..1.86 at 45 deg.
+    Neither scheme conserves mass exactly: semi-Lagrangian steps not where u' keeps residual
+    divergence, the BFECC limiter not where it clips (next to the source, sharp features).
+    Measured mass errors: bfecc <= 0.16% without and <= 0.30% with turbulence (SL <= 1.3%);
+    the mean flux through sections downwind is within 1.1% of q. Cost: three bilinear passes
+    instead of one, ~0.4 ms more per step on 160 x 160 cells (about +12%, see
+    `sim_harness.bench_fluid`).
     """
 
     def __init__(

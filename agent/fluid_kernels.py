@@ -189,13 +189,15 @@ def advect(
 
 
 @njit(cache=True)
-def clamp_to_stencil(
-    b: int, d: np.ndarray, src: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float
+def advect_limited(
+    b: int, d: np.ndarray, d0: np.ndarray, lim: np.ndarray, u: np.ndarray, v: np.ndarray,
+    dt_over_h: float,
 ) -> None:
-    """Clamp each interior d[j, i] to [min, max] of the 4 values of `src` that `advect` would
-    interpolate at (j, i): the bilinear stencil around the clamped back-traced point x - u*dt.
-    The limiter of BFECC / MacCormack advection (Selle et al. 2008): the result stays within
-    the local range of the old field, so it is monotone and keeps d >= 0 if src >= 0."""
+    """`advect` of d0, each result clamped to [min, max] of `lim` over the same bilinear
+    stencil: the (up to) 4 cells around the clamped back-traced point that carry weight
+    (2 or 1 when the point is on a cell-centre line, so an axis-aligned flow is limited
+    exactly along that axis). With lim = the old field this is the limiter of BFECC /
+    MacCormack advection (Selle et al. 2008): no new extrema, d >= 0 if lim >= 0."""
     ny = d.shape[0] - 2
     nx = d.shape[1] - 2
     for j in range(1, ny + 1):
@@ -204,13 +206,21 @@ def clamp_to_stencil(
             py = min(max(j - dt_over_h * v[j, i], 0.0), ny + 1.0)
             i0 = min(int(px), nx)
             j0 = min(int(py), ny)
-            a00 = src[j0, i0]
-            a01 = src[j0, i0 + 1]
-            a10 = src[j0 + 1, i0]
-            a11 = src[j0 + 1, i0 + 1]
+            s1 = px - i0
+            t1 = py - j0
+            s0 = 1.0 - s1
+            t0 = 1.0 - t1
+            x = t0 * (s0 * d0[j0, i0] + s1 * d0[j0, i0 + 1]) + t1 * (
+                s0 * d0[j0 + 1, i0] + s1 * d0[j0 + 1, i0 + 1]
+            )
+            i1 = i0 + 1 if s1 > 0.0 else i0  # a zero-weight neighbour is not in the stencil
+            j1 = j0 + 1 if t1 > 0.0 else j0
+            a00 = lim[j0, i0]
+            a01 = lim[j0, i1]
+            a10 = lim[j1, i0]
+            a11 = lim[j1, i1]
             lo = min(min(a00, a01), min(a10, a11))
             hi = max(max(a00, a01), max(a10, a11))
-            x = d[j, i]
             if x < lo:
                 x = lo
             elif x > hi:
@@ -228,9 +238,10 @@ def advect_bfecc(
     Kim et al. 2005) with the min/max limiter of Selle et al. (2008).
 
     With A the semi-Lagrangian step of `advect` and A' the same by -u:
-      d_hat = A d0;  d_bar = A' d_hat;  d := A (d0 + (d0 - d_bar)/2);  clamp_to_stencil(d, d0).
-    (d0 - d_bar)/2 estimates the error of one bilinear step, so A's first-order smoothing
-    cancels (second order in space and time). w1, w2: work arrays of d's shape.
+      d_bar = A' A d0;  d := A (d0 + (d0 - d_bar)/2), limited to the range of d0 over A's
+    stencil (`advect_limited`). (d0 - d_bar)/2 estimates the error of one bilinear step, so
+    A's first-order smoothing cancels; the limiter keeps the step monotone where the
+    correction would overshoot. w1, w2: work arrays of d's shape (overwritten).
     """
     ny = d.shape[0] - 2
     nx = d.shape[1] - 2
@@ -240,8 +251,7 @@ def advect_bfecc(
         for i in range(1, nx + 1):
             w1[j, i] = d0[j, i] + 0.5 * (d0[j, i] - w2[j, i])
     set_bnd(b, w1)
-    advect(b, d, w1, u, v, dt_over_h)
-    clamp_to_stencil(b, d, d0, u, v, dt_over_h)
+    advect_limited(b, d, w1, d0, u, v, dt_over_h)
 
 
 @njit(cache=True)

@@ -147,19 +147,27 @@ def advect(
     set_bnd(b, d)
 
 
-def clamp_to_stencil(
-    b: int, d: np.ndarray, src: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float
+def advect_limited(
+    b: int, d: np.ndarray, d0: np.ndarray, lim: np.ndarray, u: np.ndarray, v: np.ndarray,
+    dt_over_h: float,
 ) -> None:
-    """Clamp interior d to [min, max] of the 4 bilinear stencil values of src that `advect`
-    reads at each cell (the BFECC limiter)."""
-    i0, j0, _, _ = _stencil_index(d, u, v, dt_over_h)
-    a00 = src[j0, i0]
-    a01 = src[j0, i0 + 1]
-    a10 = src[j0 + 1, i0]
-    a11 = src[j0 + 1, i0 + 1]
+    """`advect` of d0 clamped to [min, max] of lim over the same bilinear stencil,
+    zero-weight neighbours excluded (the BFECC limiter)."""
+    i0, j0, s1, t1 = _stencil_index(d, u, v, dt_over_h)
+    s0 = 1.0 - s1
+    t0 = 1.0 - t1
+    x = t0 * (s0 * d0[j0, i0] + s1 * d0[j0, i0 + 1]) + t1 * (
+        s0 * d0[j0 + 1, i0] + s1 * d0[j0 + 1, i0 + 1]
+    )
+    i1 = np.where(s1 > 0.0, i0 + 1, i0)  # a zero-weight neighbour is not in the stencil
+    j1 = np.where(t1 > 0.0, j0 + 1, j0)
+    a00 = lim[j0, i0]
+    a01 = lim[j0, i1]
+    a10 = lim[j1, i0]
+    a11 = lim[j1, i1]
     lo = np.minimum(np.minimum(a00, a01), np.minimum(a10, a11))
     hi = np.maximum(np.maximum(a00, a01), np.maximum(a10, a11))
-    d[1:-1, 1:-1] = np.minimum(np.maximum(d[1:-1, 1:-1], lo), hi)
+    d[1:-1, 1:-1] = np.minimum(np.maximum(x, lo), hi)
     set_bnd(b, d)
 
 
@@ -167,13 +175,12 @@ def advect_bfecc(
     b: int, d: np.ndarray, d0: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float,
     w1: np.ndarray, w2: np.ndarray,
 ) -> None:
-    """BFECC advection with the min/max limiter: d := clamp(A(d0 + (d0 - A'A d0)/2))."""
+    """BFECC advection with the min/max limiter: d := A(d0 + (d0 - A'A d0)/2), limited."""
     advect(b, w1, d0, u, v, dt_over_h)
     advect(b, w2, w1, u, v, -dt_over_h)
     w1[1:-1, 1:-1] = d0[1:-1, 1:-1] + 0.5 * (d0[1:-1, 1:-1] - w2[1:-1, 1:-1])
     set_bnd(b, w1)
-    advect(b, d, w1, u, v, dt_over_h)
-    clamp_to_stencil(b, d, d0, u, v, dt_over_h)
+    advect_limited(b, d, w1, d0, u, v, dt_over_h)
 
 
 def project(

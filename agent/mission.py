@@ -166,6 +166,7 @@ class Mission:
         else:
             self._phase("takeoff")
             await self._command("arm", self.link.arm())
+            self._pilot_check = True  # from here on a mode we did not command is the pilot's
             await self._command("takeoff", self.link.takeoff(self.cfg.flight.altitude_m),
                                 alt_m=self.cfg.flight.altitude_m)
             await self._wait(lambda s: s.position is not None and s.position.rel_alt_m

@@ -3,7 +3,9 @@
 `bench_step()` returns the figures; `python -m sim_harness.bench_fluid` prints a table.
 Setup: n x n cells of 1 m, D = 1 m^2/s, wind (2.5, 1.5) m/s, dt from `choose_dt`
 (courant 0.5: dt = 0.171 s, a = D*dt/cell^2 = 0.171, 22 Jacobi sweeps per step). JIT compile
-and first-touch costs are excluded by warm-up steps.
+and first-touch costs are excluded by warm-up steps. TurbulentPlume is timed with both density
+advection schemes: "bfecc" (the default, `turbulent_numba_ms`) and Stam's "semi_lagrangian"
+(`turbulent_sl_numba_ms`).
 """
 
 from __future__ import annotations
@@ -49,21 +51,27 @@ def _ms_sample_shifted(sim: UniformWindPlume, repeats: int) -> float:
 
 
 def bench_step(n: int = 160, steps: int = 200) -> dict:
-    """Time one step of UniformWindPlume (numba and reference) and TurbulentPlume (numba) on an
-    n x n grid of 1 m cells, plus the One-shot Grid Search read (480 points x 6400 shifts).
+    """Time one step of UniformWindPlume (numba and reference) and TurbulentPlume (numba; BFECC
+    and semi-Lagrangian density advection) on an n x n grid of 1 m cells, plus the One-shot
+    Grid Search read (480 points x 6400 shifts).
 
-    Returns a dict of floats: ms per step for each, `speedup` = reference / numba for the
-    uniform-wind step, sample_shifted ms (numba and reference), and the setup (dt, sweeps).
+    Returns a dict of floats: ms per step for each (`turbulent_numba_ms` is the default BFECC
+    truth, `turbulent_sl_numba_ms` Stam's semi-Lagrangian one), `speedup` = reference / numba
+    for the uniform-wind step, sample_shifted ms (numba and reference), and the setup.
     """
     grid = Grid(n, n, 1.0, -0.5 * n, -0.5 * n)
     dt = choose_dt(grid.cell_m, DIFFUSIVITY, math.hypot(*WIND))
     src = (-0.25 * n, -0.25 * n)
     fast = UniformWindPlume(grid, *src, 1.0, DIFFUSIVITY, dt, backend="numba")
     ref = UniformWindPlume(grid, *src, 1.0, DIFFUSIVITY, dt, backend="reference")
-    turb = TurbulentPlume(grid, *src, 1.0, DIFFUSIVITY, dt, backend="numba")
+    turb = TurbulentPlume(grid, *src, 1.0, DIFFUSIVITY, dt, backend="numba",
+                          density_advection="bfecc")
+    turb_sl = TurbulentPlume(grid, *src, 1.0, DIFFUSIVITY, dt, backend="numba",
+                             density_advection="semi_lagrangian")
     uniform_numba = _ms_per_step(fast, steps)
     uniform_ref = _ms_per_step(ref, max(steps // 4, 1))
     turbulent = _ms_per_step(turb, steps)
+    turbulent_sl = _ms_per_step(turb_sl, steps)
     return {
         "n": float(n),
         "dt_s": dt,
@@ -73,6 +81,7 @@ def bench_step(n: int = 160, steps: int = 200) -> dict:
         "uniform_reference_ms": uniform_ref,
         "speedup": uniform_ref / uniform_numba,
         "turbulent_numba_ms": turbulent,
+        "turbulent_sl_numba_ms": turbulent_sl,
         "sample_shifted_numba_ms": _ms_sample_shifted(fast, 20),
         "sample_shifted_reference_ms": _ms_sample_shifted(ref, 2),
     }
@@ -86,7 +95,10 @@ def main() -> None:
     print(f"{'figure':<44}{'numba':>10}{'reference':>12}{'ratio':>8}")
     print(f"{'UniformWindPlume.step (ms)':<44}{r['uniform_numba_ms']:>10.3f}"
           f"{r['uniform_reference_ms']:>12.3f}{r['speedup']:>8.1f}")
-    print(f"{'TurbulentPlume.step (ms)':<44}{r['turbulent_numba_ms']:>10.3f}{'-':>12}{'-':>8}")
+    print(f"{'TurbulentPlume.step, BFECC density (ms)':<44}{r['turbulent_numba_ms']:>10.3f}"
+          f"{'-':>12}{'-':>8}")
+    print(f"{'TurbulentPlume.step, semi-Lagrangian (ms)':<44}"
+          f"{r['turbulent_sl_numba_ms']:>10.3f}{'-':>12}{'-':>8}")
     ss_ratio = r["sample_shifted_reference_ms"] / r["sample_shifted_numba_ms"]
     print(f"{f'sample_shifted {OGS_POINTS}x{OGS_SHIFTS} (ms)':<44}"
           f"{r['sample_shifted_numba_ms']:>10.3f}{r['sample_shifted_reference_ms']:>12.3f}"

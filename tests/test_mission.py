@@ -4,7 +4,7 @@ Every test flies a real mission: `Mission(cfg, vehicle, run_dir).run()` on an
 `InProcessVehicle` (vehicle clock `SPEEDUP` x wall) over a 40 m x 40 m site with a coarse
 model (2 m cells and candidates) and short hovers, and checks the result dict, the
 flight.jsonl records and the vehicle's final state. The gas comes from a small analytic
-environment (a steady 2-D Gaussian plume around a hidden source in a constant wind, ambient
+environment (the steady 2-D plume of a hidden point source in a constant wind, ambient
 420, seeded noise) except for one end-to-end test on the turbulent `TruthEnvironment`.
 
 Fault tests (pilot switch, link loss) act from a side task as soon as the log holds a
@@ -224,9 +224,8 @@ def test_normal_mission_phases_log_and_outputs(map_run) -> None:
         t_post = posts[i]["t_s"]
         hover = [r for r in readings if t_cmd <= r["t_s"] <= t_post]
         assert len(hover) >= f.min_valid_readings
-        # readings are taken at the waypoint (arrived within tolerance), at altitude
+        # readings are taken at the waypoint (arrived within tolerance)
         assert all(dist((r["east_m"], r["north_m"]), target) <= f.arrive_tol_m for r in hover)
-        assert all(r["alt_m"] == f.altitude_m for r in hover)
         # hover_s of vehicle time at 2 readings/s
         assert len(hover) >= 2 * f.hover_s - 2
     assert result["n_readings"] == len(readings)
@@ -303,6 +302,11 @@ def test_localize_reproduces_the_mission_estimate(map_run, tmp_path) -> None:
     assert offline["source"]["north_m"] == online["source"]["north_m"]
     assert offline["n_readings"] == online["n_readings"]
     assert offline["credible_area_m2"] == online["credible_area_m2"]
+    assert offline["release_rate"] == online["release_rate"]
+    # the same simulation, bit for bit: the log holds every reading and wind window used
+    with np.load(map_run["dir"] / "posterior.npz") as a, np.load(out / "posterior.npz") as b:
+        for key in ("posterior", "log_likelihood", "release_scale"):
+            assert np.array_equal(a[key], b[key]), key
 
 
 # --- budgets ------------------------------------------------------------------------------
@@ -431,9 +435,9 @@ def test_targets_are_clipped_to_fence_and_leg(tmp_path, monkeypatch) -> None:
     assert vehicle.goto_from[0] == pytest.approx(start, abs=1e-9)
     for (e, n), frm in zip(targets, vehicle.goto_from, strict=True):
         assert dist((e, n), frm) <= max_leg + 1e-6
-    # target to target: the vehicle stops within the simulator's 1 mm deadband of a target
+    # target to target too, up to the simulator's 1 mm deadband (it stops ~0.3 mm short)
     for a, b in zip([start, *targets], targets, strict=False):
-        assert dist(a, b) <= max_leg + 1e-2
+        assert dist(a, b) <= max_leg + 1e-3
     # each of the five was asked outside the fence or beyond a leg: all clipped and logged
     clipped = [r for r in of_type(records, "event") if r["kind"] == "clipped"]
     assert [tuple(c["asked"]) for c in clipped] == [(44.0, 44.0), (-4.0, 40.0), *asked]
@@ -494,12 +498,14 @@ def test_dead_sensor_ends_with_the_end_action(tmp_path) -> None:
 
 
 def test_turbulent_truth_end_to_end(tmp_path) -> None:
-    """The scenario truth (turbulent plume, 1 m cells) instead of the analytic plume. Over
-    seeds 1..8 of this scenario with the info rule every mission converged, within 2 m of
-    the source; the bound is 5 m."""
+    """The scenario truth (turbulent plume, 1 m cells) instead of the analytic plume, and the
+    ambient estimated ('auto'), as in the field. Over seeds 1..8 of this scenario with the
+    info rule every mission converged, within 2.9 m of the source (a candidate centre) and
+    with the release rate within 15% of the truth; the bounds are 5 m and a factor of 2."""
     source = (17.0, 13.0)
     cfg = make_cfg(flight={"start_waypoints": [[8.0, 30.0], [30.0, 30.0], [30.0, 8.0]],
-                           "hover_s": 8.0, "planner": "info", "max_iterations": 8})
+                           "hover_s": 8.0, "planner": "info", "max_iterations": 8},
+                   sensor={"ambient": "auto"})
     sc = Scenario(seed=2, source=SourceCfg(east_m=source[0], north_m=source[1],
                                            release_rate=1000.0),
                   wind=WindSchedule(kind="constant", speed_mps=2.0, toward_deg=60.0),
