@@ -63,10 +63,15 @@ class SensorCfg:
                                lo=0.0, hi=2.0)
     noise_floor: float = _f(2.0, "additive sensor noise floor, sensor units (1 sigma)",
                             lo=0.0, lo_open=True)
-    min_value: float = _f(-1e9, "lowest plausible reading, sensor units")
+    min_value: float = _f(0.0, "lowest plausible reading, sensor units (a gas reading is "
+                          "never negative)")
     max_value: float = _f(1e9, "highest plausible reading, sensor units")
     stale_timeout_s: float = _f(5.0, "no new reading for this long = sensor stale, s",
                                 lo=0.0, lo_open=True)
+    dead_timeout_s: float = _f(30.0, "stale for this long = sensor dead (ends the mission), "
+                               "s (vehicle clock)", lo=0.0, lo_open=True)
+    stuck_count: int = _f(10, "the same value this many times in a row = stuck; those "
+                          "readings are rejected", lo=2)
 
 
 @dataclass(frozen=True)
@@ -105,6 +110,8 @@ class WindCfg:
                          lo=0.5, hi=120.0)
     autopilot: str = _f("record", "use of the autopilot's own wind: record, prefer, fuse",
                         choices=("record", "prefer", "fuse"))
+    max_disagreement_mps: float = _f(2.0, "our wind this far from the autopilot's own is "
+                                     "flagged in the log, m/s", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -112,23 +119,36 @@ class FlightCfg:
     altitude_m: float = _f(4.0, "flight altitude above home, m", lo=0.5)
     speed_mps: float = _f(3.0, "cruise speed between waypoints, m/s", lo=0.1, hi=20.0)
     hover_s: float = _f(20.0, "hover time at each waypoint, s", lo=1.0)
-    min_valid_readings: int = _f(5, "a hover with fewer valid readings is repeated once",
-                                 lo=1)
+    min_valid_readings: int = _f(5, "a hover with fewer valid readings is short (see "
+                                 "flight.short_hover)", lo=1)
+    short_hover: str = _f("repeat", "a short hover is repeated at the same point, or "
+                          "skipped (no update, on to the next point)",
+                          choices=("repeat", "skip"))
+    max_short_hovers: int = _f(2, "this many short hovers in a row = the sensor is dead "
+                               "(ends the mission)", lo=1)
     start_waypoints: list = _f([[20.0, 20.0], [60.0, 20.0]],
                                "first waypoints, [[east_m, north_m], ...] local metres")
     planner: str = _f("info", "next-waypoint rule: info (entropy) or map (most likely source)",
                       choices=("info", "map"))
     max_leg_m: float = _f(40.0, "longest single leg, m", lo=0.0, lo_open=True)
     takeoff: bool = _f(True, "take off if on the ground (else the vehicle must be airborne)")
-    end_action: str = _f("land", "after the mission: land, rtl or hold",
+    end_action: str = _f("land", "after the mission (and after a fault): land, rtl or hold",
                          choices=("land", "rtl", "hold"))
+    reserve_action: str = _f("rtl", "when the battery reserve or the flight-time budget "
+                             "runs out: rtl, land or hold", choices=("land", "rtl", "hold"))
+    signal_action: str = _f("hold", "on SIGINT/SIGTERM during `agent fly`: hold, land or rtl",
+                            choices=("land", "rtl", "hold"))
     max_iterations: int = _f(20, "most hovers after the start waypoints", lo=1)
     min_iterations: int = _f(3, "fewest hovers after the start waypoints before converging",
                              lo=0)
     max_flight_s: float = _f(900.0, "flight-time budget, s (vehicle clock)", lo=10.0)
-    battery_use_per_min: float = _f(0.03, "battery fraction used per minute (for `agent "
-                                    "plan`)", lo=0.0, hi=1.0)
-    min_battery: float = _f(0.25, "end the mission below this battery fraction", lo=0.0, hi=1.0)
+    battery_use_per_min: float = _f(0.03, "battery fraction used per minute of flight (the "
+                                    "consumption model of the reserve and `agent plan`)",
+                                    lo=0.0, hi=1.0)
+    min_battery: float = _f(0.25, "battery fraction to land with; the reserve is this plus "
+                            "the return home", lo=0.0, hi=1.0)
+    reserve_factor: float = _f(1.5, "safety factor on the battery and time to fly home",
+                               lo=1.0, hi=10.0)
     converge_tol_m: float = _f(3.0, "MAP moved less than this = stable, m", lo=0.0)
     converge_updates: int = _f(3, "stable for this many updates = converged", lo=1)
     converge_area95_m2: float = _f(25.0, "or: 95% credible area under this = converged, m^2",
@@ -143,8 +163,17 @@ class FlightCfg:
 @dataclass(frozen=True)
 class FenceCfg:
     margin_m: float = _f(10.0, "geofence = search area grown by this margin, m", lo=0.0)
+    polygon: list = _f([], "optional convex fence polygon [[east_m, north_m], ...] (local "
+                       "metres; replaces the rectangle of margin_m; must contain the area)")
     min_alt_m: float = _f(2.0, "lowest flight altitude above home, m", lo=0.0)
     max_alt_m: float = _f(30.0, "highest flight altitude above home, m", lo=0.5)
+    max_speed_mps: float = _f(8.0, "fastest ground speed allowed, m/s (flight.speed_mps must "
+                              "be under it; faster in flight = stop and hold)", lo=0.1)
+    outside_action: str = _f("return", "vehicle found outside the fence: return (fly to the "
+                             "nearest fence point) or end (the mission, end action)",
+                             choices=("return", "end"))
+    return_inset_m: float = _f(1.0, "return to this far inside the fence, m", lo=0.0)
+    max_returns: int = _f(3, "more breaches than this in one mission end it", lo=0)
 
 
 @dataclass(frozen=True)
@@ -153,6 +182,12 @@ class LinkCfg:
                   "serial:///dev/ttyUSB0:57600)")
     connect_timeout_s: float = _f(30.0, "give up connecting after this long, s",
                                   lo=0.0, lo_open=True)
+    reconnect_timeout_s: float = _f(10.0, "link lost: wait this long (wall clock) for it to "
+                                    "come back before ending the mission, s", lo=0.0)
+    command_retries: int = _f(3, "a denied or unanswered command is retried this many times",
+                              lo=0, hi=10)
+    command_backoff_s: float = _f(1.0, "wait before the first retry, doubled each retry, s "
+                                  "(wall clock)", lo=0.0, hi=60.0)
 
 
 @dataclass(frozen=True)
@@ -307,6 +342,21 @@ def validate(cfg: Config) -> Config:
     if not fence.min_alt_m <= cfg.flight.altitude_m <= fence.max_alt_m:
         raise ConfigError(f"flight.altitude_m: {cfg.flight.altitude_m} m is outside the fence's "
                           f"altitude band [{fence.min_alt_m}, {fence.max_alt_m}] m")
+    if cfg.flight.speed_mps > fence.max_speed_mps:
+        raise ConfigError(f"flight.speed_mps: {cfg.flight.speed_mps} m/s is over "
+                          f"fence.max_speed_mps ({fence.max_speed_mps} m/s)")
+    if cfg.flight.arrive_tol_m >= cfg.flight.max_leg_m:
+        raise ConfigError(f"flight.max_leg_m: {cfg.flight.max_leg_m} m is not longer than "
+                          f"flight.arrive_tol_m ({cfg.flight.arrive_tol_m} m): no leg could "
+                          "be flown")
+    if cfg.flight.min_battery >= 1.0:
+        raise ConfigError(f"flight.min_battery: {cfg.flight.min_battery} leaves no battery to "
+                          "fly with; use a fraction under 1")
+    from .safety import check_fence_config  # late: safety imports this module
+
+    problem = check_fence_config(cfg)
+    if problem:
+        raise ConfigError(problem)
     fe, fn = fence_box(cfg)
     for i, (e, n) in enumerate(wps):
         if not (fe[0] <= e <= fe[1] and fn[0] <= n <= fn[1]):
@@ -316,7 +366,13 @@ def validate(cfg: Config) -> Config:
 
 
 def fence_box(cfg: Config) -> tuple[tuple[float, float], tuple[float, float]]:
-    """The geofence rectangle (east range, north range), local metres."""
+    """The geofence rectangle (east range, north range), local metres: the search area grown
+    by fence.margin_m, or the bounding box of fence.polygon."""
+    poly = cfg.fence.polygon
+    if poly:
+        es = [float(p[0]) for p in poly]
+        ns = [float(p[1]) for p in poly]
+        return (min(es), max(es)), (min(ns), max(ns))
     m = cfg.fence.margin_m
     (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
     return (e0 - m, e1 + m), (n0 - m, n1 + m)

@@ -402,7 +402,7 @@ def test_bfecc_kernel_advects_a_puff_without_numerical_diffusion(vel):
     sub-cell fraction moved: 0.3 / 0.42 / 0.4 and 0.18 here): 7.4..12.2 cell^2 in total.
     BFECC: observed <= 0.25 cell^2 (tolerance 0.1 of the semi-Lagrangian growth, or 1e-12
     for an axis without motion, where it is exact), peak kept at >= 0.88 (SL 0.46..0.65),
-    centroid moved by the flow within 0.05 cell (observed <= 0.005), mass within 3%
+    centroid moved by the flow within 0.05 cell (observed <= 0.008), mass within 3%
     (observed: -0.2..-1.8%, the limiter clips the peak), no new extrema."""
     n, dtoh, steps = 80, 0.2, 50
     x0 = _puff_field(n, 30.0, 3.0)
