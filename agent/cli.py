@@ -82,20 +82,64 @@ def cmd_localize(args) -> int:
     return 0
 
 
+_SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143}
+
+
+def _fly_config(args) -> Config:
+    """--config, or with --resume and no --config the config recorded in the run's log."""
+    if args.config:
+        return load_config(args.config)
+    if not args.resume:
+        raise ConfigError("agent fly: --config is required (or --resume RUN_DIR)")
+    from .flightlog import read_flightlog
+
+    log_path = Path(args.resume) / "flight.jsonl"
+    if not log_path.exists():
+        raise ConfigError(f"{log_path}: not found; --resume needs the run directory of a "
+                          "mission")
+    cfgs = [r for r in read_flightlog(log_path)[0] if r.get("type") == "config"]
+    if not cfgs:
+        raise ConfigError(f"{log_path}: no config record; give --config")
+    return config_from_dict(cfgs[0]["config"])
+
+
 def cmd_fly(args) -> int:
+    import os
+    import signal
+
     from .display import TerminalDisplay
     from .link_mavsdk import MavsdkLink
     from .mission import Mission
 
-    cfg = _load_cfg(args.config)
+    cfg = _fly_config(args)  # an unsafe config is refused here, before any connection
     url = args.url or cfg.link.url
-    run_dir = Path(args.run_dir or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
+    if args.resume:
+        run_dir = Path(args.resume)
+    else:
+        run_dir = Path(args.run_dir or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
     link = MavsdkLink(url, cfg.sensor.name)
     display = TerminalDisplay(enabled=not args.quiet)
+    mission = Mission(cfg, link, run_dir, display=display, resume=bool(args.resume))
+    got: list[str] = []
+
+    def on_signal(name: str) -> None:
+        if got and name == "SIGINT":
+            print(f"\nagent fly: second SIGINT: exiting at once (no end action); flight "
+                  f"log {run_dir / 'flight.jsonl'} is complete up to now", file=sys.stderr,
+                  flush=True)
+            os._exit(_SIGNAL_EXIT["SIGINT"])
+        got.append(name)
+        print(f"\nagent fly: {name}: ending the mission with flight.signal_action "
+              f"({cfg.flight.signal_action}); SIGINT again to exit at once", file=sys.stderr,
+              flush=True)
+        mission.request_stop(name)
 
     async def go():
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, on_signal, sig.name)
         try:
-            return await Mission(cfg, link, run_dir, display=display).run()
+            return await mission.run()
         finally:
             await link.close()
 
@@ -105,6 +149,11 @@ def cmd_fly(args) -> int:
                                                   "iterations", "end_reason", "converged")},
                      indent=2))
     print(f"run directory: {run_dir}")
+    if result.get("end_reason") == "signal":
+        sent = result.get("end_action") or "nothing (the link was down)"
+        print(f"agent fly: stopped by {got[0] if got else 'a signal'}; sent {sent}; flight log "
+              f"flushed to {run_dir / 'flight.jsonl'}", file=sys.stderr)
+        return _SIGNAL_EXIT.get(got[0] if got else "SIGTERM", 1)
     return 0 if result.get("source") is not None and result.get("end_reason") in (
         "converged", "max_iterations", "flight_time") else 1
 
@@ -249,9 +298,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="output directory")
     p.set_defaults(fn=cmd_localize)
     p = sub.add_parser("fly", help="fly a search mission over MAVLink")
-    p.add_argument("--config", required=True)
+    p.add_argument("--config", help="site.yaml (required unless --resume: then the config "
+                   "recorded in the run's log)")
     p.add_argument("--url", help="override link.url, e.g. udpin://127.0.0.1:14540")
     p.add_argument("--run-dir", help="where flight.jsonl, result.json, map.png go")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue the mission in RUN_DIR after "
+                   "an agent restart (vehicle airborne, in the agent's mode)")
     p.add_argument("--quiet", action="store_true", help="no live terminal display")
     p.set_defaults(fn=cmd_fly)
     p = sub.add_parser("plan", help="dry run: check and show the start waypoints")

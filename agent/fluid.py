@@ -325,8 +325,9 @@ class UniformWindPlume(_Plume):
             raise ValueError("points and shifts must be paired 1-D arrays")
         if out is None:
             out = np.empty((ix.size, sx.size))
-        self._k.sample_shifted(self._c, np.ascontiguousarray(ix), np.ascontiguousarray(jy),
-                               np.ascontiguousarray(sx), np.ascontiguousarray(sy), out)
+        kernel = self._k.sample_shifted if ix.size >= 8 else self._k.sample_shifted_serial
+        kernel(self._c, np.ascontiguousarray(ix), np.ascontiguousarray(jy),
+               np.ascontiguousarray(sx), np.ascontiguousarray(sy), out)
         return out
 
     def field(self) -> np.ndarray:

@@ -130,6 +130,49 @@ def sample_shifted(
 
 
 @njit(cache=True)
+def sample_shifted_serial(
+    x: np.ndarray, fx: np.ndarray, fy: np.ndarray, sx: np.ndarray, sy: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """`sample_shifted` without threads: for a few points (one hover reading at a time) the
+    thread start-up costs more than the reads."""
+    for k in range(fx.shape[0]):
+        for m in range(sx.shape[0]):
+            out[k, m] = _bilinear(x, fx[k] - sx[m], fy[k] - sy[m])
+
+
+@njit(cache=True)
+def score_candidates(
+    M: np.ndarray, g: np.ndarray, w: np.ndarray, floor: float, rho: float, eps: float,
+    a_max: float, ll: np.ndarray, a: np.ndarray,
+) -> None:
+    """OGS likelihood of every candidate (see agent.ogs): M (k, m) unit-release predictions,
+    g (k,) excess readings, w (k,) weights -> ll (m,) log-likelihood, a (m,) release scale."""
+    k, m = M.shape
+    f2 = floor * floor
+    r2 = rho * rho + eps * eps
+    ws = np.empty(k)
+    for i in range(k):
+        gp = max(g[i], 0.0)
+        ws[i] = w[i] / (f2 + rho * rho * gp * gp)
+    for j in range(m):
+        num = 0.0
+        den = 0.0
+        for i in range(k):
+            num += ws[i] * g[i] * M[i, j]
+            den += ws[i] * M[i, j] * M[i, j]
+        aj = min(max(num, 0.0) / den, a_max) if den > 0.0 else 0.0
+        acc = 0.0
+        for i in range(k):
+            p = aj * M[i, j]
+            var = f2 + r2 * p * p
+            r = g[i] - p
+            acc += w[i] * (r * r / var + np.log(var))
+        a[j] = aj
+        ll[j] = -0.5 * acc
+
+
+@njit(cache=True)
 def lin_solve(
     b: int, x: np.ndarray, x0: np.ndarray, a: float, c: float, tmp: np.ndarray, n_sweeps: int
 ) -> None:

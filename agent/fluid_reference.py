@@ -94,6 +94,25 @@ def sample_shifted(
     out[:, :] = _bilinear(x, fx[:, None] - sx[None, :], fy[:, None] - sy[None, :])
 
 
+def sample_shifted_serial(x, fx, fy, sx, sy, out) -> None:
+    """Same as `sample_shifted` (numpy has no threads to avoid)."""
+    sample_shifted(x, fx, fy, sx, sy, out)
+
+
+def score_candidates(M, g, w, floor, rho, eps, a_max, ll, a) -> None:
+    """OGS likelihood of every candidate, vectorised (see fluid_kernels.score_candidates)."""
+    s2 = floor**2 + (rho * np.maximum(g, 0.0)) ** 2
+    ws = (w / s2)[:, None]
+    num = (ws * g[:, None] * M).sum(axis=0)
+    den = (ws * M * M).sum(axis=0)
+    aj = np.where(den > 0, np.maximum(num, 0.0) / np.where(den > 0, den, 1.0), 0.0)
+    aj = np.minimum(aj, a_max)
+    pred = M * aj[None, :]
+    var = floor**2 + (rho**2 + eps**2) * pred * pred
+    ll[:] = -0.5 * (w[:, None] * ((g[:, None] - pred) ** 2 / var + np.log(var))).sum(axis=0)
+    a[:] = aj
+
+
 def lin_solve(
     b: int, x: np.ndarray, x0: np.ndarray, a: float, c: float, tmp: np.ndarray, n_sweeps: int
 ) -> None:

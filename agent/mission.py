@@ -2,12 +2,24 @@
 
 One waypoint at a time: fly there, hover `flight.hover_s` (vehicle clock), collect gas
 readings and attitude, estimate the wind, advance the simulation to now (incrementally),
-update the posterior, choose the next waypoint, until converged or out of budget; then
-the end action. Everything is appended to `flight.jsonl` as it happens.
+update the posterior, checkpoint, choose the next waypoint, until converged or out of
+budget; then the end action. Everything is appended to `flight.jsonl` as it happens.
 
-Safety rules enforced here: every target inside the geofence and within one leg; the pilot
-wins (a flight mode the agent did not command ends its control: no further commands);
-battery, flight-time and link-loss budgets end the mission with the configured action.
+Safety rules enforced here (the checks themselves are pure functions in `agent.safety` and
+`agent.sensor_check`; see docs/SAFETY.md):
+- every goto goes through `_send_goto`, which refuses (UnsafeCommand) a target outside the
+  fence, an altitude outside the band or a leg over `flight.max_leg_m`;
+- the pilot wins: a flight mode the agent did not command ends its control, no commands;
+- a vehicle found outside the fence (or whose position jumps) is brought back inside
+  (`fence.outside_action: return`) or the mission ends (`end`); the hover in progress is
+  discarded and flown again;
+- link loss: no commands; the link back within `link.reconnect_timeout_s` in the mode it
+  was left in = carry on, else the mission ends without commands;
+- a denied or unanswered command is retried `link.command_retries` times with doubling
+  backoff, then the mission ends with the end action;
+- bad gas readings are rejected, counted and logged; a dead sensor ends the mission;
+- the battery reserve (from the distance home) and the flight-time budget end the mission
+  with `flight.reserve_action`; a stop request (SIGINT/SIGTERM) with `flight.signal_action`.
 """
 
 from __future__ import annotations
@@ -16,18 +28,23 @@ import asyncio
 import json
 import math
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .config import Config, fence_box
-from .flightlog import FlightLog
+from . import safety
+from .checkpoint import read_checkpoint, write_checkpoint
+from .config import Config
+from .flightlog import FlightLog, measurements_from_log, read_flightlog
 from .geo import Origin
 from .link import LinkError, VehicleLink
-from .localize import write_outputs
+from .localize import wind_from_log, write_outputs
 from .ogs import OneShotGridSearch, Posterior
-from .planner import choose_next, constrain
+from .planner import choose_next
+from .safety import UnsafeCommand
+from .sensor_check import SensorCheck
 from .wind import WindCalibration, WindSeries, WindTracker
 
 # Modes the vehicle may report while following each of our commands (MAVSDK FlightMode
@@ -45,12 +62,29 @@ _MODES_AFTER = {
 
 class MissionEnd(Exception):  # noqa: N818 - a control-flow signal, not an error
     """Ends the search; `reason` goes to result.json, `command_end` says whether the end
-    action may still be sent (not after the pilot took over or the link died)."""
+    action may still be sent (not after the pilot took over or the link died); `action`
+    overrides `flight.end_action` (land, rtl, hold)."""
 
-    def __init__(self, reason: str, message: str, command_end: bool = True):
+    def __init__(self, reason: str, message: str, command_end: bool = True,
+                 action: str | None = None):
         super().__init__(message)
         self.reason = reason
         self.command_end = command_end
+        self.action = action
+
+
+class _LinkDown(Exception):  # noqa: N818
+    """The vehicle stopped answering (internal: handled by `_await_link`)."""
+
+
+class _Disturbance(Exception):  # noqa: N818
+    """The vehicle is outside the fence or its position jumped (internal: the hover in
+    progress is discarded; handled by `_on_disturbance`)."""
+
+    def __init__(self, kind: str, message: str, **fields):
+        super().__init__(message)
+        self.kind = kind
+        self.fields = fields
 
 
 @dataclass
@@ -61,7 +95,8 @@ class Hover:
     north_m: float
     t_s: np.ndarray
     gas: np.ndarray
-    rejected: int
+    rejected: dict
+    short: bool = False
 
 
 @dataclass
@@ -78,20 +113,26 @@ class MissionState:
 
 
 class Mission:
-    """Runs one mission on a VehicleLink. `display` (optional) gets `update(mission)`."""
+    """Runs one mission on a VehicleLink. `display` (optional) gets `update(mission)`.
+    `resume=True` continues the mission recorded in `run_dir` (flight.jsonl and
+    checkpoint.json) after an agent restart."""
 
     def __init__(self, cfg: Config, link: VehicleLink, run_dir: str | Path, display=None,
-                 poll_s: float = 0.02, backend: str = "numba"):
+                 poll_s: float = 0.02, backend: str = "numba", resume: bool = False):
         self.cfg = cfg
         self.link = link
         self.run_dir = Path(run_dir)
+        self.resume = resume
+        log_path = self.run_dir / "flight.jsonl"
+        if resume and not log_path.exists():
+            raise FileNotFoundError(f"{log_path} not found: nothing to resume")
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        if (self.run_dir / "flight.jsonl").exists():
-            raise FileExistsError(f"{self.run_dir / 'flight.jsonl'} exists: a run directory "
-                                  "holds one mission; choose a new --run-dir")
-        self.log = FlightLog(self.run_dir / "flight.jsonl")
+        if log_path.exists() and not resume:
+            raise FileExistsError(f"{log_path} exists: a run directory "
+                                  "holds one mission; choose a new --run-dir (or --resume it)")
+        self.log = FlightLog(log_path)
         self.origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
-        self.fence = fence_box(cfg)
+        self.fence = safety.fence_from_config(cfg)
         self.cal = WindCalibration.from_config(cfg.wind)
         self.display = display
         self.poll_s = poll_s
@@ -101,41 +142,100 @@ class Mission:
         self.wind = WindSeries.from_samples([], [], [])
         self.tracker = WindTracker(self.cal, cfg.wind.window_s, cfg.wind.max_accel_mps2,
                                    math.radians(cfg.wind.max_tilt_deg))
+        self.sensor = SensorCheck.from_config(cfg.sensor)
         self._apw: list = []
         self.home_abs_alt: float | None = None
+        self.home_en: tuple[float, float] | None = None
         self._mode_ok: set[str] = set(_SEARCH)
         self._mode_next: set[str] | None = None
         self._pilot_check = False
+        self._queue: list[tuple[float, float]] = [tuple(map(float, wp))
+                                                  for wp in cfg.flight.start_waypoints]
+        self._pending: tuple[tuple[float, float], bool] | None = None  # (target, planned)
+        self._stop_request: str | None = None
+        self._returning = False
+        self._ending = False
+        self._breaches = 0
+        self._disturbed = 0  # disturbances since the last completed hover
+        self._short = 0  # short hovers in a row
+        self._last_fix: tuple[float, tuple[float, float]] | None = None
+        self._last_mode: str | None = None
+        self._stale = False
+        self._overspeed = 0
+        self._last_vel_t: float | None = None
+        self.end_action_sent: str | None = None
+
+    def request_stop(self, why: str) -> None:
+        """Ask the mission to end at its next check with `flight.signal_action` (from a
+        signal handler; safe to call from the event loop at any time)."""
+        if self._stop_request is None:
+            self._stop_request = why
 
     # ---- the loop, top to bottom -------------------------------------------------------
     async def run(self) -> dict:
         cfg = self.cfg
-        self.log.append("config", None, config=cfg.to_dict())
+        if self.resume:
+            self.log.append("event", None, kind="resume_requested")
+        else:
+            self.log.append("config", None, config=cfg.to_dict())
         end: MissionEnd | None = None
         try:
             await self._connect()
-            await self._take_off_or_require_airborne()
-            queue = [tuple(map(float, wp)) for wp in cfg.flight.start_waypoints]
-            while True:
-                planned = not queue  # an iteration = a hover after the start waypoints
-                target = queue.pop(0) if queue else self._plan()
-                await self._fly_to(target)
-                hover = await self._hover()                       # read
-                self._record(hover)                               # estimate wind
-                post = self._update(hover)                        # simulate, score
-                if planned:
-                    self.s.iteration += 1
-                if not queue:
-                    self._check_converged(post)
-                self._check_budget()
+            if self.resume:
+                self._restore()
+            else:
+                await self._take_off_or_require_airborne()
+            await self._search()
         except MissionEnd as e:
             end = e
+        except UnsafeCommand as e:
+            end = MissionEnd("unsafe_command", str(e), action="hold")
         except LinkError as e:
             end = MissionEnd("link_error", str(e), command_end=False)
-        self.log.append("event", self._now(), kind="end", reason=end.reason, message=str(end))
+        self.log.append("event", self._now(), kind="end", reason=end.reason, message=str(end),
+                        sensor=self.sensor.counts())
         if end.command_end:
-            await self._end_action()
+            await self._end_action(end.action or cfg.flight.end_action)
         return self._finish(end)
+
+    async def _search(self) -> None:
+        f = self.cfg.flight
+        while True:
+            if self._pending is None:
+                planned = not self._queue  # an iteration = a hover after the start waypoints
+                target = self._queue.pop(0) if self._queue else self._plan()
+                self._pending = (target, planned)
+                self._checkpoint()
+            target, planned = self._pending
+            try:
+                await self._fly_to(target)
+                hover = await self._hover()                   # read
+            except _Disturbance as d:
+                await self._on_disturbance(d)
+                continue                                      # fly the same target again
+            self._disturbed = 0
+            if hover.short:                                   # flight.short_hover: skip
+                self._short += 1
+                self.log.append("event", self._now(), kind="hover_skipped",
+                                valid=len(hover.gas), in_a_row=self._short)
+                if self._short >= f.max_short_hovers:
+                    raise MissionEnd("sensor_dead", f"{self._short} short hovers in a row "
+                                     f"(under {f.min_valid_readings} valid readings each)")
+            else:
+                self._short = 0
+            post = None
+            if len(hover.gas):
+                self._record(hover)                           # estimate wind
+                post = self._update(hover)                    # simulate, score
+            if planned:
+                self.s.iteration += 1
+            self._pending = None
+            self._checkpoint()
+            if not self._queue and post is not None:
+                self._check_converged(post)
+            elif self.s.iteration >= f.max_iterations:
+                raise MissionEnd("max_iterations", f"{f.max_iterations} iterations done")
+            self._check_budget()
 
     # ---- phases ------------------------------------------------------------------------
     async def _connect(self) -> None:
@@ -151,6 +251,9 @@ class Mission:
         st = self.link.state()
         home = st.home or st.position
         self.home_abs_alt = home.abs_alt_m - (0.0 if st.home else st.position.rel_alt_m)
+        self.home_en = self.origin.to_local(home.lat_deg, home.lon_deg)
+        self._last_mode = st.flight_mode
+        self.sensor.restart(self._now())
         self.log.append("event", st.time_s, kind="connected", mode=st.flight_mode,
                         in_air=st.in_air, home_lat=home.lat_deg, home_lon=home.lon_deg,
                         home_abs_alt_m=self.home_abs_alt)
@@ -165,21 +268,64 @@ class Mission:
                              command_end=False)
         else:
             self._phase("takeoff")
-            await self._command("arm", self.link.arm())
+            await self._command("arm", self.link.arm)
             self._pilot_check = True  # from here on a mode we did not command is the pilot's
-            await self._command("takeoff", self.link.takeoff(self.cfg.flight.altitude_m),
-                                alt_m=self.cfg.flight.altitude_m)
+            alt = self.cfg.flight.altitude_m
+            await self._command("takeoff", lambda: self.link.takeoff(alt), alt_m=alt)
             await self._wait(lambda s: s.position is not None and s.position.rel_alt_m
                              >= 0.9 * self.cfg.flight.altitude_m, self.cfg.flight.leg_timeout_s,
                              "takeoff_timeout", "did not reach the takeoff altitude")
         self._pilot_check = True
         self.s.t_takeoff_s = self._now()
         self.s.path.append(self._here())
+        self._checkpoint()
 
+    def _restore(self) -> None:
+        """Resume: the vehicle must be airborne in the agent's mode; the counters and plan
+        come from the checkpoint, the estimator from replaying every logged reading."""
+        st = self.link.state()
+        if not st.in_air:
+            raise MissionEnd("resume_refused", "the vehicle is not airborne; a mission is "
+                             "resumed only in the air", command_end=False)
+        if st.flight_mode not in _SEARCH:
+            raise MissionEnd("resume_refused", f"the vehicle is in {st.flight_mode}, not in "
+                             f"the agent's mode ({'/'.join(sorted(_SEARCH))}); the pilot or "
+                             "the autopilot has it", command_end=False)
+        cp = read_checkpoint(self.run_dir) or {}
+        records, torn = read_flightlog(self.run_dir / "flight.jsonl")
+        s = self.s
+        s.iteration = int(cp.get("iteration", 0))
+        s.distance_m = float(cp.get("distance_m", 0.0))
+        s.t_takeoff_s = cp.get("t_takeoff_s", self._now())
+        s.path = [tuple(p) for p in cp.get("path", [])] or [self._here()]
+        s.waypoints = [tuple(p) for p in cp.get("waypoints", [])]
+        s.map_history = [tuple(p) for p in cp.get("map_history", [])]
+        if "queue" in cp:
+            self._queue = [tuple(p) for p in cp["queue"]]
+        pend = cp.get("pending")
+        self._pending = None if pend is None else (tuple(pend[0]), bool(pend[1]))
+        if cp.get("home_abs_alt_m") is not None:
+            self.home_abs_alt = float(cp["home_abs_alt_m"])
+            self.home_en = tuple(cp["home_en"])
+        self._breaches = int(cp.get("breaches", 0))
+        meas = measurements_from_log(records)
+        self.wind = wind_from_log(records) or WindSeries.from_samples([], [], [])
+        if len(meas):
+            first = self.wind(float(meas.t_s[0]))
+            self.ogs = OneShotGridSearch(self.cfg, float(meas.t_s[0]),
+                                         first_wind_mps=math.hypot(*first),
+                                         backend=self.backend)
+            self.ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, self.wind)
+            s.post = self.ogs.posterior()
+        self._pilot_check = True
+        self.log.append("event", self._now(), kind="resumed", n_readings=len(meas),
+                        torn_lines=torn, iteration=s.iteration, mode=st.flight_mode,
+                        pending=None if self._pending is None else list(self._pending[0]))
+        self._checkpoint()
     def _plan(self) -> tuple[float, float]:
         self._phase("plan")
         f = self.cfg.flight
-        choice = choose_next(f.planner, self.ogs, self.s.post, self._here(), self.fence,
+        choice = choose_next(f.planner, self.ogs, self.s.post, self._here(), self.fence.box,
                              f.max_leg_m, hover_readings=max(f.hover_s / 5.0, 1.0),
                              seed=self.s.iteration)
         self.log.append("plan", self._now(), rule=choice.rule, east_m=choice.east_m,
@@ -190,55 +336,70 @@ class Mission:
     async def _fly_to(self, target: tuple[float, float]) -> None:
         f = self.cfg.flight
         cur = self._here()
-        (e, n), clipped = constrain(cur, target, self.fence, f.max_leg_m)
+        (e, n), clipped = safety.constrain_target(self.fence, cur, target)
         if clipped:
             self.log.append("event", self._now(), kind="clipped", asked=list(target),
                             sent=[e, n])
         self._phase("fly")
-        lat, lon = self.origin.to_wgs84(e, n)
-        alt = self.home_abs_alt + f.altitude_m
         self.s.waypoints.append((e, n))
-        await self._command("goto", self.link.goto(lat, lon, alt, 0.0), east_m=e, north_m=n,
-                            lat=lat, lon=lon, abs_alt_m=alt)
+        await self._send_goto((e, n))
         await self._wait(lambda s: self._dist_to(s, e, n) <= f.arrive_tol_m, f.leg_timeout_s,
                          "leg_timeout", f"waypoint ({e:.1f}, {n:.1f}) not reached")
         here = self._here()
         self.s.distance_m += math.hypot(here[0] - cur[0], here[1] - cur[1])
         self.s.path.append(here)
 
+    async def _send_goto(self, target: tuple[float, float], returning: bool = False) -> None:
+        """The one place a goto is sent: refused (UnsafeCommand) unless the target is inside
+        the fence, the altitude in the band and the leg within the limit."""
+        alt = self.cfg.flight.altitude_m
+        safety.assert_safe_goto(self.fence, self._here(), target, alt, returning)
+        e, n = target
+        lat, lon = self.origin.to_wgs84(e, n)
+        abs_alt = self.home_abs_alt + alt
+        await self._command("goto", lambda: self.link.goto(lat, lon, abs_alt, 0.0), east_m=e,
+                            north_m=n, lat=lat, lon=lon, abs_alt_m=abs_alt)
+
     async def _hover(self) -> Hover:
-        """Hold for hover_s (vehicle clock) collecting valid gas readings. A hover with too
-        few is extended once by the same time; still too few = the sensor is dead."""
+        """Hold for hover_s (vehicle clock) collecting valid gas readings. A short hover
+        (under min_valid_readings) is extended by the same time up to max_short_hovers
+        times (flight.short_hover: repeat; then the sensor is dead) or returned marked
+        short (skip)."""
         f, sen = self.cfg.flight, self.cfg.sensor
         self._phase("hover")
-        self._sense()  # what arrived in transit is not a hover reading
+        for r in self._sense():  # what arrived in transit is not a hover reading
+            self.sensor.seen(r.t_s, r.name)
         t0 = self._now()
-        ts, gs, rejected = [], [], 0
-        for _attempt in range(2):
+        ts, gs, rejected = [], [], Counter()
+        attempts = f.max_short_hovers if f.short_hover == "repeat" else 1
+        for attempt in range(attempts):
             t_end = self._now() + f.hover_s
             while self._now() < t_end:
                 await asyncio.sleep(self.poll_s)
-                self._check_vehicle()
+                await self._guard()
                 for r in self._sense():
-                    if (r.name == sen.name and math.isfinite(r.value)
-                            and sen.min_value <= r.value <= sen.max_value):
+                    why = self.sensor.check(r.t_s, r.name, r.value)
+                    if why is None:
                         ts.append(r.t_s)
                         gs.append(r.value)
                         self.s.last_gas = r.value
                     else:
-                        rejected += 1
+                        rejected[why] += 1
                 self._show()
             if len(gs) >= f.min_valid_readings:
                 break
-            self.log.append("event", self._now(), kind="hover_extended", valid=len(gs))
-        if len(gs) < f.min_valid_readings:
+            self.log.append("event", self._now(), kind="hover_extended"
+                            if f.short_hover == "repeat" else "hover_short", valid=len(gs),
+                            attempt=attempt + 1, rejected=dict(rejected))
+        short = len(gs) < f.min_valid_readings
+        if short and f.short_hover == "repeat":
             raise MissionEnd("sensor_dead", f"only {len(gs)} valid gas readings in "
-                             f"{2 * f.hover_s:.0f} s hovering; check the sensor "
-                             f"(name {sen.name!r})")
+                             f"{attempts * f.hover_s:.0f} s hovering; check the sensor "
+                             f"(name {sen.name!r}; rejected: {dict(rejected) or 'none'})")
         here = self._here()
         order = np.argsort(ts, kind="stable")
-        return Hover(t0, self._now(), here[0], here[1], np.asarray(ts)[order],
-                     np.asarray(gs)[order], rejected)
+        return Hover(t0, self._now(), here[0], here[1], np.asarray(ts, float)[order],
+                     np.asarray(gs, float)[order], dict(rejected), short)
 
     def _sense(self) -> list:
         """Feed attitude to the wind tracker, keep the autopilot's wind; return new gas."""
@@ -258,14 +419,22 @@ class Mission:
             ap_en = (float(np.mean([x.east_mps for x in ap])),
                      float(np.mean([x.north_mps for x in ap]))) if ap else None
             we, wn, src = w.east_mps, w.north_mps, "attitude"
+            disagree = None
+            if ap_en is not None:
+                disagree = math.hypot(w.east_mps - ap_en[0], w.north_mps - ap_en[1])
             if ap_en is not None and mode == "prefer":
                 (we, wn), src = ap_en, "autopilot"
             elif ap_en is not None and mode == "fuse":
                 we, wn, src = (we + ap_en[0]) / 2, (wn + ap_en[1]) / 2, "fused"
+            flagged = disagree is not None and disagree > self.cfg.wind.max_disagreement_mps
             self.log.append("wind", t_b, t_start_s=t_a, t_end_s=t_b, east_mps=we, north_mps=wn,
                             source=src, n_samples=w.n_used, n_rejected=w.n_rejected,
                             attitude_east_mps=w.east_mps, attitude_north_mps=w.north_mps,
-                            autopilot=None if ap_en is None else list(ap_en))
+                            autopilot=None if ap_en is None else list(ap_en),
+                            flagged=flagged)
+            if flagged:
+                self.log.append("event", t_b, kind="wind_disagrees", difference_mps=disagree,
+                                attitude=[w.east_mps, w.north_mps], autopilot=list(ap_en))
             # the window's mean holds over the window (same history online and offline)
             self.wind = self.wind.appended(t_a, we, wn).appended(t_b, we, wn)
         self._apw = [x for x in self._apw if x.t_s >= self._now()]
@@ -275,7 +444,8 @@ class Mission:
             self.log.append("reading", float(t), east_m=h.east_m, north_m=h.north_m,
                             alt_m=alt, gas=float(g), wind_east_mps=we, wind_north_mps=wn)
         if h.rejected:
-            self.log.append("event", self._now(), kind="readings_rejected", count=h.rejected)
+            self.log.append("event", self._now(), kind="readings_rejected",
+                            count=sum(h.rejected.values()), reasons=h.rejected)
 
     def _update(self, h: Hover) -> Posterior:
         self._phase("update")
@@ -311,29 +481,35 @@ class Mission:
             raise MissionEnd("max_iterations", f"{f.max_iterations} iterations done")
 
     def _check_budget(self) -> None:
+        """The flight-time budget, keeping the time to fly home (after each hover)."""
         f = self.cfg.flight
-        st = self.link.state()
-        if st.battery_remaining is not None and st.battery_remaining < f.min_battery:
-            raise MissionEnd("battery", f"battery {st.battery_remaining:.0%} under "
-                             f"{f.min_battery:.0%}")
-        if self.s.t_takeoff_s is not None and self._now() - self.s.t_takeoff_s > f.max_flight_s:
-            raise MissionEnd("flight_time", f"flight time over {f.max_flight_s:.0f} s")
+        if self.s.t_takeoff_s is None:
+            return
+        elapsed = self._now() - self.s.t_takeoff_s
+        left = safety.time_left_s(elapsed, f.max_flight_s, self._dist_home(), f.altitude_m,
+                                  f.speed_mps, f.reserve_factor)
+        if left < 0:
+            raise MissionEnd("flight_time", f"flight time {elapsed:.0f} s: no time left in "
+                             f"the {f.max_flight_s:.0f} s budget after keeping the way home",
+                             action=f.reserve_action)
 
-    async def _end_action(self) -> None:
-        action = self.cfg.flight.end_action
+    async def _end_action(self, action: str) -> None:
         st = self.link.state()
         if st.in_air is False:
             return
+        self._ending = True
         self._phase(f"end:{action}")
         try:
             if action == "land":
-                await self._command("land", self.link.land())
+                await self._command("land", self.link.land)
             elif action == "rtl":
-                await self._command("rtl", self.link.return_to_launch())
+                await self._command("rtl", self.link.return_to_launch)
             else:
-                await self._command("hold", self.link.hold())
-        except (LinkError, MissionEnd) as e:
-            self.log.append("event", self._now(), kind="end_action_failed", message=str(e))
+                await self._command("hold", self.link.hold)
+            self.end_action_sent = action
+        except (LinkError, MissionEnd, _LinkDown) as e:
+            self.log.append("event", self._now(), kind="end_action_failed", action=action,
+                            message=str(e))
 
     def _finish(self, end: MissionEnd) -> dict:
         post = self.s.post
@@ -342,14 +518,13 @@ class Mission:
         extra = dict(iterations=self.s.iteration, distance_flown_m=self.s.distance_m,
                      flight_time_s=flight_s, converged=end.reason == "converged",
                      end_reason=end.reason, end_message=str(end),
-                     final_mode=st.flight_mode,
+                     end_action=self.end_action_sent, final_mode=st.flight_mode,
+                     sensor=self.sensor.counts(),
                      waypoints=[list(w) for w in self.s.waypoints])
         if post is None:
             result = {"source": None, **extra}
             (self.run_dir / "result.json").write_text(json.dumps(result, indent=2))
         else:
-            from .flightlog import measurements_from_log, read_flightlog
-
             records, _ = read_flightlog(self.run_dir / "flight.jsonl")
             meas = measurements_from_log(records)
             result = write_outputs(self.run_dir, post, self.wind, self.cfg, meas,
@@ -361,14 +536,109 @@ class Mission:
         self._phase("done")
         return result
 
+    # ---- faults ------------------------------------------------------------------------
+    async def _on_disturbance(self, d: _Disturbance) -> None:
+        """The hover in progress is discarded. Outside the fence: return or end."""
+        fc = self.cfg.fence
+        self._disturbed += 1
+        self.log.append("event", self._now(), kind=d.kind, message=str(d), **d.fields)
+        if self._disturbed > fc.max_returns + 2:
+            raise MissionEnd("position_unreliable", f"{self._disturbed} position faults "
+                             "without completing a hover")
+        here = self._here()
+        if safety.contains(self.fence, here, tol_m=self.cfg.flight.arrive_tol_m):
+            return
+        self._breaches += 1
+        if fc.outside_action == "end" or self._breaches > fc.max_returns:
+            why = ("fence.outside_action is 'end'" if fc.outside_action == "end"
+                   else f"more than fence.max_returns ({fc.max_returns}) breaches")
+            raise MissionEnd("fence_breach", f"vehicle at ({here[0]:.1f}, {here[1]:.1f}) "
+                             f"is outside the fence; {why}")
+        back = safety.nearest_inside(self.fence, here, fc.return_inset_m)
+        self.log.append("event", self._now(), kind="fence_return", at=list(here),
+                        to=list(back), breaches=self._breaches)
+        self._returning = True
+        try:
+            await self._send_goto(back, returning=True)
+            await self._wait(lambda s: self._dist_to(s, *back) <= self.cfg.flight.arrive_tol_m,
+                             self.cfg.flight.leg_timeout_s, "fence_breach",
+                             f"could not return inside the fence to ({back[0]:.1f}, "
+                             f"{back[1]:.1f})")
+        finally:
+            self._returning = False
+        self._last_fix = None
+
+    async def _await_link(self) -> None:
+        """Link lost: send nothing; wait (wall clock) for it to come back in the mode it was
+        left in, else end the mission without commands."""
+        lc = self.cfg.link
+        mode_before = self._last_mode
+        t_lost = time.monotonic()
+        self.log.append("event", self._now(), kind="link_lost", mode=mode_before,
+                        wait_s=lc.reconnect_timeout_s)
+        while not self.link.state().connected:
+            if self._stop_request is not None:
+                raise MissionEnd("signal", f"stopped by {self._stop_request} while the link "
+                                 "was down; nothing could be sent", command_end=False)
+            if time.monotonic() - t_lost > lc.reconnect_timeout_s:
+                raise MissionEnd("link_lost", f"vehicle link lost for over "
+                                 f"{lc.reconnect_timeout_s:.0f} s; the autopilot's own "
+                                 "failsafe is in charge", command_end=False)
+            await asyncio.sleep(max(self.poll_s, 0.05))
+        # the link is back: let fresh telemetry arrive (bounded), then check it
+        t_back = time.monotonic()
+        while time.monotonic() - t_back < 1.0:
+            await asyncio.sleep(max(self.poll_s, 0.05))
+        st = self.link.state()
+        out_s = time.monotonic() - t_lost
+        if st.flight_mode != mode_before:
+            raise MissionEnd("link_lost", f"link back after {out_s:.1f} s but the vehicle is "
+                             f"in {st.flight_mode} (left in {mode_before}): the autopilot or "
+                             "the pilot has it; the agent does not resume", command_end=False)
+        here = self._here()
+        inside = safety.contains(self.fence, here, tol_m=self.cfg.flight.arrive_tol_m)
+        self.log.append("event", self._now(), kind="link_restored", outage_s=out_s,
+                        mode=st.flight_mode, east_m=here[0], north_m=here[1], inside=inside)
+        self.sensor.restart(self._now())
+        self._last_fix = None
+        for r in self._sense():  # whatever arrived around the outage is not trusted
+            self.sensor.seen(r.t_s, r.name)
+
     # ---- helpers -----------------------------------------------------------------------
-    async def _command(self, kind: str, coro, **fields) -> None:
-        self.log.append("command", self._now(), kind=kind, **fields)
-        # until the vehicle reports one of the new modes, the mode it was in (and the ones
-        # allowed before) may still be reported: mode telemetry lags the commands
-        self._mode_ok = self._mode_ok | {self.link.state().flight_mode} | _MODES_AFTER[kind]
-        self._mode_next = _MODES_AFTER[kind]
-        await coro
+    async def _command(self, kind: str, make, **fields) -> None:
+        """Send a command (`make()` returns the awaitable), retrying a denied or unanswered
+        one link.command_retries times with doubling backoff (wall clock), watching the
+        vehicle meanwhile. All attempts failed = MissionEnd('command_failed')."""
+        lc = self.cfg.link
+        err: Exception | None = None
+        for attempt in range(lc.command_retries + 1):
+            if not self.link.state().connected:
+                if self._ending:
+                    raise LinkError(f"{kind}: vehicle link lost")
+                await self._await_link()
+            self.log.append("command", self._now(), kind=kind, **fields,
+                            **({"attempt": attempt + 1} if attempt else {}))
+            # until the vehicle reports one of the new modes, the mode it was in (and the
+            # ones allowed before) may still be reported: mode telemetry lags the commands
+            self._mode_ok = self._mode_ok | {self.link.state().flight_mode} | _MODES_AFTER[kind]
+            self._mode_next = _MODES_AFTER[kind]
+            try:
+                await make()
+                return
+            except LinkError as e:
+                err = e
+                self.log.append("event", self._now(), kind="command_failed", command=kind,
+                                attempt=attempt + 1, message=str(e))
+            if attempt < lc.command_retries:
+                t_end = time.monotonic() + lc.command_backoff_s * 2 ** attempt
+                while (left := t_end - time.monotonic()) > 0:  # back off, keeping watch
+                    await asyncio.sleep(min(left, max(self.poll_s, 0.05)))
+                    for r in self._sense():  # not hover readings, but the sensor is alive
+                        self.sensor.seen(r.t_s, r.name)
+                    if not self._ending:
+                        await self._guard()
+        raise MissionEnd("command_failed", f"{kind} failed {lc.command_retries + 1} times "
+                         f"(last: {err}); the mission ends")
 
     async def _wait(self, cond, timeout_s: float, reason: str, message: str) -> None:
         """Wait on the vehicle clock for cond(state), checking safety meanwhile."""
@@ -377,24 +647,98 @@ class Mission:
             if self._now() > t_end:
                 raise MissionEnd(reason, f"{message} within {timeout_s:.0f} s")
             await asyncio.sleep(self.poll_s)
-            self._sense()
-            self._check_vehicle()
+            for r in self._sense():
+                self.sensor.seen(r.t_s, r.name)
+            await self._guard()
             self._show()
 
+    async def _guard(self) -> None:
+        """Every safety check, each poll; a lost link is waited for here."""
+        try:
+            self._check_vehicle()
+        except _LinkDown:
+            await self._await_link()
+            self._check_vehicle()
+
     def _check_vehicle(self) -> None:
+        f = self.cfg.flight
+        if self._stop_request is not None:
+            raise MissionEnd("signal", f"stopped by {self._stop_request}",
+                             action=f.signal_action)
         st = self.link.state()
         if not st.connected:
-            raise MissionEnd("link_lost", "vehicle link lost; the autopilot's own failsafe "
-                             "is in charge", command_end=False)
+            raise _LinkDown()
         if self._mode_next and st.flight_mode in self._mode_next:
             self._mode_ok, self._mode_next = self._mode_next, None
         if self._pilot_check and st.flight_mode not in self._mode_ok:
             raise MissionEnd("pilot_override", f"flight mode changed to {st.flight_mode} "
                              "by someone else; the agent stopped commanding",
                              command_end=False)
-        if st.battery_remaining is not None and st.battery_remaining < self.cfg.flight.min_battery:
-            raise MissionEnd("battery", f"battery {st.battery_remaining:.0%} under "
-                             f"{self.cfg.flight.min_battery:.0%}")
+        self._last_mode = st.flight_mode
+        if st.battery_remaining is not None and self._pilot_check:
+            need = safety.battery_reserve(self._dist_home(), f.altitude_m, speed_mps=f.speed_mps,
+                                          use_per_min=f.battery_use_per_min,
+                                          min_battery=f.min_battery, factor=f.reserve_factor)
+            if st.battery_remaining < need:
+                raise MissionEnd("battery", f"battery {st.battery_remaining:.0%} under the "
+                                 f"reserve {need:.0%} ({f.min_battery:.0%} + the way home, "
+                                 f"{self._dist_home():.0f} m)", action=f.reserve_action)
+        now = self._now()
+        if self.sensor.dead(now):
+            raise MissionEnd("sensor_dead", f"no {self.cfg.sensor.name} reading for "
+                             f"{self.sensor.silent_s(now):.0f} s (sensor.dead_timeout_s "
+                             f"{self.cfg.sensor.dead_timeout_s:.0f} s)")
+        stale = self.sensor.stale(now)
+        if stale != self._stale:
+            self._stale = stale
+            self.log.append("event", now, kind="sensor_stale" if stale else "sensor_recovered",
+                            silent_s=self.sensor.silent_s(now))
+        if not self._pilot_check or st.position is None:
+            return
+        v = st.velocity
+        if v is not None and v.t_s != self._last_vel_t:
+            self._last_vel_t = v.t_s
+            fast = safety.overspeed(v.east_mps, v.north_mps, self.fence.max_speed_mps)
+            self._overspeed = self._overspeed + 1 if fast else 0
+            if self._overspeed >= 3:
+                speed = math.hypot(v.east_mps, v.north_mps)
+                raise MissionEnd("overspeed", f"ground speed {speed:.1f} m/s over "
+                                 f"fence.max_speed_mps {self.fence.max_speed_mps} m/s",
+                                 action="hold")
+        if self._returning:
+            return
+        here = self.origin.to_local(st.position.lat_deg, st.position.lon_deg)
+        fix = (st.position.t_s, here)
+        last, self._last_fix = self._last_fix, fix
+        if last is not None and fix[0] != last[0]:
+            jump = safety.position_jump(last, fix, self.fence.max_speed_mps)
+            if jump is not None:
+                raise _Disturbance("position_jump", f"position jumped {jump:.1f} m in "
+                                   f"{fix[0] - last[0]:.2f} s", jump_m=jump, at=list(here))
+        if not safety.contains(self.fence, here, tol_m=f.arrive_tol_m):
+            raise _Disturbance("fence_breach", f"vehicle at ({here[0]:.1f}, {here[1]:.1f}) "
+                               "outside the fence", at=list(here))
+
+    def _checkpoint(self) -> None:
+        s = self.s
+        write_checkpoint(self.run_dir, {
+            "iteration": s.iteration, "distance_m": s.distance_m, "t_takeoff_s": s.t_takeoff_s,
+            "path": [list(p) for p in s.path], "waypoints": [list(p) for p in s.waypoints],
+            "map_history": [list(map(float, p)) for p in s.map_history],
+            "queue": [list(p) for p in self._queue],
+            "pending": None if self._pending is None else [list(self._pending[0]),
+                                                           self._pending[1]],
+            "home_abs_alt_m": self.home_abs_alt,
+            "home_en": None if self.home_en is None else list(self.home_en),
+            "breaches": self._breaches, "n_readings": 0 if self.ogs is None else self.ogs.n,
+        })
+
+    def _dist_home(self) -> float:
+        st = self.link.state()
+        if self.home_en is None or st.position is None:
+            return 0.0
+        here = self.origin.to_local(st.position.lat_deg, st.position.lon_deg)
+        return math.hypot(here[0] - self.home_en[0], here[1] - self.home_en[1])
 
     def _now(self) -> float:
         t = self.link.state().time_s

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import fluid_kernels, fluid_reference
 from .config import Config
 from .fluid import Grid, UniformWindPlume, choose_dt
 
@@ -126,23 +127,21 @@ def correlation_weights(t_s: np.ndarray, correlation_s: float) -> np.ndarray:
 
 
 def score(M: np.ndarray, g: np.ndarray, w: np.ndarray, *, floor: float, rho: float,
-          eps: float, a_max: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+          eps: float, a_max: float = np.inf, backend: str = "numba"
+          ) -> tuple[np.ndarray, np.ndarray]:
     """Log-likelihood (m,) and fitted release scale (m,) of every candidate.
 
     M (k, m) predicted readings for unit release; g (k,) readings minus ambient; w (k,)
     weights. See the module docstring for the model.
     """
+    m = M.shape[1]
+    ll, a = np.zeros(m), np.zeros(m)
     if M.shape[0] == 0:
-        return np.zeros(M.shape[1]), np.zeros(M.shape[1])
-    s2 = floor**2 + (rho * np.maximum(g, 0.0)) ** 2
-    ws = (w / s2)[:, None]
-    num = (ws * g[:, None] * M).sum(axis=0)
-    den = (ws * M * M).sum(axis=0)
-    a = np.where(den > 0, np.maximum(num, 0.0) / np.where(den > 0, den, 1.0), 0.0)
-    a = np.minimum(a, a_max)  # a candidate whose plume misses every reading is unidentified
-    pred = M * a[None, :]
-    var = floor**2 + (rho**2 + eps**2) * pred * pred
-    ll = -0.5 * (w[:, None] * ((g[:, None] - pred) ** 2 / var + np.log(var))).sum(axis=0)
+        return ll, a
+    k = fluid_kernels if backend == "numba" else fluid_reference
+    k.score_candidates(np.ascontiguousarray(M, dtype=float), np.asarray(g, dtype=float),
+                       np.asarray(w, dtype=float), float(floor), float(rho), float(eps),
+                       float(a_max), ll, a)
     return ll, a
 
 
@@ -210,8 +209,10 @@ class OneShotGridSearch:
                         courant=cfg.model.courant)
               if cfg.model.dt_s == "auto" else float(cfg.model.dt_s))
         t0 = t_first_s - spinup_s(cfg, first_wind_mps)
+        self.backend = backend
         self.sim = UniformWindPlume(mg, 0.0, 0.0, 1.0, cfg.model.diffusivity_m2ps, dt,
-                                    t0_s=t0, backend=backend)
+                                    t0_s=t0, backend=backend,
+                                    diffusion_tol=cfg.model.diffusion_tol)
         self.rows: list[np.ndarray] = []
         self.t: list[float] = []
         self.east: list[float] = []
@@ -261,7 +262,7 @@ class OneShotGridSearch:
         w = correlation_weights(np.asarray(self.t), self.cfg.model.correlation_s)
         ll, a = score(self.matrix(), g, w, floor=self.cfg.sensor.noise_floor,
                       rho=self.cfg.sensor.noise_fraction, eps=self.cfg.model.model_error,
-                      a_max=self.cfg.model.max_release_rate)
+                      a_max=self.cfg.model.max_release_rate, backend=self.backend)
         return posterior_from_scores(self.grid, ll, a, ambient, self.n)
 
     def predict(self, east_m: np.ndarray, north_m: np.ndarray, post: Posterior) -> np.ndarray:

@@ -13,7 +13,7 @@ sensor:
 model:
   cell_m: 1.0
   candidate_spacing_m: 1.0
-  diffusivity_m2ps: 2.0
+  diffusivity_m2ps: 1.5
 flight:
   altitude_m: 4.0
   hover_s: 15

@@ -3,8 +3,11 @@ fast evaluation runs: no MAVLink, the same point-mass dynamics and drag-tilt mod
 scripted MAVLink vehicle, a vehicle clock running `speedup` times faster than the wall
 (time spent computing the truth plume excluded, so a slow truth never makes it jump).
 
-Test hooks: `pilot_mode(mode)` (a pilot's mode switch), `link_up` (False = link lost),
-`battery` (set the remaining fraction), `deny` (command kinds to deny).
+Test hooks: `pilot_mode(mode)` (a pilot's mode switch), `link_up` (False = link lost, True
+= back), `battery` (set the remaining fraction), `deny` / `ignore` (command kinds to deny /
+leave unanswered), `gps_offset` (east, north m added to the reported position; like an
+autopilot trusting a bad GPS, the controller then steers the *reported* position to the
+target, so the vehicle itself moves by minus the offset).
 """
 
 from __future__ import annotations
@@ -60,6 +63,8 @@ class InProcessVehicle:
         self.battery = 1.0
         self.link_up = True
         self.deny: set[str] = set()
+        self.ignore: set[str] = set()
+        self.gps_offset = np.zeros(2)
         self.t = 0.0
         self._wall0: float | None = None
         self._next_gas = self._next_att = 0.0
@@ -83,6 +88,7 @@ class InProcessVehicle:
         self.t += dt
         if self.in_air and self.target is not None:
             d = self.target - self.pos
+            d[:2] -= self.gps_offset
             dist = float(np.hypot(d[0], d[1]))
             want = np.zeros(3)
             if dist > 1e-3:
@@ -123,6 +129,10 @@ class InProcessVehicle:
         vel = Velocity(self.t, float(self.vel[1]), float(self.vel[0]), float(-self.vel[2]))
         return att, vel
 
+    def _estimate(self) -> np.ndarray:
+        """Where the vehicle believes it is (the reported position), east/north/up."""
+        return self.pos + np.array([*self.gps_offset, 0.0])
+
     # ---- VehicleLink ------------------------------------------------------------------
     async def connect(self, timeout_s: float) -> None:
         if not self.link_up:
@@ -130,7 +140,8 @@ class InProcessVehicle:
         self._wall0 = time.monotonic()
 
     def _position(self) -> Position:
-        lat, lon = self.origin.to_wgs84(float(self.pos[0]), float(self.pos[1]))
+        lat, lon = self.origin.to_wgs84(float(self.pos[0] + self.gps_offset[0]),
+                                        float(self.pos[1] + self.gps_offset[1]))
         return Position(self.t, lat, lon, self.home_alt + float(self.pos[2]), float(self.pos[2]))
 
     def state(self) -> VehicleState:
@@ -166,6 +177,8 @@ class InProcessVehicle:
             raise LinkError(f"{kind}: no answer (link down)")
         if kind in self.deny:
             raise LinkError(f"{kind}: denied by the vehicle")
+        if kind in self.ignore:
+            raise LinkError(f"{kind}: no answer (command not acknowledged)")
 
     async def arm(self) -> None:
         self._cmd("arm")
@@ -187,12 +200,12 @@ class InProcessVehicle:
 
     async def hold(self) -> None:
         self._cmd("hold")
-        self.mode, self.target = "HOLD", self.pos.copy()
+        self.mode, self.target = "HOLD", self._estimate()
 
     async def land(self) -> None:
         self._cmd("land")
         self.mode = "LAND"
-        self.target = np.array([self.pos[0], self.pos[1], -1.0])
+        self.target = np.array([*self._estimate()[:2], -1.0])
 
     async def return_to_launch(self) -> None:
         self._cmd("rtl")
@@ -206,7 +219,7 @@ class InProcessVehicle:
     def pilot_mode(self, mode: str) -> None:
         self._advance()
         self.mode = mode
-        self.target = self.pos.copy()
+        self.target = self._estimate()
 
     def local_position(self) -> tuple[float, float, float]:
         self._advance()

@@ -63,7 +63,20 @@ def run_vehicle(args) -> int:
         pass
     finally:
         vehicle.stop()
+        if args.state_out:
+            write_vehicle_state(vehicle, args.state_out)
     return 0
+
+
+def write_vehicle_state(vehicle, path) -> None:
+    """The vehicle's final truth (site frame) and its command log, for tests: written by the
+    vehicle process when it stops, never read by the agent."""
+    import dataclasses
+
+    state = dataclasses.asdict(vehicle.truth_state())
+    state["commands"] = [{"t_s": t, "command": d, "result": r}
+                         for t, d, r in vehicle.command_log]
+    Path(path).write_text(json.dumps(state, indent=2))
 
 
 def _scenario(args) -> Scenario:
@@ -83,6 +96,32 @@ def _stop(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
             proc.wait()
 
 
+def vehicle_command(scenario: str, config: str, port: int, run_dir: str | Path,
+                    seed: int | None = None) -> list[str]:
+    return [sys.executable, "-m", "sim_harness.sitl", "vehicle", "--scenario", scenario,
+            "--config", config, "--port", str(port), "--state-out",
+            str(Path(run_dir) / "vehicle_state.json")] + (
+                ["--seed", str(seed)] if seed is not None else [])
+
+
+def agent_command(config: str | None, port: int, run_dir: str | Path, *, quiet: bool = True,
+                  resume: bool = False) -> list[str]:
+    """`agent fly` against the vehicle on `port`; `resume` continues the run in run_dir."""
+    cmd = [sys.executable, "-m", "agent.cli", "fly", "--url", f"udpin://127.0.0.1:{port}"]
+    cmd += ["--resume", str(run_dir)] if resume else ["--run-dir", str(run_dir)]
+    cmd += ["--config", config] if config else []
+    return cmd + (["--quiet"] if quiet else [])
+
+
+def child_env() -> dict:
+    return dict(os.environ, PYTHONUNBUFFERED="1")
+
+
+def stop_process(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
+    """SIGTERM, then SIGKILL after grace_s; waits. Idempotent."""
+    _stop(proc, grace_s)
+
+
 def run_sitl(scenario: str, config: str, run_dir: str | Path, *, seed: int | None = None,
              timeout_s: float = 900.0, quiet: bool = False) -> dict:
     """Run one SITL mission; return result.json plus truth and error. Stops everything."""
@@ -93,13 +132,9 @@ def run_sitl(scenario: str, config: str, run_dir: str | Path, *, seed: int | Non
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
-    py = sys.executable
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    vcmd = [py, "-m", "sim_harness.sitl", "vehicle", "--scenario", scenario, "--config", config,
-            "--port", str(port)] + (["--seed", str(seed)] if seed is not None else [])
-    acmd = [py, "-m", "agent.cli", "fly", "--config", config, "--url",
-            f"udpin://127.0.0.1:{port}", "--run-dir", str(run_dir)] + (["--quiet"] if quiet
-                                                                        else [])
+    env = child_env()
+    vcmd = vehicle_command(scenario, config, port, run_dir, seed)
+    acmd = agent_command(config, port, run_dir, quiet=quiet)
     out = None if not quiet else subprocess.DEVNULL
     with open(run_dir / "vehicle.log", "w") as vlog:
         vehicle = subprocess.Popen(vcmd, stdout=vlog, stderr=subprocess.STDOUT, env=env)
@@ -113,6 +148,12 @@ def run_sitl(scenario: str, config: str, run_dir: str | Path, *, seed: int | Non
             if agent is not None:
                 _stop(agent)
             _stop(vehicle)
+    return collect_result(sc, run_dir, rc, port)
+
+
+def collect_result(sc: Scenario, run_dir: Path, rc: int, port: int) -> dict:
+    """result.json plus the agent's exit code, the port, the truth (written now, after the
+    agent stopped), the vehicle's final state and the localization error."""
     truth = sc.truth()
     (run_dir / "truth.json").write_text(json.dumps(truth, indent=2))
     res_path = run_dir / "result.json"
@@ -120,6 +161,8 @@ def run_sitl(scenario: str, config: str, run_dir: str | Path, *, seed: int | Non
     result["agent_exit_code"] = rc
     result["port"] = port
     result["truth"] = truth
+    vs = run_dir / "vehicle_state.json"
+    result["vehicle_state"] = json.loads(vs.read_text()) if vs.exists() else None
     if result.get("source"):
         result["error_m"] = math.hypot(result["source"]["east_m"] - truth["source_east_m"],
                                        result["source"]["north_m"] - truth["source_north_m"])
@@ -134,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.add_argument("--config", required=True)
         ap.add_argument("--port", type=int, required=True)
         ap.add_argument("--seed", type=int)
+        ap.add_argument("--state-out", help="write the final truth state here on exit")
         return run_vehicle(ap.parse_args(argv[1:]))
     ap = argparse.ArgumentParser(prog="sim_harness.sitl", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="configs/scenario_default.yaml")

@@ -177,18 +177,33 @@ class Fault:
       - ``deny_command`` / ``ignore_command``: ``params["command"]`` (MAV_CMD id) is DENIED /
         not acknowledged at all.
       - ``battery_drain``: at ``t_s`` drop the battery by ``params["pct"]`` (one shot).
-      - ``gps_jump``: reported position offset by ``params["east_m"]``, ``params["north_m"]``.
+      - ``gps_jump``: reported position offset by ``params["east_m"]``, ``params["north_m"]``;
+        the controller steers the reported position (as an autopilot trusting a bad GPS
+        does), so the vehicle itself moves by minus the offset.
       - ``gas_freeze`` (repeat the last value), ``gas_spike`` (add ``params["value"]``),
         ``gas_nan`` (report NaN), ``gas_stop`` (send nothing).
+
+    ``relative_to: takeoff`` counts ``t_s`` from the first take-off (the agent's start time
+    on the vehicle clock is not known in advance).
     """
 
     kind: str
     t_s: float
     duration_s: float = math.inf
     params: dict[str, Any] = field(default_factory=dict)
+    relative_to: str = "boot"  # "boot": t_s on the vehicle clock; "takeoff": after take-off
 
-    def active(self, t_s: float) -> bool:
-        return self.t_s <= t_s < self.t_s + self.duration_s
+    def start(self, t_takeoff_s: float | None) -> float:
+        """Vehicle time the fault starts (inf while a take-off-relative one is not due)."""
+        if self.relative_to == "boot":
+            return self.t_s
+        if self.relative_to != "takeoff":
+            raise ValueError(f"fault relative_to {self.relative_to!r}: use boot or takeoff")
+        return math.inf if t_takeoff_s is None else t_takeoff_s + self.t_s
+
+    def active(self, t_s: float, t_takeoff_s: float | None = None) -> bool:
+        t0 = self.start(t_takeoff_s)
+        return t0 <= t_s < t0 + self.duration_s
 
 
 @dataclass
@@ -384,6 +399,7 @@ class ScriptedVehicle:
         self.gas_sent = 0
         # Faults.
         self._faults: list[Fault] = list(config.faults)
+        self._t_takeoff: float | None = None  # vehicle time of the first take-off
         self._fired: set[int] = set()
         # Commands: last (key, wall time, result) for retry idempotency; and a log.
         self._last_cmd: tuple[tuple, float, int] | None = None
@@ -586,7 +602,7 @@ class ScriptedVehicle:
         t = self.vehicle_time()
         now = time.monotonic()
         for f in self._faults:
-            if f.active(t) and f.params.get("command") == cmd:
+            if f.active(t, self._t_takeoff) and f.params.get("command") == cmd:
                 if f.kind == "ignore_command":
                     self.command_log.append((t, f"{self._cmd_name(cmd)} (ignored)", -1))
                     return
@@ -726,6 +742,8 @@ class ScriptedVehicle:
         return ACCEPTED
 
     def _begin_takeoff(self, rel_alt: float) -> None:
+        if self._t_takeoff is None:
+            self._t_takeoff = self.vehicle_time()
         self._nav = "takeoff"
         self._target = (self._e, self._n, rel_alt)
         self._landed_since = None
@@ -767,12 +785,13 @@ class ScriptedVehicle:
             if self._nav != "takeoff":
                 self._nav = "idle"
             return ACCEPTED
+        e, n = self._reported_en(t)
         if name in _LAND_MODES:
             self._nav = "land"
-            self._target = (self._e, self._n, 0.0)
+            self._target = (e, n, 0.0)
         elif name in _RTL_MODES:
             self._nav = "rtl_climb"
-            self._target = (self._e, self._n, max(self._u, self._rtl_alt))
+            self._target = (e, n, max(self._u, self._rtl_alt))
         else:
             self._hold_here()
         return ACCEPTED
@@ -780,10 +799,11 @@ class ScriptedVehicle:
     def _hold_here(self) -> None:
         """Brake and hold at the stopping point."""
         a = max(self.cfg.max_accel_mps2, 0.1)
+        e, n = self._reported_en(self._phys_t)
         self._nav = "track"
         self._target = (
-            self._e + self._ve * abs(self._ve) / (2 * a),
-            self._n + self._vn * abs(self._vn) / (2 * a),
+            e + self._ve * abs(self._ve) / (2 * a),
+            n + self._vn * abs(self._vn) / (2 * a),
             max(self._u, 0.5),
         )
         self._speed_limit = self.cfg.max_speed_mps
@@ -915,9 +935,9 @@ class ScriptedVehicle:
         drop = False
         with self._lock:
             for i, f in enumerate(self._faults):
-                if f.kind == "link_drop" and f.active(t):
+                if f.kind == "link_drop" and f.active(t, self._t_takeoff):
                     drop = True
-                if i in self._fired or t < f.t_s:
+                if i in self._fired or t < f.start(self._t_takeoff):
                     continue
                 if f.kind == "pilot_mode":
                     self._fired.add(i)
@@ -935,7 +955,7 @@ class ScriptedVehicle:
 
     def _fault_active(self, kind: str, t: float) -> Fault | None:
         for f in self._faults:
-            if f.kind == kind and f.active(t):
+            if f.kind == kind and f.active(t, self._t_takeoff):
                 return f
         return None
 
@@ -980,8 +1000,13 @@ class ScriptedVehicle:
             self._u = 0.0
             return
         self._landed = False
-        # Navigation logic.
+        # Navigation logic. Targets are in the frame of the reported position: during a GPS
+        # jump the controller steers the (wrong) estimate, so the vehicle moves by -offset.
         te, tn, tu = self._target
+        jump = self._fault_active("gps_jump", t)
+        if jump is not None:
+            te -= float(jump.params.get("east_m", 0.0))
+            tn -= float(jump.params.get("north_m", 0.0))
         vz_des: float
         if self._nav == "land":
             limit = c.land_speed_mps if self._u < 3.0 else c.descent_rate_mps

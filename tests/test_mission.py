@@ -334,7 +334,8 @@ def test_flight_time_budget_ends_the_mission(tmp_path) -> None:
     # checked after each hover: the first one already exceeds 10 s
     assert result["iterations"] == 0
     assert len(of_type(records, "posterior")) == 1
-    assert vehicle.commands == ["arm", "takeoff", "goto", "land"]
+    # the time budget ends with flight.reserve_action (rtl by default)
+    assert vehicle.commands == ["arm", "takeoff", "goto", "rtl"]
 
 
 def test_low_battery_ends_the_mission_with_the_end_action(tmp_path) -> None:
@@ -358,7 +359,8 @@ def test_low_battery_ends_the_mission_with_the_end_action(tmp_path) -> None:
 
 @pytest.mark.parametrize("action", ["land", "rtl", "hold"])
 def test_end_action_is_the_last_command(action, tmp_path) -> None:
-    cfg = make_cfg(flight={"end_action": action, "max_flight_s": 10.0})
+    cfg = make_cfg(flight={"end_action": action, "reserve_action": action,
+                           "max_flight_s": 10.0})
     vehicle = make_vehicle(cfg)
     result, records, _ = fly(cfg, vehicle, tmp_path / "run")
     assert result["end_reason"] == "flight_time"
@@ -398,7 +400,7 @@ def test_airborne_vehicle_without_takeoff_flies_without_arming(tmp_path) -> None
     vehicle = make_vehicle(cfg, in_air=True)
     result, records, _ = fly(cfg, vehicle, tmp_path / "run")
     assert "arm" not in vehicle.commands and "takeoff" not in vehicle.commands
-    assert vehicle.commands[0] == "goto" and vehicle.commands[-1] == "land"
+    assert vehicle.commands[0] == "goto" and vehicle.commands[-1] == "rtl"  # reserve_action
     assert gotos(records)[0] == tuple(START_WPS[0])
     assert of_type(records, "reading")
     assert result["end_reason"] == "flight_time" and result["source"] is not None
