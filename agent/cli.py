@@ -82,9 +82,6 @@ def cmd_localize(args) -> int:
     return 0
 
 
-_SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143}
-
-
 def _fly_config(args) -> Config:
     """--config, or with --resume and no --config the config recorded in the run's log."""
     if args.config:
@@ -104,12 +101,12 @@ def _fly_config(args) -> Config:
 
 
 def cmd_fly(args) -> int:
-    import os
     import signal
 
     from .display import TerminalDisplay
     from .link_mavsdk import MavsdkLink
     from .mission import Mission
+    from .signals import StopOnSignal
 
     cfg = _fly_config(args)  # an unsafe config is refused here, before any connection
     url = args.url or cfg.link.url
@@ -120,19 +117,8 @@ def cmd_fly(args) -> int:
     link = MavsdkLink(url, cfg.sensor.name)
     display = TerminalDisplay(enabled=not args.quiet)
     mission = Mission(cfg, link, run_dir, display=display, resume=bool(args.resume))
-    got: list[str] = []
-
-    def on_signal(name: str) -> None:
-        if got and name == "SIGINT":
-            print(f"\nagent fly: second SIGINT: exiting at once (no end action); flight "
-                  f"log {run_dir / 'flight.jsonl'} is complete up to now", file=sys.stderr,
-                  flush=True)
-            os._exit(_SIGNAL_EXIT["SIGINT"])
-        got.append(name)
-        print(f"\nagent fly: {name}: ending the mission with flight.signal_action "
-              f"({cfg.flight.signal_action}); SIGINT again to exit at once", file=sys.stderr,
-              flush=True)
-        mission.request_stop(name)
+    on_signal = StopOnSignal(mission.request_stop, cfg.flight.signal_action,
+                             run_dir / "flight.jsonl")
 
     async def go():
         loop = asyncio.get_running_loop()
@@ -151,9 +137,10 @@ def cmd_fly(args) -> int:
     print(f"run directory: {run_dir}")
     if result.get("end_reason") == "signal":
         sent = result.get("end_action") or "nothing (the link was down)"
-        print(f"agent fly: stopped by {got[0] if got else 'a signal'}; sent {sent}; flight log "
-              f"flushed to {run_dir / 'flight.jsonl'}", file=sys.stderr)
-        return _SIGNAL_EXIT.get(got[0] if got else "SIGTERM", 1)
+        name = on_signal.got[0] if on_signal.got else "a signal"
+        print(f"agent fly: stopped by {name}; sent {sent}; flight log flushed to "
+              f"{run_dir / 'flight.jsonl'}", file=sys.stderr)
+        return on_signal.exit_code
     return 0 if result.get("source") is not None and result.get("end_reason") in (
         "converged", "max_iterations", "flight_time") else 1
 

@@ -393,7 +393,12 @@ class MavsdkLink:
         name = str(f.get("name", "")).rstrip("\x00").strip()
         if name != self.gas_name:
             return
-        g = GasReading(f["time_boot_ms"] / 1000.0, name, float(f["value"]))
+        raw = f.get("value")
+        try:  # a NaN/inf reading arrives as null (JSON has no NaN): keep it, as NaN, so the
+            value = float(raw)  # mission counts it as a bad reading, not a missing one
+        except (TypeError, ValueError):
+            value = math.nan
+        g = GasReading(f["time_boot_ms"] / 1000.0, name, value)
         with self._lock:
             self._gas.append(g)
             self._stamp(g.t_s)

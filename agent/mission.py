@@ -616,6 +616,10 @@ class Mission:
                 if self._ending:
                     raise LinkError(f"{kind}: vehicle link lost")
                 await self._await_link()
+            if not self._ending:
+                for r in self._sense():  # commands are sent in transit: no hover readings
+                    self.sensor.seen(r.t_s, r.name)
+                self._check_vehicle()  # the pilot may have taken over while we computed
             self.log.append("command", self._now(), kind=kind, **fields,
                             **({"attempt": attempt + 1} if attempt else {}))
             # until the vehicle reports one of the new modes, the mode it was in (and the

@@ -64,6 +64,31 @@ def time_localize(backend: str, repeats: int = 1) -> float:
     return float(best)
 
 
+def time_online_updates(rule: str, backend: str = "numba") -> dict:
+    """One online update per hover of the paper-scale flight (new hover's readings ->
+    simulation advanced -> posterior -> next waypoint), timed for the last 8 of 16 hovers
+    (late in the 10-minute flight, where M is largest). Returns p50/p95 in ms."""
+    from agent.config import fence_box
+    from agent.ogs import OneShotGridSearch
+    from agent.planner import choose_next
+    from agent.wind import WindSeries
+
+    cfg, meas = paper_scale_config(), paper_scale_flight()
+    wind = WindSeries.from_samples(meas.t_s, meas.wind_east_mps, meas.wind_north_mps)
+    ogs = OneShotGridSearch(cfg, float(meas.t_s[0]), backend=backend)
+    times = []
+    for h in range(16):
+        sl = slice(30 * h, 30 * (h + 1))
+        t0 = time.perf_counter()
+        ogs.add_readings(meas.t_s[sl], meas.east_m[sl], meas.north_m[sl], meas.gas[sl], wind)
+        post = ogs.posterior()
+        cur = (float(meas.east_m[sl][-1]), float(meas.north_m[sl][-1]))
+        choose_next(rule, ogs, post, cur, fence_box(cfg), cfg.flight.max_leg_m)
+        times.append(time.perf_counter() - t0)
+    late = np.array(times[8:]) * 1e3
+    return {"p50_ms": float(np.percentile(late, 50)), "p95_ms": float(np.percentile(late, 95))}
+
+
 def cold_start_s() -> float:
     """First call of the numba path in a fresh process (JIT from cache or compile)."""
     import subprocess
@@ -93,10 +118,14 @@ def main() -> int:
     for name, a, b, unit in rows:
         print(f"{name:<38}{a:>10.3g}{unit:>2}{b:>10.3g}{unit:>2}{b / a:>8.1f}x")
     print(f"{'cold start (first localization)':<38}{cold:>10.3g} s")
+    online = {rule: time_online_updates(rule) for rule in ("map", "info")}
+    for rule, o in online.items():
+        print(f"{'online update, rule ' + rule + ', p50 / p95':<38}{o['p50_ms']:>10.3g}ms"
+              f"{o['p95_ms']:>10.3g}ms")
     print(f"{'TurbulentPlume step (truth), 160x160':<38}{step['turbulent_numba_ms']:>10.3g}ms")
     out = {"machine": platform.processor() or platform.machine(), "step": step,
            "localize_numba_s": t_fast, "localize_reference_s": t_ref, "cold_start_s": cold,
-           "ratio_localize": t_ref / t_fast}
+           "ratio_localize": t_ref / t_fast, "online": online}
     Path("bench_results").mkdir(exist_ok=True)
     Path("bench_results/bench.json").write_text(json.dumps(out, indent=2))
     print("wrote bench_results/bench.json")

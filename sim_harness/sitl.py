@@ -26,6 +26,21 @@ from agent.config import load_config
 
 from .scenario import Scenario, TruthEnvironment, load_scenario
 
+READY = "scripted vehicle ready"
+
+
+def wait_ready(proc: subprocess.Popen, log_path: Path, timeout_s: float = 180.0) -> None:
+    """Wait until the vehicle process has spun its truth plume up and is sending (it prints
+    READY), so that the agent's connect timeout does not include the vehicle's start-up."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if READY in log_path.read_text(errors="replace"):
+            return
+        if proc.poll() is not None:
+            raise RuntimeError(f"vehicle process exited ({proc.returncode}); see {log_path}")
+        time.sleep(0.05)
+    raise RuntimeError(f"vehicle not ready within {timeout_s:.0f} s; see {log_path}")
+
 
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that nothing is bound to right now."""
@@ -58,6 +73,8 @@ def run_vehicle(args) -> int:
 
     signal.signal(signal.SIGTERM, on_term)
     try:
+        vehicle.start()
+        print(f"{READY} on 127.0.0.1:{args.port}", flush=True)
         vehicle.run_forever()
     except KeyboardInterrupt:
         pass
@@ -140,6 +157,7 @@ def run_sitl(scenario: str, config: str, run_dir: str | Path, *, seed: int | Non
         vehicle = subprocess.Popen(vcmd, stdout=vlog, stderr=subprocess.STDOUT, env=env)
         agent = None
         try:
+            wait_ready(vehicle, run_dir / "vehicle.log")
             agent = subprocess.Popen(acmd, env=env, stdout=out, stderr=out)
             rc = agent.wait(timeout_s)
         except subprocess.TimeoutExpired:

@@ -183,26 +183,32 @@ class Fault:
       - ``gas_freeze`` (repeat the last value), ``gas_spike`` (add ``params["value"]``),
         ``gas_nan`` (report NaN), ``gas_stop`` (send nothing).
 
-    ``relative_to: takeoff`` counts ``t_s`` from the first take-off (the agent's start time
-    on the vehicle clock is not known in advance).
+    ``relative_to: takeoff`` counts ``t_s`` from the first take-off, ``goto:N`` from the N-th
+    accepted goto (the agent's start time on the vehicle clock is not known in advance).
     """
 
     kind: str
     t_s: float
     duration_s: float = math.inf
     params: dict[str, Any] = field(default_factory=dict)
-    relative_to: str = "boot"  # "boot": t_s on the vehicle clock; "takeoff": after take-off
+    # "boot": t_s on the vehicle clock; "takeoff": after the first take-off; "goto:N": after
+    # the N-th goto (DO_REPOSITION) the vehicle accepted
+    relative_to: str = "boot"
 
-    def start(self, t_takeoff_s: float | None) -> float:
-        """Vehicle time the fault starts (inf while a take-off-relative one is not due)."""
+    def start(self, marks: dict[str, float] | None = None) -> float:
+        """Vehicle time the fault starts (inf while its reference event has not happened)."""
         if self.relative_to == "boot":
             return self.t_s
-        if self.relative_to != "takeoff":
-            raise ValueError(f"fault relative_to {self.relative_to!r}: use boot or takeoff")
-        return math.inf if t_takeoff_s is None else t_takeoff_s + self.t_s
+        ok = self.relative_to == "takeoff" or (self.relative_to.startswith("goto:")
+                                               and self.relative_to[5:].isdigit())
+        if not ok:
+            raise ValueError(f"fault relative_to {self.relative_to!r}: use boot, takeoff or "
+                             "goto:N")
+        t0 = (marks or {}).get(self.relative_to)
+        return math.inf if t0 is None else t0 + self.t_s
 
-    def active(self, t_s: float, t_takeoff_s: float | None = None) -> bool:
-        t0 = self.start(t_takeoff_s)
+    def active(self, t_s: float, marks: dict[str, float] | None = None) -> bool:
+        t0 = self.start(marks)
         return t0 <= t_s < t0 + self.duration_s
 
 
@@ -399,7 +405,8 @@ class ScriptedVehicle:
         self.gas_sent = 0
         # Faults.
         self._faults: list[Fault] = list(config.faults)
-        self._t_takeoff: float | None = None  # vehicle time of the first take-off
+        self._marks: dict[str, float] = {}  # fault reference events -> vehicle time
+        self._n_goto = 0
         self._fired: set[int] = set()
         # Commands: last (key, wall time, result) for retry idempotency; and a log.
         self._last_cmd: tuple[tuple, float, int] | None = None
@@ -602,7 +609,7 @@ class ScriptedVehicle:
         t = self.vehicle_time()
         now = time.monotonic()
         for f in self._faults:
-            if f.active(t, self._t_takeoff) and f.params.get("command") == cmd:
+            if f.active(t, self._marks) and f.params.get("command") == cmd:
                 if f.kind == "ignore_command":
                     self.command_log.append((t, f"{self._cmd_name(cmd)} (ignored)", -1))
                     return
@@ -742,8 +749,7 @@ class ScriptedVehicle:
         return ACCEPTED
 
     def _begin_takeoff(self, rel_alt: float) -> None:
-        if self._t_takeoff is None:
-            self._t_takeoff = self.vehicle_time()
+        self._marks.setdefault("takeoff", self.vehicle_time())
         self._nav = "takeoff"
         self._target = (self._e, self._n, rel_alt)
         self._landed_since = None
@@ -840,6 +846,8 @@ class ScriptedVehicle:
             self._yaw_target = _wrap_pi(float(m.param4))  # radians, as MAVSDK sends it
         self._nav = "track"
         self._target = (e, n, max(up, 0.5))
+        self._n_goto += 1
+        self._marks[f"goto:{self._n_goto}"] = t
         return ACCEPTED
 
     def _can_stream(self, mid: int) -> bool:
@@ -935,9 +943,9 @@ class ScriptedVehicle:
         drop = False
         with self._lock:
             for i, f in enumerate(self._faults):
-                if f.kind == "link_drop" and f.active(t, self._t_takeoff):
+                if f.kind == "link_drop" and f.active(t, self._marks):
                     drop = True
-                if i in self._fired or t < f.start(self._t_takeoff):
+                if i in self._fired or t < f.start(self._marks):
                     continue
                 if f.kind == "pilot_mode":
                     self._fired.add(i)
@@ -955,7 +963,7 @@ class ScriptedVehicle:
 
     def _fault_active(self, kind: str, t: float) -> Fault | None:
         for f in self._faults:
-            if f.kind == kind and f.active(t, self._t_takeoff):
+            if f.kind == kind and f.active(t, self._marks):
                 return f
         return None
 

@@ -7,8 +7,9 @@ log, and that every reading recorded before the fault is still there and used.
 
 The missions are short (40 m x 40 m site, 2 m cells, 6 s hovers, 2 planned iterations,
 vehicle clock 20x) so that the whole file runs in about a minute or two. Fault times count
-from the take-off (`relative_to: takeoff`), in vehicle seconds: at 15-25 s the vehicle is
-on its first legs and hovers.
+from the second goto the vehicle accepted (`relative_to: goto:2`), in vehicle seconds: the
+first hover (at the first start waypoint) is recorded by then; the leg to the second takes
+about 5 s, its hover 6 s.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def fly_with(tmp_path: Path, faults: list[dict], **site_overrides) -> dict:
     site = copy.deepcopy(SITE)
     for section, values in site_overrides.items():
         site.setdefault(section, {}).update(values)
-    sc = dict(SCENARIO, faults=[dict(f, relative_to="takeoff") for f in faults])
+    sc = dict(SCENARIO, faults=[dict(f, relative_to="goto:2") for f in faults])
     (tmp_path / "site.yaml").write_text(yaml.safe_dump(site))
     (tmp_path / "scenario.yaml").write_text(yaml.safe_dump(sc))
     run_dir = tmp_path / "run"
@@ -64,8 +65,8 @@ def fly_with(tmp_path: Path, faults: list[dict], **site_overrides) -> dict:
     assert torn == 0
     r["records"] = records
     r["cfg"] = load_config(tmp_path / "site.yaml")
-    (takeoff,) = [x for x in records if x["type"] == "command" and x["kind"] == "takeoff"]
-    r["fault_t_s"] = takeoff["t_s"] + min(f["t_s"] for f in faults)
+    gotos = [x for x in records if x["type"] == "command" and x["kind"] == "goto"]
+    r["fault_t_s"] = gotos[1]["t_s"] + min(f["t_s"] for f in faults)
     return r
 
 
@@ -109,7 +110,7 @@ def commands_after(r: dict, t_s: float) -> list[dict]:
 def test_link_drop_then_back_resumes_the_mission(tmp_path) -> None:
     # 100 vehicle s = 5 s wall: longer than MAVSDK's 3 s heartbeat timeout, shorter than
     # link.reconnect_timeout_s (10 s)
-    r = fly_with(tmp_path, [{"kind": "link_drop", "t_s": 20.0, "duration_s": 100.0}])
+    r = fly_with(tmp_path, [{"kind": "link_drop", "t_s": 6.0, "duration_s": 100.0}])
     assert_safe(r, NORMAL_ENDS, mode="LAND")
     lost, back = events(r, "link_lost"), events(r, "link_restored")
     assert len(lost) == 1 and len(back) == 1
@@ -119,7 +120,7 @@ def test_link_drop_then_back_resumes_the_mission(tmp_path) -> None:
 
 
 def test_link_drop_too_long_ends_without_commands(tmp_path) -> None:
-    r = fly_with(tmp_path, [{"kind": "link_drop", "t_s": 20.0}],
+    r = fly_with(tmp_path, [{"kind": "link_drop", "t_s": 6.0}],
                  link={"reconnect_timeout_s": 2.0})
     assert_safe(r, "link_lost", mode="HOLD")  # the scripted vehicle has no failsafe of its own
     (lost,) = events(r, "link_lost")
@@ -132,7 +133,7 @@ def test_link_drop_too_long_ends_without_commands(tmp_path) -> None:
 
 
 def test_denied_goto_is_retried_then_the_mission_ends_with_the_end_action(tmp_path) -> None:
-    r = fly_with(tmp_path, [{"kind": "deny_command", "t_s": 15.0,
+    r = fly_with(tmp_path, [{"kind": "deny_command", "t_s": 5.0,
                              "params": {"command": DO_REPOSITION}}])
     assert_safe(r, "command_failed", mode="LAND")
     n = r["cfg"].link.command_retries + 1
@@ -144,11 +145,13 @@ def test_denied_goto_is_retried_then_the_mission_ends_with_the_end_action(tmp_pa
     # backoff: the retries are spread out, not a busy loop (vehicle clock, 20x wall)
     gaps = [b["t_s"] - a["t_s"] for a, b in zip(failed, failed[1:], strict=False)]
     assert all(g >= 0.5 * 0.2 * 20 for g in gaps), gaps
-    assert commands_after(r, failed[-1]["t_s"])[-1]["kind"] == "land"
+    assert [x for x in r["records"] if x["type"] == "command"][-1]["kind"] == "land"
 
 
 def test_ignored_goto_is_retried_and_the_mission_goes_on(tmp_path) -> None:
-    r = fly_with(tmp_path, [{"kind": "ignore_command", "t_s": 15.0, "duration_s": 20.0,
+    # 50 vehicle s = 2.5 s wall: MAVSDK's own resends (about 1.5 s wall) and our first retry
+    # go unanswered, a later retry gets through
+    r = fly_with(tmp_path, [{"kind": "ignore_command", "t_s": 5.0, "duration_s": 50.0,
                              "params": {"command": DO_REPOSITION}}])
     assert_safe(r, NORMAL_ENDS, mode="LAND")
     failed = events(r, "command_failed")
@@ -160,7 +163,7 @@ def test_ignored_goto_is_retried_and_the_mission_goes_on(tmp_path) -> None:
 
 
 def test_pilot_mode_switch_ends_agent_control(tmp_path) -> None:
-    r = fly_with(tmp_path, [{"kind": "pilot_mode", "t_s": 20.0, "params": {"mode": "POSCTL"}}])
+    r = fly_with(tmp_path, [{"kind": "pilot_mode", "t_s": 6.0, "params": {"mode": "POSCTL"}}])
     assert_safe(r, "pilot_override", mode="POSCTL")
     (end,) = events(r, "end")
     assert commands_after(r, r["fault_t_s"]) == [] or all(
@@ -173,7 +176,7 @@ def test_pilot_mode_switch_ends_agent_control(tmp_path) -> None:
 
 
 def test_fast_battery_drain_returns_to_launch(tmp_path) -> None:
-    r = fly_with(tmp_path, [{"kind": "battery_drain", "t_s": 15.0, "params": {"pct": 78.0}}])
+    r = fly_with(tmp_path, [{"kind": "battery_drain", "t_s": 5.0, "params": {"pct": 78.0}}])
     assert_safe(r, "battery", mode="RTL")
     assert r["end_action"] == "rtl"
     assert commands_after(r, r["fault_t_s"])[-1]["kind"] == "rtl"
@@ -181,7 +184,7 @@ def test_fast_battery_drain_returns_to_launch(tmp_path) -> None:
 
 def test_gps_jump_is_detected_and_the_vehicle_kept_inside(tmp_path) -> None:
     # 30 m east: from the start waypoints the reported position lands outside the fence
-    r = fly_with(tmp_path, [{"kind": "gps_jump", "t_s": 15.0, "duration_s": 15.0,
+    r = fly_with(tmp_path, [{"kind": "gps_jump", "t_s": 5.0, "duration_s": 15.0,
                              "params": {"east_m": 30.0, "north_m": 0.0}}])
     assert_safe(r, NORMAL_ENDS + ("fence_breach", "position_unreliable"))
     jumps = events(r, "position_jump")
@@ -200,9 +203,9 @@ def _no_readings_in(r: dict, t0: float, t1: float, slack: int = 0) -> None:
 
 
 def test_gas_freeze_readings_are_rejected_as_stuck(tmp_path) -> None:
-    r = fly_with(tmp_path, [{"kind": "gas_freeze", "t_s": 15.0, "duration_s": 20.0}])
+    r = fly_with(tmp_path, [{"kind": "gas_freeze", "t_s": 5.0, "duration_s": 20.0}])
     assert_safe(r, NORMAL_ENDS + ("sensor_dead",))
-    assert r["sensor"]["stuck"] >= 10
+    assert r["sensor"].get("stuck", 0) >= 10
     t0 = r["fault_t_s"]
     values = [x["gas"] for x in readings(r) if t0 <= x["t_s"] < t0 + 20.0]
     # at most the first stuck_count - 1 of a frozen run are kept (they look real)
@@ -210,27 +213,31 @@ def test_gas_freeze_readings_are_rejected_as_stuck(tmp_path) -> None:
 
 
 def test_gas_spike_readings_are_rejected_as_out_of_range(tmp_path) -> None:
-    r = fly_with(tmp_path, [{"kind": "gas_spike", "t_s": 15.0, "duration_s": 10.0,
+    r = fly_with(tmp_path, [{"kind": "gas_spike", "t_s": 5.0, "duration_s": 10.0,
                              "params": {"value": 1e5}}])
     assert_safe(r, NORMAL_ENDS)
-    assert r["sensor"]["out_of_range"] >= 10
+    assert r["sensor"].get("out_of_range", 0) >= 10
     assert max(x["gas"] for x in readings(r)) <= r["cfg"].sensor.max_value
     assert any(e["reasons"].get("out_of_range") for e in events(r, "readings_rejected"))
 
 
 def test_gas_nan_readings_are_rejected(tmp_path) -> None:
-    r = fly_with(tmp_path, [{"kind": "gas_nan", "t_s": 15.0, "duration_s": 10.0}])
+    r = fly_with(tmp_path, [{"kind": "gas_nan", "t_s": 5.0, "duration_s": 10.0}])
     assert_safe(r, NORMAL_ENDS)
-    assert r["sensor"]["not_finite"] >= 10
+    assert r["sensor"].get("not_finite", 0) >= 10
     assert all(x["gas"] is not None and math.isfinite(x["gas"]) for x in readings(r))
     _no_readings_in(r, r["fault_t_s"] + 1.0, r["fault_t_s"] + 10.0)
 
 
 def test_gas_stop_is_stale_then_dead_and_ends_the_mission(tmp_path) -> None:
-    r = fly_with(tmp_path, [{"kind": "gas_stop", "t_s": 15.0}])
+    r = fly_with(tmp_path, [{"kind": "gas_stop", "t_s": 5.0}])
     assert_safe(r, "sensor_dead", mode="LAND")
     stale = events(r, "sensor_stale")
-    assert stale and stale[0]["t_s"] >= r["fault_t_s"] + r["cfg"].sensor.stale_timeout_s
-    (end,) = events(r, "end")
-    assert end["t_s"] - r["fault_t_s"] >= r["cfg"].sensor.dead_timeout_s
+    # silent from the last reading before the fault (up to one 2 Hz period before it)
+    assert stale and stale[0]["t_s"] >= r["fault_t_s"] + r["cfg"].sensor.stale_timeout_s - 0.5
+    # the hover under way gets no reading: extended, still nothing = dead (before the
+    # sensor.dead_timeout_s stale limit, which ends it in transit)
+    ext = events(r, "hover_extended")
+    assert len(ext) == r["cfg"].flight.max_short_hovers
+    assert ext[-1]["valid"] < r["cfg"].flight.min_valid_readings
     assert r["end_action"] == "land"

@@ -1,0 +1,63 @@
+"""OGS (ours) behind the common interface: `agent.localize.localize`'s pipeline, keeping the
+`OneShotGridSearch` object so that `agent.planner.choose_next` can plan with rule 'map'
+(fly to the MAP) or 'info' (expected entropy reduction from the same model)."""
+
+from __future__ import annotations
+
+from typing import Self
+
+import numpy as np
+
+from agent.config import Config
+from agent.localize import wind_series
+from agent.measurements import Measurements
+from agent.ogs import OneShotGridSearch, Posterior
+from agent.planner import choose_next
+
+from .base import Site, SourceMethod, site_config
+
+
+class OGSMethod(SourceMethod):
+    """cfg: the agent's config (model, sensor, wind); its search area is replaced by the
+    site's. Without a cfg, the defaults with the model cell and candidate spacing set to
+    `site.cell_m`. map() is the posterior over the OGS candidate grid (sums to 1)."""
+
+    def __init__(self, rule: str = "map", cfg: Config | None = None, backend: str = "numba",
+                 seed: int = 0):
+        if rule not in ("map", "info"):
+            raise ValueError(f"rule must be 'map' or 'info', not {rule!r}")
+        self.rule, self.cfg, self.backend, self.seed = rule, cfg, backend, seed
+        self.name = f"ogs-{rule}"
+        self.ogs: OneShotGridSearch | None = None
+        self.posterior: Posterior | None = None
+
+    def fit(self, meas: Measurements, site: Site) -> Self:
+        if len(meas) == 0:
+            raise ValueError("no readings to localize from")
+        cfg = site_config(site, self.cfg)
+        # the body of agent.localize.localize, keeping the OGS object for the planner
+        wind = wind_series(meas, cfg)
+        first = wind(float(meas.t_s[0]))
+        self.ogs = OneShotGridSearch(cfg, float(meas.t_s[0]),
+                                     first_wind_mps=float(np.hypot(*first)),
+                                     backend=self.backend)
+        self.ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
+        self.posterior = self.ogs.posterior()
+        self.site = site
+        return self
+
+    def source(self) -> tuple[float, float]:
+        self._check()
+        return self.posterior.map_east_m, self.posterior.map_north_m
+
+    def map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self._check()
+        g = self.posterior.grid
+        return g.east, g.north, self.posterior.posterior
+
+    def next_waypoint(self, current_en, fence_box, max_leg_m: float) -> tuple[float, float]:
+        self._check()
+        c = choose_next(self.rule, self.ogs, self.posterior,
+                        (float(current_en[0]), float(current_en[1])), fence_box, max_leg_m,
+                        seed=self.seed)
+        return c.east_m, c.north_m
