@@ -146,9 +146,13 @@ def score(M: np.ndarray, g: np.ndarray, w: np.ndarray, *, floor: float, rho: flo
 
 
 def weighted_quantiles(x: np.ndarray, w: np.ndarray, qs) -> list[float]:
-    order = np.argsort(x)
+    """Quantiles of x under weights w, interpolated between neighbours (so the answer moves
+    continuously with the weights rather than jumping between candidates)."""
+    order = np.argsort(x, kind="stable")
+    xs = x[order]
     cw = np.cumsum(w[order])
-    return [float(x[order][min(int(np.searchsorted(cw, q * cw[-1])), len(x) - 1)]) for q in qs]
+    cw = (cw - 0.5 * w[order]) / cw[-1]  # mid-point cumulative weight of each value
+    return [float(np.interp(q, cw, xs)) for q in qs]
 
 
 def posterior_from_scores(grid: SearchGrid, ll: np.ndarray, a: np.ndarray, ambient: float,

@@ -18,7 +18,7 @@ flight:
   altitude_m: 4.0
   hover_s: 15
   speed_mps: 4.0
-  start_waypoints: [[20, 20], [60, 60]]
+  start_waypoints: [[20, 20], [60, 20], [60, 60], [20, 60]]   # a first look at the site
   planner: info
   max_leg_m: 40
   end_action: land

@@ -40,9 +40,9 @@ def px4_runs(tmp_path_factory):
 
 
 def test_px4_missions_converge_near_the_hidden_leak(px4_runs):
-    """Three seeds (wind, noise and turbulence differ). Measured when written: errors of
-    1.6, 4.5 and 11.9 m over seeds 1, 3, 4. Bound: every mission ends normally with an
-    estimate within 15 m, and the median error within 8 m."""
+    """Three seeds (wind, noise and turbulence differ). Measured with the default 4-point
+    start pattern: errors of 0.7, 2.1, 1.6 (and 0.7 for seed 4) m in 3-7 iterations.
+    Bound: every mission ends normally with an estimate within 15 m, median within 8 m."""
     errors = []
     for seed, (_, r) in px4_runs.items():
         assert r["agent_exit_code"] == 0, (seed, r.get("end_reason"), r.get("end_message"))
