@@ -167,18 +167,25 @@ class SourceMethod(ABC):
 
     name: str = "method"
     site: Site | None = None
+    east: np.ndarray  # map cell centres, set by fit()
+    north: np.ndarray
 
     @abstractmethod
     def fit(self, meas: Measurements, site: Site) -> Self:
         """Use every reading in `meas` (sorted by time); return self."""
 
-    @abstractmethod
     def source(self) -> tuple[float, float]:
-        """Estimated source, local (east, north) metres."""
+        """Estimated source, local (east, north) metres: the peak of the map by default."""
+        return argmax_point(*self.map())
 
-    @abstractmethod
     def map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(east centres (n_east,), north centres (n_north,), values (n_north, n_east))."""
+        self._check()
+        return self.east, self.north, self._map_values()
+
+    def _map_values(self) -> np.ndarray:
+        """The map's values, for methods that keep `east`, `north` and one grid."""
+        raise NotImplementedError(f"{type(self).__name__} must define map() or _map_values()")
 
     @abstractmethod
     def next_waypoint(self, current_en, fence_box: Box, max_leg_m: float

@@ -31,7 +31,6 @@ from agent.measurements import Measurements
 from .base import (
     Site,
     SourceMethod,
-    argmax_point,
     candidate_points,
     constrained,
     prepare,
@@ -82,13 +81,8 @@ class GPMethod(SourceMethod):
         mean, std = self.gp.predict(np.asarray(pts, float), return_std=True)
         return mean * self.scale, std * self.scale
 
-    def source(self) -> tuple[float, float]:
-        self._check()
-        return argmax_point(self.east, self.north, self.mean_map)
-
-    def map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        self._check()
-        return self.east, self.north, self.mean_map
+    def _map_values(self) -> np.ndarray:
+        return self.mean_map
 
     def next_waypoint(self, current_en, fence_box, max_leg_m: float) -> tuple[float, float]:
         self._check()

@@ -33,7 +33,7 @@ from scipy.special import k0e
 from agent.config import Config
 from agent.measurements import Measurements
 
-from .base import Site, SourceMethod, argmax_point, constrained, prepare, site_config
+from .base import Site, SourceMethod, constrained, prepare, site_config
 
 _CHUNK = 2_000_000
 
@@ -106,13 +106,8 @@ class Infotaxis(SourceMethod):
         self.last_wind = (float(r.wind_east_mps[-1]), float(r.wind_north_mps[-1]))
         return self
 
-    def source(self) -> tuple[float, float]:
-        self._check()
-        return argmax_point(self.east, self.north, self.belief)
-
-    def map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        self._check()
-        return self.east, self.north, self.belief
+    def _map_values(self) -> np.ndarray:
+        return self.belief
 
     def expected_entropy(self, pts: np.ndarray) -> np.ndarray:
         """E[S'] after one hover at each of the points (p, 2)."""

@@ -41,7 +41,6 @@ from .base import (
     Readings,
     Site,
     SourceMethod,
-    argmax_point,
     candidate_points,
     constrained,
     lookup,
@@ -128,13 +127,8 @@ class KernelDMV(SourceMethod):
         self.r0, self.v0 = r0, v0
         return self
 
-    def source(self) -> tuple[float, float]:
-        self._check()
-        return argmax_point(self.east, self.north, self.mean_map)
-
-    def map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        self._check()
-        return self.east, self.north, self.mean_map
+    def _map_values(self) -> np.ndarray:
+        return self.mean_map
 
     def next_waypoint(self, current_en, fence_box, max_leg_m: float) -> tuple[float, float]:
         self._check()
