@@ -206,6 +206,17 @@ def diffuse(
     lin_solve(b, x, x0, a, 1.0 + 4.0 * a, tmp, n_sweeps)
 
 
+@njit(cache=True, inline="always")
+def _backtrace(i: int, j: int, u: float, v: float, dt_over_h: float, nx: int, ny: int):
+    """Back-trace cell (j, i) by (u, v)*dt, clamped to the ghost-cell centres: the lower-left
+    stencil cell (i0, j0) and the fractions (s1, t1) toward its east and north neighbours."""
+    px = min(max(i - dt_over_h * u, 0.0), nx + 1.0)
+    py = min(max(j - dt_over_h * v, 0.0), ny + 1.0)
+    i0 = min(int(px), nx)
+    j0 = min(int(py), ny)
+    return i0, j0, px - i0, py - j0
+
+
 @njit(cache=True)
 def advect(
     b: int, d: np.ndarray, d0: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float
@@ -217,12 +228,7 @@ def advect(
     nx = d.shape[1] - 2
     for j in range(1, ny + 1):
         for i in range(1, nx + 1):
-            px = min(max(i - dt_over_h * u[j, i], 0.0), nx + 1.0)
-            py = min(max(j - dt_over_h * v[j, i], 0.0), ny + 1.0)
-            i0 = min(int(px), nx)
-            j0 = min(int(py), ny)
-            s1 = px - i0
-            t1 = py - j0
+            i0, j0, s1, t1 = _backtrace(i, j, u[j, i], v[j, i], dt_over_h, nx, ny)
             s0 = 1.0 - s1
             t0 = 1.0 - t1
             d[j, i] = t0 * (s0 * d0[j0, i0] + s1 * d0[j0, i0 + 1]) + t1 * (
@@ -245,12 +251,7 @@ def advect_limited(
     nx = d.shape[1] - 2
     for j in range(1, ny + 1):
         for i in range(1, nx + 1):
-            px = min(max(i - dt_over_h * u[j, i], 0.0), nx + 1.0)
-            py = min(max(j - dt_over_h * v[j, i], 0.0), ny + 1.0)
-            i0 = min(int(px), nx)
-            j0 = min(int(py), ny)
-            s1 = px - i0
-            t1 = py - j0
+            i0, j0, s1, t1 = _backtrace(i, j, u[j, i], v[j, i], dt_over_h, nx, ny)
             s0 = 1.0 - s1
             t0 = 1.0 - t1
             x = t0 * (s0 * d0[j0, i0] + s1 * d0[j0, i0 + 1]) + t1 * (
