@@ -414,13 +414,14 @@ class Mission:
         """Close the wind windows up to now into the wind history; log them and the
         readings (each with the wind the model uses at its time)."""
         mode = self.cfg.wind.autopilot
+        self._sense()  # every attitude sample up to now into the tracker (later gas: unused)
         for t_a, t_b, w in self.tracker.close(self._now(), partial=True):
             ap = [x for x in self._apw if t_a <= x.t_s < t_b]
             ap_en = (float(np.mean([x.east_mps for x in ap])),
                      float(np.mean([x.north_mps for x in ap]))) if ap else None
-            we, wn, src = w.east_mps, w.north_mps, "attitude"
+            we, wn, src = w.east_mps, w.north_mps, w.source
             disagree = None
-            if ap_en is not None:
+            if ap_en is not None and w.n_used > 0:
                 disagree = math.hypot(w.east_mps - ap_en[0], w.north_mps - ap_en[1])
             if ap_en is not None and mode == "prefer":
                 (we, wn), src = ap_en, "autopilot"

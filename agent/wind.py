@@ -244,6 +244,7 @@ class WindTracker:
         self._rejected = 0
         self._start: float | None = None
         self._prev_vel = None
+        self._last: WindEstimate | None = None
 
     def add(self, t_s: float, roll: float, pitch: float, yaw: float,
             v_east: float | None, v_north: float | None) -> None:
@@ -280,10 +281,17 @@ class WindTracker:
             sel = t < end  # samples arrive in time order, all >= the window start
             if sel.any():
                 e, n = np.asarray(self._e), np.asarray(self._n)
-                out.append((self._start, end, WindEstimate(
-                    float(t[sel].mean()), float(e[sel].mean()), float(n[sel].mean()),
-                    int(sel.sum()), self._rejected)))
+                est = WindEstimate(float(t[sel].mean()), float(e[sel].mean()),
+                                   float(n[sel].mean()), int(sel.sum()), self._rejected)
+                self._last = est
+                out.append((self._start, end, est))
                 self._t, self._e, self._n = list(t[~sel]), list(e[~sel]), list(n[~sel])
+            elif self._last is not None:
+                # no usable sample: the last value holds, said explicitly so that the
+                # history replayed from the log is the one used in flight
+                out.append((self._start, end, WindEstimate(
+                    0.5 * (self._start + end), self._last.east_mps, self._last.north_mps, 0,
+                    self._rejected, source="held")))
             self._rejected = 0
             self._start = end
         return out

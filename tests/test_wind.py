@@ -391,3 +391,20 @@ def test_from_direction_in_range_near_north() -> None:
     assert 359.0 < from_direction_deg(e, n) < 360.0
     e, n = _from(1.0, 0.1)
     assert 0.0 <= from_direction_deg(e, n) < 1.0
+
+
+def test_tracker_windows_cover_time_and_hold_over_gaps():
+    """Windows tile the clock with no gaps; one without a usable sample repeats the last
+    value, marked 'held' (so a history replayed from the log is the one used in flight)."""
+    from agent.wind import WindTracker
+
+    cal = WindCalibration()
+    tr = WindTracker(cal, window_s=5.0)
+    r, p = attitude_for_wind(3.0, 0.0, 0.0, cal)
+    for k in range(20):  # samples over [0, 10) s
+        tr.add(0.5 * k, float(r), float(p), 0.0, 0.0, 0.0)
+    out = tr.close(17.0, partial=True)  # [0,5) [5,10) data; [10,15) and [15,17) none
+    assert [(a, b) for a, b, _ in out] == [(0.0, 5.0), (5.0, 10.0), (10.0, 15.0), (15.0, 17.0)]
+    assert [w.source for _, _, w in out] == ["attitude", "attitude", "held", "held"]
+    assert all(abs(w.east_mps - 3.0) < 1e-9 and abs(w.north_mps) < 1e-9 for _, _, w in out)
+    assert [w.n_used for _, _, w in out] == [10, 10, 0, 0]
