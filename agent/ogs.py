@@ -217,7 +217,7 @@ class OneShotGridSearch:
         self.sim = UniformWindPlume(mg, 0.0, 0.0, 1.0, cfg.model.diffusivity_m2ps, dt,
                                     t0_s=t0, backend=backend,
                                     diffusion_tol=cfg.model.diffusion_tol)
-        self.rows: list[np.ndarray] = []
+        self._M = np.zeros((0, self.cand_east.size))  # grows by doubling; rows [:n] in use
         self.t: list[float] = []
         self.east: list[float] = []
         self.north: list[float] = []
@@ -239,9 +239,14 @@ class OneShotGridSearch:
             while stop < len(t_s) and t_s[stop] == t_s[start]:
                 stop += 1
             self.sim.advance_to(float(t_s[start]), wind)
-            rows = self.sim.sample_shifted(east_m[start:stop], north_m[start:stop],
-                                           self.cand_east, self.cand_north)
-            self.rows.extend(rows)
+            k = len(self.gas) + start
+            if k + (stop - start) > len(self._M):  # amortised growth: no copy per update
+                grown = np.zeros((max(2 * len(self._M), k + stop - start, 64),
+                                  self.cand_east.size))
+                grown[:k] = self._M[:k]
+                self._M = grown
+            self.sim.sample_shifted(east_m[start:stop], north_m[start:stop], self.cand_east,
+                                    self.cand_north, out=self._M[k:k + stop - start])
             start = stop
         self.t.extend(t_s.tolist())
         self.east.extend(east_m.tolist())
@@ -249,10 +254,8 @@ class OneShotGridSearch:
         self.gas.extend(gas.tolist())
 
     def matrix(self) -> np.ndarray:
-        """M, (k, n_candidates)."""
-        if not self.rows:
-            return np.zeros((0, self.cand_east.size))
-        return np.asarray(self.rows)
+        """M, (k, n_candidates): a view of the rows added so far."""
+        return self._M[:len(self.gas)]
 
     def ambient(self) -> float:
         amb = self.cfg.sensor.ambient

@@ -12,15 +12,6 @@ from pathlib import Path
 import numpy as np
 
 
-def _finite_xy(x, y) -> tuple[np.ndarray, np.ndarray]:
-    x = np.asarray(x, dtype=float).ravel()
-    y = np.asarray(y, dtype=float).ravel()
-    if x.shape != y.shape:
-        raise ValueError(f"x/y length mismatch: {x.shape} vs {y.shape}")
-    ok = np.isfinite(x) & np.isfinite(y)
-    return x[ok], y[ok]
-
-
 def plot_map(
     path: str | os.PathLike,
     *,
