@@ -84,8 +84,10 @@ class ModelCfg:
     dt_s: Any = _f("auto", "simulation time step, s, or 'auto' (from the accuracy target)")
     courant: float = _f(0.5, "accuracy target for 'auto' dt: cells moved per step",
                         lo=0.05, hi=1.0)
+    diffusion: str = _f("explicit", "diffusion scheme: explicit (separable, fast) or "
+                        "implicit (Stam's Jacobi solve)", choices=("explicit", "implicit"))
     diffusion_tol: float = _f(1e-5, "implicit diffusion solved to this fraction of the "
-                              "field's maximum", lo=1e-12, hi=1e-2)
+                              "field's maximum (model.diffusion: implicit)", lo=1e-12, hi=1e-2)
     max_wind_mps: float = _f(6.0, "wind speed the 'auto' dt is sized for, m/s", lo=0.1)
     spinup_s: Any = _f("auto", "how long the leak is simulated before the first reading, s")
     model_error: float = _f(0.5, "fractional model discrepancy added to the noise", lo=0.0,

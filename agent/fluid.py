@@ -11,14 +11,18 @@ Two simulators share one interface (step, advance_to, sample, field, mass, set_f
 get_state/from_state):
 
 * `UniformWindPlume` -- the agent's model: spatially uniform wind, exact transport by
-  integer shifts plus a sub-cell frame offset, implicit diffusion. Shift invariant, so one
-  run serves every candidate source (`sample_shifted`, the One-shot Grid Search read).
+  integer shifts plus a sub-cell frame offset, explicit separable diffusion (or Stam's
+  implicit one). Shift invariant, so one run serves every candidate source
+  (`sample_shifted`, the One-shot Grid Search read).
 * `TurbulentPlume` -- ground truth for the simulator harness: Stam's full velocity step on
   a random perturbation around the uniform wind; density advected by BFECC-corrected
   semi-Lagrangian steps (default) or by Stam's plain semi-Lagrangian step.
 
 Implicit diffusion uses Jacobi sweeps (the authors' solver, also vectorisable in numpy);
-the sweep count comes from a tolerance, see `diffusion_sweeps`.
+the sweep count comes from a tolerance, see `diffusion_sweeps`. The uniform-wind model's
+default is explicit: the separable 3-tap kernel [a, 1-2a, a] per axis (a <= 1/4, sub-stepped),
+which adds exactly the variance 2*D*dt per axis like the converged implicit solve, at two
+passes per step instead of ~13 sweeps (`explicit_substeps`).
 """
 
 from __future__ import annotations
@@ -37,6 +41,11 @@ from agent import fluid_kernels, fluid_reference
 DIFFUSION_TOL = 1e-8
 #: Safety cap on Jacobi sweeps per implicit solve.
 MAX_SWEEPS = 2000
+#: Largest per-pass diffusion number of the explicit scheme: [1/4, 1/2, 1/4] at most, a
+#: positive kernel that damps the checkerboard mode (a = 1/2 would not).
+EXPLICIT_MAX_A = 0.25
+#: Diffusion schemes of `UniformWindPlume`.
+DIFFUSION_SCHEMES = ("explicit", "implicit")
 #: Density advection schemes of `TurbulentPlume`.
 DENSITY_ADVECTION = ("bfecc", "semi_lagrangian")
 
@@ -137,6 +146,13 @@ def diffusion_sweeps(a: float, tol: float = DIFFUSION_TOL, max_sweeps: int = MAX
     rho = 4.0 * a / (1.0 + 4.0 * a)
     n = math.ceil(math.log(tol / 2.0) / math.log(rho))
     return int(min(max(n, 1), max_sweeps))
+
+
+def explicit_substeps(a: float) -> int:
+    """Passes of the explicit kernel for a step of diffusion number a = D*dt/cell^2 (-): an
+    even number (half before the step's emission, half after) with a/n <= EXPLICIT_MAX_A
+    (a = 0.15 -> 2, a = 1 -> 4)."""
+    return 2 * max(1, math.ceil(a / (2 * EXPLICIT_MAX_A) - 1e-12)) if a > 0 else 0
 
 
 def _kernels(backend: str) -> ModuleType:
@@ -261,9 +277,14 @@ class UniformWindPlume(_Plume):
          clean air flows in, gas shifted off the grid is lost); r -= k*cell;
       2. emit: add q*dt bilinearly at the centroid of the parcel released during the step,
          source + w*dt/2 (ground frame), i.e. at source + w*dt/2 - r in the stored frame;
-      3. diffuse: backward Euler with the 5-point Laplacian, a = D*dt/cell^2, Jacobi sweeps
-         to `diffusion_tol`. Converged, it grows a puff's variance by exactly 2*D*dt per axis
-         and keeps its centroid and mass (away from the edges).
+      3. diffuse, a = D*dt/cell^2: `diffusion='explicit'` (default) applies the kernel
+         [a', 1-2a', a'] along each axis in n = `explicit_substeps(a)` passes of a' = a/n,
+         half of them before the emission, so the parcel (mean age dt/2 at the step's end)
+         gets half a step of diffusion; 'implicit' solves backward Euler with the 5-point
+         Laplacian by Jacobi sweeps to `diffusion_tol`, after the emission (the parcel gets
+         a whole step: a first-order time error that backward Euler's heavy-tailed kernel
+         partly hides near the source). Both grow a puff's variance by exactly 2*D*dt per
+         axis and keep its centroid and mass (away from the edges).
     Reads are bilinear at x - r. The only smoothing is one bilinear splat per parcel and one
     bilinear read (which adds f(1-f) cell^2 < cell^2/4 of variance, f the sub-cell fraction).
     The stored domain (where gas can exist) is the grid displaced by r (< half a cell).
@@ -272,10 +293,14 @@ class UniformWindPlume(_Plume):
     def __init__(
         self, grid: Grid, source_east_m: float, source_north_m: float, release_rate: float,
         diffusivity_m2ps: float, dt_s: float, t0_s: float = 0.0, backend: str = "numba",
-        diffusion_tol: float = DIFFUSION_TOL,
+        diffusion_tol: float = DIFFUSION_TOL, diffusion: str = "explicit",
     ) -> None:
+        if diffusion not in DIFFUSION_SCHEMES:
+            raise ValueError(f"diffusion must be one of {DIFFUSION_SCHEMES}, not {diffusion!r}")
         super().__init__(grid, source_east_m, source_north_m, release_rate, diffusivity_m2ps,
                          dt_s, t0_s, backend, diffusion_tol)
+        self.diffusion = diffusion
+        self.n_substeps = explicit_substeps(self.diffusion_number)
         self._r_e = 0.0  # stored-frame offset r (m)
         self._r_n = 0.0
         self._centre_idx: tuple[np.ndarray, np.ndarray] | None = None
@@ -298,10 +323,19 @@ class UniformWindPlume(_Plume):
         if ki != 0 or kj != 0:
             self._k.shift_zero(self._c0, self._c, kj, ki)
             self._c, self._c0 = self._c0, self._c
+        explicit = self.diffusion == "explicit" and self.n_substeps > 0
+        if explicit:
+            self._explicit_passes(self.n_substeps // 2)
         self._deposit(self.source_east_m + 0.5 * wind_east_mps * dt - self._r_e,
                       self.source_north_m + 0.5 * wind_north_mps * dt - self._r_n)
-        self._diffuse_density()
+        if explicit:
+            self._explicit_passes(self.n_substeps // 2)
+        elif self.diffusion == "implicit":
+            self._diffuse_density()
         self.n_steps += 1
+
+    def _explicit_passes(self, n: int) -> None:
+        self._k.diffuse_explicit(self._c, self._tmp, self.diffusion_number / self.n_substeps, n)
 
     def sample(self, east_m: np.ndarray, north_m: np.ndarray) -> np.ndarray:
         """Concentration at ground-frame points (m), any (broadcastable) shape; bilinear,
@@ -353,13 +387,14 @@ class UniformWindPlume(_Plume):
     def get_state(self) -> dict:
         """Checkpoint: floats, the grid as a dict, and `c` = the STORED-frame field."""
         state = self._base_state()
-        state.update(r_east_m=self._r_e, r_north_m=self._r_n)
+        state.update(r_east_m=self._r_e, r_north_m=self._r_n, diffusion=self.diffusion)
         return state
 
     @classmethod
     def from_state(cls, state: dict) -> UniformWindPlume:
         """Rebuild a simulator from `get_state()` output."""
-        sim = cls(**cls._base_kwargs(state))
+        # checkpoints written before the explicit scheme existed were implicit
+        sim = cls(**cls._base_kwargs(state), diffusion=state.get("diffusion", "implicit"))
         sim._c[1:-1, 1:-1] = state["c"]
         sim._r_e = float(state["r_east_m"])
         sim._r_n = float(state["r_north_m"])

@@ -147,29 +147,90 @@ def score_candidates(
     a_max: float, ll: np.ndarray, a: np.ndarray,
 ) -> None:
     """OGS likelihood of every candidate (see agent.ogs): M (k, m) unit-release predictions,
-    g (k,) excess readings, w (k,) weights -> ll (m,) log-likelihood, a (m,) release scale."""
+    g (k,) excess readings, w (k,) weights -> ll (m,) log-likelihood, a (m,) release scale.
+    Row by row (M is C-contiguous); log(f2 + r2 p^2) = log f2 + q to rounding for q < 1e-10."""
     k, m = M.shape
     f2 = floor * floor
     r2 = rho * rho + eps * eps
-    ws = np.empty(k)
+    lf2 = np.log(f2)
+    num = np.zeros(m)
+    den = np.zeros(m)
     for i in range(k):
         gp = max(g[i], 0.0)
-        ws[i] = w[i] / (f2 + rho * rho * gp * gp)
+        ws = w[i] / (f2 + rho * rho * gp * gp)
+        for j in range(m):
+            num[j] += ws * g[i] * M[i, j]
+            den[j] += ws * M[i, j] * M[i, j]
     for j in range(m):
-        num = 0.0
-        den = 0.0
-        for i in range(k):
-            num += ws[i] * g[i] * M[i, j]
-            den += ws[i] * M[i, j] * M[i, j]
-        aj = min(max(num, 0.0) / den, a_max) if den > 0.0 else 0.0
-        acc = 0.0
-        for i in range(k):
-            p = aj * M[i, j]
+        a[j] = min(max(num[j], 0.0) / den[j], a_max) if den[j] > 0.0 else 0.0
+        ll[j] = 0.0
+    for i in range(k):
+        for j in range(m):
+            p = a[j] * M[i, j]
             var = f2 + r2 * p * p
+            q = r2 * p * p / f2
             r = g[i] - p
-            acc += w[i] * (r * r / var + np.log(var))
-        a[j] = aj
-        ll[j] = -0.5 * acc
+            ll[j] += w[i] * (r * r / var + (lf2 + q if q < 1e-10 else np.log(var)))
+    for j in range(m):
+        ll[j] *= -0.5
+
+
+@njit(cache=True)
+def expected_gains(pred, sigma, hyp, z, prior, out) -> None:
+    """Expected entropy reduction (nats) of one observation at each of p points, by the
+    same s Monte Carlo draws (hypothesis hyp[s], noise z[s]) at every point.
+
+    pred, sigma (p, h) predicted observation and its noise per hypothesis; prior (h,) sums
+    to 1 -> out (p,). Posterior entropy per draw as log Z - sum(e^d d)/Z, d the log
+    likelihood shifted to max 0. Hypotheses that predict nothing at a point
+    (pred <= 1e-9 sigma) have the same likelihood there to 1e-9: they are summed as one
+    group (prior mass P0, sum p log p Q0), so exps are spent on the others only.
+    """
+    p, h = pred.shape
+    logp = np.log(np.maximum(prior, 1e-300))
+    h0 = 0.0
+    for j in range(h):
+        if prior[j] > 0.0:
+            h0 -= prior[j] * logp[j]
+    base = np.empty(h)
+    act = np.empty(h, dtype=np.int64)
+    d = np.empty(h)
+    for x in range(p):
+        na = 0
+        p0 = 0.0
+        q0 = 0.0
+        lp0 = -np.inf
+        s0 = 1.0
+        for j in range(h):
+            if pred[x, j] > 1e-9 * sigma[x, j]:
+                act[na] = j
+                base[na] = logp[j] - np.log(sigma[x, j])
+                na += 1
+            else:
+                p0 += prior[j]
+                q0 += prior[j] * logp[j]
+                lp0 = max(lp0, logp[j])
+                s0 = sigma[x, j]
+        acc = 0.0
+        for s in range(hyp.size):
+            y = pred[x, hyp[s]] + sigma[x, hyp[s]] * z[s]
+            c0 = -0.5 * (y / s0) ** 2 - np.log(s0)  # the group's log likelihood
+            lmax = c0 + lp0 if p0 > 0.0 else -np.inf
+            for t in range(na):
+                j = act[t]
+                r = (y - pred[x, j]) / sigma[x, j]
+                d[t] = base[t] - 0.5 * r * r
+                lmax = max(lmax, d[t])
+            e0 = math.exp(c0 - lmax) if p0 > 0.0 else 0.0
+            zsum = p0 * e0
+            esum = e0 * (q0 + (c0 - lmax) * p0)
+            for t in range(na):
+                dt = d[t] - lmax
+                e = math.exp(dt)
+                zsum += e
+                esum += e * dt
+            acc += math.log(zsum) - esum / zsum
+        out[x] = h0 - acc / hyp.size
 
 
 @njit(cache=True)
@@ -204,6 +265,25 @@ def diffuse(
     by `n_sweeps` Jacobi sweeps from x = x0 (see `fluid.diffusion_sweeps` for the count)."""
     x[:, :] = x0
     lin_solve(b, x, x0, a, 1.0 + 4.0 * a, tmp, n_sweeps)
+
+
+@njit(cache=True)
+def diffuse_explicit(x: np.ndarray, tmp: np.ndarray, a: float, n_sub: int) -> None:
+    """Explicit diffusion in place: `n_sub` times the 3-tap kernel [a, 1-2a, a] along east,
+    then along north, a = D*dt/(n_sub*cell^2) <= 1/4 (-). Each pass adds exactly 2a cell^2
+    of variance per axis and keeps mass and centroid; clean air outside (b = 0 ghosts)."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    c = 1.0 - 2.0 * a
+    set_bnd(0, x)
+    set_bnd(0, tmp)
+    for _ in range(n_sub):
+        for j in range(1, ny + 1):
+            for i in range(1, nx + 1):
+                tmp[j, i] = c * x[j, i] + a * (x[j, i - 1] + x[j, i + 1])
+        for j in range(1, ny + 1):
+            for i in range(1, nx + 1):
+                x[j, i] = c * tmp[j, i] + a * (tmp[j - 1, i] + tmp[j + 1, i])
 
 
 @njit(cache=True, inline="always")

@@ -113,6 +113,24 @@ def score_candidates(M, g, w, floor, rho, eps, a_max, ll, a) -> None:
     a[:] = aj
 
 
+def expected_gains(pred, sigma, hyp, z, prior, out) -> None:
+    """Expected entropy reduction per point, vectorised over draws and hypotheses, every
+    hypothesis on its own (see fluid_kernels.expected_gains)."""
+    logp = np.log(np.maximum(prior, 1e-300))
+    pos = prior > 0
+    h0 = -float((prior[pos] * logp[pos]).sum())
+    for x in range(pred.shape[0]):
+        y = pred[x, hyp] + sigma[x, hyp] * z  # (s,)
+        r = (y[:, None] - pred[x][None, :]) / sigma[x][None, :]
+        ll = logp[None, :] - 0.5 * r * r - np.log(sigma[x])[None, :]
+        ll -= ll.max(axis=1, keepdims=True)
+        post = np.exp(ll)
+        post /= post.sum(axis=1, keepdims=True)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            hpost = -np.where(post > 0, post * np.log(post), 0.0).sum(axis=1)
+        out[x] = h0 - hpost.mean()
+
+
 def lin_solve(
     b: int, x: np.ndarray, x0: np.ndarray, a: float, c: float, tmp: np.ndarray, n_sweeps: int
 ) -> None:
@@ -135,6 +153,16 @@ def diffuse(
     """Implicit diffusion x - a*Laplacian5(x) = x0 by Jacobi sweeps from x = x0."""
     x[:, :] = x0
     lin_solve(b, x, x0, a, 1.0 + 4.0 * a, tmp, n_sweeps)
+
+
+def diffuse_explicit(x: np.ndarray, tmp: np.ndarray, a: float, n_sub: int) -> None:
+    """Explicit separable diffusion in place: n_sub passes of [a, 1-2a, a] east, then north."""
+    c = 1.0 - 2.0 * a
+    set_bnd(0, x)
+    set_bnd(0, tmp)
+    for _ in range(n_sub):
+        tmp[1:-1, 1:-1] = c * x[1:-1, 1:-1] + a * (x[1:-1, :-2] + x[1:-1, 2:])
+        x[1:-1, 1:-1] = c * tmp[1:-1, 1:-1] + a * (tmp[:-2, 1:-1] + tmp[2:, 1:-1])
 
 
 def _stencil_index(

@@ -216,7 +216,8 @@ class OneShotGridSearch:
         self.backend = backend
         self.sim = UniformWindPlume(mg, 0.0, 0.0, 1.0, cfg.model.diffusivity_m2ps, dt,
                                     t0_s=t0, backend=backend,
-                                    diffusion_tol=cfg.model.diffusion_tol)
+                                    diffusion_tol=cfg.model.diffusion_tol,
+                                    diffusion=cfg.model.diffusion)
         self._M = np.zeros((0, self.cand_east.size))  # grows by doubling; rows [:n] in use
         self.t: list[float] = []
         self.east: list[float] = []

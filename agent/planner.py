@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import fluid_kernels, fluid_reference
 from .ogs import OneShotGridSearch, Posterior
 
 
@@ -56,30 +57,23 @@ def entropy(p: np.ndarray) -> float:
 
 
 def expected_gain(pred: np.ndarray, prior: np.ndarray, sigma: np.ndarray,
-                  rng: np.random.Generator, n_samples: int = 48) -> np.ndarray:
+                  rng: np.random.Generator, n_samples: int = 48, backend: str = "numba"
+                  ) -> np.ndarray:
     """Expected entropy reduction (nats) of one observation at each of p points.
 
     pred (p, h) predicted observation under each of h hypotheses; prior (h,) sums to 1;
     sigma (p, h) observation noise. Monte Carlo over (hypothesis, noise) draws, the same
-    draws for every point so that points compare fairly.
+    draws for every point so that points compare fairly. backend: 'numba' or 'reference'.
     """
-    h0 = entropy(prior)
     cdf = np.cumsum(prior)
     u = (np.arange(n_samples) + rng.uniform()) / n_samples
     hyp = np.minimum(np.searchsorted(cdf, u * cdf[-1]), len(prior) - 1)
     z = rng.standard_normal(n_samples)
-    logp = np.log(np.maximum(prior, 1e-300))
     gains = np.empty(pred.shape[0])
-    for x in range(pred.shape[0]):
-        y = pred[x, hyp] + sigma[x, hyp] * z  # (s,)
-        r = (y[:, None] - pred[x][None, :]) / sigma[x][None, :]
-        ll = logp[None, :] - 0.5 * r * r - np.log(sigma[x])[None, :]
-        ll -= ll.max(axis=1, keepdims=True)
-        post = np.exp(ll)
-        post /= post.sum(axis=1, keepdims=True)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            hpost = -np.where(post > 0, post * np.log(post), 0.0).sum(axis=1)
-        gains[x] = h0 - hpost.mean()
+    k = fluid_kernels if backend == "numba" else fluid_reference
+    k.expected_gains(np.ascontiguousarray(pred, dtype=float),
+                     np.ascontiguousarray(sigma, dtype=float), hyp.astype(np.int64), z,
+                     np.ascontiguousarray(prior, dtype=float), gains)
     return gains
 
 
@@ -118,7 +112,7 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
     cfg = ogs.cfg
     rho2 = cfg.sensor.noise_fraction**2 + cfg.model.model_error**2
     sigma = np.sqrt(cfg.sensor.noise_floor**2 / hover_readings + rho2 * pred**2)
-    gains = expected_gain(pred, prior, sigma, np.random.default_rng(seed))
+    gains = expected_gain(pred, prior, sigma, np.random.default_rng(seed), backend=ogs.backend)
     # prefer the nearer of two equally informative points: 1% of a nat per leg
     dist = np.hypot(pts[:, 0] - cur[0], pts[:, 1] - cur[1])
     best = int(np.argmax(gains - 0.01 * dist / max_leg_m))

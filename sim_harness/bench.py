@@ -3,16 +3,24 @@
 Scale (the paper's offline scale): an 80 m x 80 m search area at 1 cell/m^2 (a 165 x 165
 simulation: twice the area per side plus two cells), a 10-minute flight at 0.1 s steps
 (6000 steps), 16 waypoints with 30 readings each (480), an 80 x 80 candidate grid.
-Prints one table and writes bench_results/bench.json.
+Prints one table (numba fast path, plain-numpy reference, their ratio, and the previous
+run's numba figure if bench_results/bench.json exists) and writes bench_results/bench.json.
+Online updates are timed on one numba thread (the companion computer's budget).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
 import platform
+import subprocess
+import sys
 import time
+import tracemalloc
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from agent.config import config_from_dict
@@ -55,6 +63,7 @@ def paper_scale_flight(seed: int = 0) -> Measurements:
 
 
 def time_localize(backend: str, repeats: int = 1) -> float:
+    """Best-of-`repeats` wall time (s) of one offline localization at the paper's scale."""
     cfg, meas = paper_scale_config(), paper_scale_flight()
     best = np.inf
     for _ in range(repeats):
@@ -62,6 +71,18 @@ def time_localize(backend: str, repeats: int = 1) -> float:
         localize(meas, cfg, backend=backend)
         best = min(best, time.perf_counter() - t0)
     return float(best)
+
+
+def peak_memory_mb(backend: str) -> float:
+    """Peak numpy/Python allocation (MB, tracemalloc) during one offline localization."""
+    cfg, meas = paper_scale_config(), paper_scale_flight()
+    localize(meas, cfg, backend=backend)  # warm: JIT and caches are not the agent's memory
+    tracemalloc.start()
+    try:
+        localize(meas, cfg, backend=backend)
+        return tracemalloc.get_traced_memory()[1] / 1e6
+    finally:
+        tracemalloc.stop()
 
 
 def time_online_updates(rule: str, backend: str = "numba") -> dict:
@@ -89,46 +110,74 @@ def time_online_updates(rule: str, backend: str = "numba") -> dict:
     return {"p50_ms": float(np.percentile(late, 50)), "p95_ms": float(np.percentile(late, 95))}
 
 
-def cold_start_s() -> float:
-    """First call of the numba path in a fresh process (JIT from cache or compile)."""
-    import subprocess
-    import sys
-
+def cold_start_s(backend: str = "numba") -> float:
+    """First localization in a fresh process (imports, JIT from cache or compile)."""
     code = ("import time; t=time.perf_counter(); "
-            "from sim_harness.bench import time_localize; time_localize('numba'); "
+            f"from sim_harness.bench import time_localize; time_localize({backend!r}); "
             "print(time.perf_counter()-t)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     return float(out.stdout.strip().splitlines()[-1])
 
 
-def main() -> int:
-    cold = cold_start_s()
+def measure() -> tuple[list[tuple[str, float, float, str]], dict]:
+    """Every figure, fast path and plain reference in the same run: (rows, json dict)."""
     step = bench_step(160, 200)
-    t_fast = time_localize("numba", repeats=3)
-    t_ref = time_localize("reference", repeats=1)
     rows = [
-        ("UniformWindPlume step, 160x160", step["uniform_numba_ms"], step["uniform_reference_ms"],
-         "ms"),
+        ("plume step 160x160, explicit", step["uniform_numba_ms"],
+         step["uniform_reference_ms"], "ms"),
+        ("plume step 160x160, implicit (Jacobi)", step["uniform_implicit_numba_ms"],
+         step["uniform_implicit_reference_ms"], "ms"),
         ("OGS read, 480 x 6400", step["sample_shifted_numba_ms"],
          step["sample_shifted_reference_ms"], "ms"),
-        ("offline localization, paper scale", t_fast, t_ref, "s"),
+        ("offline localization, paper scale", time_localize("numba", repeats=3),
+         time_localize("reference"), "s"),
     ]
-    print(f"{'figure':<38}{'numba':>12}{'reference':>12}{'ratio':>9}")
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)  # the online target is one core
+    try:
+        for rule in ("map", "info"):
+            fast, ref = time_online_updates(rule), time_online_updates(rule, "reference")
+            rows.append((f"online update, {rule}, p50 (1 core)", fast["p50_ms"],
+                         ref["p50_ms"], "ms"))
+            rows.append((f"online update, {rule}, p95 (1 core)", fast["p95_ms"],
+                         ref["p95_ms"], "ms"))
+    finally:
+        numba.set_num_threads(threads)
+    rows.append(("cold start (first localization)", cold_start_s("numba"),
+                 cold_start_s("reference"), "s"))
+    rows.append(("peak memory, localization", peak_memory_mb("numba"),
+                 peak_memory_mb("reference"), "MB"))
+    out = {"machine": platform.processor() or platform.machine(),
+           "cores": os.cpu_count(), "numba_threads": threads, "step": step,
+           "figures": {name: {"numba": a, "reference": b, "unit": unit}
+                       for name, a, b, unit in rows}}
+    return rows, out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sim_harness.bench", description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="bench_results/bench.json",
+                    help="JSON written here; an existing file is kept as *.prev.json and "
+                         "compared against")
+    args = ap.parse_args(argv)
+    out_path = Path(args.out)
+    prev = {}
+    if out_path.exists():
+        prev = json.loads(out_path.read_text()).get("figures", {})
+        out_path.replace(out_path.with_suffix(".prev.json"))
+    rows, out = measure()
+    print(f"{'figure':<40}{'numba':>11}{'reference':>13}{'ratio':>8}{'previous':>13}")
     for name, a, b, unit in rows:
-        print(f"{name:<38}{a:>10.3g}{unit:>2}{b:>10.3g}{unit:>2}{b / a:>8.1f}x")
-    print(f"{'cold start (first localization)':<38}{cold:>10.3g} s")
-    online = {rule: time_online_updates(rule) for rule in ("map", "info")}
-    for rule, o in online.items():
-        print(f"{'online update, rule ' + rule + ', p50 / p95':<38}{o['p50_ms']:>10.3g}ms"
-              f"{o['p95_ms']:>10.3g}ms")
-    print(f"{'TurbulentPlume step (truth), 160x160':<38}{step['turbulent_numba_ms']:>10.3g}ms")
-    out = {"machine": platform.processor() or platform.machine(), "step": step,
-           "localize_numba_s": t_fast, "localize_reference_s": t_ref, "cold_start_s": cold,
-           "ratio_localize": t_ref / t_fast, "online": online}
-    Path("bench_results").mkdir(exist_ok=True)
-    Path("bench_results/bench.json").write_text(json.dumps(out, indent=2))
-    print("wrote bench_results/bench.json")
+        was = prev.get(name, {}).get("numba")
+        was_s = f"{was:>11.3g}{unit:>2}" if was is not None else f"{'-':>13}"
+        print(f"{name:<40}{a:>9.3g}{unit:>2}{b:>11.3g}{unit:>2}{b / a:>7.1f}x{was_s}")
+    turb = out["step"]["turbulent_numba_ms"]
+    print(f"{'TurbulentPlume step (truth), 160x160':<40}{turb:>9.3g}ms")
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(json.dumps(out, indent=2))
+    print(f"wrote {out_path}" + (f" (previous run: {out_path.with_suffix('.prev.json')})"
+                                 if prev else ""))
     return 0
 
 

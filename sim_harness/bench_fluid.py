@@ -2,8 +2,9 @@
 
 `bench_step()` returns the figures; `python -m sim_harness.bench_fluid` prints a table.
 Setup: n x n cells of 1 m, D = 1 m^2/s, wind (2.5, 1.5) m/s, dt from `choose_dt`
-(courant 0.5: dt = 0.171 s, a = D*dt/cell^2 = 0.171, 22 Jacobi sweeps per step). JIT compile
-and first-touch costs are excluded by warm-up steps. TurbulentPlume is timed with both density
+(courant 0.5: dt = 0.171 s, a = D*dt/cell^2 = 0.171: 2 explicit passes, or 22 Jacobi sweeps
+per step for the implicit scheme at tol 1e-8). JIT compile and first-touch costs are
+excluded by warm-up steps. TurbulentPlume is timed with both density
 advection schemes: "bfecc" (the default, `turbulent_numba_ms`) and Stam's "semi_lagrangian"
 (`turbulent_sl_numba_ms`).
 """
@@ -64,22 +65,29 @@ def bench_step(n: int = 160, steps: int = 200) -> dict:
     src = (-0.25 * n, -0.25 * n)
     fast = UniformWindPlume(grid, *src, 1.0, DIFFUSIVITY, dt, backend="numba")
     ref = UniformWindPlume(grid, *src, 1.0, DIFFUSIVITY, dt, backend="reference")
+    imp = {be: UniformWindPlume(grid, *src, 1.0, DIFFUSIVITY, dt, backend=be,
+                                diffusion="implicit") for be in ("numba", "reference")}
     turb = TurbulentPlume(grid, *src, 1.0, DIFFUSIVITY, dt, backend="numba",
                           density_advection="bfecc")
     turb_sl = TurbulentPlume(grid, *src, 1.0, DIFFUSIVITY, dt, backend="numba",
                              density_advection="semi_lagrangian")
     uniform_numba = _ms_per_step(fast, steps)
     uniform_ref = _ms_per_step(ref, max(steps // 4, 1))
+    implicit_numba = _ms_per_step(imp["numba"], steps)
+    implicit_ref = _ms_per_step(imp["reference"], max(steps // 8, 1))
     turbulent = _ms_per_step(turb, steps)
     turbulent_sl = _ms_per_step(turb_sl, steps)
     return {
         "n": float(n),
         "dt_s": dt,
-        "diffusion_sweeps": float(fast.n_sweeps),
+        "diffusion_passes": float(fast.n_substeps),
+        "diffusion_sweeps": float(imp["numba"].n_sweeps),
         "threads": float(numba.get_num_threads()),
         "uniform_numba_ms": uniform_numba,
         "uniform_reference_ms": uniform_ref,
         "speedup": uniform_ref / uniform_numba,
+        "uniform_implicit_numba_ms": implicit_numba,
+        "uniform_implicit_reference_ms": implicit_ref,
         "turbulent_numba_ms": turbulent,
         "turbulent_sl_numba_ms": turbulent_sl,
         "sample_shifted_numba_ms": _ms_sample_shifted(fast, 20),
@@ -91,10 +99,14 @@ def main() -> None:
     r = bench_step()
     n = int(r["n"])
     print(f"stable fluids, {n}x{n} cells of 1 m, dt = {r['dt_s']:.3f} s, "
-          f"{int(r['diffusion_sweeps'])} Jacobi sweeps/step, {int(r['threads'])} numba threads")
+          f"{int(r['diffusion_passes'])} explicit passes or {int(r['diffusion_sweeps'])} "
+          f"Jacobi sweeps/step, {int(r['threads'])} numba threads")
     print(f"{'figure':<44}{'numba':>10}{'reference':>12}{'ratio':>8}")
     print(f"{'UniformWindPlume.step (ms)':<44}{r['uniform_numba_ms']:>10.3f}"
           f"{r['uniform_reference_ms']:>12.3f}{r['speedup']:>8.1f}")
+    print(f"{'UniformWindPlume.step, implicit (ms)':<44}{r['uniform_implicit_numba_ms']:>10.3f}"
+          f"{r['uniform_implicit_reference_ms']:>12.3f}"
+          f"{r['uniform_implicit_reference_ms'] / r['uniform_implicit_numba_ms']:>8.1f}")
     print(f"{'TurbulentPlume.step, BFECC density (ms)':<44}{r['turbulent_numba_ms']:>10.3f}"
           f"{'-':>12}{'-':>8}")
     print(f"{'TurbulentPlume.step, semi-Lagrangian (ms)':<44}"

@@ -21,6 +21,7 @@ from agent.fluid import (
     UniformWindPlume,
     choose_dt,
     diffusion_sweeps,
+    explicit_substeps,
 )
 
 
@@ -51,8 +52,9 @@ def _tv_wind(t: float) -> tuple[float, float]:
     return 0.8 + 0.4 * math.sin(w * t), 0.6 * math.cos(w * t)
 
 
+@pytest.mark.parametrize("diffusion", ["explicit", "implicit"])
 @pytest.mark.parametrize("wind", [(1.0, 0.0), (0.7, -0.7), (-0.3, 1.1), "varying"])
-def test_puff_moves_with_wind_and_spreads_as_2Dt(wind):
+def test_puff_moves_with_wind_and_spreads_as_2Dt(wind, diffusion):
     g, D, s0 = PUFF_GRID, PUFF_D, PUFF_SIGMA0
     fn = _tv_wind if wind == "varying" else (lambda t: wind)
     dt = choose_dt(g.cell_m, D, 1.2)
@@ -63,7 +65,7 @@ def test_puff_moves_with_wind_and_spreads_as_2Dt(wind):
     w_mid = np.array([fn(t) for t in mids])
     disp = w_mid.sum(axis=0) * dt
     e0, n0 = -disp[0] / 2, -disp[1] / 2
-    sim = UniformWindPlume(g, 0.0, 0.0, 0.0, D, dt)
+    sim = UniformWindPlume(g, 0.0, 0.0, 0.0, D, dt, diffusion=diffusion)
     sim.set_field(gaussian(g, e0, n0, s0))
     m0 = sim.mass()
     assert sim.advance_to(PUFF_T, fn) == n_steps
@@ -78,7 +80,7 @@ def test_puff_moves_with_wind_and_spreads_as_2Dt(wind):
         w = 2 * math.pi / 8.0
         exact = (0.8 * t + 0.4 / w * (1 - math.cos(w * t)), 0.6 / w * math.sin(w * t))
         assert np.allclose(disp, exact, atol=0.05 * g.cell_m)  # midpoint rule, O(dt^2)
-    # variance: backward Euler adds exactly 2*D*dt per step; the bilinear read of field()
+    # variance: either scheme adds exactly 2*D*dt per step; the bilinear read of field()
     # adds f(1-f) cell^2 per axis (f = sub-cell frame offset). Tolerance 1e-3 cell^2 with
     # that term (observed < 5e-4), and 2% of the variance without it (observed < 0.25%).
     s2 = s0**2 + 2 * D * t
@@ -93,11 +95,13 @@ def test_puff_moves_with_wind_and_spreads_as_2Dt(wind):
     assert abs(peak / (1 / (2 * np.pi * s2)) - 1) < 0.015
 
 
-def test_backward_euler_variance_growth_is_exact_per_step():
+@pytest.mark.parametrize("diffusion", ["explicit", "implicit"])
+def test_diffusion_variance_growth_is_exact_per_step(diffusion):
     """No wind, so no read smoothing: variance grows by 2*D*dt per step (observed error
-    6e-8 relative, from the 1e-8 solve tolerance; tolerance 1e-6)."""
+    6e-8 relative implicit, from the 1e-8 solve tolerance; explicit: rounding; tolerance
+    1e-6)."""
     g = Grid(80, 80, 1.0, -40.0, -40.0)
-    sim = UniformWindPlume(g, 0.0, 0.0, 0.0, 2.0, 0.4)  # a = 0.8
+    sim = UniformWindPlume(g, 0.0, 0.0, 0.0, 2.0, 0.4, diffusion=diffusion)  # a = 0.8
     sim.set_field(gaussian(g, 0.3, -0.2, 4.0))
     _, ce0, cn0, ve0, vn0 = moments(sim.field(), g)
     for _ in range(10):
@@ -216,6 +220,59 @@ def test_grid_convergence():
     assert d2 < 0.02 * np.abs(vals[2]).max()
 
 
+def _continuous_release(e: float, n: float, src, wind, d: float, t: float) -> float:
+    """Free-space point source of unit rate since t=0 in a steady wind: the time integral
+    of 2-D Gaussian puffs, c = int_0^t exp(-|x - s - w tau|^2 / (4 D tau)) / (4 pi D tau)."""
+    from scipy.integrate import quad
+
+    def puff(tau: float) -> float:
+        r2 = (e - src[0] - wind[0] * tau) ** 2 + (n - src[1] - wind[1] * tau) ** 2
+        return math.exp(-r2 / (4 * d * tau)) / (4 * math.pi * d * tau) if tau > 0 else 0.0
+
+    return quad(puff, 0.0, t, limit=200, points=[0.5, 2.0, 5.0])[0]
+
+
+@pytest.mark.parametrize("diffusion", ["explicit", "implicit"])
+def test_continuous_release_matches_analytic_plume(diffusion):
+    """A leak in a steady wind vs the analytic plume (time integral of Gaussian puffs),
+    1 m cells, dt 0.25 s, at points 6-20 m downwind. Tolerance 4%; observed: explicit
+    -2.8..-0.2%, implicit -0.7..+1.0%. (Emitting after the whole step's explicit diffusion,
+    instead of halfway through it, gave -5.7% at the nearest point.)"""
+    g = Grid.centred(0.0, 0.0, 64.0, 64.0, 1.0)
+    src, wind, d = (-20.0, 0.0), (2.0, 0.5), 1.0
+    sim = UniformWindPlume(g, *src, 1.0, d, 0.25, diffusion=diffusion, diffusion_tol=1e-8)
+    sim.advance_to(20.0, lambda t: wind)
+    pts_e = np.array([-14.0, -10.0, -6.0, -10.0, -6.0, 0.0])
+    pts_n = np.array([1.0, 2.5, 3.0, 0.5, 5.5, 4.5])
+    exact = np.array([_continuous_release(e, n, src, wind, d, 20.0)
+                      for e, n in zip(pts_e, pts_n, strict=True)])
+    assert np.abs(sim.sample(pts_e, pts_n) / exact - 1).max() < 0.04
+
+
+def test_explicit_diffusion_is_the_separable_three_tap_kernel():
+    """One step of a unit cell: the outer product of [a, 1-2a, a] applied n times per axis
+    (a = D dt / cell^2 split in an even number of passes <= 1/4 each); mass kept."""
+    assert [explicit_substeps(a) for a in (0.0, 0.15, 0.5, 0.51, 1.0)] == [0, 2, 2, 4, 4]
+    g = Grid(15, 15, 1.0, -7.5, -7.5)
+    for dt in (0.1, 0.4):  # a = 0.15 (2 passes of 0.075), a = 0.6 (4 passes of 0.15)
+        sim = UniformWindPlume(g, 0.0, 0.0, 0.0, 1.5, dt)
+        delta = np.zeros(g.shape)
+        delta[7, 7] = 1.0
+        sim.set_field(delta)
+        sim.step(0.0, 0.0)
+        n = explicit_substeps(1.5 * dt)
+        a = 1.5 * dt / n
+        k1 = np.array([1.0])
+        for _ in range(n):
+            k1 = np.convolve(k1, [a, 1 - 2 * a, a])
+        expect = np.zeros(g.shape)
+        expect[7 - n:8 + n, 7 - n:8 + n] = np.outer(k1, k1)
+        assert np.allclose(sim.field(), expect, atol=1e-15)
+        assert sim.field().min() >= 0.0
+    with pytest.raises(ValueError, match="diffusion"):
+        UniformWindPlume(g, 0.0, 0.0, 1.0, 1.0, 0.1, diffusion="crank-nicolson")
+
+
 def test_sample_shifted_equals_loop_of_sample():
     g = Grid(60, 50, 1.0, -30.0, -25.0)
     sim = UniformWindPlume(g, -10.0, 0.0, 1.0, 0.5, 0.3)
@@ -234,6 +291,7 @@ def test_state_roundtrip():
     g = Grid(40, 30, 1.0, -20.0, -15.0)
     makers = (
         lambda: UniformWindPlume(g, -10.0, 0.0, 1.0, 0.5, 0.3),
+        lambda: UniformWindPlume(g, -10.0, 0.0, 1.0, 0.5, 0.3, diffusion="implicit"),
         lambda: TurbulentPlume(g, -10.0, 0.0, 1.0, 0.5, 0.3),
         lambda: TurbulentPlume(g, -10.0, 0.0, 1.0, 0.5, 0.3, density_advection="semi_lagrangian"),
     )
@@ -242,12 +300,19 @@ def test_state_roundtrip():
         a.advance_to(5.0, lambda t: (1.1, 0.3))
         b = type(a).from_state(a.get_state())
         assert getattr(b, "density_advection", None) == getattr(a, "density_advection", None)
+        assert getattr(b, "diffusion", None) == getattr(a, "diffusion", None)
         for sim in (a, b):
             sim.advance_to(8.0, lambda t: (1.1, 0.3))
         assert b.t_s == a.t_s
         assert np.array_equal(a.field(), b.field())
     with pytest.raises(ValueError):
         TurbulentPlume(g, 0.0, 0.0, 1.0, 0.5, 0.3, density_advection="maccormack")
+    # a checkpoint from before the explicit scheme (no 'diffusion' key) resumes as implicit
+    old = UniformWindPlume(g, -10.0, 0.0, 1.0, 0.5, 0.3, diffusion="implicit")
+    old.advance_to(2.0, lambda t: (1.1, 0.3))
+    state = old.get_state()
+    del state["diffusion"]
+    assert UniformWindPlume.from_state(state).diffusion == "implicit"
 
 
 # ---------------------------------------------------------------- numba == numpy reference
@@ -256,9 +321,10 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-300))
 
 
-def test_backends_agree_uniform_wind():
+@pytest.mark.parametrize("diffusion", ["explicit", "implicit"])
+def test_backends_agree_uniform_wind(diffusion):
     g = Grid(50, 40, 1.0, -25.0, -20.0)
-    sims = [UniformWindPlume(g, -12.3, 1.7, 1.0, 0.8, 0.3, backend=be)
+    sims = [UniformWindPlume(g, -12.3, 1.7, 1.0, 0.8, 0.3, backend=be, diffusion=diffusion)
             for be in ("numba", "reference")]
     for sim in sims:
         sim.advance_to(15.0, lambda t: (1.4 * math.cos(t / 5), 0.9 * math.sin(t / 3)))

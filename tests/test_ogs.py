@@ -71,6 +71,22 @@ def test_score_fits_the_release_scale_and_prefers_the_true_column():
     assert a3.max() <= 100.0
 
 
+def test_score_backends_agree_including_tiny_predictions():
+    """numba kernel == numpy reference, with a plume-like M: most entries 0 or tiny (the
+    kernel's log1p shortcut), some large, some readings negative."""
+    rng = np.random.default_rng(2)
+    M = rng.exponential(1e-3, (60, 200)) * (rng.random((60, 200)) < 0.3)
+    M += 1e-14 * rng.random(M.shape)
+    g = 3e3 * M[:, 50] + rng.normal(0, 0.5, 60)
+    w = rng.uniform(0.2, 1.0, 60)
+    kw = dict(floor=0.5, rho=0.1, eps=0.5, a_max=1e5)
+    ll_n, a_n = score(M, g, w, **kw)
+    ll_r, a_r = score(M, g, w, backend="reference", **kw)
+    assert np.allclose(a_n, a_r, rtol=1e-12, atol=0)
+    assert np.allclose(ll_n, ll_r, rtol=1e-12, atol=1e-9)
+    assert int(np.argmax(ll_n)) == 50
+
+
 def _model_readings(cfg, src, wind, times, pts):
     """Readings from the agent's own model with the source at `src`, on a grid where the
     source sits at a cell centre as the OGS source does (for the invariance test)."""
