@@ -415,3 +415,14 @@ def test_config_prints_every_key(capsys) -> None:
     keys = _leaf_keys()
     assert len(keys) > 40
     assert set(keys) <= printed
+
+
+def test_sim_harness_command_dispatches_to_each_tool(capsys):
+    from sim_harness.cli import main as harness
+
+    assert harness([]) == 2 and "experiments" in capsys.readouterr().err
+    assert harness(["nonsense"]) == 2
+    for cmd, word in (("experiments", "offline"), ("bench", "--out"), ("evaluate", "--rules")):
+        with pytest.raises(SystemExit) as exc:
+            harness([cmd, "--help"])
+        assert exc.value.code == 0 and word in capsys.readouterr().out
