@@ -159,6 +159,9 @@ class FlightCfg:
                                    lo=0.0)
     converge_max_area95_m2: float = _f(150.0, "a stable MAP counts only with the 95% area "
                                        "under this, m^2", lo=0.0)
+    converge_visit_m: float = _f(10.0, "convergence counts only once a hover was this close "
+                                 "to the estimate; until then the next waypoint is the "
+                                 "estimate itself, m (0: off)", lo=0.0)
     arrive_tol_m: float = _f(1.5, "a waypoint is reached within this distance, m", lo=0.1)
     leg_timeout_s: float = _f(120.0, "a leg not reached in this time ends the mission, s",
                               lo=1.0)

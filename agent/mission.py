@@ -147,6 +147,7 @@ class Mission:
         self.home_abs_alt: float | None = None
         self.home_en: tuple[float, float] | None = None
         self._mode_ok: set[str] = set(_SEARCH)
+        self._confirm = False  # converged but never near the estimate: fly to it next
         self._mode_next: set[str] | None = None
         self._pilot_check = False
         self._queue: list[tuple[float, float]] = [tuple(map(float, wp))
@@ -325,7 +326,9 @@ class Mission:
     def _plan(self) -> tuple[float, float]:
         self._phase("plan")
         f = self.cfg.flight
-        choice = choose_next(f.planner, self.ogs, self.s.post, self._here(), self.fence.box,
+        rule = "map" if self._confirm else f.planner
+        self._confirm = False
+        choice = choose_next(rule, self.ogs, self.s.post, self._here(), self.fence.box,
                              f.max_leg_m, hover_readings=max(f.hover_s / 5.0, 1.0),
                              seed=self.s.iteration)
         self.log.append("plan", self._now(), rule=choice.rule, east_m=choice.east_m,
@@ -467,16 +470,27 @@ class Mission:
     def _check_converged(self, post: Posterior) -> None:
         f = self.cfg.flight
         hist = self.s.map_history
+        why = None
         if self.s.iteration >= f.min_iterations:
             if post.area95_m2 <= f.converge_area95_m2:
-                raise MissionEnd("converged", f"95% credible area {post.area95_m2:.0f} m^2 <= "
-                                 f"{f.converge_area95_m2:.0f} m^2")
-            if len(hist) > f.converge_updates:
+                why = (f"95% credible area {post.area95_m2:.0f} m^2 <= "
+                       f"{f.converge_area95_m2:.0f} m^2")
+            elif len(hist) > f.converge_updates:
                 last = np.asarray(hist[-(f.converge_updates + 1):])
                 stable = np.hypot(*(last - last[-1]).T).max() <= f.converge_tol_m
                 if stable and post.area95_m2 <= f.converge_max_area95_m2:
-                    raise MissionEnd("converged", f"MAP stable within {f.converge_tol_m} m "
-                                     f"for {f.converge_updates} updates")
+                    why = f"MAP stable within {f.converge_tol_m} m for {f.converge_updates} updates"
+        if why is not None:
+            # a small credible region far from every reading is the model's extrapolation,
+            # not yet a finding (false convergences seen in evaluation): look there first
+            near = np.hypot(np.asarray(self.ogs.east) - post.map_east_m,
+                            np.asarray(self.ogs.north) - post.map_north_m).min()
+            if f.converge_visit_m <= 0 or near <= f.converge_visit_m:
+                raise MissionEnd("converged", why)
+            self._confirm = True
+            self.log.append("event", self._now(), kind="confirm", reason=why,
+                            nearest_reading_m=float(near),
+                            target=[post.map_east_m, post.map_north_m])
         # the budget holds even when min_iterations >= max_iterations
         if self.s.iteration >= f.max_iterations:
             raise MissionEnd("max_iterations", f"{f.max_iterations} iterations done")

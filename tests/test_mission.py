@@ -326,6 +326,28 @@ def test_max_iterations_ends_the_mission(tmp_path) -> None:
     assert result["source"] is not None
 
 
+def test_convergence_far_from_every_reading_is_confirmed_first(tmp_path) -> None:
+    """A credible region that satisfies the convergence rule but lies farther than
+    converge_visit_m from every reading is not a finding: the mission flies to the estimate
+    (rule map) and only then ends converged, with a reading near the estimate."""
+    visit = 2.5
+    cfg = make_cfg(flight={"planner": "info", "converge_area95_m2": 1e6, "min_iterations": 1,
+                           "converge_visit_m": visit, "max_iterations": 8})
+    vehicle = make_vehicle(cfg)
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    confirms = [r for r in of_type(records, "event") if r["kind"] == "confirm"]
+    assert confirms and confirms[0]["nearest_reading_m"] > visit
+    plans = of_type(records, "plan")
+    # the plan after each confirm is the estimate itself
+    for c in confirms:
+        nxt = next(p for p in plans if p["t_s"] >= c["t_s"])
+        assert nxt["rule"] == "map"
+    assert result["end_reason"] == "converged"
+    est = (result["source"]["east_m"], result["source"]["north_m"])
+    hovers = {(r["east_m"], r["north_m"]) for r in of_type(records, "reading")}
+    assert min(dist(h, est) for h in hovers) <= visit + cfg.flight.arrive_tol_m
+
+
 def test_flight_time_budget_ends_the_mission(tmp_path) -> None:
     cfg = make_cfg(flight={"max_flight_s": 10.0})
     vehicle = make_vehicle(cfg)
