@@ -79,6 +79,32 @@ def localize(meas: Measurements, cfg: Config, backend: str = "numba",
     return ogs.posterior(), wind
 
 
+def warm_up() -> float:
+    """Load (or compile, on a fresh install) every numba kernel of the agent's path by a
+    tiny localization and an 'info' plan with the same argument types as a flight's; call
+    before take-off so the first update in the air does not pay for it. Returns seconds."""
+    import time
+
+    from .config import config_from_dict, fence_box
+    from .planner import choose_next
+
+    t0 = time.perf_counter()
+    cfg = config_from_dict({"site": {"east_m": [0, 12], "north_m": [0, 12]},
+                            "model": {"cell_m": 2.0, "candidate_spacing_m": 2.0},
+                            "flight": {"start_waypoints": [[2, 2]]}})
+    t = np.arange(1.0, 17.0)
+    e = np.repeat([3.0, 9.0], 8)  # 16 readings: both OGS read kernels (serial under 8)
+    meas = Measurements(t_s=t, east_m=e, north_m=e[::-1].copy(), gas=420.0 + t,
+                        wind_east_mps=np.full(16, 1.0), wind_north_mps=np.zeros(16))
+    wind = wind_series(meas, cfg)
+    ogs = OneShotGridSearch(cfg, 1.0)
+    ogs.add_readings(t[:4], e[:4], e[:4], 420.0 + t[:4], wind)
+    ogs.add_readings(t[4:], e[4:], e[4:], 420.0 + t[4:], wind)
+    post = ogs.posterior()
+    choose_next("info", ogs, post, (6.0, 6.0), fence_box(cfg), 10.0)
+    return time.perf_counter() - t0
+
+
 def result_dict(post: Posterior, cfg: Config, **extra) -> dict:
     """The `result.json` content: estimate in local metres and WGS84, credible areas, rate."""
     origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)

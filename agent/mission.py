@@ -40,7 +40,7 @@ from .config import Config
 from .flightlog import FlightLog, measurements_from_log, read_flightlog
 from .geo import Origin
 from .link import LinkError, VehicleLink
-from .localize import wind_from_log, write_outputs
+from .localize import warm_up, wind_from_log, write_outputs
 from .ogs import OneShotGridSearch, Posterior
 from .planner import choose_next
 from .safety import UnsafeCommand
@@ -179,6 +179,8 @@ class Mission:
             self.log.append("event", None, kind="resume_requested")
         else:
             self.log.append("config", None, config=cfg.to_dict())
+        if self.backend == "numba":  # JIT before take-off, not in the first hover
+            self.log.append("event", None, kind="warm_up", seconds=warm_up())
         end: MissionEnd | None = None
         try:
             await self._connect()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import subprocess
@@ -120,6 +121,19 @@ def cold_start_s(backend: str = "numba") -> float:
     return float(out.stdout.strip().splitlines()[-1])
 
 
+def compile_s() -> float:
+    """`agent.localize.warm_up()` in a fresh process with an empty JIT cache: the one-off
+    compile of a fresh install (later starts load the cache: `cold_start_s`)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache:
+        out = subprocess.run(
+            [sys.executable, "-c", "from agent.localize import warm_up; print(warm_up())"],
+            capture_output=True, text=True, check=True,
+            env={**os.environ, "NUMBA_CACHE_DIR": cache})
+    return float(out.stdout.strip().splitlines()[-1])
+
+
 def measure() -> tuple[list[tuple[str, float, float, str]], dict]:
     """Every figure, fast path and plain reference in the same run: (rows, json dict)."""
     step = bench_step(160, 200)
@@ -146,11 +160,13 @@ def measure() -> tuple[list[tuple[str, float, float, str]], dict]:
         numba.set_num_threads(threads)
     rows.append(("cold start (first localization)", cold_start_s("numba"),
                  cold_start_s("reference"), "s"))
+    rows.append(("JIT compile, empty cache (warm_up)", compile_s(), math.nan, "s"))
     rows.append(("peak memory, localization", peak_memory_mb("numba"),
                  peak_memory_mb("reference"), "MB"))
     out = {"machine": platform.processor() or platform.machine(),
            "cores": os.cpu_count(), "numba_threads": threads, "step": step,
-           "figures": {name: {"numba": a, "reference": b, "unit": unit}
+           "figures": {name: {"numba": a, "reference": b if math.isfinite(b) else None,
+                              "unit": unit}
                        for name, a, b, unit in rows}}
     return rows, out
 
@@ -171,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, a, b, unit in rows:
         was = prev.get(name, {}).get("numba")
         was_s = f"{was:>11.3g}{unit:>2}" if was is not None else f"{'-':>13}"
-        print(f"{name:<40}{a:>9.3g}{unit:>2}{b:>11.3g}{unit:>2}{b / a:>7.1f}x{was_s}")
+        ref = f"{b:>11.3g}{unit:>2}{b / a:>7.1f}x" if math.isfinite(b) else f"{'-':>13}{'-':>8}"
+        print(f"{name:<40}{a:>9.3g}{unit:>2}{ref}{was_s}")
     turb = out["step"]["turbulent_numba_ms"]
     print(f"{'TurbulentPlume step (truth), 160x160':<40}{turb:>9.3g}ms")
     out_path.parent.mkdir(parents=True, exist_ok=True)

@@ -210,6 +210,9 @@ def test_normal_mission_phases_log_and_outputs(map_run) -> None:
     # takes off from the ground, then only gotos, then lands; the log agrees with the vehicle
     cmds = vehicle.commands
     assert cmds[:2] == ["arm", "takeoff"] and cmds[-1] == "land"
+    # the JIT is warmed before anything is commanded
+    first_cmd = next(i for i, r in enumerate(records) if r["type"] == "command")
+    assert any(r.get("kind") == "warm_up" for r in records[:first_cmd])
     assert set(cmds[2:-1]) == {"goto"}
     assert [r["kind"] for r in of_type(records, "command")] == cmds
     # the start waypoints first (inside the fence and one leg each: sent unchanged)
