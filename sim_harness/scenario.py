@@ -3,8 +3,13 @@
 A scenario YAML (see configs/scenario_default.yaml) says where the leak is, how much it
 releases, how the wind blows (none, constant, or variable as in the paper: the direction
 redrawn uniformly within +-spread every `redraw_s`), and how the sensor reads. The truth
-plume is `agent.fluid.TurbulentPlume` (the full velocity step with small-scale
-turbulence), never the agent's own uniform-wind model.
+plume (`plume.kind`) is never the agent's own uniform-wind model:
+  turbulent (default)  `agent.fluid.TurbulentPlume`: Stam's full velocity step with
+                       small-scale turbulence, BFECC density advection;
+  semi_lagrangian      the same with Stam's plain semi-Lagrangian density step (more
+                       numerical, direction-dependent crosswind diffusion);
+  filament             `sim_harness.puff.FilamentPlume`: Farrell et al. (2002) puffs with a
+                       meandering, spatially varying wind (no grid, no shared code).
 
 Wind directions here are where the air moves TOWARD, degrees clockwise from north
 (270 = toward west, i.e. the paper's "coming from the right").
@@ -22,6 +27,8 @@ import yaml
 
 from agent.config import _build
 from agent.fluid import Grid, TurbulentPlume, choose_dt
+
+from .puff import FilamentPlume
 
 
 @dataclass(frozen=True)
@@ -49,8 +56,25 @@ class SensorTruth:
     rate_hz: float = 2.0
 
 
+PLUME_KINDS = ("turbulent", "semi_lagrangian", "filament")
+
+
+@dataclass(frozen=True)
+class FilamentTruth:
+    """Parameters of the filament truth (`sim_harness.puff.FilamentPlume`); the puffs grow
+    with PlumeTruth.diffusivity_m2ps."""
+
+    puff_rate_hz: float = 4.0  # puffs released per second (one per step)
+    sigma0_m: float = 0.5  # puff standard deviation at release, m
+    walk_m2ps: float = 0.3  # small-scale random walk of the puff centres, m^2/s
+    meander_mps: float = 0.3  # meander velocity, rms per component, m/s
+    meander_time_s: float = 20.0  # meander correlation time (low-pass filter), s
+    meander_length_m: float = 50.0  # meander spatial scale (wavelength), m
+
+
 @dataclass(frozen=True)
 class PlumeTruth:
+    kind: str = "turbulent"  # one of PLUME_KINDS
     cell_m: float = 1.0
     diffusivity_m2ps: float = 1.0
     turbulence_mps: float = 0.3
@@ -58,6 +82,7 @@ class PlumeTruth:
     turbulence_time_s: float = 5.0
     margin_m: float = 30.0
     spinup_s: float = 240.0  # the leak starts this long before the vehicle's clock reads 0
+    filament: FilamentTruth = field(default_factory=FilamentTruth)  # kind 'filament' only
 
 
 @dataclass(frozen=True)
@@ -124,8 +149,8 @@ class WindTruth:
 class TruthEnvironment:
     """Ground truth for the scripted vehicle: wind(t) and a noisy gas reading gas(t, e, n).
 
-    The turbulent plume is advanced lazily to the asked time (vehicle clock, s), over a
-    domain covering the site plus a margin, in the site's local frame."""
+    The truth plume (`sc.plume.kind`) is advanced lazily to the asked time (vehicle clock,
+    s), over a domain covering the site plus a margin, in the site's local frame."""
 
     def __init__(self, sc: Scenario, east_range, north_range):
         self.sc = sc
@@ -136,13 +161,25 @@ class TruthEnvironment:
         grid = Grid(n_east=int(math.ceil((e1 - w0) / p.cell_m)),
                     n_north=int(math.ceil((n1 - s0) / p.cell_m)), cell_m=p.cell_m,
                     west_m=w0, south_m=s0)
-        speed = sc.wind.speed_mps if sc.wind.kind != "none" else 0.0
-        dt = choose_dt(p.cell_m, p.diffusivity_m2ps, speed + 3 * p.turbulence_mps + 0.5)
-        self.plume = TurbulentPlume(
-            grid, sc.source.east_m, sc.source.north_m, sc.source.release_rate,
-            p.diffusivity_m2ps, dt, t0_s=-p.spinup_s, turbulence_mps=p.turbulence_mps,
-            turbulence_length_m=p.turbulence_length_m, turbulence_time_s=p.turbulence_time_s,
-            seed=sc.seed)
+        if p.kind not in PLUME_KINDS:
+            raise ValueError(f"plume.kind must be one of {PLUME_KINDS}, not {p.kind!r}")
+        if p.kind == "filament":
+            f = p.filament
+            self.plume = FilamentPlume(
+                grid, sc.source.east_m, sc.source.north_m, sc.source.release_rate,
+                t0_s=-p.spinup_s, puff_rate_hz=f.puff_rate_hz, sigma0_m=f.sigma0_m,
+                growth_m2ps=p.diffusivity_m2ps, walk_m2ps=f.walk_m2ps,
+                meander_mps=f.meander_mps, meander_time_s=f.meander_time_s,
+                meander_length_m=f.meander_length_m, seed=sc.seed)
+        else:
+            speed = sc.wind.speed_mps if sc.wind.kind != "none" else 0.0
+            dt = choose_dt(p.cell_m, p.diffusivity_m2ps, speed + 3 * p.turbulence_mps + 0.5)
+            self.plume = TurbulentPlume(
+                grid, sc.source.east_m, sc.source.north_m, sc.source.release_rate,
+                p.diffusivity_m2ps, dt, t0_s=-p.spinup_s, turbulence_mps=p.turbulence_mps,
+                turbulence_length_m=p.turbulence_length_m,
+                turbulence_time_s=p.turbulence_time_s, seed=sc.seed,
+                density_advection="bfecc" if p.kind == "turbulent" else "semi_lagrangian")
         self.rng = np.random.default_rng(sc.seed + 104729)
 
     def concentration(self, t_s: float, east_m, north_m) -> np.ndarray:

@@ -1,6 +1,7 @@
 """The offline experiments (sim_harness.experiments): a small configuration through the same
-code path as --quick/--full; every method answers for every trial, the files agree, a rerun
-gives the same errors, and the Dask executor path runs on a loopback LocalCluster."""
+code path as --quick/--full; every method answers for every trial (experiments 1, 3, 4, 5),
+the files agree, a rerun gives the same errors, shared trials are fitted once, the plots are
+written, and the Dask executor path runs on a loopback LocalCluster."""
 
 from __future__ import annotations
 
@@ -14,14 +15,19 @@ import pytest
 
 from sim_harness import experiments as ex
 from sim_harness.methods import NAMES
-from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, WindSchedule
+from sim_harness.scenario import PLUME_KINDS, PlumeTruth, Scenario, SourceCfg, WindSchedule
 from sim_harness.synth import lawnmower, synth_flight
 
 SMALL = dataclasses.replace(
     ex.QUICK, seeds=(0, 1), methods=NAMES, east_range=(0.0, 30.0), north_range=(0.0, 20.0),
     n_east=3, n_north=2, hover_s=6.0, edge_m=5.0,
     plume=PlumeTruth(margin_m=10.0, spinup_s=60.0), bo_budget=4, bo_n_init=3,
-    sensitivity=(("wind_speed", 2.0), ("wind_dir", math.pi / 6), ("diffusivity", 0.5)))
+    sensitivity=(("wind_speed", 2.0), ("wind_dir", math.pi / 6), ("diffusivity", 0.5)),
+    experiments=(1, 4))
+# experiments 3, 4 (the other kinds) and 5 on the same tiny flights: every BO variant
+SMALL_NEW = dataclasses.replace(
+    SMALL, experiments=(3, 4, 5), exp3_cells=(2.0, 1.0), exp3_bo=ex.BO_NAMES, exp3_budget=5,
+    sensitivity=(("release", 2.0), ("release_bound", 0.5), ("grid", 2.0), ("grid", 4.0)))
 
 
 class SerialExecutor(Executor):
@@ -146,3 +152,106 @@ def test_cli_over_a_dask_scheduler_address(monkeypatch, tmp_path, capsys):
     assert "| 4 | ogs-map | baseline | 1 | 0 |" in capsys.readouterr().out
     with open(tmp_path / "trials.csv", newline="") as fh:
         assert len(list(csv.DictReader(fh))) == 2
+
+
+@pytest.fixture(scope="module")
+def new_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("exp345")
+    rows = ex.run(SMALL_NEW, out, workers=2, log=lambda *_: None)
+    return rows, out
+
+
+def test_experiments_3_4_5_answer_for_every_trial(new_run):
+    rows, _ = new_run
+    plan = ex.trial_plan(SMALL_NEW)
+    assert len(rows) == len(plan) * len(SMALL_NEW.seeds)
+    for r in rows:
+        assert r["error"] == "", r
+        assert np.isfinite([r["est_east_m"], r["est_north_m"], r["error_m"], r["fit_s"]]).all()
+    for s in SMALL_NEW.seeds:  # every (method, cell) of experiment 3, every (method, truth) of 5
+        got3 = {(r["method"], r["factor"]) for r in rows if r["experiment"] == 3
+                and r["seed"] == s}
+        assert got3 == {(m, c) for c in (2.0, 1.0) for m in ("ogs-map", *ex.BO_NAMES)}
+        got5 = {(r["method"], r["condition"]) for r in rows if r["experiment"] == 5
+                and r["seed"] == s}
+        assert got5 == {(m, t) for t in PLUME_KINDS for m in NAMES}
+        assert {r["truth"] for r in rows if r["experiment"] == 5 and r["seed"] == s} == set(
+            PLUME_KINDS)
+
+
+def test_experiment_3_states_samples_and_simulations(new_run):
+    rows, out = new_run
+    for r in (r for r in rows if r["experiment"] == 3):
+        cell = r["factor"]
+        assert r["cell_m"] == cell
+        if r["method"] == "ogs-map":  # the whole candidate grid from one simulation
+            assert r["n_locations"] == round(30 / cell) * round(20 / cell)
+            assert r["n_simulations"] == 1
+        else:  # one simulation per evaluated location
+            assert r["n_locations"] == r["n_simulations"] == SMALL_NEW.exp3_budget
+    text = (out / "summary.md").read_text()
+    line = next(ln for ln in text.splitlines() if ln.startswith("| 3 | bo-ei | 1 |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[3:5] == ["5", "5"] and cells[-1].endswith("x")
+    assert "| 3 | ogs-map | 2 | 150 | 1 |" in text and "| 3 | ogs-map | 1 | 600 | 1 |" in text
+
+
+def test_summary_has_a_section_per_experiment_and_the_plots(new_run, small_run):
+    for (_, out), exps in ((new_run, (3, 4, 5)), (small_run, (1, 4))):
+        text = (out / "summary.md").read_text()
+        heads = [ln for ln in text.splitlines() if ln.startswith("## Experiment ")]
+        assert [int(h.split()[2].rstrip(":")) for h in heads] == list(exps)
+        png = (out / "sensitivity.png").read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (new_run[1] / "bo_vs_ogs.png").exists()
+    assert not (small_run[1] / "bo_vs_ogs.png").exists()
+
+
+def test_shared_trials_are_fitted_once(new_run):
+    rows, _ = new_run
+    key = ("seed", "method", "est_east_m", "est_north_m", "fit_s")
+    # experiment 4's cell-2 m grid trial is its baseline; experiment 3's OGS at 2 m likewise
+    for s in SMALL_NEW.seeds:
+        base = next(r for r in rows if (r["experiment"], r["condition"], r["seed"])
+                    == (4, "baseline", s))
+        for r in rows:
+            if r["seed"] == s and r["method"] == "ogs-map" and (
+                    (r["experiment"], r["condition"], r["factor"]) in
+                    ((4, "grid", 2.0), (3, "cell", 2.0))):
+                assert [r[k] for k in key] == [base[k] for k in key]
+
+
+def test_sensitivity_release_and_bound(new_run):
+    rows, _ = new_run
+    r4 = {(r["condition"], r["seed"]): r for r in rows if r["experiment"] == 4}
+    for s in SMALL_NEW.seeds:
+        assert r4[("release", s)]["release_true"] == 2 * SMALL_NEW.release_rate
+        assert r4[("release_bound", s)]["release_true"] == SMALL_NEW.release_rate
+        # a bound at half the truth caps OGS's release estimate (the posterior median of the
+        # fitted scale) at that bound
+        assert r4[("release_bound", s)]["release_est"] <= 0.5 * SMALL_NEW.release_rate + 1e-6
+    # the x2 flight: same seed, same turbulence and noise draws, twice the gas. Readings are
+    # ambient + f c (1 + 0.1 n1) + 2 n2 with the truth c linear in the release, so
+    # x2 - 2 x1 = -2 n2: the floor noise only (observed std 1.88 ppm; excess std 7.1 ppm)
+    m1, _, _ = ex.make_flight(SMALL_NEW, 0)
+    m2, _, _ = ex.make_flight(SMALL_NEW, 0, release_factor=2.0)
+    x1, x2 = m1.gas - 420.0, m2.gas - 420.0
+    assert x1.max() > 20.0 and x1.std() > 5.0
+    assert 1.5 < np.std(x2 - 2 * x1) < 2.5 and abs(np.mean(x2 - 2 * x1)) < 1.0
+
+
+def test_setup_of_each_condition():
+    s = ex.QUICK
+    assert ex.setup_for(s, 1, "baseline", 1.0) == ex.setup_for(s, 5, "turbulent", 1.0)
+    assert ex.setup_for(s, 3, "cell", 0.5).cell_m == 0.5
+    assert ex.setup_for(s, 3, "cell", 0.5, "bo-ei").bo_budget == s.exp3_budget
+    assert ex.setup_for(s, 4, "grid", 4.0).cell_m == 4.0
+    assert ex.setup_for(s, 4, "release", 2.0).flight == ("turbulent", 2.0)
+    assert ex.setup_for(s, 5, "filament", 1.0).flight == ("filament", 1.0)
+    with pytest.raises(ValueError):
+        ex.setup_for(s, 4, "humidity", 2.0)
+    assert ex.FULL.methods == NAMES and set(ex.BO_NAMES) <= set(ex.FULL.methods)
+    assert {k for k, _ in ex.FULL.sensitivity} == set(ex.SENSITIVITY_KINDS)
+    cfg = ex.model_config(s, 2.0, cell_m=4.0, max_release_rate=250.0)
+    assert (cfg.model.cell_m, cfg.model.candidate_spacing_m) == (4.0, 4.0)
+    assert cfg.model.max_release_rate == 250.0

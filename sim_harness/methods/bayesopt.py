@@ -38,7 +38,7 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
 from agent.config import Config
-from agent.fluid import Grid, UniformWindPlume, choose_dt
+from agent.fluid import Grid, UniformWindPlume, WindFn, choose_dt
 from agent.localize import wind_series
 from agent.measurements import Measurements
 from agent.ogs import correlation_weights, model_grid, score, spinup_s
@@ -121,12 +121,12 @@ class OGSObjective:
     """-log L(l) of the readings for a source at l, one simulation per call."""
 
     def __init__(self, meas: Measurements, cfg: Config, domain: str = "site",
-                 backend: str = "numba"):
+                 backend: str = "numba", wind: WindFn | None = None):
         if domain not in ("site", "ogs"):
             raise ValueError(f"domain must be 'site' or 'ogs', not {domain!r}")
         self.cfg, self.domain, self.backend = cfg, domain, backend
         self.meas = meas
-        self.wind = wind_series(meas, cfg)
+        self.wind = wind if wind is not None else wind_series(meas, cfg)
         first = self.wind(float(meas.t_s[0]))
         self.t0 = float(meas.t_s[0]) - spinup_s(cfg, float(np.hypot(*first)))
         m = cfg.model
@@ -176,21 +176,25 @@ class OGSObjective:
 
 
 class BayesOptMethod(SourceMethod):
+    """BO of the OGS objective (one simulation per evaluated location); `wind` as in
+    `OGSMethod` (default: the readings' wind columns)."""
+
     def __init__(self, kind: str = "lcb", alpha: float = 2.0, budget: int = 30,
                  n_init: int = 5, spacing_m: float | None = None, domain: str = "site",
                  cfg: Config | None = None, seed: int = 0, xi: float = 0.01,
-                 n_restarts: int = 2):
+                 n_restarts: int = 2, wind: WindFn | None = None):
         if kind not in ACQUISITIONS:
             raise ValueError(f"acquisition must be one of {ACQUISITIONS}, not {kind!r}")
         self.kind, self.alpha, self.budget, self.n_init = kind, alpha, budget, n_init
         self.spacing_m, self.domain, self.cfg, self.seed, self.xi = (
             spacing_m, domain, cfg, seed, xi)
         self.n_restarts = n_restarts
+        self.wind = wind
         self.name = f"bo-lcb{alpha:g}" if kind == "lcb" else f"bo-{kind}"
 
     def fit(self, meas: Measurements, site: Site) -> Self:
         cfg = site_config(site, self.cfg)
-        self.objective = OGSObjective(meas, cfg, self.domain)
+        self.objective = OGSObjective(meas, cfg, self.domain, wind=self.wind)
         ce, cn = site.centres(self.spacing_m)
         ee, nn = np.meshgrid(ce, cn)
         self.result = minimise(self.objective, site.box,

@@ -9,6 +9,7 @@ from typing import Self
 import numpy as np
 
 from agent.config import Config
+from agent.fluid import WindFn
 from agent.localize import wind_series
 from agent.measurements import Measurements
 from agent.ogs import OneShotGridSearch, Posterior
@@ -20,13 +21,16 @@ from .base import Site, SourceMethod, site_config
 class OGSMethod(SourceMethod):
     """cfg: the agent's config (model, sensor, wind); its search area is replaced by the
     site's. Without a cfg, the defaults with the model cell and candidate spacing set to
-    `site.cell_m`. map() is the posterior over the OGS candidate grid (sums to 1)."""
+    `site.cell_m`. map() is the posterior over the OGS candidate grid (sums to 1).
+    wind: t_s -> (east, north) m/s toward, the wind history the model runs on (e.g. a dense
+    log when readings are sparse); default: the readings' wind columns, interpolated."""
 
     def __init__(self, rule: str = "map", cfg: Config | None = None, backend: str = "numba",
-                 seed: int = 0):
+                 seed: int = 0, wind: WindFn | None = None):
         if rule not in ("map", "info"):
             raise ValueError(f"rule must be 'map' or 'info', not {rule!r}")
         self.rule, self.cfg, self.backend, self.seed = rule, cfg, backend, seed
+        self.wind = wind
         self.name = f"ogs-{rule}"
         self.ogs: OneShotGridSearch | None = None
         self.posterior: Posterior | None = None
@@ -36,7 +40,7 @@ class OGSMethod(SourceMethod):
             raise ValueError("no readings to localize from")
         cfg = site_config(site, self.cfg)
         # the body of agent.localize.localize, keeping the OGS object for the planner
-        wind = wind_series(meas, cfg)
+        wind = self.wind if self.wind is not None else wind_series(meas, cfg)
         first = wind(float(meas.t_s[0]))
         self.ogs = OneShotGridSearch(cfg, float(meas.t_s[0]),
                                      first_wind_mps=float(np.hypot(*first)),
