@@ -137,13 +137,16 @@ class OfflineSpec:
         ("wind_dir", math.pi / 6), ("diffusivity", 0.5), ("diffusivity", 2.0),
         ("release", 0.5), ("release", 2.0), ("release_bound", 0.5), ("release_bound", 2.0),
         ("grid", 0.5), ("grid", 1.0), ("grid", 2.0), ("grid", 4.0))
-    # experiment 5: truth plume kinds (scenario.PLUME_KINDS)
+    # experiment 5: truth plume kinds (scenario.PLUME_KINDS) and methods (None: `methods`)
     truths: tuple[str, ...] = PLUME_KINDS
+    exp5_methods: tuple[str, ...] | None = None
 
 
 QUICK = OfflineSpec()
+# 10 seeds, every BO variant in experiment 1 and one in experiment 5: ~35 min on 2 cores
 FULL = OfflineSpec(
-    seeds=tuple(range(20)), methods=NAMES, cell_m=1.0, bo_budget=30, bo_restarts=2,
+    seeds=tuple(range(10)), methods=NAMES, cell_m=1.0, bo_budget=30, bo_restarts=1,
+    exp5_methods=tuple(n for n in NAMES if n not in BO_NAMES) + ("bo-lcb3",),
     dmv_cell_m=0.2, exp3_cells=(2.0, 1.0, 0.5),
     sensitivity=tuple([("wind_speed", f) for f in (0.5, 0.71, 1.41, 2.0)]
                       + [("wind_dir", a) for a in (math.pi / 24, math.pi / 12, math.pi / 8,
@@ -327,7 +330,8 @@ def trial_plan(spec: OfflineSpec) -> list[tuple[int, str, float, str]]:
         plan += [(4, "baseline", 1.0, "ogs-map")]
         plan += [(4, kind, float(f), "ogs-map") for kind, f in spec.sensitivity]
     if 5 in spec.experiments:
-        plan += [(5, t, 1.0, m) for t in spec.truths for m in spec.methods]
+        plan += [(5, t, 1.0, m) for t in spec.truths
+                 for m in (spec.exp5_methods or spec.methods)]
     return plan
 
 
@@ -629,7 +633,7 @@ def main(argv: list[str] | None = None) -> int:
     mode.add_argument("--quick", action="store_true",
                       help="3 seeds, 2 m cells, one BO variant (default)")
     mode.add_argument("--full", action="store_true",
-                      help="20 seeds, 1 m cells, every BO variant; experiment 3 down to 0.5 m")
+                      help="10 seeds, 1 m cells, every BO variant (exp 1); exp 3 down to 0.5 m")
     p.add_argument("--out", default=f"runs/exp-{time.strftime('%Y%m%d-%H%M%S')}")
     p.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
     p.add_argument("--experiments", default=None,
