@@ -117,6 +117,9 @@ def cmd_fly(args) -> int:
     link = MavsdkLink(url, cfg.sensor.name)
     display = TerminalDisplay(enabled=not args.quiet)
     mission = Mission(cfg, link, run_dir, display=display, resume=bool(args.resume))
+    if not args.quiet:  # Mission.run warms the JIT first: seconds, once per install
+        print("loading the numerical kernels (the first run after install compiles them)",
+              file=sys.stderr)
     on_signal = StopOnSignal(mission.request_stop, cfg.flight.signal_action,
                              run_dir / "flight.jsonl")
 
