@@ -4,7 +4,10 @@
 mission per (seed, rule) with a hidden source drawn uniformly inside the site (10 m from
 the edges), the paper's variable wind and the turbulent truth, and writes `trials.csv`
 and `summary.md` (median and 90th percentile error, success rate (error < 5 m), iterations,
-metres flown, vehicle flight time). Trials run in a process pool over the cores.
+metres flown, vehicle flight time). Trials run in a process pool over the cores. The
+vehicle clock is lockstep by default (`--clock lockstep`: 0.1 s per call of the agent, so a
+rerun gives the same table on any machine, and compute time is free); `--clock wall` runs
+it at 20x wall time, where a slow or loaded machine costs the agent vehicle time.
 """
 
 from __future__ import annotations
@@ -31,7 +34,8 @@ FIELDS = ("seed", "rule", "src_east_m", "src_north_m", "est_east_m", "est_north_
           "iterations", "distance_m", "flight_s", "area95_m2", "end_reason", "wall_s")
 
 
-def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable") -> dict:
+def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable",
+              lockstep: bool = True) -> dict:
     cfg = load_config(config)
     cfg = dataclasses.replace(cfg, flight=dataclasses.replace(cfg.flight, planner=rule))
     rng = np.random.default_rng(seed)
@@ -41,7 +45,8 @@ def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable
     sc = Scenario(seed=seed, source=src, wind=WindSchedule(kind=wind, speed_mps=2.5))
     env = TruthEnvironment(sc, cfg.east_range, cfg.north_range)
     veh = InProcessVehicle(env, Origin(cfg.site.origin.lat, cfg.site.origin.lon),
-                           (e0 + 10, n0 + 10), speedup=20, seed=seed)
+                           (e0 + 10, n0 + 10), speedup=20, seed=seed,
+                           lockstep_s=0.1 if lockstep else None)
     t0 = time.monotonic()
     res = asyncio.run(Mission(cfg, veh, Path(out) / f"{rule}-{seed}", poll_s=0.005).run())
     s = res.get("source") or {"east_m": math.nan, "north_m": math.nan}
@@ -84,12 +89,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default="configs/site_default.yaml")
     ap.add_argument("--out", default=f"runs/eval-{time.strftime('%Y%m%d-%H%M%S')}")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--clock", default="lockstep", choices=("lockstep", "wall"),
+                    help="vehicle clock: lockstep (0.1 s per agent call: reproducible, "
+                         "compute is free) or wall (20x wall time: compute costs time)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(s, r) for s in _seeds(args.seeds) for r in args.rules.split(",")]
     with ProcessPoolExecutor(args.workers) as ex:
-        futs = [ex.submit(one_trial, s, r, args.config, str(out), args.wind) for s, r in jobs]
+        futs = [ex.submit(one_trial, s, r, args.config, str(out), args.wind,
+                          args.clock == "lockstep") for s, r in jobs]
         rows = [f.result() for f in futs]
     with open(out / "trials.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=FIELDS)

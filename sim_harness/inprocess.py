@@ -1,7 +1,11 @@
 """An in-process vehicle implementing `agent.link.VehicleLink`, for mission-loop tests and
 fast evaluation runs: no MAVLink, the same point-mass dynamics and drag-tilt model as the
 scripted MAVLink vehicle, a vehicle clock running `speedup` times faster than the wall
-(time spent computing the truth plume excluded, so a slow truth never makes it jump).
+(time spent computing the truth plume excluded, so a slow truth never makes it jump), or,
+with `lockstep_s`, advancing by that much at each `drain_gas()` (the mission drains the
+sensor once per poll of its wait and hover loops; reading the clock does not move it):
+then a mission is bit-reproducible whatever the machine's load, and the agent's compute
+time costs no vehicle time (an infinitely fast companion computer).
 
 Test hooks: `pilot_mode(mode)` (a pilot's mode switch), `link_up` (False = link lost, True
 = back), `battery` (set the remaining fraction), `deny` / `ignore` (command kinds to deny /
@@ -38,7 +42,9 @@ class InProcessVehicle:
                  climb_mps: float = 2.0, gas_name: str = "CO2", gas_rate_hz: float = 2.0,
                  attitude_rate_hz: float = 5.0, battery_per_s: float = 1.0 / 1800,
                  attitude_noise_deg: float = 0.2, in_air: bool = False, seed: int = 0,
-                 step_s: float = 0.1):
+                 step_s: float = 0.1, lockstep_s: float | None = None):
+        if lockstep_s is not None and not lockstep_s >= step_s:
+            raise ValueError(f"lockstep_s must be >= step_s ({step_s} s), not {lockstep_s}")
         self.env, self.origin = env, origin
         self.home_en = np.asarray(start_en, dtype=float)
         self.home_alt = home_abs_alt_m
@@ -51,6 +57,7 @@ class InProcessVehicle:
         self.cal = WindCalibration()
         self.rng = np.random.default_rng(seed)
         self.step_s = step_s
+        self.lockstep_s = lockstep_s
         self.pos = np.array([*self.home_en, 0.0])  # east, north, up (m, local)
         self.vel = np.zeros(3)
         self.target = None
@@ -74,8 +81,14 @@ class InProcessVehicle:
         self.commands: list[str] = []
 
     # ---- clock and physics ------------------------------------------------------------
-    def _advance(self) -> None:
+    def _advance(self, tick: bool = False) -> None:
         if self._wall0 is None:
+            return
+        if self.lockstep_s is not None:
+            if tick:
+                t_now = self.t + self.lockstep_s
+                while self.t + self.step_s <= t_now + 1e-9:
+                    self._step(self.step_s)
             return
         wall = time.monotonic()
         t_now = (wall - self._wall0) * self.speedup
@@ -155,14 +168,14 @@ class InProcessVehicle:
         return VehicleState(True, self.armed, self.in_air, self.mode, True, self.battery,
                             self._position(), home, att, vel, self.t)
 
-    def _take(self, name):
-        self._advance()
+    def _take(self, name, tick: bool = False):
+        self._advance(tick)
         items = getattr(self, name)
         setattr(self, name, [])
         return items if self.link_up else []
 
     def drain_gas(self):
-        return self._take("_gas")
+        return self._take("_gas", tick=True)
 
     def drain_attitude(self):
         return self._take("_att")

@@ -587,3 +587,21 @@ def test_wind_far_from_the_autopilots_own_is_flagged(tmp_path, mismatch):
         assert all(f["difference_mps"] > 1.0 for f in flagged)
     else:
         assert not flagged
+
+
+def test_lockstep_clock_makes_a_mission_reproducible(tmp_path) -> None:
+    """With lockstep_s the in-process vehicle's clock moves only when the agent polls the
+    sensor, so the same mission twice gives the same log to the last reading, however long
+    the agent computes."""
+    cfg = make_cfg(flight={"max_iterations": 2, "min_iterations": 3})
+    runs = []
+    for k in range(2):
+        vehicle = make_vehicle(cfg, lockstep_s=0.1, seed=3)
+        result, records, _ = fly(cfg, vehicle, tmp_path / f"run{k}")
+        runs.append((result, [(r["t_s"], r["gas"]) for r in of_type(records, "reading")]))
+    (r0, g0), (r1, g1) = runs
+    assert g0 == g1 and len(g0) > 0
+    assert r0["source"] == r1["source"] and r0["flight_time_s"] == r1["flight_time_s"]
+    assert len(of_type(records, "posterior")) == len(START_WPS) + 2
+    with pytest.raises(ValueError, match="lockstep_s"):
+        make_vehicle(cfg, lockstep_s=0.01)
