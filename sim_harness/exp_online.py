@@ -73,6 +73,7 @@ from agent.config import Config, config_from_dict
 from agent.measurements import Measurements
 from agent.wind import WindSeries
 
+from .executors import cluster
 from .methods import NAMES, Site, make
 from .scenario import (
     PlumeTruth,
@@ -593,13 +594,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.readings:
         over["readings"] = args.readings
     spec = dataclasses.replace(spec, **over)
-    if args.scheduler:
-        from distributed import Client
-
-        with Client(args.scheduler) as client:
-            rows = run(spec, args.out, executor=client.get_executor())
-    else:
-        rows = run(spec, args.out, workers=args.workers)
+    with cluster(args.scheduler) as executor:
+        rows = run(spec, args.out, executor=executor, workers=args.workers)
     print(summarise(rows))
     print(f"wrote {Path(args.out)}/trials.csv, summary.md, convergence.png, trajectory_*.png")
     return 0 if all(math.isfinite(float(r["final_error_m"])) and not r["error"]

@@ -77,6 +77,7 @@ import numpy as np
 from agent.config import Config, config_from_dict
 from agent.measurements import Measurements
 
+from .executors import cluster
 from .methods import NAMES, BayesOptMethod, OGSMethod, Site, make
 from .scenario import (
     PLUME_KINDS,
@@ -658,13 +659,8 @@ def main(argv: list[str] | None = None) -> int:
         if bad:
             ap.error(f"unknown methods {bad}; one of {', '.join(NAMES)}")
         spec = dataclasses.replace(spec, methods=tuple(args.methods.split(",")))
-    if args.scheduler:
-        from distributed import Client
-
-        with Client(args.scheduler) as client:
-            rows = run(spec, args.out, executor=client.get_executor())
-    else:
-        rows = run(spec, args.out, workers=args.workers)
+    with cluster(args.scheduler) as executor:
+        rows = run(spec, args.out, executor=executor, workers=args.workers)
     print(summarise(rows))
     print(f"wrote {Path(args.out) / 'trials.csv'}, {Path(args.out) / 'summary.md'}")
     return 0 if all(math.isfinite(float(r["error_m"])) for r in rows) else 1

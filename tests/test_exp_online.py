@@ -8,24 +8,15 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
-from concurrent.futures import Executor, Future
 
 import numpy as np
 import pytest
 
 from sim_harness import exp_online as eo
+from sim_harness.executors import SerialExecutor
 from sim_harness.scenario import TruthEnvironment
 
 SPEC = eo.TEST
-
-
-class SerialExecutor(Executor):
-    """Runs each submission at once, in this process."""
-
-    def submit(self, fn, /, *args, **kwargs):
-        f: Future = Future()
-        f.set_result(fn(*args, **kwargs))
-        return f
 
 
 @pytest.fixture(scope="module")

@@ -8,12 +8,13 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
-from concurrent.futures import Executor, Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
 
 from sim_harness import experiments as ex
+from sim_harness.executors import SerialExecutor
 from sim_harness.methods import NAMES
 from sim_harness.scenario import PLUME_KINDS, PlumeTruth, Scenario, SourceCfg, WindSchedule
 from sim_harness.synth import lawnmower, synth_flight
@@ -28,15 +29,6 @@ SMALL = dataclasses.replace(
 SMALL_NEW = dataclasses.replace(
     SMALL, experiments=(3, 4, 5), exp3_cells=(2.0, 1.0), exp3_bo=ex.BO_NAMES, exp3_budget=5,
     sensitivity=(("release", 2.0), ("release_bound", 0.5), ("grid", 2.0), ("grid", 4.0)))
-
-
-class SerialExecutor(Executor):
-    """Runs each submission at once, in this process."""
-
-    def submit(self, fn, /, *args, **kwargs):
-        f: Future = Future()
-        f.set_result(fn(*args, **kwargs))
-        return f
 
 
 @pytest.fixture(scope="module")
