@@ -136,7 +136,7 @@ def test_cli_over_a_dask_scheduler_address(monkeypatch, test_run, tmp_path, caps
     rows, _ = test_run
     monkeypatch.setattr(eo, "QUICK", SPEC)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as cluster:
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0") as cluster:
         rc = eo.main(["--quick", "--out", str(tmp_path), "--winds", "constant",
                       "--starts", "down15", "--methods", "ogs-map,infotaxis",
                       "--scheduler", cluster.scheduler_address])

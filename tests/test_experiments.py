@@ -119,7 +119,7 @@ def test_dask_local_cluster_on_loopback(small_run, tmp_path):
     spec = dataclasses.replace(SMALL, seeds=(0,), methods=("ogs-map", "kernel-dmv"),
                                sensitivity=(("wind_dir", math.pi / 6),))
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as cluster, \
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0") as cluster, \
             distributed.Client(cluster) as client:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         got = ex.run(spec, tmp_path, executor=client.get_executor(), log=lambda *_: None)
@@ -136,7 +136,7 @@ def test_cli_over_a_dask_scheduler_address(monkeypatch, tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
     monkeypatch.setattr(ex, "QUICK", dataclasses.replace(SMALL, sensitivity=()))
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as cluster:
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0") as cluster:
         rc = ex.main(["offline", "--quick", "--out", str(tmp_path), "--seeds", "1",
                       "--methods", "ogs-info", "--scheduler", cluster.scheduler_address])
     assert rc == 0
