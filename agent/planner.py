@@ -51,11 +51,6 @@ def constrain(cur, target, fence_box, max_leg_m: float) -> tuple[tuple[float, fl
     return t, changed
 
 
-def entropy(p: np.ndarray) -> float:
-    p = p[p > 0]
-    return float(-(p * np.log(p)).sum())
-
-
 def expected_gain(pred: np.ndarray, prior: np.ndarray, sigma: np.ndarray,
                   rng: np.random.Generator, n_samples: int = 48, backend: str = "numba"
                   ) -> np.ndarray:
