@@ -74,6 +74,7 @@ from agent.measurements import Measurements
 from agent.wind import WindSeries
 
 from .executors import cluster
+from .experiments import method_kwargs as offline_method_kwargs
 from .methods import NAMES, Site, make
 from .scenario import (
     PlumeTruth,
@@ -204,17 +205,15 @@ def model_config(spec: OnlineSpec) -> Config:
 
 def method_kwargs(name: str, spec: OnlineSpec, cfg: Config, seed: int,
                   wind: WindSeries | None = None) -> dict:
-    """Settings per method; the simulating methods (OGS, BO) get the dense wind log."""
+    """The offline experiments' settings per method (`experiments.method_kwargs`, same
+    spec fields); OGS also gets the seed of its planner, and the simulating methods (OGS,
+    BO) the dense wind log."""
+    kw = offline_method_kwargs(name, spec, cfg, seed)
     if name.startswith("ogs"):
-        return {"cfg": cfg, "seed": seed, "wind": wind}
-    if name.startswith("bo-"):
-        return {"cfg": cfg, "budget": spec.bo_budget, "n_init": spec.bo_n_init,
-                "n_restarts": spec.bo_restarts, "seed": seed, "wind": wind}
-    if name in ("kernel-dmv", "td-kernel-dmvw"):
-        return {"cfg": cfg, "cell_m": spec.dmv_cell_m}
-    if name == "gp":
-        return {"cfg": cfg, "seed": seed}
-    return {"cfg": cfg}
+        kw["seed"] = seed
+    if name.startswith(("ogs", "bo-")):
+        kw["wind"] = wind
+    return kw
 
 
 class TruthFrames:
