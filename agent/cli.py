@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Config, ConfigError, config_from_dict, describe, fence_box, load_config
+from agent.io.config import Config, ConfigError, config_from_dict, describe, fence_box, load_config
 
 
 def _load_cfg(path: str | None) -> Config:
@@ -46,10 +46,10 @@ def _summary(result: dict, cfg: Config, report=None) -> str:
 
 
 def cmd_localize(args) -> int:
-    from .flightlog import measurements_from_log, read_flightlog
-    from .geo import Origin
-    from .localize import localize, wind_from_log, write_outputs
-    from .measurements import InputError, read_measurements_csv
+    from agent.io.flightlog import measurements_from_log, read_flightlog
+    from agent.io.geo import Origin
+    from agent.io.measurements import InputError, read_measurements_csv
+    from agent.localize import localize, wind_from_log, write_outputs
 
     cfg = _load_cfg(args.config)
     path = Path(args.measurements)
@@ -88,7 +88,7 @@ def _fly_config(args) -> Config:
         return load_config(args.config)
     if not args.resume:
         raise ConfigError("agent fly: --config is required (or --resume RUN_DIR)")
-    from .flightlog import read_flightlog
+    from agent.io.flightlog import read_flightlog
 
     log_path = Path(args.resume) / "flight.jsonl"
     if not log_path.exists():
@@ -103,10 +103,10 @@ def _fly_config(args) -> Config:
 def cmd_fly(args) -> int:
     import signal
 
-    from .display import TerminalDisplay
-    from .link_mavsdk import MavsdkLink
-    from .mission import Mission
-    from .signals import StopOnSignal
+    from agent.io.display import TerminalDisplay
+    from agent.io.signals import StopOnSignal
+    from agent.mission import Mission
+    from agent.vehicle.mavsdk_link import MavsdkLink
 
     cfg = _fly_config(args)  # an unsafe config is refused here, before any connection
     url = args.url or cfg.link.url
@@ -194,11 +194,11 @@ def cmd_plan(args) -> int:
 
 
 def _plan_from_log(cfg: Config, path: Path) -> None:
-    from .flightlog import measurements_from_log, read_flightlog
-    from .localize import wind_from_log
-    from .ogs import OneShotGridSearch
-    from .planner import choose_next
-    from .wind import WindSeries
+    from agent.io.flightlog import measurements_from_log, read_flightlog
+    from agent.localize import wind_from_log
+    from agent.science.ogs import OneShotGridSearch
+    from agent.science.planner import choose_next
+    from agent.science.wind import WindSeries
 
     records, _ = read_flightlog(path)
     meas = measurements_from_log(records)
@@ -244,8 +244,8 @@ def _plot_plan(cfg: Config, wps, out: Path) -> None:
 
 
 def cmd_calibrate(args) -> int:
-    from .measurements import InputError
-    from .wind import fit_calibration
+    from agent.io.measurements import InputError
+    from agent.science.wind import fit_calibration
 
     path = Path(args.hovers)
     if not path.is_file():
@@ -308,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("config", help="print every config key with its default")
     p.set_defaults(fn=lambda a: print(describe()) or 0)
     args = ap.parse_args(argv)
-    from .measurements import InputError
+    from agent.io.measurements import InputError
 
     try:
         return int(args.fn(args))

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Config
-from .geo import Origin
-from .measurements import Measurements
-from .ogs import OneShotGridSearch, Posterior
-from .wind import WindCalibration, WindSeries, hover_wind
+from agent.io.config import Config
+from agent.io.geo import Origin
+from agent.io.measurements import Measurements
+from agent.science.ogs import OneShotGridSearch, Posterior
+from agent.science.wind import WindCalibration, WindSeries, hover_wind
 
 
 def hover_groups(meas: Measurements, max_move_m: float = 3.0, max_gap_s: float = 5.0
@@ -85,8 +85,8 @@ def warm_up() -> float:
     before take-off so the first update in the air does not pay for it. Returns seconds."""
     import time
 
-    from .config import config_from_dict, fence_box
-    from .planner import choose_next
+    from agent.io.config import config_from_dict, fence_box
+    from agent.science.planner import choose_next
 
     t0 = time.perf_counter()
     cfg = config_from_dict({"site": {"east_m": [0, 12], "north_m": [0, 12]},
@@ -137,7 +137,7 @@ def write_outputs(out_dir: str | Path, post: Posterior, wind: WindSeries, cfg: C
                   meas: Measurements | None = None, *, path_en=None, waypoints_en=None,
                   truth_en=None, title: str = "", **extra) -> dict:
     """Write result.json, posterior.npz and map.png into out_dir; return the result dict."""
-    from .plotting import plot_map
+    from agent.io.plotting import plot_map
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

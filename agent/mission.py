@@ -5,8 +5,8 @@ readings and attitude, estimate the wind, advance the simulation to now (increme
 update the posterior, checkpoint, choose the next waypoint, until converged or out of
 budget; then the end action. Everything is appended to `flight.jsonl` as it happens.
 
-Safety rules enforced here (the checks themselves are pure functions in `agent.safety` and
-`agent.sensor_check`; see docs/SAFETY.md):
+Safety rules enforced here (the checks themselves are pure functions in `agent.safety.rules` and
+`agent.safety.sensor_check`; see docs/SAFETY.md):
 - every goto goes through `_send_goto`, which refuses (UnsafeCommand) a target outside the
   fence, an altitude outside the band or a leg over `flight.max_leg_m`;
 - the pilot wins: a flight mode the agent did not command ends its control, no commands;
@@ -34,18 +34,18 @@ from pathlib import Path
 
 import numpy as np
 
-from . import safety
-from .checkpoint import read_checkpoint, write_checkpoint
-from .config import Config
-from .flightlog import FlightLog, measurements_from_log, read_flightlog
-from .geo import Origin
-from .link import LinkError, VehicleLink
-from .localize import warm_up, wind_from_log, write_outputs
-from .ogs import OneShotGridSearch, Posterior
-from .planner import choose_next
-from .safety import UnsafeCommand
-from .sensor_check import SensorCheck
-from .wind import WindCalibration, WindSeries, WindTracker
+from agent.io.checkpoint import read_checkpoint, write_checkpoint
+from agent.io.config import Config
+from agent.io.flightlog import FlightLog, measurements_from_log, read_flightlog
+from agent.io.geo import Origin
+from agent.localize import warm_up, wind_from_log, write_outputs
+from agent.safety import rules as safety
+from agent.safety.rules import UnsafeCommand
+from agent.safety.sensor_check import SensorCheck
+from agent.science.ogs import OneShotGridSearch, Posterior
+from agent.science.planner import choose_next
+from agent.science.wind import WindCalibration, WindSeries, WindTracker
+from agent.vehicle.link import LinkError, VehicleLink
 
 # Modes the vehicle may report while following each of our commands (MAVSDK FlightMode
 # names; ArduCopter GUIDED is reported as OFFBOARD). Any other mode = the pilot took over.

@@ -24,12 +24,11 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from agent.config import config_from_dict
+from agent.bench_fluid import bench_step
+from agent.io.config import config_from_dict
+from agent.io.measurements import Measurements
 from agent.localize import localize
-from agent.measurements import Measurements
-
-from .bench_fluid import bench_step
-from .synth import lawnmower
+from agent.synth import lawnmower
 
 
 def paper_scale_config():
@@ -90,10 +89,10 @@ def time_online_updates(rule: str, backend: str = "numba") -> dict:
     """One online update per hover of the paper-scale flight (new hover's readings ->
     simulation advanced -> posterior -> next waypoint), timed for the last 8 of 16 hovers
     (late in the 10-minute flight, where M is largest). Returns p50/p95 in ms."""
-    from agent.config import fence_box
-    from agent.ogs import OneShotGridSearch
-    from agent.planner import choose_next
-    from agent.wind import WindSeries
+    from agent.io.config import fence_box
+    from agent.science.ogs import OneShotGridSearch
+    from agent.science.planner import choose_next
+    from agent.science.wind import WindSeries
 
     cfg, meas = paper_scale_config(), paper_scale_flight()
     wind = WindSeries.from_samples(meas.t_s, meas.wind_east_mps, meas.wind_north_mps)

@@ -18,7 +18,7 @@ import time
 import numba
 import numpy as np
 
-from agent.fluid import Grid, TurbulentPlume, UniformWindPlume, choose_dt
+from agent.science.fluid import Grid, TurbulentPlume, UniformWindPlume, choose_dt
 
 WIND = (2.5, 1.5)  # m/s
 DIFFUSIVITY = 1.0  # m^2/s

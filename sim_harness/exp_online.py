@@ -69,14 +69,12 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.config import Config, config_from_dict
-from agent.measurements import Measurements
-from agent.wind import WindSeries
-
-from .executors import cluster
-from .experiments import method_kwargs as offline_method_kwargs
-from .methods import NAMES, Site, make
-from .scenario import (
+from agent.executors import cluster
+from agent.experiments import method_kwargs as offline_method_kwargs
+from agent.io.config import Config, config_from_dict
+from agent.io.measurements import Measurements
+from agent.methods import NAMES, Site, make
+from agent.scenario import (
     PlumeTruth,
     Scenario,
     SensorTruth,
@@ -84,6 +82,7 @@ from .scenario import (
     TruthEnvironment,
     WindSchedule,
 )
+from agent.science.wind import WindSeries
 
 SUCCESS_M = 5.0
 WINDS = ("none", "constant", "variable")

@@ -1,4 +1,4 @@
-"""An in-process vehicle implementing `agent.link.VehicleLink`, for mission-loop tests and
+"""An in-process vehicle implementing `agent.vehicle.link.VehicleLink`, for mission-loop tests and
 fast evaluation runs: no MAVLink, the same point-mass dynamics and drag-tilt model as the
 scripted MAVLink vehicle, a vehicle clock running `speedup` times faster than the wall
 (time spent computing the truth plume excluded, so a slow truth never makes it jump), or,
@@ -21,8 +21,9 @@ import time
 
 import numpy as np
 
-from agent.geo import Origin
-from agent.link import (
+from agent.io.geo import Origin
+from agent.science.wind import WindCalibration, attitude_for_wind
+from agent.vehicle.link import (
     Attitude,
     AutopilotWind,
     GasReading,
@@ -31,7 +32,6 @@ from agent.link import (
     VehicleState,
     Velocity,
 )
-from agent.wind import WindCalibration, attitude_for_wind
 
 G = 9.81
 

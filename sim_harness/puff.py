@@ -1,13 +1,13 @@
 """A filament (puff) ground-truth plume, after Farrell, Murlis, Long, Li & Carde (2002),
 "Filament-based atmospheric dispersion model to achieve short time-scale structure of odor
 plumes", Environmental Fluid Mechanics 2:143-169; in 2-D and with the units of
-`agent.fluid`. A truth model that shares no code with the agent's Eulerian model.
+`agent.science.fluid`. A truth model that shares no code with the agent's Eulerian model.
 
 Frame: local east/north metres; wind (east, north) m/s the air moves TOWARD. Concentration
 in sensor units above ambient; a source of rate q (sensor units * m^2/s) releases mass q*dt
 per step of dt = 1/puff_rate_hz (s), as one puff.
 
-Per step, in this order (wind W evaluated at the step's midpoint time, as in `agent.fluid`):
+Per step, in this order (wind W evaluated at the step's midpoint time, as in `agent.science.fluid`):
   1. meander: amplitudes of the random velocity modes relax as an Ornstein-Uhlenbeck
      process, A := rho*A + s*sqrt(1 - rho^2)*N(0, 1), rho = exp(-dt/T) (first-order
      low-pass filtered white noise, rms s, correlation time T = meander_time_s);
@@ -39,13 +39,13 @@ from collections.abc import Callable
 
 import numpy as np
 
-from agent.fluid import Grid
+from agent.science.fluid import Grid
 
 WindFn = Callable[[float], tuple[float, float]]
 
 
 class FilamentPlume:
-    """Puff plume with the reading interface of `agent.fluid`'s simulators (t_s,
+    """Puff plume with the reading interface of `agent.science.fluid`'s simulators (t_s,
     advance_to, step, sample, field, mass). Positions (m), times (s), rates per second."""
 
     def __init__(
@@ -135,7 +135,7 @@ class FilamentPlume:
 
     def advance_to(self, t_end_s: float, wind: WindFn) -> int:
         """Step while t + dt/2 <= t_end_s, the wind (m/s) at each step's midpoint time (s);
-        returns the number of steps (the rule of `agent.fluid`'s simulators)."""
+        returns the number of steps (the rule of `agent.science.fluid`'s simulators)."""
         n, half = 0, 0.5 * self.dt_s
         while self.t_s + half <= t_end_s + 1e-9 * self.dt_s:
             we, wn = wind(self.t_s + half)

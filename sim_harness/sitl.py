@@ -22,9 +22,8 @@ import sys
 import time
 from pathlib import Path
 
-from agent.config import load_config
-
-from .scenario import Scenario, TruthEnvironment, load_scenario
+from agent.io.config import load_config
+from agent.scenario import Scenario, TruthEnvironment, load_scenario
 
 READY = "scripted vehicle ready"
 
@@ -50,7 +49,7 @@ def free_udp_port() -> int:
 
 
 def vehicle_config(sc: Scenario, cfg, port: int):
-    from .vehicle import Fault, VehicleConfig
+    from agent.vehicle import Fault, VehicleConfig
 
     faults = [Fault(**f) for f in sc.faults]
     return VehicleConfig(port=port, flavour=sc.vehicle.flavour, speedup=sc.vehicle.speedup,
@@ -61,7 +60,7 @@ def vehicle_config(sc: Scenario, cfg, port: int):
 
 
 def run_vehicle(args) -> int:
-    from .vehicle import ScriptedVehicle
+    from agent.vehicle import ScriptedVehicle
 
     sc = _scenario(args)
     cfg = load_config(args.config)

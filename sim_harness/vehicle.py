@@ -38,7 +38,7 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from agent.geo import Origin
+from agent.io.geo import Origin
 
 log = logging.getLogger(__name__)
 
@@ -220,7 +220,7 @@ class VehicleConfig:
     host: str = "127.0.0.1"
     flavour: str = "px4"  # "px4" | "ardupilot"
     speedup: float = 1.0  # vehicle clock rate / wall clock rate
-    # Site: agent.geo.Origin of local (0, 0), the start position on the ground, home AMSL.
+    # Site: agent.io.geo.Origin of local (0, 0), the start position on the ground, home AMSL.
     origin_lat_deg: float = 47.397742
     origin_lon_deg: float = 8.545594
     start_east_m: float = 0.0

@@ -27,8 +27,8 @@ import pytest
 import yaml
 
 from agent.cli import main
-from agent.config import Config, config_from_dict
-from agent.wind import WindCalibration, attitude_for_wind
+from agent.io.config import Config, config_from_dict
+from agent.science.wind import WindCalibration, attitude_for_wind
 from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, WindSchedule
 from sim_harness.synth import lawnmower, synth_flight
 

@@ -1,4 +1,4 @@
-"""Tests for agent.config: defaults, every kind of error (naming key path, bad value and what
+"""Tests for agent.io.config: defaults, every kind of error (naming key path, bad value and what
 is allowed), the safety cross-checks, file handling, YAML round trip and `describe()`."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from agent.config import (
+from agent.io.config import (
     Config,
     ConfigError,
     config_from_dict,

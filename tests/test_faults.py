@@ -21,9 +21,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from agent.config import load_config
-from agent.flightlog import read_flightlog
-from agent.safety import contains, fence_from_config
+from agent.io.config import load_config
+from agent.io.flightlog import read_flightlog
+from agent.safety.rules import contains, fence_from_config
 from sim_harness.sitl import run_sitl
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]

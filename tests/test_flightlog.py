@@ -1,4 +1,4 @@
-"""Tests for agent.flightlog: round trip, torn writes, a real kill -9, measurements_from_log."""
+"""Tests for agent.io.flightlog: round trip, torn writes, a real kill -9, measurements_from_log."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.flightlog import FlightLog, measurements_from_log, read_flightlog
+from agent.io.flightlog import FlightLog, measurements_from_log, read_flightlog
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -84,7 +84,7 @@ def test_corrupt_middle_line(tmp_path: Path) -> None:
 _WRITER = textwrap.dedent(
     """
     import sys
-    from agent.flightlog import FlightLog
+    from agent.io.flightlog import FlightLog
     log = FlightLog(sys.argv[1])
     i = 0
     while True:

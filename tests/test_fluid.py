@@ -1,4 +1,4 @@
-"""Physics tests of the stable-fluids simulators (agent.fluid), against analytic solutions.
+"""Physics tests of the stable-fluids simulators (agent.science.fluid), against analytic solutions.
 
 Tolerances are stated per test; the observed errors (recorded when the tests were written)
 are in the comments.
@@ -13,9 +13,9 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from agent import fluid_kernels as nk
-from agent import fluid_reference as rk
-from agent.fluid import (
+from agent.science import fluid_kernels as nk
+from agent.science import fluid_reference as rk
+from agent.science.fluid import (
     Grid,
     TurbulentPlume,
     UniformWindPlume,

@@ -1,4 +1,4 @@
-"""Tests for agent.measurements: CSV round trip, lat/lon input, errors, tolerated rows."""
+"""Tests for agent.io.measurements: CSV round trip, lat/lon input, errors, tolerated rows."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.geo import Origin
-from agent.measurements import InputError, LoadReport, Measurements, read_measurements_csv
+from agent.io.geo import Origin
+from agent.io.measurements import InputError, LoadReport, Measurements, read_measurements_csv
 
 ORIGIN = Origin(47.3977, 8.5456)
 EAST = (-50.0, 150.0)

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from scipy.special import k0
 
-from agent.config import Config, SensorCfg, config_from_dict
+from agent.io.config import Config, SensorCfg, config_from_dict
+from agent.io.measurements import Measurements
 from agent.localize import localize
-from agent.measurements import Measurements
 from sim_harness.methods import (
     NAMES,
     GPMethod,

@@ -27,11 +27,11 @@ import pytest
 
 import agent.mission as mission_mod
 from agent.cli import main as cli_main
-from agent.config import Config, config_from_dict, fence_box
-from agent.flightlog import read_flightlog
-from agent.geo import Origin
+from agent.io.config import Config, config_from_dict, fence_box
+from agent.io.flightlog import read_flightlog
+from agent.io.geo import Origin
 from agent.mission import Mission
-from agent.planner import Choice
+from agent.science.planner import Choice
 from sim_harness.inprocess import InProcessVehicle
 from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
 
@@ -570,7 +570,7 @@ def test_wind_far_from_the_autopilots_own_is_flagged(tmp_path, mismatch):
     """The in-process autopilot reports the true wind. With the vehicle's real drag law
     equal to our calibration nothing is flagged; with a vehicle that tilts much less
     (k 3x ours) our estimate falls well short of the autopilot's and each window is."""
-    from agent.wind import WindCalibration
+    from agent.science.wind import WindCalibration
 
     cfg = make_cfg(flight={"max_iterations": 1, "min_iterations": 0},
                    wind={"max_disagreement_mps": 1.0})

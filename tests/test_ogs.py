@@ -13,11 +13,11 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from agent.config import config_from_dict
-from agent.fluid import Grid, UniformWindPlume
+from agent.io.config import config_from_dict
+from agent.io.measurements import Measurements
 from agent.localize import localize
-from agent.measurements import Measurements
-from agent.ogs import (
+from agent.science.fluid import Grid, UniformWindPlume
+from agent.science.ogs import (
     OneShotGridSearch,
     SearchGrid,
     correlation_weights,
@@ -26,7 +26,7 @@ from agent.ogs import (
     model_grid,
     score,
 )
-from agent.wind import WindSeries
+from agent.science.wind import WindSeries
 
 SITE = {"site": {"east_m": [0, 50], "north_m": [0, 50]}}
 

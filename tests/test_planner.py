@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from agent.planner import constrain, expected_gain
+from agent.science.planner import constrain, expected_gain
 
 
 def _gain(pred, prior, sigma, backend="numba", n=400):

@@ -1,4 +1,4 @@
-"""Tests for agent.plotting.plot_map: writes a valid PNG with all and with minimal inputs."""
+"""Tests for agent.io.plotting.plot_map: writes a valid PNG with all and with minimal inputs."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.plotting import plot_map
+from agent.io.plotting import plot_map
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

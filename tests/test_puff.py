@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from agent.fluid import Grid, TurbulentPlume
+from agent.science.fluid import Grid, TurbulentPlume
 from sim_harness.puff import FilamentPlume
 from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
 

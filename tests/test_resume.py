@@ -21,8 +21,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from agent.flightlog import read_flightlog
-from agent.signals import StopOnSignal
+from agent.io.flightlog import read_flightlog
+from agent.io.signals import StopOnSignal
 from sim_harness.sitl import (
     agent_command,
     child_env,

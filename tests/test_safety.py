@@ -1,4 +1,5 @@
-"""The pure safety checks (`agent.safety`, `agent.sensor_check`, `agent.checkpoint`) and the
+"""The pure safety checks (`agent.safety.rules`, `agent.safety.sensor_check`,
+`agent.io.checkpoint`) and the
 refusal of unsafe configs before any connection."""
 
 from __future__ import annotations
@@ -10,11 +11,11 @@ import math
 
 import pytest
 
-from agent import safety
-from agent.checkpoint import read_checkpoint, write_checkpoint
 from agent.cli import main as cli_main
-from agent.config import ConfigError, config_from_dict
-from agent.sensor_check import SensorCheck
+from agent.io.checkpoint import read_checkpoint, write_checkpoint
+from agent.io.config import ConfigError, config_from_dict
+from agent.safety import rules as safety
+from agent.safety.sensor_check import SensorCheck
 
 SITE = {"east_m": [0, 40], "north_m": [0, 40]}
 HEX = [[-20, 20], [10, -20], [30, -20], [60, 20], [30, 60], [10, 60]]  # contains the site

@@ -12,9 +12,9 @@ from collections.abc import Callable, Iterator
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from agent.geo import Origin
-from agent.link import LinkError, VehicleState
-from agent.link_mavsdk import MavsdkLink
+from agent.io.geo import Origin
+from agent.vehicle.link import LinkError, VehicleState
+from agent.vehicle.mavsdk_link import MavsdkLink
 from sim_harness.vehicle import ConstantWindBlobEnv, Fault, ScriptedVehicle, VehicleConfig
 
 pytestmark = pytest.mark.e2e

@@ -1,4 +1,4 @@
-"""Tests for agent.wind: the tilt law, attitude <-> wind, hover averaging and rejection,
+"""Tests for agent.science.wind: the tilt law, attitude <-> wind, hover averaging and rejection,
 calibration fitting, the dense wind series and the meteorological convention.
 
 Wind vectors are (east, north) m/s, the direction the air moves TOWARD.
@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from agent.config import config_from_dict
-from agent.wind import (
+from agent.io.config import config_from_dict
+from agent.science.wind import (
     WindCalibration,
     WindEstimate,
     WindSeries,
@@ -396,7 +396,7 @@ def test_from_direction_in_range_near_north() -> None:
 def test_tracker_windows_cover_time_and_hold_over_gaps():
     """Windows tile the clock with no gaps; one without a usable sample repeats the last
     value, marked 'held' (so a history replayed from the log is the one used in flight)."""
-    from agent.wind import WindTracker
+    from agent.science.wind import WindTracker
 
     cal = WindCalibration()
     tr = WindTracker(cal, window_s=5.0)

@@ -5,7 +5,7 @@
     method.map()                         # (east centres, north centres, values (n_north, n_east))
     method.next_waypoint(cur_en, fence_box, max_leg_m)   # online use: where to hover next
 
-`meas` is `agent.measurements.Measurements` (times, positions, gas, wind and/or attitude);
+`meas` is `agent.io.measurements.Measurements` (times, positions, gas, wind and/or attitude);
 `site` is a `Site` (search area and the cell size of the maps). Every method turns the
 readings into the same `Readings` (`prepare`): excess gas over an ambient level (the
 configured one, or the same low quantile OGS uses) and the wind at each reading's time
@@ -23,11 +23,11 @@ from typing import Self
 
 import numpy as np
 
-from agent.config import Config, SiteCfg
+from agent.io.config import Config, SiteCfg
+from agent.io.measurements import Measurements
 from agent.localize import wind_series
-from agent.measurements import Measurements
-from agent.ogs import SearchGrid, estimate_ambient
-from agent.planner import constrain, reachable_points
+from agent.science.ogs import SearchGrid, estimate_ambient
+from agent.science.planner import constrain, reachable_points
 
 Box = tuple[tuple[float, float], tuple[float, float]]
 
@@ -141,7 +141,7 @@ def candidate_points(cur, fence_box: Box, max_leg_m: float, site: Site,
 
 
 def constrained(cur, target, fence_box: Box, max_leg_m: float) -> tuple[float, float]:
-    """The fence, then the leg (agent.planner.constrain)."""
+    """The fence, then the leg (agent.science.planner.constrain)."""
     t, _ = constrain((float(cur[0]), float(cur[1])), (float(target[0]), float(target[1])),
                      fence_box, max_leg_m)
     return t

@@ -1,8 +1,8 @@
 """Bayesian optimisation of the OGS objective over source locations (the paper's baseline).
 
-Objective: f(l) = -log L(l), OGS's own likelihood (`agent.ogs.score`: fitted release scale,
+Objective: f(l) = -log L(l), OGS's own likelihood (`agent.science.ogs.score`: fitted release scale,
 noise floor, multiplicative noise + model error, correlation weights, the same ambient) of
-the readings given ONE simulation of the agent's model (`agent.fluid.UniformWindPlume`)
+the readings given ONE simulation of the agent's model (`agent.science.fluid.UniformWindPlume`)
 with the source at l, driven by the same wind history, time step and spin-up as OGS. So
 each evaluation costs one simulation; OGS gets every candidate from one.
 `domain='ogs'` runs that simulation on OGS's own domain shifted to put the source where
@@ -37,13 +37,12 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
-from agent.config import Config
-from agent.fluid import Grid, UniformWindPlume, WindFn, choose_dt
+from agent.base import Site, SourceMethod, ambient_level, constrained, site_config
+from agent.io.config import Config
+from agent.io.measurements import Measurements
 from agent.localize import wind_series
-from agent.measurements import Measurements
-from agent.ogs import correlation_weights, model_grid, score, spinup_s
-
-from .base import Site, SourceMethod, ambient_level, constrained, site_config
+from agent.science.fluid import Grid, UniformWindPlume, WindFn, choose_dt
+from agent.science.ogs import correlation_weights, model_grid, score, spinup_s
 
 ACQUISITIONS = ("lcb", "ei", "pi")
 

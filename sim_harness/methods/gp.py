@@ -25,10 +25,7 @@ import numpy as np
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
-from agent.config import Config
-from agent.measurements import Measurements
-
-from .base import (
+from agent.base import (
     Site,
     SourceMethod,
     candidate_points,
@@ -36,6 +33,8 @@ from .base import (
     prepare,
     site_config,
 )
+from agent.io.config import Config
+from agent.io.measurements import Measurements
 
 
 class GPMethod(SourceMethod):

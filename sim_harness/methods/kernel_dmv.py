@@ -34,10 +34,7 @@ from typing import Self
 
 import numpy as np
 
-from agent.config import Config
-from agent.measurements import Measurements
-
-from .base import (
+from agent.base import (
     Readings,
     Site,
     SourceMethod,
@@ -47,6 +44,8 @@ from .base import (
     prepare,
     site_config,
 )
+from agent.io.config import Config
+from agent.io.measurements import Measurements
 
 _CHUNK = 2_000_000  # kernel entries per block (memory bound, ~16 MB a block)
 

@@ -1,5 +1,5 @@
 """OGS (ours) behind the common interface: `agent.localize.localize`'s pipeline, keeping the
-`OneShotGridSearch` object so that `agent.planner.choose_next` can plan with rule 'map'
+`OneShotGridSearch` object so that `agent.science.planner.choose_next` can plan with rule 'map'
 (fly to the MAP) or 'info' (expected entropy reduction from the same model)."""
 
 from __future__ import annotations
@@ -8,14 +8,13 @@ from typing import Self
 
 import numpy as np
 
-from agent.config import Config
-from agent.fluid import WindFn
+from agent.base import Site, SourceMethod, site_config
+from agent.io.config import Config
+from agent.io.measurements import Measurements
 from agent.localize import wind_series
-from agent.measurements import Measurements
-from agent.ogs import OneShotGridSearch, Posterior
-from agent.planner import choose_next
-
-from .base import Site, SourceMethod, site_config
+from agent.science.fluid import WindFn
+from agent.science.ogs import OneShotGridSearch, Posterior
+from agent.science.planner import choose_next
 
 
 class OGSMethod(SourceMethod):

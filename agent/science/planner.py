@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import fluid_kernels, fluid_reference
-from .ogs import OneShotGridSearch, Posterior
+from agent.science import fluid_kernels, fluid_reference
+from agent.science.ogs import OneShotGridSearch, Posterior
 
 
 @dataclass(frozen=True)

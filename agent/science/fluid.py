@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from agent import fluid_kernels, fluid_reference
+from agent.science import fluid_kernels, fluid_reference
 
 #: Default max-norm tolerance of the implicit density solve, relative to max|c| (-).
 DIFFUSION_TOL = 1e-8

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.geo import Origin
+from agent.io.geo import Origin
 
 CANONICAL_COLUMNS = ("t_s", "east_m", "north_m", "gas", "wind_east_mps", "wind_north_mps")
 ATTITUDE_COLUMNS = ("roll_rad", "pitch_rad", "yaw_rad")

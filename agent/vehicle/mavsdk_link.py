@@ -1,4 +1,4 @@
-"""`agent.link.VehicleLink` over MAVSDK 4.x (the native ctypes binding, no mavsdk_server).
+"""`agent.vehicle.link.VehicleLink` over MAVSDK 4.x (the native ctypes binding, no mavsdk_server).
 
 Sources:
   - MAVSDK Telemetry callbacks: flight mode (MAVSDK FlightMode name), armed, in-air, health,
@@ -37,7 +37,7 @@ from mavsdk.plugins.action import Action, ActionError
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
 from mavsdk.plugins.telemetry import Telemetry
 
-from agent.link import (
+from agent.vehicle.link import (
     Attitude,
     AutopilotWind,
     GasReading,

@@ -359,7 +359,7 @@ def validate(cfg: Config) -> Config:
     if cfg.flight.min_battery >= 1.0:
         raise ConfigError(f"flight.min_battery: {cfg.flight.min_battery} leaves no battery to "
                           "fly with; use a fraction under 1")
-    from .safety import check_fence_config  # late: safety imports this module
+    from agent.safety.rules import check_fence_config  # late: safety imports this module
 
     problem = check_fence_config(cfg)
     if problem:

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.measurements import Measurements
+from agent.io.measurements import Measurements
 
 RESERVED_FIELDS = ("type", "t_s", "wall")
 

@@ -146,7 +146,7 @@ def score_candidates(
     M: np.ndarray, g: np.ndarray, w: np.ndarray, floor: float, rho: float, eps: float,
     a_max: float, ll: np.ndarray, a: np.ndarray,
 ) -> None:
-    """OGS likelihood of every candidate (see agent.ogs): M (k, m) unit-release predictions,
+    """OGS likelihood of every candidate (see agent.science.ogs): M (k, m) unit-release predictions,
     g (k,) excess readings, w (k,) weights -> ll (m,) log-likelihood, a (m,) release scale.
     Row by row (M is C-contiguous); log(f2 + r2 p^2) = log f2 + q to rounding for q < 1e-10."""
     k, m = M.shape

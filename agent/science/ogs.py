@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import fluid_kernels, fluid_reference
-from .config import Config
-from .fluid import Grid, UniformWindPlume, choose_dt
+from agent.io.config import Config
+from agent.science import fluid_kernels, fluid_reference
+from agent.science.fluid import Grid, UniformWindPlume, choose_dt
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,2 @@
+"""Input and output: configuration, measurement files, flight log, checkpoints, maps,
+terminal, frames, signals."""

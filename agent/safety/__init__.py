@@ -1,0 +1,1 @@
+"""Safety rules as pure checks: fence, limits, budgets, sensor faults."""

@@ -1,0 +1,2 @@
+"""The science: fluid model, wind from attitude, OGS posterior, waypoint rules (pure
+functions over arrays and dataclasses)."""

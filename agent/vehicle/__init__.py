@@ -1,0 +1,2 @@
+"""The vehicle link: the interface the mission talks to, its MAVSDK implementation,
+autopilot modes."""
