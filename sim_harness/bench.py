@@ -24,11 +24,12 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from agent.bench_fluid import bench_step
 from agent.io.config import config_from_dict
 from agent.io.measurements import Measurements
 from agent.localize import localize
-from agent.synth import lawnmower
+
+from .bench_fluid import bench_step
+from .synth import lawnmower
 
 
 def paper_scale_config():

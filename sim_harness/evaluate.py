@@ -23,11 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.inprocess import InProcessVehicle
 from agent.io.config import load_config
 from agent.io.geo import Origin
 from agent.mission import Mission
-from agent.scenario import Scenario, SourceCfg, TruthEnvironment, WindSchedule
+
+from .inprocess import InProcessVehicle
+from .scenario import Scenario, SourceCfg, TruthEnvironment, WindSchedule
 
 FIELDS = ("seed", "rule", "src_east_m", "src_north_m", "est_east_m", "est_north_m", "error_m",
           "iterations", "distance_m", "flight_s", "area95_m2", "end_reason", "wall_s")

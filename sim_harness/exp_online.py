@@ -69,12 +69,14 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.executors import cluster
-from agent.experiments import method_kwargs as offline_method_kwargs
 from agent.io.config import Config, config_from_dict
 from agent.io.measurements import Measurements
-from agent.methods import NAMES, Site, make
-from agent.scenario import (
+from agent.science.wind import WindSeries
+
+from .executors import cluster
+from .experiments import method_kwargs as offline_method_kwargs
+from .methods import NAMES, Site, make
+from .scenario import (
     PlumeTruth,
     Scenario,
     SensorTruth,
@@ -82,7 +84,6 @@ from agent.scenario import (
     TruthEnvironment,
     WindSchedule,
 )
-from agent.science.wind import WindSeries
 
 SUCCESS_M = 5.0
 WINDS = ("none", "constant", "variable")

@@ -55,9 +55,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.experiments import SUCCESS_M, OfflineSpec, make_flight, model_config
 from agent.io.measurements import Measurements
-from agent.methods import Site, make
+
+from .experiments import SUCCESS_M, OfflineSpec, make_flight, model_config
+from .methods import Site, make
 
 Settings = dict[str, float]
 Grid = dict[str, tuple[float, ...]]

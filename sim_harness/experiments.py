@@ -74,11 +74,12 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.executors import cluster
 from agent.io.config import Config, config_from_dict
 from agent.io.measurements import Measurements
-from agent.methods import NAMES, BayesOptMethod, OGSMethod, Site, make
-from agent.scenario import (
+
+from .executors import cluster
+from .methods import NAMES, BayesOptMethod, OGSMethod, Site, make
+from .scenario import (
     PLUME_KINDS,
     PlumeTruth,
     Scenario,
@@ -86,7 +87,7 @@ from agent.scenario import (
     SourceCfg,
     WindSchedule,
 )
-from agent.synth import lawnmower, synth_flight
+from .synth import lawnmower, synth_flight
 
 FIELDS = ("experiment", "condition", "factor", "seed", "method", "truth", "cell_m",
           "src_east_m", "src_north_m", "est_east_m", "est_north_m", "error_m", "n_readings",

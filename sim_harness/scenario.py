@@ -26,8 +26,9 @@ import numpy as np
 import yaml
 
 from agent.io.config import _build
-from agent.puff import FilamentPlume
 from agent.science.fluid import Grid, TurbulentPlume, choose_dt
+
+from .puff import FilamentPlume
 
 
 @dataclass(frozen=True)

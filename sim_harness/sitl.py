@@ -23,7 +23,8 @@ import time
 from pathlib import Path
 
 from agent.io.config import load_config
-from agent.scenario import Scenario, TruthEnvironment, load_scenario
+
+from .scenario import Scenario, TruthEnvironment, load_scenario
 
 READY = "scripted vehicle ready"
 
@@ -49,7 +50,7 @@ def free_udp_port() -> int:
 
 
 def vehicle_config(sc: Scenario, cfg, port: int):
-    from agent.vehicle import Fault, VehicleConfig
+    from .vehicle import Fault, VehicleConfig
 
     faults = [Fault(**f) for f in sc.faults]
     return VehicleConfig(port=port, flavour=sc.vehicle.flavour, speedup=sc.vehicle.speedup,
@@ -60,7 +61,7 @@ def vehicle_config(sc: Scenario, cfg, port: int):
 
 
 def run_vehicle(args) -> int:
-    from agent.vehicle import ScriptedVehicle
+    from .vehicle import ScriptedVehicle
 
     sc = _scenario(args)
     cfg = load_config(args.config)

@@ -7,8 +7,9 @@ from __future__ import annotations
 import numpy as np
 
 from agent.io.measurements import Measurements
-from agent.scenario import Scenario, TruthEnvironment
 from agent.science.wind import WindCalibration, attitude_for_wind
+
+from .scenario import Scenario, TruthEnvironment
 
 
 def lawnmower(east_range, north_range, n_east: int = 4, n_north: int = 4,

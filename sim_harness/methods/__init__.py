@@ -7,12 +7,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from agent.base import Readings, Site, SourceMethod, prepare, site_config
-from agent.bayesopt import BayesOptMethod, OGSObjective, minimise
-from agent.gp import GPMethod
-from agent.infotaxis import Infotaxis
-from agent.kernel_dmv import KernelDMV, TDKernelDMVW
-from agent.science.ogs import OGSMethod
+from .base import Readings, Site, SourceMethod, prepare, site_config
+from .bayesopt import BayesOptMethod, OGSObjective, minimise
+from .gp import GPMethod
+from .infotaxis import Infotaxis
+from .kernel_dmv import KernelDMV, TDKernelDMVW
+from .ogs import OGSMethod
 
 _FACTORIES: dict[str, Callable[..., SourceMethod]] = {
     "ogs-map": lambda **kw: OGSMethod(rule="map", **kw),

@@ -37,12 +37,13 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
-from agent.base import Site, SourceMethod, ambient_level, constrained, site_config
 from agent.io.config import Config
 from agent.io.measurements import Measurements
 from agent.localize import wind_series
 from agent.science.fluid import Grid, UniformWindPlume, WindFn, choose_dt
 from agent.science.ogs import correlation_weights, model_grid, score, spinup_s
+
+from .base import Site, SourceMethod, ambient_level, constrained, site_config
 
 ACQUISITIONS = ("lcb", "ei", "pi")
 

@@ -25,7 +25,10 @@ import numpy as np
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
-from agent.base import (
+from agent.io.config import Config
+from agent.io.measurements import Measurements
+
+from .base import (
     Site,
     SourceMethod,
     candidate_points,
@@ -33,8 +36,6 @@ from agent.base import (
     prepare,
     site_config,
 )
-from agent.io.config import Config
-from agent.io.measurements import Measurements
 
 
 class GPMethod(SourceMethod):

@@ -30,9 +30,10 @@ from typing import Self
 import numpy as np
 from scipy.special import k0e
 
-from agent.base import Site, SourceMethod, constrained, prepare, site_config
 from agent.io.config import Config
 from agent.io.measurements import Measurements
+
+from .base import Site, SourceMethod, constrained, prepare, site_config
 
 _CHUNK = 2_000_000
 

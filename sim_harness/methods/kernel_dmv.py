@@ -34,7 +34,10 @@ from typing import Self
 
 import numpy as np
 
-from agent.base import (
+from agent.io.config import Config
+from agent.io.measurements import Measurements
+
+from .base import (
     Readings,
     Site,
     SourceMethod,
@@ -44,8 +47,6 @@ from agent.base import (
     prepare,
     site_config,
 )
-from agent.io.config import Config
-from agent.io.measurements import Measurements
 
 _CHUNK = 2_000_000  # kernel entries per block (memory bound, ~16 MB a block)
 

@@ -8,13 +8,14 @@ from typing import Self
 
 import numpy as np
 
-from agent.base import Site, SourceMethod, site_config
 from agent.io.config import Config
 from agent.io.measurements import Measurements
 from agent.localize import wind_series
 from agent.science.fluid import WindFn
 from agent.science.ogs import OneShotGridSearch, Posterior
 from agent.science.planner import choose_next
+
+from .base import Site, SourceMethod, site_config
 
 
 class OGSMethod(SourceMethod):
