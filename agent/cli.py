@@ -100,6 +100,22 @@ def _fly_config(args) -> Config:
     return config_from_dict(cfgs[0]["config"])
 
 
+def _ended(log_path: Path) -> str | None:
+    """How the mission in `log_path` ended ("end reason X"), or None if it did not."""
+    from agent.io.flightlog import read_flightlog
+
+    if not log_path.exists():
+        return None
+    records, _ = read_flightlog(log_path)
+    ends = [r for r in records if r.get("type") == "result"
+            or (r.get("type") == "event" and r.get("kind") == "end")]
+    if not ends:
+        return None
+    last = ends[-1]
+    reason = last.get("reason") or (last.get("result") or {}).get("end_reason")
+    return f"end reason {reason}"
+
+
 def cmd_fly(args) -> int:
     import signal
 
@@ -112,6 +128,12 @@ def cmd_fly(args) -> int:
     url = args.url or cfg.link.url
     if args.resume:
         run_dir = Path(args.resume)
+        ended = _ended(run_dir / "flight.jsonl")
+        if ended is not None:
+            print(f"agent fly: --resume {run_dir}: that mission already ended ({ended}); a "
+                  "finished mission is not resumed and its result is kept; start a new one "
+                  "with --run-dir", file=sys.stderr)
+            return 2
     else:
         run_dir = Path(args.run_dir or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
     link = MavsdkLink(url, cfg.sensor.name)
@@ -138,6 +160,12 @@ def cmd_fly(args) -> int:
                                                   "iterations", "end_reason", "converged")},
                      indent=2))
     print(f"run directory: {run_dir}")
+    reason = result.get("end_reason")
+    if reason not in ("converged", "max_iterations", "flight_time", "signal"):
+        print(f"agent fly: mission ended: {reason}: {result.get('end_message')}",
+              file=sys.stderr)
+    if reason in ("preflight", "resume_refused"):
+        return 2
     if result.get("end_reason") == "signal":
         sent = result.get("end_action") or "nothing (the link was down)"
         name = on_signal.got[0] if on_signal.got else "a signal"

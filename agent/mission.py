@@ -40,6 +40,7 @@ from agent.io.flightlog import FlightLog, measurements_from_log, read_flightlog
 from agent.io.geo import Origin
 from agent.localize import warm_up, wind_from_log, write_outputs
 from agent.safety import rules as safety
+from agent.safety.ownership import ModeOwnership
 from agent.safety.rules import UnsafeCommand
 from agent.safety.sensor_check import SensorCheck
 from agent.science.ogs import OneShotGridSearch, Posterior
@@ -47,17 +48,14 @@ from agent.science.planner import choose_next
 from agent.science.wind import WindCalibration, WindSeries, WindTracker
 from agent.vehicle.link import LinkError, VehicleLink
 
-# Modes the vehicle may report while following each of our commands (MAVSDK FlightMode
-# names; ArduCopter GUIDED is reported as OFFBOARD). Any other mode = the pilot took over.
-_SEARCH = {"HOLD", "OFFBOARD"}
-_MODES_AFTER = {
-    "arm": _SEARCH | {"READY", "TAKEOFF"},
-    "takeoff": _SEARCH | {"READY", "TAKEOFF"},
-    "goto": _SEARCH,
-    "hold": _SEARCH,
-    "land": {"LAND"} | _SEARCH,
-    "rtl": {"RETURN_TO_LAUNCH", "LAND"} | _SEARCH,
-}
+# which modes (agent.vehicle.modes.modes_after) each agent command leads to
+_COMMAND_MODES = {"arm": "arm", "takeoff": "takeoff", "goto": "search", "hold": "hold",
+                  "land": "land", "rtl": "rtl"}
+
+
+def _mode_name(st) -> str | None:
+    """The autopilot's own mode name (HEARTBEAT), else MAVSDK's."""
+    return st.mode.name if st.mode is not None else st.flight_mode
 
 
 class MissionEnd(Exception):  # noqa: N818 - a control-flow signal, not an error
@@ -146,10 +144,10 @@ class Mission:
         self._apw: list = []
         self.home_abs_alt: float | None = None
         self.home_en: tuple[float, float] | None = None
-        self._mode_ok: set[str] = set(_SEARCH)
+        self.owner = ModeOwnership(lag_s=cfg.flight.mode_lag_s)
         self._confirm = False  # converged but never near the estimate: fly to it next
-        self._mode_next: set[str] | None = None
-        self._pilot_check = False
+        self._in_charge = False  # armed by the agent or handed over airborne
+        self._stopped = asyncio.Event()  # a stop request, for waits that cannot poll
         self._queue: list[tuple[float, float]] = [tuple(map(float, wp))
                                                   for wp in cfg.flight.start_waypoints]
         self._pending: tuple[tuple[float, float], bool] | None = None  # (target, planned)
@@ -163,6 +161,7 @@ class Mission:
         self._last_mode: str | None = None
         self._stale = False
         self._overspeed = 0
+        self._slow_since: float | None = None  # start of an overspeed vs flight.speed_mps
         self._last_vel_t: float | None = None
         self.end_action_sent: str | None = None
 
@@ -171,6 +170,7 @@ class Mission:
         signal handler; safe to call from the event loop at any time)."""
         if self._stop_request is None:
             self._stop_request = why
+        self._stopped.set()
 
     # ---- the loop, top to bottom -------------------------------------------------------
     async def run(self) -> dict:
@@ -194,11 +194,23 @@ class Mission:
         except UnsafeCommand as e:
             end = MissionEnd("unsafe_command", str(e), action="hold")
         except LinkError as e:
-            end = MissionEnd("link_error", str(e), command_end=False)
+            end = MissionEnd("link_error", str(e), command_end=self._in_charge)
+        except (asyncio.CancelledError, KeyboardInterrupt):
+            end = MissionEnd("signal", "cancelled", action=cfg.flight.signal_action,
+                             command_end=self._in_charge)
+        except Exception as e:  # noqa: BLE001 - the guard: any bug still ends the flight safely
+            import traceback
+
+            self.log.append("event", self._now(), kind="internal_error",
+                            error=f"{type(e).__name__}: {e}",
+                            traceback=traceback.format_exc(limit=20))
+            end = MissionEnd("internal_error", f"{type(e).__name__}: {e}",
+                             command_end=self._in_charge)
         self.log.append("event", self._now(), kind="end", reason=end.reason, message=str(end),
                         sensor=self.sensor.counts())
         if end.command_end:
             await self._end_action(end.action or cfg.flight.end_action)
+        await self._disarm_if_grounded()
         return self._finish(end)
 
     async def _search(self) -> None:
@@ -243,9 +255,21 @@ class Mission:
     # ---- phases ------------------------------------------------------------------------
     async def _connect(self) -> None:
         self._phase("connect")
-        await self.link.connect(self.cfg.link.connect_timeout_s)
+        connecting = asyncio.ensure_future(self.link.connect(self.cfg.link.connect_timeout_s))
+        stop = asyncio.ensure_future(self._stopped.wait())
+        await asyncio.wait({connecting, stop}, return_when=asyncio.FIRST_COMPLETED)
+        stop.cancel()
+        if not connecting.done():
+            connecting.cancel()
+            await asyncio.gather(connecting, return_exceptions=True)
+            raise MissionEnd("signal", f"stopped by {self._stop_request} while connecting; "
+                             "nothing was sent", command_end=False)
+        connecting.result()  # LinkError if it failed
         deadline = time.monotonic() + self.cfg.link.connect_timeout_s
         while not self.link.state().healthy or self.link.state().position is None:
+            if self._stop_request is not None:
+                raise MissionEnd("signal", f"stopped by {self._stop_request} while waiting for "
+                                 "the vehicle's health; nothing was sent", command_end=False)
             if time.monotonic() > deadline:
                 raise MissionEnd("not_healthy", "vehicle connected but not healthy (GPS/home/"
                                  f"sensors) within {self.cfg.link.connect_timeout_s} s",
@@ -255,9 +279,10 @@ class Mission:
         home = st.home or st.position
         self.home_abs_alt = home.abs_alt_m - (0.0 if st.home else st.position.rel_alt_m)
         self.home_en = self.origin.to_local(home.lat_deg, home.lon_deg)
-        self._last_mode = st.flight_mode
+        self._last_mode = _mode_name(st)
         self.sensor.restart(self._now())
-        self.log.append("event", st.time_s, kind="connected", mode=st.flight_mode,
+        self.log.append("event", st.time_s, kind="connected", mode=_mode_name(st),
+                        autopilot=None if st.mode is None else st.mode.autopilot,
                         in_air=st.in_air, home_lat=home.lat_deg, home_lon=home.lon_deg,
                         home_abs_alt_m=self.home_abs_alt)
 
@@ -270,31 +295,88 @@ class Mission:
                              "false; take off manually or set flight.takeoff: true",
                              command_end=False)
         else:
+            await self._preflight()
             self._phase("takeoff")
             await self._command("arm", self.link.arm)
-            self._pilot_check = True  # from here on a mode we did not command is the pilot's
+            self._in_charge = True  # from here on a mode we did not command is the pilot's
             alt = self.cfg.flight.altitude_m
             await self._command("takeoff", lambda: self.link.takeoff(alt), alt_m=alt)
             await self._wait(lambda s: s.position is not None and s.position.rel_alt_m
                              >= 0.9 * self.cfg.flight.altitude_m, self.cfg.flight.leg_timeout_s,
                              "takeoff_timeout", "did not reach the takeoff altitude")
-        self._pilot_check = True
+        self._in_charge = True
         self.s.t_takeoff_s = self._now()
         self.s.path.append(self._here())
         self._checkpoint()
 
+    async def _preflight(self) -> None:
+        """Checks before arming; a refusal ends the mission with nothing sent (exit 2)."""
+        cfg, f = self.cfg, self.cfg.flight
+        st = self.link.state()
+
+        def refuse(check: str, message: str) -> MissionEnd:
+            self.log.append("event", self._now(), kind="preflight_refused", check=check,
+                            message=message)
+            return MissionEnd("preflight", f"pre-flight check '{check}' failed: {message}; "
+                              "the vehicle was not armed", command_end=False)
+
+        here = self._here()
+        if not safety.contains(self.fence, here, tol_m=0.0):
+            d = safety.distance_outside(self.fence, here)
+            raise refuse("fence", f"the vehicle at east {here[0]:.1f} m, north {here[1]:.1f} m "
+                         f"is {d:.1f} m outside the geofence (search area grown by "
+                         f"fence.margin_m {cfg.fence.margin_m:g} m); take off inside it, or "
+                         "widen fence.margin_m / site.east_m / site.north_m")
+        if not cfg.fence.min_alt_m <= f.altitude_m <= cfg.fence.max_alt_m:
+            raise refuse("altitude", f"flight.altitude_m {f.altitude_m} m is outside "
+                         f"[fence.min_alt_m, fence.max_alt_m] = [{cfg.fence.min_alt_m}, "
+                         f"{cfg.fence.max_alt_m}] m")
+        if st.battery_remaining is None:
+            raise refuse("battery", "the vehicle reports no battery level (BATTERY_STATUS / "
+                         "SYS_STATUS); the reserve could not be kept")
+        if st.battery_remaining < f.min_takeoff_battery:
+            raise refuse("battery", f"battery {st.battery_remaining:.0%} is under "
+                         f"flight.min_takeoff_battery {f.min_takeoff_battery:.0%}; charge or "
+                         "swap it")
+        if not st.connected or not st.healthy:
+            raise refuse("link", "the vehicle is not connected and healthy (GPS, home, "
+                         "pre-arm checks)")
+        # the sensor: a valid reading within sensor.dead_timeout_s (vehicle clock)
+        t_end = self._now() + cfg.sensor.dead_timeout_s
+        while True:
+            readings = self.link.drain_gas()
+            if any(self.sensor.check(r.t_s, r.name, r.value) is None for r in readings):
+                break
+            if self._now() > t_end:
+                raise refuse("sensor", f"no valid {cfg.sensor.name!r} reading (MAVLink "
+                             f"NAMED_VALUE_FLOAT) within sensor.dead_timeout_s "
+                             f"{cfg.sensor.dead_timeout_s:g} s; check the sensor and "
+                             "sensor.name")
+            if self._stop_request is not None:
+                raise MissionEnd("signal", f"stopped by {self._stop_request} before take-off",
+                                 command_end=False)
+            await asyncio.sleep(self.poll_s)
+        self.sensor.restart(self._now())
+        self.log.append("event", self._now(), kind="preflight_ok", east_m=here[0],
+                        north_m=here[1], battery=st.battery_remaining)
+
     def _restore(self) -> None:
-        """Resume: the vehicle must be airborne in the agent's mode; the counters and plan
-        come from the checkpoint, the estimator from replaying every logged reading."""
+        """Resume: the vehicle must be airborne in the mode the agent itself left it in (as
+        checkpointed); the counters and plan come from the checkpoint, the estimator from
+        replaying every logged reading."""
         st = self.link.state()
         if not st.in_air:
             raise MissionEnd("resume_refused", "the vehicle is not airborne; a mission is "
                              "resumed only in the air", command_end=False)
-        if st.flight_mode not in _SEARCH:
-            raise MissionEnd("resume_refused", f"the vehicle is in {st.flight_mode}, not in "
-                             f"the agent's mode ({'/'.join(sorted(_SEARCH))}); the pilot or "
-                             "the autopilot has it", command_end=False)
         cp = read_checkpoint(self.run_dir) or {}
+        own = frozenset(cp.get("own_modes") or ())
+        search = self._expect("search")
+        mode = _mode_name(st)
+        if not own or mode not in own or mode not in search:
+            raise MissionEnd("resume_refused", f"the vehicle is in {mode}, not in the mode the "
+                             f"agent left it in ({'/'.join(sorted(own)) or 'none recorded'}); "
+                             "the pilot or the autopilot has it", command_end=False)
+        self.owner.own, self.owner.active = own, True
         records, torn = read_flightlog(self.run_dir / "flight.jsonl")
         s = self.s
         s.iteration = int(cp.get("iteration", 0))
@@ -311,6 +393,15 @@ class Mission:
             self.home_abs_alt = float(cp["home_abs_alt_m"])
             self.home_en = tuple(cp["home_en"])
         self._breaches = int(cp.get("breaches", 0))
+        meas = self._replay(records)
+        self._in_charge = True
+        self.log.append("event", self._now(), kind="resumed", n_readings=len(meas),
+                        torn_lines=torn, iteration=s.iteration, mode=mode,
+                        pending=None if self._pending is None else list(self._pending[0]))
+        self._checkpoint()
+    def _replay(self, records: list[dict]):
+        """The wind history and estimator rebuilt from every logged reading (resume, or a
+        result for a run resumed without reaching the vehicle); returns the readings."""
         meas = measurements_from_log(records)
         self.wind = wind_from_log(records) or WindSeries.from_samples([], [], [])
         if len(meas):
@@ -319,12 +410,9 @@ class Mission:
                                          first_wind_mps=math.hypot(*first),
                                          backend=self.backend)
             self.ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, self.wind)
-            s.post = self.ogs.posterior()
-        self._pilot_check = True
-        self.log.append("event", self._now(), kind="resumed", n_readings=len(meas),
-                        torn_lines=torn, iteration=s.iteration, mode=st.flight_mode,
-                        pending=None if self._pending is None else list(self._pending[0]))
-        self._checkpoint()
+            self.s.post = self.ogs.posterior()
+        return meas
+
     def _plan(self) -> tuple[float, float]:
         self._phase("plan")
         f = self.cfg.flight
@@ -362,8 +450,9 @@ class Mission:
         e, n = target
         lat, lon = self.origin.to_wgs84(e, n)
         abs_alt = self.home_abs_alt + alt
-        await self._command("goto", lambda: self.link.goto(lat, lon, abs_alt, 0.0), east_m=e,
-                            north_m=n, lat=lat, lon=lon, abs_alt_m=abs_alt)
+        speed = self.cfg.flight.speed_mps
+        await self._command("goto", lambda: self.link.goto(lat, lon, abs_alt, speed), east_m=e,
+                            north_m=n, lat=lat, lon=lon, abs_alt_m=abs_alt, speed_mps=speed)
 
     async def _hover(self) -> Hover:
         """Hold for hover_s (vehicle clock) collecting valid gas readings. A short hover
@@ -408,7 +497,10 @@ class Mission:
 
     def _sense(self) -> list:
         """Feed attitude to the wind tracker, keep the autopilot's wind; return new gas."""
-        for att, vel in self.link.drain_attitude():
+        samples = self.link.drain_attitude()
+        if not self.link.state().in_air:
+            samples = []  # on the ground the tilt says nothing about the wind
+        for att, vel in samples:
             self.tracker.add(att.t_s, att.roll_rad, att.pitch_rad, att.yaw_rad,
                              None if vel is None else vel.east_mps,
                              None if vel is None else vel.north_mps)
@@ -524,25 +616,37 @@ class Mission:
             else:
                 await self._command("hold", self.link.hold)
             self.end_action_sent = action
+            await self._await_mode(self._expect(action), timeout_s=5.0)
         except (LinkError, MissionEnd, _LinkDown) as e:
             self.log.append("event", self._now(), kind="end_action_failed", action=action,
                             message=str(e))
 
+    async def _await_mode(self, modes: frozenset[str], timeout_s: float) -> None:
+        """Wait (wall clock, bounded) until the vehicle reports one of `modes`."""
+        t_end = time.monotonic() + timeout_s
+        while modes and _mode_name(self.link.state()) not in modes:
+            if time.monotonic() > t_end or not self.link.state().connected:
+                return
+            await asyncio.sleep(max(self.poll_s, 0.02))
+            self.link.drain_gas()
+
     def _finish(self, end: MissionEnd) -> dict:
+        records, _ = read_flightlog(self.run_dir / "flight.jsonl")
+        if self.s.post is None and self.resume:  # never a worse result than the log holds
+            self._replay(records)
         post = self.s.post
         st = self.link.state()
         flight_s = (self._now() - self.s.t_takeoff_s) if self.s.t_takeoff_s is not None else 0.0
         extra = dict(iterations=self.s.iteration, distance_flown_m=self.s.distance_m,
                      flight_time_s=flight_s, converged=end.reason == "converged",
                      end_reason=end.reason, end_message=str(end),
-                     end_action=self.end_action_sent, final_mode=st.flight_mode,
+                     end_action=self.end_action_sent, final_mode=_mode_name(st),
                      sensor=self.sensor.counts(),
                      waypoints=[list(w) for w in self.s.waypoints])
         if post is None:
             result = {"source": None, **extra}
             (self.run_dir / "result.json").write_text(json.dumps(result, indent=2))
         else:
-            records, _ = read_flightlog(self.run_dir / "flight.jsonl")
             meas = measurements_from_log(records)
             result = write_outputs(self.run_dir, post, self.wind, self.cfg, meas,
                                    path_en=np.asarray(self.s.path),
@@ -608,14 +712,14 @@ class Mission:
             await asyncio.sleep(max(self.poll_s, 0.05))
         st = self.link.state()
         out_s = time.monotonic() - t_lost
-        if st.flight_mode != mode_before:
+        if _mode_name(st) != mode_before:
             raise MissionEnd("link_lost", f"link back after {out_s:.1f} s but the vehicle is "
-                             f"in {st.flight_mode} (left in {mode_before}): the autopilot or "
+                             f"in {_mode_name(st)} (left in {mode_before}): the autopilot or "
                              "the pilot has it; the agent does not resume", command_end=False)
         here = self._here()
         inside = safety.contains(self.fence, here, tol_m=self.cfg.flight.arrive_tol_m)
         self.log.append("event", self._now(), kind="link_restored", outage_s=out_s,
-                        mode=st.flight_mode, east_m=here[0], north_m=here[1], inside=inside)
+                        mode=_mode_name(st), east_m=here[0], north_m=here[1], inside=inside)
         self.sensor.restart(self._now())
         self._last_fix = None
         for r in self._sense():  # whatever arrived around the outage is not trusted
@@ -639,12 +743,10 @@ class Mission:
                 self._check_vehicle()  # the pilot may have taken over while we computed
             self.log.append("command", self._now(), kind=kind, **fields,
                             **({"attempt": attempt + 1} if attempt else {}))
-            # until the vehicle reports one of the new modes, the mode it was in (and the
-            # ones allowed before) may still be reported: mode telemetry lags the commands
-            self._mode_ok = self._mode_ok | {self.link.state().flight_mode} | _MODES_AFTER[kind]
-            self._mode_next = _MODES_AFTER[kind]
             try:
                 await make()
+                self.owner.commanded(self._expect(_COMMAND_MODES[kind]), self._now(),
+                                     current=_mode_name(self.link.state()))
                 return
             except LinkError as e:
                 err = e
@@ -689,14 +791,15 @@ class Mission:
         st = self.link.state()
         if not st.connected:
             raise _LinkDown()
-        if self._mode_next and st.flight_mode in self._mode_next:
-            self._mode_ok, self._mode_next = self._mode_next, None
-        if self._pilot_check and st.flight_mode not in self._mode_ok:
-            raise MissionEnd("pilot_override", f"flight mode changed to {st.flight_mode} "
-                             "by someone else; the agent stopped commanding",
-                             command_end=False)
-        self._last_mode = st.flight_mode
-        if st.battery_remaining is not None and self._pilot_check:
+        mode = _mode_name(st)
+        why = self.owner.check(mode, self._now()) if self._in_charge else None
+        if why is not None:
+            self.log.append("event", self._now(), kind="pilot_override", mode=mode,
+                            mavsdk_mode=st.flight_mode, own=sorted(self.owner.own))
+            raise MissionEnd("pilot_override", f"{why}: someone else has the vehicle; the "
+                             "agent stopped commanding", command_end=False)
+        self._last_mode = mode
+        if st.battery_remaining is not None and self._in_charge:
             need = safety.battery_reserve(self._dist_home(), f.altitude_m, speed_mps=f.speed_mps,
                                           use_per_min=f.battery_use_per_min,
                                           min_battery=f.min_battery, factor=f.reserve_factor)
@@ -714,18 +817,12 @@ class Mission:
             self._stale = stale
             self.log.append("event", now, kind="sensor_stale" if stale else "sensor_recovered",
                             silent_s=self.sensor.silent_s(now))
-        if not self._pilot_check or st.position is None:
+        if not self._in_charge or st.position is None:
             return
         v = st.velocity
         if v is not None and v.t_s != self._last_vel_t:
             self._last_vel_t = v.t_s
-            fast = safety.overspeed(v.east_mps, v.north_mps, self.fence.max_speed_mps)
-            self._overspeed = self._overspeed + 1 if fast else 0
-            if self._overspeed >= 3:
-                speed = math.hypot(v.east_mps, v.north_mps)
-                raise MissionEnd("overspeed", f"ground speed {speed:.1f} m/s over "
-                                 f"fence.max_speed_mps {self.fence.max_speed_mps} m/s",
-                                 action="hold")
+            self._check_speed(v)
         if self._returning:
             return
         here = self.origin.to_local(st.position.lat_deg, st.position.lon_deg)
@@ -740,6 +837,44 @@ class Mission:
             raise _Disturbance("fence_breach", f"vehicle at ({here[0]:.1f}, {here[1]:.1f}) "
                                "outside the fence", at=list(here))
 
+    def _check_speed(self, v) -> None:
+        """The fence's speed limit (3 samples in a row), and the commanded speed: over it by
+        flight.speed_tolerance for flight.overspeed_s means the autopilot ignores it."""
+        f = self.cfg.flight
+        speed = math.hypot(v.east_mps, v.north_mps)
+        fast = safety.overspeed(v.east_mps, v.north_mps, self.fence.max_speed_mps)
+        self._overspeed = self._overspeed + 1 if fast else 0
+        if self._overspeed >= 3:
+            raise MissionEnd("overspeed", f"ground speed {speed:.1f} m/s over "
+                             f"fence.max_speed_mps {self.fence.max_speed_mps} m/s",
+                             action="hold")
+        if not safety.overspeed(v.east_mps, v.north_mps, f.speed_mps * (1 + f.speed_tolerance)
+                                + 0.5):
+            self._slow_since = None
+            return
+        if self._slow_since is None:
+            self._slow_since = v.t_s
+        elif v.t_s - self._slow_since >= f.overspeed_s:
+            raise MissionEnd("overspeed", f"ground speed {speed:.1f} m/s for "
+                             f"{v.t_s - self._slow_since:.1f} s, over flight.speed_mps "
+                             f"{f.speed_mps} m/s + {f.speed_tolerance:.0%}: the vehicle does "
+                             "not keep the commanded speed", action="hold")
+
+    def _expect(self, command: str) -> frozenset[str]:
+        """The modes `command` leads to on this vehicle (see agent.vehicle.modes)."""
+        return self.link.modes_after(command)
+
+    async def _disarm_if_grounded(self) -> None:
+        """Never leave a vehicle the agent armed sitting armed on the ground."""
+        st = self.link.state()
+        if not (self._in_charge and st.connected and st.armed and st.in_air is False):
+            return
+        try:
+            await self.link.disarm()
+            self.log.append("command", self._now(), kind="disarm")
+        except LinkError as e:
+            self.log.append("event", self._now(), kind="disarm_failed", message=str(e))
+
     def _checkpoint(self) -> None:
         s = self.s
         write_checkpoint(self.run_dir, {
@@ -752,6 +887,7 @@ class Mission:
             "home_abs_alt_m": self.home_abs_alt,
             "home_en": None if self.home_en is None else list(self.home_en),
             "breaches": self._breaches, "n_readings": 0 if self.ogs is None else self.ogs.n,
+            "own_modes": sorted(self.owner.own),
         })
 
     def _dist_home(self) -> float:

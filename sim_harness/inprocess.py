@@ -7,11 +7,17 @@ sensor once per poll of its wait and hover loops; reading the clock does not mov
 then a mission is bit-reproducible whatever the machine's load, and the agent's compute
 time costs no vehicle time (an infinitely fast companion computer).
 
-Test hooks: `pilot_mode(mode)` (a pilot's mode switch), `link_up` (False = link lost, True
-= back), `battery` (set the remaining fraction), `deny` / `ignore` (command kinds to deny /
-leave unanswered), `gps_offset` (east, north m added to the reported position; like an
-autopilot trusting a bad GPS, the controller then steers the *reported* position to the
-target, so the vehicle itself moves by minus the offset).
+Modes: PX4's, with the agent's goto in OFFBOARD (as over MAVLink); `flight_mode` carries
+MAVSDK's names (HOLD, OFFBOARD, LAND, RETURN_TO_LAUNCH, POSCTL, ...), `VehicleState.mode` the
+raw PX4 mode (AUTO.LOITER, OFFBOARD, AUTO.LAND, AUTO.RTL, POSCTL, ...).
+
+Test hooks: `pilot_mode(mode)` (a pilot's mode switch, MAVSDK name), `link_up` (False =
+link lost, True = back), `battery` (set the remaining fraction), `deny` / `ignore` (command
+kinds to deny / leave unanswered), `ignore_speed` (fly at `max_speed_mps` whatever speed the
+goto asks for, like an autopilot that ignores DO_CHANGE_SPEED), `gps_offset` (east, north m
+added to the reported position; like an autopilot trusting a bad GPS, the controller then
+steers the *reported* position to the target, so the vehicle itself moves by minus the
+offset).
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import numpy as np
 
 from agent.io.geo import Origin
 from agent.science.wind import WindCalibration, attitude_for_wind
+from agent.vehicle import modes
 from agent.vehicle.link import (
     Attitude,
     AutopilotWind,
@@ -34,6 +41,10 @@ from agent.vehicle.link import (
 )
 
 G = 9.81
+# MAVSDK flight-mode names -> PX4 (main, sub) modes, for the HEARTBEAT-level `mode`
+_PX4 = {"READY": (4, 1), "TAKEOFF": (4, 2), "HOLD": (4, 3), "MISSION": (4, 4),
+        "RETURN_TO_LAUNCH": (4, 5), "LAND": (4, 6), "MANUAL": (1, 0), "ALTCTL": (2, 0),
+        "POSCTL": (3, 0), "ACRO": (5, 0), "OFFBOARD": (6, 0), "STABILIZED": (7, 0)}
 
 
 class InProcessVehicle:
@@ -61,6 +72,8 @@ class InProcessVehicle:
         self.pos = np.array([*self.home_en, 0.0])  # east, north, up (m, local)
         self.vel = np.zeros(3)
         self.target = None
+        self.speed = max_speed_mps  # the commanded ground speed, m/s
+        self.ignore_speed = False
         self.mode = "HOLD" if in_air else "READY"
         self.armed = in_air
         self.in_air = in_air
@@ -77,6 +90,7 @@ class InProcessVehicle:
         self._next_gas = self._next_att = 0.0
         self._gas: list[GasReading] = []
         self._att: list = []
+        self._last_att: tuple = (None, None)  # the latest (attitude, velocity), kept on drains
         self._apw: list[AutopilotWind] = []
         self.commands: list[str] = []
 
@@ -105,7 +119,8 @@ class InProcessVehicle:
             dist = float(np.hypot(d[0], d[1]))
             want = np.zeros(3)
             if dist > 1e-3:
-                sp = min(self.vmax, math.sqrt(2 * self.amax * dist))
+                sp = min(self.vmax if self.ignore_speed else min(self.vmax, self.speed),
+                         math.sqrt(2 * self.amax * dist))
                 want[:2] = d[:2] / dist * sp
             want[2] = float(np.clip(d[2], -self.climb, self.climb))
             dv = want - self.vel
@@ -120,10 +135,12 @@ class InProcessVehicle:
             if self.mode in ("LAND", "RETURN_TO_LAUNCH") and self.pos[2] <= 0.05 and d[2] < 0:
                 self.pos[2], self.vel[:] = 0.0, 0.0
                 self.in_air, self.armed, self.mode, self.target = False, False, "READY", None
-        self.battery = max(0.0, self.battery - self.drain * dt * (1 + 0.5 * self.in_air))
+        if self.battery is not None:  # None: a vehicle that reports no battery
+            self.battery = max(0.0, self.battery - self.drain * dt * (1 + 0.5 * self.in_air))
         if self.t >= self._next_att:
             self._next_att += self.att_dt
-            self._att.append(self._attitude())
+            self._last_att = self._attitude()
+            self._att.append(self._last_att)
             if self.in_air:
                 we, wn = self.env.wind(self.t)
                 self._apw.append(AutopilotWind(self.t, we, wn))
@@ -164,9 +181,14 @@ class InProcessVehicle:
                                 self.t)
         lat, lon = self.origin.to_wgs84(*self.home_en)
         home = Position(0.0, lat, lon, self.home_alt, 0.0)
-        att, vel = self._att[-1] if self._att else (None, None)
+        att, vel = self._last_att
+        main, sub = _PX4[self.mode]
+        mode = modes.decode(modes.AUTOPILOT_PX4, 1, main << 16 | sub << 24)
         return VehicleState(True, self.armed, self.in_air, self.mode, True, self.battery,
-                            self._position(), home, att, vel, self.t)
+                            self._position(), home, att, vel, self.t, mode=mode)
+
+    def modes_after(self, command: str) -> frozenset[str]:
+        return modes.modes_after("PX4", command)
 
     def _take(self, name, tick: bool = False):
         self._advance(tick)
@@ -205,15 +227,22 @@ class InProcessVehicle:
         self.target = np.array([self.pos[0], self.pos[1], rel_alt_m])
         self.mode = "HOLD"
 
-    async def goto(self, lat_deg, lon_deg, abs_alt_m, yaw_deg) -> None:
+    async def goto(self, lat_deg, lon_deg, abs_alt_m, speed_mps, yaw_deg=0.0) -> None:
         self._cmd("goto")
         e, n = self.origin.to_local(lat_deg, lon_deg)
-        self.mode = "HOLD"
+        self.mode = "OFFBOARD"
+        self.speed = float(speed_mps)
         self.target = np.array([e, n, abs_alt_m - self.home_alt])
 
     async def hold(self) -> None:
         self._cmd("hold")
         self.mode, self.target = "HOLD", self._estimate()
+
+    async def disarm(self) -> None:
+        self._cmd("disarm")
+        if self.in_air:
+            raise LinkError("disarm: denied (in the air)")
+        self.armed = False
 
     async def land(self) -> None:
         self._cmd("land")

@@ -426,3 +426,23 @@ def test_sim_harness_command_dispatches_to_each_tool(capsys):
         with pytest.raises(SystemExit) as exc:
             harness([cmd, "--help"])
         assert exc.value.code == 0 and word in capsys.readouterr().out
+
+
+def test_resume_of_an_ended_run_is_refused(tmp_path, capsys) -> None:
+    """--resume on a mission that already ended: exit 2 before any connection, and the
+    result it wrote is kept as it was."""
+    from agent.io.flightlog import FlightLog
+
+    run = tmp_path / "run"
+    run.mkdir()
+    log = FlightLog(run / "flight.jsonl")
+    log.append("config", None, config=Config().to_dict())
+    log.append("event", 30.0, kind="end", reason="converged", message="stable")
+    log.append("result", 31.0, result={"end_reason": "converged", "source": {"east_m": 1.0}})
+    log.close()
+    kept = '{"end_reason": "converged", "source": {"east_m": 1.0}}'
+    (run / "result.json").write_text(kept)
+    rc = main(["fly", "--resume", str(run), "--url", "udpin://127.0.0.1:9"])
+    assert rc == 2
+    assert "already ended (end reason converged)" in capsys.readouterr().err
+    assert (run / "result.json").read_text() == kept

@@ -114,7 +114,7 @@ def test_link_drop_then_back_resumes_the_mission(tmp_path) -> None:
     assert_safe(r, NORMAL_ENDS, mode="LAND")
     lost, back = events(r, "link_lost"), events(r, "link_restored")
     assert len(lost) == 1 and len(back) == 1
-    assert back[0]["mode"] == lost[0]["mode"] == "HOLD"
+    assert back[0]["mode"] == lost[0]["mode"] == "AUTO.LOITER"  # PX4's, after a reposition
     assert back[0]["inside"] is True
     assert r["agent_exit_code"] == 0
 

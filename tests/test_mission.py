@@ -19,6 +19,7 @@ import copy
 import io
 import json
 import math
+import re
 import time
 from pathlib import Path
 
@@ -102,8 +103,14 @@ class PlumeEnv:
 
 
 class DeadSensorEnv(PlumeEnv):
+    """The sensor reads NaN from `dies_s` of vehicle time on (from the start by default)."""
+
+    def __init__(self, dies_s: float = 0.0):
+        super().__init__()
+        self.dies_s = dies_s
+
     def gas(self, t_s: float, east_m: float, north_m: float) -> float:
-        return math.nan
+        return math.nan if t_s >= self.dies_s else super().gas(t_s, east_m, north_m)
 
 
 class RecordingVehicle(InProcessVehicle):
@@ -113,12 +120,15 @@ class RecordingVehicle(InProcessVehicle):
         super().__init__(*args, **kw)
         self.goto_from: list[tuple[float, float]] = []
 
-    async def goto(self, lat_deg, lon_deg, abs_alt_m, yaw_deg) -> None:
-        await super().goto(lat_deg, lon_deg, abs_alt_m, yaw_deg)
+    async def goto(self, lat_deg, lon_deg, abs_alt_m, speed_mps) -> None:
+        await super().goto(lat_deg, lon_deg, abs_alt_m, speed_mps)
         self.goto_from.append((float(self.pos[0]), float(self.pos[1])))
 
 
 def make_vehicle(cfg: Config, env=None, start=HOME, cls=InProcessVehicle, **kw):
+    """The in-process vehicle on a lockstep clock (0.1 s of vehicle time per sensor poll),
+    so no outcome depends on the machine's load."""
+    kw.setdefault("lockstep_s", 0.1)
     return cls(env if env is not None else PlumeEnv(), Origin(cfg.site.origin.lat,
                                                               cfg.site.origin.lon),
                start, speedup=SPEEDUP, **kw)
@@ -131,7 +141,9 @@ def fly(cfg: Config, vehicle, run_dir: Path, trigger=None) -> tuple[dict, list[d
     info: dict = {}
 
     async def go() -> dict:
-        mission = Mission(cfg, vehicle, run_dir)
+        # lockstep: the vehicle clock moves only when polled, so the agent need not wait
+        mission = Mission(cfg, vehicle, run_dir,
+                          poll_s=0.001 if getattr(vehicle, "lockstep_s", None) else 0.02)
 
         async def watch() -> None:
             log = run_dir / "flight.jsonl"
@@ -173,8 +185,9 @@ def settle(vehicle, cond, vehicle_s: float) -> None:
     """Let the vehicle clock run on (up to `vehicle_s` more vehicle seconds) until cond()."""
     t_end = vehicle.t + vehicle_s
     while not cond() and vehicle.t < t_end:
-        vehicle.state()
-        time.sleep(0.005)
+        vehicle.drain_gas()  # one lockstep tick (on a wall clock: a poll)
+        if vehicle.lockstep_s is None:
+            time.sleep(0.005)
 
 
 def dist(a, b) -> float:
@@ -261,7 +274,7 @@ def test_normal_mission_phases_log_and_outputs(map_run) -> None:
     with np.load(d / "posterior.npz") as npz:
         assert npz["posterior"].sum() == pytest.approx(1.0)
     # ends landed, disarmed
-    assert result["final_mode"] == "LAND"
+    assert result["final_mode"] == "AUTO.LAND"
     settle(vehicle, lambda: not vehicle.in_air, 60.0)
     assert vehicle.in_air is False and vehicle.armed is False
 
@@ -371,10 +384,12 @@ def test_low_battery_ends_the_mission_with_the_end_action(tmp_path) -> None:
     result, records, _ = fly(cfg, vehicle, tmp_path / "run")
     assert result["end_reason"] == "battery"
     assert of_type(records, "reading")  # it was under way when the battery ran low
-    assert vehicle.battery < 0.25
+    # under the reserve: min_battery (0.25) plus the way home, a few % here
+    reserve = float(re.search(r"under the reserve (\d+)%", result["end_message"]).group(1)) / 100
+    assert 0.25 < reserve < 0.35 and vehicle.battery < reserve + 0.005
     assert vehicle.commands[-1] == "rtl"
     assert of_type(records, "command")[-1]["kind"] == "rtl"
-    assert result["final_mode"] == "RETURN_TO_LAUNCH"
+    assert result["final_mode"] == "AUTO.RTL"
     settle(vehicle, lambda: not vehicle.in_air, 120.0)  # and it comes home
     assert vehicle.in_air is False
     assert dist(vehicle.local_position()[:2], HOME) <= 1.0
@@ -395,13 +410,13 @@ def test_end_action_is_the_last_command(action, tmp_path) -> None:
     assert of_type(records, "command")[-1]["kind"] == action
     hover_at = gotos(records)[-1]
     if action == "hold":
-        assert result["final_mode"] == "HOLD"
+        assert result["final_mode"] == "AUTO.LOITER"
         settle(vehicle, lambda: False, 10.0)
         assert vehicle.in_air is True
         e, n, up = vehicle.local_position()
         assert dist((e, n), hover_at) <= 1.0 and up > 0.9 * cfg.flight.altitude_m
     else:
-        assert result["final_mode"] == {"land": "LAND", "rtl": "RETURN_TO_LAUNCH"}[action]
+        assert result["final_mode"] == {"land": "AUTO.LAND", "rtl": "AUTO.RTL"}[action]
         settle(vehicle, lambda: not vehicle.in_air, 120.0)
         assert vehicle.in_air is False
         e, n, _ = vehicle.local_position()
@@ -482,19 +497,25 @@ def test_targets_are_clipped_to_fence_and_leg(tmp_path, monkeypatch) -> None:
 # --- the pilot, the link, the sensor ------------------------------------------------------------
 
 
-def test_pilot_mode_switch_ends_agent_control(tmp_path) -> None:
+@pytest.mark.parametrize("mode,raw", [("POSCTL", "POSCTL"), ("ALTCTL", "ALTCTL"),
+                                      # a pilot's Hold: MAVSDK calls it HOLD, as it called the
+                                      # agent's own reposition; the raw mode tells them apart
+                                      ("HOLD", "AUTO.LOITER"),
+                                      ("RETURN_TO_LAUNCH", "AUTO.RTL"), ("LAND", "AUTO.LAND")])
+def test_pilot_mode_switch_ends_agent_control(tmp_path, mode, raw) -> None:
     cfg = make_cfg()
     vehicle = make_vehicle(cfg)
     result, records, info = fly(cfg, vehicle, tmp_path / "run",
-                                trigger=lambda v: v.pilot_mode("POSCTL"))
+                                trigger=lambda v: v.pilot_mode(mode))
     assert "n_commands" in info  # the switch happened mid-mission
     assert result["end_reason"] == "pilot_override"
     assert len(vehicle.commands) == info["n_commands"]  # nothing sent after the switch
-    assert "land" not in vehicle.commands
     assert len(of_type(records, "command")) == info["n_commands"]
-    assert vehicle.mode == "POSCTL" and result["final_mode"] == "POSCTL"
-    assert vehicle.in_air is True
+    (override,) = [r for r in of_type(records, "event") if r["kind"] == "pilot_override"]
+    assert override["mode"] == raw
     assert result["source"] is not None  # the readings so far still give an estimate
+    if mode in ("POSCTL", "ALTCTL", "HOLD"):
+        assert vehicle.mode == mode and vehicle.in_air is True
 
 
 def test_link_loss_ends_the_mission_without_commands(tmp_path) -> None:
@@ -514,12 +535,139 @@ def test_link_loss_ends_the_mission_without_commands(tmp_path) -> None:
 
 def test_dead_sensor_ends_with_the_end_action(tmp_path) -> None:
     cfg = make_cfg()
-    vehicle = make_vehicle(cfg, env=DeadSensorEnv())
+    vehicle = make_vehicle(cfg, env=DeadSensorEnv(dies_s=1.0))  # alive at the pre-flight
     result, records, _ = fly(cfg, vehicle, tmp_path / "run")
     assert result["end_reason"] == "sensor_dead"
     assert [r["kind"] for r in of_type(records, "event")].count("hover_extended") == 2
     assert of_type(records, "reading") == [] and result["source"] is None
     assert vehicle.commands == ["arm", "takeoff", "goto", "land"]
+
+
+@pytest.mark.parametrize("case", ["home_outside_fence", "battery_low", "no_battery"])
+def test_preflight_refusal_never_arms(tmp_path, case) -> None:
+    cfg = make_cfg()
+    start = (20.0, -15.0) if case == "home_outside_fence" else HOME  # fence: 5 m margin
+    vehicle = make_vehicle(cfg, start=start)
+    if case == "battery_low":
+        vehicle.battery = 0.3
+    elif case == "no_battery":
+        vehicle.battery = None
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "preflight"
+    check = {"home_outside_fence": "fence", "battery_low": "battery", "no_battery": "battery"}
+    assert f"'{check[case]}'" in result["end_message"]
+    assert vehicle.commands == [] and vehicle.armed is False and vehicle.in_air is False
+    assert [r["check"] for r in of_type(records, "event")
+            if r["kind"] == "preflight_refused"] == [check[case]]
+    assert json.loads((tmp_path / "run" / "result.json").read_text())["end_reason"] == "preflight"
+
+
+def test_unexpected_error_in_flight_still_lands_and_writes_the_result(tmp_path,
+                                                                      monkeypatch) -> None:
+    """The top-level guard: a bug mid-mission (injected into the estimator update) ends the
+    flight with the end action, a logged traceback and result.json."""
+    calls = {"n": 0}
+    real = Mission._update
+
+    def flaky(self, hover):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise RuntimeError("injected fault")
+        return real(self, hover)
+
+    monkeypatch.setattr(Mission, "_update", flaky)
+    cfg = make_cfg()
+    vehicle = make_vehicle(cfg)
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "internal_error" and "injected fault" in result["end_message"]
+    assert vehicle.commands[-1] == "land" and result["end_action"] == "land"
+    (err,) = [r for r in of_type(records, "event") if r["kind"] == "internal_error"]
+    assert "RuntimeError" in err["traceback"]
+    assert (tmp_path / "run" / "result.json").exists()
+    assert of_type(records, "reading")  # nothing already recorded is lost
+
+
+def test_unexpected_error_on_the_ground_disarms(tmp_path, monkeypatch) -> None:
+    """Armed, then a bug before the take-off: the vehicle is disarmed, not left armed."""
+    cfg = make_cfg()
+    vehicle = make_vehicle(cfg)
+
+    async def broken_takeoff(rel_alt_m):
+        raise ValueError("injected take-off fault")
+
+    monkeypatch.setattr(vehicle, "takeoff", broken_takeoff)
+    result, _, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "internal_error"
+    assert vehicle.commands == ["arm", "disarm"] and vehicle.armed is False
+
+
+def test_vehicle_ignoring_the_commanded_speed_is_stopped(tmp_path) -> None:
+    """An autopilot that flies faster than flight.speed_mps (ArduCopter at WPNAV_SPEED when
+    the speed command is lost): caught after flight.overspeed_s, mission ends with hold."""
+    cfg = make_cfg(flight={"speed_mps": 2.0, "overspeed_s": 1.0})
+    vehicle = make_vehicle(cfg)
+    vehicle.ignore_speed = True  # flies at its 5 m/s
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "overspeed" and "flight.speed_mps" in result["end_message"]
+    assert vehicle.commands[-1] == "hold"
+
+
+def test_commanded_speed_is_sent_and_kept(tmp_path) -> None:
+    cfg = make_cfg(flight={"speed_mps": 2.5, "max_iterations": 2, "min_iterations": 3})
+    vehicle = make_vehicle(cfg)
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "max_iterations"
+    sent = [r["speed_mps"] for r in of_type(records, "command") if r["kind"] == "goto"]
+    assert sent and set(sent) == {2.5}
+    assert vehicle.speed == 2.5
+
+
+def test_stop_request_while_connecting_ends_at_once(tmp_path) -> None:
+    """Ctrl-C while the link is still connecting: no waiting out the connect timeout."""
+    cfg = make_cfg(link={"connect_timeout_s": 3600.0})
+    vehicle = make_vehicle(cfg)
+    never = asyncio.Event
+
+    async def hang(timeout_s):
+        await never().wait()
+
+    vehicle.connect = hang
+
+    async def go():
+        mission = Mission(cfg, vehicle, tmp_path / "run")
+        asyncio.get_running_loop().call_soon(mission.request_stop, "SIGINT")
+        return await mission.run()
+
+    result = asyncio.run(go())
+    assert result["end_reason"] == "signal" and "connecting" in result["end_message"]
+    assert vehicle.commands == []
+
+
+def test_resume_refuses_a_vehicle_in_a_mode_the_agent_did_not_set(tmp_path) -> None:
+    """After a pilot's Hold (MAVSDK: HOLD, like the agent's old reposition mode) the agent
+    must not take the vehicle back on --resume."""
+    cfg = make_cfg()
+    vehicle = make_vehicle(cfg)
+    fly(cfg, vehicle, tmp_path / "run", trigger=lambda v: v.pilot_mode("HOLD"))
+    (tmp_path / "run" / "result.json").unlink()
+
+    async def go():
+        return await Mission(cfg, vehicle, tmp_path / "run", resume=True).run()
+
+    n = len(vehicle.commands)
+    result = asyncio.run(go())
+    assert result["end_reason"] == "resume_refused" and "AUTO.LOITER" in result["end_message"]
+    assert len(vehicle.commands) == n
+    assert result["source"] is not None  # rebuilt from the log, not a worse result
+
+
+def test_sensor_dead_before_take_off_is_refused_unarmed(tmp_path) -> None:
+    cfg = make_cfg()
+    vehicle = make_vehicle(cfg, env=DeadSensorEnv())
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    assert result["end_reason"] == "preflight" and "'sensor'" in result["end_message"]
+    assert vehicle.commands == [] and vehicle.armed is False
+    assert (tmp_path / "run" / "result.json").exists()
 
 
 # --- end to end on the turbulent truth ----------------------------------------------------------

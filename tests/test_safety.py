@@ -92,7 +92,8 @@ def test_convexity() -> None:
 def test_jump_speed_and_reserves() -> None:
     assert safety.position_jump((0.0, (0.0, 0.0)), (1.0, (5.0, 0.0)), 5.0) is None
     assert safety.position_jump((0.0, (0.0, 0.0)), (0.2, (30.0, 0.0)), 5.0) == 30.0
-    assert not safety.overspeed(6.0, 0.0, 5.0) and safety.overspeed(7.0, 0.0, 5.0)
+    assert not safety.overspeed(4.9, 0.0, 5.0) and safety.overspeed(5.2, 0.0, 5.0)
+    assert not safety.overspeed(6.0, 0.0, 5.0, tolerance=1.25)
     near = safety.battery_reserve(0.0, 4.0, speed_mps=4.0, use_per_min=0.03,
                                   min_battery=0.25, factor=1.5)
     far = safety.battery_reserve(400.0, 4.0, speed_mps=4.0, use_per_min=0.03,

@@ -113,7 +113,7 @@ async def fly_mission(vehicle: ScriptedVehicle, port: int, flavour: str) -> None
         goal_en = (20.0, 22.0)
         lat, lon = origin.to_wgs84(*goal_en)
         alt = cfg.home_alt_amsl_m + 4.0
-        await link.goto(lat, lon, alt, 45.0)
+        await link.goto(lat, lon, alt, 4.0, yaw_deg=45.0)
 
         def at_goal(s: VehicleState) -> bool:
             if s.position is None or s.velocity is None:

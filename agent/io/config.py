@@ -165,6 +165,16 @@ class FlightCfg:
     arrive_tol_m: float = _f(1.5, "a waypoint is reached within this distance, m", lo=0.1)
     leg_timeout_s: float = _f(120.0, "a leg not reached in this time ends the mission, s",
                               lo=1.0)
+    speed_tolerance: float = _f(0.15, "ground speed over flight.speed_mps by more than this "
+                                "fraction (plus 0.5 m/s) for flight.overspeed_s = the vehicle "
+                                "ignores the commanded speed: stop and hold", lo=0.0, hi=2.0)
+    overspeed_s: float = _f(3.0, "how long an overspeed must last to end the mission, s "
+                            "(vehicle clock)", lo=0.1)
+    min_takeoff_battery: float = _f(0.5, "pre-flight: the battery fraction needed to arm and "
+                                    "take off", lo=0.0, hi=1.0)
+    mode_lag_s: float = _f(3.0, "after a command, the mode it replaces is accepted this long "
+                           "(vehicle clock) until the new mode is reported, s", lo=0.1,
+                           hi=30.0)
 
 
 @dataclass(frozen=True)
@@ -359,6 +369,10 @@ def validate(cfg: Config) -> Config:
     if cfg.flight.min_battery >= 1.0:
         raise ConfigError(f"flight.min_battery: {cfg.flight.min_battery} leaves no battery to "
                           "fly with; use a fraction under 1")
+    if cfg.flight.min_takeoff_battery <= cfg.flight.min_battery and cfg.flight.takeoff:
+        raise ConfigError(f"flight.min_takeoff_battery: {cfg.flight.min_takeoff_battery} is not "
+                          f"over flight.min_battery ({cfg.flight.min_battery}): the mission "
+                          "would end on the reserve at once; raise it or lower min_battery")
     from agent.safety.rules import check_fence_config  # late: safety imports this module
 
     problem = check_fence_config(cfg)

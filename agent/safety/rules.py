@@ -111,6 +111,14 @@ def _closest_on_segment(a: Point, b: Point, p: Point) -> Point:
     return (a[0] + t * dx, a[1] + t * dy)
 
 
+def distance_outside(fence: Fence, p: Point) -> float:
+    """How far p lies outside the fence, m (0 inside)."""
+    if contains(fence, p, tol_m=0.0):
+        return 0.0
+    q = nearest_inside(fence, p)
+    return math.hypot(q[0] - p[0], q[1] - p[1])
+
+
 def nearest_inside(fence: Fence, p: Point, inset_m: float = 0.0) -> Point:
     """p itself if inside; else the nearest fence point, moved `inset_m` toward the fence's
     centroid (so a vehicle sent there is clearly inside, not on the line)."""
@@ -171,8 +179,9 @@ def assert_safe_goto(fence: Fence, cur: Point, target: Point, alt_m: float,
 
 
 def overspeed(v_east_mps: float, v_north_mps: float, max_speed_mps: float,
-              tolerance: float = 1.25) -> bool:
-    """Ground speed over the limit (with a tolerance for controller overshoot)."""
+              tolerance: float = 1.0) -> bool:
+    """Ground speed over `tolerance * max_speed_mps` (the fence's limit is a hard one; the
+    caller asks for a few samples in a row, which absorbs a single noisy one)."""
     return math.hypot(v_east_mps, v_north_mps) > tolerance * max_speed_mps
 
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+from agent.vehicle.modes import Mode
+
 
 class LinkError(RuntimeError):
     """The vehicle did not do what was asked (no connection, command denied, timeout)."""
@@ -73,6 +75,7 @@ class VehicleState:
     attitude: Attitude | None
     velocity: Velocity | None
     time_s: float | None  # latest vehicle clock seen
+    mode: Mode | None = None  # the autopilot HEARTBEAT's own mode (ownership is decided on it)
 
 
 class VehicleLink(Protocol):
@@ -97,9 +100,19 @@ class VehicleLink(Protocol):
 
     async def takeoff(self, rel_alt_m: float) -> None: ...
 
-    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float, yaw_deg: float) -> None:
-        """Fly to a point and hold there (MAVSDK goto_location)."""
+    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float,
+                   speed_mps: float, yaw_deg: float = 0.0) -> None:
+        """Fly to a point (WGS84, AMSL) at `speed_mps` ground speed and hold there facing
+        `yaw_deg` (clockwise from north), in the agent's search mode
+        (`modes_after("search")`)."""
         ...
+
+    def modes_after(self, command: str) -> frozenset[str]:
+        """`Mode.name`s the vehicle may report once `command` ("arm", "takeoff", "search",
+        "hold", "land", "rtl") took effect; empty if the link reports no raw mode."""
+        ...
+
+    async def disarm(self) -> None: ...
 
     async def hold(self) -> None: ...
 

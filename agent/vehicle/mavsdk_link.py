@@ -37,6 +37,7 @@ from mavsdk.plugins.action import Action, ActionError
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
 from mavsdk.plugins.telemetry import Telemetry
 
+from agent.vehicle import modes
 from agent.vehicle.link import (
     Attitude,
     AutopilotWind,
@@ -46,6 +47,7 @@ from agent.vehicle.link import (
     VehicleState,
     Velocity,
 )
+from agent.vehicle.modes import Mode
 
 log = logging.getLogger(__name__)
 _mavsdk_log = logging.getLogger("mavsdk")
@@ -58,6 +60,7 @@ MSG_BATTERY_STATUS = 147
 MSG_WIND = 168
 MSG_HOME_POSITION = 242
 MSG_EXTENDED_SYS_STATE = 245
+CMD_DO_CHANGE_SPEED = 178
 CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
 
@@ -135,6 +138,7 @@ class MavsdkLink:
         self._armed: bool | None = None
         self._in_air: bool | None = None
         self._flight_mode: str | None = None
+        self._mode: Mode | None = None  # from the autopilot's HEARTBEAT
         self._health: Any = None
         self._battery: float | None = None
         self._position: Position | None = None
@@ -213,6 +217,7 @@ class MavsdkLink:
         tel.subscribe_health(lambda h, _ud: self._set(_health=h))
         tel.subscribe_battery(self._on_battery)
         handlers: dict[str, Callable[[dict[str, Any]], None]] = {
+            "HEARTBEAT": self._on_heartbeat,
             "ATTITUDE": self._on_attitude,
             "GLOBAL_POSITION_INT": self._on_global_position,
             "LOCAL_POSITION_NED": self._on_local_position,
@@ -221,11 +226,14 @@ class MavsdkLink:
             "WIND": self._on_wind,
         }
         for name, handler in handlers.items():
-            self._direct.subscribe_message(name, self._direct_cb(handler))
+            # the gas sensor may be its own component (a companion computer's); the rest
+            # comes from the autopilot
+            self._direct.subscribe_message(name, self._direct_cb(
+                handler, any_component=name == "NAMED_VALUE_FLOAT"))
 
-    def _direct_cb(self, handler: Callable[[dict[str, Any]], None]):
+    def _direct_cb(self, handler: Callable[[dict[str, Any]], None], any_component: bool = False):
         def cb(msg: MavlinkMessage, _ud: Any) -> None:
-            if msg.component_id not in (0, 1):
+            if not any_component and msg.component_id not in (0, 1):
                 return  # only the autopilot component
             try:
                 handler(json.loads(msg.fields_json))
@@ -341,6 +349,16 @@ class MavsdkLink:
         if self._time_s is None or t_s > self._time_s:
             self._time_s = t_s
 
+    def _on_heartbeat(self, f: dict[str, Any]) -> None:
+        if int(f.get("autopilot", 8)) == 8:  # MAV_AUTOPILOT_INVALID: not a flight controller
+            return
+        m = modes.decode(int(f["autopilot"]), int(f.get("base_mode", 0)),
+                         int(f.get("custom_mode", 0)))
+        with self._lock:
+            if m != self._mode:
+                log.info("flight mode %s", m.name)
+            self._mode = m
+
     def _on_attitude(self, f: dict[str, Any]) -> None:
         a = Attitude(f["time_boot_ms"] / 1000.0, f["roll"], f["pitch"], f["yaw"])
         with self._lock:
@@ -432,6 +450,7 @@ class MavsdkLink:
                 attitude=self._attitude,
                 velocity=self._velocity,
                 time_s=self._time_s,
+                mode=self._mode,
             )
 
     def home_from_autopilot(self) -> bool:
@@ -495,13 +514,40 @@ class MavsdkLink:
                          lambda: action.set_takeoff_altitude(float(rel_alt_m)))
         await self._call("takeoff", lambda: action.takeoff())
 
-    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float, yaw_deg: float) -> None:
-        """Fly to a point and hold there (MAVSDK goto_location). Returns on ACK."""
+    def modes_after(self, command: str) -> frozenset[str]:
+        if self.autopilot == "PX4" and command == "search":
+            # goto_location (DO_REPOSITION) puts PX4 in AUTO.LOITER, like a pilot's Hold
+            return frozenset({"AUTO.LOITER"})
+        return modes.modes_after(self.autopilot or "", command)
+
+    async def set_speed(self, speed_mps: float) -> None:
+        """MAV_CMD_DO_CHANGE_SPEED (ground speed): ArduCopter's GUIDED legs fly at it
+        instead of WPNAV_SPEED. Raises LinkError unless accepted."""
+        result = await self._call(f"set speed {speed_mps:.1f} m/s", self._command_long,
+                                  CMD_DO_CHANGE_SPEED, 1.0, float(speed_mps), -1.0)
+        if result != 0:
+            raise LinkError(f"set speed {speed_mps:.1f} m/s: not accepted (MAV_RESULT "
+                            f"{result})")
+
+    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float,
+                   speed_mps: float, yaw_deg: float = 0.0) -> None:
+        """Fly to a point (WGS84, AMSL) at `speed_mps` and hold there. ArduPilot: the speed
+        is set before and after the reposition (a mode change into GUIDED restores
+        WPNAV_SPEED). Returns on ACK."""
         action = self._action
+        ardupilot = self.autopilot == "ARDUPILOT"
+        if ardupilot:
+            await self.set_speed(speed_mps)
         await self._call(
             f"goto ({lat_deg:.7f}, {lon_deg:.7f}, {abs_alt_m:.1f} m AMSL)",
             lambda: action.goto_location(float(lat_deg), float(lon_deg), float(abs_alt_m),
                                          float(yaw_deg)))
+        if ardupilot:
+            await self.set_speed(speed_mps)
+
+    async def disarm(self) -> None:
+        action = self._action
+        await self._call("disarm", lambda: action.disarm())
 
     async def hold(self) -> None:
         action = self._action
