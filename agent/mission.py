@@ -40,6 +40,7 @@ from agent.io.flightlog import FlightLog, measurements_from_log, read_flightlog
 from agent.io.geo import Origin
 from agent.localize import warm_up, wind_from_log, write_outputs
 from agent.safety import rules as safety
+from agent.safety.guards import Guards
 from agent.safety.ownership import ModeOwnership
 from agent.safety.rules import UnsafeCommand
 from agent.safety.sensor_check import SensorCheck
@@ -131,6 +132,7 @@ class Mission:
         self.log = FlightLog(log_path)
         self.origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
         self.fence = safety.fence_from_config(cfg)
+        self.guards = Guards(cfg.flight, self.fence)
         self.cal = WindCalibration.from_config(cfg.wind)
         self.display = display
         self.poll_s = poll_s
@@ -157,12 +159,8 @@ class Mission:
         self._breaches = 0
         self._disturbed = 0  # disturbances since the last completed hover
         self._short = 0  # short hovers in a row
-        self._last_fix: tuple[float, tuple[float, float]] | None = None
         self._last_mode: str | None = None
         self._stale = False
-        self._overspeed = 0
-        self._slow_since: float | None = None  # start of an overspeed vs flight.speed_mps
-        self._last_vel_t: float | None = None
         self.end_action_sent: str | None = None
 
     def request_stop(self, why: str) -> None:
@@ -435,18 +433,20 @@ class Mission:
                             sent=[e, n])
         self._phase("fly")
         self.s.waypoints.append((e, n))
-        await self._send_goto((e, n))
+        await self._send_goto((e, n), cur)
         await self._wait(lambda s: self._dist_to(s, e, n) <= f.arrive_tol_m, f.leg_timeout_s,
                          "leg_timeout", f"waypoint ({e:.1f}, {n:.1f}) not reached")
         here = self._here()
         self.s.distance_m += math.hypot(here[0] - cur[0], here[1] - cur[1])
         self.s.path.append(here)
 
-    async def _send_goto(self, target: tuple[float, float], returning: bool = False) -> None:
+    async def _send_goto(self, target: tuple[float, float], cur: tuple[float, float],
+                         returning: bool = False) -> None:
         """The one place a goto is sent: refused (UnsafeCommand) unless the target is inside
-        the fence, the altitude in the band and the leg within the limit."""
+        the fence, the altitude in the band and the leg from `cur` (the position the target
+        was clipped from: the same snapshot, not a later read) within the limit."""
         alt = self.cfg.flight.altitude_m
-        safety.assert_safe_goto(self.fence, self._here(), target, alt, returning)
+        safety.assert_safe_goto(self.fence, cur, target, alt, returning)
         e, n = target
         lat, lon = self.origin.to_wgs84(e, n)
         abs_alt = self.home_abs_alt + alt
@@ -680,14 +680,14 @@ class Mission:
                         to=list(back), breaches=self._breaches)
         self._returning = True
         try:
-            await self._send_goto(back, returning=True)
+            await self._send_goto(back, here, returning=True)
             await self._wait(lambda s: self._dist_to(s, *back) <= self.cfg.flight.arrive_tol_m,
                              self.cfg.flight.leg_timeout_s, "fence_breach",
                              f"could not return inside the fence to ({back[0]:.1f}, "
                              f"{back[1]:.1f})")
         finally:
             self._returning = False
-        self._last_fix = None
+        self.guards.forget_position()
 
     async def _await_link(self) -> None:
         """Link lost: send nothing; wait (wall clock) for it to come back in the mode it was
@@ -721,7 +721,7 @@ class Mission:
         self.log.append("event", self._now(), kind="link_restored", outage_s=out_s,
                         mode=_mode_name(st), east_m=here[0], north_m=here[1], inside=inside)
         self.sensor.restart(self._now())
-        self._last_fix = None
+        self.guards.forget_position()
         for r in self._sense():  # whatever arrived around the outage is not trusted
             self.sensor.seen(r.t_s, r.name)
 
@@ -799,14 +799,6 @@ class Mission:
             raise MissionEnd("pilot_override", f"{why}: someone else has the vehicle; the "
                              "agent stopped commanding", command_end=False)
         self._last_mode = mode
-        if st.battery_remaining is not None and self._in_charge:
-            need = safety.battery_reserve(self._dist_home(), f.altitude_m, speed_mps=f.speed_mps,
-                                          use_per_min=f.battery_use_per_min,
-                                          min_battery=f.min_battery, factor=f.reserve_factor)
-            if st.battery_remaining < need:
-                raise MissionEnd("battery", f"battery {st.battery_remaining:.0%} under the "
-                                 f"reserve {need:.0%} ({f.min_battery:.0%} + the way home, "
-                                 f"{self._dist_home():.0f} m)", action=f.reserve_action)
         now = self._now()
         if self.sensor.dead(now):
             raise MissionEnd("sensor_dead", f"no {self.cfg.sensor.name} reading for "
@@ -817,48 +809,16 @@ class Mission:
             self._stale = stale
             self.log.append("event", now, kind="sensor_stale" if stale else "sensor_recovered",
                             silent_s=self.sensor.silent_s(now))
-        if not self._in_charge or st.position is None:
+        if not self._in_charge:
             return
-        v = st.velocity
-        if v is not None and v.t_s != self._last_vel_t:
-            self._last_vel_t = v.t_s
-            self._check_speed(v)
-        if self._returning:
+        here = None if st.position is None else self.origin.to_local(st.position.lat_deg,
+                                                                      st.position.lon_deg)
+        found = self.guards.check(st, here, self._dist_home(), returning=self._returning)
+        if found is None:
             return
-        here = self.origin.to_local(st.position.lat_deg, st.position.lon_deg)
-        fix = (st.position.t_s, here)
-        last, self._last_fix = self._last_fix, fix
-        if last is not None and fix[0] != last[0]:
-            jump = safety.position_jump(last, fix, self.fence.max_speed_mps)
-            if jump is not None:
-                raise _Disturbance("position_jump", f"position jumped {jump:.1f} m in "
-                                   f"{fix[0] - last[0]:.2f} s", jump_m=jump, at=list(here))
-        if not safety.contains(self.fence, here, tol_m=f.arrive_tol_m):
-            raise _Disturbance("fence_breach", f"vehicle at ({here[0]:.1f}, {here[1]:.1f}) "
-                               "outside the fence", at=list(here))
-
-    def _check_speed(self, v) -> None:
-        """The fence's speed limit (3 samples in a row), and the commanded speed: over it by
-        flight.speed_tolerance for flight.overspeed_s means the autopilot ignores it."""
-        f = self.cfg.flight
-        speed = math.hypot(v.east_mps, v.north_mps)
-        fast = safety.overspeed(v.east_mps, v.north_mps, self.fence.max_speed_mps)
-        self._overspeed = self._overspeed + 1 if fast else 0
-        if self._overspeed >= 3:
-            raise MissionEnd("overspeed", f"ground speed {speed:.1f} m/s over "
-                             f"fence.max_speed_mps {self.fence.max_speed_mps} m/s",
-                             action="hold")
-        if not safety.overspeed(v.east_mps, v.north_mps, f.speed_mps * (1 + f.speed_tolerance)
-                                + 0.5):
-            self._slow_since = None
-            return
-        if self._slow_since is None:
-            self._slow_since = v.t_s
-        elif v.t_s - self._slow_since >= f.overspeed_s:
-            raise MissionEnd("overspeed", f"ground speed {speed:.1f} m/s for "
-                             f"{v.t_s - self._slow_since:.1f} s, over flight.speed_mps "
-                             f"{f.speed_mps} m/s + {f.speed_tolerance:.0%}: the vehicle does "
-                             "not keep the commanded speed", action="hold")
+        if found.end:
+            raise MissionEnd(found.kind, found.message, action=found.action)
+        raise _Disturbance(found.kind, found.message, **found.fields)
 
     def _expect(self, command: str) -> frozenset[str]:
         """The modes `command` leads to on this vehicle (see agent.vehicle.modes)."""
