@@ -100,6 +100,26 @@ def _fly_config(args) -> Config:
     return config_from_dict(cfgs[0]["config"])
 
 
+_URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
+
+
+def _url_problem(url: str) -> str | None:
+    """Why MAVSDK 4 could not open `url`, or None."""
+    if not url.strip():
+        return "empty; give e.g. udpin://127.0.0.1:14540 (PX4 SITL) or tcpout://127.0.0.1:5760"
+    if url.startswith("udp://"):
+        return "udp:// does not connect in MAVSDK 4; use udpin://HOST:PORT to listen"
+    if not url.startswith(_URL_SCHEMES):
+        return f"unknown scheme; use one of {', '.join(_URL_SCHEMES)}"
+    rest = url.split("://", 1)[1]
+    if url.startswith("serial://"):
+        return None if rest.startswith("/") else "give the device path, serial:///dev/ttyACM0:921600"
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        return "expected HOST:PORT after the scheme, e.g. udpin://127.0.0.1:14540"
+    return None
+
+
 def _ended(log_path: Path) -> str | None:
     """How the mission in `log_path` ended ("end reason X"), or None if it did not."""
     from agent.io.flightlog import read_flightlog
@@ -125,7 +145,11 @@ def cmd_fly(args) -> int:
     from agent.vehicle.mavsdk_link import MavsdkLink
 
     cfg = _fly_config(args)  # an unsafe config is refused here, before any connection
-    url = args.url or cfg.link.url
+    url = cfg.link.url if args.url is None else args.url
+    problem = _url_problem(url)
+    if problem is not None:
+        print(f"agent fly: --url / link.url {url!r}: {problem}", file=sys.stderr)
+        return 2
     if args.resume:
         run_dir = Path(args.resume)
         ended = _ended(run_dir / "flight.jsonl")

@@ -446,3 +446,18 @@ def test_resume_of_an_ended_run_is_refused(tmp_path, capsys) -> None:
     assert rc == 2
     assert "already ended (end reason converged)" in capsys.readouterr().err
     assert (run / "result.json").read_text() == kept
+
+
+@pytest.mark.parametrize("url,says", [("", "empty"), ("udp://127.0.0.1:14540", "udpin://"),
+                                      ("mavlink://x", "unknown scheme"),
+                                      ("udpin://127.0.0.1", "HOST:PORT"),
+                                      ("tcpout://127.0.0.1:99999", "HOST:PORT")])
+def test_agent_fly_refuses_a_malformed_url_before_connecting(tmp_path, capsys, url, says):
+    site = tmp_path / "site.yaml"
+    site.write_text(yaml.safe_dump({"site": {"origin": {"lat": 55.9, "lon": -3.2},
+                                             "east_m": [0, 80], "north_m": [0, 45]}}))
+    rc = main(["fly", "--config", str(site), "--url", url, "--run-dir", str(tmp_path / "r")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "--url" in err and says in err
+    assert not (tmp_path / "r").exists()
