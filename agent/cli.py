@@ -49,7 +49,8 @@ def cmd_localize(args) -> int:
     from agent.io.flightlog import measurements_from_log, read_flightlog
     from agent.io.geo import Origin
     from agent.io.measurements import InputError, read_measurements_csv
-    from agent.localize import localize, wind_from_log, write_outputs
+    from agent.localize import localize, write_outputs
+    from agent.search import wind_from_log
 
     cfg = _load_cfg(args.config)
     path = Path(args.measurements)
@@ -246,25 +247,18 @@ def cmd_plan(args) -> int:
 
 
 def _plan_from_log(cfg: Config, path: Path) -> None:
-    from agent.io.flightlog import measurements_from_log, read_flightlog
-    from agent.localize import wind_from_log
-    from agent.science.ogs import OneShotGridSearch
-    from agent.science.planner import choose_next
-    from agent.science.wind import WindSeries
+    from agent.io.flightlog import read_flightlog
+    from agent.search import Search
 
     records, _ = read_flightlog(path)
-    meas = measurements_from_log(records)
+    search, meas = Search.replay(cfg, records)
     if len(meas) == 0:
         print(f"{path}: no readings yet; the next waypoint is the first start waypoint")
         return
-    wind = wind_from_log(records) or WindSeries.from_samples([], [], [])
-    ogs = OneShotGridSearch(cfg, float(meas.t_s[0]),
-                            first_wind_mps=float(np.hypot(*wind(float(meas.t_s[0])))))
-    ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
-    post = ogs.posterior()
+    post = search.post
     cur = (float(meas.east_m[-1]), float(meas.north_m[-1]))
     for rule in ("map", "info"):
-        c = choose_next(rule, ogs, post, cur, fence_box(cfg), cfg.flight.max_leg_m)
+        c = search.next_target(cur, fence_box(cfg), iteration=0, rule=rule)
         mark = "  <- configured" if rule == cfg.flight.planner else ""
         print(f"next waypoint ({rule}): east {c.east_m:.1f} m, north {c.north_m:.1f} m{mark}")
     print(f"current estimate: ({post.map_east_m:.1f}, {post.map_north_m:.1f}) m, 95% area "

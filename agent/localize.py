@@ -54,29 +54,14 @@ def wind_series(meas: Measurements, cfg: Config) -> WindSeries:
     return WindSeries.from_samples(t, e, n)
 
 
-def wind_from_log(records: list[dict]) -> WindSeries | None:
-    """The wind history the agent used in flight: each logged window's mean held over the
-    window. None if the log has no wind windows."""
-    winds = [r for r in records if r.get("type") == "wind"]
-    if not winds:
-        return None
-    return WindSeries.from_samples([x for r in winds for x in (r["t_start_s"], r["t_end_s"])],
-                                   [r["east_mps"] for r in winds for _ in (0, 1)],
-                                   [r["north_mps"] for r in winds for _ in (0, 1)])
-
-
 def localize(meas: Measurements, cfg: Config, backend: str = "numba",
              wind: WindSeries | None = None) -> tuple[Posterior, WindSeries]:
     """One offline OGS run over all readings (sorted by time). `wind` defaults to the one
     derived from the readings (`wind_series`)."""
-    if len(meas) == 0:
-        raise ValueError("no readings to localize from")
+    from agent.search import estimate
+
     wind = wind if wind is not None else wind_series(meas, cfg)
-    first = wind(float(meas.t_s[0]))
-    ogs = OneShotGridSearch(cfg, float(meas.t_s[0]), first_wind_mps=float(np.hypot(*first)),
-                            backend=backend)
-    ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
-    return ogs.posterior(), wind
+    return estimate(cfg, meas, wind, backend)[1], wind
 
 
 def warm_up() -> float:

@@ -38,15 +38,14 @@ from agent.io.checkpoint import read_checkpoint, write_checkpoint
 from agent.io.config import Config
 from agent.io.flightlog import FlightLog, measurements_from_log, read_flightlog
 from agent.io.geo import Origin
-from agent.localize import warm_up, wind_from_log, write_outputs
+from agent.localize import warm_up, write_outputs
 from agent.safety import rules as safety
 from agent.safety.guards import Guards
 from agent.safety.ownership import ModeOwnership
 from agent.safety.rules import UnsafeCommand
 from agent.safety.sensor_check import SensorCheck
-from agent.science.ogs import OneShotGridSearch, Posterior
-from agent.science.planner import choose_next
-from agent.science.wind import WindCalibration, WindSeries, WindTracker
+from agent.science.ogs import Posterior
+from agent.search import Search
 from agent.vehicle.link import LinkError, VehicleLink
 
 # which modes (agent.vehicle.modes.modes_after) each agent command leads to
@@ -108,7 +107,6 @@ class MissionState:
     post: Posterior | None = None
     path: list = field(default_factory=list)
     waypoints: list = field(default_factory=list)
-    map_history: list = field(default_factory=list)
 
 
 class Mission:
@@ -133,21 +131,15 @@ class Mission:
         self.origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
         self.fence = safety.fence_from_config(cfg)
         self.guards = Guards(cfg.flight, self.fence)
-        self.cal = WindCalibration.from_config(cfg.wind)
         self.display = display
         self.poll_s = poll_s
         self.backend = backend
         self.s = MissionState()
-        self.ogs: OneShotGridSearch | None = None
-        self.wind = WindSeries.from_samples([], [], [])
-        self.tracker = WindTracker(self.cal, cfg.wind.window_s, cfg.wind.max_accel_mps2,
-                                   math.radians(cfg.wind.max_tilt_deg))
+        self.search = Search(cfg, backend)
         self.sensor = SensorCheck.from_config(cfg.sensor)
-        self._apw: list = []
         self.home_abs_alt: float | None = None
         self.home_en: tuple[float, float] | None = None
         self.owner = ModeOwnership(lag_s=cfg.flight.mode_lag_s)
-        self._confirm = False  # converged but never near the estimate: fly to it next
         self._in_charge = False  # armed by the agent or handed over airborne
         self._stopped = asyncio.Event()  # a stop request, for waits that cannot poll
         self._queue: list[tuple[float, float]] = [tuple(map(float, wp))
@@ -245,7 +237,7 @@ class Mission:
             self._pending = None
             self._checkpoint()
             if not self._queue and post is not None:
-                self._check_converged(post)
+                self._check_converged()
             elif self.s.iteration >= f.max_iterations:
                 raise MissionEnd("max_iterations", f"{f.max_iterations} iterations done")
             self._check_budget()
@@ -382,7 +374,6 @@ class Mission:
         s.t_takeoff_s = cp.get("t_takeoff_s", self._now())
         s.path = [tuple(p) for p in cp.get("path", [])] or [self._here()]
         s.waypoints = [tuple(p) for p in cp.get("waypoints", [])]
-        s.map_history = [tuple(p) for p in cp.get("map_history", [])]
         if "queue" in cp:
             self._queue = [tuple(p) for p in cp["queue"]]
         pend = cp.get("pending")
@@ -398,27 +389,18 @@ class Mission:
                         pending=None if self._pending is None else list(self._pending[0]))
         self._checkpoint()
     def _replay(self, records: list[dict]):
-        """The wind history and estimator rebuilt from every logged reading (resume, or a
-        result for a run resumed without reaching the vehicle); returns the readings."""
-        meas = measurements_from_log(records)
-        self.wind = wind_from_log(records) or WindSeries.from_samples([], [], [])
-        if len(meas):
-            first = self.wind(float(meas.t_s[0]))
-            self.ogs = OneShotGridSearch(self.cfg, float(meas.t_s[0]),
-                                         first_wind_mps=math.hypot(*first),
-                                         backend=self.backend)
-            self.ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, self.wind)
-            self.s.post = self.ogs.posterior()
+        """The search rebuilt from every logged reading and wind window (resume, or a result
+        for a run resumed without reaching the vehicle); returns the readings."""
+        self.search, meas = Search.replay(self.cfg, records, self.backend)
+        cp = read_checkpoint(self.run_dir) or {}
+        if "map_history" in cp:
+            self.search.map_history = [tuple(p) for p in cp["map_history"]]
+        self.s.post = self.search.post
         return meas
 
     def _plan(self) -> tuple[float, float]:
         self._phase("plan")
-        f = self.cfg.flight
-        rule = "map" if self._confirm else f.planner
-        self._confirm = False
-        choice = choose_next(rule, self.ogs, self.s.post, self._here(), self.fence.box,
-                             f.max_leg_m, hover_readings=max(f.hover_s / 5.0, 1.0),
-                             seed=self.s.iteration)
+        choice = self.search.next_target(self._here(), self.fence.box, self.s.iteration)
         self.log.append("plan", self._now(), rule=choice.rule, east_m=choice.east_m,
                         north_m=choice.north_m, expected_gain_nats=choice.expected_gain_nats,
                         clipped=choice.clipped)
@@ -500,90 +482,39 @@ class Mission:
         samples = self.link.drain_attitude()
         if not self.link.state().in_air:
             samples = []  # on the ground the tilt says nothing about the wind
-        for att, vel in samples:
-            self.tracker.add(att.t_s, att.roll_rad, att.pitch_rad, att.yaw_rad,
-                             None if vel is None else vel.east_mps,
-                             None if vel is None else vel.north_mps)
-        self._apw.extend(self.link.drain_autopilot_wind())
+        self.search.add_attitude(samples)
+        self.search.add_autopilot_wind(self.link.drain_autopilot_wind())
         return self.link.drain_gas()
 
     def _record(self, h: Hover) -> None:
         """Close the wind windows up to now into the wind history; log them and the
         readings (each with the wind the model uses at its time)."""
-        mode = self.cfg.wind.autopilot
         self._sense()  # every attitude sample up to now into the tracker (later gas: unused)
-        for t_a, t_b, w in self.tracker.close(self._now(), partial=True):
-            ap = [x for x in self._apw if t_a <= x.t_s < t_b]
-            ap_en = (float(np.mean([x.east_mps for x in ap])),
-                     float(np.mean([x.north_mps for x in ap]))) if ap else None
-            we, wn, src = w.east_mps, w.north_mps, w.source
-            disagree = None
-            if ap_en is not None and w.n_used > 0:
-                disagree = math.hypot(w.east_mps - ap_en[0], w.north_mps - ap_en[1])
-            if ap_en is not None and mode == "prefer":
-                (we, wn), src = ap_en, "autopilot"
-            elif ap_en is not None and mode == "fuse":
-                we, wn, src = (we + ap_en[0]) / 2, (wn + ap_en[1]) / 2, "fused"
-            flagged = disagree is not None and disagree > self.cfg.wind.max_disagreement_mps
-            self.log.append("wind", t_b, t_start_s=t_a, t_end_s=t_b, east_mps=we, north_mps=wn,
-                            source=src, n_samples=w.n_used, n_rejected=w.n_rejected,
-                            attitude_east_mps=w.east_mps, attitude_north_mps=w.north_mps,
-                            autopilot=None if ap_en is None else list(ap_en),
-                            flagged=flagged)
-            if flagged:
-                self.log.append("event", t_b, kind="wind_disagrees", difference_mps=disagree,
-                                attitude=[w.east_mps, w.north_mps], autopilot=list(ap_en))
-            # the window's mean holds over the window (same history online and offline)
-            self.wind = self.wind.appended(t_a, we, wn).appended(t_b, we, wn)
-        self._apw = [x for x in self._apw if x.t_s >= self._now()]
-        alt = self.cfg.flight.altitude_m
-        for t, g in zip(h.t_s, h.gas, strict=True):
-            we, wn = self.wind(float(t))
-            self.log.append("reading", float(t), east_m=h.east_m, north_m=h.north_m,
-                            alt_m=alt, gas=float(g), wind_east_mps=we, wind_north_mps=wn)
+        for r in (self.search.close_wind(self._now())
+                  + self.search.reading_records(h.t_s, h.east_m, h.north_m, h.gas)):
+            self.log.append(r.type, r.t_s, **r.fields)
         if h.rejected:
             self.log.append("event", self._now(), kind="readings_rejected",
                             count=sum(h.rejected.values()), reasons=h.rejected)
 
     def _update(self, h: Hover) -> Posterior:
         self._phase("update")
-        if self.ogs is None:
-            first = self.wind(float(h.t_s[0]))
-            self.ogs = OneShotGridSearch(self.cfg, float(h.t_s[0]),
-                                         first_wind_mps=math.hypot(*first), backend=self.backend)
         n = len(h.t_s)
-        self.ogs.add_readings(h.t_s, np.full(n, h.east_m), np.full(n, h.north_m), h.gas,
-                              self.wind)
-        post = self.ogs.posterior()
+        post = self.search.update(h.t_s, np.full(n, h.east_m), np.full(n, h.north_m), h.gas)
         self.s.post = post
-        self.s.map_history.append((post.map_east_m, post.map_north_m))
         self.log.append("posterior", self._now(), iteration=self.s.iteration, **post.summary())
         self._show()
         return post
 
-    def _check_converged(self, post: Posterior) -> None:
+    def _check_converged(self) -> None:
         f = self.cfg.flight
-        hist = self.s.map_history
-        why = None
-        if self.s.iteration >= f.min_iterations:
-            if post.area95_m2 <= f.converge_area95_m2:
-                why = (f"95% credible area {post.area95_m2:.0f} m^2 <= "
-                       f"{f.converge_area95_m2:.0f} m^2")
-            elif len(hist) > f.converge_updates:
-                last = np.asarray(hist[-(f.converge_updates + 1):])
-                stable = np.hypot(*(last - last[-1]).T).max() <= f.converge_tol_m
-                if stable and post.area95_m2 <= f.converge_max_area95_m2:
-                    why = f"MAP stable within {f.converge_tol_m} m for {f.converge_updates} updates"
-        if why is not None:
-            # a small credible region far from every reading is the model's extrapolation,
-            # not yet a finding (false convergences seen in evaluation): look there first
-            near = np.hypot(np.asarray(self.ogs.east) - post.map_east_m,
-                            np.asarray(self.ogs.north) - post.map_north_m).min()
-            if f.converge_visit_m <= 0 or near <= f.converge_visit_m:
-                raise MissionEnd("converged", why)
-            self._confirm = True
-            self.log.append("event", self._now(), kind="confirm", reason=why,
-                            nearest_reading_m=float(near),
+        v = self.search.verdict(self.s.iteration)
+        if v.converged:
+            raise MissionEnd("converged", v.reason)
+        if v.confirm:
+            post = self.search.post
+            self.log.append("event", self._now(), kind="confirm", reason=v.reason,
+                            nearest_reading_m=v.nearest_reading_m,
                             target=[post.map_east_m, post.map_north_m])
         # the budget holds even when min_iterations >= max_iterations
         if self.s.iteration >= f.max_iterations:
@@ -648,7 +579,7 @@ class Mission:
             (self.run_dir / "result.json").write_text(json.dumps(result, indent=2))
         else:
             meas = measurements_from_log(records)
-            result = write_outputs(self.run_dir, post, self.wind, self.cfg, meas,
+            result = write_outputs(self.run_dir, post, self.search.wind, self.cfg, meas,
                                    path_en=np.asarray(self.s.path),
                                    waypoints_en=np.asarray(self.s.waypoints),
                                    title="gas-leak search", **extra)
@@ -840,13 +771,14 @@ class Mission:
         write_checkpoint(self.run_dir, {
             "iteration": s.iteration, "distance_m": s.distance_m, "t_takeoff_s": s.t_takeoff_s,
             "path": [list(p) for p in s.path], "waypoints": [list(p) for p in s.waypoints],
-            "map_history": [list(map(float, p)) for p in s.map_history],
+            "map_history": [list(map(float, p)) for p in self.search.map_history],
             "queue": [list(p) for p in self._queue],
             "pending": None if self._pending is None else [list(self._pending[0]),
                                                            self._pending[1]],
             "home_abs_alt_m": self.home_abs_alt,
             "home_en": None if self.home_en is None else list(self.home_en),
-            "breaches": self._breaches, "n_readings": 0 if self.ogs is None else self.ogs.n,
+            "breaches": self._breaches,
+            "n_readings": 0 if self.search.ogs is None else self.search.ogs.n,
             "own_modes": sorted(self.owner.own),
         })
 

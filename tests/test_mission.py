@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import agent.mission as mission_mod
+import agent.search as search_mod
 from agent.cli import main as cli_main
 from agent.io.config import Config, config_from_dict, fence_box
 from agent.io.flightlog import read_flightlog
@@ -464,7 +464,7 @@ def test_targets_are_clipped_to_fence_and_leg(tmp_path, monkeypatch) -> None:
         asked.append((e, n))
         return Choice(e, n, "map")
 
-    monkeypatch.setattr(mission_mod, "choose_next", reckless_planner)
+    monkeypatch.setattr(search_mod, "choose_next", reckless_planner)
     start = (0.0, 0.0)
     vehicle = make_vehicle(cfg, start=start, cls=RecordingVehicle)
     result, records, _ = fly(cfg, vehicle, tmp_path / "run")

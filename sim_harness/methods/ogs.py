@@ -14,6 +14,7 @@ from agent.localize import wind_series
 from agent.science.fluid import WindFn
 from agent.science.ogs import OneShotGridSearch, Posterior
 from agent.science.planner import choose_next
+from agent.search import estimate
 
 from .base import Site, SourceMethod, site_config
 
@@ -39,14 +40,8 @@ class OGSMethod(SourceMethod):
         if len(meas) == 0:
             raise ValueError("no readings to localize from")
         cfg = site_config(site, self.cfg)
-        # the body of agent.localize.localize, keeping the OGS object for the planner
         wind = self.wind if self.wind is not None else wind_series(meas, cfg)
-        first = wind(float(meas.t_s[0]))
-        self.ogs = OneShotGridSearch(cfg, float(meas.t_s[0]),
-                                     first_wind_mps=float(np.hypot(*first)),
-                                     backend=self.backend)
-        self.ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
-        self.posterior = self.ogs.posterior()
+        self.ogs, self.posterior = estimate(cfg, meas, wind, self.backend)
         self.site = site
         return self
 

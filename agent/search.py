@@ -1,0 +1,213 @@
+"""The search core: wind, estimate, convergence and the next target, with no vehicle.
+
+Synchronous and free of I/O: the mission loop feeds it attitude, the autopilot's wind and
+each hover's readings, appends the records it returns to the flight log, and asks it
+whether the search has converged and where to fly next. `Search.replay` rebuilds the same
+state from a flight log, so `agent fly --resume`, `agent localize` on a flight.jsonl and
+`agent plan --log` compute exactly what the flight computed.
+
+Units and frames: local east/north metres about site.origin, vehicle-clock seconds, wind as
+the vector (east, north) m/s the air moves toward.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agent.io.config import Config
+from agent.io.flightlog import measurements_from_log
+from agent.io.measurements import Measurements
+from agent.science.ogs import OneShotGridSearch, Posterior
+from agent.science.planner import Choice, choose_next
+from agent.science.wind import WindCalibration, WindSeries, WindTracker
+from agent.vehicle.link import Attitude, AutopilotWind, Velocity
+
+
+@dataclass(frozen=True)
+class Record:
+    """A flight-log record for the caller to append: `type`, vehicle time, fields."""
+
+    type: str
+    t_s: float
+    fields: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """After an update: `converged` (stop, with `reason`), or `confirm` (the rule holds but
+    no reading is near the estimate: fly there first), or neither (search on)."""
+
+    converged: bool = False
+    confirm: bool = False
+    reason: str = ""
+    nearest_reading_m: float | None = None
+
+
+def start_ogs(cfg: Config, t_first_s: float, wind: WindSeries,
+              backend: str = "numba") -> OneShotGridSearch:
+    """The one OGS bootstrap: the simulation starts at the first reading's time with the wind
+    of that moment (its speed sets the spin-up)."""
+    first = wind(float(t_first_s))
+    return OneShotGridSearch(cfg, float(t_first_s), first_wind_mps=math.hypot(*first),
+                             backend=backend)
+
+
+def estimate(cfg: Config, meas: Measurements, wind: WindSeries,
+             backend: str = "numba") -> tuple[OneShotGridSearch, Posterior]:
+    """One OGS run over every reading of `meas` (time-sorted) in the wind history `wind`."""
+    if len(meas) == 0:
+        raise ValueError("no readings to localize from")
+    ogs = start_ogs(cfg, float(meas.t_s[0]), wind, backend)
+    ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
+    return ogs, ogs.posterior()
+
+
+def wind_from_log(records: list[dict]) -> WindSeries | None:
+    """The wind history the agent used in flight: each logged window's mean held over the
+    window. None if the log has no wind windows."""
+    winds = [r for r in records if r.get("type") == "wind"]
+    if not winds:
+        return None
+    return WindSeries.from_samples([x for r in winds for x in (r["t_start_s"], r["t_end_s"])],
+                                   [r["east_mps"] for r in winds for _ in (0, 1)],
+                                   [r["north_mps"] for r in winds for _ in (0, 1)])
+
+
+class Search:
+    """The state of one search. `cal`: the tilt law in force (from `cfg.wind` by default)."""
+
+    def __init__(self, cfg: Config, backend: str = "numba"):
+        w = cfg.wind
+        self.cfg, self.backend = cfg, backend
+        self.cal = WindCalibration.from_config(w)
+        self.tracker = WindTracker(self.cal, w.window_s, w.max_accel_mps2,
+                                   math.radians(w.max_tilt_deg))
+        self.wind = WindSeries.from_samples([], [], [])
+        self.ogs: OneShotGridSearch | None = None
+        self.post: Posterior | None = None
+        self.map_history: list[tuple[float, float]] = []
+        self.confirm = False  # the next target is the estimate itself (rule map)
+        self._apw: list[AutopilotWind] = []
+
+    # ---- read -------------------------------------------------------------------------
+    def add_attitude(self, samples: list[tuple[Attitude, Velocity | None]]) -> None:
+        """Attitude samples (with the nearest ground velocity) taken in the air."""
+        for att, vel in samples:
+            self.tracker.add(att.t_s, att.roll_rad, att.pitch_rad, att.yaw_rad,
+                             None if vel is None else vel.east_mps,
+                             None if vel is None else vel.north_mps)
+
+    def add_autopilot_wind(self, winds: list[AutopilotWind]) -> None:
+        self._apw.extend(winds)
+
+    # ---- estimate the wind ------------------------------------------------------------
+    def close_wind(self, t_now_s: float) -> list[Record]:
+        """Close the wind windows up to `t_now_s` into the wind history (the autopilot's
+        estimate preferred or fused as `wind.autopilot` says); the records to log."""
+        wc = self.cfg.wind
+        out: list[Record] = []
+        for t_a, t_b, w in self.tracker.close(t_now_s, partial=True):
+            ap = [x for x in self._apw if t_a <= x.t_s < t_b]
+            ap_en = (float(np.mean([x.east_mps for x in ap])),
+                     float(np.mean([x.north_mps for x in ap]))) if ap else None
+            we, wn, src = w.east_mps, w.north_mps, w.source
+            disagree = None
+            if ap_en is not None and w.n_used > 0:
+                disagree = math.hypot(w.east_mps - ap_en[0], w.north_mps - ap_en[1])
+            if ap_en is not None and wc.autopilot == "prefer":
+                (we, wn), src = ap_en, "autopilot"
+            elif ap_en is not None and wc.autopilot == "fuse":
+                we, wn, src = (we + ap_en[0]) / 2, (wn + ap_en[1]) / 2, "fused"
+            flagged = disagree is not None and disagree > wc.max_disagreement_mps
+            out.append(Record("wind", t_b, dict(
+                t_start_s=t_a, t_end_s=t_b, east_mps=we, north_mps=wn, source=src,
+                n_samples=w.n_used, n_rejected=w.n_rejected, attitude_east_mps=w.east_mps,
+                attitude_north_mps=w.north_mps, autopilot=None if ap_en is None else list(ap_en),
+                flagged=flagged)))
+            if flagged:
+                out.append(Record("event", t_b, dict(
+                    kind="wind_disagrees", difference_mps=disagree,
+                    attitude=[w.east_mps, w.north_mps], autopilot=list(ap_en))))
+            # the window's mean holds over the window (same history online and offline)
+            self.wind = self.wind.appended(t_a, we, wn).appended(t_b, we, wn)
+        self._apw = [x for x in self._apw if x.t_s >= t_now_s]
+        return out
+
+    def reading_records(self, t_s: np.ndarray, east_m: float, north_m: float,
+                        gas: np.ndarray) -> list[Record]:
+        """One `reading` record per reading of a hover, each with the wind the model uses at
+        its time (so a replay of the log reproduces the flight)."""
+        alt = self.cfg.flight.altitude_m
+        out = []
+        for t, g in zip(t_s, gas, strict=True):
+            we, wn = self.wind(float(t))
+            out.append(Record("reading", float(t), dict(
+                east_m=east_m, north_m=north_m, alt_m=alt, gas=float(g), wind_east_mps=we,
+                wind_north_mps=wn)))
+        return out
+
+    # ---- simulate and score -----------------------------------------------------------
+    def update(self, t_s: np.ndarray, east_m: np.ndarray, north_m: np.ndarray,
+               gas: np.ndarray) -> Posterior:
+        """Advance the simulation to the latest reading and score every candidate."""
+        if self.ogs is None:
+            self.ogs = start_ogs(self.cfg, float(t_s[0]), self.wind, self.backend)
+        self.ogs.add_readings(t_s, east_m, north_m, gas, self.wind)
+        self.post = self.ogs.posterior()
+        self.map_history.append((self.post.map_east_m, self.post.map_north_m))
+        return self.post
+
+    # ---- converged? -------------------------------------------------------------------
+    def verdict(self, iteration: int) -> Verdict:
+        """The convergence rule after `iteration` planned hovers (flight.converge_*)."""
+        f, post, hist = self.cfg.flight, self.post, self.map_history
+        if post is None or iteration < f.min_iterations:
+            return Verdict()
+        why = None
+        if post.area95_m2 <= f.converge_area95_m2:
+            why = f"95% credible area {post.area95_m2:.0f} m^2 <= {f.converge_area95_m2:.0f} m^2"
+        elif len(hist) > f.converge_updates:
+            last = np.asarray(hist[-(f.converge_updates + 1):])
+            stable = np.hypot(*(last - last[-1]).T).max() <= f.converge_tol_m
+            if stable and post.area95_m2 <= f.converge_max_area95_m2:
+                why = f"MAP stable within {f.converge_tol_m} m for {f.converge_updates} updates"
+        if why is None:
+            return Verdict()
+        # a small credible region far from every reading is the model's extrapolation,
+        # not yet a finding (false convergences seen in evaluation): look there first
+        near = float(np.hypot(np.asarray(self.ogs.east) - post.map_east_m,
+                              np.asarray(self.ogs.north) - post.map_north_m).min())
+        if f.converge_visit_m <= 0 or near <= f.converge_visit_m:
+            return Verdict(converged=True, reason=why, nearest_reading_m=near)
+        self.confirm = True
+        return Verdict(confirm=True, reason=why, nearest_reading_m=near)
+
+    # ---- plan -------------------------------------------------------------------------
+    def next_target(self, here: tuple[float, float], fence_box, iteration: int,
+                    rule: str | None = None) -> Choice:
+        """The next waypoint from `here` by `rule` (flight.planner by default; the estimate
+        itself after a `confirm` verdict)."""
+        f = self.cfg.flight
+        rule = "map" if self.confirm else (rule or f.planner)
+        self.confirm = False
+        return choose_next(rule, self.ogs, self.post, here, fence_box, f.max_leg_m,
+                           hover_readings=max(f.hover_s / 5.0, 1.0), seed=iteration)
+
+    # ---- from a log -------------------------------------------------------------------
+    @classmethod
+    def replay(cls, cfg: Config, records: list[dict], backend: str = "numba"
+               ) -> tuple[Search, Measurements]:
+        """The search state a flight log describes (its wind windows and readings), and
+        those readings."""
+        s = cls(cfg, backend)
+        meas = measurements_from_log(records)
+        s.wind = wind_from_log(records) or s.wind
+        if len(meas):
+            s.ogs, s.post = estimate(cfg, meas, s.wind, backend)
+            s.map_history = [(float(r["map_east_m"]), float(r["map_north_m"]))
+                             for r in records if r.get("type") == "posterior"
+                             and "map_east_m" in r]
+        return s, meas
