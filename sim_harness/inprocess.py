@@ -1,17 +1,28 @@
-"""An in-process vehicle implementing `agent.vehicle.link.VehicleLink`, for mission-loop tests and
-fast evaluation runs: no MAVLink, the same point-mass dynamics and drag-tilt model as the
-scripted MAVLink vehicle, a vehicle clock running `speedup` times faster than the wall
-(time spent computing the truth plume excluded, so a slow truth never makes it jump), or,
-with `lockstep_s`, advancing by that much at each `drain_gas()` (the mission drains the
-sensor once per poll of its wait and hover loops; reading the clock does not move it):
-then a mission is bit-reproducible whatever the machine's load, and the agent's compute
-time costs no vehicle time (an infinitely fast companion computer).
+"""An in-process vehicle implementing `agent.vehicle.link.VehicleLink`, for mission-loop tests
+and fast evaluation runs: no MAVLink; the scripted MAVLink vehicle's own dynamics
+(`sim_harness.vehicle.dynamics.PointMassQuad`: square-root position controller with speed,
+acceleration and jerk limits, braking transient on arrival) and its attitude from the
+airframe's drag/thrust balance (`Airframe`, never the agent's wind calibration), so a
+mission test that recovers the wind from the attitude is not circular.
+
+Clock: the vehicle clock runs `speedup` times faster than the wall (time spent computing the
+truth plume excluded, so a slow truth never makes it jump), or, with `lockstep_s`, advances
+by that much at each `drain_gas()` (the mission drains the sensor once per poll of its wait
+and hover loops; reading the clock does not move it): then a mission is bit-reproducible
+whatever the machine's load, and the agent's compute time costs no vehicle time (an
+infinitely fast companion computer).
+
+Modes (MAVSDK names): READY on the ground, TAKEOFF, HOLD (goto and hold: brake to the
+stopping point and hold it), LAND, RETURN_TO_LAUNCH; a pilot's mode (`pilot_mode`) holds
+(POSCTL, LOITER, POSHOLD, BRAKE, ...), drifts with the wind at level attitude (ALTCTL,
+ALT_HOLD, STABILIZED, MANUAL), lands or returns.
 
 Test hooks: `pilot_mode(mode)` (a pilot's mode switch), `link_up` (False = link lost, True
 = back), `battery` (set the remaining fraction), `deny` / `ignore` (command kinds to deny /
 leave unanswered), `gps_offset` (east, north m added to the reported position; like an
 autopilot trusting a bad GPS, the controller then steers the *reported* position to the
-target, so the vehicle itself moves by minus the offset).
+target, so the vehicle itself moves by minus the offset), `airframe` (the vehicle's drag:
+e.g. a stiffer one than the agent's calibration assumes).
 """
 
 from __future__ import annotations
@@ -22,7 +33,6 @@ import time
 import numpy as np
 
 from agent.io.geo import Origin
-from agent.science.wind import WindCalibration, attitude_for_wind
 from agent.vehicle.link import (
     Attitude,
     AutopilotWind,
@@ -33,7 +43,12 @@ from agent.vehicle.link import (
     Velocity,
 )
 
-G = 9.81
+from .vehicle.dynamics import Airframe, Limits, PointMassQuad
+
+PHYSICS_DT_S = 0.02
+_DRIFT = {"ALTCTL", "ALT_HOLD", "STABILIZED", "STABILIZE", "MANUAL", "ACRO"}
+_LAND = {"LAND"}
+_RTL = {"RETURN_TO_LAUNCH", "RTL"}
 
 
 class InProcessVehicle:
@@ -41,7 +56,8 @@ class InProcessVehicle:
                  speedup: float = 50.0, max_speed_mps: float = 5.0, accel_mps2: float = 2.0,
                  climb_mps: float = 2.0, gas_name: str = "CO2", gas_rate_hz: float = 2.0,
                  attitude_rate_hz: float = 5.0, battery_per_s: float = 1.0 / 1800,
-                 attitude_noise_deg: float = 0.2, in_air: bool = False, seed: int = 0,
+                 attitude_noise_deg: float = 0.2, roll_bias_deg: float = 0.15,
+                 airframe: Airframe | None = None, in_air: bool = False, seed: int = 0,
                  step_s: float = 0.1, lockstep_s: float | None = None):
         if lockstep_s is not None and not lockstep_s >= step_s:
             raise ValueError(f"lockstep_s must be >= step_s ({step_s} s), not {lockstep_s}")
@@ -49,23 +65,25 @@ class InProcessVehicle:
         self.home_en = np.asarray(start_en, dtype=float)
         self.home_alt = home_abs_alt_m
         self.speedup = speedup
-        self.vmax, self.amax, self.climb = max_speed_mps, accel_mps2, climb_mps
+        self.cruise_mps = max_speed_mps  # a goto without a speed flies at this
         self.gas_name, self.gas_dt = gas_name, 1.0 / gas_rate_hz
         self.att_dt = 1.0 / attitude_rate_hz
         self.drain = battery_per_s
         self.att_noise = math.radians(attitude_noise_deg)
-        self.cal = WindCalibration()
+        self.roll_bias = math.radians(roll_bias_deg)
         self.rng = np.random.default_rng(seed)
         self.step_s = step_s
         self.lockstep_s = lockstep_s
-        self.pos = np.array([*self.home_en, 0.0])  # east, north, up (m, local)
-        self.vel = np.zeros(3)
-        self.target = None
+        self.quad = PointMassQuad(airframe or Airframe(),
+                                  Limits(accel_mps2=accel_mps2, climb_mps=climb_mps),
+                                  float(self.home_en[0]), float(self.home_en[1]))
+        self.target: np.ndarray | None = None  # east, north, up of the reported position
+        self.speed = max_speed_mps
         self.mode = "HOLD" if in_air else "READY"
         self.armed = in_air
         self.in_air = in_air
         if in_air:
-            self.pos[2] = 4.0
+            self.quad.u = 4.0
             self.target = self.pos.copy()
         self.battery = 1.0
         self.link_up = True
@@ -79,6 +97,23 @@ class InProcessVehicle:
         self._att: list = []
         self._apw: list[AutopilotWind] = []
         self.commands: list[str] = []
+
+    @property
+    def airframe(self) -> Airframe:
+        return self.quad.airframe
+
+    @airframe.setter
+    def airframe(self, value: Airframe) -> None:
+        self.quad.airframe = value
+
+    @property
+    def pos(self) -> np.ndarray:
+        """Truth position, east/north/up m (a copy)."""
+        return np.array([self.quad.e, self.quad.n, self.quad.u])
+
+    @property
+    def vel(self) -> np.ndarray:
+        return np.array([self.quad.ve, self.quad.vn, self.quad.vu])
 
     # ---- clock and physics ------------------------------------------------------------
     def _advance(self, tick: bool = False) -> None:
@@ -98,28 +133,10 @@ class InProcessVehicle:
         self._wall0 += time.monotonic() - wall
 
     def _step(self, dt: float) -> None:
+        n = max(1, math.ceil(dt / PHYSICS_DT_S - 1e-9))
+        for _ in range(n):
+            self._physics(dt / n)
         self.t += dt
-        if self.in_air and self.target is not None:
-            d = self.target - self.pos
-            d[:2] -= self.gps_offset
-            dist = float(np.hypot(d[0], d[1]))
-            want = np.zeros(3)
-            if dist > 1e-3:
-                sp = min(self.vmax, math.sqrt(2 * self.amax * dist))
-                want[:2] = d[:2] / dist * sp
-            want[2] = float(np.clip(d[2], -self.climb, self.climb))
-            dv = want - self.vel
-            dvh = float(np.hypot(dv[0], dv[1]))
-            lim = self.amax * dt
-            if dvh > lim:
-                dv[:2] *= lim / dvh
-            self.vel += dv
-            self.pos += self.vel * dt
-            if self.mode == "RETURN_TO_LAUNCH" and dist < 0.5 and d[2] >= -0.5:
-                self.target = np.array([self.pos[0], self.pos[1], -1.0])
-            if self.mode in ("LAND", "RETURN_TO_LAUNCH") and self.pos[2] <= 0.05 and d[2] < 0:
-                self.pos[2], self.vel[:] = 0.0, 0.0
-                self.in_air, self.armed, self.mode, self.target = False, False, "READY", None
         self.battery = max(0.0, self.battery - self.drain * dt * (1 + 0.5 * self.in_air))
         if self.t >= self._next_att:
             self._next_att += self.att_dt
@@ -129,22 +146,46 @@ class InProcessVehicle:
                 self._apw.append(AutopilotWind(self.t, we, wn))
         if self.t >= self._next_gas:
             self._next_gas += self.gas_dt
-            g = self.env.gas(self.t, float(self.pos[0]), float(self.pos[1]))
+            g = self.env.gas(self.t, float(self.quad.e), float(self.quad.n))
             self._gas.append(GasReading(self.t, self.gas_name, float(g)))
 
+    def _physics(self, dt: float) -> None:
+        q = self.quad
+        if not self.in_air or self.target is None:
+            return
+        wind = self.env.wind(self.t)
+        te, tn = self.target[0] - self.gps_offset[0], self.target[1] - self.gps_offset[1]
+        landing = self.mode in _LAND or (self.mode in _RTL and self.target[2] < 0)
+        vz = -(q.limits.land_mps if q.u < 3.0 else q.limits.descent_mps) if landing else None
+        q.step(dt, wind, (te, tn, float(self.target[2])), self.speed, vz=vz,
+               free=self.mode in _DRIFT)
+        if self.mode in _RTL and self.target[2] >= 0:
+            if math.hypot(te - q.e, tn - q.n) < 0.5 and q.ground_speed() < 0.5:
+                self.target = np.array([self.target[0], self.target[1], -1.0])
+        if landing and q.u <= 0.0:
+            q.rest_on_ground()
+            self.in_air, self.armed, self.mode, self.target = False, False, "READY", None
+        elif q.u < 0.0:
+            q.u, q.vu = 0.0, max(q.vu, 0.0)
+
     def _attitude(self):
-        we, wn = self.env.wind(self.t) if self.in_air else (0.0, 0.0)
-        ae, an = we - self.vel[0], wn - self.vel[1]  # air relative to the vehicle
-        roll, pitch = attitude_for_wind(ae, an, 0.0, self.cal)
-        roll += self.att_noise * self.rng.standard_normal()
+        q = self.quad
+        roll, pitch = q.roll_pitch() if self.in_air else (0.0, 0.0)
+        roll += self.roll_bias + self.att_noise * self.rng.standard_normal()
         pitch += self.att_noise * self.rng.standard_normal()
-        att = Attitude(self.t, float(roll), float(pitch), 0.0)
-        vel = Velocity(self.t, float(self.vel[1]), float(self.vel[0]), float(-self.vel[2]))
+        att = Attitude(self.t, float(roll), float(pitch), float(q.yaw))
+        vel = Velocity(self.t, float(q.vn), float(q.ve), float(-q.vu))
         return att, vel
 
     def _estimate(self) -> np.ndarray:
         """Where the vehicle believes it is (the reported position), east/north/up."""
         return self.pos + np.array([*self.gps_offset, 0.0])
+
+    def _hold_target(self) -> np.ndarray:
+        """The stopping point (reported frame): braking at the leg deceleration."""
+        se, sn = self.quad.stopping_point(self.quad.limits.accel_mps2)
+        est = self._estimate()
+        return np.array([est[0] + se - self.quad.e, est[1] + sn - self.quad.n, est[2]])
 
     # ---- VehicleLink ------------------------------------------------------------------
     async def connect(self, timeout_s: float) -> None:
@@ -153,20 +194,23 @@ class InProcessVehicle:
         self._wall0 = time.monotonic()
 
     def _position(self) -> Position:
-        lat, lon = self.origin.to_wgs84(float(self.pos[0] + self.gps_offset[0]),
-                                        float(self.pos[1] + self.gps_offset[1]))
-        return Position(self.t, lat, lon, self.home_alt + float(self.pos[2]), float(self.pos[2]))
+        e, n, u = self._estimate()
+        lat, lon = self.origin.to_wgs84(float(e), float(n))
+        return Position(self.t, lat, lon, self.home_alt + float(u), float(u))
 
     def state(self) -> VehicleState:
         self._advance()
         if not self.link_up:
-            return VehicleState(False, None, None, None, None, None, None, None, None, None,
-                                self.t)
+            return VehicleState(connected=False, armed=None, in_air=None, flight_mode=None,
+                                healthy=None, battery_remaining=None, position=None,
+                                home=None, attitude=None, velocity=None, time_s=self.t)
         lat, lon = self.origin.to_wgs84(*self.home_en)
         home = Position(0.0, lat, lon, self.home_alt, 0.0)
         att, vel = self._att[-1] if self._att else (None, None)
-        return VehicleState(True, self.armed, self.in_air, self.mode, True, self.battery,
-                            self._position(), home, att, vel, self.t)
+        return VehicleState(connected=True, armed=self.armed, in_air=self.in_air,
+                            flight_mode=self.mode, healthy=True,
+                            battery_remaining=self.battery, position=self._position(),
+                            home=home, attitude=att, velocity=vel, time_s=self.t)
 
     def _take(self, name, tick: bool = False):
         self._advance(tick)
@@ -202,38 +246,49 @@ class InProcessVehicle:
         if not self.armed:
             raise LinkError("takeoff: denied (not armed)")
         self.in_air, self.mode = True, "TAKEOFF"
-        self.target = np.array([self.pos[0], self.pos[1], rel_alt_m])
+        self.target = np.array([*self._estimate()[:2], rel_alt_m])
+        self.speed = self.cruise_mps
         self.mode = "HOLD"
 
-    async def goto(self, lat_deg, lon_deg, abs_alt_m, yaw_deg) -> None:
+    async def goto(self, lat_deg, lon_deg, abs_alt_m, speed_mps: float = 0.0) -> None:
+        """Fly to the point at speed_mps (<= 0 or not finite: the cruise speed) and hold."""
         self._cmd("goto")
         e, n = self.origin.to_local(lat_deg, lon_deg)
         self.mode = "HOLD"
+        ok = isinstance(speed_mps, int | float) and math.isfinite(speed_mps) and speed_mps > 0
+        self.speed = float(speed_mps) if ok else self.cruise_mps
         self.target = np.array([e, n, abs_alt_m - self.home_alt])
 
     async def hold(self) -> None:
         self._cmd("hold")
-        self.mode, self.target = "HOLD", self._estimate()
+        self.mode, self.target = "HOLD", self._hold_target()
 
     async def land(self) -> None:
         self._cmd("land")
         self.mode = "LAND"
-        self.target = np.array([*self._estimate()[:2], -1.0])
+        self.target = np.array([*self._hold_target()[:2], -1.0])
 
     async def return_to_launch(self) -> None:
         self._cmd("rtl")
         self.mode = "RETURN_TO_LAUNCH"
-        self.target = np.array([*self.home_en, self.pos[2]])
+        self.speed = self.cruise_mps
+        self.target = np.array([*self.home_en, self.quad.u])
 
     async def close(self) -> None:
         pass
 
     # ---- test hooks ---------------------------------------------------------------------
     def pilot_mode(self, mode: str) -> None:
+        """A pilot's switch (MAVSDK or native name): hold, drift, land or return."""
         self._advance()
         self.mode = mode
-        self.target = self._estimate()
+        if mode in _RTL:
+            self.target = np.array([*self.home_en, self.quad.u])
+        elif mode in _LAND:
+            self.target = np.array([*self._hold_target()[:2], -1.0])
+        elif self.in_air:
+            self.target = self._hold_target()
 
     def local_position(self) -> tuple[float, float, float]:
         self._advance()
-        return float(self.pos[0]), float(self.pos[1]), float(self.pos[2])
+        return float(self.quad.e), float(self.quad.n), float(self.quad.u)
