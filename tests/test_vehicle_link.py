@@ -141,7 +141,7 @@ async def fly_mission(vehicle: ScriptedVehicle, port: int, flavour: str) -> None
         az_tilt = [thrust_azimuth_tilt(a.roll_rad, a.pitch_rad, a.yaw_rad) for a, _ in samples]
         azimuth = circ_mean_deg([az for az, _ in az_tilt])
         tilt = statistics.mean(t for _, t in az_tilt)
-        expected_tilt = math.degrees(math.atan((math.hypot(*WIND_EN) / 15.3) ** (1 / 0.73)))
+        expected_tilt = math.degrees(cfg.airframe.hover_tilt_rad(math.hypot(*WIND_EN)))
         assert ang_diff(azimuth, 270.0) < 5.0, f"thrust azimuth {azimuth:.1f}"
         assert abs(tilt - expected_tilt) < 0.5, f"tilt {tilt:.2f} vs {expected_tilt:.2f}"
         yaw = statistics.mean(a.yaw_rad for a, _ in samples)
@@ -156,7 +156,8 @@ async def fly_mission(vehicle: ScriptedVehicle, port: int, flavour: str) -> None
         else:
             assert winds == []
 
-        await link.hold()
+        await link.hold()  # MAVSDK's hold: PX4 AUTO.LOITER, ArduCopter BRAKE
+        assert vehicle.truth_state().mode == ("HOLD" if flavour == "px4" else "BRAKE")
         await link.return_to_launch()
         await wait_until(link, lambda s: s.flight_mode == "RETURN_TO_LAUNCH", 3.0, "RTL mode")
         await wait_until(link, lambda s: s.in_air is False and s.armed is False, 10.0,

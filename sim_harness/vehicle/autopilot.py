@@ -56,7 +56,8 @@ class FlightController:
         self.armed = False
         self.landed = True
         self.landed_since: float | None = None
-        self.nav = "idle"  # idle | takeoff | track | drift | land | rtl_climb | rtl_return
+        # idle | takeoff | track | brake | drift | land | rtl_climb | rtl_return
+        self.nav = "idle"
         self.nav_accel: float | None = None  # deceleration override (BRAKE)
         self.target = (cfg.start_east_m, cfg.start_north_m, 0.0)
         self.yaw_target = 0.0
@@ -196,8 +197,12 @@ class FlightController:
             self.nav_accel = None
             self.speed_limit = PX4_VEL_MAX_MPS
             self._track_setpoint(*self._last_sp)
-        else:  # hold, brake, guided: stop and hold the stopping point
-            accel = self.cfg.brake_accel_mps2 if b == "brake" else self.cfg.max_accel_mps2
+        elif b == "brake":  # zero velocity at BRAKE's deceleration, then hold where it ended
+            self.nav = "brake"
+            self.nav_accel = self.cfg.brake_accel_mps2
+            self.target = (e, n, max(self.quad.u, 0.5))
+        else:  # hold, guided: brake to the stopping point and hold it
+            accel = self.cfg.max_accel_mps2
             se, sn = self.quad.stopping_point(accel)
             self.nav = "track"
             self.nav_accel = accel
@@ -314,11 +319,14 @@ class FlightController:
         if self.nav == "land":
             vz = -(c.land_speed_mps if q.u < 3.0 else c.descent_rate_mps)
         q.step(dt, self.wind, (te, tn, tu), self.speed_limit, accel=self.nav_accel, vz=vz,
-               yaw_target=self.yaw_target, free=self.nav == "drift")
+               yaw_target=self.yaw_target, free=self.nav == "drift", stop=self.nav == "brake")
         self._transitions(t)
 
     def _transitions(self, t: float) -> None:
         q = self.quad
+        if self.nav == "brake" and q.ground_speed() < 0.05:
+            self.nav = "track"
+            self.target = (*self.reported_en(t), self.target[2])
         if self.nav == "takeoff" and abs(q.u - self.target[2]) < 0.15:
             if self.px4:
                 self.mode = "HOLD"

@@ -121,9 +121,10 @@ class PointMassQuad:
     # ---- integration -------------------------------------------------------------------
     def step(self, dt: float, wind: tuple[float, float], target: tuple[float, float, float],
              speed_limit: float, *, accel: float | None = None, vz: float | None = None,
-             yaw_target: float | None = None, free: bool = False) -> None:
+             yaw_target: float | None = None, free: bool = False, stop: bool = False) -> None:
         """Advance dt s toward target (east, north, up); vz overrides the vertical speed
-        demand (m/s, up positive); accel overrides the horizontal acceleration limit."""
+        demand (m/s, up positive); accel overrides the horizontal acceleration limit; stop
+        demands zero horizontal velocity wherever that ends (ArduCopter BRAKE)."""
         lim = self.limits
         drag = self.airframe.drag_accel(wind[0] - self.ve, wind[1] - self.vn)
         if free:
@@ -134,17 +135,19 @@ class PointMassQuad:
             ee, en = target[0] - self.e, target[1] - self.n
             d = math.hypot(ee, en)
             vmag = min(speed_limit, sqrt_controller(d, lim.pos_gain, amax)) if d > 0 else 0.0
-            vde, vdn = (ee / d * vmag, en / d * vmag) if d > 0 else (0.0, 0.0)
+            vde, vdn = (ee / d * vmag, en / d * vmag) if d > 0 and not stop else (0.0, 0.0)
             ae, an = (vde - self.ve) / lim.vel_tau_s, (vdn - self.vn) / lim.vel_tau_s
             a = math.hypot(ae, an)
             # braking may use more than the planned deceleration: the controller's reserve
             # for the lag of the velocity loop (no overshoot)
-            cap = amax * (1.5 if ae * self.ve + an * self.vn < 0 else 1.0)
+            cap = amax * (1.5 if ae * self.ve + an * self.vn < 0 and not stop else 1.0)
             if a > cap:
                 ae, an = ae * cap / a, an * cap / a
             dae, dan = ae - self.ae, an - self.an
             da = math.hypot(dae, dan)
-            step = lim.jerk_mps3 * dt * max(1.0, amax / lim.accel_mps2)
+            # a stop unwinds its deceleration as fast as the velocity loop asks (no reversal)
+            jerk = 2.0 * amax / lim.vel_tau_s if stop else lim.jerk_mps3
+            step = jerk * dt * max(1.0, amax / lim.accel_mps2)
             if da > step:
                 dae, dan = dae * step / da, dan * step / da
             self.ae += dae

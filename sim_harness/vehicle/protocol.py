@@ -16,12 +16,14 @@ import math
 import socket
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from . import modes
-from .autopilot import ACCEPTED, DENIED, FlightController
+from .autopilot import DENIED, FlightController
+from .commands import execute
 from .config import Environment, TruthState, VehicleConfig
 from .faults import Fault, FaultSchedule
 from .gas import GasSensor
@@ -29,8 +31,6 @@ from .params import Params
 from .telemetry import MSG, MessageBuilder, Streams, tb_ms
 
 log = logging.getLogger(__name__)
-UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
-FORCE_MAGIC = 21196.0
 BOOT_S = 1.0  # the vehicle clock at start
 
 
@@ -53,8 +53,12 @@ class ScriptedVehicle:
     """The scripted vehicle. ``start()``/``stop()`` for tests, ``run_forever()`` for a process.
     ``fc`` is its flight controller (modes, truth dynamics, battery)."""
 
-    def __init__(self, config: VehicleConfig, env: Environment) -> None:
+    def __init__(self, config: VehicleConfig, env: Environment,
+                 clock: Callable[[], float] | None = None) -> None:
+        """clock: the vehicle time in s (default: BOOT_S + speedup x wall time since start);
+        tests pass their own and drive the physics with step_to (no threads needed)."""
         self.cfg = config
+        self._clock = clock
         self.env = env
         self.faults = FaultSchedule(config.faults)
         self.fc = FlightController(config, self.faults, BOOT_S)
@@ -126,6 +130,8 @@ class ScriptedVehicle:
 
     def vehicle_time(self) -> float:
         """The vehicle clock, seconds since boot."""
+        if self._clock is not None:
+            return self._clock()
         return BOOT_S + self.cfg.speedup * (time.monotonic() - self._t0_wall)
 
     def truth_state(self) -> TruthState:
@@ -296,7 +302,6 @@ class ScriptedVehicle:
         key = tuple("nan" if isinstance(v, float) and math.isnan(v) else v
                     for v in (is_int, cmd, getattr(m, "frame", 0), *args))
         t = self.vehicle_time()
-        now = time.monotonic()
         name = self._cmd_name(cmd)
         f = self.faults.command_fault(cmd, t)
         if f is not None and f.kind == "ignore_command":
@@ -307,12 +312,12 @@ class ScriptedVehicle:
             self.command_log.append((t, f"{name} (denied)", DENIED))
             return
         last = self._last_cmd
-        if last is not None and last[0] == key and now - last[1] < 1.0:
-            self._ack(m, cmd, last[2])  # a retry: same answer, not executed again
+        if last is not None and last[0] == key and t - last[1] < self.cfg.speedup * 1.0:
+            self._ack(m, cmd, last[2])  # a retry (within 1 s wall): same answer, not run again
             return
         with self._lock:
-            result = self._execute(cmd, m, is_int, t)
-        self._last_cmd = (key, now, result)
+            result = execute(self, cmd, m, is_int, t)
+        self._last_cmd = (key, t, result)
         text = f"{name}{'(int)' if is_int else ''} {args}"
         self.command_log.append((t, text, result))
         log.debug("command %s -> %d", text, result)
@@ -327,74 +332,6 @@ class ScriptedVehicle:
     def _ack(self, m: Any, cmd: int, result: int) -> None:
         self._send(self._tx.command_ack_encode(cmd, result, 0, 0, m.get_srcSystem(),
                                                m.get_srcComponent()))
-
-    def _execute(self, cmd: int, m: Any, is_int: bool, t: float) -> int:  # noqa: C901
-        fc = self.fc
-        p = [m.param1, m.param2, m.param3, m.param4]
-        x, y, z = (m.x / 1e7, m.y / 1e7, m.z) if is_int else (m.param5, m.param6, m.param7)
-        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            result = fc.arm(p[0] > 0.5, p[1] == FORCE_MAGIC, t)
-            if result == ACCEPTED and fc.armed:
-                self._pending_once.add(MSG.MAVLINK_MSG_ID_HOME_POSITION)
-            return result
-        if cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
-            return fc.takeoff(z, t)
-        if cmd == mavlink.MAV_CMD_DO_SET_MODE:
-            if not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                return UNSUPPORTED
-            name = modes.from_numbers(int(p[1]), int(p[2]), fc.px4)
-            return DENIED if name is None else fc.set_mode(name, t)
-        if cmd == mavlink.MAV_CMD_DO_REPOSITION:
-            return self._reposition(m, is_int, x, y, z, t)
-        if cmd == mavlink.MAV_CMD_NAV_LAND:
-            return fc.set_mode("LAND", t)
-        if cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return fc.set_mode("RTL", t)
-        if cmd == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
-            return fc.loiter(t)
-        if cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
-            return fc.change_speed(p[0], p[1], t)
-        if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            if int(p[0]) == MSG.MAVLINK_MSG_ID_HEARTBEAT:
-                return ACCEPTED  # wall-clock paced, not adjustable
-            return ACCEPTED if self.streams.set_interval(int(p[0]), p[1], t) else UNSUPPORTED
-        if cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
-            iv = self.streams.intervals.get(int(p[0]))
-            self._send(self._tx.message_interval_encode(int(p[0]), int(iv * 1e6) if iv else -1))
-            return ACCEPTED
-        if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            mid = int(p[0])
-            if self.streams.can_stream(mid) or mid in (MSG.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                                                       MSG.MAVLINK_MSG_ID_HEARTBEAT):
-                self._pending_once.add(mid)
-                return ACCEPTED
-            return UNSUPPORTED
-        if cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._pending_once.add(MSG.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
-            return ACCEPTED
-        if cmd == mavlink.MAV_CMD_GET_HOME_POSITION:
-            self._pending_once.add(MSG.MAVLINK_MSG_ID_HOME_POSITION)
-            return ACCEPTED
-        if cmd == mavlink.MAV_CMD_DO_SET_HOME:
-            e, n = self.cfg.origin.to_local(x, y) if p[0] <= 0.5 else (0.0, 0.0)
-            fc.set_home(p[0] > 0.5, e, n, z)
-            self._pending_once.add(MSG.MAVLINK_MSG_ID_HOME_POSITION)
-            return ACCEPTED
-        return UNSUPPORTED
-
-    def _reposition(self, m: Any, is_int: bool, lat: float, lon: float, z: float,
-                    t: float) -> int:
-        frame = m.frame if is_int else mavlink.MAV_FRAME_GLOBAL
-        e = n = None
-        if math.isfinite(lat) and math.isfinite(lon) and (lat != 0 or lon != 0):
-            e, n = self.cfg.origin.to_local(lat, lon)
-        up = None
-        if math.isfinite(z):
-            rel = frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-            up = z if rel else z - self.cfg.home_alt_amsl_m
-        change_mode = bool(int(m.param2) & mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
-        return self.fc.reposition(e, n, up, float(m.param1), change_mode, float(m.param4), t)
 
     # ---- sim thread --------------------------------------------------------------------------
     def _sim_loop(self) -> None:
@@ -454,6 +391,20 @@ class ScriptedVehicle:
         elif not drop and not self._link_up.is_set():
             log.info("fault: link up at t=%.1f", t)
             self._link_up.set()
+
+    def handle(self, m: Any) -> None:
+        """Process one decoded MAVLink message now (lockstep tests: no threads; ACKs and
+        replies still go to host:port). ``stop()`` closes the socket this opens."""
+        if self._tx is None:
+            self._open()
+        self._handle(m)
+
+    def step_to(self, t: float) -> None:
+        """Lockstep drive (tests): faults, wind and physics up to vehicle time t, no streams."""
+        self._apply_faults(t)
+        with self._lock:
+            self.fc.wind = tuple(float(x) for x in self.env.wind(t))
+            self._step_to(t)
 
     def _step_to(self, t: float) -> float:
         """Integrate physics up to vehicle time t. Returns the time skipped if far behind."""
