@@ -45,6 +45,7 @@ from agent.safety.sensor_check import SensorCheck
 from agent.science.ogs import OneShotGridSearch, Posterior
 from agent.science.planner import choose_next
 from agent.science.wind import WindCalibration, WindSeries, WindTracker
+from agent.science.wind_calibration import SelfCalibrator, calibration_pattern
 from agent.vehicle.link import LinkError, VehicleLink
 
 # Modes the vehicle may report while following each of our commands (MAVSDK FlightMode
@@ -140,8 +141,15 @@ class Mission:
         self.s = MissionState()
         self.ogs: OneShotGridSearch | None = None
         self.wind = WindSeries.from_samples([], [], [])
-        self.tracker = WindTracker(self.cal, cfg.wind.window_s, cfg.wind.max_accel_mps2,
-                                   math.radians(cfg.wind.max_tilt_deg))
+        w = cfg.wind
+        self.tracker = WindTracker(self.cal, w.window_s, w.max_accel_mps2,
+                                   math.radians(w.max_tilt_deg),
+                                   settle_speed_mps=w.settle_speed_mps,
+                                   max_tilt_rate_rad_s=math.radians(w.settle_tilt_rate_dps),
+                                   settle_s=w.settle_s)
+        self.calib = SelfCalibrator(self.cal, apply=w.self_calibrate,
+                                    group_s=w.calibration_group_s)
+        self._mismatch_flagged = False
         self.sensor = SensorCheck.from_config(cfg.sensor)
         self._apw: list = []
         self.home_abs_alt: float | None = None
@@ -188,6 +196,7 @@ class Mission:
                 self._restore()
             else:
                 await self._take_off_or_require_airborne()
+                await self._calibration_pattern()
             await self._search()
         except MissionEnd as e:
             end = e
@@ -420,7 +429,7 @@ class Mission:
         readings (each with the wind the model uses at its time)."""
         mode = self.cfg.wind.autopilot
         self._sense()  # every attitude sample up to now into the tracker (later gas: unused)
-        for t_a, t_b, w in self.tracker.close(self._now(), partial=True):
+        for t_a, t_b, w in self._calibrate(self.tracker.close(self._now(), partial=True)):
             ap = [x for x in self._apw if t_a <= x.t_s < t_b]
             ap_en = (float(np.mean([x.east_mps for x in ap])),
                      float(np.mean([x.north_mps for x in ap]))) if ap else None
@@ -437,7 +446,8 @@ class Mission:
                             source=src, n_samples=w.n_used, n_rejected=w.n_rejected,
                             attitude_east_mps=w.east_mps, attitude_north_mps=w.north_mps,
                             autopilot=None if ap_en is None else list(ap_en),
-                            flagged=flagged)
+                            flagged=flagged, kind=w.kind,
+                            segment=None if w.segment is None else w.segment.to_dict())
             if flagged:
                 self.log.append("event", t_b, kind="wind_disagrees", difference_mps=disagree,
                                 attitude=[w.east_mps, w.north_mps], autopilot=list(ap_en))
@@ -452,6 +462,54 @@ class Mission:
         if h.rejected:
             self.log.append("event", self._now(), kind="readings_rejected",
                             count=sum(h.rejected.values()), reasons=h.rejected)
+
+    def _calibrate(self, windows: list) -> list:
+        """Refit the tilt law (agent.science.wind_calibration) with these windows and the
+        autopilot's wind; log the fit, flag a law the ground speeds contradict, and return
+        the windows re-derived with the law flown from now on."""
+        now = self._now()
+        fit, windows = self.calib.update(windows, [(x.t_s, x.east_mps, x.north_mps)
+                                                   for x in self._apw if x.t_s < now])
+        self.tracker.cal = self.calib.calibration()
+        if fit is not None:
+            self.log.append("wind_calibration", now, applied=self.calib.best is fit
+                            and self.calib.apply, **fit.summary())
+            if fit.mismatch and not self._mismatch_flagged:
+                self._mismatch_flagged = True
+                self.log.append("event", now, kind="wind_calibration_mismatch",
+                                speed_ratio=fit.speed_ratio, prior_rms_mps=fit.prior_rms_mps,
+                                rms_mps=fit.rms_mps, message=(
+                                    f"the ground speeds say the configured tilt law reads air "
+                                    f"speed {1 / fit.speed_ratio:.2f}x too "
+                                    f"{'high' if fit.speed_ratio < 1 else 'low'}; fitted "
+                                    f"k {fit.k:.3g} p {fit.p:.3g}"
+                                    + ("" if self.calib.apply else
+                                       " (not applied: wind.self_calibrate is false)")))
+        return windows
+
+    async def _calibration_pattern(self) -> None:
+        """wind.calibration_pattern: three short legs 120 deg apart inside the fence, each
+        ending in a short settled hover (no readings), so that the tilt law is fitted before
+        the first hover's readings."""
+        w = self.cfg.wind
+        if not w.calibration_pattern:
+            return
+        toward = self._queue[0] if self._queue else self._here()
+        pts = calibration_pattern(self._here(), toward, self.fence.box, w.calibration_leg_m)
+        self.log.append("event", self._now(), kind="calibration_pattern",
+                        waypoints=[list(p) for p in pts])
+        for p in pts:
+            try:
+                await self._fly_to(p)
+            except _Disturbance as d:
+                await self._on_disturbance(d)
+                return
+            t_end = self._now() + w.settle_s + w.window_s
+            while self._now() < t_end:
+                await asyncio.sleep(self.poll_s)
+                await self._guard()
+                for r in self._sense():
+                    self.sensor.seen(r.t_s, r.name)
 
     def _update(self, h: Hover) -> Posterior:
         self._phase("update")
@@ -537,7 +595,10 @@ class Mission:
                      end_reason=end.reason, end_message=str(end),
                      end_action=self.end_action_sent, final_mode=st.flight_mode,
                      sensor=self.sensor.counts(),
-                     waypoints=[list(w) for w in self.s.waypoints])
+                     waypoints=[list(w) for w in self.s.waypoints],
+                     wind_calibration=None if self.calib.fit is None else dict(
+                         self.calib.fit.summary(), applied=self.calib.apply
+                         and self.calib.best is self.calib.fit))
         if post is None:
             result = {"source": None, **extra}
             (self.run_dir / "result.json").write_text(json.dumps(result, indent=2))

@@ -394,17 +394,20 @@ def test_from_direction_in_range_near_north() -> None:
 
 
 def test_tracker_windows_cover_time_and_hold_over_gaps():
-    """Windows tile the clock with no gaps; one without a usable sample repeats the last
-    value, marked 'held' (so a history replayed from the log is the one used in flight)."""
+    """Windows tile the clock with no gaps; the gap without a usable sample repeats the last
+    value, marked 'held' (so a history replayed from the log is the one used in flight).
+    The first 1.5 s are not usable: 0.5 s to measure the rates, then settle_s 1 s."""
     from agent.science.wind import WindTracker
 
     cal = WindCalibration()
-    tr = WindTracker(cal, window_s=5.0)
+    tr = WindTracker(cal, window_s=5.0, settle_s=1.0, baseline_s=0.5)
     r, p = attitude_for_wind(3.0, 0.0, 0.0, cal)
     for k in range(20):  # samples over [0, 10) s
         tr.add(0.5 * k, float(r), float(p), 0.0, 0.0, 0.0)
-    out = tr.close(17.0, partial=True)  # [0,5) [5,10) data; [10,15) and [15,17) none
-    assert [(a, b) for a, b, _ in out] == [(0.0, 5.0), (5.0, 10.0), (10.0, 15.0), (15.0, 17.0)]
-    assert [w.source for _, _, w in out] == ["attitude", "attitude", "held", "held"]
-    assert all(abs(w.east_mps - 3.0) < 1e-9 and abs(w.north_mps) < 1e-9 for _, _, w in out)
-    assert [w.n_used for _, _, w in out] == [10, 10, 0, 0]
+    out = tr.close(17.0, partial=True)  # [0,5) [5,10) data; [10,17) none
+    assert [(a, b) for a, b, _ in out] == [(0.0, 5.0), (5.0, 10.0), (10.0, 17.0)]
+    assert [w.source for _, _, w in out] == ["attitude", "attitude", "held"]
+    assert [w.kind for _, _, w in out] == ["hover", "hover", "held"]
+    # the window removes the 0.15 deg roll bias to first order: 1 mm/s at 3 m/s
+    assert all(abs(w.east_mps - 3.0) < 2e-3 and abs(w.north_mps) < 1e-9 for _, _, w in out)
+    assert [w.n_used for _, _, w in out] == [7, 10, 0]

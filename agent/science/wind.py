@@ -12,6 +12,8 @@ meteorological direction the wind blows FROM, for display only.
 
 from __future__ import annotations
 
+import dataclasses
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,8 +105,66 @@ def attitude_for_wind(wind_east, wind_north, yaw, cal: WindCalibration
 
 
 @dataclass(frozen=True)
+class WindSegment:
+    """What one window of usable samples saw, independent of any calibration.
+
+    `tan_east`/`tan_north`: mean raw tan(tilt) vector in the earth frame (horizontal thrust
+    over vertical thrust, attitude bias NOT removed; it points where the vehicle leans).
+    `yaw_rad`: circular mean yaw. `ground_*`: mean ground velocity, m/s. `spread_mps`: the
+    standard deviation of the per-sample wind within the window (noise, gusts), m/s.
+    """
+
+    t_start_s: float
+    t_end_s: float
+    kind: str  # "hover" (settled) or "transit" (steady leg)
+    n: int
+    tan_east: float
+    tan_north: float
+    yaw_rad: float
+    ground_east_mps: float
+    ground_north_mps: float
+    spread_mps: float
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> WindSegment:
+        return cls(**{f.name: d[f.name] for f in dataclasses.fields(cls)})
+
+
+def bias_tan_earth(cal: WindCalibration, yaw_rad) -> tuple[np.ndarray, np.ndarray]:
+    """The attitude bias as a tan(tilt) vector in the earth frame (east, north) at this yaw
+    (first order in the bias, which is under a degree)."""
+    fwd, right = -np.tan(cal.pitch_bias_rad), np.tan(cal.roll_bias_rad)
+    cy, sy = np.cos(yaw_rad), np.sin(yaw_rad)
+    return fwd * sy + right * cy, fwd * cy - right * sy
+
+
+def air_velocity(tan_east, tan_north, yaw_rad, cal: WindCalibration
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Vehicle velocity relative to the air (east, north) m/s from a raw tan(tilt) vector:
+    the vehicle leans toward where it moves through the air."""
+    be, bn = bias_tan_earth(cal, yaw_rad)
+    te, tn = np.asarray(tan_east, float) - be, np.asarray(tan_north, float) - bn
+    tan = np.hypot(te, tn)
+    speed = cal.speed(tan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (np.where(tan > 0, speed * te / np.where(tan > 0, tan, 1), 0.0),
+                np.where(tan > 0, speed * tn / np.where(tan > 0, tan, 1), 0.0))
+
+
+def segment_wind(seg: WindSegment, cal: WindCalibration) -> tuple[float, float]:
+    """Wind (east, north) m/s over a segment: ground velocity minus air velocity."""
+    ae, an = air_velocity(seg.tan_east, seg.tan_north, seg.yaw_rad, cal)
+    return float(seg.ground_east_mps - ae), float(seg.ground_north_mps - an)
+
+
+@dataclass(frozen=True)
 class WindEstimate:
-    """Wind over one hover window. (east, north) m/s, toward; t_s the window's mid time."""
+    """Wind over one window. (east, north) m/s, toward; t_s the mean time of its samples.
+    `kind`: hover (settled), transit (steady leg) or held (no usable sample); `segment`
+    the window's raw attitude and ground velocity (for the in-flight calibration)."""
 
     t_s: float
     east_mps: float
@@ -112,6 +172,8 @@ class WindEstimate:
     n_used: int
     n_rejected: int
     source: str = "attitude"
+    kind: str = "hover"
+    segment: WindSegment | None = None
 
     @property
     def speed_mps(self) -> float:
@@ -224,74 +286,140 @@ class WindSeries:
                                        np.append(self.north_mps, north))
 
 
-class WindTracker:
-    """Continuous wind from attitude, in fixed windows of the vehicle clock.
+def _angle_diff(a: float, b: float) -> float:
+    return float((a - b + np.pi) % (2 * np.pi) - np.pi)
 
-    In steady flight the tilt balances drag from the air-relative velocity (wind minus
-    ground velocity), so each sample gives wind = tilt-wind + ground velocity. Samples
-    taken while accelerating (from successive velocities) or tilted implausibly are
-    rejected. `close(t)` returns the windows that ended by `t`, each as an estimate
-    stamped with its start and end; `close(t, partial=True)` also closes the one running.
+
+class WindTracker:
+    """Continuous wind from attitude, in windows of the vehicle clock.
+
+    In steady flight the tilt balances drag from the air-relative velocity, so each sample
+    gives wind = ground velocity - air velocity(tilt). A sample is usable only while the
+    vehicle is steady: acceleration and tilt rate (each over `baseline_s`) at most
+    `max_accel_mps2` and `max_tilt_rate_rad_s`, tilt plausible, all of it held for `settle_s`
+    in the same state: hover (ground speed under `settle_speed_mps`) or transit. A window
+    holds samples of one state and one heading; it ends after `window_s` or where the
+    vehicle left that state (its first rejected sample). The braking transient on arrival
+    thus belongs to the hover window that follows it: every reading of a hover is paired
+    with that hover's settled attitude, never with the transient.
+
+    `settle_speed_mps=0, max_tilt_rate_rad_s=inf, settle_s=0` is the ungated tracker
+    (windows by time only, samples rejected on acceleration and tilt alone).
+    `close(t)` returns the windows ended by t; `close(t, partial=True)` also the running one.
     """
 
+    max_turn_rad = float(np.radians(15.0))  # a heading change starts a new window
+
     def __init__(self, cal: WindCalibration, window_s: float = 5.0, max_accel_mps2: float = 0.5,
-                 max_tilt_rad: float = np.radians(35.0)):
+                 max_tilt_rad: float = np.radians(35.0), *, settle_speed_mps: float = 0.3,
+                 max_tilt_rate_rad_s: float = np.radians(3.0), settle_s: float = 1.0,
+                 baseline_s: float = 0.5):
         self.cal, self.window_s = cal, window_s
         self.max_accel, self.max_tilt = max_accel_mps2, max_tilt_rad
-        self._t: list[float] = []
-        self._e: list[float] = []
-        self._n: list[float] = []
+        self.settle_speed, self.max_rate = settle_speed_mps, max_tilt_rate_rad_s
+        self.settle_s, self.baseline_s = settle_s, baseline_s
+        self._hist: deque = deque()  # (t, v_east, v_north, thrust_east, thrust_north)
+        self._run: tuple[str, float] | None = None  # (state, since) while quiet
+        self._buf: list[tuple[float, ...]] = []
+        self._kind: str | None = None
+        self._yaw0 = 0.0
+        self._end: float | None = None
+        self._t_break: float | None = None
+        self._t_prev: float | None = None
         self._rejected = 0
         self._start: float | None = None
-        self._prev_vel = None
+        self._done: list[tuple[float, float, WindEstimate]] = []
         self._last: WindEstimate | None = None
+
+    def _classify(self, t_s, roll, pitch, yaw, ve, vn) -> str | None:
+        """The sample's state (hover or transit) if usable, else None."""
+        if ve is None or not all(np.isfinite(x) for x in (roll, pitch, yaw, ve, vn)):
+            self._run = None
+            return None
+        e, n = (float(x) for x in thrust_tilt(roll, pitch, yaw))
+        h, b = self._hist, self.baseline_s
+        h.append((t_s, ve, vn, e, n))
+        while h and h[0][0] <= t_s - 2 * b:
+            h.popleft()
+        # rates from the means of the last two baselines (noise averages out)
+        a = np.asarray(h)
+        new, old = a[a[:, 0] > t_s - b], a[a[:, 0] <= t_s - b]
+        r, p = roll - self.cal.roll_bias_rad, pitch - self.cal.pitch_bias_rad
+        tilt = float(np.arccos(np.clip(np.cos(r) * np.cos(p), -1, 1)))
+        quiet = len(old) > 0 and tilt <= self.max_tilt
+        if quiet:
+            d = new.mean(axis=0) - old.mean(axis=0)
+            dt = max(d[0], 1e-9)
+            quiet = (np.hypot(d[1], d[2]) <= self.max_accel * dt
+                     and np.hypot(d[3], d[4]) <= self.max_rate * dt)
+        state = "hover" if np.hypot(ve, vn) < self.settle_speed else "transit"
+        if not quiet:
+            self._run = None
+            return None
+        if self._run is None or self._run[0] != state:
+            self._run = (state, t_s)
+        return state if t_s - self._run[1] >= self.settle_s else None
 
     def add(self, t_s: float, roll: float, pitch: float, yaw: float,
             v_east: float | None, v_north: float | None) -> None:
+        """One attitude sample (rad) with the ground velocity (m/s) nearest in time."""
+        if self._t_prev is not None and t_s <= self._t_prev:
+            return  # a repeated or out-of-order sample
+        self._t_prev = t_s
         if self._start is None:
             self._start = t_s
-        accel = 0.0
-        if v_east is not None and self._prev_vel is not None:
-            tp, ve, vn = self._prev_vel
-            if t_s > tp:
-                accel = float(np.hypot(v_east - ve, v_north - vn) / (t_s - tp))
-        if v_east is not None:
-            self._prev_vel = (t_s, v_east, v_north)
-        r, p = roll - self.cal.roll_bias_rad, pitch - self.cal.pitch_bias_rad
-        tilt = float(np.arccos(np.clip(np.cos(r) * np.cos(p), -1, 1)))
-        finite = all(np.isfinite(x) for x in (roll, pitch, yaw))
-        if not finite or tilt > self.max_tilt or accel > self.max_accel or v_east is None:
+        state = self._classify(t_s, roll, pitch, yaw, v_east, v_north)
+        if state is None:
             self._rejected += 1
+            if self._buf and self._t_break is None:
+                self._t_break = t_s
             return
+        if self._buf:
+            if state != self._kind or abs(_angle_diff(yaw, self._yaw0)) > self.max_turn_rad:
+                self._finish(self._t_break if self._t_break is not None else t_s)
+            elif self._end is not None and t_s >= self._end:
+                self._finish(self._end)
+        if not self._buf:
+            self._kind, self._yaw0 = state, yaw
+            self._end = max(self._start + self.window_s, t_s + 0.5 * self.window_s)
+        self._t_break = None
+        vert = np.cos(roll) * np.cos(pitch)
+        e, n = thrust_tilt(roll, pitch, yaw)
         we, wn = wind_from_attitude(roll, pitch, yaw, self.cal)
-        self._t.append(t_s)
-        self._e.append(float(we) + v_east)
-        self._n.append(float(wn) + v_north)
+        self._buf.append((t_s, float(e / vert), float(n / vert), yaw, v_east, v_north,
+                          float(we) + v_east, float(wn) + v_north))
+
+    def _finish(self, end: float) -> None:
+        a = np.asarray(self._buf)
+        t, te, tn, yaw, ve, vn, we, wn = a.T
+        spread = float(np.sqrt(0.5 * (we.var() + wn.var())))
+        seg = WindSegment(float(self._start), float(end), str(self._kind), len(a),
+                          float(te.mean()), float(tn.mean()),
+                          float(np.arctan2(np.sin(yaw).mean(), np.cos(yaw).mean())),
+                          float(ve.mean()), float(vn.mean()), spread)
+        e, n = segment_wind(seg, self.cal)
+        est = WindEstimate(float(t.mean()), e, n, len(a), self._rejected, kind=seg.kind,
+                           segment=seg)
+        self._done.append((float(self._start), float(end), est))
+        self._last = est
+        self._buf, self._kind, self._end, self._t_break = [], None, None, None
+        self._rejected = 0
+        self._start = end
 
     def close(self, t_s: float, partial: bool = False) -> list[tuple[float, float, WindEstimate]]:
         """[(t_start, t_end, estimate)] for windows ended by t_s (and the running one)."""
-        out = []
-        while self._start is not None:
-            end = self._start + self.window_s
-            if end > t_s:
-                if not (partial and t_s > self._start):
-                    break
-                end = t_s
-            t = np.asarray(self._t)
-            sel = t < end  # samples arrive in time order, all >= the window start
-            if sel.any():
-                e, n = np.asarray(self._e), np.asarray(self._n)
-                est = WindEstimate(float(t[sel].mean()), float(e[sel].mean()),
-                                   float(n[sel].mean()), int(sel.sum()), self._rejected)
-                self._last = est
-                out.append((self._start, end, est))
-                self._t, self._e, self._n = list(t[~sel]), list(e[~sel]), list(n[~sel])
+        if self._buf and self._end is not None and t_s >= self._end:
+            self._finish(self._end)
+        if partial and self._start is not None and t_s > self._start:
+            if self._buf:
+                self._finish(t_s)
             elif self._last is not None:
                 # no usable sample: the last value holds, said explicitly so that the
                 # history replayed from the log is the one used in flight
-                out.append((self._start, end, WindEstimate(
-                    0.5 * (self._start + end), self._last.east_mps, self._last.north_mps, 0,
-                    self._rejected, source="held")))
-            self._rejected = 0
-            self._start = end
+                self._done.append((self._start, t_s, WindEstimate(
+                    0.5 * (self._start + t_s), self._last.east_mps, self._last.north_mps, 0,
+                    self._rejected, source="held", kind="held")))
+                self._rejected = 0
+                self._start = t_s
+        out, self._done = self._done, []
         return out
