@@ -120,7 +120,7 @@ class WindCfg:
                                  "ground speed is under this, m/s", lo=0.0, lo_open=True)
     settle_tilt_rate_dps: float = _f(3.0, "... and the tilt changes slower than this, deg/s "
                                      "(both held for wind.settle_s)", lo=0.0, lo_open=True)
-    settle_s: float = _f(1.0, "how long the vehicle must have been steady (speed, "
+    settle_s: float = _f(1.0, "how long a hovering vehicle must have been steady (speed, "
                          "acceleration and tilt rate) before its samples count, s", lo=0.0,
                          hi=30.0)
     self_calibrate: bool = _f(True, "fit k, p and the attitude bias in flight from legs, "
@@ -128,7 +128,7 @@ class WindCfg:
                               "is determined (false: fit, log and flag only)")
     calibration_pattern: bool = _f(False, "fly a short triangle (3 legs 120 deg apart, "
                                    "inside the fence) after take-off to calibrate at once")
-    calibration_leg_m: float = _f(20.0, "leg length of the calibration pattern, m", lo=3.0,
+    calibration_leg_m: float = _f(25.0, "leg length of the calibration pattern, m", lo=3.0,
                                   hi=200.0)
     calibration_group_s: float = _f(90.0, "the wind is taken as constant over this long in "
                                     "the calibration fit, s", lo=10.0, hi=3600.0)

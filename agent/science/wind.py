@@ -295,9 +295,10 @@ class WindTracker:
 
     In steady flight the tilt balances drag from the air-relative velocity, so each sample
     gives wind = ground velocity - air velocity(tilt). A sample is usable only while the
-    vehicle is steady: acceleration and tilt rate (each over `baseline_s`) at most
-    `max_accel_mps2` and `max_tilt_rate_rad_s`, tilt plausible, all of it held for `settle_s`
-    in the same state: hover (ground speed under `settle_speed_mps`) or transit. A window
+    vehicle is steady: acceleration and tilt rate (each from the means of the last two
+    `baseline_s`) at most `max_accel_mps2` and `max_tilt_rate_rad_s`, tilt plausible; its
+    state is hover (ground speed under `settle_speed_mps`, all of it held for `settle_s`) or
+    transit. A window
     holds samples of one state and one heading; it ends after `window_s` or where the
     vehicle left that state (its first rejected sample). The braking transient on arrival
     thus belongs to the hover window that follows it: every reading of a hover is paired
@@ -358,7 +359,9 @@ class WindTracker:
             return None
         if self._run is None or self._run[0] != state:
             self._run = (state, t_s)
-        return state if t_s - self._run[1] >= self.settle_s else None
+        # a leg is steady once its rates are (legs are short); a hover must also settle
+        settle = self.settle_s if state == "hover" else 0.0
+        return state if t_s - self._run[1] >= settle else None
 
     def add(self, t_s: float, roll: float, pitch: float, yaw: float,
             v_east: float | None, v_north: float | None) -> None:
@@ -376,7 +379,14 @@ class WindTracker:
             return
         if self._buf:
             if state != self._kind or abs(_angle_diff(yaw, self._yaw0)) > self.max_turn_rad:
-                self._finish(self._t_break if self._t_break is not None else t_s)
+                end = self._t_break if self._t_break is not None else t_s
+                # the rates are means over baseline_s: they notice a change up to half of
+                # it late, so the samples just before the break are the transient's onset
+                keep = [x for x in self._buf if x[0] < end - 0.5 * self.baseline_s]
+                self._rejected += len(self._buf) - len(keep)
+                self._buf = keep
+                if keep:
+                    self._finish(end)
             elif self._end is not None and t_s >= self._end:
                 self._finish(self._end)
         if not self._buf:
@@ -410,7 +420,7 @@ class WindTracker:
         """[(t_start, t_end, estimate)] for windows ended by t_s (and the running one)."""
         if self._buf and self._end is not None and t_s >= self._end:
             self._finish(self._end)
-        if partial and self._start is not None and t_s > self._start:
+        if partial and self._start is not None and t_s > self._start + 1e-6:
             if self._buf:
                 self._finish(t_s)
             elif self._last is not None:

@@ -201,18 +201,19 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
                          prior: WindCalibration | None = None, *, group_s: float = 90.0,
                          sigma_model_mps: float = 0.2, sigma_autopilot_mps: float = 0.5,
                          bias_sigma_deg: float = 0.5, max_p_std: float = 0.1,
-                         max_k_rel_std: float = 0.15, mismatch_ratio: float = 1.25
-                         ) -> CalibrationFit | None:
+                         max_k_rel_std: float = 0.15, mismatch_ratio: float = 1.25,
+                         min_samples: int = 3) -> CalibrationFit | None:
     """Fit k, p and the attitude bias from steady windows and the autopilot's wind.
 
     segments: the tracker's windows (hover and transit). autopilot: (t_s, east, north) m/s
     samples of the autopilot's own wind. prior: the configured law (start point, bias prior,
     p when p is not determined). group_s: how long the wind is taken as constant, s.
     sigma_model_mps: per-window model error (gusts, unmodelled drag), m/s, added in quadrature
-    to the window's own noise. Returns None when there is nothing to fit.
+    to the window's own noise. Windows of fewer than `min_samples` samples are left out.
+    Returns None when there is nothing to fit.
     """
     prior = prior or WindCalibration()
-    segments = [s for s in segments if s.n > 0 and all(np.isfinite(
+    segments = [s for s in segments if s.n >= min_samples and all(np.isfinite(
         [s.tan_east, s.tan_north, s.yaw_rad, s.ground_east_mps, s.ground_north_mps]))]
     if not segments:
         return None
