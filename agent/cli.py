@@ -243,10 +243,48 @@ def _plot_plan(cfg: Config, wps, out: Path) -> None:
     plt.close(fig)
 
 
+def cmd_calibrate_log(args) -> int:
+    """calibrate-wind --log: fit the tilt law from a past flight's steady windows (legs and
+    hovers, plus the autopilot's wind) and print the `wind:` block."""
+    from agent.io.flightlog import read_flightlog
+    from agent.io.measurements import InputError
+    from agent.science.wind import WindCalibration
+    from agent.science.wind_calibration import fit_wind_calibration, observations_from_log
+
+    path = Path(args.log)
+    if not path.is_file():
+        raise InputError(path, "file not found; give the flight.jsonl of a run directory")
+    records, _ = read_flightlog(path)
+    cfgs = [r for r in records if r.get("type") == "config" and isinstance(r.get("config"),
+                                                                             dict)]
+    cfg = config_from_dict(cfgs[0]["config"]) if cfgs else config_from_dict({})
+    segs, ap = observations_from_log(records)
+    if not segs:
+        raise InputError(path, "no wind windows with attitude segments in this log (logs "
+                         "written before the in-flight calibration have none); fly again or "
+                         "use --hovers")
+    fit = fit_wind_calibration(segs, ap, WindCalibration.from_config(cfg.wind),
+                               group_s=cfg.wind.calibration_group_s)
+    if fit is None or not fit.usable:
+        why = "no leg or autopilot wind to separate k from the wind" if fit is None \
+            else fit.reason
+        raise InputError(path, f"the tilt law is not determined by this flight: {why}")
+    print(fit.wind_block())
+    print(f"# from {fit.n_transit} leg and {fit.n_hover} hover windows, "
+          f"{fit.n_autopilot} with the autopilot's wind; residual RMS {fit.rms_mps:.2f} m/s "
+          f"(configured law: {fit.prior_rms_mps:.2f} m/s)")
+    if fit.mismatch:
+        print(f"# the configured law read air speed {1 / fit.speed_ratio:.2f}x the ground "
+              "speeds' value: replace it with the block above")
+    return 0
+
+
 def cmd_calibrate(args) -> int:
     from agent.io.measurements import InputError
     from agent.science.wind import fit_calibration
 
+    if args.log:
+        return cmd_calibrate_log(args)
     path = Path(args.hovers)
     if not path.is_file():
         raise InputError(path, "file not found; give a CSV with one row per hover")
@@ -301,9 +339,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--log", help="a flight.jsonl: show the next waypoint from it")
     p.add_argument("--plot", help="write a PNG of the plan")
     p.set_defaults(fn=cmd_plan)
-    p = sub.add_parser("calibrate-wind", help="fit the tilt->speed law from known-wind hovers")
-    p.add_argument("--hovers", required=True, help="CSV: roll_rad,pitch_rad,yaw_rad,"
-                   "wind_east_mps,wind_north_mps per hover")
+    p = sub.add_parser("calibrate-wind", help="fit the tilt->speed law from known-wind hovers "
+                       "or from a past flight")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--hovers", help="CSV: roll_rad,pitch_rad,yaw_rad,"
+                     "wind_east_mps,wind_north_mps per hover")
+    src.add_argument("--log", help="a run's flight.jsonl: fit from its legs and hovers "
+                     "(ground velocity vs tilt) and the autopilot's wind")
     p.set_defaults(fn=cmd_calibrate)
     p = sub.add_parser("config", help="print every config key with its default")
     p.set_defaults(fn=lambda a: print(describe()) or 0)

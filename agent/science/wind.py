@@ -379,14 +379,7 @@ class WindTracker:
             return
         if self._buf:
             if state != self._kind or abs(_angle_diff(yaw, self._yaw0)) > self.max_turn_rad:
-                end = self._t_break if self._t_break is not None else t_s
-                # the rates are means over baseline_s: they notice a change up to half of
-                # it late, so the samples just before the break are the transient's onset
-                keep = [x for x in self._buf if x[0] < end - 0.5 * self.baseline_s]
-                self._rejected += len(self._buf) - len(keep)
-                self._buf = keep
-                if keep:
-                    self._finish(end)
+                self._finish_at_break(self._t_break if self._t_break is not None else t_s)
             elif self._end is not None and t_s >= self._end:
                 self._finish(self._end)
         if not self._buf:
@@ -398,6 +391,19 @@ class WindTracker:
         we, wn = wind_from_attitude(roll, pitch, yaw, self.cal)
         self._buf.append((t_s, float(e / vert), float(n / vert), yaw, v_east, v_north,
                           float(we) + v_east, float(wn) + v_north))
+
+    def _finish_at_break(self, end: float) -> None:
+        """End the window where the vehicle left its state. The rates are means over
+        baseline_s and notice a change up to half of it late, so the samples just before
+        the break are the transient's onset: dropped. If none is left, the window stays open
+        (empty): the gap goes to the next window."""
+        keep = [x for x in self._buf if x[0] < end - 0.5 * self.baseline_s]
+        self._rejected += len(self._buf) - len(keep)
+        self._buf = keep
+        if keep:
+            self._finish(end)
+        else:
+            self._kind, self._end, self._t_break = None, None, None
 
     def _finish(self, end: float) -> None:
         a = np.asarray(self._buf)
@@ -418,6 +424,8 @@ class WindTracker:
 
     def close(self, t_s: float, partial: bool = False) -> list[tuple[float, float, WindEstimate]]:
         """[(t_start, t_end, estimate)] for windows ended by t_s (and the running one)."""
+        if self._buf and self._t_break is not None and t_s >= self._t_break:
+            self._finish_at_break(self._t_break)
         if self._buf and self._end is not None and t_s >= self._end:
             self._finish(self._end)
         if partial and self._start is not None and t_s > self._start + 1e-6:

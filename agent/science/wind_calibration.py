@@ -398,3 +398,20 @@ def rederive(windows: list, cal: WindCalibration) -> list:
             w = replace(w, east_mps=e, north_mps=n)
         out.append((t_a, t_b, w))
     return out
+
+
+def observations_from_log(records: Iterable[dict]
+                          ) -> tuple[list[WindSegment], list[tuple[float, float, float]]]:
+    """The windows' segments and the autopilot's wind (one (t_s, east, north) per window
+    that had one) from flight.jsonl records of type 'wind'."""
+    segs, ap = [], []
+    for r in records:
+        if r.get("type") != "wind":
+            continue
+        if isinstance(r.get("segment"), dict):
+            segs.append(WindSegment.from_dict(r["segment"]))
+        a = r.get("autopilot")
+        if isinstance(a, list) and len(a) == 2 and r.get("t_start_s") is not None:
+            ap.append((0.5 * (float(r["t_start_s"]) + float(r["t_end_s"])), float(a[0]),
+                       float(a[1])))
+    return segs, ap
