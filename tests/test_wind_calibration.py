@@ -1,0 +1,254 @@
+"""In-flight calibration of the tilt law (agent.science.wind_calibration, issue 15).
+
+Recovery of hidden true coefficients: the synthetic vehicle of tests/wind_flight.py flies
+with its own airframe (steady air speed = K tan^P, attitude bias), the agent's tracker runs
+with a law 2x off, and the fit from the tracker's windows (legs, hovers, the autopilot's
+wind) must find K, P and the bias. Wind = the vector the air moves toward, east/north m/s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from agent.cli import main
+from agent.io.config import config_from_dict
+from agent.io.flightlog import FlightLog
+from agent.science.wind import WindCalibration, WindTracker, segment_wind
+from agent.science.wind_calibration import (
+    SelfCalibrator,
+    calibration_pattern,
+    fit_wind_calibration,
+    observations_from_log,
+)
+from tests.wind_flight import Airframe, fly, run_tracker
+
+TRUE = Airframe(K=7.8, P=0.8, roll_bias_deg=0.3, pitch_bias_deg=-0.2)
+LEGS = [(30, 0), (30, 30), (0, 10), (20, -20), (-10, -5), (10, 25)]  # six directions
+WIND = (2.0, -1.5)
+
+
+def _windows(prior, *, wind=WIND, legs=LEGS, seed=0, **kw):
+    flight = fly(legs, wind=wind, airframe=TRUE, att_noise_deg=0.2, seed=seed, **kw)
+    return flight, run_tracker(flight, WindTracker(prior))
+
+
+def _hover_errors(windows, cal, wind=WIND) -> np.ndarray:
+    return np.array([math.hypot(*(np.subtract(segment_wind(w.segment, cal), wind)))
+                     for _, _, w in windows if w.kind == "hover"])
+
+
+@pytest.mark.parametrize("k0", [2 * TRUE.K, TRUE.K / 2])
+def test_recovers_hidden_coefficients_from_a_law_2x_off(k0) -> None:
+    """k within 10% (measured ~0.2%), p within 0.05, bias within 0.1 deg; the truth inside
+    3 sigma; hover wind error <= 0.3 m/s after (over 1 m/s with the starting law)."""
+    prior = WindCalibration(k=k0, p=0.73)
+    _, wins = _windows(prior)
+    fit = fit_wind_calibration([w.segment for _, _, w in wins if w.segment], (), prior)
+    assert fit.usable and not fit.p_fixed
+    assert fit.k == pytest.approx(TRUE.K, rel=0.10)
+    assert abs(fit.k - TRUE.K) <= 3 * fit.k_std
+    assert fit.p == pytest.approx(TRUE.P, abs=0.05)
+    assert abs(fit.p - TRUE.P) <= 3 * fit.p_std
+    assert math.degrees(fit.roll_bias_rad) == pytest.approx(TRUE.roll_bias_deg, abs=0.1)
+    assert math.degrees(fit.pitch_bias_rad) == pytest.approx(TRUE.pitch_bias_deg, abs=0.1)
+    assert _hover_errors(wins, prior).max() > 1.0
+    assert _hover_errors(wins, fit.calibration()).max() <= 0.3
+    # the configured law is contradicted by the ground speeds: flagged, by the right factor
+    assert fit.mismatch
+    assert fit.speed_ratio == pytest.approx(
+        TRUE.K * 0.1**TRUE.P / (k0 * 0.1**0.73), rel=0.3)
+    assert fit.prior_rms_mps > 5 * fit.rms_mps
+
+
+def test_gusty_wind_still_recovers_k_and_its_sigma_covers_the_truth() -> None:
+    """0.3 m/s gusts (correlated over 2 s) on each component: k within 10% in each of four
+    flights, the truth within 3 sigma; the sigma larger than in steady air."""
+    prior = WindCalibration(k=2 * TRUE.K, p=0.73)
+    calm = fit_wind_calibration([w.segment for _, _, w in _windows(prior)[1] if w.segment],
+                                (), prior)
+    for seed in range(4):
+        _, wins = _windows(prior, seed=seed, gust_mps=0.3)
+        fit = fit_wind_calibration([w.segment for _, _, w in wins if w.segment], (), prior)
+        assert fit.usable
+        assert fit.k == pytest.approx(TRUE.K, rel=0.10)
+        assert abs(fit.k - TRUE.K) <= 3 * fit.k_std
+        assert fit.k_std > calm.k_std
+
+
+def test_zero_wind_one_speed_holds_p_and_meets_the_px4_targets() -> None:
+    """PX4 SIH: no wind, every leg at one speed, the default law reading ~2x. p is not
+    determined (one air speed) and is held at the prior; k is fitted. Targets of issue 15:
+    hover wind <= 0.2 m/s, transit <= 0.5 m/s after (transit ~4 m/s before)."""
+    prior = WindCalibration()  # the ArduCopter default, 15.3 / 0.73 / 0.15 deg
+    _, wins = _windows(prior, wind=(0.0, 0.0), legs=LEGS[:4], seed=1)
+    fit = fit_wind_calibration([w.segment for _, _, w in wins if w.segment], (), prior)
+    assert fit.usable and fit.p_fixed and fit.p == prior.p and fit.mismatch
+    cal = fit.calibration()
+    speeds = {kind: [math.hypot(*segment_wind(w.segment, c)) for _, _, w in wins
+                     if w.kind == kind] for kind in ("hover", "transit") for c in [cal]}
+    assert max(speeds["hover"]) <= 0.2 and max(speeds["transit"]) <= 0.5
+    assert max(math.hypot(*segment_wind(w.segment, prior)) for _, _, w in wins
+               if w.kind == "transit") > 2.0
+
+
+def test_autopilot_wind_calibrates_from_hovers_alone() -> None:
+    """Hovers only (slow legs under the settle speed give no transit window): without the
+    autopilot's wind k cannot be told from the wind (no fit); with it (0.36 m/s off, like
+    ArduPilot's WIND in SITL) k is within 15%."""
+    prior = WindCalibration(k=2 * TRUE.K, p=0.73)
+    flight, wins = _windows(prior, legs=[(12, 0), (12, 12), (0, 12), (0, 0)], speed=0.25,
+                            hover_s=25.0, seed=4)
+    segs = [w.segment for _, _, w in wins if w.segment]
+    assert segs and all(s.kind == "hover" for s in segs)
+    fit = fit_wind_calibration(segs, (), prior)
+    assert fit is None or not fit.usable
+    ap = [(t, WIND[0] + 0.3, WIND[1] - 0.2) for t in np.arange(0.0, flight.t[-1], 1.0)]
+    fit = fit_wind_calibration(segs, ap, prior)
+    assert fit.usable and fit.n_autopilot >= 1
+    assert fit.k == pytest.approx(TRUE.K, rel=0.15)
+
+
+def _one_leg() -> list:
+    _, wins = _windows(WindCalibration(), legs=LEGS[:1], seed=5)
+    return [w.segment for _, _, w in wins if w.kind == "transit"]
+
+
+def test_a_right_law_is_not_flagged_and_one_leg_is_not_enough() -> None:
+    true = WindCalibration(k=TRUE.K, p=TRUE.P, roll_bias_rad=math.radians(0.3),
+                           pitch_bias_rad=math.radians(-0.2))
+    _, wins = _windows(true, seed=5)
+    fit = fit_wind_calibration([w.segment for _, _, w in wins if w.segment], (), true)
+    assert fit.usable and not fit.mismatch
+    assert fit.speed_ratio == pytest.approx(1.0, abs=0.05)
+    # one straight leg alone (no hover, no autopilot): k and the wind trade off
+    fit = fit_wind_calibration(_one_leg(), (), WindCalibration())
+    assert fit is not None and fit.n_transit >= 1 and not fit.usable
+    assert "not determined" in fit.reason
+
+
+def test_self_calibrator_applies_only_a_usable_fit_and_only_when_asked() -> None:
+    prior = WindCalibration(k=2 * TRUE.K, p=0.73)
+    _, wins = _windows(prior)
+    for apply in (True, False):
+        sc = SelfCalibrator(prior, apply=apply)
+        fit, out = sc.update(wins[:2])  # the first leg only: not determined
+        assert sc.calibration() is prior and [w for *_, w in out] == [w for *_, w in wins[:2]]
+        fit, out = sc.update(wins[2:])
+        assert fit.usable and fit is sc.best
+        if apply:
+            assert sc.calibration().k == pytest.approx(TRUE.K, rel=0.1)
+            # the windows come back re-derived with the fitted law
+            hov = [w for *_, w in out if w.kind == "hover"]
+            assert max(math.hypot(w.east_mps - WIND[0], w.north_mps - WIND[1])
+                       for w in hov) <= 0.3
+        else:
+            assert sc.calibration() is prior
+
+
+def test_calibration_pattern_stays_inside_the_fence() -> None:
+    box = ((-5.0, 45.0), (-5.0, 45.0))
+    pts = calibration_pattern((20.0, 5.0), (30.0, 14.0), box, 25.0)
+    assert len(pts) == 3 and pts[-1] == (20.0, 5.0)
+    legs = np.diff(np.array([(20.0, 5.0), *pts]), axis=0)
+    assert np.allclose(np.hypot(*legs.T), np.hypot(*legs[0]))  # equal legs
+    heads = np.degrees(np.arctan2(legs[:, 0], legs[:, 1]))
+    turns = sorted((h - heads[0]) % 360 for h in heads[1:])
+    assert turns == pytest.approx([120.0, 240.0], abs=1e-6)
+    assert all(-3.0 <= e <= 43.0 and -3.0 <= n <= 43.0 for e, n in pts)  # 2 m inset
+    # in a corner the triangle turns or shrinks, still inside
+    pts = calibration_pattern((1.0, 1.0), (30.0, 30.0), ((0.0, 20.0), (0.0, 20.0)), 25.0)
+    assert pts and all(0.0 <= e <= 20.0 and 0.0 <= n <= 20.0 for e, n in pts[:2])
+    assert calibration_pattern((1.0, 1.0), (2.0, 2.0), ((0.0, 5.0), (0.0, 5.0)), 25.0) == []
+
+
+def _write_log(path, wins, cfg_wind: dict) -> None:
+    """A flight.jsonl with the records the mission writes: config, then one 'wind' record
+    per window (agent.mission._record)."""
+    log = FlightLog(path)
+    log.append("config", None, config=config_from_dict({"wind": cfg_wind}).to_dict())
+    for a, b, w in wins:
+        log.append("wind", b, t_start_s=a, t_end_s=b, east_mps=w.east_mps,
+                   north_mps=w.north_mps, source=w.source, n_samples=w.n_used,
+                   n_rejected=w.n_rejected, autopilot=None, flagged=False, kind=w.kind,
+                   segment=None if w.segment is None else w.segment.to_dict())
+    log.close()
+
+
+def test_calibrate_wind_from_a_flight_log(tmp_path, capsys) -> None:
+    """`agent calibrate-wind --log RUN/flight.jsonl` prints a valid wind: block with the
+    hidden law (k within 10%) from a flight flown with k 2x off."""
+    prior = {"k": 2 * TRUE.K, "p": 0.73}
+    _, wins = _windows(WindCalibration(**prior))
+    path = tmp_path / "flight.jsonl"
+    _write_log(path, wins, prior)
+    segs, ap = observations_from_log([{"type": "wind", "segment": w.segment.to_dict(),
+                                       "autopilot": None} for *_, w in wins if w.segment])
+    assert len(segs) == sum(w.segment is not None for *_, w in wins) and ap == []
+    assert main(["calibrate-wind", "--log", str(path)]) == 0
+    out = capsys.readouterr().out
+    w = yaml.safe_load(out)["wind"]
+    assert w["k"] == pytest.approx(TRUE.K, rel=0.10)
+    assert w["p"] == pytest.approx(TRUE.P, abs=0.05)
+    assert config_from_dict({"wind": w}).wind.k == w["k"]
+    assert "x the ground speeds' value" in out  # the mismatch is said
+
+
+def test_calibrate_wind_log_bad_input_exit_2(tmp_path, capsys) -> None:
+    assert main(["calibrate-wind", "--log", str(tmp_path / "none.jsonl")]) == 2
+    assert "none.jsonl" in capsys.readouterr().err
+    old = tmp_path / "old.jsonl"  # a log from before the segments were logged
+    old.write_text('{"type": "wind", "t_s": 5.0, "east_mps": 1.0, "north_mps": 0.0}\n')
+    assert main(["calibrate-wind", "--log", str(old)]) == 2
+    assert "no wind windows with attitude segments" in capsys.readouterr().err
+    one = tmp_path / "one.jsonl"
+    segs = _one_leg()
+    log = FlightLog(one)
+    for s in segs:
+        log.append("wind", s.t_end_s, t_start_s=s.t_start_s, t_end_s=s.t_end_s,
+                   autopilot=None, kind=s.kind, segment=s.to_dict())
+    log.close()
+    assert main(["calibrate-wind", "--log", str(one)]) == 2
+    assert "not determined" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # argparse: one of --hovers / --log is required
+        main(["calibrate-wind"])
+    assert e.value.code == 2
+
+
+@pytest.mark.parametrize("self_calibrate", [True, False])
+def test_mission_calibrates_a_vehicle_that_tilts_twice_as_much(tmp_path, self_calibrate):
+    """The in-process vehicle tilts like a law with k half the configured one (as PX4's SIH
+    quad does against the ArduCopter default). With the calibration pattern the mission fits
+    k within 10% before its first readings, flies with it (every reading's wind within
+    0.3 m/s of the truth) and flags the configured law; with wind.self_calibrate false it
+    only flags it, and the readings keep the 2x error."""
+    from tests.test_mission import PlumeEnv, fly, make_cfg, make_vehicle
+
+    truth = (3.0, 1.0)
+    cfg = make_cfg(flight={"max_iterations": 1, "min_iterations": 3},
+                   wind={"calibration_pattern": True, "self_calibrate": self_calibrate})
+    veh = make_vehicle(cfg, env=PlumeEnv(wind=truth), lockstep_s=0.5, seed=3)
+    veh.cal = WindCalibration(k=cfg.wind.k / 2)
+    result, records, _ = fly(cfg, veh, tmp_path / "run")
+    ev = [r for r in records if r["type"] == "event"]
+    pattern = [r for r in ev if r["kind"] == "calibration_pattern"]
+    assert len(pattern) == 1 and len(pattern[0]["waypoints"]) == 3
+    (e0, e1), (n0, n1) = ((-5.0, 45.0), (-5.0, 45.0))  # site 0..40 + 5 m margin
+    assert all(e0 <= e <= e1 and n0 <= n <= n1 for e, n in pattern[0]["waypoints"])
+    fits = [r for r in records if r["type"] == "wind_calibration"]
+    assert fits and all(f["k"] == pytest.approx(veh.cal.k, rel=0.10) for f in fits)
+    assert all(f["applied"] is self_calibrate for f in fits)
+    assert [r["kind"] for r in ev].count("wind_calibration_mismatch") == 1
+    summary = result["wind_calibration"]
+    assert summary["k"] == fits[-1]["k"] and summary["applied"] is self_calibrate
+    assert summary["k_std"] > 0 and summary["mismatch"]
+    err = [math.hypot(r["wind_east_mps"] - truth[0], r["wind_north_mps"] - truth[1])
+           for r in records if r["type"] == "reading"]
+    assert err
+    if self_calibrate:
+        assert max(err) <= 0.3
+    else:
+        assert min(err) > 1.0
