@@ -46,7 +46,11 @@ from agent.safety.sensor_check import SensorCheck
 from agent.science.ogs import OneShotGridSearch, Posterior
 from agent.science.planner import choose_next
 from agent.science.wind import WindCalibration, WindSeries, WindTracker
-from agent.science.wind_calibration import SelfCalibrator, calibration_pattern
+from agent.science.wind_calibration import (
+    SelfCalibrator,
+    calibration_pattern,
+    observations_from_log,
+)
 from agent.vehicle.link import LinkError, VehicleLink
 
 # which modes (agent.vehicle.modes.modes_after) each agent command leads to
@@ -413,6 +417,9 @@ class Mission:
         result for a run resumed without reaching the vehicle); returns the readings."""
         meas = measurements_from_log(records)
         self.wind = wind_from_log(records) or WindSeries.from_samples([], [], [])
+        self.calib.add(*observations_from_log(records))  # the tilt law fitted so far
+        self.calib.refit()
+        self.tracker.cal = self.calib.calibration()
         if len(meas):
             first = self.wind(float(meas.t_s[0]))
             self.ogs = OneShotGridSearch(self.cfg, float(meas.t_s[0]),

@@ -721,7 +721,9 @@ def test_wind_far_from_the_autopilots_own_is_flagged(tmp_path, mismatch):
     from agent.science.wind import WindCalibration
 
     cfg = make_cfg(flight={"max_iterations": 1, "min_iterations": 0},
-                   wind={"max_disagreement_mps": 1.0})
+                   # the law as configured: self-calibration would correct it from the
+                   # autopilot's wind (tests/test_wind_calibration.py)
+                   wind={"max_disagreement_mps": 1.0, "self_calibrate": False})
     veh = make_vehicle(cfg, env=PlumeEnv(wind=(4.0, 0.0)))
     if mismatch:
         veh.cal = WindCalibration(k=3 * 15.3)

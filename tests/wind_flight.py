@@ -182,3 +182,47 @@ def reading_winds(windows, times: np.ndarray) -> np.ndarray:
     for a, b, w in windows:
         series = series.appended(a, w.east_mps, w.north_mps).appended(b, w.east_mps, w.north_mps)
     return np.array([series(float(t)) for t in times]).reshape(-1, 2)
+
+
+def figures() -> None:
+    """Print the figures quoted in docs/DESIGN.md (Wind): `python -m tests.wind_flight`."""
+    from agent.science.wind import WindCalibration, WindTracker, segment_wind
+    from agent.science.wind_calibration import fit_wind_calibration
+
+    wps = [(30, 0), (30, 30), (0, 10), (20, -20), (-10, -5)]
+    wind = (3.0, 1.0)
+    cal = WindCalibration(k=15.3, p=0.73, roll_bias_rad=0.0)
+    ungated = dict(settle_speed_mps=0.0, max_tilt_rate_rad_s=math.inf, settle_s=0.0,
+                   baseline_s=0.1)
+    print("settled hover wind: per-reading error vs truth, m/s")
+    for seed in range(6):
+        fl = fly(wps, wind=wind, speed=5.0, att_noise_deg=0.2, seed=seed)
+        row = []
+        for kw in (ungated, {}):
+            wins = run_tracker(fl, WindTracker(cal, **kw))
+            err = np.concatenate([np.hypot(*(reading_winds(wins, t) - wind).T)
+                                  for t in fl.readings()])
+            row.append(f"max {err.max():.2f} >1m/s {np.mean(err > 1):.0%}")
+        print(f"  seed {seed}: before {row[0]}  after {row[1]}")
+    af = Airframe(K=7.8, P=0.8, roll_bias_deg=0.3, pitch_bias_deg=-0.2)
+    legs = [(30, 0), (30, 30), (0, 10), (20, -20), (-10, -5), (10, 25)]
+    prior = WindCalibration(k=2 * 7.8, p=0.73)
+    print("self-calibration: hidden K 7.8 P 0.8 bias 0.3/-0.2 deg, start k 15.6 p 0.73")
+    for gust in (0.0, 0.3):
+        for seed in range(4):
+            fl = fly(legs, wind=(2.0, -1.5), airframe=af, att_noise_deg=0.2, seed=seed,
+                     gust_mps=gust)
+            wins = run_tracker(fl, WindTracker(prior))
+            segs = [w.segment for _, _, w in wins if w.segment]
+            fit = fit_wind_calibration(segs, (), prior)
+            c = fit.calibration()
+            hov = [math.hypot(*np.subtract(segment_wind(s, c), (2.0, -1.5)))
+                   for s in segs if s.kind == "hover"]
+            print(f"  gust {gust} seed {seed}: k {fit.k:.2f}+-{fit.k_std:.2f} "
+                  f"p {fit.p:.3f}+-{fit.p_std:.3f} bias {math.degrees(fit.roll_bias_rad):.2f}/"
+                  f"{math.degrees(fit.pitch_bias_rad):.2f} deg, hover wind error max "
+                  f"{max(hov):.2f} m/s, speed ratio {fit.speed_ratio:.2f}")
+
+
+if __name__ == "__main__":
+    figures()
