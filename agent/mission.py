@@ -45,6 +45,7 @@ from agent.safety.ownership import ModeOwnership
 from agent.safety.rules import UnsafeCommand
 from agent.safety.sensor_check import SensorCheck
 from agent.science.ogs import Posterior
+from agent.science.wind_calibration import calibration_pattern
 from agent.search import Search
 from agent.vehicle.link import LinkError, VehicleLink
 
@@ -178,6 +179,7 @@ class Mission:
                 self._restore()
             else:
                 await self._take_off_or_require_airborne()
+                await self._calibration_pattern()
             await self._search()
         except MissionEnd as e:
             end = e
@@ -497,6 +499,30 @@ class Mission:
             self.log.append("event", self._now(), kind="readings_rejected",
                             count=sum(h.rejected.values()), reasons=h.rejected)
 
+    async def _calibration_pattern(self) -> None:
+        """wind.calibration_pattern: three short legs 120 deg apart inside the fence, each
+        ending in a short settled hover (no readings), so that the tilt law is fitted before
+        the first hover's readings."""
+        w = self.cfg.wind
+        if not w.calibration_pattern:
+            return
+        toward = self._queue[0] if self._queue else self._here()
+        pts = calibration_pattern(self._here(), toward, self.fence.box, w.calibration_leg_m)
+        self.log.append("event", self._now(), kind="calibration_pattern",
+                        waypoints=[list(p) for p in pts])
+        for p in pts:
+            try:
+                await self._fly_to(p)
+            except _Disturbance as d:
+                await self._on_disturbance(d)
+                return
+            t_end = self._now() + w.settle_s + w.window_s
+            while self._now() < t_end:
+                await asyncio.sleep(self.poll_s)
+                await self._guard()
+                for r in self._sense():
+                    self.sensor.seen(r.t_s, r.name)
+
     def _update(self, h: Hover) -> Posterior:
         self._phase("update")
         n = len(h.t_s)
@@ -573,7 +599,8 @@ class Mission:
                      end_reason=end.reason, end_message=str(end),
                      end_action=self.end_action_sent, final_mode=_mode_name(st),
                      sensor=self.sensor.counts(),
-                     waypoints=[list(w) for w in self.s.waypoints])
+                     waypoints=[list(w) for w in self.s.waypoints],
+                     wind_calibration=self.search.calibration_summary())
         if post is None:
             result = {"source": None, **extra}
             (self.run_dir / "result.json").write_text(json.dumps(result, indent=2))

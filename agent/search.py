@@ -23,6 +23,7 @@ from agent.io.measurements import Measurements
 from agent.science.ogs import OneShotGridSearch, Posterior
 from agent.science.planner import Choice, choose_next
 from agent.science.wind import WindCalibration, WindSeries, WindTracker
+from agent.science.wind_calibration import SelfCalibrator, observations_from_log
 from agent.vehicle.link import Attitude, AutopilotWind, Velocity
 
 
@@ -84,13 +85,20 @@ class Search:
         self.cfg, self.backend = cfg, backend
         self.cal = WindCalibration.from_config(w)
         self.tracker = WindTracker(self.cal, w.window_s, w.max_accel_mps2,
-                                   math.radians(w.max_tilt_deg))
+                                   math.radians(w.max_tilt_deg),
+                                   settle_speed_mps=w.settle_speed_mps,
+                                   max_tilt_rate_rad_s=math.radians(w.settle_tilt_rate_dps),
+                                   settle_s=w.settle_s)
+        self.calib = SelfCalibrator(self.cal, apply=w.self_calibrate,
+                                    group_s=w.calibration_group_s)
+        self._mismatch_flagged = False
         self.wind = WindSeries.from_samples([], [], [])
         self.ogs: OneShotGridSearch | None = None
         self.post: Posterior | None = None
         self.map_history: list[tuple[float, float]] = []
         self.confirm = False  # the next target is the estimate itself (rule map)
         self._apw: list[AutopilotWind] = []
+        self._windows: list = []  # closed wind windows awaiting the history (close_wind)
 
     # ---- read -------------------------------------------------------------------------
     def add_attitude(self, samples: list[tuple[Attitude, Velocity | None]]) -> None:
@@ -108,8 +116,8 @@ class Search:
         """Close the wind windows up to `t_now_s` into the wind history (the autopilot's
         estimate preferred or fused as `wind.autopilot` says); the records to log."""
         wc = self.cfg.wind
-        out: list[Record] = []
-        for t_a, t_b, w in self.tracker.close(t_now_s, partial=True):
+        out = self._calibrate(t_now_s)
+        for t_a, t_b, w in self._windows:
             ap = [x for x in self._apw if t_a <= x.t_s < t_b]
             ap_en = (float(np.mean([x.east_mps for x in ap])),
                      float(np.mean([x.north_mps for x in ap]))) if ap else None
@@ -126,7 +134,8 @@ class Search:
                 t_start_s=t_a, t_end_s=t_b, east_mps=we, north_mps=wn, source=src,
                 n_samples=w.n_used, n_rejected=w.n_rejected, attitude_east_mps=w.east_mps,
                 attitude_north_mps=w.north_mps, autopilot=None if ap_en is None else list(ap_en),
-                flagged=flagged)))
+                flagged=flagged, kind=w.kind,
+                segment=None if w.segment is None else w.segment.to_dict())))
             if flagged:
                 out.append(Record("event", t_b, dict(
                     kind="wind_disagrees", difference_mps=disagree,
@@ -135,6 +144,37 @@ class Search:
             self.wind = self.wind.appended(t_a, we, wn).appended(t_b, we, wn)
         self._apw = [x for x in self._apw if x.t_s >= t_now_s]
         return out
+
+    def _calibrate(self, t_now_s: float) -> list[Record]:
+        """Close the tracker's windows and refit the tilt law (agent.science.wind_calibration)
+        with them and the autopilot's wind; the windows, re-derived with the law flown from
+        now on, wait in `_windows`. Returns the fit's records (and a mismatch flag, once)."""
+        fit, self._windows = self.calib.update(
+            self.tracker.close(t_now_s, partial=True),
+            [(x.t_s, x.east_mps, x.north_mps) for x in self._apw if x.t_s < t_now_s])
+        self.tracker.cal = self.calib.calibration()
+        if fit is None:
+            return []
+        out = [Record("wind_calibration", t_now_s, dict(
+            applied=self.calib.best is fit and self.calib.apply, **fit.summary()))]
+        if fit.mismatch and not self._mismatch_flagged:
+            self._mismatch_flagged = True
+            out.append(Record("event", t_now_s, dict(
+                kind="wind_calibration_mismatch", speed_ratio=fit.speed_ratio,
+                prior_rms_mps=fit.prior_rms_mps, rms_mps=fit.rms_mps, message=(
+                    f"the ground speeds say the configured tilt law reads air speed "
+                    f"{1 / fit.speed_ratio:.2f}x too {'high' if fit.speed_ratio < 1 else 'low'}"
+                    f"; fitted k {fit.k:.3g} p {fit.p:.3g}"
+                    + ("" if self.calib.apply else
+                       " (not applied: wind.self_calibrate is false)")))))
+        return out
+
+    def calibration_summary(self) -> dict | None:
+        """The tilt-law fit for result.json (None before any fit)."""
+        fit = self.calib.fit
+        if fit is None:
+            return None
+        return dict(fit.summary(), applied=self.calib.apply and self.calib.best is fit)
 
     def reading_records(self, t_s: np.ndarray, east_m: float, north_m: float,
                         gas: np.ndarray) -> list[Record]:
@@ -205,6 +245,9 @@ class Search:
         s = cls(cfg, backend)
         meas = measurements_from_log(records)
         s.wind = wind_from_log(records) or s.wind
+        s.calib.add(*observations_from_log(records))  # the tilt law fitted so far
+        s.calib.refit()
+        s.tracker.cal = s.calib.calibration()
         if len(meas):
             s.ogs, s.post = estimate(cfg, meas, s.wind, backend)
             s.map_history = [(float(r["map_east_m"]), float(r["map_north_m"]))

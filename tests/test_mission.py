@@ -727,7 +727,9 @@ def test_wind_far_from_the_autopilots_own_is_flagged(tmp_path, mismatch):
     stiff = Airframe(rotor_drag_ns_per_m=0.222 * base.rotor_drag_ns_per_m,
                      drag_area_m2=0.222 * base.drag_area_m2)
     cfg = make_cfg(flight={"max_iterations": 1, "min_iterations": 0},
-                   wind={"max_disagreement_mps": 1.0})
+                   # the law as configured: self-calibration would correct it from the
+                   # autopilot's wind (tests/test_wind_calibration.py)
+                   wind={"max_disagreement_mps": 1.0, "self_calibrate": False})
     veh = make_vehicle(cfg, env=PlumeEnv(wind=(4.0, 0.0)))
     if mismatch:
         veh.airframe = stiff
