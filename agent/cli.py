@@ -1,7 +1,8 @@
-"""`agent` command line: localize, fly, plan, calibrate-wind, config.
+"""`agent` command line: localize, fly, plan, export, calibrate-wind, config.
 
 Exit codes: 0 done; 1 mission ended without a usable estimate or on a fault; 2 bad input
-(config, measurement file, arguments) — the message names the file, line, key or column.
+(config, measurement file, arguments) — one line naming the file, line, key or column and
+the fix. Inputs and output paths are checked before any long computation.
 """
 
 from __future__ import annotations
@@ -16,11 +17,63 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.io.config import Config, ConfigError, config_from_dict, describe, fence_box, load_config
+from agent.io.args import (
+    ArgParser,
+    UsageError,
+    check_in_file,
+    check_out_dir,
+    check_out_file,
+    progress,
+    version,
+)
+from agent.io.config import (
+    Config,
+    ConfigError,
+    config_from_dict,
+    describe_yaml,
+    fence_box,
+    load_config,
+)
+
+MAVLINK_SCHEMES = ("udp", "udpin", "udpout", "tcp", "tcpin", "tcpout", "serial",
+                   "serial_flowcontrol")
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
 
-def _load_cfg(path: str | None) -> Config:
-    return load_config(path) if path else config_from_dict({})
+def _log_config(records: list[dict]) -> Config | None:
+    """The config a flight log recorded (its first `config` record), or None."""
+    cfgs = [r for r in records if r.get("type") == "config"]
+    return config_from_dict(cfgs[0]["config"]) if cfgs else None
+
+
+def _read_log(path: Path, flag: str) -> list[dict]:
+    """The records of an agent flight log; UsageError if it is missing or not one."""
+    from agent.io.flightlog import read_flightlog
+
+    check_in_file(path, flag, "an agent flight log (RUN_DIR/flight.jsonl)")
+    try:
+        records, _ = read_flightlog(path)
+    except OSError as exc:
+        raise UsageError(f"{flag} {path}: cannot read ({exc.strerror or exc})") from None
+    if not records:
+        raise UsageError(f"{flag} {path}: not an agent flight log (no JSON record with a "
+                         "'type' on any line); give RUN_DIR/flight.jsonl of `agent fly`")
+    return records
+
+
+def _mavlink_url(text: str) -> str:
+    """argparse type for --url: scheme://address with a scheme MAVSDK knows."""
+    scheme, sep, rest = text.partition("://")
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty; give a MAVLink URL such as "
+                                         "udpin://0.0.0.0:14540, or leave --url out to use "
+                                         "link.url of the config")
+    if not sep or scheme not in MAVLINK_SCHEMES or not rest.strip():
+        raise argparse.ArgumentTypeError(
+            f"got {text!r}; expected SCHEME://ADDRESS with SCHEME one of "
+            f"{', '.join(MAVLINK_SCHEMES)} (e.g. udpin://0.0.0.0:14540, "
+            "tcpout://127.0.0.1:5760, serial:///dev/ttyACM0:921600)")
+    return text
 
 
 def _summary(result: dict, cfg: Config, report=None) -> str:
@@ -51,17 +104,25 @@ def cmd_localize(args) -> int:
     from agent.io.measurements import InputError, read_measurements_csv
     from agent.localize import localize, wind_from_log, write_outputs
 
-    cfg = _load_cfg(args.config)
     path = Path(args.measurements)
+    is_log = path.suffix in (".jsonl", ".json")
+    if args.config is None and not is_log:
+        raise UsageError("--config is required for a measurement CSV (it sets the site's "
+                         "origin and bounds); only a flight.jsonl carries its own config")
+    cfg = load_config(args.config) if args.config else None
+    check_in_file(path, "--measurements", "a measurement CSV or a flight.jsonl")
+    check_out_dir(args.out)  # before the computation, not after it
     report, wind = None, None
-    if path.suffix in (".jsonl", ".json"):
-        if not path.exists():
-            raise InputError(path, "file not found")
+    if is_log:
         records, torn = read_flightlog(path)
-        if args.config is None:
-            cfgs = [r for r in records if r.get("type") == "config"]
-            if cfgs:
-                cfg = config_from_dict(cfgs[0]["config"])
+        if not records:
+            raise InputError(path, "not an agent flight log (no JSON record with a 'type'); "
+                             "give RUN_DIR/flight.jsonl, or a CSV with a .csv name")
+        if cfg is None:
+            cfg = _log_config(records)
+            if cfg is None:
+                raise InputError(path, "the flight log holds no config record; give --config "
+                                 "site.yaml")
         meas = measurements_from_log(records)
         if len(meas) == 0:
             raise InputError(path, "no 'reading' records in the flight log")
@@ -69,11 +130,14 @@ def cmd_localize(args) -> int:
         if torn:
             print(f"note: {torn} torn/corrupt line(s) in {path} skipped", file=sys.stderr)
     else:
+        assert cfg is not None
         meas, report = read_measurements_csv(path, Origin(cfg.site.origin.lat,
                                                           cfg.site.origin.lon),
                                              cfg.east_range, cfg.north_range)
     t0 = time.perf_counter()
-    post, wind = localize(meas, cfg, wind=wind)
+    post, wind = localize(meas, cfg, wind=wind,
+                          progress=lambda chunks: progress(chunks, desc="localize",
+                                                           unit="chunk"))
     elapsed = time.perf_counter() - t0
     result = write_outputs(args.out, post, wind, cfg, meas, title=f"localize {path.name}",
                            compute_s=elapsed, input=str(path))
@@ -149,7 +213,20 @@ def cmd_fly(args) -> int:
 
 
 def cmd_plan(args) -> int:
-    cfg = _load_cfg(args.config)
+    # every input and output checked before anything is printed or computed
+    plot = check_out_file(args.plot, "--plot", PLOT_SUFFIXES) if args.plot else None
+    qgc = check_out_file(args.qgc, "--qgc", (".plan",)) if args.qgc else None
+    records = _read_log(Path(args.log), "--log") if args.log else None
+    if args.config:
+        cfg = load_config(args.config)
+    elif records is not None:
+        cfg = _log_config(records)
+        if cfg is None:
+            raise UsageError(f"--log {args.log}: the log holds no config record; give "
+                             "--config site.yaml")
+    else:
+        raise UsageError("--config site.yaml is required (or --log RUN_DIR/flight.jsonl, "
+                         "whose recorded config is used)")
     f = cfg.flight
     fe, fn = fence_box(cfg)
     wps = [tuple(map(float, w)) for w in f.start_waypoints]
@@ -185,22 +262,29 @@ def cmd_plan(args) -> int:
     if t_max * use > 1.0 - f.min_battery:
         print("note: the worst case would reach flight.min_battery; the mission would end on "
               "the battery reserve")
-    if args.log:
-        _plan_from_log(cfg, Path(args.log))
-    if args.plot:
-        _plot_plan(cfg, wps, Path(args.plot))
-        print(f"wrote {args.plot}")
+    if records is not None:
+        _plan_from_log(cfg, Path(args.log), records)
+    if plot is not None:
+        from agent.io.plotting import plot_plan
+
+        plot_plan(plot, cfg)
+        print(f"wrote {plot}")
+    if qgc is not None:
+        from agent.io.export import qgc_plan
+
+        qgc.write_text(json.dumps(qgc_plan(cfg, args.firmware), indent=2))
+        print(f"wrote {qgc} ({len(wps)} waypoints at {f.altitude_m:g} m above home; open it "
+              "in QGroundControl: Plan > Open)")
     return 0 if ok else 2
 
 
-def _plan_from_log(cfg: Config, path: Path) -> None:
-    from agent.io.flightlog import measurements_from_log, read_flightlog
+def _plan_from_log(cfg: Config, path: Path, records: list[dict]) -> None:
+    from agent.io.flightlog import measurements_from_log
     from agent.localize import wind_from_log
     from agent.science.ogs import OneShotGridSearch
     from agent.science.planner import choose_next
     from agent.science.wind import WindSeries
 
-    records, _ = read_flightlog(path)
     meas = measurements_from_log(records)
     if len(meas) == 0:
         print(f"{path}: no readings yet; the next waypoint is the first start waypoint")
@@ -219,28 +303,59 @@ def _plan_from_log(cfg: Config, path: Path) -> None:
           f"{post.area95_m2:.0f} m^2 from {len(meas)} readings")
 
 
-def _plot_plan(cfg: Config, wps, out: Path) -> None:
-    import matplotlib
+HOVER_COLUMNS = ("roll_rad", "pitch_rad", "yaw_rad", "wind_east_mps", "wind_north_mps")
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fe, fn = fence_box(cfg)
-    fig, ax = plt.subplots(figsize=(6, 6))
-    (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
-    ax.add_patch(plt.Rectangle((e0, n0), e1 - e0, n1 - n0, fill=False, label="search area"))
-    ax.add_patch(plt.Rectangle((fe[0], fn[0]), fe[1] - fe[0], fn[1] - fn[0], fill=False,
-                               ls="--", ec="r", label="geofence"))
-    a = np.asarray(wps)
-    ax.plot(a[:, 0], a[:, 1], "o-")
-    for i, (e, n) in enumerate(a):
-        ax.annotate(str(i + 1), (e, n), textcoords="offset points", xytext=(4, 4))
-    ax.set_aspect("equal")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.legend()
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+def _read_hovers_csv(path: Path) -> dict[str, np.ndarray]:
+    """The hovers CSV (one row per hover: mean attitude, rad; known wind, m/s toward) as
+    columns; InputError naming the line/column and the fix. A UTF-8 BOM, blank lines and
+    `#` comments are accepted, as in the measurement CSV."""
+    import csv
+
+    from agent.io.measurements import InputError, delimiter_problem
+
+    if not path.is_file():
+        raise InputError(path, "file not found; give a CSV with one row per hover "
+                         f"({','.join(HOVER_COLUMNS)})")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(path, f"not a UTF-8 text file ({exc.reason}); expected a CSV") from None
+    rows = [(i + 1, ln) for i, ln in enumerate(text.splitlines())
+            if ln.strip() and not ln.lstrip().startswith("#")]
+    if not rows:
+        raise InputError(path, f"file is empty; expected a header line {','.join(HOVER_COLUMNS)} "
+                         "and one row per hover")
+    hline, htext = rows[0]
+    header = [h.strip().lower() for h in next(csv.reader([htext]))]
+    problem = delimiter_problem(header, htext)
+    if problem:
+        raise InputError(path, problem, line=hline)
+    missing = [c for c in HOVER_COLUMNS if c not in header]
+    if missing:
+        raise InputError(path, f"missing column(s) {', '.join(missing)}; need "
+                         f"{','.join(HOVER_COLUMNS)} (one row per hover: mean attitude, known "
+                         f"wind); header is: {','.join(header)}", line=hline)
+    if len(rows) < 2:
+        raise InputError(path, "no data rows after the header; give one row per hover (calm "
+                         "hovers fix the attitude bias, windy ones the law)")
+    cols: dict[str, list[float]] = {c: [] for c in HOVER_COLUMNS}
+    for line, ln in rows[1:]:
+        cells = next(csv.reader([ln]))
+        if len(cells) != len(header):
+            raise InputError(path, f"{len(cells)} cells, the header has {len(header)}; every "
+                             "row needs one cell per column", line=line)
+        for c in HOVER_COLUMNS:
+            cell = cells[header.index(c)].strip()
+            try:
+                v = float(cell)
+            except ValueError:
+                v = math.nan
+            if not math.isfinite(v):
+                raise InputError(path, f"got {cell!r}; every cell must be a finite number",
+                                 line=line, column=c)
+            cols[c].append(v)
+    return {c: np.asarray(v) for c, v in cols.items()}
 
 
 def cmd_calibrate(args) -> int:
@@ -248,24 +363,8 @@ def cmd_calibrate(args) -> int:
     from agent.science.wind import fit_calibration
 
     path = Path(args.hovers)
-    if not path.is_file():
-        raise InputError(path, "file not found; give a CSV with one row per hover")
-    try:
-        data = np.genfromtxt(path, delimiter=",", names=True, ndmin=1)
-    except ValueError as exc:
-        raise InputError(path, f"not a readable CSV ({exc})") from None
-    need = ("roll_rad", "pitch_rad", "yaw_rad", "wind_east_mps", "wind_north_mps")
-    missing = [c for c in need if c not in (data.dtype.names or ())]
-    if missing:
-        print(f"{args.hovers}: missing column(s) {', '.join(missing)}; need "
-              f"{','.join(need)} (one row per hover: mean attitude, known wind)",
-              file=sys.stderr)
-        return 2
-    for c in need:
-        bad = np.flatnonzero(~np.isfinite(data[c]))
-        if bad.size:
-            raise InputError(path, f"empty or non-numeric cell in data row {bad[0] + 1}; every "
-                             "cell must be a finite number", column=c)
+    data = _read_hovers_csv(path)
+    need = HOVER_COLUMNS
     try:
         cal = fit_calibration(*(data[c] for c in need))
     except ValueError as exc:
@@ -278,40 +377,104 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="agent", description=__doc__.splitlines()[0])
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    p = sub.add_parser("localize", help="estimate the leak from a recorded flight")
-    p.add_argument("--config", help="site.yaml (default: built-in defaults; for a "
-                   "flight.jsonl, the config it recorded)")
-    p.add_argument("--measurements", required=True, help="CSV or flight.jsonl")
-    p.add_argument("--out", required=True, help="output directory")
+def cmd_export(args) -> int:
+    from agent.io.export import export_run
+
+    run = Path(args.run_dir)
+    if not run.is_dir():
+        raise UsageError(f"RUN_DIR {run}: not a directory; give the run directory of "
+                         "`agent fly` (it holds flight.jsonl and result.json)")
+    check_in_file(run / "result.json", "RUN_DIR", "a run directory that holds result.json")
+    out = check_out_dir(args.out)
+    paths = export_run(args.run_dir, out)
+    for pth in paths:
+        print(f"wrote {pth}")
+    if (out / "readings.csv").exists():
+        print(f"re-run the estimate: agent localize --config {out / 'site.yaml'} "
+              f"--measurements {out / 'readings.csv'} --out DIR")
+    return 0
+
+
+def cmd_config(args) -> int:
+    print(describe_yaml(), end="")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = ArgParser(prog="agent", description=__doc__.splitlines()[0],
+                   epilog="`agent CMD --help` for each command; exit 2 = bad input.")
+    ap.add_argument("--version", action="version", version=f"agent (gasleak-agent) {version()}")
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="CMD", parser_class=ArgParser)
+    p = sub.add_parser("localize", help="estimate the leak from a recorded flight",
+                       description="Estimate the leak from a measurement CSV or a flight.jsonl; "
+                       "writes result.json, map.png and posterior.npz into --out.")
+    p.add_argument("--config", metavar="SITE.yaml", help="the site config (required for a CSV; "
+                   "for a flight.jsonl, default: the config it recorded)")
+    p.add_argument("--measurements", required=True, metavar="FILE",
+                   help="measurement CSV (t_s,east_m,north_m,gas,wind_east_mps,wind_north_mps "
+                   "or lat,lon / roll_rad,pitch_rad,yaw_rad) or an agent flight.jsonl")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory (created; checked before computing)")
     p.set_defaults(fn=cmd_localize)
-    p = sub.add_parser("fly", help="fly a search mission over MAVLink")
-    p.add_argument("--config", help="site.yaml (required unless --resume: then the config "
-                   "recorded in the run's log)")
-    p.add_argument("--url", help="override link.url, e.g. udpin://127.0.0.1:14540")
-    p.add_argument("--run-dir", help="where flight.jsonl, result.json, map.png go")
+    p = sub.add_parser("fly", help="fly a search mission over MAVLink",
+                       description="Fly a search mission: hover, read, estimate, plan, until "
+                       "converged or out of budget.")
+    p.add_argument("--config", metavar="SITE.yaml", help="the site config (required unless "
+                   "--resume: then the config recorded in the run's log)")
+    p.add_argument("--url", type=_mavlink_url, help="MAVLink URL, overrides link.url: "
+                   "udpin://0.0.0.0:14540 (PX4 SITL), tcpout://127.0.0.1:5760 (ArduPilot "
+                   "SITL), serial:///dev/ttyACM0:921600")
+    p.add_argument("--run-dir", metavar="DIR", help="where flight.jsonl, result.json, map.png "
+                   "go (default: runs/<time>)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue the mission in RUN_DIR after "
                    "an agent restart (vehicle airborne, in the agent's mode)")
     p.add_argument("--quiet", action="store_true", help="no live terminal display")
     p.set_defaults(fn=cmd_fly)
-    p = sub.add_parser("plan", help="dry run: check and show the start waypoints")
-    p.add_argument("--config", required=True)
-    p.add_argument("--log", help="a flight.jsonl: show the next waypoint from it")
-    p.add_argument("--plot", help="write a PNG of the plan")
+    p = sub.add_parser("plan", help="dry run: check and show the start waypoints",
+                       description="Check the start waypoints against the fence, leg limit, "
+                       "time and battery budget; optionally draw them, export them to "
+                       "QGroundControl, or show the next waypoint from a flight so far.")
+    p.add_argument("--config", metavar="SITE.yaml", help="the site config (default with "
+                   "--log: the config the log recorded)")
+    p.add_argument("--log", metavar="FLIGHT.jsonl", help="an agent flight log: show the next "
+                   "waypoint each rule would choose from it")
+    p.add_argument("--plot", metavar="FILE", help="draw the plan (.png, .pdf or .svg)")
+    p.add_argument("--qgc", metavar="FILE.plan", help="write the start waypoints as a "
+                   "QGroundControl plan (waypoints at flight.altitude_m above home)")
+    p.add_argument("--firmware", choices=("px4", "ardupilot"), default="px4",
+                   help="autopilot the QGroundControl plan is for (default: px4)")
     p.set_defaults(fn=cmd_plan)
-    p = sub.add_parser("calibrate-wind", help="fit the tilt->speed law from known-wind hovers")
-    p.add_argument("--hovers", required=True, help="CSV: roll_rad,pitch_rad,yaw_rad,"
-                   "wind_east_mps,wind_north_mps per hover")
+    p = sub.add_parser("export", help="a run's readings and estimate for spreadsheets, GIS "
+                       "and Google Earth",
+                       description="Write readings.csv (+ site.yaml; `agent localize` reads "
+                       "them back), estimate.geojson (WGS84: source, 50%%/95%% credible "
+                       "regions, flight path) and estimate.kml from a run directory.")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="the run directory of `agent fly`")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
+    p.set_defaults(fn=cmd_export)
+    p = sub.add_parser("calibrate-wind", help="fit the tilt->speed law from known-wind hovers",
+                       description="Fit speed = k * tan(tilt)^p and the attitude bias from "
+                       "hovers in known wind; prints the wind: block for site.yaml.")
+    p.add_argument("--hovers", required=True, metavar="CSV", help="one row per hover: "
+                   "roll_rad,pitch_rad,yaw_rad (mean attitude), wind_east_mps,wind_north_mps "
+                   "(known wind, toward)")
     p.set_defaults(fn=cmd_calibrate)
-    p = sub.add_parser("config", help="print every config key with its default")
-    p.set_defaults(fn=lambda a: print(describe()) or 0)
-    args = ap.parse_args(argv)
+    p = sub.add_parser("config", help="print a commented site.yaml with every key's default",
+                       description="Print every config key with its default and meaning as "
+                       "a YAML config: `agent config > site.yaml`, then edit the site.")
+    p.set_defaults(fn=cmd_config)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     from agent.io.measurements import InputError
 
     try:
         return int(args.fn(args))
+    except UsageError as e:
+        print(f"agent {args.cmd}: error: {e}", file=sys.stderr)
+        return 2
     except (ConfigError, InputError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

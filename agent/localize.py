@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
@@ -66,16 +67,23 @@ def wind_from_log(records: list[dict]) -> WindSeries | None:
 
 
 def localize(meas: Measurements, cfg: Config, backend: str = "numba",
-             wind: WindSeries | None = None) -> tuple[Posterior, WindSeries]:
+             wind: WindSeries | None = None,
+             progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None,
+             ) -> tuple[Posterior, WindSeries]:
     """One offline OGS run over all readings (sorted by time). `wind` defaults to the one
-    derived from the readings (`wind_series`)."""
+    derived from the readings (`wind_series`). `progress` wraps the chunks of reading
+    indices the simulation advances through (a progress bar); the result does not depend
+    on the chunking, since the simulation only moves forward."""
     if len(meas) == 0:
         raise ValueError("no readings to localize from")
     wind = wind if wind is not None else wind_series(meas, cfg)
     first = wind(float(meas.t_s[0]))
     ogs = OneShotGridSearch(cfg, float(meas.t_s[0]), first_wind_mps=float(np.hypot(*first)),
                             backend=backend)
-    ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
+    chunks = np.array_split(np.arange(len(meas)), min(len(meas), 40))
+    for idx in (progress(chunks) if progress is not None else chunks):
+        ogs.add_readings(meas.t_s[idx], meas.east_m[idx], meas.north_m[idx], meas.gas[idx],
+                         wind)
     return ogs.posterior(), wind
 
 

@@ -409,12 +409,29 @@ def _leaf_keys(cls=Config, prefix: str = "") -> list[str]:
     return out
 
 
-def test_config_prints_every_key(capsys) -> None:
+def test_config_prints_a_commented_yaml_that_is_a_valid_config(tmp_path, capsys) -> None:
+    """`agent config > site.yaml` starts a config: every leaf key once, each with a comment,
+    and loading the file back gives exactly the defaults."""
+    from agent.io.config import load_config
+
     assert main(["config"]) == 0
-    printed = {ln.split(" = ", 1)[0] for ln in capsys.readouterr().out.splitlines()}
-    keys = _leaf_keys()
-    assert len(keys) > 40
-    assert set(keys) <= printed
+    text = capsys.readouterr().out
+    site = tmp_path / "site.yaml"
+    site.write_text(text)
+    assert load_config(site) == Config()
+    data = yaml.safe_load(text)
+
+    def leaves(d: dict, prefix: str = "") -> list[str]:
+        return [k for key, v in d.items() for k in (
+            leaves(v, f"{prefix}{key}.") if isinstance(v, dict) else [prefix + key])]
+
+    assert sorted(leaves(data)) == sorted(_leaf_keys())
+    value_lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith(
+        "#")]
+    assert all("  # " in ln for ln in value_lines)  # every key and section explained
+    # an edited copy is read as edited (the comments do not swallow values)
+    site.write_text(text.replace("altitude_m: 4.0", "altitude_m: 6.5"))
+    assert load_config(site).flight.altitude_m == 6.5
 
 
 def test_sim_harness_command_dispatches_to_each_tool(capsys):

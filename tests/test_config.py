@@ -230,10 +230,13 @@ def test_bad_value_in_file_names_file_and_key(tmp_path: Path) -> None:
     assert "info, map" in msg
 
 
-def test_empty_file_gives_defaults(tmp_path: Path) -> None:
-    p = tmp_path / "empty.yaml"
-    p.write_text("# nothing set\n")
-    assert load_config(p) == Config()
+def test_empty_file_is_an_error_naming_the_fix(tmp_path: Path) -> None:
+    """An empty (or comments-only) file must not silently mean the built-in example site."""
+    for text in ("", "# nothing set\n", "\n\n"):
+        p = tmp_path / "empty.yaml"
+        p.write_text(text)
+        with pytest.raises(ConfigError, match=r"empty.yaml: the config is empty; .*agent config"):
+            load_config(p)
 
 
 def test_yaml_round_trip(tmp_path: Path) -> None:

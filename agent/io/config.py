@@ -400,11 +400,54 @@ def load_config(path: str | Path) -> Config:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+        where = getattr(exc, "problem_mark", None)
+        line = f" at line {where.line + 1}" if where is not None else ""
+        what = " ".join(str(getattr(exc, "problem", None) or exc).split())
+        raise ConfigError(f"{path}: not valid YAML{line} ({what}); check the indentation and "
+                          "the colons") from None
+    if data is None:
+        # An empty file silently meaning the built-in example site would fly the wrong place.
+        raise ConfigError(f"{path}: the config is empty; write one with `agent config > "
+                          f"{path.name}` and set site.origin, site.east_m and site.north_m")
     try:
         return config_from_dict(data)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
+
+
+def describe_yaml() -> str:
+    """Every key with its default, as a commented YAML document that is itself a valid config
+    (`agent config > site.yaml`): one line per key, its meaning and unit as the comment."""
+    out = ["# gasleak-agent site config: every key with its default (`agent config`).",
+           "# Units: metres, seconds, m/s; positions are local east/north metres about",
+           "# site.origin (WGS84); wind vectors point where the air moves TOWARD.",
+           "# Set at least site.origin, site.east_m and site.north_m; delete what you keep",
+           "# at its default."]
+
+    def scalar(value) -> str:
+        return yaml.safe_dump(value, default_flow_style=True, width=10_000).strip().removesuffix(
+            "\n...").strip()
+
+    def walk(cls, indent: int) -> None:
+        for f in dataclasses.fields(cls):
+            typ = _type_of(cls, f.name)
+            pad = "  " * indent
+            doc = f.metadata.get("doc", "")
+            if dataclasses.is_dataclass(typ):
+                if indent == 0:
+                    out.append("")
+                out.append(f"{pad}{f.name}:  # {doc}")
+                walk(typ, indent + 1)
+                continue
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            extra = ""
+            choices = f.metadata.get("choices")
+            if choices:
+                extra = f" [{' | '.join(map(str, choices))}]"
+            out.append(f"{pad}{f.name}: {scalar(default)}  # {doc}{extra}")
+
+    walk(Config, 0)
+    return "\n".join(out) + "\n"
 
 
 def describe() -> str:

@@ -188,6 +188,18 @@ class LoadReport:
         return s
 
 
+def delimiter_problem(header: list[str], header_text: str) -> str | None:
+    """Why a header that parsed as one cell is not comma-separated (semicolon, tab), or None:
+    the real cause, instead of 'column t_s missing' quoting a header that has it."""
+    if len(header) != 1:
+        return None
+    for sep, name in ((";", "semicolons"), ("\t", "tabs"), ("|", "bars")):
+        if sep in header_text:
+            return (f"the columns are separated by {name}, not commas; save the file as "
+                    "comma-separated CSV (in a spreadsheet: CSV UTF-8, comma delimited)")
+    return None
+
+
 def _reason_key(reason: str) -> str:
     return reason.split(":", 1)[0]
 
@@ -226,6 +238,9 @@ def read_measurements_csv(
 
     header_line, header_text = content[0]
     header = [h.strip().lower() for h in next(csv.reader([header_text]))]
+    problem = delimiter_problem(header, header_text)
+    if problem:
+        raise InputError(p, problem, line=header_line)
     col_index: dict[str, int] = {}
     for j, name in enumerate(header):
         if not name:
@@ -368,8 +383,8 @@ def read_measurements_csv(
         lines = ", ".join(str(ln) for ln, _ in skipped[:5]) + (", ..." if n_skip > 5 else "")
         raise InputError(
             p, f"{n_skip} of {rows_read} data rows skipped ({why}; lines {lines}), more than "
-            f"the allowed {max_skip_fraction:.0%}; fix the gas/wind cells or raise "
-            "max_skip_fraction")
+            f"the allowed {max_skip_fraction:.0%}; fix those gas/wind cells (a number in each) "
+            "or delete those rows")
 
     meas = Measurements(**{name: np.asarray(v, dtype=float) for name, v in out.items()})
     wind_source = "+".join(s for s, ok in (("wind", has_wind_cols), ("attitude", has_att_cols))

@@ -1,7 +1,12 @@
-"""map.png: the posterior over candidate source cells, the flight, readings and wind.
+"""map.png (the posterior over candidate source cells, the flight, readings and wind) and
+plan.png (the start waypoints, fence, home).
 
 Rendering uses matplotlib's Agg canvas directly (no pyplot, no display, no global backend
-state), so it works headless and from any thread.
+state), so it works headless and from any thread. Layout rules, so a map reads at a glance:
+readings are drawn on top of the waypoint squares; the legend sits below the axes (it
+covers nothing) and lists only what is drawn; the wind inset goes in a corner of the axes
+that holds no data (readings, path, waypoints, estimate, probable cells), else outside the
+axes, and its arrow colours (time) have their own labelled colour bar.
 """
 
 from __future__ import annotations
@@ -30,8 +35,8 @@ def plot_map(
     waypoints_en: np.ndarray | None = None,
     credible95_mask: np.ndarray | None = None,
     title: str = "",
-) -> None:
-    """Render the source-location map to a PNG at ``path``.
+):
+    """Render the source-location map to a PNG at ``path``; returns the matplotlib Figure.
 
     ``posterior``: (n_north, n_east) probabilities over candidate cells whose edges are
     ``east_edges`` (n_east+1) and ``north_edges`` (n_north+1), m in the local frame.
@@ -41,6 +46,7 @@ def plot_map(
     reading, as arrows at the reading positions. ``map_en``/``truth_en``: (east, north) m.
     ``path_en``: (p, 2) flown path, m. ``waypoints_en``: (w, 2), numbered from 1.
     ``credible95_mask``: (n_north, n_east) bool, outlined. Any optional input may be None.
+    The wind inset is the axes child with label "wind inset".
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.collections import LineCollection
@@ -62,6 +68,15 @@ def plot_map(
     ax = fig.add_subplot(1, 1, 1)
     handles: list = []
     n_cbar = 0
+    pad_e = 0.03 * max(se1 - se0, 1.0)
+    pad_n = 0.03 * max(sn1 - sn0, 1.0)
+    xlim = (min(se0, ee[0]) - pad_e, max(se1, ee[-1]) + pad_e)
+    ylim = (min(sn0, ne[0]) - pad_n, max(sn1, ne[-1]) + pad_n)
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
+    ax.set_aspect("equal", adjustable="box")  # keeps the limits: axes fraction is linear
+    occupied: list[np.ndarray] = [  # (k, 2) data points the inset must not cover
+        np.asarray([p], dtype=float) for p in (map_en, truth_en) if p is not None]
 
     def colorbar(mappable, label: str) -> None:
         # Colourbars as insets in axes coordinates, so they follow the equal-aspect box.
@@ -72,6 +87,10 @@ def plot_map(
 
     finite = post[np.isfinite(post)]
     vmax = float(finite.max()) if finite.size and finite.max() > 0 else 1.0
+    if finite.size and finite.max() > 0:  # the visibly probable cells
+        ii, jj = np.nonzero(np.nan_to_num(post) >= 0.05 * vmax)
+        occupied.append(np.column_stack([0.5 * (ee[jj] + ee[jj + 1]),
+                                         0.5 * (ne[ii] + ne[ii + 1])]))
     mesh = ax.pcolormesh(ee, ne, np.ma.masked_invalid(post), cmap="Blues", shading="flat",
                          vmin=0.0, vmax=vmax, zorder=0)
     colorbar(mesh, "posterior probability per cell")
@@ -99,19 +118,22 @@ def plot_map(
     if path_en is not None:
         pe = np.asarray(path_en, dtype=float).reshape(-1, 2)
         if pe.size:
+            occupied.append(pe)
             ax.plot(pe[:, 0], pe[:, 1], color="k", lw=1.0, alpha=0.8, zorder=4)
             handles.append(Line2D([], [], color="k", lw=1.0, label="flown path"))
 
     if waypoints_en is not None:
         wp = np.asarray(waypoints_en, dtype=float).reshape(-1, 2)
         if wp.size:
-            ax.plot(wp[:, 0], wp[:, 1], ls="none", marker="s", ms=5, mfc="white", mec="k",
-                    zorder=6)
+            occupied.append(wp)
+            # under the readings (zorder 6 > 5): a hover's readings sit on its waypoint
+            ax.plot(wp[:, 0], wp[:, 1], ls="none", marker="s", ms=9, mfc="white", mec="k",
+                    zorder=5, label="_waypoints")
             for i, (we, wn) in enumerate(wp, start=1):
-                ax.annotate(str(i), (we, wn), xytext=(4, 4), textcoords="offset points",
+                ax.annotate(str(i), (we, wn), xytext=(5, 5), textcoords="offset points",
                             fontsize=8, fontweight="bold", zorder=7,
                             path_effects=[withStroke(linewidth=2.5, foreground="white")])
-            handles.append(Line2D([], [], ls="none", marker="s", ms=5, mfc="white", mec="k",
+            handles.append(Line2D([], [], ls="none", marker="s", ms=7, mfc="white", mec="k",
                                   label="waypoints (numbered)"))
 
     mx = my = None
@@ -121,16 +143,17 @@ def plot_map(
         if mx.shape != my.shape:
             raise ValueError(f"meas_east/meas_north length mismatch: {mx.shape} vs {my.shape}")
         if mx.size:
+            occupied.append(np.column_stack([mx, my]))
             if meas_gas is not None:
                 g = np.asarray(meas_gas, dtype=float).ravel()
                 if g.shape != mx.shape:
                     raise ValueError(f"meas_gas length {g.size} != {mx.size} positions")
                 sc = ax.scatter(mx, my, c=np.ma.masked_invalid(g), cmap="YlOrRd", s=18,
-                                edgecolors="k", linewidths=0.3, zorder=5)
+                                edgecolors="k", linewidths=0.3, zorder=6, label="_readings")
                 colorbar(sc, "gas reading (raw)")
             else:
                 ax.scatter(mx, my, color="tab:orange", s=14, edgecolors="k", linewidths=0.3,
-                           zorder=5)
+                           zorder=6, label="_readings")
             handles.append(Line2D([], [], ls="none", marker="o", ms=5, mfc="tab:orange",
                                   mec="k", label="readings"))
 
@@ -149,18 +172,33 @@ def plot_map(
                 idx = np.flatnonzero(sel)[::step]
                 if idx.size:
                     span = max(se1 - se0, sn1 - sn0, 1e-9)
-                    q = ax.quiver(mx[idx], my[idx], wx[idx], wy[idx], color="tab:purple",
-                                  angles="xy", scale_units="xy", scale=ref / (0.06 * span),
-                                  width=0.003, zorder=6)
-                    ax.quiverkey(q, 0.86, 0.04, ref, f"wind toward, {ref:.1f} m/s",
-                                 labelpos="W", coordinates="axes", fontproperties={"size": 7})
+                    ax.quiver(mx[idx], my[idx], wx[idx], wy[idx], color="tab:purple",
+                              angles="xy", scale_units="xy", scale=ref / (0.06 * span),
+                              width=0.003, zorder=6.5)
+                    handles.append(Line2D([], [], color="tab:purple", marker=r"$\rightarrow$",
+                                          ls="none", ms=10,
+                                          label=f"wind at the reading (toward; {ref:.1f} m/s "
+                                          f"= {0.06 * span:.0f} m)"))
             # Inset: every estimate as an arrow from the origin, coloured by time.
-            ins = ax.inset_axes([0.73, 0.73, 0.25, 0.25])
+            frac = (np.concatenate(occupied) - [xlim[0], ylim[0]]) / [
+                xlim[1] - xlim[0], ylim[1] - ylim[0]] if occupied else np.zeros((0, 2))
+            x0, y0, w, h = inset_bounds(frac, 0.25, 0.36,
+                                        outside_x=1.02 + 0.15 * n_cbar + 0.08)
+            # the footprint holds the colour bar (bottom), the arrows and the title (top)
+            ins = ax.inset_axes([x0, y0 + 0.2 * h, w, 0.62 * h])
+            ins.set_label("wind inset")
             ins.set_facecolor((1, 1, 1, 0.85))
             tt = wt[ok]
-            cols = tt if np.all(np.isfinite(tt)) else np.arange(tt.size, dtype=float)
-            ins.quiver(np.zeros(ok.sum()), np.zeros(ok.sum()), wx[ok], wy[ok], cols,
-                       cmap="viridis", angles="xy", scale_units="xy", scale=1.0, width=0.015)
+            timed = bool(np.all(np.isfinite(tt)))
+            cols = tt if timed else np.arange(tt.size, dtype=float)
+            qi = ins.quiver(np.zeros(ok.sum()), np.zeros(ok.sum()), wx[ok], wy[ok], cols,
+                            cmap="viridis", angles="xy", scale_units="xy", scale=1.0,
+                            width=0.015)
+            cb = fig.colorbar(qi, cax=ins.inset_axes([0.0, -0.2, 1.0, 0.06]),
+                              orientation="horizontal")
+            cb.set_label("arrow colour: time, s (vehicle clock)" if timed
+                         else "arrow colour: estimate number", fontsize=6)
+            cb.ax.tick_params(labelsize=5)
             lim = 1.15 * ref
             ins.set_xlim(-lim, lim)
             ins.set_ylim(-lim, lim)
@@ -169,9 +207,8 @@ def plot_map(
             ins.axvline(0, color="0.7", lw=0.5)
             ins.tick_params(labelsize=6)
             mean_e, mean_n = float(np.mean(wx[ok])), float(np.mean(wy[ok]))
-            ins.set_title(f"wind toward, m/s\nmean ({mean_e:.1f}, {mean_n:.1f})", fontsize=7)
-            handles.append(Line2D([], [], color="tab:purple", marker=r"$\rightarrow$", ls="none",
-                                  ms=10, label="wind toward, m/s"))
+            ins.set_title(f"wind estimates (toward, m/s;\neast, north); mean "
+                          f"({mean_e:.1f}, {mean_n:.1f})", fontsize=7)
 
     if map_en is not None:
         ax.plot([map_en[0]], [map_en[1]], ls="none", marker="X", ms=13, mfc="red", mec="white",
@@ -184,20 +221,93 @@ def plot_map(
         handles.append(Line2D([], [], ls="none", marker="*", ms=12, mfc="gold", mec="k",
                               label=f"true source ({truth_en[0]:.1f}, {truth_en[1]:.1f}) m"))
 
-    pad_e = 0.03 * max(se1 - se0, 1.0)
-    pad_n = 0.03 * max(sn1 - sn0, 1.0)
-    ax.set_xlim(min(se0, ee[0]) - pad_e, max(se1, ee[-1]) + pad_e)
-    ax.set_ylim(min(sn0, ne[0]) - pad_n, max(sn1, ne[-1]) + pad_n)
-    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     if title:
         ax.set_title(title)
-    ax.legend(handles=handles, loc="lower left", fontsize=7, framealpha=0.85)
+    _legend_below(ax, handles)
 
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, format="png", bbox_inches="tight")
+    return fig
 
 
-__all__ = ["plot_map"]
+def _legend_below(ax, handles: list) -> None:
+    """The legend under the axes (below the x label): it covers nothing that is drawn."""
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.12),
+              ncol=min(3, max(1, len(handles))), fontsize=7, frameon=False)
+
+
+def inset_bounds(points_frac: np.ndarray, width: float, height: float,
+                 outside_x: float = 1.3) -> list[float]:
+    """[x0, y0, w, h] in axes fractions for an inset footprint: the first of the corners
+    top-right, top-left, bottom-right, bottom-left whose box (with a small margin) holds
+    none of `points_frac` ((k, 2) axes fractions), else outside the axes at x = `outside_x`
+    (right of the colour bars), top-aligned."""
+    pts = np.asarray(points_frac, dtype=float).reshape(-1, 2)
+    m = 0.03
+    corners = ((0.98 - width, 0.98 - height), (0.02, 0.98 - height), (0.98 - width, 0.02),
+               (0.02, 0.02))
+    for x0, y0 in corners:
+        inside = ((pts[:, 0] >= x0 - m) & (pts[:, 0] <= x0 + width + m)
+                  & (pts[:, 1] >= y0 - m) & (pts[:, 1] <= y0 + height + m))
+        if not inside.any():
+            return [x0, y0, width, height]
+    return [outside_x, 1.0 - height, width, height]
+
+
+def plot_plan(path: str | os.PathLike, cfg, home_en: tuple[float, float] = (0.0, 0.0)):
+    """plan.png (or .pdf/.svg by suffix): the search area, the geofence, home (local
+    `home_en`, m; default the site origin) and the start waypoints in order from the start
+    (waypoint 1), with a title and the legend outside the axes. Returns the Figure."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Polygon, Rectangle
+
+    from agent.io.config import fence_box
+
+    f = cfg.flight
+    (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
+    wps = np.asarray(f.start_waypoints, dtype=float).reshape(-1, 2)
+    fig = Figure(figsize=(7.0, 6.5), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.add_patch(Rectangle((e0, n0), e1 - e0, n1 - n0, fill=False, ec="0.3", lw=1.2,
+                           label="search area", zorder=1))
+    if cfg.fence.polygon:
+        ax.add_patch(Polygon(np.asarray(cfg.fence.polygon, dtype=float), closed=True,
+                             fill=False, ls="--", ec="r", label="geofence", zorder=1))
+    else:
+        (fe0, fe1), (fn0, fn1) = fence_box(cfg)
+        ax.add_patch(Rectangle((fe0, fn0), fe1 - fe0, fn1 - fn0, fill=False, ls="--", ec="r",
+                               label="geofence", zorder=1))
+    ax.plot([home_en[0], wps[0, 0]], [home_en[1], wps[0, 1]], ls=":", color="0.4", zorder=2,
+            label="to the start")
+    ax.plot(wps[:, 0], wps[:, 1], "-", color="tab:blue", zorder=3, label="start legs")
+    ax.plot(wps[:, 0], wps[:, 1], ls="none", marker="s", ms=8, mfc="white", mec="tab:blue",
+            zorder=4, label="waypoints (numbered)")
+    for i, (e, n) in enumerate(wps, start=1):
+        ax.annotate(str(i), (e, n), textcoords="offset points", xytext=(5, 5), fontsize=9,
+                    fontweight="bold", zorder=6)
+    ax.plot([wps[0, 0]], [wps[0, 1]], ls="none", marker="o", ms=13, mfc="none",
+            mec="tab:green", mew=2.0, zorder=5, label="start (waypoint 1)")
+    ax.plot([home_en[0]], [home_en[1]], ls="none", marker="^", ms=11, mfc="k", mec="white",
+            zorder=5, label=f"home ({home_en[0]:g}, {home_en[1]:g}) m, assumed")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    total = float(np.hypot(*np.diff(wps, axis=0).T).sum()) if len(wps) > 1 else 0.0
+    ax.set_title(f"start plan: {len(wps)} waypoints, {total:.0f} m at {f.altitude_m:g} m "
+                 f"above home\norigin {cfg.site.origin.lat:.6f}, {cfg.site.origin.lon:.6f} "
+                 "(WGS84)", fontsize=10)
+    handles, labels = ax.get_legend_handles_labels()
+    del labels
+    _legend_below(ax, handles or [Line2D([], [])])
+    out = Path(path)
+    fig.savefig(out, bbox_inches="tight")
+    return fig
+
+
+__all__ = ["plot_map", "plot_plan", "inset_bounds"]
