@@ -83,3 +83,120 @@ def test_shape_mismatch_raises(tmp_path: Path) -> None:
     with pytest.raises(ValueError):
         plot_map(tmp_path / "x.png", east_edges=ee, north_edges=ne, posterior=post.T,
                  site_east=(0, 200), site_north=(-50, 75))
+
+
+# --- what is drawn: layout rules a reader relies on ------------------------------------------
+
+
+def _site_grid():
+    ee = np.linspace(0.0, 80.0, 41)
+    ne = np.linspace(0.0, 80.0, 41)
+    ce, cn = np.meshgrid(0.5 * (ee[:-1] + ee[1:]), 0.5 * (ne[:-1] + ne[1:]))
+    post = np.exp(-((ce - 40.0) ** 2 + (cn - 30.0) ** 2) / (2 * 6.0**2))
+    return ee, ne, post / post.sum()
+
+
+def _flight_map(tmp_path: Path, wps: np.ndarray, per_reading_wind: bool = False):
+    ee, ne, post = _site_grid()
+    me, mn = np.repeat(wps[:, 0], 4), np.repeat(wps[:, 1], 4)
+    k = me.size if per_reading_wind else 6
+    wind = (np.linspace(0.0, 300.0, k), np.full(k, 2.0), np.linspace(-1.0, 1.0, k))
+    return plot_map(tmp_path / "map.png", east_edges=ee, north_edges=ne, posterior=post,
+                    site_east=(0, 80), site_north=(0, 80), meas_east=me, meas_north=mn,
+                    meas_gas=np.linspace(420, 600, me.size), wind=wind, map_en=(40.0, 30.0),
+                    path_en=wps, waypoints_en=wps, credible95_mask=_mask95(post))
+
+
+def _inset(fig):
+    ax = fig.axes[0]
+    (ins,) = [c for c in ax.child_axes if c.get_label() == "wind inset"]
+    return ax, ins
+
+
+def _covered(fig, ins, pts: np.ndarray) -> np.ndarray:
+    """Which data points (k, 2) fall inside the inset as drawn (title, colour bar included)."""
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    boxes = [ins.get_tightbbox(r)] + [c.get_tightbbox(r) for c in ins.child_axes]
+    xy = fig.axes[0].transData.transform(pts)
+    return np.array([any(b.contains(x, y) for b in boxes) for x, y in xy])
+
+
+WPS = np.array([[20, 20], [60, 20], [75, 75], [40, 40], [30, 60]], dtype=float)
+
+
+def test_readings_drawn_over_the_waypoint_squares(tmp_path: Path) -> None:
+    fig = _flight_map(tmp_path, WPS)
+    ax = fig.axes[0]
+    (readings,) = [c for c in ax.collections if c.get_label() == "_readings"]
+    (squares,) = [ln for ln in ax.lines if ln.get_label() == "_waypoints"]
+    assert readings.get_zorder() > squares.get_zorder()
+    assert np.allclose(readings.get_offsets()[::4], WPS)  # the readings sit on the squares
+
+
+def test_wind_inset_leaves_every_data_point_visible(tmp_path: Path) -> None:
+    """Waypoint 3 and its readings at (75, 75), where the inset used to be."""
+    fig = _flight_map(tmp_path, WPS)
+    ax, ins = _inset(fig)
+    assert not _covered(fig, ins, np.vstack([WPS, [[40.0, 30.0]]])).any()
+    # it was moved: not the top-right corner, which holds waypoint 3
+    x0, y0 = ins.get_position().x0, ins.get_position().y0
+    axb = ax.get_position()
+    assert not (x0 > axb.x0 + 0.5 * axb.width and y0 > axb.y0 + 0.5 * axb.height)
+    # and explained: arrow colours have a labelled colour bar
+    (cbar,) = ins.child_axes
+    assert "time" in cbar.get_xlabel()
+
+
+def test_wind_inset_outside_the_axes_when_no_corner_is_free(tmp_path: Path) -> None:
+    corners = np.array([[5, 5], [75, 5], [75, 75], [5, 75], [40, 40]], dtype=float)
+    fig = _flight_map(tmp_path, corners)
+    ax, ins = _inset(fig)
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    assert ins.get_tightbbox(r).x0 > ax.get_window_extent(r).x1
+    assert not _covered(fig, ins, corners).any()
+
+
+def test_legend_lists_only_what_is_drawn(tmp_path: Path) -> None:
+    def labels(fig) -> list[str]:
+        return [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+
+    base = ["site", "95% credible", "flown path", "waypoints (numbered)", "readings"]
+    got = labels(_flight_map(tmp_path, WPS))
+    assert got[:5] == base and got[5].startswith("MAP") and len(got) == 6
+    assert not any("wind" in t for t in got)  # no arrows on the map: none in the legend
+    fig = _flight_map(tmp_path, WPS, per_reading_wind=True)
+    assert any(t.startswith("wind at the reading") for t in labels(fig))
+    assert any(type(c).__name__ == "Quiver" for c in fig.axes[0].collections)
+
+
+def test_legend_below_the_axes_covers_nothing(tmp_path: Path) -> None:
+    fig = _flight_map(tmp_path, WPS)
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    ax = fig.axes[0]
+    assert ax.get_legend().get_window_extent(r).y1 < ax.get_window_extent(r).y0
+
+
+def test_plan_png_has_title_home_start_and_a_legend_off_the_fence(tmp_path: Path) -> None:
+    from agent.io.config import config_from_dict
+    from agent.io.plotting import plot_plan
+
+    cfg = config_from_dict({"site": {"east_m": [0, 80], "north_m": [0, 45]},
+                            "flight": {"start_waypoints": [[20, 20], [60, 20], [60, 40]]}})
+    out = tmp_path / "plan.png"
+    fig = plot_plan(out, cfg)
+    _check_png(out)
+    ax = fig.axes[0]
+    assert "3 waypoints" in ax.get_title()
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    for want in ("search area", "geofence", "start (waypoint 1)", "waypoints (numbered)"):
+        assert want in texts
+    assert any(t.startswith("home") for t in texts)
+    (start,) = [ln for ln in ax.lines if ln.get_label() == "start (waypoint 1)"]
+    assert (start.get_xdata()[0], start.get_ydata()[0]) == (20.0, 20.0)
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    assert ax.get_legend().get_window_extent(r).y1 < ax.get_window_extent(r).y0
+    assert [a.get_text() for a in ax.texts] == ["1", "2", "3"]
