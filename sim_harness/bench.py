@@ -10,7 +10,6 @@ Online updates are timed on one numba thread (the companion computer's budget).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -136,7 +135,15 @@ def compile_s() -> float:
 
 def measure() -> tuple[list[tuple[str, float, float, str]], dict]:
     """Every figure, fast path and plain reference in the same run: (rows, json dict)."""
-    step = bench_step(160, 200)
+    from agent.io.args import progress_bar
+
+    bar = progress_bar(10, desc="bench", unit="figure")
+
+    def done(x):
+        bar.update()
+        return x
+
+    step = done(bench_step(160, 200))
     rows = [
         ("plume step 160x160, explicit", step["uniform_numba_ms"],
          step["uniform_reference_ms"], "ms"),
@@ -144,25 +151,27 @@ def measure() -> tuple[list[tuple[str, float, float, str]], dict]:
          step["uniform_implicit_reference_ms"], "ms"),
         ("OGS read, 480 x 6400", step["sample_shifted_numba_ms"],
          step["sample_shifted_reference_ms"], "ms"),
-        ("offline localization, paper scale", time_localize("numba", repeats=3),
-         time_localize("reference"), "s"),
+        ("offline localization, paper scale", done(time_localize("numba", repeats=3)),
+         done(time_localize("reference")), "s"),
     ]
     threads = numba.get_num_threads()
     numba.set_num_threads(1)  # the online target is one core
     try:
         for rule in ("map", "info"):
-            fast, ref = time_online_updates(rule), time_online_updates(rule, "reference")
+            fast = done(time_online_updates(rule))
+            ref = done(time_online_updates(rule, "reference"))
             rows.append((f"online update, {rule}, p50 (1 core)", fast["p50_ms"],
                          ref["p50_ms"], "ms"))
             rows.append((f"online update, {rule}, p95 (1 core)", fast["p95_ms"],
                          ref["p95_ms"], "ms"))
     finally:
         numba.set_num_threads(threads)
-    rows.append(("cold start (first localization)", cold_start_s("numba"),
+    rows.append(("cold start (first localization)", done(cold_start_s("numba")),
                  cold_start_s("reference"), "s"))
-    rows.append(("JIT compile, empty cache (warm_up)", compile_s(), math.nan, "s"))
+    rows.append(("JIT compile, empty cache (warm_up)", done(compile_s()), math.nan, "s"))
     rows.append(("peak memory, localization", peak_memory_mb("numba"),
-                 peak_memory_mb("reference"), "MB"))
+                 done(peak_memory_mb("reference")), "MB"))
+    bar.close()
     out = {"machine": platform.processor() or platform.machine(),
            "cores": os.cpu_count(), "numba_threads": threads, "step": step,
            "figures": {name: {"numba": a, "reference": b if math.isfinite(b) else None,
@@ -172,7 +181,9 @@ def measure() -> tuple[list[tuple[str, float, float, str]], dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sim_harness.bench", description=__doc__.split("\n")[0])
+    from agent.io.args import ArgParser
+
+    ap = ArgParser(prog="sim-harness bench", description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="bench_results/bench.json",
                     help="JSON written here; an existing file is kept as *.prev.json and "
                          "compared against")

@@ -1,12 +1,17 @@
-"""`sim-harness` command; each subcommand forwards its arguments (`sim-harness CMD --help`):
+"""sim-harness: the evaluation harness of gasleak-agent.
 
-  sitl         one SITL mission against the scripted MAVLink vehicle
-  vehicle      the scripted vehicle alone
+usage: sim-harness CMD [options]     (`sim-harness CMD --help` for each command's options)
+
+  sitl         one SITL mission against the scripted MAVLink vehicle (a hidden leak)
+  vehicle      the scripted vehicle alone, for your own `agent fly` or a ground station
   bench        the speed figures (`make bench`)
   experiments  offline experiments 1, 3, 4, 5: every method on recorded flights
   online       experiment 2: online convergence of every method, no/constant/variable wind
   tune         settings grid search of the baselines (Kernel DM+V, TD Kernel DM+V/W, GP)
   evaluate     online missions of the flying agent (in-process vehicle), per waypoint rule
+
+  -h, --help   this text;  --version   the installed version
+Exit codes: 0 done, 1 a run failed, 2 bad input (one line naming it and the fix).
 """
 
 from __future__ import annotations
@@ -21,8 +26,20 @@ _COMMANDS = {"sitl": "sitl", "vehicle": "sitl", "bench": "bench",
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] not in _COMMANDS:
+    if argv and argv[0] in ("-h", "--help", "help"):
+        print(__doc__.strip())
+        return 0
+    if argv and argv[0] == "--version":
+        from agent.io.args import version
+
+        print(f"sim-harness (gasleak-agent) {version()}")
+        return 0
+    if not argv:
         print(__doc__.strip(), file=sys.stderr)
+        return 2
+    if argv[0] not in _COMMANDS:
+        print(f"sim-harness: error: unknown command {argv[0]!r}; choose from "
+              f"{', '.join(_COMMANDS)} (see `sim-harness --help`)", file=sys.stderr)
         return 2
     cmd, rest = argv[0], argv[1:]
     module = importlib.import_module(f"sim_harness.{_COMMANDS[cmd]}")

@@ -1,7 +1,7 @@
-"""Experiment 2 of issue 4: online convergence, like the paper's noisy-simulator study.
+"""Experiment 2: online convergence of every method, like the paper's noisy-simulator study.
 
-    python -m sim_harness.exp_online --quick --out runs/exp2-quick
-    python -m sim_harness.exp_online --full  --out runs/exp2-full [--workers 2]
+    sim-harness online --quick --out runs/exp2-quick
+    sim-harness online --full  --out runs/exp2-full [--workers 2]
 
 Setup. An 80 m x 80 m site (local east/north metres); a hidden source (release 500 sensor
 units * m^2/s) drawn from the seed inside `source_box`; the turbulent truth plume
@@ -55,7 +55,6 @@ posterior).
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import math
@@ -69,6 +68,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.io.args import ArgParser, choice_list, parse_seeds, progress
 from agent.io.config import Config, config_from_dict
 from agent.io.measurements import Measurements
 from agent.science.wind import WindSeries
@@ -376,11 +376,7 @@ def run(spec: OnlineSpec, out: str | Path | None = None, executor: Executor | No
     t0 = time.perf_counter()
     try:
         futs = [ex.submit(run_trial, spec, *p) for p in trial_plan(spec)]
-        rows = []
-        for i, f in enumerate(futs, 1):
-            rows.append(f.result())
-            if i % max(1, len(futs) // 10) == 0 and i < len(futs):
-                log(f"{i}/{len(futs)} trials, {time.perf_counter() - t0:.0f} s")
+        rows = [f.result() for f in progress(futs, desc="online trials", unit="trial")]
     finally:
         if own:
             ex.shutdown()
@@ -555,41 +551,33 @@ def write(rows: Sequence[dict], spec: OnlineSpec, out: Path, wall_s: float) -> l
     return plots
 
 
-def _parse_seeds(text: str) -> tuple[int, ...]:
-    a, _, b = text.partition("-")
-    return tuple(range(int(a), int(b) + 1)) if b else tuple(int(x) for x in text.split(","))
-
-
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sim_harness.exp_online",
-                                 description=__doc__.split("\n")[0])
+    ap = ArgParser(prog="sim-harness online", description=__doc__.split("\n")[0])
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--quick", action="store_true",
                       help="1 seed, 2 starts, 3 winds, 15 readings, with bo-lcb3 (default)")
     mode.add_argument("--full", action="store_true",
                       help="3 seeds, 8 starts, 3 winds, 30 readings, no BO")
-    ap.add_argument("--out", default=f"runs/exp2-{time.strftime('%Y%m%d-%H%M%S')}")
+    ap.add_argument("--out", default=f"runs/exp2-{time.strftime('%Y%m%d-%H%M%S')}",
+                    help="output directory (default: runs/exp2-<time>)")
     ap.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
-    ap.add_argument("--seeds", default=None, help="override, e.g. 0-9 or 0,3,5")
-    ap.add_argument("--methods", default=None, help="override, comma-separated (see NAMES)")
-    ap.add_argument("--winds", default=None, help="override, e.g. none,variable")
-    ap.add_argument("--starts", default=None,
+    ap.add_argument("--seeds", type=parse_seeds, default=None,
+                    help="override the seeds, e.g. 0-9 or 0,3,5")
+    ap.add_argument("--methods", type=choice_list(NAMES, "methods"), default=None,
+                    help=f"override, comma-separated of {', '.join(NAMES)}")
+    ap.add_argument("--winds", type=choice_list(WINDS, "winds"), default=None,
+                    help=f"override, comma-separated of {', '.join(WINDS)}")
+    ap.add_argument("--starts", type=choice_list(tuple(START_OFFSETS), "starts"), default=None,
                     help=f"override, comma-separated of {', '.join(START_OFFSETS)}")
-    ap.add_argument("--readings", type=int, default=None, help="override the budget")
+    ap.add_argument("--readings", type=int, default=None,
+                    help="override the reading budget per trial")
     ap.add_argument("--scheduler", default=None,
                     help="Dask scheduler address (needs dask[distributed]); default: local pool")
     args = ap.parse_args(argv)
+    ap.out_dir(args.out)  # before the trials: a bad --out must not cost the run
     spec = FULL if args.full else QUICK
-    over: dict = {}
-    if args.seeds:
-        over["seeds"] = _parse_seeds(args.seeds)
-    for name, known in (("methods", NAMES), ("winds", WINDS), ("starts", tuple(START_OFFSETS))):
-        val = getattr(args, name)
-        if val:
-            bad = [x for x in val.split(",") if x not in known]
-            if bad:
-                ap.error(f"unknown {name} {bad}; one of {', '.join(known)}")
-            over[name] = tuple(val.split(","))
+    over: dict = {name: getattr(args, name) for name in ("seeds", "methods", "winds", "starts")
+                  if getattr(args, name)}
     if args.readings:
         over["readings"] = args.readings
     spec = dataclasses.replace(spec, **over)

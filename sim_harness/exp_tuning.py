@@ -1,8 +1,8 @@
-"""Settings grid search for the map baselines (issue 4: "a grid search for the best settings
-as the paper did"): Kernel DM+V, TD Kernel DM+V/W and GP regression.
+"""Settings grid search for the map baselines ("a grid search for the best settings as the
+paper did"): Kernel DM+V, TD Kernel DM+V/W and GP regression.
 
-    python -m sim_harness.exp_tuning --quick --out runs/tuning-quick [--workers 2]
-    python -m sim_harness.exp_tuning --full  --out runs/tuning-full  [--methods gp,kernel-dmv]
+    sim-harness tune --quick --out runs/tuning-quick [--workers 2]
+    sim-harness tune --full  --out runs/tuning-full  [--methods gp,kernel-dmv]
 
 Training flights: experiment 1's generator (`experiments.make_flight`: 16-waypoint lawnmower
 over 80 m x 45 m, 32 s hovers, variable wind 2.5 m/s, 10% noise, turbulent truth) with
@@ -40,7 +40,6 @@ on the training and held-out flights; the best score per value of each parameter
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import itertools
@@ -55,6 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.io.args import ArgParser, choice_list, progress
 from agent.io.measurements import Measurements
 
 from .experiments import SUCCESS_M, OfflineSpec, make_flight, model_config
@@ -218,14 +218,16 @@ def run(spec: TuningSpec, out: str | Path | None = None, executor: Executor | No
         futs = [ex.submit(fit_settings, spec, m, "train", s, ch, *flights[s])
                 for m in spec.methods for ch in _chunks(grids[m], spec.chunk)
                 for s in spec.train_seeds]
-        rows = [r for f in futs for r in f.result()]
+        rows = [r for f in progress(futs, desc="training fits", unit="job")
+                for r in f.result()]
         best = {m: select_best(rows, m) for m in spec.methods}
         log(f"{len(rows)} training fits, {time.perf_counter() - t0:.1f} s; best: {best}")
         futs = [ex.submit(fit_settings, spec, m, "heldout", s,
                           [best[m]] + ([PAPER[m]] if m in PAPER and PAPER[m] != best[m]
                                        else []), *flights[s])
                 for m in spec.methods for s in spec.heldout_seeds]
-        rows += [r for f in futs for r in f.result()]
+        rows += [r for f in progress(futs, desc="held-out fits", unit="job")
+                 for r in f.result()]
     finally:
         if own:
             ex.shutdown()
@@ -319,25 +321,22 @@ def load_best_settings(path: str | Path) -> dict[str, Settings]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sim_harness.exp_tuning",
-                                 description=__doc__.split("\n")[0])
+    ap = ArgParser(prog="sim-harness tune", description=__doc__.split("\n")[0])
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--quick", action="store_true",
                       help="4 training flights, small grids, 2 m cells (default)")
     mode.add_argument("--full", action="store_true",
                       help="10 training flights, full grids, 1 m cells")
-    ap.add_argument("--out", default=f"runs/tuning-{time.strftime('%Y%m%d-%H%M%S')}")
+    ap.add_argument("--out", default=f"runs/tuning-{time.strftime('%Y%m%d-%H%M%S')}",
+                    help="output directory (default: runs/tuning-<time>)")
     ap.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
-    ap.add_argument("--methods", default=None,
+    ap.add_argument("--methods", type=choice_list(TUNED, "methods"), default=None,
                     help=f"comma-separated subset of {','.join(TUNED)} (default: all)")
     args = ap.parse_args(argv)
+    ap.out_dir(args.out)  # before the fits: a bad --out must not cost the run
     spec = FULL if args.full else QUICK
     if args.methods:
-        ms = tuple(args.methods.split(","))
-        bad = [m for m in ms if m not in TUNED]
-        if bad:
-            ap.error(f"unknown methods {bad}; one of {', '.join(TUNED)}")
-        spec = dataclasses.replace(spec, methods=ms)
+        spec = dataclasses.replace(spec, methods=args.methods)
     rows, best = run(spec, args.out, workers=args.workers)
     print(summarise(rows, best))
     out = Path(args.out)

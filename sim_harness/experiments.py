@@ -1,8 +1,8 @@
-"""Offline experiments of issue 4: every method on the same recorded flights.
+"""Offline experiments: every method on the same recorded flights.
 
-    python -m sim_harness.experiments offline --quick --out runs/exp-quick
-    python -m sim_harness.experiments offline --full  --out runs/exp-full [--workers 2]
-    python -m sim_harness.experiments offline --quick --experiments 3,5 --out runs/exp35
+    sim-harness experiments offline --quick --out runs/exp-quick
+    sim-harness experiments offline --full  --out runs/exp-full [--workers 2]
+    sim-harness experiments offline --quick --experiments 3,5 --out runs/exp35
 
 The flights (experiment 1's setup, shared by all): a 16-waypoint lawnmower over 80 m x 45 m,
 ~10-minute flights (32 s hovers at 2 Hz, 3 m/s legs), a hidden source drawn uniformly 10 m
@@ -61,7 +61,6 @@ experiment 3 adds sample counts and the time ratio), `sensitivity.png` (experime
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import math
@@ -74,6 +73,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.io.args import ArgParser, choice_list, parse_seeds, progress
 from agent.io.config import Config, config_from_dict
 from agent.io.measurements import Measurements
 
@@ -355,7 +355,8 @@ def run(spec: OfflineSpec, out: str | Path | None = None, executor: Executor | N
     try:
         fkeys = list(dict.fromkeys((s, *su.flight) for s, _, su in fits))
         fl = {k: ex.submit(make_flight, spec, k[0], k[1], k[2]) for k in fkeys}
-        flights = {k: f.result() for k, f in fl.items()}
+        flights = {k: f.result() for k, f in progress(list(fl.items()), desc="flights",
+                                                      unit="flight")}
         log(f"{len(flights)} flights in {time.perf_counter() - t0:.1f} s "
             f"(each {np.mean([f[2] for f in flights.values()]):.1f} s)")
         order = sorted(range(len(fits)), key=lambda i: -_cost(fits[i][1], fits[i][2]))
@@ -364,7 +365,8 @@ def run(spec: OfflineSpec, out: str | Path | None = None, executor: Executor | N
             s, m, su = fits[i]
             meas, src, _ = flights[(s, *su.flight)]
             futs[fits[i]] = ex.submit(fit_trial, spec, su, s, m, meas, src)
-        done = {k: f.result() for k, f in futs.items()}
+        done = {k: f.result() for k, f in progress(list(futs.items()), desc="fits",
+                                                   unit="fit")}
     finally:
         if own:
             ex.shutdown()
@@ -625,40 +627,37 @@ def write(rows: Sequence[dict], spec: OfflineSpec, out: Path, wall_s: float) -> 
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sim_harness.experiments",
-                                 description=__doc__.split("\n")[0])
-    sub = ap.add_subparsers(dest="cmd", required=True)
+    ap = ArgParser(prog="sim-harness experiments", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="CMD", parser_class=ArgParser)
     p = sub.add_parser("offline", help="experiments 1 (all methods), 3 (BO vs OGS), "
-                       "4 (OGS sensitivity), 5 (model mismatch)")
+                       "4 (OGS sensitivity), 5 (model mismatch)",
+                       description="Experiments 1, 3, 4, 5 on the same recorded flights; "
+                       "writes trials.csv, summary.md and plots into --out.")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--quick", action="store_true",
                       help="3 seeds, 2 m cells, one BO variant (default)")
     mode.add_argument("--full", action="store_true",
                       help="10 seeds, 1 m cells, every BO variant (exp 1); exp 3 down to 0.5 m")
-    p.add_argument("--out", default=f"runs/exp-{time.strftime('%Y%m%d-%H%M%S')}")
+    p.add_argument("--out", default=f"runs/exp-{time.strftime('%Y%m%d-%H%M%S')}",
+                   help="output directory (default: runs/exp-<time>)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
-    p.add_argument("--experiments", default=None,
-                   help="comma-separated subset of 1,3,4,5 (default: all)")
-    p.add_argument("--seeds", default=None, help="override, e.g. 0-9 or 0,3,5")
-    p.add_argument("--methods", default=None, help="override, comma-separated (see NAMES)")
+    p.add_argument("--experiments", type=choice_list(("1", "3", "4", "5"), "experiments"),
+                   default=None, help="comma-separated subset of 1,3,4,5 (default: all)")
+    p.add_argument("--seeds", type=parse_seeds, default=None,
+                   help="override the seeds, e.g. 0-9 or 0,3,5")
+    p.add_argument("--methods", type=choice_list(NAMES, "methods"), default=None,
+                   help=f"override, comma-separated of {', '.join(NAMES)}")
     p.add_argument("--scheduler", default=None,
                    help="Dask scheduler address (needs dask[distributed]); default: local pool")
     args = ap.parse_args(argv)
+    ap.out_dir(args.out)  # before the trials: a bad --out must not cost the run
     spec = FULL if args.full else QUICK
     if args.experiments:
-        exps = tuple(int(x) for x in args.experiments.split(","))
-        if not set(exps) <= {1, 3, 4, 5}:
-            ap.error(f"--experiments: got {args.experiments}; choose from 1,3,4,5")
-        spec = dataclasses.replace(spec, experiments=exps)
+        spec = dataclasses.replace(spec, experiments=tuple(int(x) for x in args.experiments))
     if args.seeds:
-        a, _, b = args.seeds.partition("-")
-        seeds = range(int(a), int(b) + 1) if b else (int(x) for x in args.seeds.split(","))
-        spec = dataclasses.replace(spec, seeds=tuple(seeds))
+        spec = dataclasses.replace(spec, seeds=args.seeds)
     if args.methods:
-        bad = [m for m in args.methods.split(",") if m not in NAMES]
-        if bad:
-            ap.error(f"unknown methods {bad}; one of {', '.join(NAMES)}")
-        spec = dataclasses.replace(spec, methods=tuple(args.methods.split(",")))
+        spec = dataclasses.replace(spec, methods=args.methods)
     with cluster(args.scheduler) as executor:
         rows = run(spec, args.out, executor=executor, workers=args.workers)
     print(summarise(rows))

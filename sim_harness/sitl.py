@@ -1,17 +1,18 @@
 """Software in the loop: the scripted MAVLink vehicle with a hidden leak, and `agent fly`.
 
-`python -m sim_harness.sitl --scenario S.yaml --config site.yaml` starts the vehicle (its
-own process, a free UDP port on 127.0.0.1), runs `agent fly` against it headless, stops
-both, writes the truth into the run directory only at the end, and prints the estimate,
-the truth and the error. Exit code: the agent's (0 on a completed mission).
+`sim-harness sitl --scenario S.yaml --config site.yaml` starts the vehicle (its own
+process, a free UDP port on 127.0.0.1), runs `agent fly` against it headless, stops both,
+writes the truth into the run directory only at the end, and prints the estimate, the
+truth and the error. Exit code: the agent's (0 on a completed mission), 2 on bad input.
+`--seed N` redraws the wind, turbulence, noise and the leak's position (uniform 10 m
+inside the site) from N; `--keep-source` keeps the scenario's leak position.
 
-`python -m sim_harness.sitl vehicle --scenario S.yaml --config site.yaml --port P` is the
-vehicle process alone (for pointing your own `agent fly` or a ground station at it).
+`sim-harness vehicle --scenario S.yaml --config site.yaml --port P` is the vehicle
+process alone (for pointing your own `agent fly` or a ground station at it).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -22,9 +23,13 @@ import sys
 import time
 from pathlib import Path
 
-from agent.io.config import load_config
+import numpy as np
+import yaml
 
-from .scenario import Scenario, TruthEnvironment, load_scenario
+from agent.io.args import ArgParser, UsageError, check_in_file
+from agent.io.config import ConfigError, load_config
+
+from .scenario import Scenario, SourceCfg, TruthEnvironment, load_scenario
 
 READY = "scripted vehicle ready"
 
@@ -96,10 +101,24 @@ def write_vehicle_state(vehicle, path) -> None:
     Path(path).write_text(json.dumps(state, indent=2))
 
 
+def with_seeded_source(sc: Scenario, east_range, north_range, inset_m: float = 10.0) -> Scenario:
+    """The scenario with its leak moved to a position drawn from its seed: uniform over the
+    site (local m) inset by `inset_m`, release rate kept."""
+    rng = np.random.default_rng(sc.seed + 2_000_003)
+    (e0, e1), (n0, n1) = east_range, north_range
+    ie, jn = min(inset_m, (e1 - e0) / 4), min(inset_m, (n1 - n0) / 4)
+    return sc.replace(source=SourceCfg(east_m=float(rng.uniform(e0 + ie, e1 - ie)),
+                                       north_m=float(rng.uniform(n0 + jn, n1 - jn)),
+                                       release_rate=sc.source.release_rate))
+
+
 def _scenario(args) -> Scenario:
     sc = load_scenario(args.scenario)
     if getattr(args, "seed", None) is not None:
         sc = sc.replace(seed=args.seed)
+    if getattr(args, "seeded_source", False):
+        cfg = load_config(args.config)
+        sc = with_seeded_source(sc, cfg.east_range, cfg.north_range)
     return sc
 
 
@@ -114,11 +133,12 @@ def _stop(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
 
 
 def vehicle_command(scenario: str, config: str, port: int, run_dir: str | Path,
-                    seed: int | None = None) -> list[str]:
+                    seed: int | None = None, seeded: bool = False) -> list[str]:
     return [sys.executable, "-m", "sim_harness.sitl", "vehicle", "--scenario", scenario,
             "--config", config, "--port", str(port), "--state-out",
             str(Path(run_dir) / "vehicle_state.json")] + (
-                ["--seed", str(seed)] if seed is not None else [])
+                ["--seed", str(seed)] if seed is not None else []) + (
+                ["--seeded-source"] if seeded else [])
 
 
 def agent_command(config: str | None, port: int, run_dir: str | Path, *, quiet: bool = True,
@@ -140,17 +160,21 @@ def stop_process(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
 
 
 def run_sitl(scenario: str, config: str, run_dir: str | Path, *, seed: int | None = None,
-             timeout_s: float = 900.0, quiet: bool = False) -> dict:
-    """Run one SITL mission; return result.json plus truth and error. Stops everything."""
+             timeout_s: float = 900.0, quiet: bool = False, seeded_source: bool = False
+             ) -> dict:
+    """Run one SITL mission; return result.json plus truth and error. Stops everything.
+    `seeded_source`: the leak's position drawn from the seed (`with_seeded_source`)."""
     sc = load_scenario(scenario)
     if seed is not None:
         sc = sc.replace(seed=seed)
-    load_config(config)  # a bad config fails here, before any process starts
+    cfg = load_config(config)  # a bad config fails here, before any process starts
+    if seeded_source:
+        sc = with_seeded_source(sc, cfg.east_range, cfg.north_range)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
     env = child_env()
-    vcmd = vehicle_command(scenario, config, port, run_dir, seed)
+    vcmd = vehicle_command(scenario, config, port, run_dir, seed, seeded_source)
     acmd = agent_command(config, port, run_dir, quiet=quiet)
     out = None if not quiet else subprocess.DEVNULL
     with open(run_dir / "vehicle.log", "w") as vlog:
@@ -187,28 +211,64 @@ def collect_result(sc: Scenario, run_dir: Path, rc: int, port: int) -> dict:
     return result
 
 
+def _check_inputs(scenario: str, config: str) -> None:
+    """Scenario and config readable and valid, before any process starts (UsageError)."""
+    check_in_file(scenario, "--scenario", "a scenario YAML (e.g. configs/scenario_default.yaml)")
+    check_in_file(config, "--config", "a site config (e.g. configs/site_default.yaml)")
+    try:
+        load_scenario(scenario)
+    except (ValueError, yaml.YAMLError) as exc:
+        raise UsageError(" ".join(f"--scenario {exc}".split())) from None
+    load_config(config)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        return _main(argv)
+    except UsageError as exc:
+        print(f"sim-harness sitl: error: {exc}", file=sys.stderr)
+        return 2
+    except ConfigError as exc:
+        print(f"sim-harness sitl: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _main(argv: list[str]) -> int:
     if argv and argv[0] == "vehicle":
-        ap = argparse.ArgumentParser(prog="sim_harness.sitl vehicle")
-        ap.add_argument("--scenario", required=True)
-        ap.add_argument("--config", required=True)
-        ap.add_argument("--port", type=int, required=True)
-        ap.add_argument("--seed", type=int)
+        ap = ArgParser(prog="sim-harness vehicle", description="the scripted MAVLink vehicle "
+                       "of a scenario alone, on 127.0.0.1:PORT (UDP), until SIGTERM/Ctrl-C")
+        ap.add_argument("--scenario", required=True, help="scenario YAML (the hidden truth)")
+        ap.add_argument("--config", required=True, help="site config (origin, sensor name)")
+        ap.add_argument("--port", type=int, required=True, help="UDP port the agent listens "
+                        "on (agent fly --url udpin://127.0.0.1:PORT)")
+        ap.add_argument("--seed", type=int, help="override the scenario's seed")
+        ap.add_argument("--seeded-source", action="store_true",
+                        help="draw the leak's position from the seed")
         ap.add_argument("--state-out", help="write the final truth state here on exit")
-        return run_vehicle(ap.parse_args(argv[1:]))
-    ap = argparse.ArgumentParser(prog="sim_harness.sitl", description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="configs/scenario_default.yaml")
-    ap.add_argument("--config", default="configs/site_default.yaml")
-    ap.add_argument("--run-dir", help="default: runs/sitl-<time>")
-    ap.add_argument("--seed", type=int, help="override the scenario's seed")
-    ap.add_argument("--timeout", type=float, default=900.0, help="wall seconds")
-    ap.add_argument("--quiet", action="store_true")
+        args = ap.parse_args(argv[1:])
+        _check_inputs(args.scenario, args.config)
+        return run_vehicle(args)
+    ap = ArgParser(prog="sim-harness sitl", description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="configs/scenario_default.yaml",
+                    help="scenario YAML: the hidden leak, wind, sensor, vehicle (default: "
+                    "%(default)s)")
+    ap.add_argument("--config", default="configs/site_default.yaml",
+                    help="site config the agent flies with (default: %(default)s)")
+    ap.add_argument("--run-dir", help="where the run goes (default: runs/sitl-<time>)")
+    ap.add_argument("--seed", type=int, help="override the scenario's seed: wind, turbulence, "
+                    "noise and the leak's position")
+    ap.add_argument("--keep-source", action="store_true",
+                    help="with --seed: keep the scenario's leak position")
+    ap.add_argument("--timeout", type=float, default=900.0,
+                    help="give up after this many wall seconds (default: %(default)s)")
+    ap.add_argument("--quiet", action="store_true", help="no live agent display")
     args = ap.parse_args(argv)
+    _check_inputs(args.scenario, args.config)
     run_dir = args.run_dir or f"runs/sitl-{time.strftime('%Y%m%d-%H%M%S')}"
     t0 = time.monotonic()
     r = run_sitl(args.scenario, args.config, run_dir, seed=args.seed, timeout_s=args.timeout,
-                 quiet=args.quiet)
+                 quiet=args.quiet, seeded_source=args.seed is not None and not args.keep_source)
     wall = time.monotonic() - t0
     t = r["truth"]
     print("\n== SITL result ==")

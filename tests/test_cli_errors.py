@@ -302,3 +302,161 @@ def test_subprocess_sees_one_line_and_exit_2(site, tmp_path) -> None:
     assert len(r.stderr.strip().splitlines()) == 1
     r = _run("agent.cli", "--version")
     assert r.returncode == 0 and r.stdout.startswith("agent ")
+
+
+# --- sim-harness ----------------------------------------------------------------------------
+
+
+def _harness_fails(argv: list[str], capsys, *words: str) -> str:
+    from sim_harness.cli import main as harness
+
+    try:
+        rc = harness(argv)
+    except SystemExit as exc:
+        rc = exc.code
+    out, err = capsys.readouterr()
+    assert rc == 2, (rc, err)
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    for w in words:
+        assert w in err, (w, err)
+    return err
+
+
+def test_sim_harness_help_and_version_exit_0(capsys) -> None:
+    from agent.io.args import version
+    from sim_harness.cli import main as harness
+
+    assert harness(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "sim-harness CMD" in out and "evaluate" in out
+    assert harness(["--version"]) == 0 and version() in capsys.readouterr().out
+
+
+def test_sim_harness_unknown_command(capsys) -> None:
+    _harness_fails(["evalute"], capsys, "unknown command", "evaluate")
+
+
+@pytest.mark.parametrize("argv,words", [
+    (["experiments", "offline", "--seeds", "0-x"], ("--seeds", "0-x", "0-9")),
+    (["experiments", "offline", "--methods", "ogs,foo"], ("--methods", "foo")),
+    (["experiments", "offline", "--experiments", "2"], ("--experiments", "1, 3, 4, 5")),
+    (["online", "--seeds", "a,b"], ("--seeds",)),
+    (["online", "--winds", "gale"], ("--winds", "gale")),
+    (["tune", "--methods", "foo"], ("--methods", "foo")),
+])
+def test_sim_harness_bad_lists(argv, words, capsys) -> None:
+    _harness_fails(argv, capsys, *words)
+
+
+@pytest.mark.parametrize("cmd,module", [(["experiments", "offline"], "experiments"),
+                                        (["online"], "exp_online"), (["tune"], "exp_tuning")])
+def test_sim_harness_out_checked_before_the_trials(cmd, module, tmp_path, capsys,
+                                                   monkeypatch) -> None:
+    import importlib
+
+    mod = importlib.import_module(f"sim_harness.{module}")
+    monkeypatch.setattr(mod, "run", lambda *a, **k: pytest.fail("trials started"))
+    blocker = tmp_path / "f"
+    blocker.write_text("")
+    _harness_fails([*cmd, "--out", str(blocker / "x")], capsys, "--out", "cannot create")
+
+
+@pytest.fixture
+def no_sitl(monkeypatch):
+    import sim_harness.sitl as sitl
+
+    calls: list[dict] = []
+
+    def fake(*a, **k):
+        calls.append(k)
+        raise SystemExit(99)  # stop before any process would start
+
+    monkeypatch.setattr(sitl, "run_sitl", fake)
+    return calls
+
+
+def test_sitl_missing_config(tmp_path, capsys, no_sitl) -> None:
+    _harness_fails(["sitl", "--config", str(tmp_path / "site_defualt.yaml")], capsys,
+                   "--config", "file not found")
+    assert not no_sitl
+
+
+def test_sitl_missing_scenario(tmp_path, capsys, no_sitl) -> None:
+    _harness_fails(["sitl", "--scenario", str(tmp_path / "none.yaml"),
+                    "--config", str(REPO / "configs/site_default.yaml")], capsys,
+                   "--scenario", "file not found")
+    assert not no_sitl
+
+
+def test_sitl_config_with_a_typo_key(tmp_path, capsys, no_sitl) -> None:
+    bad = tmp_path / "site.yaml"
+    bad.write_text(yaml.safe_dump({**CONFIG, "fligth": {}}))
+    _harness_fails(["sitl", "--scenario", str(REPO / "configs/scenario_default.yaml"),
+                    "--config", str(bad)], capsys, "fligth", "allowed")
+    assert not no_sitl
+
+
+def test_sitl_scenario_with_a_typo_key(tmp_path, capsys, no_sitl) -> None:
+    bad = tmp_path / "sc.yaml"
+    bad.write_text("sorce: {east_m: 1}\n")
+    _harness_fails(["sitl", "--scenario", str(bad), "--config",
+                    str(REPO / "configs/site_default.yaml")], capsys, "--scenario", "sorce")
+    assert not no_sitl
+
+
+def test_sitl_seed_moves_the_leak(no_sitl) -> None:
+    from agent.io.config import load_config
+    from sim_harness.cli import main as harness
+    from sim_harness.scenario import load_scenario
+    from sim_harness.sitl import with_seeded_source
+
+    args = ["sitl", "--scenario", str(REPO / "configs/scenario_default.yaml"), "--config",
+            str(REPO / "configs/site_default.yaml")]
+    for extra, seeded in (([], False), (["--seed", "3"], True),
+                          (["--seed", "3", "--keep-source"], False)):
+        with pytest.raises(SystemExit):
+            harness(args + extra)
+        assert no_sitl.pop()["seeded_source"] is seeded
+    cfg = load_config(REPO / "configs/site_default.yaml")
+    sc = load_scenario(REPO / "configs/scenario_default.yaml")
+    (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
+    spots = {(s.source.east_m, s.source.north_m) for s in (
+        with_seeded_source(sc.replace(seed=k), cfg.east_range, cfg.north_range)
+        for k in range(20))}
+    assert len(spots) == 20  # a different spot per seed
+    for e, n in spots:
+        assert e0 + 10 <= e <= e1 - 10 and n0 + 10 <= n <= n1 - 10
+    again = with_seeded_source(sc.replace(seed=3), cfg.east_range, cfg.north_range)
+    assert again == with_seeded_source(sc.replace(seed=3), cfg.east_range, cfg.north_range)
+
+
+@pytest.mark.parametrize("cmd", [["sitl"], ["vehicle"], ["bench"], ["experiments"],
+                                 ["experiments", "offline"], ["online"], ["tune"]])
+def test_sim_harness_help_texts(cmd, monkeypatch, capsys) -> None:
+    """Program names as typed, every option explained, no internal issue numbers."""
+    from agent.io.args import ArgParser
+    from sim_harness.cli import main as harness
+
+    seen: list[ArgParser] = []
+
+    def capture(self, args=None, namespace=None):
+        seen.append(self)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(ArgParser, "parse_args", capture)
+    with pytest.raises(SystemExit):
+        harness([*cmd, "--help"])
+    (parser,) = seen
+    assert parser.prog.startswith("sim-harness ")
+    import argparse
+
+    parsers = [parser]
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            parsers += list(a.choices.values())
+    for p in parsers:
+        for action in p._actions:
+            if not isinstance(action, argparse._SubParsersAction):  # its choices have helps
+                assert action.help, (p.prog, action.option_strings or action.dest)
+        text = p.format_help()
+        assert "issue" not in text.lower() and "sim_harness." not in text, text

@@ -34,6 +34,13 @@ class ArgParser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message}; see `{self.prog} --help`\n")
 
+    def out_dir(self, path: str | os.PathLike, flag: str = "--out") -> Path:
+        """`check_out_dir`, a failure reported as this parser's one-line error (exit 2)."""
+        try:
+            return check_out_dir(path, flag)
+        except UsageError as exc:
+            self.exit(2, f"{self.prog}: error: {exc}\n")
+
 
 
 def _probe_writable(d: Path) -> str | None:
@@ -138,3 +145,12 @@ def progress(items: Iterable[T], total: int | None = None, desc: str = "",
     yield from tqdm(items, total=total, desc=desc, unit=unit, file=sys.stderr,
                     disable=not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty()),
                     leave=False, dynamic_ncols=True)
+
+
+def progress_bar(total: int, desc: str = "", unit: str = "step"):
+    """A tqdm bar to `.update()` by hand (stages of a job), on stderr and only on a terminal."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False,
+                disable=not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty()),
+                dynamic_ncols=True)
