@@ -1,13 +1,59 @@
-"""Live terminal display while flying: link, phase, position, last reading, estimate.
+"""Live terminal display while flying: a status line (link, phase, position, last reading,
+estimate) and event lines (waypoint chosen, target clipped, estimate updated, converged,
+faults, the end and its reason).
 
-On a terminal it redraws one status line in place (at most 5 times a second of wall
-time); when output is not a terminal it prints a line every few seconds instead.
+On a terminal the status line is redrawn in place (at most 5 times a second of wall time)
+and events print above it; when output is not a terminal the status prints every few
+seconds and events as they happen. Events come from the mission's own flight log (the
+records appended since the last update), so what the crew sees is what was recorded.
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import time
+from pathlib import Path
+
+
+def _xy(e, n) -> str:
+    return f"({float(e):.1f}, {float(n):.1f}) m"
+
+
+def event_text(rec: dict) -> str | None:
+    """One line for a flight-log record worth showing live, else None."""
+    typ, kind = rec.get("type"), rec.get("kind")
+    if typ == "plan":
+        gain = rec.get("expected_gain_nats")
+        g = f", expected gain {gain:.2f} nats" if isinstance(gain, int | float) else ""
+        clip = " (clipped to the fence / leg limit)" if rec.get("clipped") else ""
+        return f"next waypoint {_xy(rec['east_m'], rec['north_m'])} by rule {rec.get('rule')}" \
+               f"{g}{clip}"
+    if typ == "posterior":
+        return (f"estimate {_xy(rec['map_east_m'], rec['map_north_m'])}, 95% area "
+                f"{rec['area95_m2']:.0f} m^2 (update {rec.get('iteration')}, "
+                f"{rec.get('n_readings')} readings)")
+    if typ != "event":
+        return None
+    if kind == "clipped":
+        a, s = rec.get("asked") or [0, 0], rec.get("sent") or [0, 0]
+        return f"target clipped: asked {_xy(*a)}, flying to {_xy(*s)} (fence / max leg)"
+    if kind == "confirm":
+        return (f"estimate looks settled ({rec.get('reason')}); flying there to confirm, "
+                f"nearest reading {rec.get('nearest_reading_m', float('nan')):.1f} m away")
+    if kind == "end":
+        reason, msg = rec.get("reason"), rec.get("message") or ""
+        head = "CONVERGED" if reason == "converged" else f"mission ended: {reason}"
+        return f"{head}: {msg}" if msg and msg != reason else head
+    if kind == "connected":
+        return f"connected; vehicle in {rec.get('mode')}"
+    if kind in ("link_lost", "link_restored", "sensor_stale", "sensor_recovered",
+                "fence_return", "fence_breach", "position_jump", "hover_skipped",
+                "command_failed", "end_action_failed", "wind_disagrees", "readings_rejected",
+                "resumed"):
+        detail = rec.get("message") or ""
+        return f"{kind.replace('_', ' ')}" + (f": {detail}" if detail else "")
+    return None
 
 
 class TerminalDisplay:
@@ -18,6 +64,9 @@ class TerminalDisplay:
         self.every_s = every_s if every_s is not None else (0.2 if self.tty else 5.0)
         self._last = 0.0
         self._last_phase = None
+        self._log: Path | None = None
+        self._offset = 0
+        self._status_shown = False
 
     def line(self, mission) -> str:
         st = mission.link.state()
@@ -37,9 +86,55 @@ class TerminalDisplay:
         return (f"[{t}] link {link} {st.flight_mode or '?':>8} | {s.phase:<10} | pos {pos} | "
                 f"gas {gas} | est {est} | it {s.iteration} | bat {bat}")
 
+    def _new_records(self) -> list[dict]:
+        """Complete records appended to the flight log since the last call."""
+        if self._log is None:
+            return []
+        try:
+            size = self._log.stat().st_size
+            if size <= self._offset:
+                return []
+            with open(self._log, "rb") as fh:
+                fh.seek(self._offset)
+                data = fh.read(size - self._offset)
+        except OSError:
+            return []
+        end = data.rfind(b"\n") + 1  # a line still being written waits for the next call
+        self._offset += end
+        out = []
+        for raw in data[:end].splitlines():
+            try:
+                rec = json.loads(raw)
+            except ValueError:
+                continue
+            if isinstance(rec, dict):
+                out.append(rec)
+        return out
+
+    def events(self) -> None:
+        """Print the event lines of the records logged since the last call."""
+        for rec in self._new_records():
+            text = event_text(rec)
+            if text is None:
+                continue
+            t = rec.get("t_s")
+            stamp = f"[{t:7.1f}s] " if isinstance(t, int | float) else ""
+            if self.tty and self._status_shown:
+                self.stream.write("\r\x1b[2K")
+                self._status_shown = False
+            self.stream.write(f"{stamp}{text}\n")
+        self.stream.flush()
+
     def update(self, mission) -> None:
         if not self.enabled:
             return
+        if self._log is None and getattr(mission, "log", None) is not None:
+            self._log = Path(mission.log.path)
+            try:  # from now on: a resumed mission's earlier records are not news
+                self._offset = self._log.stat().st_size
+            except OSError:
+                self._offset = 0
+        self.events()
         now = time.monotonic()
         changed = mission.s.phase != self._last_phase
         if now - self._last < self.every_s and not (changed and self.tty):
@@ -48,11 +143,15 @@ class TerminalDisplay:
         text = self.line(mission)
         if self.tty:
             self.stream.write("\r\x1b[2K" + text[:200])
+            self._status_shown = True
         else:
             self.stream.write(text + "\n")
         self.stream.flush()
 
     def close(self) -> None:
-        if self.enabled and self.tty:
+        if not self.enabled:
+            return
+        if self.tty and self._status_shown:
             self.stream.write("\n")
-            self.stream.flush()
+            self._status_shown = False
+        self.events()  # the end and its reason, logged after the last update
