@@ -35,8 +35,6 @@ from agent.io.config import (
     load_config,
 )
 
-MAVLINK_SCHEMES = ("udp", "udpin", "udpout", "tcp", "tcpin", "tcpout", "serial",
-                   "serial_flowcontrol")
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
 
@@ -59,21 +57,6 @@ def _read_log(path: Path, flag: str) -> list[dict]:
         raise UsageError(f"{flag} {path}: not an agent flight log (no JSON record with a "
                          "'type' on any line); give RUN_DIR/flight.jsonl of `agent fly`")
     return records
-
-
-def _mavlink_url(text: str) -> str:
-    """argparse type for --url: scheme://address with a scheme MAVSDK knows."""
-    scheme, sep, rest = text.partition("://")
-    if not text.strip():
-        raise argparse.ArgumentTypeError("empty; give a MAVLink URL such as "
-                                         "udpin://0.0.0.0:14540, or leave --url out to use "
-                                         "link.url of the config")
-    if not sep or scheme not in MAVLINK_SCHEMES or not rest.strip():
-        raise argparse.ArgumentTypeError(
-            f"got {text!r}; expected SCHEME://ADDRESS with SCHEME one of "
-            f"{', '.join(MAVLINK_SCHEMES)} (e.g. udpin://0.0.0.0:14540, "
-            "tcpout://127.0.0.1:5760, serial:///dev/ttyACM0:921600)")
-    return text
 
 
 def _summary(result: dict, cfg: Config, report=None) -> str:
@@ -473,7 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "converged or out of budget.")
     p.add_argument("--config", metavar="SITE.yaml", help="the site config (required unless "
                    "--resume: then the config recorded in the run's log)")
-    p.add_argument("--url", type=_mavlink_url, help="MAVLink URL, overrides link.url: "
+    p.add_argument("--url", help="MAVLink URL, overrides link.url: "
                    "udpin://0.0.0.0:14540 (PX4 SITL), tcpout://127.0.0.1:5760 (ArduPilot "
                    "SITL), serial:///dev/ttyACM0:921600")
     p.add_argument("--run-dir", metavar="DIR", help="where flight.jsonl, result.json, map.png "
