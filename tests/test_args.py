@@ -1,0 +1,57 @@
+"""agent/io/args.py: seed lists, choice lists, output checks and the progress bar."""
+
+from __future__ import annotations
+
+import argparse
+import io
+import sys
+from pathlib import Path
+
+import pytest
+
+from agent.io.args import UsageError, check_out_dir, check_out_file, choice_list, parse_seeds
+from agent.io.args import progress as progress_iter
+
+
+def test_parse_seeds() -> None:
+    assert parse_seeds("0-3") == (0, 1, 2, 3)
+    assert parse_seeds("5,1,9") == (5, 1, 9)
+    assert parse_seeds("7") == (7,)
+    for bad in ("0-x", "a,b", "3-1", "", "-2", "1,,2"):
+        with pytest.raises(argparse.ArgumentTypeError, match="0-9"):
+            parse_seeds(bad)
+
+
+def test_choice_list() -> None:
+    parse = choice_list(("map", "info"), "rules")
+    assert parse("info,map") == ("info", "map")
+    with pytest.raises(argparse.ArgumentTypeError, match="unknown rules foo; choose from map"):
+        parse("map,foo")
+
+
+def test_output_checks(tmp_path: Path) -> None:
+    d = check_out_dir(tmp_path / "a" / "b")
+    assert d.is_dir() and list(d.iterdir()) == []  # created, the write probe removed
+    (tmp_path / "f").write_text("")
+    with pytest.raises(UsageError, match="--out .*not a directory"):
+        check_out_dir(tmp_path / "f")
+    assert check_out_file(tmp_path / "x.PNG", "--plot", (".png",)) == tmp_path / "x.PNG"
+    (tmp_path / "a.png").mkdir()
+    with pytest.raises(UsageError, match="is a directory"):
+        check_out_file(tmp_path / "a.png", "--plot", (".png",))
+
+
+def test_progress_yields_everything_and_is_silent_off_a_terminal(monkeypatch) -> None:
+    err = io.StringIO()  # not a terminal
+    monkeypatch.setattr(sys, "stderr", err)
+    assert list(progress_iter(range(50), desc="x")) == list(range(50))
+    assert err.getvalue() == ""
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    tty = Tty()
+    monkeypatch.setattr(sys, "stderr", tty)
+    assert list(progress_iter(range(5), total=5, desc="trials")) == list(range(5))
+    assert "trials:" in tty.getvalue() and "/5" in tty.getvalue()  # the bar was drawn
