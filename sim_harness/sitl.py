@@ -232,6 +232,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"sim-harness sitl: error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # the vehicle process did not come up: say why, no traceback
+        print(f"sim-harness sitl: {exc}", file=sys.stderr)
+        return 1
 
 
 def _main(argv: list[str]) -> int:
