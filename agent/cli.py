@@ -114,9 +114,11 @@ def cmd_localize(args) -> int:
             print(f"note: {torn} torn/corrupt line(s) in {path} skipped", file=sys.stderr)
     else:
         assert cfg is not None
+        # readings in the fence margin are the agent's own (an exported flight reads back)
         meas, report = read_measurements_csv(path, Origin(cfg.site.origin.lat,
                                                           cfg.site.origin.lon),
-                                             cfg.east_range, cfg.north_range)
+                                             cfg.east_range, cfg.north_range,
+                                             margin_m=cfg.fence.margin_m)
     t0 = time.perf_counter()
     post, wind = localize(meas, cfg, wind=wind,
                           progress=lambda chunks: progress(chunks, desc="localize",

@@ -460,3 +460,22 @@ def test_sim_harness_help_texts(cmd, monkeypatch, capsys) -> None:
                 assert action.help, (p.prog, action.option_strings or action.dest)
         text = p.format_help()
         assert "issue" not in text.lower() and "sim_harness." not in text, text
+
+
+def test_readings_in_the_fence_margin_are_accepted_beyond_it_refused(tmp_path,
+                                                                     capsys) -> None:
+    """The agent may read in the fence margin (site [0, 40] + 10 m); its exported CSV must
+    read back, while a point beyond the fence is still a clear error."""
+    from agent.io.geo import Origin
+    from agent.io.measurements import InputError, read_measurements_csv
+
+    p = tmp_path / "margin.csv"
+    p.write_text(HEADER + "\n0,45.0,-6.0,420,1,0\n1,20,20,430,1,0\n")
+    o = Origin(47.3977, 8.5456)
+    meas, _ = read_measurements_csv(p, o, (0, 40), (0, 40), margin_m=10.0)
+    assert meas.east_m[0] == 45.0 and meas.north_m[0] == -6.0
+    with pytest.raises(InputError, match="outside the site"):
+        read_measurements_csv(p, o, (0, 40), (0, 40))
+    p.write_text(HEADER + "\n0,52.0,0,420,1,0\n")
+    with pytest.raises(InputError, match=r"outside the site.*10 m fence margin"):
+        read_measurements_csv(p, o, (0, 40), (0, 40), margin_m=10.0)

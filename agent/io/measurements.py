@@ -25,10 +25,10 @@ Any other column is ignored and listed in ``LoadReport.ignored_columns``.
 Hard errors raise :class:`InputError` (one line, ``FILE:LINE: column COL: problem; fix``):
 missing/unreadable/empty file, missing required column, a non-numeric cell, a wrong number
 of cells, empty/non-finite time or position, time going backwards, a position outside the
-site (1 m tolerance). Tolerable problems skip the row and record it in
-``LoadReport.skipped``: a NaN/inf/empty gas cell, or no usable wind source (NaN/empty wind
-cell and no finite attitude). If more than ``max_skip_fraction`` of the rows are skipped,
-that is an :class:`InputError` too.
+site (1 m tolerance, plus ``margin_m``: the fence margin the agent may read in). Tolerable
+problems skip the row and record it in ``LoadReport.skipped``: a NaN/inf/empty gas cell,
+or no usable wind source (NaN/empty wind cell and no finite attitude). If more than
+``max_skip_fraction`` of the rows are skipped, that is an :class:`InputError` too.
 """
 
 from __future__ import annotations
@@ -210,11 +210,13 @@ def read_measurements_csv(
     east_range: tuple[float, float],
     north_range: tuple[float, float],
     max_skip_fraction: float = 0.1,
+    margin_m: float = 0.0,
 ) -> tuple[Measurements, LoadReport]:
     """Read a measurement CSV (format in the module docstring).
 
     ``east_range``/``north_range``: the site bounds, m (local frame); positions may exceed
-    them by at most 1 m. Raises InputError on bad input.
+    them by at most ``margin_m`` + 1 m (the agent may read in the fence margin around the
+    site: pass fence.margin_m for its flights). Raises InputError on bad input.
     """
     p = str(path)
     try:
@@ -297,7 +299,8 @@ def read_measurements_csv(
     prev_line = 0
     e_lo, e_hi = float(min(east_range)), float(max(east_range))
     n_lo, n_hi = float(min(north_range)), float(max(north_range))
-    tol = SITE_TOLERANCE_M
+    tol = SITE_TOLERANCE_M + max(0.0, float(margin_m))
+    bound = f"{tol:g} m tolerance" if not margin_m else f"{margin_m:g} m fence margin + 1 m"
 
     for line_no, text in rows:
         cells = [c.strip() for c in next(csv.reader([text]))]
@@ -350,12 +353,12 @@ def read_measurements_csv(
             e_col, n_col = "east_m", "north_m"
         if not (e_lo - tol <= east <= e_hi + tol):
             raise InputError(p, f"position east={east:.2f} m is outside the site; site east "
-                             f"bounds are [{e_lo:g}, {e_hi:g}] m (1 m tolerance); check the "
+                             f"bounds are [{e_lo:g}, {e_hi:g}] m ({bound}); check the "
                              "position columns and the site origin/extent", line=line_no,
                              column=e_col)
         if not (n_lo - tol <= north <= n_hi + tol):
             raise InputError(p, f"position north={north:.2f} m is outside the site; site north "
-                             f"bounds are [{n_lo:g}, {n_hi:g}] m (1 m tolerance); check the "
+                             f"bounds are [{n_lo:g}, {n_hi:g}] m ({bound}); check the "
                              "position columns and the site origin/extent", line=line_no,
                              column=n_col)
 
