@@ -72,3 +72,35 @@ def test_disabled_display_prints_nothing(tmp_path: Path) -> None:
     d.close()
     log.close()
     assert out.getvalue() == ""
+
+
+def test_a_real_mission_shows_each_waypoint_update_and_the_end(tmp_path: Path) -> None:
+    """A whole lockstep mission on the in-process vehicle with the display attached: one
+    line per planned waypoint and per estimate update, the end with its reason last."""
+    import asyncio
+
+    from agent.io.flightlog import read_flightlog
+    from agent.mission import Mission
+    from tests.test_mission import make_cfg, make_vehicle
+
+    cfg = make_cfg(flight={"planner": "map"})
+    vehicle = make_vehicle(cfg)
+    out = io.StringIO()
+    display = TerminalDisplay(stream=out, every_s=1e12)
+    run_dir = tmp_path / "run"
+
+    async def go() -> dict:
+        return await Mission(cfg, vehicle, run_dir, display=display, poll_s=0.001).run()
+
+    result = asyncio.run(go())
+    display.close()
+    lines = out.getvalue().splitlines()
+    records, _ = read_flightlog(run_dir / "flight.jsonl")
+    plans = [r for r in records if r["type"] == "plan"]
+    posts = [r for r in records if r["type"] == "posterior"]
+    assert plans and posts
+    assert sum("next waypoint" in ln for ln in lines) == len(plans)
+    assert sum(" estimate (" in ln for ln in lines) == len(posts)
+    reason = result["end_reason"]
+    assert lines[-1].split("] ", 1)[1].startswith(
+        "CONVERGED" if reason == "converged" else f"mission ended: {reason}")
