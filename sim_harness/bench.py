@@ -189,6 +189,9 @@ def main(argv: list[str] | None = None) -> int:
                          "compared against")
     args = ap.parse_args(argv)
     out_path = Path(args.out)
+    if out_path.suffix != ".json":
+        ap.error(f"--out {out_path}: give a file name ending in .json")
+    ap.out_dir(out_path.parent)  # before the measurements (minutes), not after
     prev = {}
     if out_path.exists():
         prev = json.loads(out_path.read_text()).get("figures", {})

@@ -479,3 +479,13 @@ def test_readings_in_the_fence_margin_are_accepted_beyond_it_refused(tmp_path,
     p.write_text(HEADER + "\n0,52.0,0,420,1,0\n")
     with pytest.raises(InputError, match=r"outside the site.*10 m fence margin"):
         read_measurements_csv(p, o, (0, 40), (0, 40), margin_m=10.0)
+
+
+def test_bench_out_checked_before_measuring(tmp_path, capsys, monkeypatch) -> None:
+    import sim_harness.bench as bench
+
+    monkeypatch.setattr(bench, "measure", lambda: pytest.fail("measuring started"))
+    blocker = tmp_path / "f"
+    blocker.write_text("")
+    _harness_fails(["bench", "--out", str(blocker / "bench.json")], capsys, "--out")
+    _harness_fails(["bench", "--out", str(tmp_path / "bench.txt")], capsys, ".json")
