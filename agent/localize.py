@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
@@ -55,13 +56,17 @@ def wind_series(meas: Measurements, cfg: Config) -> WindSeries:
 
 
 def localize(meas: Measurements, cfg: Config, backend: str = "numba",
-             wind: WindSeries | None = None) -> tuple[Posterior, WindSeries]:
+             wind: WindSeries | None = None,
+             progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None,
+             ) -> tuple[Posterior, WindSeries]:
     """One offline OGS run over all readings (sorted by time). `wind` defaults to the one
-    derived from the readings (`wind_series`)."""
+    derived from the readings (`wind_series`). `progress` wraps the chunks of reading
+    indices the simulation advances through (a progress bar); the result does not depend
+    on the chunking, since the simulation only moves forward."""
     from agent.search import estimate
 
     wind = wind if wind is not None else wind_series(meas, cfg)
-    return estimate(cfg, meas, wind, backend)[1], wind
+    return estimate(cfg, meas, wind, backend, progress=progress)[1], wind
 
 
 def warm_up() -> float:

@@ -13,6 +13,7 @@ the vector (east, north) m/s the air moves toward.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,13 +57,22 @@ def start_ogs(cfg: Config, t_first_s: float, wind: WindSeries,
                              backend=backend)
 
 
-def estimate(cfg: Config, meas: Measurements, wind: WindSeries,
-             backend: str = "numba") -> tuple[OneShotGridSearch, Posterior]:
-    """One OGS run over every reading of `meas` (time-sorted) in the wind history `wind`."""
+def estimate(cfg: Config, meas: Measurements, wind: WindSeries, backend: str = "numba",
+             progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None
+             ) -> tuple[OneShotGridSearch, Posterior]:
+    """One OGS run over every reading of `meas` (time-sorted) in the wind history `wind`.
+    `progress` wraps the chunks of reading indices the simulation advances through (a
+    progress bar); the result does not depend on the chunking, since the simulation only
+    moves forward."""
     if len(meas) == 0:
         raise ValueError("no readings to localize from")
     ogs = start_ogs(cfg, float(meas.t_s[0]), wind, backend)
-    ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
+    if progress is None:
+        ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
+    else:
+        for idx in progress(np.array_split(np.arange(len(meas)), min(len(meas), 40))):
+            ogs.add_readings(meas.t_s[idx], meas.east_m[idx], meas.north_m[idx],
+                             meas.gas[idx], wind)
     return ogs, ogs.posterior()
 
 
