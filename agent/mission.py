@@ -42,6 +42,7 @@ from agent.localize import warm_up, write_outputs
 from agent.safety import rules as safety
 from agent.safety.guards import Guards
 from agent.safety.ownership import ModeOwnership
+from agent.safety.preflight import preflight_problem
 from agent.safety.rules import UnsafeCommand
 from agent.safety.sensor_check import SensorCheck
 from agent.science.ogs import Posterior
@@ -303,7 +304,7 @@ class Mission:
 
     async def _preflight(self) -> None:
         """Checks before arming; a refusal ends the mission with nothing sent (exit 2)."""
-        cfg, f = self.cfg, self.cfg.flight
+        cfg = self.cfg
         st = self.link.state()
 
         def refuse(check: str, message: str) -> MissionEnd:
@@ -313,26 +314,9 @@ class Mission:
                               "the vehicle was not armed", command_end=False)
 
         here = self._here()
-        if not safety.contains(self.fence, here, tol_m=0.0):
-            d = safety.distance_outside(self.fence, here)
-            raise refuse("fence", f"the vehicle at east {here[0]:.1f} m, north {here[1]:.1f} m "
-                         f"is {d:.1f} m outside the geofence (search area grown by "
-                         f"fence.margin_m {cfg.fence.margin_m:g} m); take off inside it, or "
-                         "widen fence.margin_m / site.east_m / site.north_m")
-        if not cfg.fence.min_alt_m <= f.altitude_m <= cfg.fence.max_alt_m:
-            raise refuse("altitude", f"flight.altitude_m {f.altitude_m} m is outside "
-                         f"[fence.min_alt_m, fence.max_alt_m] = [{cfg.fence.min_alt_m}, "
-                         f"{cfg.fence.max_alt_m}] m")
-        if st.battery_remaining is None:
-            raise refuse("battery", "the vehicle reports no battery level (BATTERY_STATUS / "
-                         "SYS_STATUS); the reserve could not be kept")
-        if st.battery_remaining < f.min_takeoff_battery:
-            raise refuse("battery", f"battery {st.battery_remaining:.0%} is under "
-                         f"flight.min_takeoff_battery {f.min_takeoff_battery:.0%}; charge or "
-                         "swap it")
-        if not st.connected or not st.healthy:
-            raise refuse("link", "the vehicle is not connected and healthy (GPS, home, "
-                         "pre-arm checks)")
+        problem = preflight_problem(cfg, self.fence, st, here)
+        if problem is not None:
+            raise refuse(*problem)
         # the sensor: a valid reading within sensor.dead_timeout_s (vehicle clock)
         t_end = self._now() + cfg.sensor.dead_timeout_s
         while True:
