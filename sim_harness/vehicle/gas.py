@@ -13,28 +13,33 @@ log = logging.getLogger(__name__)
 
 
 class GasSensor:
-    """Fixed-rate sampler. ``due(t)`` says whether a sample is due at vehicle time t (and
-    counts the samples it had to skip when called late); ``read`` samples and applies faults.
+    """Fixed-rate sampler. ``due(t)`` gives the sample times due by vehicle time t: up to
+    ``max_catch_up`` late ones (a short stall of the sim thread loses nothing; each is
+    stamped with its own time), the rest are dropped and counted; ``read`` samples and
+    applies faults.
     """
 
-    def __init__(self, rate_hz: float, boot_s: float) -> None:
+    def __init__(self, rate_hz: float, boot_s: float, max_catch_up: int = 4) -> None:
         self.period_s = 1.0 / rate_hz if rate_hz > 0 else math.inf
         self.next_t = boot_s
+        self.max_catch_up = max_catch_up
         self.last_value = math.nan
         self.dropped = 0
         self.sent = 0
 
-    def due(self, t_s: float) -> bool:
+    def due(self, t_s: float) -> list[float]:
         if t_s < self.next_t:
-            return False
+            return []
         n = int((t_s - self.next_t) / self.period_s) + 1
-        if n > 1:
-            self.dropped += n - 1
-            if self.dropped == n - 1 or self.dropped % 100 < n - 1:
-                log.warning("gas sensor behind: dropped %d sample(s) (total %d)", n - 1,
+        skip = max(0, n - self.max_catch_up)
+        if skip:
+            self.dropped += skip
+            if self.dropped == skip or self.dropped % 100 < skip:
+                log.warning("gas sensor behind: dropped %d sample(s) (total %d)", skip,
                             self.dropped)
+        times = [self.next_t + k * self.period_s for k in range(skip, n)]
         self.next_t += n * self.period_s
-        return True
+        return times
 
     def read(self, t_s: float, east_m: float, north_m: float,
              gas: Callable[[float, float, float], float], faults: FaultSchedule

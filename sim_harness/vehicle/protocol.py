@@ -424,14 +424,20 @@ class ScriptedVehicle:
         return skipped
 
     def _sample_gas(self, t: float) -> None:
-        if not self.gas.due(t):
-            return
-        with self._lock:
-            e, n = self.fc.quad.e, self.fc.quad.n
-        value = self.gas.read(t, e, n, self.env.gas, self.faults)
-        if value is None or not self._link_up.is_set():
-            return
-        self._send(self._tx_gas.named_value_float_encode(tb_ms(t),
-                                                         self.cfg.gas_name.encode()[:10], value),
-                   self._tx_gas)
-        self.gas.sent += 1
+        """Send the samples due (late ones after a stall too, unless the environment itself
+        is slow: then the physics must not wait for it, and they are dropped)."""
+        due = self.gas.due(t)
+        w0 = time.monotonic()
+        for i, ts in enumerate(due):
+            if i > 0 and time.monotonic() - w0 > 0.01:
+                self.gas.dropped += len(due) - i
+                break
+            with self._lock:
+                e, n = self.fc.quad.e, self.fc.quad.n
+            value = self.gas.read(ts, e, n, self.env.gas, self.faults)
+            if value is None or not self._link_up.is_set():
+                continue
+            name = self.cfg.gas_name.encode()[:10]
+            self._send(self._tx_gas.named_value_float_encode(tb_ms(ts), name, value),
+                       self._tx_gas)
+            self.gas.sent += 1
