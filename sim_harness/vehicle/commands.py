@@ -1,6 +1,6 @@
-"""MAVLink command execution of the scripted vehicle: COMMAND_LONG / COMMAND_INT decoded and
-passed to its flight controller (modes, arming, gotos, speed) or its streams. Called under the
-vehicle's lock; returns the MAV_RESULT."""
+"""MAVLink commands of the scripted vehicle: COMMAND_LONG / COMMAND_INT decoded and passed to
+its flight controller (modes, arming, gotos, speed) or its streams (`execute`, called under
+the vehicle's lock, returns the MAV_RESULT), and position setpoints (`on_setpoint`)."""
 
 from __future__ import annotations
 
@@ -88,3 +88,32 @@ def _reposition(v: ScriptedVehicle, m: Any, is_int: bool, lat: float, lon: float
         up = z if rel else z - v.cfg.home_alt_amsl_m
     change_mode = bool(int(m.param2) & mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
     return v.fc.reposition(e, n, up, float(m.param1), change_mode, float(m.param4), t)
+
+
+def on_setpoint(v: ScriptedVehicle, m: Any) -> None:
+    """SET_POSITION_TARGET_*: position (reported frame) to the flight controller."""
+    mask = int(m.type_mask)
+    ignore_xy = mask & 0b11 == 0b11
+    ignore_z = bool(mask & 0b100)
+    yaw = math.nan if mask & 1024 else float(m.yaw)
+    t = v.vehicle_time()
+    with v._lock:
+        fc = v.fc
+        e = n = up = None
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            if m.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
+                return
+            if not ignore_xy:
+                e, n = fc.ekf_origin[0] + m.y, fc.ekf_origin[1] + m.x
+            up = None if ignore_z else -float(m.z)
+        else:
+            if m.coordinate_frame not in (mavlink.MAV_FRAME_GLOBAL_INT,
+                                          mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+                return
+            if not ignore_xy:
+                e, n = v.cfg.origin.to_local(m.lat_int / 1e7, m.lon_int / 1e7)
+            if not ignore_z:
+                up = (float(m.alt) if m.coordinate_frame ==
+                      mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+                      else float(m.alt) - v.cfg.home_alt_amsl_m)
+        fc.setpoint(e, n, up, yaw, t)

@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from . import modes
 from .autopilot import DENIED, FlightController
-from .commands import execute
+from .commands import execute, on_setpoint
 from .config import Environment, TruthState, VehicleConfig
 from .faults import Fault, FaultSchedule
 from .gas import GasSensor
@@ -241,7 +241,7 @@ class ScriptedVehicle:
         if mtype in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(m)
         elif mtype in ("SET_POSITION_TARGET_GLOBAL_INT", "SET_POSITION_TARGET_LOCAL_NED"):
-            self._on_setpoint(m)
+            on_setpoint(self, m)
         elif mtype == "SET_MODE":
             with self._lock:
                 name = modes.from_custom_mode(int(m.custom_mode), self.fc.px4)
@@ -264,34 +264,6 @@ class ScriptedVehicle:
                 self._send(self._tx.timesync_encode(int(self.vehicle_time() * 1e9), m.ts1))
         else:
             log.debug("ignored %s", mtype)
-
-    def _on_setpoint(self, m: Any) -> None:
-        """SET_POSITION_TARGET_*: position (reported frame) to the flight controller."""
-        mask = int(m.type_mask)
-        ignore_xy = mask & 0b11 == 0b11
-        ignore_z = bool(mask & 0b100)
-        yaw = math.nan if mask & 1024 else float(m.yaw)
-        t = self.vehicle_time()
-        with self._lock:
-            fc = self.fc
-            e = n = up = None
-            if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
-                if m.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
-                    return
-                if not ignore_xy:
-                    e, n = fc.ekf_origin[0] + m.y, fc.ekf_origin[1] + m.x
-                up = None if ignore_z else -float(m.z)
-            else:
-                if m.coordinate_frame not in (mavlink.MAV_FRAME_GLOBAL_INT,
-                                              mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-                    return
-                if not ignore_xy:
-                    e, n = self.cfg.origin.to_local(m.lat_int / 1e7, m.lon_int / 1e7)
-                if not ignore_z:
-                    up = (float(m.alt) if m.coordinate_frame ==
-                          mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-                          else float(m.alt) - self.cfg.home_alt_amsl_m)
-            fc.setpoint(e, n, up, yaw, t)
 
     # ---- commands ----------------------------------------------------------------------------
     def _on_command(self, m: Any) -> None:
