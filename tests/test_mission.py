@@ -474,11 +474,12 @@ def test_targets_are_clipped_to_fence_and_leg(tmp_path, monkeypatch) -> None:
     assert len(targets) == 5 and len(asked) == 3
     for e, n in targets:
         assert fe0 <= e <= fe1 and fn0 <= n <= fn1, (e, n)
-    # every leg from where the vehicle was when the target took effect
+    # every leg from where the vehicle was when the target took effect (up to 1 mm: the
+    # vehicle still creeps toward the last target while settling, micrometres a poll)
     assert vehicle.goto_from[0] == pytest.approx(start, abs=1e-9)
     for (e, n), frm in zip(targets, vehicle.goto_from, strict=True):
-        assert dist((e, n), frm) <= max_leg + 1e-6
-    # target to target too, up to the simulator's 1 mm deadband (it stops ~0.3 mm short)
+        assert dist((e, n), frm) <= max_leg + 1e-3
+    # target to target too, up to 1 mm (it has not quite settled on the last one)
     for a, b in zip([start, *targets], targets, strict=False):
         assert dist(a, b) <= max_leg + 1e-3
     # each of the five was asked outside the fence or beyond a leg: all clipped and logged
