@@ -12,21 +12,21 @@ and hover loops; reading the clock does not move it): then a mission is bit-repr
 whatever the machine's load, and the agent's compute time costs no vehicle time (an
 infinitely fast companion computer).
 
-Modes: PX4's, with the agent's goto in OFFBOARD as over MAVLink. `flight_mode` carries
-MAVSDK's names: READY on the ground, TAKEOFF, OFFBOARD (a goto), HOLD (the agent's hold:
-brake to the stopping point and hold it), LAND, RETURN_TO_LAUNCH; `VehicleState.mode` the
-raw PX4 mode (AUTO.READY, OFFBOARD, AUTO.LOITER, AUTO.LAND, AUTO.RTL, POSCTL, ...). A
-pilot's mode (`pilot_mode`) holds (POSCTL, LOITER, POSHOLD, BRAKE, ...), drifts with the wind
-at level attitude (ALTCTL, ALT_HOLD, STABILIZED, MANUAL), lands or returns.
+Modes: PX4's, with the agent's goto in OFFBOARD (as over MAVLink); `flight_mode` carries
+MAVSDK's names (READY, TAKEOFF, HOLD, OFFBOARD, LAND, RETURN_TO_LAUNCH, POSCTL, ...),
+`VehicleState.mode` the raw PX4 mode (AUTO.LOITER, OFFBOARD, AUTO.LAND, AUTO.RTL, POSCTL,
+...). Hold (the agent's or a pilot's HOLD, POSCTL) brakes to the stopping point and holds
+it; ALTCTL, STABILIZED, MANUAL, ACRO hold the altitude at level attitude, so the wind
+carries the vehicle; LAND descends where it stopped; RETURN_TO_LAUNCH flies home and lands.
 
-Test hooks: `pilot_mode(mode)` (a pilot's mode switch), `link_up` (False = link lost, True
-= back), `battery` (set the remaining fraction; None: no battery reported), `deny` /
-`ignore` (command kinds to deny / leave unanswered), `ignore_speed` (fly at the cruise speed
-whatever the goto asks for, like an autopilot that ignores DO_CHANGE_SPEED), `gps_offset`
-(east, north m added to the reported position; like an autopilot trusting a bad GPS, the
-controller then steers the *reported* position to the target, so the vehicle itself moves by
-minus the offset), `airframe` (the vehicle's drag: e.g. a stiffer one than the agent's
-calibration assumes).
+Test hooks: `pilot_mode(mode)` (a pilot's mode switch, MAVSDK name), `link_up` (False =
+link lost, True = back), `battery` (set the remaining fraction; None: no battery reported),
+`deny` / `ignore` (command kinds to deny / leave unanswered), `ignore_speed` (fly at
+`max_speed_mps` whatever speed the goto asks for, like an autopilot that ignores
+DO_CHANGE_SPEED), `gps_offset` (east, north m added to the reported position; like an
+autopilot trusting a bad GPS, the controller then steers the *reported* position to the
+target, so the vehicle itself moves by minus the offset), `airframe` (the vehicle's drag:
+e.g. a stiffer one than the agent's calibration assumes).
 """
 
 from __future__ import annotations
@@ -51,13 +51,13 @@ from agent.vehicle.link import (
 from .vehicle.dynamics import Airframe, Limits, PointMassQuad
 
 PHYSICS_DT_S = 0.02
-_DRIFT = {"ALTCTL", "ALT_HOLD", "STABILIZED", "STABILIZE", "MANUAL", "ACRO"}
-_LAND = {"LAND"}
-_RTL = {"RETURN_TO_LAUNCH", "RTL"}
 # MAVSDK flight-mode names -> PX4 (main, sub) modes, for the HEARTBEAT-level `mode`
 _PX4 = {"READY": (4, 1), "TAKEOFF": (4, 2), "HOLD": (4, 3), "MISSION": (4, 4),
         "RETURN_TO_LAUNCH": (4, 5), "LAND": (4, 6), "MANUAL": (1, 0), "ALTCTL": (2, 0),
         "POSCTL": (3, 0), "ACRO": (5, 0), "OFFBOARD": (6, 0), "STABILIZED": (7, 0)}
+_DRIFT = {"ALTCTL", "STABILIZED", "MANUAL", "ACRO"}
+_LAND = {"LAND"}
+_RTL = {"RETURN_TO_LAUNCH"}
 
 
 class InProcessVehicle:
@@ -74,7 +74,7 @@ class InProcessVehicle:
         self.home_en = np.asarray(start_en, dtype=float)
         self.home_alt = home_abs_alt_m
         self.speedup = speedup
-        self.cruise_mps = max_speed_mps  # a goto without a speed flies at this
+        self.vmax = max_speed_mps  # the fastest it flies (and its speed when it ignores ours)
         self.gas_name, self.gas_dt = gas_name, 1.0 / gas_rate_hz
         self.att_dt = 1.0 / attitude_rate_hz
         self.drain = battery_per_s
@@ -87,7 +87,7 @@ class InProcessVehicle:
                                   Limits(accel_mps2=accel_mps2, climb_mps=climb_mps),
                                   float(self.home_en[0]), float(self.home_en[1]))
         self.target: np.ndarray | None = None  # east, north, up of the reported position
-        self.speed = max_speed_mps
+        self.speed = max_speed_mps  # the commanded ground speed, m/s
         self.ignore_speed = False
         self.mode = "HOLD" if in_air else "READY"
         self.armed = in_air
@@ -170,7 +170,8 @@ class InProcessVehicle:
         te, tn = self.target[0] - self.gps_offset[0], self.target[1] - self.gps_offset[1]
         landing = self.mode in _LAND or (self.mode in _RTL and self.target[2] < 0)
         vz = -(q.limits.land_mps if q.u < 3.0 else q.limits.descent_mps) if landing else None
-        q.step(dt, wind, (te, tn, float(self.target[2])), self.speed, vz=vz,
+        speed = self.vmax if self.ignore_speed else min(self.vmax, self.speed)
+        q.step(dt, wind, (te, tn, float(self.target[2])), speed, vz=vz,
                free=self.mode in _DRIFT)
         if self.mode in _RTL and self.target[2] >= 0:
             if math.hypot(te - q.e, tn - q.n) < 0.5 and q.ground_speed() < 0.5:
@@ -220,17 +221,12 @@ class InProcessVehicle:
         lat, lon = self.origin.to_wgs84(*self.home_en)
         home = Position(0.0, lat, lon, self.home_alt, 0.0)
         att, vel = self._last_att
+        main, sub = _PX4[self.mode]
+        mode = modes.decode(modes.AUTOPILOT_PX4, 1, main << 16 | sub << 24)
         return VehicleState(connected=True, armed=self.armed, in_air=self.in_air,
                             flight_mode=self.mode, healthy=True,
                             battery_remaining=self.battery, position=self._position(),
-                            home=home, attitude=att, velocity=vel, time_s=self.t,
-                            mode=self._raw_mode())
-
-    def _raw_mode(self) -> modes.Mode:
-        if self.mode not in _PX4:  # a pilot's mode by its native name (LOITER, BRAKE, ...)
-            return modes.Mode("PX4", 1, 0, self.mode)
-        main, sub = _PX4[self.mode]
-        return modes.decode(modes.AUTOPILOT_PX4, 1, main << 16 | sub << 24)
+                            home=home, attitude=att, velocity=vel, time_s=self.t, mode=mode)
 
     def modes_after(self, command: str) -> frozenset[str]:
         return modes.modes_after("PX4", command)
@@ -270,18 +266,14 @@ class InProcessVehicle:
             raise LinkError("takeoff: denied (not armed)")
         self.in_air, self.mode = True, "TAKEOFF"
         self.target = np.array([*self._estimate()[:2], rel_alt_m])
-        self.speed = self.cruise_mps
         self.mode = "HOLD"
 
-    async def goto(self, lat_deg, lon_deg, abs_alt_m, speed_mps: float = 0.0,
-                   yaw_deg: float = 0.0) -> None:
-        """Fly to the point at speed_mps (<= 0 or not finite: the cruise speed) and hold, in
-        OFFBOARD (PX4: the agent's own mode)."""
+    async def goto(self, lat_deg, lon_deg, abs_alt_m, speed_mps, yaw_deg=0.0) -> None:
+        """Fly to the point at speed_mps (capped at max_speed_mps) and hold, in OFFBOARD."""
         self._cmd("goto")
         e, n = self.origin.to_local(lat_deg, lon_deg)
         self.mode = "OFFBOARD"
-        ok = isinstance(speed_mps, int | float) and math.isfinite(speed_mps) and speed_mps > 0
-        self.speed = float(speed_mps) if ok and not self.ignore_speed else self.cruise_mps
+        self.speed = float(speed_mps)
         self.target = np.array([e, n, abs_alt_m - self.home_alt])
 
     async def hold(self) -> None:
@@ -302,7 +294,7 @@ class InProcessVehicle:
     async def return_to_launch(self) -> None:
         self._cmd("rtl")
         self.mode = "RETURN_TO_LAUNCH"
-        self.speed = self.cruise_mps
+        self.speed = self.vmax
         self.target = np.array([*self.home_en, self.quad.u])
 
     async def close(self) -> None:
@@ -310,7 +302,9 @@ class InProcessVehicle:
 
     # ---- test hooks ---------------------------------------------------------------------
     def pilot_mode(self, mode: str) -> None:
-        """A pilot's switch (MAVSDK or native name): hold, drift, land or return."""
+        """A pilot's switch (MAVSDK name of a PX4 mode): hold, drift, land or return."""
+        if mode not in _PX4:
+            raise ValueError(f"pilot_mode {mode!r}: use one of {', '.join(sorted(_PX4))}")
         self._advance()
         self.mode = mode
         if mode in _RTL:

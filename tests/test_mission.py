@@ -474,7 +474,8 @@ def test_targets_are_clipped_to_fence_and_leg(tmp_path, monkeypatch) -> None:
     assert len(targets) == 5 and len(asked) == 3
     for e, n in targets:
         assert fe0 <= e <= fe1 and fn0 <= n <= fn1, (e, n)
-    # every leg from where the vehicle was when the target took effect
+    # every leg from where the vehicle was when the target took effect (up to 1 mm: the
+    # vehicle still creeps toward the last target while settling, micrometres a poll)
     assert vehicle.goto_from[0] == pytest.approx(start, abs=1e-9)
     for (e, n), frm in zip(targets, vehicle.goto_from, strict=True):
         assert dist((e, n), frm) <= max_leg + 1e-3  # the vehicle may creep a hair meanwhile

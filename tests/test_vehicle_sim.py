@@ -487,7 +487,7 @@ def test_inprocess_goto_flies_at_the_commanded_speed() -> None:
         await veh.connect(1.0)
         await veh.arm()
         await veh.takeoff(4.0)
-        await go(0.0)  # the cruise speed
+        await go(8.0)  # over max_speed_mps (5): capped
         top = max(speeds)
         speeds.clear()
         await go(3.0)
