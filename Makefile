@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test lint sitl bench clean
+.PHONY: install test test-fast lint sitl sitl-ardupilot bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -13,15 +13,26 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# everything, the real ArduCopter SITL tier included (tests/test_ardupilot_sitl.py: needs
+# ../shared/sitl/ardupilot and network namespaces; it skips with the reason otherwise)
 test: $(STAMP)
 	$(BIN)/ruff check agent sim_harness tests
 	$(BIN)/python -m pytest -q
+
+# everything but real SITL
+test-fast: $(STAMP)
+	$(BIN)/ruff check agent sim_harness tests
+	$(BIN)/python -m pytest -q -m "not sitl"
 
 lint: $(STAMP)
 	$(BIN)/ruff check agent sim_harness tests
 
 sitl: $(STAMP)
 	$(BIN)/python -m sim_harness.sitl --scenario configs/scenario_default.yaml --config configs/site_default.yaml
+
+# one mission against real ArduCopter SITL; e.g. make sitl-ardupilot ARGS="--pilot LOITER"
+sitl-ardupilot: $(STAMP)
+	$(BIN)/sim-harness ardupilot-sitl $(ARGS)
 
 bench: $(STAMP)
 	$(BIN)/python -m sim_harness.bench

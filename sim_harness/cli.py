@@ -1,6 +1,7 @@
 """`sim-harness` command; each subcommand forwards its arguments (`sim-harness CMD --help`):
 
   sitl         one SITL mission against the scripted MAVLink vehicle
+  ardupilot-sitl  one mission against real ArduCopter SITL (--seed N, --pilot MODE)
   vehicle      the scripted vehicle alone
   bench        the speed figures (`make bench`)
   experiments  offline experiments 1, 3, 4, 5: every method on recorded flights
@@ -16,7 +17,7 @@ import sys
 
 _COMMANDS = {"sitl": "sitl", "vehicle": "sitl", "bench": "bench",
              "experiments": "experiments", "online": "exp_online", "tune": "exp_tuning",
-             "evaluate": "evaluate"}
+             "evaluate": "evaluate", "ardupilot-sitl": "real_sitl.run"}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -221,11 +221,14 @@ class MavsdkLink:
             "WIND": self._on_wind,
         }
         for name, handler in handlers.items():
-            self._direct.subscribe_message(name, self._direct_cb(handler))
+            # the gas sensor may be its own component (a companion computer, e.g.
+            # MAV_COMP_ID_PERIPHERAL 158); everything else comes from the autopilot only
+            self._direct.subscribe_message(name, self._direct_cb(
+                handler, any_component=name == "NAMED_VALUE_FLOAT"))
 
-    def _direct_cb(self, handler: Callable[[dict[str, Any]], None]):
+    def _direct_cb(self, handler: Callable[[dict[str, Any]], None], any_component: bool = False):
         def cb(msg: MavlinkMessage, _ud: Any) -> None:
-            if msg.component_id not in (0, 1):
+            if not any_component and msg.component_id not in (0, 1):
                 return  # only the autopilot component
             try:
                 handler(json.loads(msg.fields_json))

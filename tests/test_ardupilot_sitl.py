@@ -1,0 +1,114 @@
+"""Against real ArduCopter SITL (ArduPilot's own flight code, ../shared/sitl/ardupilot):
+`agent fly` unchanged, gas readings from the scenario's truth plume injected as a MAVLink
+component of the vehicle, a pilot who takes over mid-mission, each mission in its own
+private network namespace (loopback only). See sim_harness/real_sitl and docs/SAFETY.md.
+
+The missions run two at a time (a module-scoped pool) at SITL --speedup 5; every test waits
+for its own mission's report. Nothing here depends on the machine's speed: SITL, the gas
+injector and the pilot all run on the vehicle clock.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+from sim_harness.real_sitl.run import run_mission, skip_reason, summary
+
+pytestmark = [pytest.mark.sitl, pytest.mark.timeout(1800)]
+
+PILOT_MODES = ("LOITER", "POSHOLD", "ALT_HOLD", "BRAKE", "LAND", "RTL")
+SPEEDUP = 5.0
+HOME_OUTSIDE = (10.0, -25.0)  # the fence is the 80 m x 80 m area grown by 10 m: 15 m out
+
+
+@pytest.fixture(scope="module")
+def missions(tmp_path_factory):
+    why = skip_reason()
+    if why:
+        if os.environ.get("GASLEAK_REQUIRE_SITL"):
+            pytest.fail(f"real ArduCopter SITL required (GASLEAK_REQUIRE_SITL) but: {why}")
+        pytest.skip(why)
+    base = tmp_path_factory.mktemp("ardupilot")
+    pool = ThreadPoolExecutor(2, thread_name_prefix="sitl-mission")
+    jobs = {"full": pool.submit(run_mission, base / "full", seed=1, speedup=SPEEDUP,
+                                timeout_s=900)}
+    jobs["fence"] = pool.submit(run_mission, base / "fence", home_en=HOME_OUTSIDE,
+                                speedup=SPEEDUP, timeout_s=300)
+    for mode in PILOT_MODES:
+        jobs[mode] = pool.submit(run_mission, base / mode.lower(), seed=1, pilot=mode,
+                                 pilot_leg=2, speedup=SPEEDUP, timeout_s=600)
+    yield jobs
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _report(missions, key: str) -> dict:
+    r = missions[key].result()
+    assert "error" not in r, f"{key}: {r['error']}\n{r.get('log', '')}"
+    print(f"\n[{key}]\n{summary(r)}")
+    return r
+
+
+def test_full_mission_ends_normally_near_the_hidden_leak(missions):
+    """Seed 1, the paper's variable wind, SITL's wind following the truth's. Bound: the
+    mission ends normally with an estimate within 15 m (as the scripted-vehicle tier)."""
+    r = _report(missions, "full")
+    res = r["result"]
+    assert r["agent_exit_code"] == 0, (r["end_reason"], res.get("end_message"))
+    assert r["end_reason"] in ("converged", "max_iterations")
+    assert r["injector"]["sent"] > 100 and r["injector"]["errors"] == 0
+    assert res["n_readings"] > 100 and res["iterations"] >= 1
+    assert r["error_m"] is not None and r["error_m"] <= 15.0, r["error_m"]
+    assert r["modes"][-1]["mode"] == "LAND" and not r["armed_at_end"]  # the end action
+
+
+def test_hover_wind_is_the_settled_wind(missions):
+    """Every gas reading is paired with a wind from the vehicle's tilt; against SITL's own
+    wind (the truth's), the median error stays under 0.5 m/s and at most 5% of readings get
+    a wind more than 1 m/s off (the arrival transient must not be used)."""
+    w = _report(missions, "full")["wind_error"]
+    assert w is not None and w["readings"] > 100
+    assert w["reading_median_mps"] <= 0.5, w
+    assert w["readings_over_1mps"] <= 0.05, w
+
+
+def test_ground_speed_is_the_commanded_speed(missions):
+    """On every steady leg (15 m or longer, the middle half of it) the median ground speed
+    is within 15% of flight.speed_mps, and the vehicle never flies over fence.max_speed_mps
+    (ArduCopter's own WPNAV_SPEED is 10 m/s unless the agent sets the speed)."""
+    r = _report(missions, "full")
+    legs = [g for g in r["legs"] if g["steady"] and "cruise_median_mps" in g]
+    assert len(legs) >= 3, r["legs"]
+    want = r["commanded_speed_mps"]
+    off = [(round(g["t_s"]), round(g["cruise_median_mps"], 2)) for g in legs
+           if abs(g["cruise_median_mps"] - want) > 0.15 * want]
+    assert not off, f"legs off {want} m/s by more than 15%: {off}"
+    assert r["max_ground_speed_mps"] <= r["max_speed_mps"]
+
+
+@pytest.mark.parametrize("mode", PILOT_MODES)
+def test_pilot_switch_ends_agent_control(missions, mode):
+    """The pilot switches to `mode` mid-leg (the second). The agent ends with
+    pilot_override by itself, sends no control command after it was shown the mode, and
+    the vehicle stays in the pilot's mode until the run ends."""
+    r = _report(missions, mode)
+    p = r["pilot"]
+    assert p["t_trigger_s"] is not None and p["t_seen_s"] is not None, p
+    assert p["agent_shown_t_s"] is not None, "the tap never relayed the pilot's mode"
+    assert not r["stopped_by_runner"], r["notes"]
+    assert r["end_reason"] == "pilot_override", r["end_reason"]
+    assert r["commands_after_switch"] == [], [(c["t_s"], c["type"], c["name"])
+                                              for c in r["commands_after_switch"]]
+    assert r["mode_kept"], r["modes_after_switch"]
+
+
+def test_home_outside_the_fence_is_refused_before_arming(missions):
+    """Take-off point 15 m outside the fence: `agent fly` refuses before arming (exit 2,
+    end_reason preflight); the vehicle is never armed and no arm command is sent."""
+    r = _report(missions, "fence")
+    assert r["agent_exit_code"] == 2, r["agent_exit_code"]
+    assert r["end_reason"] == "preflight", r["end_reason"]
+    assert r["arm_commands"] == []
+    assert not r["ever_armed"]
