@@ -13,10 +13,10 @@ wind:
   redraw_s: 30.0
 sensor: {ambient: 420.0, noise_fraction: 0.1, noise_floor: 2.0, rate_hz: 2.0}
 plume:
-  cell_m: 1.0
+  cell_m: 2.0             # truth grid: 8x cheaper than 1 m, so it keeps up with SITL at --speedup 5 on a loaded machine
   diffusivity_m2ps: 1.0
   turbulence_mps: 0.3
   turbulence_length_m: 8.0
   turbulence_time_s: 5.0
-  spinup_s: 60.0          # SITL boots and the agent starts ~100 s before the first reading
+  spinup_s: 240.0         # the leak started 240 s before SITL boots
 vehicle: {flavour: ardupilot, east_m: 10.0, north_m: 10.0, home_alt_amsl_m: 50.0}

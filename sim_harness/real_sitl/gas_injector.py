@@ -7,20 +7,35 @@ it evaluates `env.gas(t, east, north)` (t = the position's time_boot_ms / 1000; 
 local metres about `origin`) and sends it with that time_boot_ms, from system `sysid`,
 component `compid` (MAV_COMP_ID_PERIPHERAL 158 by default), as a companion sensor would.
 Pacing by the vehicle clock keeps the readings per hover the same at any SITL speed-up and
-on any machine load.
+on any machine load. `BackgroundTruth` keeps the truth plume from holding the readings up:
+it advances the plume in its own thread toward the vehicle clock, and a reading samples the
+plume as far as it got (the lag is recorded; it is zero unless the machine cannot keep up).
+
+`python -m sim_harness.real_sitl.gas_injector --url URL --scenario S --config C` runs one
+in its own process until SIGTERM (then writes --stats-out), so the plume's computation
+shares no interpreter lock with anything else.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import math
 import os
+import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402 - MAVLINK20 must be set before the import
 
+from agent.io.config import load_config  # noqa: E402
 from agent.io.geo import Origin  # noqa: E402
+from sim_harness.scenario import TruthEnvironment, load_scenario  # noqa: E402
 
 MSG_GLOBAL_POSITION_INT = 33
 CMD_SET_MESSAGE_INTERVAL = 511
@@ -34,6 +49,47 @@ class InjectorStats:
     max_value: float | None = None
     errors: int = 0
     last_error: str | None = None
+
+
+class BackgroundTruth:
+    """`TruthEnvironment.gas` that never waits for the plume: a thread advances
+    `env.plume` toward the latest time asked for, `step_s` of plume time per lock hold;
+    `gas(t, e, n)` samples the plume where it is now (`lags`: t minus the plume's time)."""
+
+    def __init__(self, env: TruthEnvironment, step_s: float = 0.5) -> None:
+        self.env = env
+        self.step_s = step_s
+        self.lags: list[float] = []
+        self._want = env.plume.t_s
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="truth-plume", daemon=True)
+        self._thread.start()
+
+    def gas(self, t_s: float, east_m: float, north_m: float) -> float:
+        with self._lock:
+            self._want = max(self._want, t_s)
+            lag = max(0.0, t_s - self.env.plume.t_s)
+            c = float(self.env.plume.sample(np.array([east_m]), np.array([north_m]))[0])
+        self._wake.set()
+        self.lags.append(lag)
+        s = self.env.sc.sensor
+        noisy = c * (1.0 + s.noise_fraction * self.env.rng.standard_normal())
+        return s.ambient + noisy + s.noise_floor * self.env.rng.standard_normal()
+
+    def _run(self) -> None:
+        plume = self.env.plume
+        while not self._stop.is_set():
+            self._wake.wait(0.1)
+            self._wake.clear()
+            while not self._stop.is_set() and plume.t_s + 0.5 * plume.dt_s <= self._want:
+                with self._lock:
+                    plume.advance_to(min(self._want, plume.t_s + self.step_s), self.env.wind)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
 
 
 class GasInjector:
@@ -65,11 +121,20 @@ class GasInjector:
         self._conn = None
         self._next_t: float | None = None
 
-    def start(self) -> None:
-        """Connect and start sending (a background thread); returns at once."""
-        self._conn = mavutil.mavlink_connection(self.url, source_system=self.sysid,
-                                                source_component=self.compid,
-                                                dialect="ardupilotmega", autoreconnect=True)
+    def start(self, connect_timeout_s: float = 60.0) -> None:
+        """Connect (retrying while the vehicle is not serving yet, up to connect_timeout_s
+        wall) and start sending (a background thread)."""
+        t_end = time.monotonic() + connect_timeout_s
+        while True:
+            try:
+                self._conn = mavutil.mavlink_connection(
+                    self.url, source_system=self.sysid, source_component=self.compid,
+                    dialect="ardupilotmega", autoreconnect=True)
+                break
+            except OSError:
+                if time.monotonic() > t_end:
+                    raise
+                time.sleep(0.5)
         self._thread = threading.Thread(target=self._run, name="gas-injector", daemon=True)
         self._thread.start()
 
@@ -102,12 +167,19 @@ class GasInjector:
             if now - last_pos_wall > 2.0 and now - last_req > 2.0:  # (re)ask for positions
                 self._request_position()
                 last_req = now
-            m = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.2)
-            if m is None or m.get_srcSystem() != self.sysid \
-                    or m.get_srcComponent() != self.vehicle_compid:
+            latest = None  # only the newest position: behind (a loaded machine), the
+            while True:    # reading is stamped now, not with a backlog's old times
+                m = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=latest is None,
+                                    timeout=0.2)
+                if m is None:
+                    break
+                if m.get_srcSystem() == self.sysid \
+                        and m.get_srcComponent() == self.vehicle_compid:
+                    latest = m
+            if latest is None:
                 continue
             last_pos_wall = time.monotonic()
-            self._on_position(m)
+            self._on_position(latest)
 
     def _on_position(self, m) -> None:
         t = m.time_boot_ms / 1000.0
@@ -130,3 +202,52 @@ class GasInjector:
         s.first_t_s = t if s.first_t_s is None else s.first_t_s
         s.last_t_s = t
         s.max_value = value if s.max_value is None else max(s.max_value, value)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="sim_harness.real_sitl.gas_injector",
+                                 description="a gas sensor component from the truth plume")
+    ap.add_argument("--url", required=True, help="pymavlink URL, e.g. tcp:127.0.0.1:5761")
+    ap.add_argument("--scenario", required=True)
+    ap.add_argument("--config", required=True, help="site config (origin, area, sensor name)")
+    ap.add_argument("--seed", type=int)
+    ap.add_argument("--sysid", type=int, default=1)
+    ap.add_argument("--compid", type=int, default=158)
+    ap.add_argument("--stats-out", help="write the injector's figures here on exit (JSON)")
+    a = ap.parse_args(argv)
+    cfg = load_config(a.config)
+    sc = load_scenario(a.scenario)
+    if a.seed is not None:
+        sc = sc.replace(seed=a.seed)
+    env = TruthEnvironment(sc, cfg.east_range, cfg.north_range)
+    env.concentration(0.0, [0.0], [0.0])  # spin the truth plume up to the vehicle's boot
+    print("gas injector: truth plume ready", flush=True)
+    truth = BackgroundTruth(env)
+    inj = GasInjector(a.url, truth, Origin(cfg.site.origin.lat, cfg.site.origin.lon),
+                      cfg.sensor.name, rate_hz=sc.sensor.rate_hz, sysid=a.sysid,
+                      compid=a.compid)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    inj.start(connect_timeout_s=120.0)
+    print("gas injector connected", flush=True)
+    try:
+        while not stop.wait(0.2):
+            pass
+    finally:
+        inj.stop()
+        truth.close()
+        if a.stats_out:
+            st = vars(inj.stats).copy()
+            lags = np.asarray(truth.lags) if truth.lags else np.zeros(1)
+            st.update(truth_lag_max_s=float(lags.max()),
+                      truth_lag_p90_s=float(np.percentile(lags, 90)),
+                      truth_lag_over_1s=float(np.mean(lags > 1.0)))
+            with open(a.stats_out, "w") as f:
+                json.dump({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                           for k, v in st.items()}, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

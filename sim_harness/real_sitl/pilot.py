@@ -81,6 +81,7 @@ class SwitchRecord:
     t_trigger_s: float | None = None  # vehicle clock
     t_seen_s: float | None = None  # first HEARTBEAT in the new mode
     wall_seen: float | None = None  # time.monotonic() of that HEARTBEAT
+    seen_index: int | None = None  # its index in Pilot.heartbeats
     tries: int = 0
     acks: list = field(default_factory=list)
     rc_centred: bool = False
@@ -218,6 +219,7 @@ class Pilot:
             if sw is not None and sw.t_trigger_s is not None and sw.t_seen_s is None \
                     and m.custom_mode == sw.custom_mode:
                 sw.t_seen_s, sw.wall_seen = v.t_s, time.monotonic()
+                sw.seen_index = len(self.heartbeats) - 1
         elif kind == "COMMAND_ACK" and m.command == CMD_DO_SET_MODE and self.switch:
             self.switch.acks.append(int(m.result))
         elif kind == "STATUSTEXT":

@@ -34,7 +34,7 @@ import numpy as np
 
 from agent.io.config import load_config
 from agent.io.geo import Origin
-from sim_harness.scenario import TruthEnvironment, WindTruth, load_scenario
+from sim_harness.scenario import WindTruth, load_scenario
 
 from .ardupilot import ROOT, ArduCopterSITL, missing_reason, sitl_params
 
@@ -269,7 +269,33 @@ def _wait_port(port: int, proc_ok, timeout_s: float) -> None:
     raise TimeoutError(f"SITL serves nothing on port {port} after {timeout_s:.0f} s")
 
 
-def _stop_proc(proc: subprocess.Popen | None, grace_s: float = 10.0) -> None:
+def _end_event(log_path: Path) -> dict | None:
+    """The agent's `end` event from its flight.jsonl (None before it ended)."""
+    try:
+        text = log_path.read_text()
+    except OSError:
+        return None
+    for line in reversed(text.splitlines()):
+        if '"kind":"end"' in line:
+            try:
+                return json.loads(line)
+            except ValueError:
+                return None
+    return None
+
+
+def _wait_line(path: Path, text: str, proc: subprocess.Popen, timeout_s: float) -> None:
+    t_end = time.monotonic() + timeout_s
+    while text not in path.read_text(errors="replace"):
+        if proc.poll() is not None:
+            raise RuntimeError(f"{path.name}: process exited ({proc.returncode}) before "
+                               f"{text!r}")
+        if time.monotonic() > t_end:
+            raise TimeoutError(f"{path.name}: no {text!r} within {timeout_s:.0f} s")
+        time.sleep(0.1)
+
+
+def _stop_proc(proc: subprocess.Popen | None, grace_s: float = 30.0) -> None:
     if proc is None or proc.poll() is not None:
         return
     proc.send_signal(signal.SIGTERM)
@@ -282,7 +308,6 @@ def _stop_proc(proc: subprocess.Popen | None, grace_s: float = 10.0) -> None:
 
 def run_inside(a) -> dict:
     """The mission itself (call only inside a private network namespace)."""
-    from .gas_injector import GasInjector
     from .pilot import Pilot, mid_leg
 
     run_dir = Path(a.run_dir)
@@ -293,8 +318,6 @@ def run_inside(a) -> dict:
     origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
     home_en = tuple(a.home_en) if a.home_en else (sc.vehicle.east_m, sc.vehicle.north_m)
     lat, lon = origin.to_wgs84(*home_en)
-    env = TruthEnvironment(sc, cfg.east_range, cfg.north_range)
-    env.concentration(0.0, [0.0], [0.0])  # spin the truth plume up before SITL starts
     wind_truth = WindTruth(sc.wind, sc.seed, t0_s=-sc.plume.spinup_s)
     we0, wn0 = wind_truth(0.0)  # SITL boots with the truth's wind at clock 0
     params = sitl_params(sc, extra={"SIM_WIND_DIR": (math.degrees(math.atan2(we0, wn0))
@@ -303,8 +326,11 @@ def run_inside(a) -> dict:
                           params, speedup=a.speedup, instance=INSTANCE)
     pilot = Pilot(f"tcp:127.0.0.1:{sitl.serial2}", a.pilot,
                   mid_leg(a.pilot_leg) if a.pilot else None)
-    injector = GasInjector(f"tcp:127.0.0.1:{sitl.serial1}", env, origin, cfg.sensor.name,
-                           rate_hz=sc.sensor.rate_hz)
+    inj_cmd = [sys.executable, "-m", "sim_harness.real_sitl.gas_injector", "--url",
+               f"tcp:127.0.0.1:{sitl.serial1}", "--scenario", str(a.scenario), "--config",
+               str(a.config), "--stats-out", str(run_dir / "injector.json")]
+    inj_cmd += ["--seed", str(a.seed)] if a.seed is not None else []
+    injector: subprocess.Popen | None = None
     tap = MavlinkTap(AGENT_PORT, sitl.serial0)
     agent: subprocess.Popen | None = None
     wall: dict[str, float] = {}
@@ -315,19 +341,26 @@ def run_inside(a) -> dict:
     t_exit_s = None
     runner_stop: float | None = None
     try:
+        # the truth plume is spun up to the vehicle's clock 0 before SITL boots
+        with open(run_dir / "injector.log", "w") as ilog:
+            injector = subprocess.Popen(inj_cmd, stdout=ilog, stderr=subprocess.STDOUT,
+                                        env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=ROOT)
+        _wait_line(run_dir / "injector.log", "truth plume ready", injector, 600.0)
+        wall["truth_ready"] = time.monotonic() - t0
         sitl.start()
         for port in (sitl.serial0, sitl.serial1, sitl.serial2):
             _wait_port(port, sitl.running, 60.0)
         pilot.start()
         pilot.wait_ready(180.0)
-        wall["ready"] = time.monotonic() - t0
-        injector.start()
+        _wait_line(run_dir / "injector.log", "gas injector connected", injector, 60.0)
+        wall["sitl_ready"] = time.monotonic() - t0
         tap.start()
         cmd = [sys.executable, "-m", "agent.cli", "fly", "--config", str(a.config), "--url",
                f"tcpout://127.0.0.1:{AGENT_PORT}", "--run-dir", str(run_dir), "--quiet"]
         with open(run_dir / "agent.log", "w") as alog:
             agent = subprocess.Popen(cmd, stdout=alog, stderr=subprocess.STDOUT,
                                      env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=ROOT)
+        ended = False
         t_wind, wind_dir = -math.inf, sitl.params["SIM_WIND_DIR"]
         while True:
             rc = agent.poll()
@@ -343,10 +376,14 @@ def run_inside(a) -> dict:
                 break
             t_v = pilot.view.t_s
             sw = pilot.switch
-            if sw is not None and sw.t_seen_s is not None \
+            if sw is not None and sw.t_seen_s is not None and not ended \
                     and t_v > sw.t_seen_s + a.after_switch:
-                notes.append(f"agent still running {a.after_switch:.0f} s (vehicle clock) after"
-                             " the pilot's switch: stopped")
+                ended = _end_event(run_dir / "flight.jsonl") is not None
+            if sw is not None and sw.t_seen_s is not None and not ended \
+                    and t_v > sw.t_seen_s + a.after_switch:
+                # (once the agent has logged its end, its exit may take as long as it takes)
+                notes.append(f"agent had not ended {a.after_switch:.0f} s (vehicle clock) "
+                             "after the pilot's switch: stopped")
                 stopped_by_runner = True
                 break
             if sc.wind.kind == "variable" and t_v - t_wind >= 0.5:  # SITL's wind follows
@@ -371,7 +408,7 @@ def run_inside(a) -> dict:
     finally:
         _stop_proc(agent)
         tap.stop()
-        injector.stop()
+        _stop_proc(injector)
         pilot.stop()
         sitl.stop()
     wall["total"] = time.monotonic() - t0
@@ -409,7 +446,7 @@ def build_report(a, cfg, sc, origin: Origin, home_en, pilot, tap: MavlinkTap, in
         "agent_commands": control,
         "arm_commands": [m for m in control if m.get("command") == 400
                          and m.get("param1") == 1.0],
-        "injector": vars(injector.stats),
+        "injector": _read_json(run_dir / "injector.json"),
         "statustext": [list(s) for s in pilot.statustext],
         "legs": leg_speeds(control, pilot.positions, origin),
         "commanded_speed_mps": cfg.flight.speed_mps,
@@ -417,10 +454,22 @@ def build_report(a, cfg, sc, origin: Origin, home_en, pilot, tap: MavlinkTap, in
         "max_ground_speed_mps": max((math.hypot(p[4], p[5]) for p in pilot.positions),
                                     default=None),
     }
+    end = _end_event(run_dir / "flight.jsonl")
+    report["agent_end_t_s"] = None if end is None else end.get("t_s")
     report.update(switch_report(pilot, tap, t_first, runner_stop))
+    shown = (report.get("pilot") or {}).get("agent_shown_t_s")
+    if shown is not None and report["agent_end_t_s"] is not None:
+        report["pilot"]["agent_reaction_s"] = report["agent_end_t_s"] - shown
     report["wind_error"] = wind_errors(run_dir / "flight.jsonl", sc)
     (run_dir / "sitl_report.json").write_text(json.dumps(report, indent=2))
     return report
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def switch_report(pilot, tap: MavlinkTap, t_first: float, runner_stop: float | None) -> dict:
@@ -442,8 +491,8 @@ def switch_report(pilot, tap: MavlinkTap, t_first: float, runner_stop: float | N
              after_runner_stop=runner_stop is not None and m["wall"] >= runner_stop)
         for m in tap.agent_msgs if m["wall"] > shown["wall"] and is_control(m)]
     out["commands_after_switch"] = after
-    since = [h["mode"] for h in pilot.heartbeats
-             if sw.t_seen_s is not None and h["t_s"] >= sw.t_seen_s]
+    since = [] if sw.seen_index is None else [h["mode"]
+                                              for h in pilot.heartbeats[sw.seen_index:]]
     out["modes_after_switch"] = sorted(set(since))
     out["mode_kept"] = bool(since) and set(since) == {sw.mode}
     return out
@@ -494,6 +543,8 @@ def leg_speeds(control: list[dict], positions: list[tuple], origin: Origin,
         else:
             lat, lon = m["param5"], m["param6"]
         gotos.append((m["t_s"], origin.to_local(lat, lon)))
+    if not gotos:
+        return []
     ends = [g[0] for g in gotos[1:]] + [math.inf]
     legs = []
     for (t0, target), t1 in zip(gotos, ends, strict=True):
