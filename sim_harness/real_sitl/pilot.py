@@ -83,6 +83,7 @@ class SwitchRecord:
     wall_seen: float | None = None  # time.monotonic() of that HEARTBEAT
     seen_index: int | None = None  # its index in Pilot.heartbeats
     tries: int = 0
+    wall_last_try: float = 0.0
     acks: list = field(default_factory=list)
     rc_centred: bool = False
 
@@ -156,7 +157,7 @@ class Pilot:
     # ---- the thread --------------------------------------------------------------------
     def _run(self) -> None:
         conn = self._conn
-        last_hb = last_req = last_try = last_rc = 0.0
+        last_hb = last_req = last_rc = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
             if now - last_hb >= 1.0:
@@ -176,9 +177,8 @@ class Pilot:
                                         mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
             sw = self.switch
             if sw is not None and sw.t_trigger_s is not None and sw.t_seen_s is None \
-                    and now - last_try >= 1.0 and sw.tries < 10:
-                self._send_mode(sw)
-                last_try = now
+                    and now - sw.wall_last_try >= 1.0 and sw.tries < 10:
+                self._send_mode(sw)  # not shown in the HEARTBEAT yet: again, once a second
             if sw is not None and sw.rc_centred and now - last_rc >= 0.5:
                 self._centre_sticks()
                 last_rc = now
@@ -189,6 +189,7 @@ class Pilot:
 
     def _send_mode(self, sw: SwitchRecord) -> None:
         sw.tries += 1
+        sw.wall_last_try = time.monotonic()
         self._conn.mav.command_long_send(self.vehicle_sysid, 1, CMD_DO_SET_MODE, 0,
                                          mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                          sw.custom_mode, 0, 0, 0, 0, 0)
