@@ -94,6 +94,7 @@ class MavlinkTap:
         srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         srv.bind(("127.0.0.1", self.listen_port))
         srv.listen(4)
+        self.listen_port = srv.getsockname()[1]  # port 0: the one the system chose
         self._srv = srv
         self._thread = threading.Thread(target=self._run, name="mavlink-tap", daemon=True)
         self._thread.start()
