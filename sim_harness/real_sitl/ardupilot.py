@@ -39,6 +39,17 @@ EKF_ATTITUDE, EKF_VELOCITY_HORIZ, EKF_POS_HORIZ_ABS = 1, 2, 16
 PREARM_CHECK_BIT = 1 << 28  # MAV_SYS_STATUS_PREARM_CHECK in SYS_STATUS health
 
 
+def die_with_parent() -> None:
+    """Linux: SIGTERM this process when the thread that started it ends (a test run killed
+    with SIGKILL leaves no SITL, agent or injector behind). Use as Popen's preexec_fn."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def missing_reason() -> str | None:
     """Why the ArduCopter SITL tier cannot run here (None if it can)."""
     if not BINARY.is_file():
@@ -119,7 +130,8 @@ class ArduCopterSITL:
         log = open(self.workdir / "sitl.log", "w")  # closed in stop()
         self._log = log
         self.proc = subprocess.Popen(self.command(), cwd=self.workdir, stdout=log,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     preexec_fn=die_with_parent)
 
     def running(self) -> bool:
         return self.proc is not None and self.proc.poll() is None

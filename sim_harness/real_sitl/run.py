@@ -36,7 +36,7 @@ from agent.io.config import load_config
 from agent.io.geo import Origin
 from sim_harness.scenario import WindTruth, load_scenario
 
-from .ardupilot import ROOT, ArduCopterSITL, missing_reason, sitl_params
+from .ardupilot import ROOT, ArduCopterSITL, die_with_parent, missing_reason, sitl_params
 
 AGENT_PORT = 5760  # the tap; SITL runs as instance 1 (5770-5772) behind it
 INSTANCE = 1
@@ -345,7 +345,8 @@ def run_inside(a) -> dict:
         # the truth plume is spun up to the vehicle's clock 0 before SITL boots
         with open(run_dir / "injector.log", "w") as ilog:
             injector = subprocess.Popen(inj_cmd, stdout=ilog, stderr=subprocess.STDOUT,
-                                        env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=ROOT)
+                                        env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=ROOT,
+                                        preexec_fn=die_with_parent)
         _wait_line(run_dir / "injector.log", "truth plume ready", injector, 600.0)
         wall["truth_ready"] = time.monotonic() - t0
         sitl.start()
@@ -360,7 +361,8 @@ def run_inside(a) -> dict:
                f"tcpout://127.0.0.1:{AGENT_PORT}", "--run-dir", str(run_dir), "--quiet"]
         with open(run_dir / "agent.log", "w") as alog:
             agent = subprocess.Popen(cmd, stdout=alog, stderr=subprocess.STDOUT,
-                                     env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=ROOT)
+                                     env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=ROOT,
+                                     preexec_fn=die_with_parent)
         ended = False
         t_wind, wind_dir = -math.inf, sitl.params["SIM_WIND_DIR"]
         while True:
@@ -616,6 +618,7 @@ def main(argv: list[str] | None = None) -> int:
             raise KeyboardInterrupt
 
         signal.signal(signal.SIGTERM, on_term)
+        die_with_parent()  # the test (or shell) that started this run is gone: stop too
         run_inside(a)
         return 0
     why = skip_reason()
