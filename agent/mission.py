@@ -42,9 +42,11 @@ from agent.localize import warm_up, write_outputs
 from agent.safety import rules as safety
 from agent.safety.guards import Guards
 from agent.safety.ownership import ModeOwnership
+from agent.safety.preflight import preflight_problem
 from agent.safety.rules import UnsafeCommand
 from agent.safety.sensor_check import SensorCheck
 from agent.science.ogs import Posterior
+from agent.science.wind_calibration import calibration_pattern
 from agent.search import Search
 from agent.vehicle.link import LinkError, VehicleLink
 
@@ -178,6 +180,7 @@ class Mission:
                 self._restore()
             else:
                 await self._take_off_or_require_airborne()
+                await self._calibration_pattern()
             await self._search()
         except MissionEnd as e:
             end = e
@@ -301,7 +304,7 @@ class Mission:
 
     async def _preflight(self) -> None:
         """Checks before arming; a refusal ends the mission with nothing sent (exit 2)."""
-        cfg, f = self.cfg, self.cfg.flight
+        cfg = self.cfg
         st = self.link.state()
 
         def refuse(check: str, message: str) -> MissionEnd:
@@ -311,26 +314,9 @@ class Mission:
                               "the vehicle was not armed", command_end=False)
 
         here = self._here()
-        if not safety.contains(self.fence, here, tol_m=0.0):
-            d = safety.distance_outside(self.fence, here)
-            raise refuse("fence", f"the vehicle at east {here[0]:.1f} m, north {here[1]:.1f} m "
-                         f"is {d:.1f} m outside the geofence (search area grown by "
-                         f"fence.margin_m {cfg.fence.margin_m:g} m); take off inside it, or "
-                         "widen fence.margin_m / site.east_m / site.north_m")
-        if not cfg.fence.min_alt_m <= f.altitude_m <= cfg.fence.max_alt_m:
-            raise refuse("altitude", f"flight.altitude_m {f.altitude_m} m is outside "
-                         f"[fence.min_alt_m, fence.max_alt_m] = [{cfg.fence.min_alt_m}, "
-                         f"{cfg.fence.max_alt_m}] m")
-        if st.battery_remaining is None:
-            raise refuse("battery", "the vehicle reports no battery level (BATTERY_STATUS / "
-                         "SYS_STATUS); the reserve could not be kept")
-        if st.battery_remaining < f.min_takeoff_battery:
-            raise refuse("battery", f"battery {st.battery_remaining:.0%} is under "
-                         f"flight.min_takeoff_battery {f.min_takeoff_battery:.0%}; charge or "
-                         "swap it")
-        if not st.connected or not st.healthy:
-            raise refuse("link", "the vehicle is not connected and healthy (GPS, home, "
-                         "pre-arm checks)")
+        problem = preflight_problem(cfg, self.fence, st, here)
+        if problem is not None:
+            raise refuse(*problem)
         # the sensor: a valid reading within sensor.dead_timeout_s (vehicle clock)
         t_end = self._now() + cfg.sensor.dead_timeout_s
         while True:
@@ -497,6 +483,30 @@ class Mission:
             self.log.append("event", self._now(), kind="readings_rejected",
                             count=sum(h.rejected.values()), reasons=h.rejected)
 
+    async def _calibration_pattern(self) -> None:
+        """wind.calibration_pattern: three short legs 120 deg apart inside the fence, each
+        ending in a short settled hover (no readings), so that the tilt law is fitted before
+        the first hover's readings."""
+        w = self.cfg.wind
+        if not w.calibration_pattern:
+            return
+        toward = self._queue[0] if self._queue else self._here()
+        pts = calibration_pattern(self._here(), toward, self.fence.box, w.calibration_leg_m)
+        self.log.append("event", self._now(), kind="calibration_pattern",
+                        waypoints=[list(p) for p in pts])
+        for p in pts:
+            try:
+                await self._fly_to(p)
+            except _Disturbance as d:
+                await self._on_disturbance(d)
+                return
+            t_end = self._now() + w.settle_s + w.window_s
+            while self._now() < t_end:
+                await asyncio.sleep(self.poll_s)
+                await self._guard()
+                for r in self._sense():
+                    self.sensor.seen(r.t_s, r.name)
+
     def _update(self, h: Hover) -> Posterior:
         self._phase("update")
         n = len(h.t_s)
@@ -573,7 +583,8 @@ class Mission:
                      end_reason=end.reason, end_message=str(end),
                      end_action=self.end_action_sent, final_mode=_mode_name(st),
                      sensor=self.sensor.counts(),
-                     waypoints=[list(w) for w in self.s.waypoints])
+                     waypoints=[list(w) for w in self.s.waypoints],
+                     wind_calibration=self.search.calibration_summary())
         if post is None:
             result = {"source": None, **extra}
             (self.run_dir / "result.json").write_text(json.dumps(result, indent=2))
