@@ -3,6 +3,7 @@
 usage: sim-harness CMD [options]     (`sim-harness CMD --help` for each command's options)
 
   sitl         one SITL mission against the scripted MAVLink vehicle (a hidden leak)
+  ardupilot-sitl  one mission against real ArduCopter SITL (--seed N, --pilot MODE)
   vehicle      the scripted vehicle alone, for your own `agent fly` or a ground station
   bench        the speed figures (`make bench`)
   experiments  offline experiments 1, 3, 4, 5: every method on recorded flights
@@ -21,7 +22,7 @@ import sys
 
 _COMMANDS = {"sitl": "sitl", "vehicle": "sitl", "bench": "bench",
              "experiments": "experiments", "online": "exp_online", "tune": "exp_tuning",
-             "evaluate": "evaluate"}
+             "evaluate": "evaluate", "ardupilot-sitl": "real_sitl.run"}
 
 
 def main(argv: list[str] | None = None) -> int:
