@@ -362,7 +362,8 @@ class Mission:
         e, n = target
         lat, lon = self.origin.to_wgs84(e, n)
         abs_alt = self.home_abs_alt + alt
-        await self._command("goto", lambda: self.link.goto(lat, lon, abs_alt, 0.0), east_m=e,
+        speed = self.cfg.flight.speed_mps
+        await self._command("goto", lambda: self.link.goto(lat, lon, abs_alt, speed), east_m=e,
                             north_m=n, lat=lat, lon=lon, abs_alt_m=abs_alt)
 
     async def _hover(self) -> Hover:

@@ -50,8 +50,8 @@ class GasReading:
 
 @dataclass(frozen=True)
 class AutopilotWind:
-    """The autopilot's own wind estimate (ArduPilot WIND), converted to our convention:
-    the vector the air moves *toward*, east/north m/s."""
+    """The autopilot's own wind estimate (ArduPilot WIND, PX4 WIND_COV), converted to our
+    convention: the vector the air moves *toward*, east/north m/s."""
 
     t_s: float
     east_mps: float
@@ -97,8 +97,9 @@ class VehicleLink(Protocol):
 
     async def takeoff(self, rel_alt_m: float) -> None: ...
 
-    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float, yaw_deg: float) -> None:
-        """Fly to a point and hold there (MAVSDK goto_location)."""
+    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float,
+                   speed_mps: float) -> None:
+        """Fly to a point at speed_mps (ground speed, m/s) and hold there."""
         ...
 
     async def hold(self) -> None: ...

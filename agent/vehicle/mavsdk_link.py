@@ -5,10 +5,12 @@ Sources:
     battery, connection state.
   - MAVSDK MavlinkDirect subscriptions for everything that needs the vehicle clock or is not
     in Telemetry: ATTITUDE, GLOBAL_POSITION_INT, LOCAL_POSITION_NED (velocity), HOME_POSITION,
-    NAMED_VALUE_FLOAT (the gas sensor) and ArduPilot's WIND. Every sample carries
-    ``t_s = time_boot_ms / 1000`` of its own message (HOME_POSITION: ``time_usec``; WIND has
-    no stamp and takes the latest vehicle time seen).
-  - MAVSDK Action for arm / takeoff / goto / hold / land / RTL.
+    NAMED_VALUE_FLOAT (the gas sensor), ArduPilot's WIND and PX4's WIND_COV. Every sample
+    carries ``t_s = time_boot_ms / 1000`` of its own message (HOME_POSITION, WIND_COV:
+    ``time_usec``; WIND has no stamp and takes the latest vehicle time seen).
+  - MAVSDK Action for arm / takeoff / goto / hold / land / RTL; on PX4, goto flies in
+    OFFBOARD with position setpoints the link streams itself (`px4_offboard`), so that a
+    pilot's Hold (AUTO.LOITER) is not the agent's mode.
 
 The link requests the message rates it needs itself (MAV_CMD_SET_MESSAGE_INTERVAL through
 MavlinkDirect; REQUEST_DATA_STREAM as a fallback for ArduPilot) and never blocks on
@@ -46,6 +48,7 @@ from agent.vehicle.link import (
     VehicleState,
     Velocity,
 )
+from agent.vehicle.px4_offboard import Px4Offboard, Setpoint
 
 log = logging.getLogger(__name__)
 _mavsdk_log = logging.getLogger("mavsdk")
@@ -56,10 +59,17 @@ MSG_GLOBAL_POSITION_INT = 33
 MSG_ATTITUDE = 30
 MSG_BATTERY_STATUS = 147
 MSG_WIND = 168
+MSG_WIND_COV = 231
 MSG_HOME_POSITION = 242
 MSG_EXTENDED_SYS_STATE = 245
 CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
+CMD_DO_SET_MODE = 176
+PX4_MAIN_MODE_OFFBOARD = 6
+MAV_FRAME_GLOBAL_INT = 5  # altitude AMSL
+# SET_POSITION_TARGET_*.type_mask: use position, velocity and yaw; ignore acceleration
+# (bits 6-8) and yaw rate (bit 11).
+_POS_VEL_YAW_MASK = 0b1001_1100_0000
 
 _LOG_LEVELS = {
     LogLevel.DEBUG: logging.DEBUG,
@@ -149,6 +159,7 @@ class MavsdkLink:
         self._att: deque[Attitude] = deque(maxlen=buffer_len)
         self._wind: deque[AutopilotWind] = deque(maxlen=buffer_len)
         self._first_position = threading.Event()
+        self._offboard: Px4Offboard | None = None  # PX4 only, created on the first goto
 
     # ------------------------------------------------------------------ connect / close
     async def connect(self, timeout_s: float) -> None:
@@ -219,14 +230,19 @@ class MavsdkLink:
             "HOME_POSITION": self._on_home,
             "NAMED_VALUE_FLOAT": self._on_named_value,
             "WIND": self._on_wind,
+            "WIND_COV": self._on_wind_cov,
         }
         for name, handler in handlers.items():
-            self._direct.subscribe_message(name, self._direct_cb(handler))
+            # the gas sensor may be its own component (a companion computer, e.g. 158)
+            self._direct.subscribe_message(name, self._direct_cb(
+                handler, any_component=name == "NAMED_VALUE_FLOAT"))
 
-    def _direct_cb(self, handler: Callable[[dict[str, Any]], None]):
+    def _direct_cb(self, handler: Callable[[dict[str, Any]], None], any_component: bool = False):
+        sysid = self._system.get_system_id()
+
         def cb(msg: MavlinkMessage, _ud: Any) -> None:
-            if msg.component_id not in (0, 1):
-                return  # only the autopilot component
+            if msg.system_id != sysid or not (any_component or msg.component_id in (0, 1)):
+                return  # only the vehicle's system; else only the autopilot component
             try:
                 handler(json.loads(msg.fields_json))
             except Exception:
@@ -239,6 +255,7 @@ class MavsdkLink:
         if self._closed:
             return
         self._closed = True
+        self._stop_offboard()
         if self._inflight:  # MAVSDK calls still blocking in the pool: let them finish first
             await asyncio.wait(list(self._inflight), timeout=5.0)
         self._connected = False
@@ -260,6 +277,8 @@ class MavsdkLink:
         rates = dict(self._rates)
         if self.autopilot == "ARDUPILOT":
             rates[MSG_WIND] = self._wind_rate_hz
+        elif self.autopilot == "PX4":
+            rates[MSG_WIND_COV] = self._wind_rate_hz
         loop = asyncio.get_running_loop()
         calls = {mid: self._track(loop.run_in_executor(self._pool, self._set_interval, mid, hz))
                  for mid, hz in rates.items() if hz > 0}
@@ -411,6 +430,21 @@ class MavsdkLink:
             t = self._time_s if self._time_s is not None else 0.0
             self._wind.append(AutopilotWind(t, -s * math.sin(d), -s * math.cos(d)))
 
+    def _on_wind_cov(self, f: dict[str, Any]) -> None:
+        # PX4 WIND_COV: wind_x north, wind_y east (m/s), the air's velocity over the ground,
+        # i.e. already the direction the air moves toward. NaN (JSON null) = no estimate.
+        try:
+            north, east = float(f["wind_x"]), float(f["wind_y"])
+        except (TypeError, ValueError, KeyError):
+            return
+        if not (math.isfinite(north) and math.isfinite(east)):
+            return
+        t = float(f.get("time_usec") or 0) / 1e6
+        with self._lock:
+            if t <= 0:
+                t = self._time_s if self._time_s is not None else 0.0
+            self._wind.append(AutopilotWind(t, east, north))
+
     # ------------------------------------------------------------------ VehicleLink reads
     def state(self) -> VehicleState:
         with self._lock:
@@ -495,25 +529,87 @@ class MavsdkLink:
                          lambda: action.set_takeoff_altitude(float(rel_alt_m)))
         await self._call("takeoff", lambda: action.takeoff())
 
-    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float, yaw_deg: float) -> None:
-        """Fly to a point and hold there (MAVSDK goto_location). Returns on ACK."""
+    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float,
+                   speed_mps: float) -> None:
+        """Fly to a point at speed_mps (m/s) and hold there. Returns once commanded.
+
+        PX4: in OFFBOARD, a carrot streamed by the link (`px4_offboard`). Others: MAVSDK
+        goto_location (DO_REPOSITION)."""
+        what = f"goto ({lat_deg:.7f}, {lon_deg:.7f}, {abs_alt_m:.1f} m AMSL)"
+        if self.autopilot == "PX4":
+            if self._action is None or self._closed or not self._connected:
+                raise LinkError(f"{what}: not connected")
+            await self._px4_offboard().goto(float(lat_deg), float(lon_deg), float(abs_alt_m),
+                                            float(speed_mps))
+            return
         action = self._action
-        await self._call(
-            f"goto ({lat_deg:.7f}, {lon_deg:.7f}, {abs_alt_m:.1f} m AMSL)",
-            lambda: action.goto_location(float(lat_deg), float(lon_deg), float(abs_alt_m),
-                                         float(yaw_deg)))
+        await self._call(what, lambda: action.goto_location(
+            float(lat_deg), float(lon_deg), float(abs_alt_m), 0.0))
 
     async def hold(self) -> None:
+        """Hold position in the autopilot's own hold mode (PX4: AUTO.LOITER, after the
+        offboard stream stops)."""
+        self._stop_offboard()
         action = self._action
         await self._call("hold", lambda: action.hold())
 
     async def land(self) -> None:
+        self._stop_offboard()
         action = self._action
         await self._call("land", lambda: action.land())
 
     async def return_to_launch(self) -> None:
+        self._stop_offboard()
         action = self._action
         await self._call("return to launch", lambda: action.return_to_launch())
+
+    # ------------------------------------------------------------------ PX4 offboard
+    def offboard_preempted_by(self) -> str | None:
+        """PX4: the mode that took the vehicle out of the agent's OFFBOARD, else None."""
+        return None if self._offboard is None else self._offboard.preempted_by
+
+    def _px4_offboard(self) -> Px4Offboard:
+        if self._offboard is None:
+            self._offboard = Px4Offboard(self._send_setpoint, self._set_mode_offboard,
+                                         self.state)
+        return self._offboard
+
+    def _stop_offboard(self) -> None:
+        if self._offboard is not None:
+            self._offboard.stop()
+
+    async def _send_setpoint(self, sp: Setpoint) -> None:
+        direct, system = self._direct, self._system
+        if direct is None or system is None or self._closed:
+            raise LinkError("setpoint: not connected")
+        sysid = system.get_system_id()
+        fields = {"time_boot_ms": 0, "target_system": sysid, "target_component": 1,
+                  "coordinate_frame": MAV_FRAME_GLOBAL_INT, "type_mask": _POS_VEL_YAW_MASK,
+                  "lat_int": int(round(sp.lat_deg * 1e7)),
+                  "lon_int": int(round(sp.lon_deg * 1e7)), "alt": float(sp.abs_alt_m),
+                  "vx": float(sp.north_mps), "vy": float(sp.east_mps), "vz": 0.0,
+                  "afx": 0.0, "afy": 0.0, "afz": 0.0, "yaw": math.radians(sp.yaw_deg),
+                  "yaw_rate": 0.0}
+        msg = MavlinkMessage("SET_POSITION_TARGET_GLOBAL_INT", 0, 0, sysid, 1,
+                             json.dumps(fields))
+        try:
+            direct.send_message(msg)  # queues the datagram; does not wait on the vehicle
+        except MavsdkError as e:
+            raise LinkError(f"setpoint: {e}") from e
+
+    async def _set_mode_offboard(self) -> None:
+        """DO_SET_MODE PX4 OFFBOARD (custom main mode 6); LinkError unless accepted."""
+        loop = asyncio.get_running_loop()
+        custom = float(PX4_MAIN_MODE_OFFBOARD)
+        fut = self._track(loop.run_in_executor(
+            self._pool, self._command_long, CMD_DO_SET_MODE, 1.0, custom, 0.0))
+        try:
+            result = await asyncio.wait_for(asyncio.shield(fut), self.command_timeout_s)
+        except TimeoutError:
+            raise LinkError("set mode OFFBOARD: no answer within "
+                            f"{self.command_timeout_s:.1f} s") from None
+        if result != 0:
+            raise LinkError(f"set mode OFFBOARD refused (MAV_RESULT {result})")
 
 
 def _nearest(vels: list[Velocity], times: list[float], t: float) -> Velocity | None:
