@@ -67,9 +67,9 @@ CMD_REQUEST_MESSAGE = 512
 CMD_DO_SET_MODE = 176
 PX4_MAIN_MODE_OFFBOARD = 6
 MAV_FRAME_GLOBAL_INT = 5  # altitude AMSL
-# SET_POSITION_TARGET_*.type_mask: use position, velocity and yaw; ignore acceleration
-# (bits 6-8) and yaw rate (bit 11).
-_POS_VEL_YAW_MASK = 0b1001_1100_0000
+# SET_POSITION_TARGET_*.type_mask: use position, velocity, acceleration (bit 9 clear: not
+# force) and yaw; ignore yaw rate (bit 11).
+_POS_VEL_ACC_YAW_MASK = 0b1000_0000_0000
 
 _LOG_LEVELS = {
     LogLevel.DEBUG: logging.DEBUG,
@@ -584,12 +584,12 @@ class MavsdkLink:
             raise LinkError("setpoint: not connected")
         sysid = system.get_system_id()
         fields = {"time_boot_ms": 0, "target_system": sysid, "target_component": 1,
-                  "coordinate_frame": MAV_FRAME_GLOBAL_INT, "type_mask": _POS_VEL_YAW_MASK,
+                  "coordinate_frame": MAV_FRAME_GLOBAL_INT, "type_mask": _POS_VEL_ACC_YAW_MASK,
                   "lat_int": int(round(sp.lat_deg * 1e7)),
                   "lon_int": int(round(sp.lon_deg * 1e7)), "alt": float(sp.abs_alt_m),
                   "vx": float(sp.north_mps), "vy": float(sp.east_mps), "vz": 0.0,
-                  "afx": 0.0, "afy": 0.0, "afz": 0.0, "yaw": math.radians(sp.yaw_deg),
-                  "yaw_rate": 0.0}
+                  "afx": float(sp.north_mps2), "afy": float(sp.east_mps2), "afz": 0.0,
+                  "yaw": math.radians(sp.yaw_deg), "yaw_rate": 0.0}
         msg = MavlinkMessage("SET_POSITION_TARGET_GLOBAL_INT", 0, 0, sysid, 1,
                              json.dumps(fields))
         try:

@@ -35,8 +35,8 @@ OFFBOARD = "OFFBOARD"  # MAVSDK FlightMode name of PX4 OFFBOARD (main mode 6)
 
 @dataclass(frozen=True)
 class Setpoint:
-    """One position setpoint: WGS84 (deg), altitude AMSL (m), velocity feed-forward
-    north/east (m/s), yaw from north clockwise (deg)."""
+    """One position setpoint: WGS84 (deg), altitude AMSL (m), velocity and acceleration
+    feed-forward north/east (m/s, m/s^2), yaw from north clockwise (deg)."""
 
     lat_deg: float
     lon_deg: float
@@ -44,6 +44,8 @@ class Setpoint:
     north_mps: float
     east_mps: float
     yaw_deg: float
+    north_mps2: float = 0.0
+    east_mps2: float = 0.0
 
 
 def carrot_step(carrot: tuple[float, float], v_mps: float, end: tuple[float, float],
@@ -100,6 +102,7 @@ class Px4Offboard:
         self.accel_mps2 = accel_mps2
         self.max_lead_m = max_lead_m
         self.mode_timeout_s = mode_timeout_s
+        self.max_dt_s = 3.0 / rate_hz  # vehicle s; allows a simulator up to 3x real time
         self._task: asyncio.Task[None] | None = None
         self._origin: Origin | None = None  # local frame of the current leg
         self._carrot = (0.0, 0.0)
@@ -199,19 +202,29 @@ class Px4Offboard:
 
     def _next_setpoint(self, st: VehicleState) -> Setpoint:
         assert self._origin is not None
-        ve = vn = 0.0
+        ve = vn = ae = an = 0.0
         if self._moving and st.position is not None:
             t = st.time_s
+            # A stalled event loop (the mission computing) stalls the stream; PX4 holds the
+            # last setpoint meanwhile. Letting the carrot jump by the whole stall afterwards
+            # made the vehicle catch up at +18% (4.7 m/s for 4, measured on SIH): the carrot
+            # advances at most max_dt_s per setpoint, so a stall costs time, not speed.
             dt = 0.0 if t is None or self._t_prev is None else min(max(t - self._t_prev, 0.0),
-                                                                     0.5)
+                                                                     self.max_dt_s)
             self._t_prev = t
+            v_before = self._v
             self._carrot, self._v, (ve, vn) = carrot_step(
                 self._carrot, self._v, self._end, self._vehicle_local(st), self._speed, dt,
                 accel_mps2=self.accel_mps2, max_lead_m=self.max_lead_m)
+            if dt > 0 and self._v > 0:
+                # acceleration feed-forward on the ramps: without it PX4 lags the carrot
+                # and overshoots the speed catching up (measured 4.7 m/s for 4 on SIH)
+                a = max(-self.accel_mps2, min(self.accel_mps2, (self._v - v_before) / dt))
+                ae, an = ve / self._v * a, vn / self._v * a
             if self._carrot == self._end:
                 self._moving = False
         lat, lon = self._origin.to_wgs84(*self._carrot)
-        return Setpoint(float(lat), float(lon), self._alt, vn, ve, self._yaw_deg)
+        return Setpoint(float(lat), float(lon), self._alt, vn, ve, self._yaw_deg, an, ae)
 
     async def _run(self) -> None:
         period = 1.0 / self.rate_hz

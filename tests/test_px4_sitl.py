@@ -1,0 +1,124 @@
+"""Real PX4 SITL (v1.15 SIH quad): `agent fly`, unchanged, against PX4 in private network
+namespaces, gas from the project's truth plume (zero wind: SIH has none), and a pilot.
+
+All missions of the tier run side by side (distinct PX4 instance numbers), started once per
+module: one full mission, and one mission per pilot switch (POSCTL, ALTCTL, Hold =
+AUTO.LOITER, RTL, LAND) made after 15 s of vehicle time in the agent's OFFBOARD. What the
+agent sends is recorded by the ground process (it shares the vehicle's system id on the
+agent's port, so MAVSDK sends it everything); times are PX4's boot clock.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+import yaml
+
+from sim_harness.real_sitl import px4
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = ROOT / "configs" / "scenario_px4_sitl.yaml"
+SITE = ROOT / "configs" / "site_default.yaml"
+PILOT_MODES = ("POSCTL", "ALTCTL", "AUTO.LOITER", "AUTO.RTL", "AUTO.LAND")
+# What an agent sends that moves the vehicle or changes its mode (PING, HEARTBEAT are not).
+CONTROL = {"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_POSITION_TARGET_GLOBAL_INT",
+           "SET_POSITION_TARGET_LOCAL_NED", "MISSION_ITEM_INT", "PARAM_SET"}
+# Setpoints already on their way when PX4 switches: the agent sees the mode in the next
+# HEARTBEAT/telemetry; measured 0.06-0.15 s of vehicle time on this tier.
+LAG_S = 0.5
+
+pytestmark = [pytest.mark.sitl, pytest.mark.timeout(1500)]
+
+
+def _site(tmp: Path, **flight) -> Path:
+    cfg = yaml.safe_load(SITE.read_text())
+    cfg["flight"].update(flight)
+    path = tmp / "site.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, dict]:
+    why = px4.available()
+    if why:
+        pytest.skip(why)
+    base = tmp_path_factory.mktemp("px4")
+    px4_dir = px4.unpack(base / "dist")
+    site = str(_site(base, hover_s=8, max_iterations=2))
+    jobs = {"mission": None, **{m: m for m in PILOT_MODES}}
+
+    def run(i_name: tuple[int, str]) -> dict:
+        i, name = i_name
+        return px4.run_mission(px4_dir, base / name, i, str(SCENARIO), site,
+                               pilot_mode=jobs[name], pilot_after_s=15.0, timeout_s=900.0)
+
+    with ThreadPoolExecutor(len(jobs)) as pool:
+        results = list(pool.map(run, enumerate(jobs)))
+    out = dict(zip(jobs, results, strict=True))
+    for name, r in out.items():
+        print(f"{name}: end {r.get('end_reason')} exit {r['agent_exit_code']} "
+              f"wall {r['wall_s']:.0f} s")
+    return out
+
+
+def _modes(r: dict) -> list[tuple[float | None, str]]:
+    return [(g["t_s"], g["mode"]) for g in r["ground"] if g["kind"] == "mode"]
+
+
+def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
+    r = runs["mission"]
+    assert r["agent_exit_code"] == 0, (r.get("end_reason"), r.get("end_message"))
+    assert r["end_reason"] in ("converged", "max_iterations")
+    assert r["iterations"] >= 1 and r["source"] is not None
+    modes = [m for _, m in _modes(r)]
+    # take-off in PX4's own modes (a 1 Hz HEARTBEAT may miss the short AUTO.LOITER between
+    # take-off and OFFBOARD), the search in OFFBOARD only, then the land end action
+    assert "OFFBOARD" in modes, modes
+    i = modes.index("OFFBOARD")
+    assert "AUTO.TAKEOFF" in modes[:i] and set(modes[:i]) <= {"AUTO.LOITER", "AUTO.TAKEOFF"}
+    assert modes[i + 1:] == ["AUTO.LAND"], modes
+    sent = [g for g in r["ground"] if g["kind"] == "agent_sent"
+            and g["type"] == "SET_POSITION_TARGET_GLOBAL_INT"]
+    assert len(sent) > 100
+
+
+def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:
+    """In OFFBOARD, the speed while cruising (over half the commanded speed) has its median
+    within 15% of flight.speed_mps and never exceeds it by more than 15%."""
+    r = runs["mission"]
+    v_cmd = yaml.safe_load(SITE.read_text())["flight"]["speed_mps"]
+    spans, t_in = [], None
+    for t, m in _modes(r):
+        if m == "OFFBOARD":
+            t_in = t
+        elif t_in is not None:
+            spans.append((t_in, t))
+            t_in = None
+    assert spans
+    speeds = [math.hypot(g["v_east_mps"], g["v_north_mps"]) for g in r["ground"]
+              if g["kind"] == "position" and any(a <= g["t_s"] <= b for a, b in spans)]
+    cruise = [s for s in speeds if s > 0.5 * v_cmd]
+    assert len(cruise) > 100
+    assert statistics.median(cruise) == pytest.approx(v_cmd, rel=0.15)
+    assert sorted(cruise)[int(0.99 * len(cruise))] <= 1.15 * v_cmd
+
+
+@pytest.mark.parametrize("mode", PILOT_MODES)
+def test_pilot_switch_ends_the_agents_control(runs, mode: str) -> None:
+    """The pilot switches mid-search: the agent ends with pilot_override, sends nothing that
+    controls the vehicle after the switch (bar setpoints in flight), and the mode is kept."""
+    r = runs[mode]
+    switch = [g for g in r["ground"] if g["kind"] == "pilot_switch"]
+    assert switch, "the agent never flew 15 s in OFFBOARD"
+    t_sw = switch[0]["t_s"]
+    assert r["end_reason"] == "pilot_override", (r.get("end_reason"), r.get("end_message"))
+    late = [(g["t_s"], g["type"], g["command"]) for g in r["ground"]
+            if g["kind"] == "agent_sent" and g["type"] in CONTROL and g["t_s"] > t_sw + LAG_S]
+    assert late == []
+    after = [m for t, m in _modes(r) if t is not None and t > t_sw]
+    assert after and set(after) == {mode}, after  # kept until the agent had long gone
