@@ -28,7 +28,7 @@ PILOT_MODES = ("POSCTL", "ALTCTL", "AUTO.LOITER", "AUTO.RTL", "AUTO.LAND")
 CONTROL = {"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_POSITION_TARGET_GLOBAL_INT",
            "SET_POSITION_TARGET_LOCAL_NED", "MISSION_ITEM_INT", "PARAM_SET"}
 # Setpoints already on their way when PX4 switches: the agent sees the mode in the next
-# HEARTBEAT/telemetry; measured 0.06-0.15 s of vehicle time on this tier.
+# HEARTBEAT; measured: the last setpoint 0.1-0.2 s (vehicle clock) after the switch.
 LAG_S = 0.5
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(1500)]

@@ -37,8 +37,10 @@ from mavsdk import Autopilot, ComponentType, Configuration, LogLevel, Mavsdk, lo
 from mavsdk.exceptions import MavsdkError
 from mavsdk.plugins.action import Action, ActionError
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
+from mavsdk.plugins.offboard import Offboard, OffboardError, PositionGlobalYaw
 from mavsdk.plugins.telemetry import Telemetry
 
+from agent.vehicle import modes
 from agent.vehicle.link import (
     Attitude,
     AutopilotWind,
@@ -48,6 +50,7 @@ from agent.vehicle.link import (
     VehicleState,
     Velocity,
 )
+from agent.vehicle.modes import Mode
 from agent.vehicle.px4_offboard import Px4Offboard, Setpoint
 
 log = logging.getLogger(__name__)
@@ -62,14 +65,9 @@ MSG_WIND = 168
 MSG_WIND_COV = 231
 MSG_HOME_POSITION = 242
 MSG_EXTENDED_SYS_STATE = 245
+CMD_DO_CHANGE_SPEED = 178
 CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
-CMD_DO_SET_MODE = 176
-PX4_MAIN_MODE_OFFBOARD = 6
-MAV_FRAME_GLOBAL_INT = 5  # altitude AMSL
-# SET_POSITION_TARGET_*.type_mask: use position, velocity, acceleration (bit 9 clear: not
-# force) and yaw; ignore yaw rate (bit 11).
-_POS_VEL_ACC_YAW_MASK = 0b1000_0000_0000
 
 _LOG_LEVELS = {
     LogLevel.DEBUG: logging.DEBUG,
@@ -145,6 +143,7 @@ class MavsdkLink:
         self._armed: bool | None = None
         self._in_air: bool | None = None
         self._flight_mode: str | None = None
+        self._mode: Mode | None = None  # from the autopilot's HEARTBEAT
         self._health: Any = None
         self._battery: float | None = None
         self._position: Position | None = None
@@ -160,6 +159,7 @@ class MavsdkLink:
         self._wind: deque[AutopilotWind] = deque(maxlen=buffer_len)
         self._first_position = threading.Event()
         self._offboard: Px4Offboard | None = None  # PX4 only, created on the first goto
+        self._ob_plugin: Offboard | None = None  # MAVSDK's, which resends the setpoint
 
     # ------------------------------------------------------------------ connect / close
     async def connect(self, timeout_s: float) -> None:
@@ -224,6 +224,7 @@ class MavsdkLink:
         tel.subscribe_health(lambda h, _ud: self._set(_health=h))
         tel.subscribe_battery(self._on_battery)
         handlers: dict[str, Callable[[dict[str, Any]], None]] = {
+            "HEARTBEAT": self._on_heartbeat,
             "ATTITUDE": self._on_attitude,
             "GLOBAL_POSITION_INT": self._on_global_position,
             "LOCAL_POSITION_NED": self._on_local_position,
@@ -259,6 +260,7 @@ class MavsdkLink:
         if self._inflight:  # MAVSDK calls still blocking in the pool: let them finish first
             await asyncio.wait(list(self._inflight), timeout=5.0)
         self._connected = False
+        self._halt_offboard()
         for plugin in (self._direct, self._action, self._telemetry):
             if plugin is not None:
                 try:
@@ -359,6 +361,16 @@ class MavsdkLink:
         # Called under self._lock.
         if self._time_s is None or t_s > self._time_s:
             self._time_s = t_s
+
+    def _on_heartbeat(self, f: dict[str, Any]) -> None:
+        if int(f.get("autopilot", 8)) == 8:  # MAV_AUTOPILOT_INVALID: not a flight controller
+            return
+        m = modes.decode(int(f["autopilot"]), int(f.get("base_mode", 0)),
+                         int(f.get("custom_mode", 0)))
+        with self._lock:
+            if m != self._mode:
+                log.info("flight mode %s", m.name)
+            self._mode = m
 
     def _on_attitude(self, f: dict[str, Any]) -> None:
         a = Attitude(f["time_boot_ms"] / 1000.0, f["roll"], f["pitch"], f["yaw"])
@@ -466,6 +478,7 @@ class MavsdkLink:
                 attitude=self._attitude,
                 velocity=self._velocity,
                 time_s=self._time_s,
+                mode=self._mode,
             )
 
     def home_from_autopilot(self) -> bool:
@@ -529,12 +542,27 @@ class MavsdkLink:
                          lambda: action.set_takeoff_altitude(float(rel_alt_m)))
         await self._call("takeoff", lambda: action.takeoff())
 
-    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float,
-                   speed_mps: float) -> None:
-        """Fly to a point at speed_mps (m/s) and hold there. Returns once commanded.
+    def modes_after(self, command: str) -> frozenset[str]:
+        # PX4 "search" is OFFBOARD: goto streams offboard setpoints (px4_offboard)
+        return modes.modes_after(self.autopilot or "", command)
 
-        PX4: in OFFBOARD, a carrot streamed by the link (`px4_offboard`). Others: MAVSDK
-        goto_location (DO_REPOSITION)."""
+    async def set_speed(self, speed_mps: float) -> None:
+        """MAV_CMD_DO_CHANGE_SPEED (ground speed): ArduCopter's GUIDED legs fly at it
+        instead of WPNAV_SPEED. Raises LinkError unless accepted."""
+        result = await self._call(f"set speed {speed_mps:.1f} m/s", self._command_long,
+                                  CMD_DO_CHANGE_SPEED, 1.0, float(speed_mps), -1.0)
+        if result != 0:
+            raise LinkError(f"set speed {speed_mps:.1f} m/s: not accepted (MAV_RESULT "
+                            f"{result})")
+
+    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float,
+                   speed_mps: float, yaw_deg: float = 0.0) -> None:
+        """Fly to a point (WGS84, AMSL) at `speed_mps` and hold there. Returns once
+        commanded.
+
+        PX4: in OFFBOARD, a carrot along the leg streamed by the link (`px4_offboard`; the
+        heading is kept, yaw_deg unused). ArduPilot: the speed is set before and after the
+        reposition (a mode change into GUIDED restores WPNAV_SPEED), on ACK."""
         what = f"goto ({lat_deg:.7f}, {lon_deg:.7f}, {abs_alt_m:.1f} m AMSL)"
         if self.autopilot == "PX4":
             if self._action is None or self._closed or not self._connected:
@@ -543,8 +571,17 @@ class MavsdkLink:
                                             float(speed_mps))
             return
         action = self._action
+        ardupilot = self.autopilot == "ARDUPILOT"
+        if ardupilot:
+            await self.set_speed(speed_mps)
         await self._call(what, lambda: action.goto_location(
-            float(lat_deg), float(lon_deg), float(abs_alt_m), 0.0))
+            float(lat_deg), float(lon_deg), float(abs_alt_m), float(yaw_deg)))
+        if ardupilot:
+            await self.set_speed(speed_mps)
+
+    async def disarm(self) -> None:
+        action = self._action
+        await self._call("disarm", lambda: action.disarm())
 
     async def hold(self) -> None:
         """Hold position in the autopilot's own hold mode (PX4: AUTO.LOITER, after the
@@ -570,8 +607,8 @@ class MavsdkLink:
 
     def _px4_offboard(self) -> Px4Offboard:
         if self._offboard is None:
-            self._offboard = Px4Offboard(self._send_setpoint, self._set_mode_offboard,
-                                         self.state)
+            self._offboard = Px4Offboard(self._send_setpoint, self._start_offboard,
+                                         self.state, halt=self._halt_offboard)
         return self._offboard
 
     def _stop_offboard(self) -> None:
@@ -579,37 +616,46 @@ class MavsdkLink:
             self._offboard.stop()
 
     async def _send_setpoint(self, sp: Setpoint) -> None:
-        direct, system = self._direct, self._system
-        if direct is None or system is None or self._closed:
+        """Set the offboard setpoint (SET_POSITION_TARGET_GLOBAL_INT, AMSL). MAVSDK resends
+        the latest one at 20 Hz from its own thread, so a Python stall (the mission
+        computing, holding the GIL) does not trip PX4's offboard-loss failsafe; MAVSDK stops
+        resending by itself once a HEARTBEAT shows another mode."""
+        system = self._system
+        if system is None or self._closed:
             raise LinkError("setpoint: not connected")
-        sysid = system.get_system_id()
-        fields = {"time_boot_ms": 0, "target_system": sysid, "target_component": 1,
-                  "coordinate_frame": MAV_FRAME_GLOBAL_INT, "type_mask": _POS_VEL_ACC_YAW_MASK,
-                  "lat_int": int(round(sp.lat_deg * 1e7)),
-                  "lon_int": int(round(sp.lon_deg * 1e7)), "alt": float(sp.abs_alt_m),
-                  "vx": float(sp.north_mps), "vy": float(sp.east_mps), "vz": 0.0,
-                  "afx": float(sp.north_mps2), "afy": float(sp.east_mps2), "afz": 0.0,
-                  "yaw": math.radians(sp.yaw_deg), "yaw_rate": 0.0}
-        msg = MavlinkMessage("SET_POSITION_TARGET_GLOBAL_INT", 0, 0, sysid, 1,
-                             json.dumps(fields))
+        if self._ob_plugin is None:
+            self._ob_plugin = Offboard(system)
         try:
-            direct.send_message(msg)  # queues the datagram; does not wait on the vehicle
+            self._ob_plugin.set_position_global(PositionGlobalYaw(
+                sp.lat_deg, sp.lon_deg, sp.abs_alt_m, sp.yaw_deg,
+                PositionGlobalYaw.AltitudeType.AMSL))
         except MavsdkError as e:
             raise LinkError(f"setpoint: {e}") from e
 
-    async def _set_mode_offboard(self) -> None:
-        """DO_SET_MODE PX4 OFFBOARD (custom main mode 6); LinkError unless accepted."""
+    async def _start_offboard(self) -> None:
+        """MAVSDK Offboard.start (DO_SET_MODE OFFBOARD); LinkError unless accepted."""
+        plugin = self._ob_plugin
+        if plugin is None:
+            raise LinkError("start offboard: no setpoint sent yet")
         loop = asyncio.get_running_loop()
-        custom = float(PX4_MAIN_MODE_OFFBOARD)
-        fut = self._track(loop.run_in_executor(
-            self._pool, self._command_long, CMD_DO_SET_MODE, 1.0, custom, 0.0))
+        fut = self._track(loop.run_in_executor(self._pool, plugin.start))
         try:
-            result = await asyncio.wait_for(asyncio.shield(fut), self.command_timeout_s)
+            await asyncio.wait_for(asyncio.shield(fut), self.command_timeout_s)
         except TimeoutError:
-            raise LinkError("set mode OFFBOARD: no answer within "
+            raise LinkError("start offboard: no answer within "
                             f"{self.command_timeout_s:.1f} s") from None
-        if result != 0:
-            raise LinkError(f"set mode OFFBOARD refused (MAV_RESULT {result})")
+        except OffboardError as e:
+            raise LinkError(f"start offboard refused: {e.result.name}") from e
+
+    def _halt_offboard(self) -> None:
+        """Stop MAVSDK resending setpoints without commanding a mode (Offboard.stop would
+        command Hold): destroy the plugin."""
+        plugin, self._ob_plugin = self._ob_plugin, None
+        if plugin is not None:
+            try:
+                plugin.destroy()
+            except Exception:
+                log.debug("offboard plugin destroy failed", exc_info=True)
 
 
 def _nearest(vels: list[Velocity], times: list[float], t: float) -> Velocity | None:

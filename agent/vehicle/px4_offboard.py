@@ -30,13 +30,19 @@ from agent.vehicle.link import LinkError, VehicleState
 
 log = logging.getLogger(__name__)
 
-OFFBOARD = "OFFBOARD"  # MAVSDK FlightMode name of PX4 OFFBOARD (main mode 6)
+OFFBOARD = "OFFBOARD"  # PX4 main mode 6, in the HEARTBEAT's and in MAVSDK's names
+
+
+def _mode(st: VehicleState) -> str | None:
+    """The HEARTBEAT's own mode name, else MAVSDK's."""
+    return st.mode.name if st.mode is not None else st.flight_mode
 
 
 @dataclass(frozen=True)
 class Setpoint:
-    """One position setpoint: WGS84 (deg), altitude AMSL (m), velocity and acceleration
-    feed-forward north/east (m/s, m/s^2), yaw from north clockwise (deg)."""
+    """One position setpoint: WGS84 (deg), altitude AMSL (m), yaw from north clockwise
+    (deg), and the carrot's velocity and acceleration north/east (m/s, m/s^2) as
+    feed-forward for a link that sends it (MavsdkLink sends the position only)."""
 
     lat_deg: float
     lon_deg: float
@@ -85,12 +91,14 @@ class Px4Offboard:
 
     send: sends one setpoint (non-blocking enough to call from the loop, or wrapped by the
     caller); set_offboard: commands PX4 into OFFBOARD, raising LinkError if refused;
-    state: the link's latest VehicleState (flight_mode, position, attitude, time_s).
+    state: the link's latest VehicleState (mode, position, attitude, time_s); halt: stops
+    whatever the link itself resends (called on stop and on pre-emption).
     """
 
     def __init__(self, send: Callable[[Setpoint], Awaitable[None]],
                  set_offboard: Callable[[], Awaitable[None]],
-                 state: Callable[[], VehicleState], *, rate_hz: float = 20.0,
+                 state: Callable[[], VehicleState], *,
+                 halt: Callable[[], None] | None = None, rate_hz: float = 20.0,
                  accel_mps2: float = 1.0, max_lead_m: float = 8.0,
                  mode_timeout_s: float = 5.0) -> None:
         if rate_hz < 5.0:
@@ -98,6 +106,7 @@ class Px4Offboard:
         self._send = send
         self._set_offboard = set_offboard
         self._state = state
+        self._halt = halt
         self.rate_hz = rate_hz
         self.accel_mps2 = accel_mps2
         self.max_lead_m = max_lead_m
@@ -146,7 +155,7 @@ class Px4Offboard:
         """Stream a setpoint at the current position, then command OFFBOARD and wait until
         the vehicle reports it. Raises LinkError if refused, or after a pre-emption."""
         self._refuse_if_preempted()
-        if self.streaming and self._state().flight_mode == OFFBOARD:
+        if self.streaming and _mode(self._state()) == OFFBOARD:
             return
         st = self._here()
         self._hold_at_vehicle(st)
@@ -159,11 +168,11 @@ class Px4Offboard:
         await self._set_offboard()
         loop = asyncio.get_running_loop()
         t_end = loop.time() + self.mode_timeout_s
-        while self._state().flight_mode != OFFBOARD:
+        while _mode(self._state()) != OFFBOARD:
             if loop.time() > t_end or not self.streaming:
                 self.stop()
                 raise LinkError(f"offboard: vehicle did not enter OFFBOARD within "
-                                f"{self.mode_timeout_s:.0f} s (mode {self._state().flight_mode})")
+                                f"{self.mode_timeout_s:.0f} s (mode {_mode(self._state())})")
             await asyncio.sleep(0.05)
         self._seen_offboard = True
 
@@ -193,6 +202,8 @@ class Px4Offboard:
         if self._task is not None and not self._task.done():
             self._task.cancel()
         self._task = None
+        if self._halt is not None:
+            self._halt()
 
     def _refuse_if_preempted(self) -> None:
         if self.preempted_by is not None:
@@ -232,12 +243,14 @@ class Px4Offboard:
         t_next = loop.time()
         while True:
             st = self._state()
-            if st.flight_mode == OFFBOARD:
+            mode = _mode(st)
+            if mode == OFFBOARD:
                 self._seen_offboard = True
             elif self._seen_offboard:
-                self.preempted_by = st.flight_mode
-                log.warning("vehicle left OFFBOARD for %s: offboard stream stopped",
-                            st.flight_mode)
+                self.preempted_by = mode
+                log.warning("vehicle left OFFBOARD for %s: offboard stream stopped", mode)
+                if self._halt is not None:
+                    self._halt()
                 return
             try:
                 await self._send(self._next_setpoint(st))
