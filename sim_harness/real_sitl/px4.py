@@ -370,7 +370,8 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
                 timeout_s: float = 900.0, after_s: float = 5.0) -> dict:
     """One `agent fly` mission on PX4 SITL instance `instance`, gas from the scenario's
     truth plume; returns result.json (or {}) plus `agent_exit_code`, `ground` (the ground
-    process's records), `truth`, `error_m` and `wall_s`. Everything is stopped on return.
+    process's records), `truth`, `error_m`, `wall_s` and `run_dir` (the agent's run is in
+    run_dir/agent). Everything is stopped on return.
     `after_s`: wall seconds the ground process keeps recording after the agent exits."""
     from agent.io.config import load_config
     from sim_harness.scenario import load_scenario
@@ -411,7 +412,7 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
     result = json.loads(res_path.read_text()) if res_path.exists() else {}
     truth = sc.truth()
     result.update(agent_exit_code=rc, ground=read_ground(run_dir / "ground.jsonl"),
-                  truth=truth, wall_s=time.monotonic() - t0)
+                  truth=truth, wall_s=time.monotonic() - t0, run_dir=str(run_dir))
     src = result.get("source")
     if src:
         result["error_m"] = math.hypot(src["east_m"] - truth["source_east_m"],
