@@ -162,3 +162,14 @@ def test_stop_sends_nothing_more() -> None:
         assert len(px4.setpoints) == n and not ob.streaming
 
     asyncio.run(run())
+
+
+def test_wind_cov_is_read_as_the_vector_the_air_moves_toward() -> None:
+    """PX4 WIND_COV: wind_x north, wind_y east (the air's velocity); NaN = no estimate."""
+    from agent.vehicle.mavsdk_link import MavsdkLink
+
+    link = MavsdkLink("udpin://127.0.0.1:9", "CO2", bridge_mavsdk_log=False)
+    link._on_wind_cov({"time_usec": 12_500_000, "wind_x": 1.5, "wind_y": -2.0, "wind_z": 0.1})
+    link._on_wind_cov({"time_usec": 13_500_000, "wind_x": None, "wind_y": None})  # NaN
+    (w,) = link.drain_autopilot_wind()
+    assert (w.t_s, w.east_mps, w.north_mps) == (12.5, -2.0, 1.5)
