@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import statistics
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -49,16 +51,20 @@ def _site(tmp: Path, **flight) -> Path:
 def runs(tmp_path_factory) -> dict[str, dict]:
     why = px4.available()
     if why:
+        if os.environ.get("GASLEAK_REQUIRE_SITL"):
+            pytest.fail(f"GASLEAK_REQUIRE_SITL is set but PX4 SITL cannot run: {why}")
         pytest.skip(why)
     base = tmp_path_factory.mktemp("px4")
     px4_dir = px4.unpack(base / "dist")
     site = str(_site(base, hover_s=8, max_iterations=2))
     jobs = {"mission": None, **{m: m for m in PILOT_MODES}}
+    gate = threading.Semaphore(1)  # one take-off at a time (see run_mission)
 
     def run(i_name: tuple[int, str]) -> dict:
         i, name = i_name
         return px4.run_mission(px4_dir, base / name, i, str(SCENARIO), site,
-                               pilot_mode=jobs[name], pilot_after_s=15.0, timeout_s=900.0)
+                               pilot_mode=jobs[name], pilot_after_s=15.0, timeout_s=900.0,
+                               takeoff_gate=gate)
 
     with ThreadPoolExecutor(len(jobs)) as pool:
         results = list(pool.map(run, enumerate(jobs)))

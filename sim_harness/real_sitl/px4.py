@@ -29,6 +29,7 @@ import signal
 import subprocess
 import sys
 import tarfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -164,7 +165,7 @@ class Px4Sitl:
             cwd=self.work_dir, env=env, stdout=self._log, stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL)
         try:
-            os.setpriority(os.PRIO_PGRP, self._px4.pid, -5)
+            os.setpriority(os.PRIO_PGRP, self._px4.pid, -10)
         except OSError:
             pass  # not allowed here: run at normal priority
 
@@ -357,6 +358,10 @@ def _wait_for_line(proc: subprocess.Popen, log: Path, line: str, timeout_s: floa
         time.sleep(0.1)
 
 
+def _text(path: Path) -> str:
+    return path.read_text(errors="replace") if path.exists() else ""
+
+
 def read_ground(path: Path) -> list[dict]:
     """The ground process's JSON lines."""
     if not path.exists():
@@ -367,12 +372,16 @@ def read_ground(path: Path) -> list[dict]:
 def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, config: str, *,
                 seed: int | None = None, pilot_mode: str | None = None,
                 pilot_after_s: float = 20.0, speed_factor: float = 1.0,
-                timeout_s: float = 900.0, after_s: float = 5.0) -> dict:
+                timeout_s: float = 900.0, after_s: float = 5.0,
+                takeoff_gate: threading.Semaphore | None = None) -> dict:
     """One `agent fly` mission on PX4 SITL instance `instance`, gas from the scenario's
     truth plume; returns result.json (or {}) plus `agent_exit_code`, `ground` (the ground
     process's records), `truth`, `error_m`, `wall_s` and `run_dir` (the agent's run is in
     run_dir/agent). Everything is stopped on return.
-    `after_s`: wall seconds the ground process keeps recording after the agent exits."""
+    `after_s`: wall seconds the ground process keeps recording after the agent exits.
+    `takeoff_gate`: shared by missions run side by side, so that one at a time starts its
+    agent (imports, numba warm-up) and takes off, until its vehicle is in OFFBOARD: with
+    six at once on a loaded 2-core machine a starved PX4 lost its sensors at take-off."""
     from agent.io.config import load_config
     from sim_harness.scenario import load_scenario
 
@@ -396,13 +405,24 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
         _wait_for_line(gproc, run_dir / "ground.log", GROUND_READY, 300.0)
         sitl.start_px4()
         sitl.wait_ready()
-        agent = sitl.popen([sys.executable, "-m", "agent.cli", "fly", "--url",
-                            f"udpin://127.0.0.1:{sitl.agent_port}", "--run-dir",
-                            str(run_dir / "agent"), "--config", config, "--quiet"],
-                           env=child_env, stdout=open(run_dir / "agent.log", "w"),
-                           stderr=subprocess.STDOUT, cwd=ROOT)
+        if takeoff_gate is not None:
+            takeoff_gate.acquire()
         try:
-            rc = agent.wait(timeout_s)
+            agent = sitl.popen([sys.executable, "-m", "agent.cli", "fly", "--url",
+                                f"udpin://127.0.0.1:{sitl.agent_port}", "--run-dir",
+                                str(run_dir / "agent"), "--config", config, "--quiet"],
+                               env=child_env, stdout=open(run_dir / "agent.log", "w"),
+                               stderr=subprocess.STDOUT, cwd=ROOT)
+            t_gate = time.monotonic() + 180.0
+            while (takeoff_gate is not None and agent.poll() is None
+                   and time.monotonic() < t_gate
+                   and '"mode": "OFFBOARD"' not in _text(run_dir / "ground.jsonl")):
+                time.sleep(0.5)
+        finally:
+            if takeoff_gate is not None:
+                takeoff_gate.release()
+        try:
+            rc = agent.wait(max(1.0, timeout_s - (time.monotonic() - t0)))
         except subprocess.TimeoutExpired:
             rc = -1
         time.sleep(after_s)  # the vehicle's mode after the agent left, for "mode kept"
