@@ -49,7 +49,8 @@ def cmd_localize(args) -> int:
     from agent.io.flightlog import measurements_from_log, read_flightlog
     from agent.io.geo import Origin
     from agent.io.measurements import InputError, read_measurements_csv
-    from agent.localize import localize, wind_from_log, write_outputs
+    from agent.localize import localize, write_outputs
+    from agent.search import wind_from_log
 
     cfg = _load_cfg(args.config)
     path = Path(args.measurements)
@@ -100,6 +101,26 @@ def _fly_config(args) -> Config:
     return config_from_dict(cfgs[0]["config"])
 
 
+_URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
+
+
+def _url_problem(url: str) -> str | None:
+    """Why MAVSDK 4 could not open `url`, or None."""
+    if not url.strip():
+        return "empty; give e.g. udpin://127.0.0.1:14540 (PX4 SITL) or tcpout://127.0.0.1:5760"
+    if url.startswith("udp://"):
+        return "udp:// does not connect in MAVSDK 4; use udpin://HOST:PORT to listen"
+    if not url.startswith(_URL_SCHEMES):
+        return f"unknown scheme; use one of {', '.join(_URL_SCHEMES)}"
+    rest = url.split("://", 1)[1]
+    if url.startswith("serial://"):
+        return None if rest.startswith("/") else "give the device path, serial:///dev/ttyACM0:921600"
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        return "expected HOST:PORT after the scheme, e.g. udpin://127.0.0.1:14540"
+    return None
+
+
 def _ended(log_path: Path) -> str | None:
     """How the mission in `log_path` ended ("end reason X"), or None if it did not."""
     from agent.io.flightlog import read_flightlog
@@ -125,7 +146,11 @@ def cmd_fly(args) -> int:
     from agent.vehicle.mavsdk_link import MavsdkLink
 
     cfg = _fly_config(args)  # an unsafe config is refused here, before any connection
-    url = args.url or cfg.link.url
+    url = cfg.link.url if args.url is None else args.url
+    problem = _url_problem(url)
+    if problem is not None:
+        print(f"agent fly: --url / link.url {url!r}: {problem}", file=sys.stderr)
+        return 2
     if args.resume:
         run_dir = Path(args.resume)
         ended = _ended(run_dir / "flight.jsonl")
@@ -222,25 +247,18 @@ def cmd_plan(args) -> int:
 
 
 def _plan_from_log(cfg: Config, path: Path) -> None:
-    from agent.io.flightlog import measurements_from_log, read_flightlog
-    from agent.localize import wind_from_log
-    from agent.science.ogs import OneShotGridSearch
-    from agent.science.planner import choose_next
-    from agent.science.wind import WindSeries
+    from agent.io.flightlog import read_flightlog
+    from agent.search import Search
 
     records, _ = read_flightlog(path)
-    meas = measurements_from_log(records)
+    search, meas = Search.replay(cfg, records)
     if len(meas) == 0:
         print(f"{path}: no readings yet; the next waypoint is the first start waypoint")
         return
-    wind = wind_from_log(records) or WindSeries.from_samples([], [], [])
-    ogs = OneShotGridSearch(cfg, float(meas.t_s[0]),
-                            first_wind_mps=float(np.hypot(*wind(float(meas.t_s[0])))))
-    ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
-    post = ogs.posterior()
+    post = search.post
     cur = (float(meas.east_m[-1]), float(meas.north_m[-1]))
     for rule in ("map", "info"):
-        c = choose_next(rule, ogs, post, cur, fence_box(cfg), cfg.flight.max_leg_m)
+        c = search.next_target(cur, fence_box(cfg), iteration=0, rule=rule)
         mark = "  <- configured" if rule == cfg.flight.planner else ""
         print(f"next waypoint ({rule}): east {c.east_m:.1f} m, north {c.north_m:.1f} m{mark}")
     print(f"current estimate: ({post.map_east_m:.1f}, {post.map_north_m:.1f}) m, 95% area "
