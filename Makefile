@@ -8,7 +8,8 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	@echo "installing the project and its test extras into $(VENV) (first time: a few minutes)"
+	$(BIN)/python -m pip install --progress-bar on -e '.[test]'
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -17,7 +18,7 @@ install: $(STAMP)
 # ../shared/sitl/ardupilot and network namespaces; it skips with the reason otherwise)
 test: $(STAMP)
 	$(BIN)/ruff check agent sim_harness tests
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest
 
 # everything but real SITL
 test-fast: $(STAMP)
@@ -28,14 +29,14 @@ lint: $(STAMP)
 	$(BIN)/ruff check agent sim_harness tests
 
 sitl: $(STAMP)
-	$(BIN)/python -m sim_harness.sitl --scenario configs/scenario_default.yaml --config configs/site_default.yaml
+	$(BIN)/sim-harness sitl --scenario configs/scenario_default.yaml --config configs/site_default.yaml
 
 # one mission against real ArduCopter SITL; e.g. make sitl-ardupilot ARGS="--pilot LOITER"
 sitl-ardupilot: $(STAMP)
 	$(BIN)/sim-harness ardupilot-sitl $(ARGS)
 
 bench: $(STAMP)
-	$(BIN)/python -m sim_harness.bench
+	$(BIN)/sim-harness bench
 
 clean:
 	rm -rf $(VENV) runs bench_results *.egg-info
