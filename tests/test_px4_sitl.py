@@ -141,5 +141,5 @@ def test_pilot_switch_ends_the_agents_control(runs, mode: str) -> None:
     late = [(g["t_s"], g["type"], g["command"]) for g in r["ground"]
             if g["kind"] == "agent_sent" and g["type"] in CONTROL and g["t_s"] > t_end + AFTER_S]
     assert late == []
-    after = [m for t, m in _modes(r, armed_only=True) if t is not None and t > t_sw]
+    after = [m for t, m in _modes(r, armed_only=True) if t is not None and t >= t_sw]
     assert after and set(after) == {mode}, after  # kept while flying, the agent long gone
