@@ -52,8 +52,8 @@ class GasReading:
 
 @dataclass(frozen=True)
 class AutopilotWind:
-    """The autopilot's own wind estimate (ArduPilot WIND), converted to our convention:
-    the vector the air moves *toward*, east/north m/s."""
+    """The autopilot's own wind estimate (ArduPilot WIND, PX4 WIND_COV), converted to our
+    convention: the vector the air moves *toward*, east/north m/s."""
 
     t_s: float
     east_mps: float

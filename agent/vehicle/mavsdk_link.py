@@ -5,10 +5,12 @@ Sources:
     battery, connection state.
   - MAVSDK MavlinkDirect subscriptions for everything that needs the vehicle clock or is not
     in Telemetry: ATTITUDE, GLOBAL_POSITION_INT, LOCAL_POSITION_NED (velocity), HOME_POSITION,
-    NAMED_VALUE_FLOAT (the gas sensor) and ArduPilot's WIND. Every sample carries
-    ``t_s = time_boot_ms / 1000`` of its own message (HOME_POSITION: ``time_usec``; WIND has
-    no stamp and takes the latest vehicle time seen).
-  - MAVSDK Action for arm / takeoff / goto / hold / land / RTL.
+    NAMED_VALUE_FLOAT (the gas sensor), ArduPilot's WIND and PX4's WIND_COV. Every sample
+    carries ``t_s = time_boot_ms / 1000`` of its own message (HOME_POSITION, WIND_COV:
+    ``time_usec``; WIND has no stamp and takes the latest vehicle time seen).
+  - MAVSDK Action for arm / takeoff / goto / hold / land / RTL; on PX4, goto flies in
+    OFFBOARD with position setpoints the link streams itself (`px4_offboard`), so that a
+    pilot's Hold (AUTO.LOITER) is not the agent's mode.
 
 The link requests the message rates it needs itself (MAV_CMD_SET_MESSAGE_INTERVAL through
 MavlinkDirect; REQUEST_DATA_STREAM as a fallback for ArduPilot) and never blocks on
@@ -35,6 +37,7 @@ from mavsdk import Autopilot, ComponentType, Configuration, LogLevel, Mavsdk, lo
 from mavsdk.exceptions import MavsdkError
 from mavsdk.plugins.action import Action, ActionError
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
+from mavsdk.plugins.offboard import Offboard, OffboardError, PositionGlobalYaw
 from mavsdk.plugins.telemetry import Telemetry
 
 from agent.vehicle import modes
@@ -48,6 +51,7 @@ from agent.vehicle.link import (
     Velocity,
 )
 from agent.vehicle.modes import Mode
+from agent.vehicle.px4_offboard import Px4Offboard, Setpoint
 
 log = logging.getLogger(__name__)
 _mavsdk_log = logging.getLogger("mavsdk")
@@ -58,6 +62,7 @@ MSG_GLOBAL_POSITION_INT = 33
 MSG_ATTITUDE = 30
 MSG_BATTERY_STATUS = 147
 MSG_WIND = 168
+MSG_WIND_COV = 231
 MSG_HOME_POSITION = 242
 MSG_EXTENDED_SYS_STATE = 245
 CMD_DO_CHANGE_SPEED = 178
@@ -153,6 +158,8 @@ class MavsdkLink:
         self._att: deque[Attitude] = deque(maxlen=buffer_len)
         self._wind: deque[AutopilotWind] = deque(maxlen=buffer_len)
         self._first_position = threading.Event()
+        self._offboard: Px4Offboard | None = None  # PX4 only, created on the first goto
+        self._ob_plugin: Offboard | None = None  # MAVSDK's, which resends the setpoint
 
     # ------------------------------------------------------------------ connect / close
     async def connect(self, timeout_s: float) -> None:
@@ -224,17 +231,19 @@ class MavsdkLink:
             "HOME_POSITION": self._on_home,
             "NAMED_VALUE_FLOAT": self._on_named_value,
             "WIND": self._on_wind,
+            "WIND_COV": self._on_wind_cov,
         }
         for name, handler in handlers.items():
-            # the gas sensor may be its own component (a companion computer's); the rest
-            # comes from the autopilot
+            # the gas sensor may be its own component (a companion computer, e.g. 158)
             self._direct.subscribe_message(name, self._direct_cb(
                 handler, any_component=name == "NAMED_VALUE_FLOAT"))
 
     def _direct_cb(self, handler: Callable[[dict[str, Any]], None], any_component: bool = False):
+        sysid = self._system.get_system_id()
+
         def cb(msg: MavlinkMessage, _ud: Any) -> None:
-            if not any_component and msg.component_id not in (0, 1):
-                return  # only the autopilot component
+            if msg.system_id != sysid or not (any_component or msg.component_id in (0, 1)):
+                return  # only the vehicle's system; else only the autopilot component
             try:
                 handler(json.loads(msg.fields_json))
             except Exception:
@@ -247,9 +256,11 @@ class MavsdkLink:
         if self._closed:
             return
         self._closed = True
+        self._stop_offboard()
         if self._inflight:  # MAVSDK calls still blocking in the pool: let them finish first
             await asyncio.wait(list(self._inflight), timeout=5.0)
         self._connected = False
+        self._halt_offboard()
         for plugin in (self._direct, self._action, self._telemetry):
             if plugin is not None:
                 try:
@@ -268,6 +279,8 @@ class MavsdkLink:
         rates = dict(self._rates)
         if self.autopilot == "ARDUPILOT":
             rates[MSG_WIND] = self._wind_rate_hz
+        elif self.autopilot == "PX4":
+            rates[MSG_WIND_COV] = self._wind_rate_hz
         loop = asyncio.get_running_loop()
         calls = {mid: self._track(loop.run_in_executor(self._pool, self._set_interval, mid, hz))
                  for mid, hz in rates.items() if hz > 0}
@@ -429,6 +442,21 @@ class MavsdkLink:
             t = self._time_s if self._time_s is not None else 0.0
             self._wind.append(AutopilotWind(t, -s * math.sin(d), -s * math.cos(d)))
 
+    def _on_wind_cov(self, f: dict[str, Any]) -> None:
+        # PX4 WIND_COV: wind_x north, wind_y east (m/s), the air's velocity over the ground,
+        # i.e. already the direction the air moves toward. NaN (JSON null) = no estimate.
+        try:
+            north, east = float(f["wind_x"]), float(f["wind_y"])
+        except (TypeError, ValueError, KeyError):
+            return
+        if not (math.isfinite(north) and math.isfinite(east)):
+            return
+        t = float(f.get("time_usec") or 0) / 1e6
+        with self._lock:
+            if t <= 0:
+                t = self._time_s if self._time_s is not None else 0.0
+            self._wind.append(AutopilotWind(t, east, north))
+
     # ------------------------------------------------------------------ VehicleLink reads
     def state(self) -> VehicleState:
         with self._lock:
@@ -515,9 +543,7 @@ class MavsdkLink:
         await self._call("takeoff", lambda: action.takeoff())
 
     def modes_after(self, command: str) -> frozenset[str]:
-        if self.autopilot == "PX4" and command == "search":
-            # goto_location (DO_REPOSITION) puts PX4 in AUTO.LOITER, like a pilot's Hold
-            return frozenset({"AUTO.LOITER"})
+        # PX4 "search" is OFFBOARD: goto streams offboard setpoints (px4_offboard)
         return modes.modes_after(self.autopilot or "", command)
 
     async def set_speed(self, speed_mps: float) -> None:
@@ -531,17 +557,25 @@ class MavsdkLink:
 
     async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float,
                    speed_mps: float, yaw_deg: float = 0.0) -> None:
-        """Fly to a point (WGS84, AMSL) at `speed_mps` and hold there. ArduPilot: the speed
-        is set before and after the reposition (a mode change into GUIDED restores
-        WPNAV_SPEED). Returns on ACK."""
+        """Fly to a point (WGS84, AMSL) at `speed_mps` and hold there. Returns once
+        commanded.
+
+        PX4: in OFFBOARD, a carrot along the leg streamed by the link (`px4_offboard`; the
+        heading is kept, yaw_deg unused). ArduPilot: the speed is set before and after the
+        reposition (a mode change into GUIDED restores WPNAV_SPEED), on ACK."""
+        what = f"goto ({lat_deg:.7f}, {lon_deg:.7f}, {abs_alt_m:.1f} m AMSL)"
+        if self.autopilot == "PX4":
+            if self._action is None or self._closed or not self._connected:
+                raise LinkError(f"{what}: not connected")
+            await self._px4_offboard().goto(float(lat_deg), float(lon_deg), float(abs_alt_m),
+                                            float(speed_mps))
+            return
         action = self._action
         ardupilot = self.autopilot == "ARDUPILOT"
         if ardupilot:
             await self.set_speed(speed_mps)
-        await self._call(
-            f"goto ({lat_deg:.7f}, {lon_deg:.7f}, {abs_alt_m:.1f} m AMSL)",
-            lambda: action.goto_location(float(lat_deg), float(lon_deg), float(abs_alt_m),
-                                         float(yaw_deg)))
+        await self._call(what, lambda: action.goto_location(
+            float(lat_deg), float(lon_deg), float(abs_alt_m), float(yaw_deg)))
         if ardupilot:
             await self.set_speed(speed_mps)
 
@@ -550,16 +584,78 @@ class MavsdkLink:
         await self._call("disarm", lambda: action.disarm())
 
     async def hold(self) -> None:
+        """Hold position in the autopilot's own hold mode (PX4: AUTO.LOITER, after the
+        offboard stream stops)."""
+        self._stop_offboard()
         action = self._action
         await self._call("hold", lambda: action.hold())
 
     async def land(self) -> None:
+        self._stop_offboard()
         action = self._action
         await self._call("land", lambda: action.land())
 
     async def return_to_launch(self) -> None:
+        self._stop_offboard()
         action = self._action
         await self._call("return to launch", lambda: action.return_to_launch())
+
+    # ------------------------------------------------------------------ PX4 offboard
+    def offboard_preempted_by(self) -> str | None:
+        """PX4: the mode that took the vehicle out of the agent's OFFBOARD, else None."""
+        return None if self._offboard is None else self._offboard.preempted_by
+
+    def _px4_offboard(self) -> Px4Offboard:
+        if self._offboard is None:
+            self._offboard = Px4Offboard(self._send_setpoint, self._start_offboard,
+                                         self.state, halt=self._halt_offboard)
+        return self._offboard
+
+    def _stop_offboard(self) -> None:
+        if self._offboard is not None:
+            self._offboard.stop()
+
+    async def _send_setpoint(self, sp: Setpoint) -> None:
+        """Set the offboard setpoint (SET_POSITION_TARGET_GLOBAL_INT, AMSL). MAVSDK resends
+        the latest one at 20 Hz from its own thread, so a Python stall (the mission
+        computing, holding the GIL) does not trip PX4's offboard-loss failsafe; MAVSDK stops
+        resending by itself once a HEARTBEAT shows another mode."""
+        system = self._system
+        if system is None or self._closed:
+            raise LinkError("setpoint: not connected")
+        if self._ob_plugin is None:
+            self._ob_plugin = Offboard(system)
+        try:
+            self._ob_plugin.set_position_global(PositionGlobalYaw(
+                sp.lat_deg, sp.lon_deg, sp.abs_alt_m, sp.yaw_deg,
+                PositionGlobalYaw.AltitudeType.AMSL))
+        except MavsdkError as e:
+            raise LinkError(f"setpoint: {e}") from e
+
+    async def _start_offboard(self) -> None:
+        """MAVSDK Offboard.start (DO_SET_MODE OFFBOARD); LinkError unless accepted."""
+        plugin = self._ob_plugin
+        if plugin is None:
+            raise LinkError("start offboard: no setpoint sent yet")
+        loop = asyncio.get_running_loop()
+        fut = self._track(loop.run_in_executor(self._pool, plugin.start))
+        try:
+            await asyncio.wait_for(asyncio.shield(fut), self.command_timeout_s)
+        except TimeoutError:
+            raise LinkError("start offboard: no answer within "
+                            f"{self.command_timeout_s:.1f} s") from None
+        except OffboardError as e:
+            raise LinkError(f"start offboard refused: {e.result.name}") from e
+
+    def _halt_offboard(self) -> None:
+        """Stop MAVSDK resending setpoints without commanding a mode (Offboard.stop would
+        command Hold): destroy the plugin."""
+        plugin, self._ob_plugin = self._ob_plugin, None
+        if plugin is not None:
+            try:
+                plugin.destroy()
+            except Exception:
+                log.debug("offboard plugin destroy failed", exc_info=True)
 
 
 def _nearest(vels: list[Velocity], times: list[float], t: float) -> Velocity | None:
