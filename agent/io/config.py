@@ -123,9 +123,10 @@ class WindCfg:
     settle_s: float = _f(1.0, "how long a hovering vehicle must have been steady (speed, "
                          "acceleration and tilt rate) before its samples count, s", lo=0.0,
                          hi=30.0)
-    self_calibrate: bool = _f(True, "fit k, p and the attitude bias in flight from legs, "
-                              "hovers and the autopilot's wind, and fly with the fit once it "
-                              "is determined (false: fit, log and flag only)")
+    self_calibrate: bool = _f(False, "fly with the in-flight fit of k, p and the attitude "
+                              "bias (from legs, hovers and the autopilot's wind) once it is "
+                              "determined; false: fit, log and flag a mismatch only (on real "
+                              "ArduCopter SITL in variable wind the fit made the wind worse)")
     calibration_pattern: bool = _f(False, "fly a short triangle (3 legs 120 deg apart, "
                                    "inside the fence) after take-off to calibrate at once")
     calibration_leg_m: float = _f(25.0, "leg length of the calibration pattern, m", lo=3.0,

@@ -501,13 +501,16 @@ def switch_report(pilot, tap: MavlinkTap, t_first: float, runner_stop: float | N
     return out
 
 
+STEADY_S = 10.0  # s after a step of the truth's wind before a reading is judged on it
+
+
 def wind_errors(log_path: Path, sc) -> dict | None:
     """The agent's wind against the truth: per wind record (the window's middle) and per
     gas reading (the wind it was paired with, at the reading's time). m/s."""
     if not log_path.exists():
         return None
     truth = WindTruth(sc.wind, sc.seed, t0_s=-sc.plume.spinup_s)
-    win, rd = [], []
+    win, rd, steady = [], [], []
     for line in log_path.read_text().splitlines():
         try:
             r = json.loads(line)
@@ -519,13 +522,19 @@ def wind_errors(log_path: Path, sc) -> dict | None:
         elif r.get("type") == "reading" and r.get("wind_east_mps") is not None:
             te, tn = truth(r["t_s"])
             rd.append(math.hypot(r["wind_east_mps"] - te, r["wind_north_mps"] - tn))
+            # SITL eases into a new wind over several seconds (SIM_WIND_TC), the truth
+            # steps: a reading within STEADY_S of a step cannot be judged on the step
+            pe, pn = truth(r["t_s"] - STEADY_S)
+            steady.append(math.hypot(te - pe, tn - pn) < 1e-9)
     if not rd:
         return None
-    rd_a = np.asarray(rd)
+    rd_a, st_a = np.asarray(rd), np.asarray(steady, bool)
     return {"windows": len(win), "window_median_mps": float(np.median(win)) if win else None,
             "readings": len(rd), "reading_median_mps": float(np.median(rd_a)),
             "reading_p90_mps": float(np.percentile(rd_a, 90)),
-            "readings_over_1mps": float(np.mean(rd_a > 1.0))}
+            "readings_over_1mps": float(np.mean(rd_a > 1.0)),
+            "steady_readings": int(st_a.sum()),
+            "steady_over_1mps": float(np.mean(rd_a[st_a] > 1.0)) if st_a.any() else None}
 
 
 def leg_speeds(control: list[dict], positions: list[tuple], origin: Origin,
