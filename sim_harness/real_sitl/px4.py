@@ -34,6 +34,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .ardupilot import die_with_parent
+
 ROOT = Path(__file__).resolve().parents[2]
 TARBALL = Path(os.environ.get("PX4_SITL_TARBALL",
                               ROOT.parent / "shared" / "sitl" / "px4" / "px4-sitl.tar.gz"))
@@ -136,7 +138,7 @@ class Px4Sitl:
         """The namespace holder (loopback up); PX4 comes with start_px4()."""
         self._holder = subprocess.Popen(
             ["unshare", "-n", "sh", "-c", "ip link set lo up && exec sleep 1000000"],
-            stdin=subprocess.DEVNULL, start_new_session=True)
+            stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=die_with_parent)
         t_end = time.monotonic() + 10.0
         while not self._netns_ready():
             if self._holder.poll() is not None or time.monotonic() > t_end:
@@ -183,7 +185,7 @@ class Px4Sitl:
         if self._holder is None or self._holder.poll() is not None:
             raise RuntimeError("the network namespace is not running")
         p = subprocess.Popen(["nsenter", "-t", str(self._holder.pid), "-n", "--", *cmd],
-                             start_new_session=True, **kw)
+                             start_new_session=True, preexec_fn=die_with_parent, **kw)
         self._children.append(p)
         return p
 
