@@ -560,15 +560,15 @@ class MavsdkLink:
         """Fly to a point (WGS84, AMSL) at `speed_mps` and hold there. Returns once
         commanded.
 
-        PX4: in OFFBOARD, a carrot along the leg streamed by the link (`px4_offboard`; the
-        heading is kept, yaw_deg unused). ArduPilot: the speed is set before and after the
+        PX4: in OFFBOARD, a carrot along the leg streamed by the link (`px4_offboard`),
+        facing yaw_deg. ArduPilot: the speed is set before and after the
         reposition (a mode change into GUIDED restores WPNAV_SPEED), on ACK."""
         what = f"goto ({lat_deg:.7f}, {lon_deg:.7f}, {abs_alt_m:.1f} m AMSL)"
         if self.autopilot == "PX4":
             if self._action is None or self._closed or not self._connected:
                 raise LinkError(f"{what}: not connected")
             await self._px4_offboard().goto(float(lat_deg), float(lon_deg), float(abs_alt_m),
-                                            float(speed_mps))
+                                            float(speed_mps), float(yaw_deg))
             return
         action = self._action
         ardupilot = self.autopilot == "ARDUPILOT"

@@ -177,9 +177,10 @@ class Px4Offboard:
         self._seen_offboard = True
 
     async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float,
-                   speed_mps: float) -> None:
-        """Fly a straight leg from here to the point at speed_mps and hold there. Returns
-        once the leg is set (the carrot then moves on its own)."""
+                   speed_mps: float, yaw_deg: float | None = None) -> None:
+        """Fly a straight leg from here to the point at speed_mps and hold there, facing
+        `yaw_deg` (clockwise from north; None keeps the heading). Returns once the leg is
+        set (the carrot then moves on its own)."""
         if not speed_mps > 0:
             raise LinkError(f"offboard goto: speed_mps {speed_mps} must be > 0 "
                             "(set flight.speed_mps)")
@@ -190,6 +191,8 @@ class Px4Offboard:
         e, n = self._origin.to_local(lat_deg, lon_deg)  # type: ignore[union-attr]
         self._end = (float(e), float(n))
         self._speed = float(speed_mps)
+        if yaw_deg is not None and math.isfinite(yaw_deg):
+            self._yaw_deg = float(yaw_deg)
         self._moving = True
 
     def hold_here(self) -> None:

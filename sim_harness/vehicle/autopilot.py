@@ -272,14 +272,20 @@ class FlightController:
         if math.isfinite(yaw_rad):
             self.yaw_target = wrap_pi(yaw_rad)
 
+    def _loss_timeout_s(self) -> float:
+        """COM_OF_LOSS_T in vehicle seconds: scaled by the speed-up, as PX4's SITL start-up
+        scales it by its speed factor (the agent streams setpoints on the wall clock)."""
+        return self.cfg.offboard_loss_timeout_s * max(self.cfg.speedup, 1.0)
+
     def _setpoint_stream_ok(self, t: float) -> bool:
-        recent = [s for s in self._setpoints if t - s <= 1.0]
+        span = max(self.cfg.speedup, 1.0)  # one wall second, in vehicle seconds
+        recent = [s for s in self._setpoints if t - s <= span]
         return (len(recent) >= self.cfg.offboard_min_rate_hz
-                and t - recent[-1] <= self.cfg.offboard_loss_timeout_s)
+                and t - recent[-1] <= self._loss_timeout_s())
 
     def _check_offboard(self, t: float) -> None:
         if self.mode == "OFFBOARD" and self._setpoints and not self.landed \
-                and t - self._setpoints[-1] > self.cfg.offboard_loss_timeout_s:
+                and t - self._setpoints[-1] > self._loss_timeout_s():
             action = self.cfg.offboard_loss_action if self.rc_available else "HOLD"
             self.events.append((t, f"failsafe: offboard setpoints lost -> {action}"))
             if action in ("RTL", "LAND"):
