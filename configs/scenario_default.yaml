@@ -18,4 +18,5 @@ plume:                    # the truth: full velocity step with small-scale turbu
   turbulence_mps: 0.3
   turbulence_length_m: 8.0
   turbulence_time_s: 5.0
-vehicle: {flavour: px4, east_m: 10.0, north_m: 10.0, speedup: 10.0}
+# a 10 Ah pack (~20 min; SITL's default 3300 mAh is at ~25% after ~5 min)
+vehicle: {flavour: px4, east_m: 10.0, north_m: 10.0, speedup: 10.0, battery_mah: 10000.0}

@@ -92,6 +92,7 @@ class VehicleStart:
     north_m: float = 10.0
     speedup: float = 20.0
     home_alt_amsl_m: float = 50.0
+    battery_mah: float = 3300.0  # ArduCopter SITL's pack: ~25% left after ~5 min of flight
 
 
 @dataclass(frozen=True)

@@ -56,13 +56,15 @@ def free_udp_port() -> int:
 
 def vehicle_config(sc: Scenario, cfg, port: int):
     from .vehicle import Fault, VehicleConfig
+    from .vehicle.battery import BatterySpec
 
     faults = [Fault(**f) for f in sc.faults]
     return VehicleConfig(port=port, flavour=sc.vehicle.flavour, speedup=sc.vehicle.speedup,
                          origin_lat_deg=cfg.site.origin.lat, origin_lon_deg=cfg.site.origin.lon,
                          start_east_m=sc.vehicle.east_m, start_north_m=sc.vehicle.north_m,
                          home_alt_amsl_m=sc.vehicle.home_alt_amsl_m, gas_name=cfg.sensor.name,
-                         gas_rate_hz=sc.sensor.rate_hz, seed=sc.seed, faults=faults)
+                         gas_rate_hz=sc.sensor.rate_hz, seed=sc.seed, faults=faults,
+                         battery=BatterySpec(capacity_mah=sc.vehicle.battery_mah))
 
 
 def run_vehicle(args) -> int:

@@ -23,6 +23,7 @@ MAVSDK's own thread and only update state under a lock.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import bisect
 import json
 import logging
@@ -572,8 +573,9 @@ class MavsdkLink:
             return
         action = self._action
         ardupilot = self.autopilot == "ARDUPILOT"
-        if ardupilot:
-            await self.set_speed(speed_mps)
+        if ardupilot:  # best effort: ArduCopter refuses it outside GUIDED (BRAKE, LOITER)
+            with contextlib.suppress(LinkError):
+                await self.set_speed(speed_mps)
         await self._call(what, lambda: action.goto_location(
             float(lat_deg), float(lon_deg), float(abs_alt_m), float(yaw_deg)))
         if ardupilot:
