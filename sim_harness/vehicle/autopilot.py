@@ -202,7 +202,7 @@ class FlightController:
             self.nav_accel = self.cfg.brake_accel_mps2
             self.target = (e, n, max(self.quad.u, 0.5))
         else:  # hold, guided: brake to the stopping point and hold it
-            accel = self.cfg.max_accel_mps2
+            accel = self.cfg.accel_mps2
             se, sn = self.quad.stopping_point(accel)
             self.nav = "track"
             self.nav_accel = accel

@@ -17,6 +17,7 @@ from .faults import Fault
 # Cruise speed of a goto when none was commanded: PX4 MPC_XY_CRUISE 5 m/s, ArduCopter
 # WPNAV_SPEED 10 m/s (both measured on their SITL).
 DEFAULT_CRUISE_MPS = {"px4": 5.0, "ardupilot": 10.0}
+DEFAULT_ACCEL_MPS2 = {"px4": 3.0, "ardupilot": 2.5}  # MPC_ACC_HOR (read on SITL), WPNAV_ACCEL
 # PX4 v1.15 COM_OBL_RC_ACT values (offboard loss with RC available).
 PX4_OBL_ACTIONS = ("POSCTL", "ALTCTL", "MANUAL", "RTL", "LAND", "HOLD")
 
@@ -51,7 +52,9 @@ class VehicleConfig:
     component_id: int = 1
     # Dynamics. cruise_speed_mps None: the flavour's default (DEFAULT_CRUISE_MPS).
     cruise_speed_mps: float | None = None
-    max_accel_mps2: float = 2.5  # braking/acceleration on a leg (WPNAV_ACCEL, MPC_ACC_HOR ~3)
+    # leg acceleration/braking; None: the flavour's (PX4 MPC_ACC_HOR 3, ArduCopter WPNAV_ACCEL
+    # 2.5 m/s^2)
+    max_accel_mps2: float | None = None
     brake_accel_mps2: float = 7.5  # ArduCopter BRAKE mode
     climb_rate_mps: float = 2.5
     descent_rate_mps: float = 1.5
@@ -103,8 +106,14 @@ class VehicleConfig:
             return self.cruise_speed_mps
         return DEFAULT_CRUISE_MPS[self.flavour]
 
+    @property
+    def accel_mps2(self) -> float:
+        if self.max_accel_mps2 is not None:
+            return self.max_accel_mps2
+        return DEFAULT_ACCEL_MPS2[self.flavour]
+
     def limits(self) -> Limits:
-        return Limits(accel_mps2=self.max_accel_mps2, brake_accel_mps2=self.brake_accel_mps2,
+        return Limits(accel_mps2=self.accel_mps2, brake_accel_mps2=self.brake_accel_mps2,
                       climb_mps=self.climb_rate_mps, descent_mps=self.descent_rate_mps,
                       land_mps=self.land_speed_mps, yaw_rate_dps=self.yaw_rate_dps)
 

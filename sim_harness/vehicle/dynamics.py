@@ -146,7 +146,9 @@ class PointMassQuad:
             dae, dan = ae - self.ae, an - self.an
             da = math.hypot(dae, dan)
             # a stop unwinds its deceleration as fast as the velocity loop asks (no reversal)
-            jerk = 2.0 * amax / lim.vel_tau_s if stop else lim.jerk_mps3
+            # (at least 2 accel/s: a slower slew overshoots the cruise speed)
+            jerk = 2.0 * amax / lim.vel_tau_s if stop else max(lim.jerk_mps3,
+                                                                2.0 * lim.accel_mps2)
             step = jerk * dt * max(1.0, amax / lim.accel_mps2)
             if da > step:
                 dae, dan = dae * step / da, dan * step / da
