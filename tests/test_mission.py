@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import agent.mission as mission_mod
+import agent.search as search_mod
 from agent.cli import main as cli_main
 from agent.io.config import Config, config_from_dict, fence_box
 from agent.io.flightlog import read_flightlog
@@ -464,7 +464,7 @@ def test_targets_are_clipped_to_fence_and_leg(tmp_path, monkeypatch) -> None:
         asked.append((e, n))
         return Choice(e, n, "map")
 
-    monkeypatch.setattr(mission_mod, "choose_next", reckless_planner)
+    monkeypatch.setattr(search_mod, "choose_next", reckless_planner)
     start = (0.0, 0.0)
     vehicle = make_vehicle(cfg, start=start, cls=RecordingVehicle)
     result, records, _ = fly(cfg, vehicle, tmp_path / "run")
@@ -478,8 +478,8 @@ def test_targets_are_clipped_to_fence_and_leg(tmp_path, monkeypatch) -> None:
     # vehicle still creeps toward the last target while settling, micrometres a poll)
     assert vehicle.goto_from[0] == pytest.approx(start, abs=1e-9)
     for (e, n), frm in zip(targets, vehicle.goto_from, strict=True):
-        assert dist((e, n), frm) <= max_leg + 1e-3
-    # target to target too, up to 1 mm (it has not quite settled on the last one)
+        assert dist((e, n), frm) <= max_leg + 1e-3  # the vehicle may creep a hair meanwhile
+    # target to target too, up to the simulator's 1 mm deadband (it stops ~0.3 mm short)
     for a, b in zip([start, *targets], targets, strict=False):
         assert dist(a, b) <= max_leg + 1e-3
     # each of the five was asked outside the fence or beyond a leg: all clipped and logged
@@ -728,7 +728,9 @@ def test_wind_far_from_the_autopilots_own_is_flagged(tmp_path, mismatch):
     stiff = Airframe(rotor_drag_ns_per_m=0.222 * base.rotor_drag_ns_per_m,
                      drag_area_m2=0.222 * base.drag_area_m2)
     cfg = make_cfg(flight={"max_iterations": 1, "min_iterations": 0},
-                   wind={"max_disagreement_mps": 1.0})
+                   # the law as configured: self-calibration would correct it from the
+                   # autopilot's wind (tests/test_wind_calibration.py)
+                   wind={"max_disagreement_mps": 1.0, "self_calibrate": False})
     veh = make_vehicle(cfg, env=PlumeEnv(wind=(4.0, 0.0)))
     if mismatch:
         veh.airframe = stiff
