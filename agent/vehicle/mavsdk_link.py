@@ -23,8 +23,8 @@ MAVSDK's own thread and only update state under a lock.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import bisect
+import contextlib
 import json
 import logging
 import math
