@@ -106,11 +106,22 @@ def warm_up() -> float:
 
 
 def result_dict(post: Posterior, cfg: Config, **extra) -> dict:
-    """The `result.json` content: estimate in local metres and WGS84, credible areas, rate."""
+    """The `result.json` content: the answer (`status`: leak_detected, no_leak_detected or
+    too_little_data; `detected`, `p_leak`), the estimate in local metres and WGS84 (the most
+    likely location given a leak, reported whatever the status), credible areas, rate, and
+    the exclusion summary (fraction of the area where a leak of `min_release_rate` would have
+    been seen with probability >= 0.9)."""
     origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
     lat, lon = origin.to_wgs84(post.map_east_m, post.map_north_m)
     mlat, mlon = origin.to_wgs84(post.mean_east_m, post.mean_north_m)
     out = {
+        "status": post.status,
+        "detected": post.detected,
+        "p_leak": post.p_leak,
+        "detect_threshold": post.detect_p,
+        "min_release_rate": post.min_release_rate,
+        "excluded_area_fraction_90": post.excluded_fraction(0.9),
+        "n_observations": post.n_observations,
         "source": {"east_m": post.map_east_m, "north_m": post.map_north_m, "lat": lat,
                    "lon": lon},
         "posterior_mean": {"east_m": post.mean_east_m, "north_m": post.mean_north_m,
@@ -128,9 +139,11 @@ def result_dict(post: Posterior, cfg: Config, **extra) -> dict:
 
 
 def write_posterior_npz(path: Path, post: Posterior) -> None:
+    extra = {} if post.exclusion is None else {"exclusion": post.exclusion}
     np.savez_compressed(path, posterior=post.posterior, east=post.grid.east,
                         north=post.grid.north, log_likelihood=post.log_likelihood,
-                        release_scale=post.release_scale)
+                        release_scale=post.release_scale, p_leak=post.p_leak,
+                        min_release_rate=post.min_release_rate, **extra)
 
 
 def write_outputs(out_dir: str | Path, post: Posterior, wind: WindSeries, cfg: Config,
@@ -154,6 +167,9 @@ def write_outputs(out_dir: str | Path, post: Posterior, wind: WindSeries, cfg: C
              meas_north=None if meas is None else meas.north_m,
              meas_gas=None if meas is None else meas.gas, wind=wind_arr,
              map_en=(post.map_east_m, post.map_north_m), truth_en=truth_en, path_en=path_en,
-             waypoints_en=waypoints_en, credible95_mask=post.credible_mask(0.95),
-             title=title)
+             waypoints_en=waypoints_en,
+             credible95_mask=post.credible_mask(0.95) if post.detected else None,
+             exclusion=post.exclusion,
+             exclusion_label=f"{post.min_release_rate:.3g} {cfg.sensor.units}*m^2/s",
+             title=f"{title} [{post.status.replace('_', ' ')}, p_leak {post.p_leak:.2f}]")
     return result

@@ -7,6 +7,7 @@
   online       experiment 2: online convergence of every method, no/constant/variable wind
   tune         settings grid search of the baselines (Kernel DM+V, TD Kernel DM+V/W, GP)
   evaluate     online missions of the flying agent (in-process vehicle), per waypoint rule
+  calibration  reliability of the credible regions per truth plume (offline flights)
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import sys
 
 _COMMANDS = {"sitl": "sitl", "vehicle": "sitl", "bench": "bench",
              "experiments": "experiments", "online": "exp_online", "tune": "exp_tuning",
-             "evaluate": "evaluate"}
+             "evaluate": "evaluate", "calibration": "calibration"}
 
 
 def main(argv: list[str] | None = None) -> int:

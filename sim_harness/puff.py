@@ -16,7 +16,10 @@ Per step, in this order (wind W evaluated at the step's midpoint time, as in `ag
   3. the meander pattern is carried by the mean wind (frozen turbulence: its phase origin
      moves by W dt), puffs age by dt;
   4. emit one puff of mass q*dt at source + W dt/2 with age dt/2 (the release of the step,
-     at its centroid), unless t >= stop_s;
+     at its centroid), unless t >= stop_s. With release_interval_s > 0 (intermittent
+     release) the steps' mass accumulates instead and is let go as one puff at random
+     times, the gaps exponential with mean release_interval_s (a Poisson process; the
+     mean release rate stays q, but the plume arrives in bursts);
   5. drop puffs whose centre has left the domain (open edges: gas leaves for good).
 The meander velocity u_m(x) = sum_k A_k(t) (n_k, -e_k)/|kappa| cos(kappa_k . (x - X(t)) +
 phi_k), X(t) = the integral of W, with n_modes wave vectors of magnitude 2 pi / L (L =
@@ -53,10 +56,11 @@ class FilamentPlume:
         *, t0_s: float = 0.0, puff_rate_hz: float = 4.0, sigma0_m: float = 0.5,
         growth_m2ps: float = 1.0, walk_m2ps: float = 0.3, meander_mps: float = 0.3,
         meander_time_s: float = 20.0, meander_length_m: float = 50.0, n_modes: int = 16,
-        stop_s: float = math.inf, seed: int = 0,
+        stop_s: float = math.inf, release_interval_s: float = 0.0, seed: int = 0,
     ) -> None:
         if not (puff_rate_hz > 0 and sigma0_m > 0 and growth_m2ps >= 0 and walk_m2ps >= 0
-                and meander_mps >= 0 and meander_time_s > 0 and meander_length_m > 0):
+                and meander_mps >= 0 and meander_time_s > 0 and meander_length_m > 0
+                and release_interval_s >= 0):
             raise ValueError("bad filament parameters")
         if n_modes < 2 or n_modes % 2:
             raise ValueError("n_modes must be an even number >= 2")
@@ -71,6 +75,11 @@ class FilamentPlume:
             float(meander_length_m), float(stop_s), int(seed))
         self.n_steps = 0
         self._rng = np.random.default_rng(seed)
+        self.release_interval_s = float(release_interval_s)
+        self._pending = 0.0  # mass released since the last puff (intermittent release)
+        self._next_release_s = self.t0_s + (
+            self._rng.exponential(self.release_interval_s) if self.release_interval_s > 0
+            else 0.0)
         half = n_modes // 2
         theta = self._rng.uniform(0.0, math.pi, half)
         theta = np.concatenate([theta, theta + math.pi / 2])  # perpendicular pairs
@@ -123,10 +132,15 @@ class FilamentPlume:
             self.age_s = self.age_s + dt
         self._origin += (we * dt, wn * dt)
         if self.t_s < self.stop_s and self.release_rate != 0.0:
-            self.east = np.append(self.east, self.source_east_m + 0.5 * we * dt)
-            self.north = np.append(self.north, self.source_north_m + 0.5 * wn * dt)
-            self.age_s = np.append(self.age_s, 0.5 * dt)
-            self.puff_mass = np.append(self.puff_mass, self.release_rate * dt)
+            self._pending += self.release_rate * dt
+            if self.release_interval_s <= 0 or self.t_s + dt >= self._next_release_s:
+                self.east = np.append(self.east, self.source_east_m + 0.5 * we * dt)
+                self.north = np.append(self.north, self.source_north_m + 0.5 * wn * dt)
+                self.age_s = np.append(self.age_s, 0.5 * dt)
+                self.puff_mass = np.append(self.puff_mass, self._pending)
+                self._pending = 0.0
+                if self.release_interval_s > 0:
+                    self._next_release_s += rng.exponential(self.release_interval_s)
         keep = self.grid.contains(self.east, self.north)
         if not keep.all():
             self.east, self.north = self.east[keep], self.north[keep]

@@ -9,7 +9,10 @@ plume (`plume.kind`) is never the agent's own uniform-wind model:
   semi_lagrangian      the same with Stam's plain semi-Lagrangian density step (more
                        numerical, direction-dependent crosswind diffusion);
   filament             `sim_harness.puff.FilamentPlume`: Farrell et al. (2002) puffs with a
-                       meandering, spatially varying wind (no grid, no shared code).
+                       meandering, spatially varying wind (no grid, no shared code);
+  intermittent         the same puff model, strongly intermittent: compact puffs let go at
+                       random (Poisson) times, a strong meander with a large eddy scale
+                       (150 m, 60 s): long zero stretches and spikes inside the plume.
 
 Wind directions here are where the air moves TOWARD, degrees clockwise from north
 (270 = toward west, i.e. the paper's "coming from the right").
@@ -56,7 +59,7 @@ class SensorTruth:
     rate_hz: float = 2.0
 
 
-PLUME_KINDS = ("turbulent", "semi_lagrangian", "filament")
+PLUME_KINDS = ("turbulent", "semi_lagrangian", "filament", "intermittent")
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,14 @@ class FilamentTruth:
     meander_mps: float = 0.3  # meander velocity, rms per component, m/s
     meander_time_s: float = 20.0  # meander correlation time (low-pass filter), s
     meander_length_m: float = 50.0  # meander spatial scale (wavelength), m
+    release_interval_s: float = 0.0  # > 0: puffs let go at random gaps of this mean, s
+    growth_m2ps: float | None = None  # puff growth, m^2/s (None: PlumeTruth.diffusivity)
+
+
+#: the strongly intermittent, meandering filament truth (plume kind 'intermittent')
+INTERMITTENT = FilamentTruth(sigma0_m=0.3, walk_m2ps=0.5, meander_mps=0.8,
+                             meander_time_s=60.0, meander_length_m=150.0,
+                             release_interval_s=2.0, growth_m2ps=0.3)
 
 
 @dataclass(frozen=True)
@@ -83,6 +94,7 @@ class PlumeTruth:
     margin_m: float = 30.0
     spinup_s: float = 240.0  # the leak starts this long before the vehicle's clock reads 0
     filament: FilamentTruth = field(default_factory=FilamentTruth)  # kind 'filament' only
+    intermittent: FilamentTruth = INTERMITTENT  # kind 'intermittent' only
 
 
 @dataclass(frozen=True)
@@ -163,14 +175,15 @@ class TruthEnvironment:
                     west_m=w0, south_m=s0)
         if p.kind not in PLUME_KINDS:
             raise ValueError(f"plume.kind must be one of {PLUME_KINDS}, not {p.kind!r}")
-        if p.kind == "filament":
-            f = p.filament
+        if p.kind in ("filament", "intermittent"):
+            f = p.filament if p.kind == "filament" else p.intermittent
             self.plume = FilamentPlume(
                 grid, sc.source.east_m, sc.source.north_m, sc.source.release_rate,
                 t0_s=-p.spinup_s, puff_rate_hz=f.puff_rate_hz, sigma0_m=f.sigma0_m,
-                growth_m2ps=p.diffusivity_m2ps, walk_m2ps=f.walk_m2ps,
-                meander_mps=f.meander_mps, meander_time_s=f.meander_time_s,
-                meander_length_m=f.meander_length_m, seed=sc.seed)
+                growth_m2ps=p.diffusivity_m2ps if f.growth_m2ps is None else f.growth_m2ps,
+                walk_m2ps=f.walk_m2ps, meander_mps=f.meander_mps,
+                meander_time_s=f.meander_time_s, meander_length_m=f.meander_length_m,
+                release_interval_s=f.release_interval_s, seed=sc.seed)
         else:
             speed = sc.wind.speed_mps if sc.wind.kind != "none" else 0.0
             dt = choose_dt(p.cell_m, p.diffusivity_m2ps, speed + 3 * p.turbulence_mps + 0.5)

@@ -18,13 +18,18 @@ from agent.io.measurements import Measurements
 from agent.localize import localize
 from agent.science.fluid import Grid, UniformWindPlume
 from agent.science.ogs import (
+    Observations,
     OneShotGridSearch,
     SearchGrid,
     correlation_weights,
     credible_mask,
+    detect_probability,
     estimate_ambient,
+    log_marginal,
     model_grid,
+    release_levels,
     score,
+    window_ids,
 )
 from agent.science.wind import WindSeries
 
@@ -51,40 +56,100 @@ def test_search_grid_covers_the_site_with_cell_centres():
 
 def test_ambient_and_weights():
     rng = np.random.default_rng(0)
-    gas = 420 + rng.normal(0, 1, 200)
-    gas[:30] += 50  # a few readings in the plume do not move a low quantile much
+    gas = 420 + rng.normal(0, 1, 2000)
+    gas[:300] += 50  # a few readings in the plume do not move a low quantile much
     assert abs(estimate_ambient(gas, 0.1) - 420) < 2.0
+    # the floor-corrected quantile is unbiased for clean air of known noise (1 here)
+    assert abs(estimate_ambient(gas[300:], 0.1, noise_floor=1.0) - 420) < 0.15
     w = correlation_weights(np.array([0.0, 0.5, 1.0, 11.0, 100.0]), 10.0)
     np.testing.assert_allclose(w, [1.0, 0.05, 0.05, 1.0, 1.0])
 
 
-def test_score_fits_the_release_scale_and_prefers_the_true_column():
+def test_windows_split_on_move_pause_and_length():
+    t = np.array([0.0, 0.5, 1.0, 1.5, 8.0, 8.5, 9.0, 9.5, 10.0])
+    e = np.array([0.0, 0.1, 0.0, 9.0, 9.0, 9.0, 9.0, 9.0, 9.0])
+    ids, _ = window_ids(t, e, np.zeros(9), window_s=1.5)
+    # moved 9 m at 1.5 s; paused 6.5 s at 8 s; 1.5 s long at 9.5 s
+    np.testing.assert_array_equal(ids, [0, 0, 0, 1, 2, 2, 2, 3, 3])
+    ids2, st = window_ids(t[:5], e[:5], np.zeros(5), window_s=1.5)
+    ids3, _ = window_ids(t[5:], e[5:], np.zeros(4), window_s=1.5, start=st)
+    np.testing.assert_array_equal(np.concatenate([ids2, ids3]), ids)  # chunking-invariant
+    obs = Observations.pool(ids, t, e, np.zeros(9), np.arange(9.0), correlation_s=2.0)
+    np.testing.assert_allclose(obs.g, [1.0, 3.0, 5.0, 7.5])
+    np.testing.assert_allclose(obs.n, [3, 1, 3, 2])
+    np.testing.assert_allclose(obs.w, [0.75, 0.25, 0.75, 0.5])  # (span + 0.5 s) / 2 s
+
+
+NM = dict(floor=2.0, rho=0.1, c=2.0, sm2=0.5**2, nu=3.0, miss=0.3, b2=0.25**2)
+
+
+def _obs(g, n=30.0, w=1.0):
+    k = len(g)
+    return Observations(np.asarray(g, float), np.full(k, n), np.full(k, w), np.zeros(k),
+                        np.zeros(k), np.full(k, 15.0))
+
+
+def test_score_prefers_the_true_column_and_release_and_is_robust():
+    """Observations drawn from the model itself (column 12, release 400: each window misses
+    the plume with the model's chance, else sees its conditional mean): that column wins and
+    the release posterior peaks at the right level. A window that missed costs the true
+    column at most about -log(miss), where a Gaussian would charge (z / s)^2 / 2."""
     rng = np.random.default_rng(1)
-    M = rng.uniform(0, 1, (50, 30))
-    g = 7.0 * M[:, 12]
-    ll, a = score(M, g, np.ones(50), floor=0.01, rho=0.1, eps=0.1)
-    assert int(np.argmax(ll)) == 12
-    assert a[12] == pytest.approx(7.0, rel=1e-9)
-    ll2, a2 = score(M, -g, np.ones(50), floor=0.01, rho=0.1, eps=0.1)
-    assert np.all(a2 == 0.0)  # release rates are never negative
-    _, a3 = score(M * 1e-9, g, np.ones(50), floor=0.01, rho=0.1, eps=0.1, a_max=100.0)
-    assert a3.max() <= 100.0
+    M = rng.uniform(0, 0.05, (60, 30))
+    levels = release_levels(25.0, 1e5, 16)
+    hit = rng.random(60) > NM["miss"]
+    g = np.where(hit, 400.0 * M[:, 12] / (1 - NM["miss"]), 0.0)
+    ll = score(M, _obs(g), levels, **NM)
+    assert int(np.argmax(log_marginal(ll))) == 12
+    assert abs(np.log(levels[int(np.argmax(ll[12]))] / 400.0)) < np.log(levels[1] / levels[0])
+    o = int(np.flatnonzero(hit)[np.argmax(M[hit, 12])])  # the window most in the plume
+    g_miss = g.copy()
+    g_miss[o] = 0.0
+    ll2 = log_marginal(score(M, _obs(g_miss), levels, **NM))
+    assert int(np.argmax(ll2)) == 12
+    # the scores are relative to no source; back to absolute log densities of the data
+    s0 = NM["b2"] + NM["floor"] ** 2 / (30.0 * NM["c"] ** 2)
+
+    def l0(x):
+        return -0.5 * (NM["nu"] + 1) * np.log1p(np.arcsinh(x / 2.0) ** 2 / (NM["nu"] * s0))
+
+    cost = (log_marginal(ll)[12] + l0(g[o])) - (ll2[12] + l0(0.0))
+    assert 0 < cost < -np.log(NM["miss"]) + 0.5
+    z, s = np.arcsinh(g[o] / 2.0), 0.5
+    assert 0.5 * (z / s) ** 2 > 3 * cost
 
 
 def test_score_backends_agree_including_tiny_predictions():
-    """numba kernel == numpy reference, with a plume-like M: most entries 0 or tiny (the
-    kernel's log1p shortcut), some large, some readings negative."""
+    """numba kernel == numpy reference, with a plume-like M: most entries 0, some tiny,
+    some large, some observations negative."""
     rng = np.random.default_rng(2)
     M = rng.exponential(1e-3, (60, 200)) * (rng.random((60, 200)) < 0.3)
-    M += 1e-14 * rng.random(M.shape)
+    M[M > 0] += 1e-14
     g = 3e3 * M[:, 50] + rng.normal(0, 0.5, 60)
-    w = rng.uniform(0.2, 1.0, 60)
-    kw = dict(floor=0.5, rho=0.1, eps=0.5, a_max=1e5)
-    ll_n, a_n = score(M, g, w, **kw)
-    ll_r, a_r = score(M, g, w, backend="reference", **kw)
-    assert np.allclose(a_n, a_r, rtol=1e-12, atol=0)
-    assert np.allclose(ll_n, ll_r, rtol=1e-12, atol=1e-9)
-    assert int(np.argmax(ll_n)) == 50
+    obs = Observations(g, rng.integers(1, 40, 60).astype(float), rng.uniform(0.2, 1.0, 60),
+                       np.zeros(60), np.zeros(60), np.ones(60))
+    levels = release_levels(50.0, 1e5, 12)
+    ll_n = score(M, obs, levels, **NM)
+    ll_r = score(M, obs, levels, backend="reference", **NM)
+    assert np.allclose(ll_n, ll_r, rtol=1e-10, atol=1e-9)
+    assert int(np.argmax(log_marginal(ll_n))) == 50
+    kw = {k: v for k, v in NM.items() if k != "nu"}
+    p_n = detect_probability(M, obs, 500.0, **kw)
+    p_r = detect_probability(M, obs, 500.0, backend="reference", **kw)
+    assert np.allclose(p_n, p_r, rtol=1e-10, atol=1e-12)
+    assert np.all((p_n >= 0) & (p_n <= 1)) and np.all(p_n[M.max(axis=0) == 0] == 0)
+
+
+def test_detection_probability_grows_with_the_release_and_the_plume_seen():
+    M = np.array([[0.0, 0.002, 0.02, 0.2]])
+    kw = {k: v for k, v in NM.items() if k != "nu"}
+    p_small = detect_probability(M, _obs([0.0]), 100.0, **kw)
+    p_big = detect_probability(M, _obs([0.0]), 1000.0, **kw)
+    assert p_small[0] == 0.0 and np.all(np.diff(p_small) >= 0) and np.all(p_big >= p_small)
+    assert p_big[-1] == pytest.approx(1 - NM["miss"], abs=0.01)  # at most: an intermittent miss
+    M2 = np.vstack([M, M])  # two independent looks: miss chance squared
+    p_two = detect_probability(M2, _obs([0.0, 0.0]), 1000.0, **kw)
+    assert p_two[-1] == pytest.approx(1 - NM["miss"] ** 2, abs=0.01)
 
 
 def _model_readings(cfg, src, wind, times, pts):
@@ -121,8 +186,10 @@ def test_noise_free_readings_of_the_model_recover_source_and_rate_exactly():
     post = ogs.posterior()
     assert (post.map_east_m, post.map_north_m) == src
     jn, ie = np.argmin(abs(post.grid.north - src[1])), np.argmin(abs(post.grid.east - src[0]))
-    assert post.release_scale[jn, ie] == pytest.approx(250.0, rel=0.02)
+    step = ogs.levels[1] / ogs.levels[0]  # the release is marginalised on a log grid
+    assert 1 / step < post.release_scale[jn, ie] / 250.0 < step
     assert post.posterior.sum() == pytest.approx(1.0)
+    assert post.detected and post.p_leak > 0.999
 
 
 def test_incremental_updates_equal_one_batch():
@@ -186,3 +253,4 @@ def test_no_detection_spreads_the_posterior():
                         wind_north_mps=np.zeros(t.size))
     post, _ = localize(meas, cfg)
     assert post.area95_m2 > 0.5 * 50 * 50
+    assert not post.detected and post.p_leak < 0.5

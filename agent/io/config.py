@@ -90,12 +90,41 @@ class ModelCfg:
                               "field's maximum (model.diffusion: implicit)", lo=1e-12, hi=1e-2)
     max_wind_mps: float = _f(6.0, "wind speed the 'auto' dt is sized for, m/s", lo=0.1)
     spinup_s: Any = _f("auto", "how long the leak is simulated before the first reading, s")
-    model_error: float = _f(0.5, "fractional model discrepancy added to the noise", lo=0.0,
+    model_error: float = _f(0.8, "model discrepancy of an observation's mean: standard "
+                            "deviation on the log (asinh) scale, ~ a factor exp(0.8)", lo=0.0,
                             hi=10.0)
+    tail_dof: float = _f(3.0, "degrees of freedom of the Student-t model error (heavy "
+                         "tails: a missed or unexpected plume is not impossible)", lo=0.5,
+                         hi=1e6)
+    direction_sd_deg: float = _f(0.0, "spread of the plume's direction about the modelled "
+                                 "wind's (meander, wind error), degrees: each prediction is "
+                                 "the mean over the field rotated about the source (0: off)",
+                                 lo=0.0, hi=60.0)
+    direction_nodes: int = _f(7, "rotations averaged for direction_sd_deg, evenly spaced "
+                              "over +-2.25 sd", lo=1, hi=31)
+    background_error: float = _f(0.25, "model error where the model predicts no gas, on the "
+                                 "asinh scale (units of the sensor floor): how readily gas "
+                                 "off the modelled plume is excused", lo=0.0, lo_open=True,
+                                 hi=10.0)
+    miss_probability: float = _f(0.3, "chance that an observation inside the modelled plume "
+                                 "sees none of it (intermittency); such a miss costs a "
+                                 "candidate at most -log of this", lo=0.0, hi=0.95)
+    window_s: float = _f(16.0, "readings of one hover are pooled into observations of at "
+                         "most this long, s", lo=0.1)
+    min_release_rate: Any = _f("auto", "smallest release the search is for, sensor "
+                               "units*m^2/s, or 'auto' (its mean plume reads 2 noise "
+                               "floors 10 m downwind in the first wind)")
+    release_levels: int = _f(16, "release rates marginalised over, log-spaced from "
+                             "min_release_rate to max_release_rate", lo=2, hi=256)
+    prior_leak: float = _f(0.5, "prior probability that a leak above min_release_rate is "
+                           "in the search area", lo=0.0, lo_open=True, hi=0.999)
+    detect_p: float = _f(0.95, "posterior leak probability at which a leak is declared "
+                         "detected", lo=0.5, hi=0.999999)
+    min_readings: int = _f(5, "fewer readings than this: too little data to answer", lo=1)
     max_release_rate: float = _f(1e5, "upper bound of the release rate, sensor units*m^2/s",
                                  lo=0.0, lo_open=True)
-    correlation_s: float = _f(30.0, "time over which model errors of readings are correlated, s",
-                              lo=0.0)
+    correlation_s: float = _f(30.0, "time over which model errors are correlated: an "
+                              "observation of duration d counts min(1, d / this), s", lo=0.0)
 
 
 @dataclass(frozen=True)
@@ -318,6 +347,12 @@ def validate(cfg: Config) -> Config:
     _auto_or_number(cfg.model.dt_s, "model.dt_s")
     if cfg.model.spinup_s != "auto":
         _auto_or_number(cfg.model.spinup_s, "model.spinup_s", -1e-9)
+    if cfg.model.min_release_rate != "auto":
+        _auto_or_number(cfg.model.min_release_rate, "model.min_release_rate", 0.0)
+        if not 0 < cfg.model.min_release_rate < cfg.model.max_release_rate:
+            raise ConfigError(f"model.min_release_rate: got {cfg.model.min_release_rate!r}; "
+                              "expected 'auto' or a number over 0 and under "
+                              f"model.max_release_rate ({cfg.model.max_release_rate})")
     (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
     if cfg.model.candidate_spacing_m > min(e1 - e0, n1 - n0) / 2:
         raise ConfigError(f"model.candidate_spacing_m: {cfg.model.candidate_spacing_m} m leaves "

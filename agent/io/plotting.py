@@ -29,6 +29,8 @@ def plot_map(
     path_en: np.ndarray | None = None,
     waypoints_en: np.ndarray | None = None,
     credible95_mask: np.ndarray | None = None,
+    exclusion: np.ndarray | None = None,
+    exclusion_label: str = "",
     title: str = "",
 ) -> None:
     """Render the source-location map to a PNG at ``path``.
@@ -40,7 +42,10 @@ def plot_map(
     toward, m/s -- drawn in an inset (one arrow per estimate) and, when it has one entry per
     reading, as arrows at the reading positions. ``map_en``/``truth_en``: (east, north) m.
     ``path_en``: (p, 2) flown path, m. ``waypoints_en``: (w, 2), numbered from 1.
-    ``credible95_mask``: (n_north, n_east) bool, outlined. Any optional input may be None.
+    ``credible95_mask``: (n_north, n_east) bool, outlined. ``exclusion``: (n_north, n_east)
+    probability that a source of the stated size (``exclusion_label``) there would have been
+    seen; contoured at 0.5 and 0.9 (drawn when no leak was detected, in place of the
+    posterior). Any optional input may be None.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.collections import LineCollection
@@ -95,6 +100,21 @@ def plot_map(
             ax.add_collection(LineCollection(segs, colors="tab:green", linewidths=1.8,
                                              zorder=3))
             handles.append(Line2D([], [], color="tab:green", lw=1.8, label="95% credible"))
+
+    if exclusion is not None:
+        ex = np.asarray(exclusion, dtype=float)
+        if ex.shape != post.shape:
+            raise ValueError(f"exclusion shape {ex.shape} != posterior {post.shape}")
+        ec = 0.5 * (ee[1:] + ee[:-1])
+        nc = 0.5 * (ne[1:] + ne[:-1])
+        if np.nanmax(ex) > 0.5 and ex.shape[0] > 1 and ex.shape[1] > 1:
+            ax.contourf(ec, nc, ex, levels=[0.9, 1.01], colors=["tab:purple"], alpha=0.18,
+                        zorder=2)
+            ax.contour(ec, nc, ex, levels=[0.5, 0.9], colors="tab:purple",
+                       linewidths=[0.8, 1.6], linestyles=["--", "-"], zorder=2)
+        handles.append(Line2D([], [], color="tab:purple", lw=1.6, label=(
+            f"a leak of {exclusion_label} here would have been seen: p >= 0.9 (shaded), "
+            "0.5 (dashed)" if exclusion_label else "exclusion p >= 0.9 / 0.5")))
 
     if path_en is not None:
         pe = np.asarray(path_en, dtype=float).reshape(-1, 2)

@@ -176,6 +176,81 @@ def score_candidates(
 
 
 @njit(cache=True)
+def score_observations(
+    M: np.ndarray, z: np.ndarray, n: np.ndarray, w: np.ndarray, levels: np.ndarray,
+    floor: float, rho: float, c: float, sm2: float, nu: float, miss: float, b2: float,
+    ll: np.ndarray,
+) -> None:
+    """Robust OGS likelihood (see agent.science.ogs), relative to no source.
+
+    M (k, m) mean unit-release prediction of each observation; z (k,) asinh(mean excess / c);
+    n (k,) readings pooled; w (k,) weights; levels (L,) release rates -> ll (m, L) =
+    sum_o w_o [log p(z_o | a_l M_oj) - log p(z_o | 0)], where p(z | mu) = miss t(z; 0, s0)
+    + (1 - miss) t(z; asinh(mu / ((1 - miss) c)), s(mu)) for mu > 0 (the window missed the
+    plume, or saw it at its conditional mean), t the Student-t density (nu dof) of scale^2
+    s(mu)^2 = b2 + sm2 mu^2 / (c^2 + mu^2) + (floor^2 + rho^2 mu^2) / (n (c^2 + mu^2)):
+    background error b2, model error sm2 where the plume is. Zero predictions add 0, so
+    observations a candidate's plume never reached cost nothing."""
+    k, m = M.shape
+    nl = levels.size
+    f2 = floor * floor
+    c2 = c * c
+    hn = 0.5 * (nu + 1.0)
+    lmiss = math.log(miss) if miss > 0.0 else -np.inf
+    lhit = math.log(1.0 - miss)
+    for j in range(m):
+        for q in range(nl):
+            ll[j, q] = 0.0
+    for o in range(k):
+        s0 = b2 + f2 / (n[o] * c2)
+        l0 = -hn * math.log(1.0 + z[o] * z[o] / (nu * s0)) - 0.5 * math.log(s0)
+        for j in range(m):
+            p = M[o, j]
+            if p <= 0.0:
+                continue
+            for q in range(nl):
+                mu = levels[q] * p / (1.0 - miss)
+                s2 = b2 + (sm2 * n[o] * mu * mu + f2 + rho * rho * mu * mu) / (
+                    n[o] * (c2 + mu * mu))
+                r = z[o] - math.asinh(mu / c)
+                lh = lhit - hn * math.log(1.0 + r * r / (nu * s2)) - 0.5 * math.log(s2)
+                lm = lmiss + l0
+                mx = max(lh, lm)
+                ll[j, q] += w[o] * (mx + math.log(math.exp(lh - mx) + math.exp(lm - mx)) - l0)
+
+
+@njit(cache=True)
+def detect_probability(
+    M: np.ndarray, n: np.ndarray, w: np.ndarray, rate: float, floor: float, rho: float,
+    c: float, sm2: float, miss: float, b2: float, k_sigma: float, out: np.ndarray,
+) -> None:
+    """Probability that a source of `rate` at each candidate would have been seen by at
+    least one observation: mean excess above k_sigma floor standard errors (normal
+    approximation of the observation model, on the asinh scale, with its chance `miss` of
+    missing the plume; weights as exponents of the miss probabilities). M (k, m), n, w (k,)
+    -> out (m,)."""
+    k, m = M.shape
+    f2 = floor * floor
+    c2 = c * c
+    for j in range(m):
+        out[j] = 0.0
+    for o in range(k):
+        zt = math.asinh(k_sigma * floor / math.sqrt(n[o]) / c)
+        for j in range(m):
+            p = M[o, j]
+            if p <= 0.0:
+                continue
+            mu = rate * p / (1.0 - miss)
+            s2 = b2 + (sm2 * n[o] * mu * mu + f2 + rho * rho * mu * mu) / (
+                n[o] * (c2 + mu * mu))
+            x = (math.asinh(mu / c) - zt) / math.sqrt(2.0 * s2)
+            p_miss = miss + (1.0 - miss) * 0.5 * math.erfc(x)
+            out[j] += w[o] * math.log(max(p_miss, 1e-300))
+    for j in range(m):
+        out[j] = 1.0 - math.exp(out[j])
+
+
+@njit(cache=True)
 def expected_gains(pred, sigma, hyp, z, prior, out) -> None:
     """Expected entropy reduction (nats) of one observation at each of p points, by the
     same s Monte Carlo draws (hypothesis hyp[s], noise z[s]) at every point.

@@ -113,6 +113,34 @@ def score_candidates(M, g, w, floor, rho, eps, a_max, ll, a) -> None:
     a[:] = aj
 
 
+def score_observations(M, z, n, w, levels, floor, rho, c, sm2, nu, miss, b2, ll) -> None:
+    """Vectorised `fluid_kernels.score_observations` (same model), ll (m, L)."""
+    hn = 0.5 * (nu + 1.0)
+    s0 = b2 + floor**2 / (n * c**2)
+    l0 = (-hn * np.log1p(z * z / (nu * s0)) - 0.5 * np.log(s0))[:, None, None]  # (k, 1, 1)
+    mu = M[:, :, None] * levels[None, None, :] / (1.0 - miss)  # (k, m, L)
+    nn = n[:, None, None]
+    s2 = b2 + (sm2 * nn * mu**2 + floor**2 + rho**2 * mu**2) / (nn * (c**2 + mu**2))
+    r = z[:, None, None] - np.arcsinh(mu / c)
+    lh = np.log(1.0 - miss) - hn * np.log1p(r * r / (nu * s2)) - 0.5 * np.log(s2)
+    with np.errstate(divide="ignore"):
+        lm = np.log(miss) + l0 + 0.0 * lh
+    t = np.logaddexp(lh, lm) - l0
+    ll[:] = (w[:, None, None] * np.where(M[:, :, None] > 0.0, t, 0.0)).sum(axis=0)
+
+
+def detect_probability(M, n, w, rate, floor, rho, c, sm2, miss, b2, k_sigma, out) -> None:
+    """Vectorised `fluid_kernels.detect_probability`."""
+    mu = rate * M / (1.0 - miss)
+    nn = n[:, None]
+    s2 = b2 + (sm2 * nn * mu**2 + floor**2 + rho**2 * mu**2) / (nn * (c**2 + mu**2))
+    zt = np.arcsinh(k_sigma * floor / np.sqrt(n) / c)[:, None]
+    x = (np.arcsinh(mu / c) - zt) / np.sqrt(2.0 * s2)
+    p_miss = miss + (1.0 - miss) * 0.5 * np.vectorize(math.erfc)(x)
+    logs = np.where(M > 0.0, w[:, None] * np.log(np.maximum(p_miss, 1e-300)), 0.0)
+    out[:] = 1.0 - np.exp(logs.sum(axis=0))
+
+
 def expected_gains(pred, sigma, hyp, z, prior, out) -> None:
     """Expected entropy reduction per point, vectorised over draws and hypotheses, every
     hypothesis on its own (see fluid_kernels.expected_gains)."""

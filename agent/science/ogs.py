@@ -4,25 +4,39 @@ Shift invariance: in a spatially uniform wind the field of a source at `l` read 
 equals the field of a source at the origin read at `s - l`. So one simulation, with the
 source at the centre of a domain twice the search area per side, gives the predicted
 reading of every candidate: `M[i, j] = c(s_i - l_j, t_i)` (bilinear). The simulation runs
-with a unit release rate (1 sensor unit * m^2/s), so the fitted per-candidate scale `a_j`
-is the release-rate estimate in sensor units * m^2/s.
+with a unit release rate (1 sensor unit * m^2/s), so a release rate `a` scales it.
 
-Likelihood (documented choice; the paper leaves it open):
-  g_i   = reading - ambient                      (ambient configured, or a low quantile)
-  a_j   = clip(argmin_a sum_i w_i (g_i - a M_ij)^2 / s_i^2, 0, a_max),
-          s_i^2 = floor^2 + (rho g_i+)^2
-  var_ij = floor^2 + (rho^2 + eps^2) (a_j M_ij)^2  (sensor noise rho, model error eps)
-  log L_j = -1/2 sum_i w_i [ (g_i - a_j M_ij)^2 / var_ij + log var_ij ]
-with w_i = min(1, dt_i / correlation_s) discounting readings whose errors are correlated
-(30 readings in a 15 s hover are not 30 independent facts). Prior uniform over the
-candidates; posterior = normalised likelihood.
+Likelihood (documented choice; the paper leaves it open), built to survive a model that is
+wrong in the small (intermittent, meandering plumes, a biased wind):
+  observations  the readings of a hover are pooled into windows of at most
+                `model.window_s` (a new window when the vehicle moves > 3 m or the readings
+                stop for > 5 s): mean excess g_o = mean(reading) - ambient over n_o
+                readings, mean prediction M_oj; one row of M per window, not per reading;
+  scale         z = asinh(x / c), c = the sensor floor: linear near zero, log for plumes
+                (a model that is off by a factor is off by a constant);
+  error         z_o - asinh(a M_oj / c) ~ Student-t (nu = `model.tail_dof`) of variance
+                s^2 = eps^2 + (floor^2 + rho^2 mu^2) / (n_o (c^2 + mu^2)), mu = a M_oj:
+                model discrepancy eps (`model.model_error`) plus the sensor noise of a
+                mean of n_o readings; heavy tails let a hover that missed (or hit) the
+                plume against the model's mean cost a bounded amount, not the candidate;
+  weights       each observation counts w_o = min(1, duration_o / `model.correlation_s`):
+                readings seconds apart share their model error;
+  release       marginalised over `model.release_levels` log-spaced rates (log-uniform
+                prior from the smallest detectable release to `model.max_release_rate`);
+  no source     H0 (mu = 0 everywhere) is scored by the same model; p_leak = P(a source
+                >= min_release_rate in the area | readings) with prior `model.prior_leak`
+                and a uniform prior over the candidates.
+log L_j = log mean_a exp(sum_o w_o log t(z_o; asinh(a M_oj / c), s)). The posterior over
+locations is conditional on a leak; summed in likelihood space it never needs a second
+simulation (one-shot).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from statistics import NormalDist
 
 import numpy as np
 
@@ -73,22 +87,33 @@ class SearchGrid:
 
 @dataclass(frozen=True)
 class Posterior:
-    """The answer. Positions local east/north metres; posterior (n_north, n_east) sums to 1."""
+    """The answer. Positions local east/north metres; posterior (n_north, n_east) sums to 1
+    and is conditional on a leak being there; p_leak says how likely that is."""
 
     grid: SearchGrid
     posterior: np.ndarray
-    log_likelihood: np.ndarray  # (n_north, n_east)
-    release_scale: np.ndarray  # (n_north, n_east), sensor units * m^2/s
+    log_likelihood: np.ndarray  # (n_north, n_east), log L_j - log L(no source)
+    release_scale: np.ndarray  # (n_north, n_east), sensor units * m^2/s (geometric mean)
     map_east_m: float
     map_north_m: float
     mean_east_m: float
     mean_north_m: float
     area50_m2: float
     area95_m2: float
-    release_rate: float  # posterior median of the release scale, sensor units * m^2/s
+    release_rate: float  # posterior median of the release rate, sensor units * m^2/s
     release_rate_90: tuple[float, float]  # 5% and 95% posterior quantiles
     ambient: float
     n_readings: int
+    p_leak: float = 1.0  # P(a source >= min_release_rate in the search area | readings)
+    detected: bool = True  # p_leak >= model.detect_p and enough readings
+    status: str = "leak_detected"  # leak_detected | no_leak_detected | too_little_data
+    min_release_rate: float = 0.0  # the smallest release searched for (and of `exclusion`)
+    exclusion: np.ndarray | None = None  # (n_north, n_east) P(a min_release_rate source
+    # there would have been seen by some observation)
+    n_observations: int = 0
+    log_bayes_factor: float = 0.0  # log P(readings | leak) - log P(readings | none)
+    detect_p: float = 0.95
+    extra: dict = field(default_factory=dict)
 
     def credible_mask(self, level: float) -> np.ndarray:
         return credible_mask(self.posterior, level)
@@ -99,7 +124,14 @@ class Posterior:
                 "area50_m2": self.area50_m2, "area95_m2": self.area95_m2,
                 "release_rate": self.release_rate,
                 "release_rate_90": list(self.release_rate_90), "ambient": self.ambient,
-                "n_readings": self.n_readings}
+                "n_readings": self.n_readings, "p_leak": self.p_leak,
+                "detected": self.detected, "status": self.status,
+                "n_observations": self.n_observations}
+
+    def excluded_fraction(self, p: float = 0.9) -> float:
+        """Fraction of the search area where a min_release_rate source would have been
+        seen with probability >= p."""
+        return 0.0 if self.exclusion is None else float(np.mean(self.exclusion >= p))
 
 
 def credible_mask(posterior: np.ndarray, level: float) -> np.ndarray:
@@ -113,9 +145,14 @@ def credible_mask(posterior: np.ndarray, level: float) -> np.ndarray:
     return mask.reshape(posterior.shape)
 
 
-def estimate_ambient(gas: np.ndarray, quantile: float) -> float:
-    """Robust ambient level: a low quantile of the readings (most readings miss the plume)."""
-    return float(np.quantile(gas, quantile)) if len(gas) else 0.0
+def estimate_ambient(gas: np.ndarray, quantile: float, noise_floor: float = 0.0) -> float:
+    """Robust ambient level: a low quantile of the readings (most readings miss the plume),
+    plus `noise_floor` times the normal quantile it sits below the mean of clean-air
+    readings (without it, clean air reads ~1.3 floors above 'ambient' at the 10% quantile)."""
+    if not len(gas):
+        return 0.0
+    lift = noise_floor * -NormalDist().inv_cdf(quantile) if 0 < quantile < 0.5 else 0.0
+    return float(np.quantile(gas, quantile)) + lift
 
 
 def correlation_weights(t_s: np.ndarray, correlation_s: float) -> np.ndarray:
@@ -126,23 +163,124 @@ def correlation_weights(t_s: np.ndarray, correlation_s: float) -> np.ndarray:
     return np.minimum(1.0, gaps / correlation_s)
 
 
-def score(M: np.ndarray, g: np.ndarray, w: np.ndarray, *, floor: float, rho: float,
-          eps: float, a_max: float = np.inf, backend: str = "numba"
-          ) -> tuple[np.ndarray, np.ndarray]:
-    """Log-likelihood (m,) and fitted release scale (m,) of every candidate.
+def window_ids(t_s, east_m, north_m, window_s: float, max_move_m: float = 3.0,
+               max_gap_s: float = 5.0, start: tuple | None = None) -> tuple[np.ndarray, tuple]:
+    """Observation window of each reading (0-based, non-decreasing): a new window when the
+    position moved over max_move_m from the window's first reading, the readings paused
+    over max_gap_s, or the window has lasted window_s. `start` = the state returned by the
+    previous call (window id, first t, first east, first north, last t) to continue it."""
+    t, e, n = (np.asarray(a, float) for a in (t_s, east_m, north_m))
+    ids = np.empty(len(t), dtype=np.int64)
+    wid, t0, e0, n0, tl = start if start is not None else (-1, -np.inf, np.nan, np.nan, -np.inf)
+    for i in range(len(t)):
+        if (wid < 0 or t[i] - tl > max_gap_s or t[i] - t0 >= window_s - 1e-9
+                or math.hypot(e[i] - e0, n[i] - n0) > max_move_m):
+            wid, t0, e0, n0 = wid + 1, t[i], e[i], n[i]
+        ids[i] = wid
+        tl = t[i]
+    return ids, (wid, t0, e0, n0, tl)
 
-    M (k, m) predicted readings for unit release; g (k,) readings minus ambient; w (k,)
-    weights. See the module docstring for the model.
-    """
+
+@dataclass(frozen=True)
+class Observations:
+    """Readings pooled per window: mean excess g (k,), readings n (k,), weights w (k,),
+    mean position east/north (k,) m, duration (k,) s."""
+
+    g: np.ndarray
+    n: np.ndarray
+    w: np.ndarray
+    east: np.ndarray
+    north: np.ndarray
+    duration_s: np.ndarray
+
+    @classmethod
+    def pool(cls, ids: np.ndarray, t_s, east_m, north_m, excess, correlation_s: float,
+             rate_hz: float | None = None) -> Observations:
+        ids = np.asarray(ids)
+        k = int(ids.max()) + 1 if len(ids) else 0
+        cnt = np.bincount(ids, minlength=k).astype(float)
+        t = np.asarray(t_s, float)
+
+        def mean(x):
+            return np.bincount(ids, weights=np.asarray(x, float), minlength=k) / cnt
+
+        t_lo = np.full(k, np.inf)
+        t_hi = np.full(k, -np.inf)
+        np.minimum.at(t_lo, ids, t)
+        np.maximum.at(t_hi, ids, t)
+        dt_read = (1.0 / rate_hz if rate_hz else
+                   float(np.median(np.diff(t))) if len(t) > 1 else 1.0)
+        dur = t_hi - t_lo + dt_read
+        w = np.minimum(1.0, dur / correlation_s) if correlation_s > 0 else np.ones(k)
+        return cls(mean(excess), cnt, w, mean(east_m), mean(north_m), dur)
+
+
+def direction_nodes(sd_deg: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rotations (rad) and weights (sum 1) averaging a normal spread of the plume direction:
+    n angles evenly spaced over +-2.25 sd (one angle, 0, when sd or n is 0/1)."""
+    if sd_deg <= 0 or n <= 1:
+        return np.zeros(1), np.ones(1)
+    x = np.linspace(-2.25, 2.25, n)
+    w = np.exp(-0.5 * x * x)
+    return np.radians(sd_deg) * x, w / w.sum()
+
+
+def noise_model(cfg: Config) -> dict:
+    """The likelihood's constants from the config (see the module docstring)."""
+    floor = float(cfg.sensor.noise_floor)
+    return {"floor": floor, "rho": float(cfg.sensor.noise_fraction), "c": floor,
+            "sm2": float(cfg.model.model_error) ** 2, "nu": float(cfg.model.tail_dof),
+            "miss": float(cfg.model.miss_probability),
+            "b2": float(cfg.model.background_error) ** 2}
+
+
+def release_levels(lo: float, hi: float, n: int) -> np.ndarray:
+    """n log-spaced release rates from lo to hi (sensor units * m^2/s)."""
+    return np.geomspace(lo, hi, n)
+
+
+def score(M: np.ndarray, obs: Observations, levels: np.ndarray, *, floor: float, rho: float,
+          c: float, sm2: float, nu: float, miss: float = 0.0, b2: float = 0.0,
+          backend: str = "numba") -> np.ndarray:
+    """Log-likelihood ratio against no source, (m, L): every candidate at every release
+    level. M (k, m) mean unit-release predictions of the k observations."""
     m = M.shape[1]
-    ll, a = np.zeros(m), np.zeros(m)
+    ll = np.zeros((m, len(levels)))
     if M.shape[0] == 0:
-        return ll, a
+        return ll
     k = fluid_kernels if backend == "numba" else fluid_reference
-    k.score_candidates(np.ascontiguousarray(M, dtype=float), np.asarray(g, dtype=float),
-                       np.asarray(w, dtype=float), float(floor), float(rho), float(eps),
-                       float(a_max), ll, a)
-    return ll, a
+    z = np.arcsinh(np.asarray(obs.g, float) / c)
+    k.score_observations(np.ascontiguousarray(M, dtype=float), z, np.asarray(obs.n, float),
+                         np.asarray(obs.w, float), np.asarray(levels, float), float(floor),
+                         float(rho), float(c), float(sm2), float(nu), float(miss), float(b2), ll)
+    return ll
+
+
+def detect_probability(M: np.ndarray, obs: Observations, rate: float, *, floor: float,
+                       rho: float, c: float, sm2: float, nu: float = 0.0, miss: float = 0.0,
+                       b2: float = 0.0, k_sigma: float = 3.0, backend: str = "numba"
+                       ) -> np.ndarray:
+    """P(a source of `rate` at each candidate would have raised some observation's mean
+    above k_sigma standard errors of the floor), (m,)."""
+    out = np.zeros(M.shape[1])
+    if M.shape[0] == 0:
+        return out
+    k = fluid_kernels if backend == "numba" else fluid_reference
+    k.detect_probability(np.ascontiguousarray(M, dtype=float), np.asarray(obs.n, float),
+                         np.asarray(obs.w, float), float(rate), float(floor), float(rho),
+                         float(c), float(sm2), float(miss), float(b2), float(k_sigma), out)
+    return out
+
+
+def auto_min_release(cfg: Config, wind_speed_mps: float) -> float:
+    """'auto' smallest release: its steady 2-D plume, c = q / sqrt(4 pi D x U), reads two
+    noise floors x = 10 m downwind at U = max(wind, 1 m/s)."""
+    if cfg.model.min_release_rate != "auto":
+        return float(cfg.model.min_release_rate)
+    u = max(float(wind_speed_mps), 1.0)
+    q = 2.0 * cfg.sensor.noise_floor * math.sqrt(4 * math.pi * cfg.model.diffusivity_m2ps
+                                                 * 10.0 * u)
+    return float(min(q, 0.5 * cfg.model.max_release_rate))
 
 
 def weighted_quantiles(x: np.ndarray, w: np.ndarray, qs) -> list[float]:
@@ -155,24 +293,57 @@ def weighted_quantiles(x: np.ndarray, w: np.ndarray, qs) -> list[float]:
     return [float(np.interp(q, cw, xs)) for q in qs]
 
 
-def posterior_from_scores(grid: SearchGrid, ll: np.ndarray, a: np.ndarray, ambient: float,
-                          n: int) -> Posterior:
-    """Normalise a log-likelihood over the grid (uniform prior) and summarise it."""
+def _logmeanexp(x: np.ndarray, axis=None) -> np.ndarray:
+    mx = np.max(x, axis=axis, keepdims=True)
+    out = mx + np.log(np.mean(np.exp(x - mx), axis=axis, keepdims=True))
+    return np.squeeze(out, axis=axis) if axis is not None else float(out.ravel()[0])
+
+
+def log_marginal(ll_ja: np.ndarray) -> np.ndarray:
+    """log L_j - log L(no source), (m,): ll_ja (m, L) averaged over the release levels
+    (log-uniform prior)."""
+    return _logmeanexp(ll_ja, axis=1)
+
+
+def posterior_from_scores(grid: SearchGrid, ll_ja: np.ndarray, levels: np.ndarray,
+                          ambient: float, n: int, *, prior_leak: float = 0.5,
+                          detect_p: float = 0.95, min_readings: int = 1,
+                          exclusion: np.ndarray | None = None, n_observations: int = 0
+                          ) -> Posterior:
+    """Summarise the log-likelihood ratios ll_ja (m, L) (candidate x release level, against
+    no source): uniform prior over candidates, log-uniform over the levels."""
     shape = grid.shape
-    ll2 = ll.reshape(shape)
-    post = np.exp(ll2 - ll2.max())
+    ll = log_marginal(ll_ja)
+    log_bf = _logmeanexp(ll)
+    logit = log_bf + math.log(prior_leak / (1.0 - prior_leak))
+    p_leak = float(1.0 / (1.0 + math.exp(-logit))) if logit > -700 else 0.0
+    post = np.exp(ll - ll.max())
     post /= post.sum()
+    joint = np.exp(ll_ja - ll.max())
+    cond = joint / joint.sum(axis=1, keepdims=True)  # P(level | candidate)
+    a_geo = np.exp(cond @ np.log(levels))
+    wa = (joint / joint.sum()).sum(axis=0)  # marginal over the levels
+    q05, q50, q95 = (float(np.exp(v)) for v in weighted_quantiles(
+        np.log(levels), wa, (0.05, 0.5, 0.95)))
+    post2 = post.reshape(shape)
     ee, nn = np.meshgrid(grid.east, grid.north)
-    jn, ie = np.unravel_index(int(np.argmax(post)), shape)
+    jn, ie = np.unravel_index(int(np.argmax(post2)), shape)
     area = grid.cell_area_m2
-    q05, q50, q95 = weighted_quantiles(a, post.ravel(), (0.05, 0.5, 0.95))
+    enough = n >= min_readings
+    detected = bool(enough and p_leak >= detect_p)
+    status = ("too_little_data" if not enough else
+              "leak_detected" if detected else "no_leak_detected")
     return Posterior(
-        grid=grid, posterior=post, log_likelihood=ll2, release_scale=a.reshape(shape),
+        grid=grid, posterior=post2, log_likelihood=ll.reshape(shape),
+        release_scale=a_geo.reshape(shape),
         map_east_m=float(grid.east[ie]), map_north_m=float(grid.north[jn]),
-        mean_east_m=float((post * ee).sum()), mean_north_m=float((post * nn).sum()),
-        area50_m2=float(credible_mask(post, 0.5).sum() * area),
-        area95_m2=float(credible_mask(post, 0.95).sum() * area),
-        release_rate=q50, release_rate_90=(q05, q95), ambient=ambient, n_readings=n)
+        mean_east_m=float((post2 * ee).sum()), mean_north_m=float((post2 * nn).sum()),
+        area50_m2=float(credible_mask(post2, 0.5).sum() * area),
+        area95_m2=float(credible_mask(post2, 0.95).sum() * area),
+        release_rate=q50, release_rate_90=(q05, q95), ambient=ambient, n_readings=n,
+        p_leak=p_leak, detected=detected, status=status, min_release_rate=float(levels[0]),
+        exclusion=None if exclusion is None else exclusion.reshape(shape),
+        n_observations=n_observations, log_bayes_factor=float(log_bf), detect_p=detect_p)
 
 
 def model_grid(cfg: Config, extra_margin_m: float | None = None) -> Grid:
@@ -198,9 +369,15 @@ def spinup_s(cfg: Config, wind_speed_mps: float) -> float:
 
 
 class OneShotGridSearch:
-    """Incremental OGS: the simulation only ever moves forward; each reading adds one row
-    of M when the simulation passes its time. `wind` is read at each step, so append new
-    wind samples to the series before adding the readings they cover."""
+    """Incremental OGS: the simulation only ever moves forward; each reading's predictions
+    are added to its observation window's row of M when the simulation passes its time
+    (memory: one row per window, not per reading). `wind` is read at each step, so append
+    new wind samples to the series before adding the readings they cover.
+
+    Public: cfg, grid, cand_east/cand_north (m,), sim, backend, t/east/north/gas (lists,
+    one entry per reading), n (readings), n_observations, add_readings, matrix() (mean
+    unit-release prediction per window, (k, m)), observations(), ambient(), posterior(),
+    predict()."""
 
     def __init__(self, cfg: Config, t_first_s: float, first_wind_mps: float = 1.0,
                  backend: str = "numba"):
@@ -218,7 +395,16 @@ class OneShotGridSearch:
                                     t0_s=t0, backend=backend,
                                     diffusion_tol=cfg.model.diffusion_tol,
                                     diffusion=cfg.model.diffusion)
-        self._M = np.zeros((0, self.cand_east.size))  # grows by doubling; rows [:n] in use
+        self.angles, self.angle_w = direction_nodes(cfg.model.direction_sd_deg,
+                                                    cfg.model.direction_nodes)
+        self.min_release_rate = auto_min_release(cfg, first_wind_mps)
+        self.levels = release_levels(self.min_release_rate, cfg.model.max_release_rate,
+                                     cfg.model.release_levels)
+        # sum of the unit-release predictions of each window's readings; grows by doubling
+        self._M = np.zeros((0, self.cand_east.size))
+        self._tmp = np.zeros((0, self.cand_east.size))
+        self._win: list[int] = []  # window id of each reading
+        self._wstate: tuple | None = None
         self.t: list[float] = []
         self.east: list[float] = []
         self.north: list[float] = []
@@ -228,53 +414,100 @@ class OneShotGridSearch:
     def n(self) -> int:
         return len(self.gas)
 
+    @property
+    def n_observations(self) -> int:
+        return self._win[-1] + 1 if self._win else 0
+
     def add_readings(self, t_s, east_m, north_m, gas, wind: Callable[[float], tuple]) -> None:
         """Readings (arrays, sorted by time, not before the last one added)."""
         t_s, east_m, north_m, gas = (np.atleast_1d(np.asarray(a, dtype=float))
                                      for a in (t_s, east_m, north_m, gas))
         if len(t_s) and self.t and t_s[0] < self.t[-1]:
             raise ValueError(f"reading at t={t_s[0]} s is before the last one ({self.t[-1]} s)")
+        ids, self._wstate = window_ids(t_s, east_m, north_m, self.cfg.model.window_s,
+                                       start=self._wstate)
+        need = int(ids[-1]) + 1 if len(ids) else 0
+        if need > len(self._M):  # amortised growth: no copy per update
+            grown = np.zeros((max(2 * len(self._M), need, 16), self.cand_east.size))
+            grown[:len(self._M)] = self._M
+            self._M = grown
         start = 0
         while start < len(t_s):
             stop = start
             while stop < len(t_s) and t_s[stop] == t_s[start]:
                 stop += 1
             self.sim.advance_to(float(t_s[start]), wind)
-            k = len(self.gas) + start
-            if k + (stop - start) > len(self._M):  # amortised growth: no copy per update
-                grown = np.zeros((max(2 * len(self._M), k + stop - start, 64),
-                                  self.cand_east.size))
-                grown[:k] = self._M[:k]
-                self._M = grown
-            self.sim.sample_shifted(east_m[start:stop], north_m[start:stop], self.cand_east,
-                                    self.cand_north, out=self._M[k:k + stop - start])
+            if stop - start > len(self._tmp):
+                self._tmp = np.zeros((stop - start, self.cand_east.size))
+            rows = self._tmp[:stop - start]
+            pred = self.read(east_m[start:stop], north_m[start:stop], out=rows)
+            for r in range(stop - start):
+                self._M[ids[start + r]] += pred[r]
             start = stop
+        self._win.extend(ids.tolist())
         self.t.extend(t_s.tolist())
         self.east.extend(east_m.tolist())
         self.north.extend(north_m.tolist())
         self.gas.extend(gas.tolist())
 
+    def read(self, east_m: np.ndarray, north_m: np.ndarray, out: np.ndarray | None = None
+             ) -> np.ndarray:
+        """Unit-release prediction of every candidate at points (p,) now, (p, m): the field
+        read at the point's offset from the candidate, averaged over the rotations of
+        `direction_nodes` about the source (a rotated offset = a rotated wind history:
+        the model is isotropic, so every direction costs a read, not a simulation)."""
+        e, n = np.asarray(east_m, float), np.asarray(north_m, float)
+        if len(self.angles) == 1:
+            return self.sim.sample_shifted(e, n, self.cand_east, self.cand_north, out=out)
+        acc = np.zeros((e.size, self.cand_east.size)) if out is None else out
+        acc[:] = 0.0
+        tmp = np.empty_like(acc)
+        for ang, w in zip(self.angles, self.angle_w, strict=True):
+            c, s = math.cos(ang), math.sin(ang)
+            # field at R(-ang)(x - l) = read at R(-ang) x, candidates R(-ang) l
+            self.sim.sample_shifted(c * e + s * n, -s * e + c * n,
+                                    c * self.cand_east + s * self.cand_north,
+                                    -s * self.cand_east + c * self.cand_north, out=tmp)
+            acc += w * tmp
+        return acc
+
+    def _counts(self) -> np.ndarray:
+        return np.bincount(np.asarray(self._win, dtype=np.int64),
+                           minlength=self.n_observations).astype(float)
+
     def matrix(self) -> np.ndarray:
-        """M, (k, n_candidates): a view of the rows added so far."""
-        return self._M[:len(self.gas)]
+        """M, (k observations, n_candidates): mean unit-release prediction of each window."""
+        k = self.n_observations
+        return self._M[:k] / np.maximum(self._counts(), 1.0)[:, None]
 
     def ambient(self) -> float:
         amb = self.cfg.sensor.ambient
         if amb == "auto":
-            return estimate_ambient(np.asarray(self.gas), self.cfg.sensor.ambient_quantile)
+            return estimate_ambient(np.asarray(self.gas), self.cfg.sensor.ambient_quantile,
+                                    self.cfg.sensor.noise_floor)
         return float(amb)
+
+    def observations(self, ambient: float | None = None) -> Observations:
+        """The readings pooled per window, excess over `ambient` (default: self.ambient())."""
+        amb = self.ambient() if ambient is None else ambient
+        return Observations.pool(np.asarray(self._win, dtype=np.int64), self.t, self.east,
+                                 self.north, np.asarray(self.gas) - amb,
+                                 self.cfg.model.correlation_s)
 
     def posterior(self) -> Posterior:
         ambient = self.ambient()
-        g = np.asarray(self.gas) - ambient
-        w = correlation_weights(np.asarray(self.t), self.cfg.model.correlation_s)
-        ll, a = score(self.matrix(), g, w, floor=self.cfg.sensor.noise_floor,
-                      rho=self.cfg.sensor.noise_fraction, eps=self.cfg.model.model_error,
-                      a_max=self.cfg.model.max_release_rate, backend=self.backend)
-        return posterior_from_scores(self.grid, ll, a, ambient, self.n)
+        M = self.matrix()
+        obs = self.observations(ambient)
+        nm = noise_model(self.cfg)
+        ll = score(M, obs, self.levels, backend=self.backend, **nm)
+        excl = detect_probability(M, obs, self.min_release_rate, backend=self.backend, **nm)
+        m = self.cfg.model
+        return posterior_from_scores(self.grid, ll, self.levels, ambient, self.n,
+                                     prior_leak=m.prior_leak, detect_p=m.detect_p,
+                                     min_readings=m.min_readings, exclusion=excl,
+                                     n_observations=self.n_observations)
 
     def predict(self, east_m: np.ndarray, north_m: np.ndarray, post: Posterior) -> np.ndarray:
         """Predicted excess reading at points (p,) now, under every candidate: (p, m)."""
-        cols = self.sim.sample_shifted(np.asarray(east_m, float), np.asarray(north_m, float),
-                                       self.cand_east, self.cand_north)
+        cols = self.read(np.asarray(east_m, float), np.asarray(north_m, float))
         return cols * post.release_scale.ravel()[None, :]

@@ -41,9 +41,20 @@ from agent.io.config import Config
 from agent.io.measurements import Measurements
 from agent.localize import wind_series
 from agent.science.fluid import Grid, UniformWindPlume, WindFn, choose_dt
-from agent.science.ogs import correlation_weights, model_grid, score, spinup_s
+from agent.science.ogs import (
+    Observations,
+    auto_min_release,
+    estimate_ambient,
+    log_marginal,
+    model_grid,
+    noise_model,
+    release_levels,
+    score,
+    spinup_s,
+    window_ids,
+)
 
-from .base import Site, SourceMethod, ambient_level, constrained, site_config
+from .base import Site, SourceMethod, constrained, site_config
 
 ACQUISITIONS = ("lcb", "ei", "pi")
 
@@ -132,9 +143,16 @@ class OGSObjective:
         m = cfg.model
         self.dt = (choose_dt(m.cell_m, m.diffusivity_m2ps, m.max_wind_mps, courant=m.courant)
                    if m.dt_s == "auto" else float(m.dt_s))
-        self.ambient = ambient_level(meas.gas, cfg)
+        amb = cfg.sensor.ambient  # OGS's own rule (the floor-corrected low quantile)
+        self.ambient = (estimate_ambient(meas.gas, cfg.sensor.ambient_quantile,
+                                         cfg.sensor.noise_floor) if amb == "auto"
+                        else float(amb))
         self.g = meas.gas - self.ambient
-        self.w = correlation_weights(meas.t_s, m.correlation_s)
+        self.ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, m.window_s)
+        self.obs = Observations.pool(self.ids, meas.t_s, meas.east_m, meas.north_m, self.g,
+                                     m.correlation_s)
+        self.levels = release_levels(auto_min_release(cfg, float(np.hypot(*first))),
+                                     m.max_release_rate, m.release_levels)
         self.n_simulations = 0
 
     def _grid(self, east: float, north: float) -> Grid:
@@ -165,11 +183,10 @@ class OGSObjective:
         return out
 
     def log_likelihood(self, east: float, north: float) -> float:
-        s, m = self.cfg.sensor, self.cfg.model
-        ll, _ = score(self.predicted(east, north)[:, None], self.g, self.w,
-                      floor=s.noise_floor, rho=s.noise_fraction, eps=m.model_error,
-                      a_max=m.max_release_rate, backend=self.backend)
-        return float(ll[0])
+        pred = np.bincount(self.ids, weights=self.predicted(east, north)) / self.obs.n
+        ll = score(pred[:, None], self.obs, self.levels, backend=self.backend,
+                   **noise_model(self.cfg))
+        return float(log_marginal(ll)[0])
 
     def __call__(self, x: np.ndarray) -> float:
         return -self.log_likelihood(float(x[0]), float(x[1]))
