@@ -90,9 +90,16 @@ class ModelCfg:
                               "field's maximum (model.diffusion: implicit)", lo=1e-12, hi=1e-2)
     max_wind_mps: float = _f(6.0, "wind speed the 'auto' dt is sized for, m/s", lo=0.1)
     spinup_s: Any = _f("auto", "how long the leak is simulated before the first reading, s")
-    model_error: float = _f(0.8, "model discrepancy of an observation's mean: standard "
+    model_error: float = _f(0.5, "model discrepancy of an observation's mean: standard "
                             "deviation on the log (asinh) scale, ~ a factor exp(0.8)", lo=0.0,
                             hi=10.0)
+    model_error_max: float = _f(2.0, "largest model discrepancy marginalised over: the "
+                                "likelihood averages model_error_levels scales from "
+                                "model_error to this (geometric), so data a narrow error "
+                                "cannot explain (an intermittent plume) widen it", lo=0.0,
+                                hi=10.0)
+    model_error_levels: int = _f(3, "discrepancy scales averaged (1: model_error only)",
+                                 lo=1, hi=9)
     tail_dof: float = _f(3.0, "degrees of freedom of the Student-t model error (heavy "
                          "tails: a missed or unexpected plume is not impossible)", lo=0.5,
                          hi=1e6)

@@ -234,6 +234,32 @@ def noise_model(cfg: Config) -> dict:
             "b2": float(cfg.model.background_error) ** 2}
 
 
+def error_levels(cfg: Config) -> np.ndarray:
+    """The model-discrepancy scales marginalised over (asinh units), geometric from
+    model.model_error to model.model_error_max."""
+    m = cfg.model
+    if m.model_error_levels <= 1 or m.model_error_max <= m.model_error:
+        return np.array([float(m.model_error)])
+    return np.geomspace(max(m.model_error, 1e-3), m.model_error_max, m.model_error_levels)
+
+
+def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, cfg: Config,
+                   backend: str = "numba") -> np.ndarray:
+    """`score` averaged (in likelihood) over the model-error scales of `error_levels`
+    (uniform prior): (m, L) log-likelihood ratios against no source, whose background term
+    does not depend on the scale, so the ratios average directly."""
+    nm = noise_model(cfg)
+    parts = []
+    for e in error_levels(cfg):
+        nm["sm2"] = float(e) ** 2
+        parts.append(score(M, obs, levels, backend=backend, **nm))
+    if len(parts) == 1:
+        return parts[0]
+    stack = np.stack(parts)
+    mx = stack.max(axis=0)
+    return mx + np.log(np.mean(np.exp(stack - mx), axis=0))
+
+
 def release_levels(lo: float, hi: float, n: int) -> np.ndarray:
     """n log-spaced release rates from lo to hi (sensor units * m^2/s)."""
     return np.geomspace(lo, hi, n)
@@ -499,7 +525,7 @@ class OneShotGridSearch:
         M = self.matrix()
         obs = self.observations(ambient)
         nm = noise_model(self.cfg)
-        ll = score(M, obs, self.levels, backend=self.backend, **nm)
+        ll = score_marginal(M, obs, self.levels, self.cfg, backend=self.backend)
         excl = detect_probability(M, obs, self.min_release_rate, backend=self.backend, **nm)
         m = self.cfg.model
         return posterior_from_scores(self.grid, ll, self.levels, ambient, self.n,

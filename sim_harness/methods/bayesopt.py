@@ -47,9 +47,8 @@ from agent.science.ogs import (
     estimate_ambient,
     log_marginal,
     model_grid,
-    noise_model,
     release_levels,
-    score,
+    score_marginal,
     spinup_s,
     window_ids,
 )
@@ -184,8 +183,8 @@ class OGSObjective:
 
     def log_likelihood(self, east: float, north: float) -> float:
         pred = np.bincount(self.ids, weights=self.predicted(east, north)) / self.obs.n
-        ll = score(pred[:, None], self.obs, self.levels, backend=self.backend,
-                   **noise_model(self.cfg))
+        ll = score_marginal(pred[:, None], self.obs, self.levels, self.cfg,
+                            backend=self.backend)
         return float(log_marginal(ll)[0])
 
     def __call__(self, x: np.ndarray) -> float:

@@ -1,0 +1,63 @@
+"""Calibration of OGS's credible regions on truths the model does not share, against a
+binomial bound (sim_harness.calibration).
+
+Experiment 1's flights (16-waypoint lawnmower, 80 m x 45 m, 32 s hovers, variable wind)
+through the two filament truths (Farrell-style puffs with meander, and the strongly
+intermittent one with random releases and a 150 m eddy scale), seeds 200-209 (disjoint from
+the seeds the likelihood was tuned on, 100-111, and those reported, 0-9), 2 m model cell.
+If the 95% region held the truth with probability >= 0.9 (the issue's target), seeing fewer
+than k_min of n covered would happen with probability under 1%; likewise the 50% region
+against a rate of 0.5 (not overconfident at the core either).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from concurrent.futures import ProcessPoolExecutor
+from math import comb
+
+import pytest
+
+from sim_harness.calibration import SPEC, binomial_interval, summarise, trial
+
+SEEDS = range(200, 210)
+TRUTHS = ("filament", "intermittent")
+
+
+def k_min(n: int, p: float, alpha: float = 0.01) -> int:
+    """Smallest k with P(K < k) <= alpha for K ~ Binomial(n, p)."""
+    cdf, k = 0.0, 0
+    while k <= n:
+        nxt = cdf + comb(n, k) * p**k * (1 - p) ** (n - k)
+        if nxt > alpha:
+            return k
+        cdf, k = nxt, k + 1
+    return n
+
+
+def test_k_min_and_interval_are_binomial_quantiles():
+    assert k_min(20, 0.9) == 14  # P(K <= 13) = 0.0024 <= 0.01 < P(K <= 14) = 0.011
+    assert k_min(20, 0.9, 0.002) == 13
+    lo, hi = binomial_interval(100, 0.5)
+    assert lo == pytest.approx(0.42) and hi == pytest.approx(0.58)
+
+
+def _one(args):
+    truth, seed = args
+    spec = dataclasses.replace(SPEC, cell_m=2.0)
+    return trial(spec, truth, seed, None)
+
+
+@pytest.mark.slow
+def test_credible_regions_hold_the_truth_at_their_nominal_rate():
+    jobs = [(t, s) for t in TRUTHS for s in SEEDS]
+    with ProcessPoolExecutor(2) as ex:
+        rows = list(ex.map(_one, jobs))
+    n = len(rows)
+    k95 = sum(bool(r["in95"]) for r in rows)
+    k50 = sum(bool(r["in50"]) for r in rows)
+    assert k95 >= k_min(n, 0.9), summarise(rows)
+    assert k50 >= k_min(n, 0.5), summarise(rows)
+    for t in TRUTHS:  # and no truth on its own is far off
+        rr = [r for r in rows if r["truth"] == t]
+        assert sum(bool(r["in95"]) for r in rr) >= k_min(len(rr), 0.9), summarise(rows)
