@@ -14,11 +14,15 @@ wrong in the small (intermittent, meandering plumes, a biased wind):
                 readings, mean prediction M_oj; one row of M per window, not per reading;
   scale         z = asinh(x / c), c = the sensor floor: linear near zero, log for plumes
                 (a model that is off by a factor is off by a constant);
-  error         z_o - asinh(a M_oj / c) ~ Student-t (nu = `model.tail_dof`) of variance
-                s^2 = eps^2 + (floor^2 + rho^2 mu^2) / (n_o (c^2 + mu^2)), mu = a M_oj:
-                model discrepancy eps (`model.model_error`) plus the sensor noise of a
-                mean of n_o readings; heavy tails let a hover that missed (or hit) the
-                plume against the model's mean cost a bounded amount, not the candidate;
+  error         z_o - asinh(mu / c), mu = a M_oj / (1 - miss), ~ Student-t (nu =
+                `model.tail_dof`) of variance
+                b^2 + eps^2 mu^2 / (c^2 + mu^2) + the sensor noise of a mean of n_o
+                readings: background error b where the model predicts nothing, model
+                discrepancy eps (marginalised over `model.model_error` ..
+                `model.model_error_max`) where it predicts gas; mixed with a chance
+                `model.miss_probability` that the window missed the plume (intermittency),
+                so a hover that missed (or hit) it against the model's mean costs a bounded
+                amount, not the candidate;
   weights       each observation counts w_o = min(1, duration_o / `model.correlation_s`):
                 readings seconds apart share their model error;
   release       marginalised over `model.release_levels` log-spaced rates (log-uniform
