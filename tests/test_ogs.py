@@ -131,7 +131,9 @@ def test_score_backends_agree_including_tiny_predictions():
     levels = release_levels(50.0, 1e5, 12)
     ll_n = score(M, obs, levels, **NM)
     ll_r = score(M, obs, levels, backend="reference", **NM)
-    assert np.allclose(ll_n, ll_r, rtol=1e-10, atol=1e-9)
+    # the kernel interpolates a table of the per-observation term: ~1e-4 nats each
+    assert np.allclose(ll_n, ll_r, rtol=0, atol=60 * 1e-3)
+    assert np.abs(ll_n - ll_r).mean() < 1e-3
     assert int(np.argmax(log_marginal(ll_n))) == 50
     kw = {k: v for k, v in NM.items() if k != "nu"}
     p_n = detect_probability(M, obs, 500.0, **kw)

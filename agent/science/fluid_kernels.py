@@ -178,45 +178,81 @@ def score_candidates(
 @njit(cache=True)
 def score_observations(
     M: np.ndarray, z: np.ndarray, n: np.ndarray, w: np.ndarray, levels: np.ndarray,
-    floor: float, rho: float, c: float, sm2: float, nu: float, miss: float, b2: float,
+    floor: float, rho: float, c: float, sm2: np.ndarray, nu: float, miss: float, b2: float,
     ll: np.ndarray,
 ) -> None:
     """Robust OGS likelihood (see agent.science.ogs), relative to no source.
 
     M (k, m) mean unit-release prediction of each observation; z (k,) asinh(mean excess / c);
-    n (k,) readings pooled; w (k,) weights; levels (L,) release rates -> ll (m, L) =
-    sum_o w_o [log p(z_o | a_l M_oj) - log p(z_o | 0)], where p(z | mu) = miss t(z; 0, s0)
-    + (1 - miss) t(z; asinh(mu / ((1 - miss) c)), s(mu)) for mu > 0 (the window missed the
-    plume, or saw it at its conditional mean), t the Student-t density (nu dof) of scale^2
-    s(mu)^2 = b2 + sm2 mu^2 / (c^2 + mu^2) + (floor^2 + rho^2 mu^2) / (n (c^2 + mu^2)):
-    background error b2, model error sm2 where the plume is. Zero predictions add 0, so
-    observations a candidate's plume never reached cost nothing."""
+    n (k,) readings pooled; w (k,) weights; levels (L,) release rates, ascending; sm2 (E,)
+    model-error variances -> ll (E, m, L) = sum_o w_o [log p(z_o | a_l M_oj) - log p(z_o | 0)],
+    where p(z | mu) = miss t(z; 0, s0) + (1 - miss) t(z; asinh(mu / ((1 - miss) c)), s(mu))
+    (the window missed the plume, or saw it at its conditional mean), t the Student-t
+    density (nu dof) of scale^2 s(mu)^2 = b2 + sm2 mu^2 / (c^2 + mu^2) + (floor^2 + rho^2
+    mu^2) / (n (c^2 + mu^2)): background error b2, model error sm2 where the plume is.
+    Predictions under 1e-6 c add 0 (their term is O(1e-6)), so observations a candidate's
+    plume never reached cost nothing. The term is tabulated per observation over log(a M)
+    and interpolated (agrees with the exact reference to ~1e-4 nats per observation)."""
     k, m = M.shape
     nl = levels.size
+    ne = sm2.size
     f2 = floor * floor
     c2 = c * c
     hn = 0.5 * (nu + 1.0)
     lmiss = math.log(miss) if miss > 0.0 else -np.inf
     lhit = math.log(1.0 - miss)
-    for j in range(m):
-        for q in range(nl):
-            ll[j, q] = 0.0
+    tiny = 1e-6 * c * (1.0 - miss)
+    top = levels[nl - 1]
+    loglv = np.log(levels)
+    # the term depends on (o, e) and a M_oj only: tabulate it per observation over
+    # u = log(a M) on G points and interpolate linearly (error ~1e-4 nats per observation)
+    G = 2048
+    tab = np.empty((ne, G))
+    for e in range(ne):
+        for j in range(m):
+            for q in range(nl):
+                ll[e, j, q] = 0.0
     for o in range(k):
+        pmax = 0.0
+        for j in range(m):
+            pmax = max(pmax, M[o, j])
+        if pmax * top < tiny:
+            continue
         s0 = b2 + f2 / (n[o] * c2)
         l0 = -hn * math.log(1.0 + z[o] * z[o] / (nu * s0)) - 0.5 * math.log(s0)
+        lm = lmiss + l0
+        x0 = math.log(tiny)
+        dx = (math.log(pmax * top) - x0) / (G - 1)
+        for i in range(G):
+            mu = math.exp(x0 + i * dx) / (1.0 - miss)
+            d = n[o] * (c2 + mu * mu)
+            vn = b2 + (f2 + rho * rho * mu * mu) / d
+            fr = n[o] * mu * mu / d
+            r = z[o] - math.asinh(mu / c)
+            r2 = r * r / nu
+            for e in range(ne):
+                s2 = vn + sm2[e] * fr
+                lh = lhit - hn * math.log(1.0 + r2 / s2) - 0.5 * math.log(s2)
+                if lh > lm:
+                    t = lh + math.log(1.0 + math.exp(lm - lh))
+                else:
+                    t = lm + math.log(1.0 + math.exp(lh - lm))
+                tab[e, i] = w[o] * (t - l0)
         for j in range(m):
             p = M[o, j]
-            if p <= 0.0:
+            if p * top < tiny:
                 continue
+            lp = math.log(p)
             for q in range(nl):
-                mu = levels[q] * p / (1.0 - miss)
-                s2 = b2 + (sm2 * n[o] * mu * mu + f2 + rho * rho * mu * mu) / (
-                    n[o] * (c2 + mu * mu))
-                r = z[o] - math.asinh(mu / c)
-                lh = lhit - hn * math.log(1.0 + r * r / (nu * s2)) - 0.5 * math.log(s2)
-                lm = lmiss + l0
-                mx = max(lh, lm)
-                ll[j, q] += w[o] * (mx + math.log(math.exp(lh - mx) + math.exp(lm - mx)) - l0)
+                f = (lp + loglv[q] - x0) / dx
+                if f < 0.0:
+                    continue
+                i = int(f)
+                if i > G - 2:
+                    i = G - 2
+                t = f - i
+                for e in range(ne):
+                    ll[e, j, q] += tab[e, i] + t * (tab[e, i + 1] - tab[e, i])
 
 
 @njit(cache=True)

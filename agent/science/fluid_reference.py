@@ -114,19 +114,22 @@ def score_candidates(M, g, w, floor, rho, eps, a_max, ll, a) -> None:
 
 
 def score_observations(M, z, n, w, levels, floor, rho, c, sm2, nu, miss, b2, ll) -> None:
-    """Vectorised `fluid_kernels.score_observations` (same model), ll (m, L)."""
+    """Vectorised `fluid_kernels.score_observations` (same model), ll (E, m, L)."""
     hn = 0.5 * (nu + 1.0)
     s0 = b2 + floor**2 / (n * c**2)
     l0 = (-hn * np.log1p(z * z / (nu * s0)) - 0.5 * np.log(s0))[:, None, None]  # (k, 1, 1)
-    mu = M[:, :, None] * levels[None, None, :] / (1.0 - miss)  # (k, m, L)
+    raw = M[:, :, None] * levels[None, None, :]  # (k, m, L)
+    keep = raw >= 1e-6 * c * (1.0 - miss)
+    mu = raw / (1.0 - miss)
     nn = n[:, None, None]
-    s2 = b2 + (sm2 * nn * mu**2 + floor**2 + rho**2 * mu**2) / (nn * (c**2 + mu**2))
     r = z[:, None, None] - np.arcsinh(mu / c)
-    lh = np.log(1.0 - miss) - hn * np.log1p(r * r / (nu * s2)) - 0.5 * np.log(s2)
     with np.errstate(divide="ignore"):
-        lm = np.log(miss) + l0 + 0.0 * lh
-    t = np.logaddexp(lh, lm) - l0
-    ll[:] = (w[:, None, None] * np.where(M[:, :, None] > 0.0, t, 0.0)).sum(axis=0)
+        lmiss = np.log(miss)
+    for e, v in enumerate(np.atleast_1d(sm2)):
+        s2 = b2 + (v * nn * mu**2 + floor**2 + rho**2 * mu**2) / (nn * (c**2 + mu**2))
+        lh = np.log(1.0 - miss) - hn * np.log1p(r * r / (nu * s2)) - 0.5 * np.log(s2)
+        t = np.logaddexp(lh, lmiss + l0) - l0
+        ll[e] = (w[:, None, None] * np.where(keep, t, 0.0)).sum(axis=0)
 
 
 def detect_probability(M, n, w, rate, floor, rho, c, sm2, miss, b2, k_sigma, out) -> None:

@@ -37,6 +37,7 @@ simulation (one-shot).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -112,8 +113,7 @@ class Posterior:
     detected: bool = True  # p_leak >= model.detect_p and enough readings
     status: str = "leak_detected"  # leak_detected | no_leak_detected | too_little_data
     min_release_rate: float = 0.0  # the smallest release searched for (and of `exclusion`)
-    exclusion: np.ndarray | None = None  # (n_north, n_east) P(a min_release_rate source
-    # there would have been seen by some observation)
+    exclusion_fn: Callable[[], np.ndarray] | None = None  # computes `exclusion` on demand
     n_observations: int = 0
     log_bayes_factor: float = 0.0  # log P(readings | leak) - log P(readings | none)
     detect_p: float = 0.95
@@ -121,6 +121,14 @@ class Posterior:
 
     def credible_mask(self, level: float) -> np.ndarray:
         return credible_mask(self.posterior, level)
+
+    @functools.cached_property
+    def exclusion(self) -> np.ndarray | None:
+        """(n_north, n_east): P(a source of min_release_rate there would have been seen by
+        some observation). Computed on first use (online updates never need it)."""
+        if self.exclusion_fn is None:
+            return None
+        return np.asarray(self.exclusion_fn()).reshape(self.grid.shape)
 
     def summary(self) -> dict:
         return {"map_east_m": self.map_east_m, "map_north_m": self.map_north_m,
@@ -253,13 +261,10 @@ def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, cfg: Co
     (uniform prior): (m, L) log-likelihood ratios against no source, whose background term
     does not depend on the scale, so the ratios average directly."""
     nm = noise_model(cfg)
-    parts = []
-    for e in error_levels(cfg):
-        nm["sm2"] = float(e) ** 2
-        parts.append(score(M, obs, levels, backend=backend, **nm))
-    if len(parts) == 1:
-        return parts[0]
-    stack = np.stack(parts)
+    nm["sm2"] = error_levels(cfg) ** 2
+    stack = score(M, obs, levels, backend=backend, **nm)
+    if len(stack) == 1:
+        return stack[0]
     mx = stack.max(axis=0)
     return mx + np.log(np.mean(np.exp(stack - mx), axis=0))
 
@@ -270,20 +275,21 @@ def release_levels(lo: float, hi: float, n: int) -> np.ndarray:
 
 
 def score(M: np.ndarray, obs: Observations, levels: np.ndarray, *, floor: float, rho: float,
-          c: float, sm2: float, nu: float, miss: float = 0.0, b2: float = 0.0,
+          c: float, sm2, nu: float, miss: float = 0.0, b2: float = 0.0,
           backend: str = "numba") -> np.ndarray:
-    """Log-likelihood ratio against no source, (m, L): every candidate at every release
-    level. M (k, m) mean unit-release predictions of the k observations."""
-    m = M.shape[1]
-    ll = np.zeros((m, len(levels)))
-    if M.shape[0] == 0:
-        return ll
-    k = fluid_kernels if backend == "numba" else fluid_reference
-    z = np.arcsinh(np.asarray(obs.g, float) / c)
-    k.score_observations(np.ascontiguousarray(M, dtype=float), z, np.asarray(obs.n, float),
-                         np.asarray(obs.w, float), np.asarray(levels, float), float(floor),
-                         float(rho), float(c), float(sm2), float(nu), float(miss), float(b2), ll)
-    return ll
+    """Log-likelihood ratio against no source of every candidate at every release level:
+    (m, L) for a scalar model-error variance sm2, (E, m, L) for an array of E of them.
+    M (k, m) mean unit-release predictions of the k observations."""
+    v = np.atleast_1d(np.asarray(sm2, dtype=float))
+    ll = np.zeros((v.size, M.shape[1], len(levels)))
+    if M.shape[0]:
+        k = fluid_kernels if backend == "numba" else fluid_reference
+        z = np.arcsinh(np.asarray(obs.g, float) / c)
+        k.score_observations(np.ascontiguousarray(M, dtype=float), z,
+                             np.asarray(obs.n, float), np.asarray(obs.w, float),
+                             np.asarray(levels, float), float(floor), float(rho), float(c),
+                             v, float(nu), float(miss), float(b2), ll)
+    return ll[0] if np.ndim(sm2) == 0 else ll
 
 
 def detect_probability(M: np.ndarray, obs: Observations, rate: float, *, floor: float,
@@ -338,8 +344,8 @@ def log_marginal(ll_ja: np.ndarray) -> np.ndarray:
 def posterior_from_scores(grid: SearchGrid, ll_ja: np.ndarray, levels: np.ndarray,
                           ambient: float, n: int, *, prior_leak: float = 0.5,
                           detect_p: float = 0.95, min_readings: int = 1,
-                          exclusion: np.ndarray | None = None, n_observations: int = 0
-                          ) -> Posterior:
+                          exclusion: Callable[[], np.ndarray] | None = None,
+                          n_observations: int = 0) -> Posterior:
     """Summarise the log-likelihood ratios ll_ja (m, L) (candidate x release level, against
     no source): uniform prior over candidates, log-uniform over the levels."""
     shape = grid.shape
@@ -372,7 +378,7 @@ def posterior_from_scores(grid: SearchGrid, ll_ja: np.ndarray, levels: np.ndarra
         area95_m2=float(credible_mask(post2, 0.95).sum() * area),
         release_rate=q50, release_rate_90=(q05, q95), ambient=ambient, n_readings=n,
         p_leak=p_leak, detected=detected, status=status, min_release_rate=float(levels[0]),
-        exclusion=None if exclusion is None else exclusion.reshape(shape),
+        exclusion_fn=exclusion,
         n_observations=n_observations, log_bayes_factor=float(log_bf), detect_p=detect_p)
 
 
@@ -530,7 +536,11 @@ class OneShotGridSearch:
         obs = self.observations(ambient)
         nm = noise_model(self.cfg)
         ll = score_marginal(M, obs, self.levels, self.cfg, backend=self.backend)
-        excl = detect_probability(M, obs, self.min_release_rate, backend=self.backend, **nm)
+        rate, backend = self.min_release_rate, self.backend
+
+        def excl() -> np.ndarray:
+            return detect_probability(M, obs, rate, backend=backend, **nm)
+
         m = self.cfg.model
         return posterior_from_scores(self.grid, ll, self.levels, ambient, self.n,
                                      prior_leak=m.prior_leak, detect_p=m.detect_p,
