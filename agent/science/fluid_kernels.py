@@ -205,9 +205,10 @@ def score_observations(
     top = levels[nl - 1]
     loglv = np.log(levels)
     # the term depends on (o, e) and a M_oj only: tabulate it per observation over
-    # u = log(a M) on G points and interpolate linearly (error ~1e-4 nats per observation)
-    G = 2048
-    tab = np.empty((ne, G))
+    # u = log(a M) on fixed points (spacing dx from log(tiny), so any M gives the same
+    # values) and interpolate linearly (error ~1e-4 nats per observation)
+    dx = 0.01
+    x0 = math.log(tiny)
     for e in range(ne):
         for j in range(m):
             for q in range(nl):
@@ -221,8 +222,8 @@ def score_observations(
         s0 = b2 + f2 / (n[o] * c2)
         l0 = -hn * math.log(1.0 + z[o] * z[o] / (nu * s0)) - 0.5 * math.log(s0)
         lm = lmiss + l0
-        x0 = math.log(tiny)
-        dx = (math.log(pmax * top) - x0) / (G - 1)
+        G = int((math.log(pmax * top) - x0) / dx) + 2
+        tab = np.empty((ne, G))
         for i in range(G):
             mu = math.exp(x0 + i * dx) / (1.0 - miss)
             d = n[o] * (c2 + mu * mu)
