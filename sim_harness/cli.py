@@ -10,6 +10,7 @@ usage: sim-harness CMD [options]     (`sim-harness CMD --help` for each command'
   online       experiment 2: online convergence of every method, no/constant/variable wind
   tune         settings grid search of the baselines (Kernel DM+V, TD Kernel DM+V/W, GP)
   evaluate     online missions of the flying agent (in-process vehicle), per waypoint rule
+  calibration  reliability of the credible regions per truth plume (offline flights)
 
   -h, --help   this text;  --version   the installed version
 Exit codes: 0 done, 1 a run failed, 2 bad input (one line naming it and the fix).
@@ -22,7 +23,8 @@ import sys
 
 _COMMANDS = {"sitl": "sitl", "vehicle": "sitl", "bench": "bench",
              "experiments": "experiments", "online": "exp_online", "tune": "exp_tuning",
-             "evaluate": "evaluate", "ardupilot-sitl": "real_sitl.run"}
+             "evaluate": "evaluate", "ardupilot-sitl": "real_sitl.run",
+             "calibration": "calibration"}
 
 
 def main(argv: list[str] | None = None) -> int:
