@@ -1,13 +1,22 @@
-"""Online evaluation: many seeded missions against the in-process vehicle, per waypoint rule.
+"""The scoreboard: many seeded missions of the flying agent against the in-process vehicle.
 
-`python -m sim_harness.evaluate --seeds 0-9 --rules info,map --out runs/eval` flies one
+`sim-harness evaluate --seeds 0-49 --rules info --truth turbulent --out runs/eval` flies one
 mission per (seed, rule) with a hidden source drawn uniformly inside the site (10 m from
-the edges), the paper's variable wind and the turbulent truth, and writes `trials.csv`
-and `summary.md` (median and 90th percentile error, success rate (error < 5 m), iterations,
-metres flown, vehicle flight time). Trials run in a process pool over the cores. The
-vehicle clock is lockstep by default (`--clock lockstep`: 0.1 s per call of the agent, so a
-rerun gives the same table on any machine, and compute time is free); `--clock wall` runs
-it at 20x wall time, where a slow or loaded machine costs the agent vehicle time.
+the edges), the paper's variable wind (2.5 m/s, toward west +- 90 deg) and the chosen truth
+plume (`turbulent`: BFECC turbulent Eulerian; `filament`: Farrell puffs with meander; or
+`semi_lagrangian`), and writes
+  DIR/trials.csv    one row per mission (FIELDS);
+  DIR/summary.json  {"<rule>": {"success_rate", "false_convergence_rate", "coverage95",
+                    "median_error_m", "median_readings", "trials", ...}};
+  DIR/summary.md    the same as a table.
+Definitions: success = the mission reported a source (detected) within 5 m of the truth;
+false convergence = declared converged and >= 5 m off (rate over the declared
+convergences); coverage95 = the truth inside the final posterior's 95% credible region
+(every mission with a posterior); median readings = readings used when converging (median
+over converged missions). Rates are fractions. Trials run in a process pool (`--workers`),
+with a progress bar on a terminal. The vehicle clock is lockstep by default (`--clock
+lockstep`: 0.1 s per call of the agent, so a rerun gives the same table on any machine and
+compute is free); `--clock wall` runs it at 20x wall time.
 """
 
 from __future__ import annotations
@@ -16,9 +25,11 @@ import argparse
 import asyncio
 import csv
 import dataclasses
+import json
 import math
+import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -26,89 +37,199 @@ import numpy as np
 from agent.io.config import load_config
 from agent.io.geo import Origin
 from agent.mission import Mission
+from agent.science.convergence import detect
 
 from .inprocess import InProcessVehicle
-from .scenario import Scenario, SourceCfg, TruthEnvironment, WindSchedule
+from .scenario import PLUME_KINDS, PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
 
-FIELDS = ("seed", "rule", "src_east_m", "src_north_m", "est_east_m", "est_north_m", "error_m",
-          "iterations", "distance_m", "flight_s", "area95_m2", "end_reason", "wall_s")
+FIELDS = ("seed", "rule", "truth", "src_east_m", "src_north_m", "detected", "converged",
+          "est_east_m", "est_north_m", "error_m", "in95", "area95_m2", "n_readings",
+          "max_excess", "hits", "iterations", "distance_m", "flight_s", "end_reason", "wall_s")
+SUCCESS_M = 5.0
 
 
 def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable",
-              lockstep: bool = True) -> dict:
+              lockstep: bool = True, truth: str = "turbulent") -> dict:
+    """One mission; returns its FIELDS row. Positions local east/north m."""
     cfg = load_config(config)
     cfg = dataclasses.replace(cfg, flight=dataclasses.replace(cfg.flight, planner=rule))
     rng = np.random.default_rng(seed)
     (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
     src = SourceCfg(east_m=float(rng.uniform(e0 + 10, e1 - 10)),
                     north_m=float(rng.uniform(n0 + 10, n1 - 10)), release_rate=500.0)
-    sc = Scenario(seed=seed, source=src, wind=WindSchedule(kind=wind, speed_mps=2.5))
+    sc = Scenario(seed=seed, source=src, wind=WindSchedule(kind=wind, speed_mps=2.5),
+                  plume=PlumeTruth(kind=truth))
     env = TruthEnvironment(sc, cfg.east_range, cfg.north_range)
     veh = InProcessVehicle(env, Origin(cfg.site.origin.lat, cfg.site.origin.lon),
                            (e0 + 10, n0 + 10), speedup=20, seed=seed,
                            lockstep_s=0.1 if lockstep else None)
     t0 = time.monotonic()
-    res = asyncio.run(Mission(cfg, veh, Path(out) / f"{rule}-{seed}", poll_s=0.005).run())
-    s = res.get("source") or {"east_m": math.nan, "north_m": math.nan}
-    return {"seed": seed, "rule": rule, "src_east_m": src.east_m, "src_north_m": src.north_m,
-            "est_east_m": s["east_m"], "est_north_m": s["north_m"],
-            "error_m": math.hypot(s["east_m"] - src.east_m, s["north_m"] - src.north_m),
+    mission = Mission(cfg, veh, Path(out) / f"{truth}-{rule}-{seed}", poll_s=0.005)
+    res = asyncio.run(mission.run())
+    post = mission.s.post
+    in95, max_excess, hits = False, math.nan, 0
+    if post is not None:
+        g = post.grid
+        ie = int(np.clip(np.searchsorted(g.east - g.spacing_m / 2, src.east_m) - 1, 0,
+                         len(g.east) - 1))
+        jn = int(np.clip(np.searchsorted(g.north - g.spacing_m / 2, src.north_m) - 1, 0,
+                         len(g.north) - 1))
+        in95 = bool(post.credible_mask(0.95)[jn, ie])
+        d = detect(np.asarray(mission.ogs.gas), post.ambient, cfg.sensor.noise_floor)
+        max_excess, hits = d.max_excess, d.n_hits
+    # an agent without detection (result.json without `detected`) reports a source always
+    detected = bool(res.get("detected", res.get("source") is not None))
+    s = res.get("source") if detected else None
+    s = s or {"east_m": math.nan, "north_m": math.nan}
+    err = math.hypot(s["east_m"] - src.east_m, s["north_m"] - src.north_m)
+    return {"seed": seed, "rule": rule, "truth": truth, "src_east_m": src.east_m,
+            "src_north_m": src.north_m, "detected": detected,
+            "converged": bool(res.get("converged", False)),
+            "est_east_m": s["east_m"], "est_north_m": s["north_m"], "error_m": err,
+            "in95": in95, "area95_m2": (res.get("credible_area_m2") or {}).get("95", math.nan),
+            "n_readings": 0 if post is None else post.n_readings, "max_excess": max_excess,
+            "hits": hits,
             "iterations": res["iterations"], "distance_m": res["distance_flown_m"],
-            "flight_s": res["flight_time_s"],
-            "area95_m2": (res.get("credible_area_m2") or {}).get("95", math.nan),
-            "end_reason": res["end_reason"], "wall_s": time.monotonic() - t0}
+            "flight_s": res["flight_time_s"], "end_reason": res["end_reason"],
+            "wall_s": time.monotonic() - t0}
 
 
-def summarise(rows: list[dict]) -> str:
-    lines = ["| rule | trials | median error (m) | p90 error (m) | success (<5 m) | "
-             "median iterations | median metres flown | median flight time (s) |",
-             "|---|---|---|---|---|---|---|---|"]
+def _median(x) -> float | None:
+    x = [v for v in x if v is not None and not (isinstance(v, float) and math.isnan(v))]
+    return float(np.median(x)) if x else None
+
+
+def score_rows(rows: list[dict]) -> dict:
+    """Per-rule figures from trial rows (see the module doc for the definitions)."""
+    out = {}
     for rule in sorted({r["rule"] for r in rows}):
         rr = [r for r in rows if r["rule"] == rule]
-        err = np.array([r["error_m"] for r in rr])
-        it, dist, fl = (float(np.median([r[k] for r in rr]))
-                        for k in ("iterations", "distance_m", "flight_s"))
-        lines.append(f"| {rule} | {len(rr)} | {np.median(err):.1f} | "
-                     f"{np.percentile(err, 90):.1f} | {np.mean(err < 5):.0%} | "
-                     f"{it:.0f} | {dist:.0f} | {fl:.0f} |")
+        err = np.array([r["error_m"] for r in rr], dtype=float)  # NaN = no source reported
+        ok = np.nan_to_num(err, nan=np.inf) < SUCCESS_M
+        conv = np.array([bool(r["converged"]) for r in rr])
+        false = conv & ~ok
+        has_post = [r for r in rr if r["n_readings"]]
+        out[rule] = {
+            "trials": len(rr),
+            "success_rate": float(ok.mean()),
+            "false_convergence_rate": float(false.sum() / conv.sum()) if conv.any() else 0.0,
+            "coverage95": (float(np.mean([bool(r["in95"]) for r in has_post]))
+                           if has_post else None),
+            "median_error_m": _median([e for e in err if np.isfinite(e)]),
+            "median_readings": _median([r["n_readings"] for r, c in zip(rr, conv, strict=True)
+                                        if c]),
+            "converged": int(conv.sum()),
+            "false_convergences": int(false.sum()),
+            "detected": int(sum(bool(r["detected"]) for r in rr)),
+            "p90_error_m": (float(np.percentile(np.nan_to_num(err, nan=np.inf), 90,
+                                                  method="inverted_cdf"))
+                            if len(err) else None),
+            "median_iterations": _median([r["iterations"] for r in rr]),
+            "median_flight_s": _median([r["flight_s"] for r in rr]),
+        }
+    return out
+
+
+def summarise(scores: dict) -> str:
+    """summary.json's figures as a markdown table."""
+    def f(v, fmt):
+        return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt % v
+
+    lines = ["| rule | trials | success (<5 m) | false convergences | coverage95 | "
+             "median error (m) | p90 error (m) | median readings to converge | detected | "
+             "median iterations | median flight (s) |", "|---|" + "---|" * 10]
+    for rule, s in scores.items():
+        lines.append(
+            f"| {rule} | {s['trials']} | {s['success_rate']:.0%} | "
+            f"{s['false_convergences']}/{s['converged']} ({s['false_convergence_rate']:.0%}) | "
+            f"{f(s['coverage95'], '%.2f')} | "
+            f"{f(s['median_error_m'], '%.1f')} | {f(s['p90_error_m'], '%.1f')} | "
+            f"{f(s['median_readings'], '%.0f')} | {s['detected']} | "
+            f"{f(s['median_iterations'], '%.0f')} | {f(s['median_flight_s'], '%.0f')} |")
     return "\n".join(lines)
 
 
-def _seeds(text: str) -> list[int]:
-    if "-" in text:
-        a, b = text.split("-")
-        return list(range(int(a), int(b) + 1))
-    return [int(x) for x in text.split(",")]
+def parse_seeds(text: str) -> list[int]:
+    """'0-49' or '1,4,7' (or a mix: '0-4,9') -> seeds; ValueError naming the format."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            if "-" in part:
+                a, b = part.split("-")
+                seeds.extend(range(int(a), int(b) + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError:
+        raise ValueError(f"--seeds {text!r}: use a range like 0-49 or a list like 1,4,7"
+                         ) from None
+    if not seeds:
+        raise ValueError(f"--seeds {text!r}: no seeds; use a range like 0-49")
+    return seeds
+
+
+def _progress(total: int):
+    """tqdm on a terminal, silent otherwise (logs, CI)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="mission", disable=not sys.stderr.isatty(), file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sim_harness.evaluate", description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", default="0-9")
-    ap.add_argument("--rules", default="info,map")
+    ap = argparse.ArgumentParser(prog="sim-harness evaluate", description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", default="0-9", help="e.g. 0-49 or 1,4,7")
+    ap.add_argument("--rules", default="info,map", help="waypoint rules, comma separated")
+    ap.add_argument("--truth", default="turbulent", choices=PLUME_KINDS,
+                    help="the in-process vehicle's ground-truth plume")
     ap.add_argument("--wind", default="variable", choices=("none", "constant", "variable"))
     ap.add_argument("--config", default="configs/site_default.yaml")
     ap.add_argument("--out", default=f"runs/eval-{time.strftime('%Y%m%d-%H%M%S')}")
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=2, help="processes (1 = in this process)")
     ap.add_argument("--clock", default="lockstep", choices=("lockstep", "wall"),
                     help="vehicle clock: lockstep (0.1 s per agent call: reproducible, "
                          "compute is free) or wall (20x wall time: compute costs time)")
     args = ap.parse_args(argv)
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError as e:
+        ap.error(str(e))
+    rules = [r.strip() for r in args.rules.split(",") if r.strip()]
+    if not rules or any(r not in ("info", "map") for r in rules):
+        ap.error(f"--rules {args.rules!r}: use info, map or info,map")
+    if args.workers < 1:
+        ap.error(f"--workers {args.workers}: use 1 or more")
+    try:
+        load_config(args.config)
+    except (OSError, ValueError) as e:
+        ap.error(f"--config: {e}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [(s, r) for s in _seeds(args.seeds) for r in args.rules.split(",")]
-    with ProcessPoolExecutor(args.workers) as ex:
-        futs = [ex.submit(one_trial, s, r, args.config, str(out), args.wind,
-                          args.clock == "lockstep") for s, r in jobs]
-        rows = [f.result() for f in futs]
+    jobs = [(s, r) for s in seeds for r in rules]
+    kw = dict(config=args.config, out=str(out), wind=args.wind,
+              lockstep=args.clock == "lockstep", truth=args.truth)
+    rows = []
+    with _progress(len(jobs)) as bar:
+        if args.workers == 1:
+            for s, r in jobs:
+                rows.append(one_trial(s, r, **kw))
+                bar.update()
+        else:
+            with ProcessPoolExecutor(args.workers) as ex:
+                futs = [ex.submit(one_trial, s, r, **kw) for s, r in jobs]
+                for fut in as_completed(futs):
+                    rows.append(fut.result())
+                    bar.update()
+    rows.sort(key=lambda r: (r["rule"], r["seed"]))
     with open(out / "trials.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=FIELDS)
         w.writeheader()
         w.writerows(rows)
-    table = summarise(rows)
-    (out / "summary.md").write_text(f"# Online evaluation ({args.wind} wind, seeds "
-                                    f"{args.seeds})\n\n{table}\n")
+    scores = score_rows(rows)
+    (out / "summary.json").write_text(json.dumps(scores, indent=2))
+    table = summarise(scores)
+    (out / "summary.md").write_text(f"# Online evaluation ({args.truth} truth, {args.wind} "
+                                    f"wind, seeds {args.seeds})\n\n{table}\n")
     print(table)
-    print(f"wrote {out / 'trials.csv'}, {out / 'summary.md'}")
+    print(f"wrote {out / 'trials.csv'}, {out / 'summary.json'}, {out / 'summary.md'}")
     return 0
 
 
