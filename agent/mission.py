@@ -42,6 +42,7 @@ from agent.localize import warm_up, wind_from_log, write_outputs
 from agent.safety import rules as safety
 from agent.safety.rules import UnsafeCommand
 from agent.safety.sensor_check import SensorCheck
+from agent.science import convergence
 from agent.science.ogs import OneShotGridSearch, Posterior
 from agent.science.planner import choose_next
 from agent.science.wind import WindCalibration, WindSeries, WindTracker
@@ -147,7 +148,9 @@ class Mission:
         self.home_abs_alt: float | None = None
         self.home_en: tuple[float, float] | None = None
         self._mode_ok: set[str] = set(_SEARCH)
-        self._confirm = False  # converged but never near the estimate: fly to it next
+        self._confirm = False  # convergence proposed but untested: test the estimate next
+        self._before: tuple[Posterior | None, int] = (None, 0)  # estimate before the hover
+        self._tests: list[convergence.PredictiveCheck] = []  # out-of-sample hover checks
         self._mode_next: set[str] | None = None
         self._pilot_check = False
         self._queue: list[tuple[float, float]] = [tuple(map(float, wp))
@@ -328,14 +331,16 @@ class Mission:
     def _plan(self) -> tuple[float, float]:
         self._phase("plan")
         f = self.cfg.flight
-        rule = "map" if self._confirm else f.planner
+        rule = "confirm" if self._confirm else f.planner
+        if not self._detection().detected:  # no plume seen yet: go where it likely is
+            rule = "acquire"
         self._confirm = False
         choice = choose_next(rule, self.ogs, self.s.post, self._here(), self.fence.box,
                              f.max_leg_m, hover_readings=max(f.hover_s / 5.0, 1.0),
                              seed=self.s.iteration)
         self.log.append("plan", self._now(), rule=choice.rule, east_m=choice.east_m,
                         north_m=choice.north_m, expected_gain_nats=choice.expected_gain_nats,
-                        clipped=choice.clipped)
+                        clipped=choice.clipped, p_see=choice.p_see)
         return (choice.east_m, choice.north_m)
 
     async def _fly_to(self, target: tuple[float, float]) -> None:
@@ -460,6 +465,7 @@ class Mission:
             self.ogs = OneShotGridSearch(self.cfg, float(h.t_s[0]),
                                          first_wind_mps=math.hypot(*first), backend=self.backend)
         n = len(h.t_s)
+        self._before = (self.s.post, self.ogs.n)  # the estimate this hover tests
         self.ogs.add_readings(h.t_s, np.full(n, h.east_m), np.full(n, h.north_m), h.gas,
                               self.wind)
         post = self.ogs.posterior()
@@ -471,6 +477,7 @@ class Mission:
 
     def _check_converged(self, post: Posterior) -> None:
         f = self.cfg.flight
+        self._test_last_hover(post)
         hist = self.s.map_history
         why = None
         if self.s.iteration >= f.min_iterations:
@@ -483,19 +490,48 @@ class Mission:
                 if stable and post.area95_m2 <= f.converge_max_area95_m2:
                     why = f"MAP stable within {f.converge_tol_m} m for {f.converge_updates} updates"
         if why is not None:
-            # a small credible region far from every reading is the model's extrapolation,
-            # not yet a finding (false convergences seen in evaluation): look there first
-            near = np.hypot(np.asarray(self.ogs.east) - post.map_east_m,
-                            np.asarray(self.ogs.north) - post.map_north_m).min()
-            if f.converge_visit_m <= 0 or near <= f.converge_visit_m:
-                raise MissionEnd("converged", why)
-            self._confirm = True
-            self.log.append("event", self._now(), kind="confirm", reason=why,
-                            nearest_reading_m=float(near),
+            verdict = self._convergence_verdict(post, why)
+            if verdict.converged:
+                raise MissionEnd("converged", verdict.reason)
+            self._confirm = verdict.confirm
+            self.log.append("event", self._now(), kind="confirm" if verdict.confirm
+                            else "not_converged", reason=verdict.reason,
                             target=[post.map_east_m, post.map_north_m])
         # the budget holds even when min_iterations >= max_iterations
         if self.s.iteration >= f.max_iterations:
             raise MissionEnd("max_iterations", f"{f.max_iterations} iterations done")
+
+    def _detection(self) -> convergence.Detection:
+        gas = np.asarray(self.ogs.gas if self.ogs is not None else [])
+        amb = self.s.post.ambient if self.s.post is not None else 0.0
+        return convergence.detect(gas, amb, self.cfg.sensor.noise_floor)
+
+    def _test_last_hover(self, post: Posterior) -> None:
+        """Out-of-sample check of the last hover: what the estimate before it predicted
+        there (its fitted release, the wind actually flown) against what it saw."""
+        o, prev, k0 = self.ogs, *self._before
+        if prev is None or o.n <= k0:
+            return
+        j = int(np.argmax(prev.posterior.ravel()))
+        pred = float(prev.release_scale.ravel()[j] * o.matrix()[k0:, j].mean())
+        obs = float(np.mean(o.gas[k0:]) - post.ambient)
+        floor = self.cfg.sensor.noise_floor
+        self._tests.append(convergence.predictive_check(
+            obs, pred, noise_floor=floor, n=o.n - k0, at_en=(o.east[-1], o.north[-1]),
+            from_en=(prev.map_east_m, prev.map_north_m),
+            rel_sigma=math.hypot(self.cfg.sensor.noise_fraction, self.cfg.model.model_error),
+            informative_level=4.0 * floor))
+
+    def _convergence_verdict(self, post: Posterior, proposal: str) -> convergence.Verdict:
+        """The credible-region rule proposed convergence: accept it only with a detection,
+        the last hover near the estimate, and the hovers near it agreeing with what the
+        estimates before them predicted (out-of-sample posterior-predictive checks)."""
+        f, o = self.cfg.flight, self.ogs
+        dist = math.hypot(o.east[-1] - post.map_east_m, o.north[-1] - post.map_north_m)
+        check = convergence.combined_check(self._tests, (post.map_east_m, post.map_north_m),
+                                           radius_m=f.converge_visit_m,
+                                           same_m=max(f.converge_tol_m, 1.0))
+        return convergence.decide(proposal, self._detection(), check, dist, f.converge_visit_m)
 
     def _check_budget(self) -> None:
         """The flight-time budget, keeping the time to fly home (after each hover)."""
@@ -538,8 +574,13 @@ class Mission:
                      end_action=self.end_action_sent, final_mode=st.flight_mode,
                      sensor=self.sensor.counts(),
                      waypoints=[list(w) for w in self.s.waypoints])
-        if post is None:
-            result = {"source": None, **extra}
+        det = self._detection()
+        extra["detected"] = bool(post is not None and det.detected)
+        if not extra["detected"]:  # nothing found: say so, never a point estimate
+            result = {"source": None, **extra, "message": "no leak detected",
+                      "n_readings": 0 if post is None else post.n_readings,
+                      "max_excess": det.max_excess, "detection_level": det.threshold,
+                      "ambient": None if post is None else post.ambient}
             (self.run_dir / "result.json").write_text(json.dumps(result, indent=2))
         else:
             records, _ = read_flightlog(self.run_dir / "flight.jsonl")

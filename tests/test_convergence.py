@@ -9,11 +9,10 @@ import pytest
 from scipy import stats
 
 from agent.science.convergence import (
-    HoverSummary,
     _chi2_sf,
+    combined_check,
     decide,
     detect,
-    hover_summaries,
     predictive_check,
 )
 
@@ -39,49 +38,34 @@ def test_chi2_survival_function_matches_scipy(k):
         assert _chi2_sf(x, k) == pytest.approx(stats.chi2.sf(x, k), abs=4e-3)
 
 
-def test_hover_summaries_split_by_position_and_average():
-    e = np.r_[np.zeros(4), np.full(3, 10.0)]
-    n = np.zeros(7)
-    g = np.r_[1, 2, 3, 4, 10, 10, 10.0]
-    hs = hover_summaries(e, n, g, g * 0.5)
-    assert [h.n for h in hs] == [4, 3]
-    assert hs[0].observed == 2.5 and hs[1].predicted == 5.0 and hs[1].east_m == 10.0
-
-
-def _hovers(pred, obs, at=(0.0, 0.0)):
-    return [HoverSummary(at[0] + i, at[1], 30, float(o), float(p))
-            for i, (p, o) in enumerate(zip(pred, obs, strict=True))]
+def _lognormal_hover(rng, pred, rel):
+    """A hover mean whose model error is multiplicative (log-normal, sd rel)."""
+    return pred * math.exp(rel * rng.standard_normal() - rel**2 / 2)
 
 
 def test_predictive_check_calibrated_under_the_model_and_rejects_a_wrong_hypothesis():
-    """Hover means drawn from the check's own variance pass at ~1 - alpha; hovers near a
-    wrong estimate (predicted plume, observed nothing) fail."""
+    """Hovers drawn with the model's own multiplicative error pass at ~1 - alpha; a hover
+    that sees a fifth of the prediction (the source is elsewhere) or none of it fails; a
+    prediction too small to test anything is not informative."""
     rng = np.random.default_rng(1)
-    floor, rel, rps = 2.0, 0.5, 10.0
-    kw = dict(radius_m=10.0, noise_floor=floor, rel_sigma=rel, readings_per_sample=rps,
-              gas_threshold=8.0)
-    passed = 0
-    for _ in range(400):
-        pred = rng.uniform(20, 200, 4)
-        sd = np.sqrt(floor**2 / 3 + (rel * pred) ** 2)
-        obs = pred + sd * rng.standard_normal(4)
-        passed += predictive_check(_hovers(pred, obs), (1.0, 0.0), **kw).p_value >= 0.05
+    kw = dict(noise_floor=2.0, rel_sigma=0.5, n=30, informative_level=8.0)
+    passed = sum(predictive_check(_lognormal_hover(rng, p, 0.5), p, **kw).passed
+                 for p in rng.uniform(20, 200, 400))
     assert 0.9 <= passed / 400 <= 0.99
-    wrong = predictive_check(_hovers([80.0, 120.0, 60.0], [0.5, -0.3, 0.2]), (1.0, 0.0), **kw)
-    assert not wrong.passed and wrong.p_value < 0.01
-    # hovers that saw gas the estimate does not explain fail too
-    unexplained = predictive_check(_hovers([0.0, 0.0], [40.0, 55.0]), (1.0, 0.0), **kw)
-    assert not unexplained.passed
-    # hovers far from the estimate are not its test
-    far = predictive_check(_hovers([80.0], [0.0], at=(50.0, 0.0)), (0.0, 0.0), **kw)
-    assert far.n_hovers == 0 and not far.passed
+    for obs in (0.3, 60.0 / 5):
+        wrong = predictive_check(obs, 60.0, **kw)
+        assert wrong.informative and not wrong.passed and wrong.p_value < 0.01
+    # ten times more gas than predicted: the estimate does not explain it either
+    assert not predictive_check(400.0, 40.0, **kw).passed
+    weak = predictive_check(3.0, 2.0, **kw)
+    assert not weak.informative and not weak.passed
 
 
 def test_decide_needs_a_detection_a_visit_and_a_passed_check():
     det = detect(np.r_[np.zeros(50), 40.0, 50.0], 0.0, 2.0)
     nodet = detect(np.zeros(50), 0.0, 2.0)
-    good = predictive_check(_hovers([50.0], [48.0]), (0.0, 0.0), radius_m=10, noise_floor=2,
-                            rel_sigma=0.5, readings_per_sample=10, gas_threshold=8)
+    kw = dict(noise_floor=2.0, rel_sigma=0.5, n=30, informative_level=8.0)
+    good = predictive_check(48.0, 50.0, **kw)
     assert good.passed
     assert decide("small area", det, good, 2.0, 10.0).converged
     assert not decide(None, det, good, 2.0, 10.0).converged
@@ -89,7 +73,22 @@ def test_decide_needs_a_detection_a_visit_and_a_passed_check():
     assert not v.converged and "no leak detected" in v.reason
     v = decide("small area", det, good, 25.0, 10.0)
     assert not v.converged and v.confirm
-    silent = predictive_check(_hovers([0.0], [0.3]), (0.0, 0.0), radius_m=10, noise_floor=2,
-                              rel_sigma=0.5, readings_per_sample=10, gas_threshold=8)
-    v = decide("small area", det, silent, 2.0, 10.0)
-    assert not v.converged and not silent.saw_gas and math.isfinite(silent.chi2)
+    v = decide("small area", det, predictive_check(3.0, 1.0, **kw), 2.0, 10.0)
+    assert not v.converged and v.confirm  # untested: fly where the estimate predicts gas
+    v = decide("small area", det, predictive_check(2.0, 60.0, **kw), 2.0, 10.0)
+    assert not v.converged and not v.confirm and "disagree" in v.reason
+
+
+def test_combined_check_does_not_let_repeated_tests_pass_a_wrong_estimate():
+    """Three hovers near a wrong estimate saw a fifth of the prediction; a fourth agreeing
+    by chance must not rescue it. Hovers near another point do not count."""
+    kw = dict(noise_floor=2.0, rel_sigma=0.5, n=30, informative_level=8.0)
+    bad = [predictive_check(12.0, 60.0, at_en=(1.0, 0.0), **kw) for _ in range(3)]
+    lucky = predictive_check(50.0, 55.0, at_en=(2.0, 0.0), **kw)
+    assert lucky.passed
+    assert not combined_check(bad + [lucky], (0.0, 0.0), radius_m=10.0).passed
+    elsewhere = combined_check(bad + [lucky], (40.0, 0.0), radius_m=10.0)
+    assert not elsewhere.informative and not elsewhere.passed
+    good = [predictive_check(o, 50.0, at_en=(1.0, 0.0), **kw) for o in (40.0, 65.0, 52.0)]
+    c = combined_check(good, (0.0, 0.0), radius_m=10.0)
+    assert c.passed and c.p_value > 0.3

@@ -285,9 +285,12 @@ def test_both_planner_rules_complete_a_mission(planner, request) -> None:
     assert result["end_reason"] == "converged"
     plans = of_type(records, "plan")
     assert len(plans) == result["iterations"] >= 1
-    assert {p["rule"] for p in plans} == {planner}
+    # the rule's own plans, plus 'confirm' (a hover to test a proposed convergence) and
+    # 'acquire' (before the first detection)
+    assert planner in {p["rule"] for p in plans} <= {planner, "confirm", "acquire"}
     # 'info' scores its choice by expected information gain; 'map' does not
-    assert all((p["expected_gain_nats"] is not None) == (planner == "info") for p in plans)
+    assert all((p["expected_gain_nats"] is not None) == (planner == "info") for p in plans
+               if p["rule"] == planner)
     s = result["source"]
     assert dist((s["east_m"], s["north_m"]), SOURCE) <= BOUND_M, s
     assert run["vehicle"].commands[-1] == "land"

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from agent.science.planner import constrain, expected_gain
+from agent.science.planner import choose_next, constrain, expected_gain, no_detection_weights
 
 
 def _gain(pred, prior, sigma, backend="numba", n=400):
@@ -52,3 +52,59 @@ def test_constrain_keeps_targets_in_the_fence_and_within_a_leg():
     (e, n), changed = constrain((10.0, 10.0), (40.0, 50.0), box, 20.0)
     assert math.hypot(e - 10, n - 10) == pytest.approx(20.0) and 0 <= n <= 40 and changed
     assert constrain((10.0, 10.0), (12.0, 11.0), box, 20.0) == ((12.0, 11.0), False)
+
+
+def _ogs_with_silent_hovers(points, wind=(2.0, 0.0), gas=None):
+    """OGS over a 30 m x 30 m site (2 m cells), constant wind (east, north m/s toward),
+    15 s hovers at `points` reading ambient (420) unless `gas` (per hover) is given."""
+    from agent.io.config import config_from_dict
+    from agent.science.ogs import OneShotGridSearch
+    from agent.science.wind import WindSeries
+
+    cfg = config_from_dict({"site": {"east_m": [0, 30], "north_m": [0, 30]},
+                            "sensor": {"ambient": 420.0},
+                            "model": {"cell_m": 2.0, "candidate_spacing_m": 2.0},
+                            "fence": {"margin_m": 5.0},
+                            "flight": {"start_waypoints": [[5, 5]]}})
+    ws = WindSeries.from_samples([0.0, 1e4], [wind[0]] * 2, [wind[1]] * 2)
+    ogs = OneShotGridSearch(cfg, 1.0, first_wind_mps=float(np.hypot(*wind)))
+    for k, (e, n) in enumerate(points):
+        t = 1.0 + 20.0 * k + np.arange(0.0, 15.0, 0.5)
+        g = np.full(t.size, 420.0) if gas is None else 420.0 + np.asarray(gas[k], float)
+        ogs.add_readings(t, np.full(t.size, e), np.full(t.size, n), g, ws)
+    return cfg, ogs
+
+
+def test_no_detection_excludes_the_sources_upwind_of_a_silent_hover():
+    """Wind toward east: a hover at (20, 15) that saw nothing rules out sources a few
+    metres west of it (their plume covered it), not those east (downwind) of it."""
+    cfg, ogs = _ogs_with_silent_hovers([(20.0, 15.0)])
+    e, n = ogs.cand_east, ogs.cand_north
+    upwind = (np.abs(n - 15.0) < 2) & (e > 12) & (e < 19)
+    downwind = (np.abs(n - 15.0) < 2) & (e > 24)
+    # a bigger leak would have been seen further: excluded harder (clipped at e^-3)
+    for release, most in ((100.0, 0.5), (500.0, 0.051)):
+        w = no_detection_weights(ogs.matrix(), ogs.east, ogs.north, release, 8.0)
+        assert w[upwind].max() < most and w[downwind].min() > 0.9
+        assert w.max() == pytest.approx(1.0)
+
+
+def test_acquire_goes_downwind_and_confirm_goes_to_where_the_estimate_predicts_gas():
+    from agent.io.config import fence_box
+
+    cfg, ogs = _ogs_with_silent_hovers([(15.0, 5.0)])
+    post = ogs.posterior()
+    for wind_east in (2.0, -2.0):
+        cfg, ogs = _ogs_with_silent_hovers([(15.0, 5.0)], wind=(wind_east, 0.0))
+        post = ogs.posterior()
+        c = choose_next("acquire", ogs, post, (15.0, 5.0), fence_box(cfg), 40.0)
+        assert c.rule == "acquire" and 0 < c.p_see <= 1
+        # every plume lies downwind of its source: the best place to meet one is downwind
+        assert (c.east_m - 15.0) * np.sign(wind_east) > 5.0
+    # a hover that saw gas 4 m east of (14, 15), wind toward east: confirm goes downwind of
+    # the estimate, within 4 m of it
+    cfg, ogs = _ogs_with_silent_hovers([(18.0, 15.0), (5.0, 5.0)], gas=[60.0, 0.0])
+    post = ogs.posterior()
+    c = choose_next("confirm", ogs, post, (5.0, 5.0), fence_box(cfg), 40.0)
+    d = math.hypot(c.east_m - post.map_east_m, c.north_m - post.map_north_m)
+    assert c.rule == "confirm" and d <= 4.0 + 1e-9 and c.east_m > post.map_east_m

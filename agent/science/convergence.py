@@ -13,13 +13,14 @@ and 2 hits, a 600-reading mission with no source detects one with probability ~2
 Convergence: the credible-region rules (small 95% area, or a stable MAP in a bounded
 area) only propose; the proposal is accepted when
   1. the leak is detected,
-  2. some hover was within `visit_m` of the estimate (a small region far from every reading
-     is the model's extrapolation, not a finding), and
-  3. a posterior-predictive check of the hovers near the estimate passes: each such
-     hover's mean excess is compared with what the MAP hypothesis predicted there, with the
-     model's own variance for a hover mean; the sum of squared standardised residuals must
-     be plausible under chi^2 (p >= `ppc_alpha`), and some hover near the estimate must
-     have seen gas (a real source is where the gas is).
+  2. the last hover was within `visit_m` of the estimate (a small region far from every
+     reading is the model's extrapolation, not a finding), and
+  3. the hovers near the estimate pass an out-of-sample posterior-predictive check: what
+     the estimate made before each hover predicted for it (at its fitted release, in the
+     wind actually flown) was large enough to test it, and together (`combined_check`)
+     they agree with what was seen. In-sample checks (residuals
+     of hovers the fit has already absorbed) passed the false convergences and failed true
+     sources, whose near-field the 2-D model gets wrong by a factor, in trial runs.
 """
 
 from __future__ import annotations
@@ -48,34 +49,6 @@ def detect(gas: np.ndarray, ambient: float, noise_floor: float, *, z: float = 4.
     return Detection(hits >= min_hits, hits, float(g.max()) if g.size else 0.0, thr)
 
 
-@dataclass(frozen=True)
-class HoverSummary:
-    """One hover: where (m), how many readings, the mean observed and predicted excess over
-    ambient (sensor units; predicted under the MAP hypothesis at its fitted release)."""
-
-    east_m: float
-    north_m: float
-    n: int
-    observed: float
-    predicted: float
-
-
-def hover_summaries(east_m, north_m, excess, predicted, max_move_m: float = 3.0
-                    ) -> list[HoverSummary]:
-    """Group time-ordered readings into hovers (consecutive readings within `max_move_m` of
-    the run's first) and average each; all arrays (k,)."""
-    e, n = np.asarray(east_m, float), np.asarray(north_m, float)
-    g, p = np.asarray(excess, float), np.asarray(predicted, float)
-    out, start = [], 0
-    for i in range(1, len(e) + 1):
-        if i == len(e) or math.hypot(e[i] - e[start], n[i] - n[start]) > max_move_m:
-            sl = slice(start, i)
-            out.append(HoverSummary(float(e[sl].mean()), float(n[sl].mean()), i - start,
-                                    float(g[sl].mean()), float(p[sl].mean())))
-            start = i
-    return out if len(e) else []
-
-
 def _chi2_sf(x: float, k: int) -> float:
     """Survival function of chi^2 with k (integer) degrees of freedom, closed form."""
     if k <= 0:
@@ -98,31 +71,66 @@ def _chi2_sf(x: float, k: int) -> float:
 @dataclass(frozen=True)
 class PredictiveCheck:
     passed: bool
-    n_hovers: int  # hovers within radius of the estimate
-    chi2: float
-    p_value: float
-    saw_gas: bool  # a nearby hover's mean excess above the detection threshold
+    informative: bool  # the prediction was large enough for the hover to test it
+    observed: float  # hover mean excess over ambient, sensor units
+    predicted: float  # what the estimate predicted for it before it was flown
+    z: float  # standardised log ratio
+    p_value: float  # two-sided, chi^2 with 1 degree of freedom
+    east_m: float = math.nan  # where the hover was (local m)
+    north_m: float = math.nan
+    from_east_m: float = math.nan  # the estimate that made the prediction (local m)
+    from_north_m: float = math.nan
 
 
-def predictive_check(hovers: list[HoverSummary], est_en: tuple[float, float], *,
-                     radius_m: float, noise_floor: float, rel_sigma: float,
-                     readings_per_sample: float, gas_threshold: float,
-                     alpha: float = 0.05) -> PredictiveCheck:
-    """Posterior-predictive test of the hovers within `radius_m` of the estimate `est_en`.
+def predictive_check(observed: float, predicted: float, *, noise_floor: float,
+                     rel_sigma: float, n: int, informative_level: float,
+                     alpha: float = 0.05, at_en: tuple[float, float] = (math.nan, math.nan),
+                     from_en: tuple[float, float] = (math.nan, math.nan)) -> PredictiveCheck:
+    """Out-of-sample posterior-predictive test of one hover near the estimate.
 
-    A hover mean of n readings has variance floor^2 / n_eff + rel_sigma^2 pred^2, n_eff =
-    n / readings_per_sample (correlated readings): the floor averages down, the model's
-    relative error (`rel_sigma`, sensor and model error together) does not."""
-    near = [h for h in hovers
-            if math.hypot(h.east_m - est_en[0], h.north_m - est_en[1]) <= radius_m]
-    chi2 = 0.0
-    for h in near:
-        n_eff = max(h.n / max(readings_per_sample, 1e-9), 1.0)
-        var = noise_floor**2 / n_eff + rel_sigma**2 * h.predicted**2
-        chi2 += (h.observed - h.predicted) ** 2 / max(var, 1e-12)
+    `predicted` is the hover's mean excess (sensor units) under the estimate made BEFORE
+    the hover (its release rate, the wind actually flown), `observed` the hover's mean
+    excess. Model errors are multiplicative, so the test is on the log ratio
+    log((obs + f) / (pred + f)), f = noise_floor (keeps it finite near zero), whose
+    standard deviation is rel_sigma (sensor and model error together; a hover of n
+    readings averages the floor noise down, not the model error). A prediction under
+    `informative_level` cannot tell a source here from one elsewhere: not informative,
+    not passed."""
+    f = max(float(noise_floor), 1e-12)
+    informative = predicted >= informative_level
+    sd = math.hypot(rel_sigma, f / math.sqrt(max(n, 1)) / max(predicted + f, f))
+    z = math.log((max(observed, 0.0) + f) / (max(predicted, 0.0) + f)) / sd
+    p = _chi2_sf(z * z, 1)
+    return PredictiveCheck(bool(informative and p >= alpha), bool(informative),
+                           float(observed), float(predicted), float(z), float(p),
+                           float(at_en[0]), float(at_en[1]), float(from_en[0]),
+                           float(from_en[1]))
+
+
+def combined_check(checks: list[PredictiveCheck], est_en: tuple[float, float], *,
+                   radius_m: float, same_m: float = 3.0, alpha: float = 0.05
+                   ) -> PredictiveCheck:
+    """Every informative out-of-sample check of a hover within `radius_m` of the estimate,
+    predicted by an estimate within `same_m` of it (the same hypothesis; m), together:
+    chi^2 = sum z^2 with one degree of freedom each. Testing again and again until one
+    hover agrees by chance would otherwise pass a wrong estimate. The result's
+    observed/predicted are the latest such check's; not informative if there is none."""
+    def near(c):
+        return (c.informative
+                and math.hypot(c.east_m - est_en[0], c.north_m - est_en[1]) <= radius_m
+                and not math.hypot(c.from_east_m - est_en[0], c.from_north_m - est_en[1])
+                > same_m)  # NaN (unknown predictor) counts as the same
+
+    near = [c for c in checks if near(c)]
+    if not near:
+        last = checks[-1] if checks else None
+        return PredictiveCheck(False, False, last.observed if last else 0.0,
+                               last.predicted if last else 0.0, 0.0, 1.0)
+    chi2 = sum(c.z * c.z for c in near)
     p = _chi2_sf(chi2, len(near))
-    saw = any(h.observed > gas_threshold for h in near)
-    return PredictiveCheck(bool(near) and p >= alpha and saw, len(near), chi2, p, saw)
+    z = math.copysign(math.sqrt(chi2), sum(c.z for c in near))
+    return PredictiveCheck(p >= alpha, True, near[-1].observed, near[-1].predicted, z, p,
+                           near[-1].east_m, near[-1].north_m)
 
 
 @dataclass(frozen=True)
@@ -135,19 +143,24 @@ class Verdict:
 def decide(proposal: str | None, detection: Detection, check: PredictiveCheck,
            nearest_reading_m: float, visit_m: float) -> Verdict:
     """Accept a convergence `proposal` (the credible-region rule's reason, or None) only
-    with a detection, a visit within `visit_m` of the estimate and a passed check."""
+    with a detection, the last hover within `visit_m` (m) of the estimate
+    (`nearest_reading_m`) and a passed check. `confirm` asks for a hover that can test it."""
     if proposal is None:
         return Verdict(False, "no proposal")
     if not detection.detected:
         return Verdict(False, f"{proposal}, but no leak detected ({detection.n_hits} "
                        "readings above the detection level)")
     if visit_m > 0 and nearest_reading_m > visit_m:
-        return Verdict(False, f"{proposal}, but the nearest hover is {nearest_reading_m:.1f} m "
+        return Verdict(False, f"{proposal}, but the last hover is {nearest_reading_m:.1f} m "
                        f"from the estimate (> {visit_m:.0f} m)", confirm=True)
+    if not check.informative:
+        return Verdict(False, f"{proposal}, but the last hover could not test the estimate "
+                       f"(predicted {check.predicted:.1f} < the informative level)",
+                       confirm=True)
     if not check.passed:
-        why = ("no hover near the estimate saw gas" if not check.saw_gas
-               else f"the readings near the estimate disagree (chi^2 {check.chi2:.1f} over "
-               f"{check.n_hovers} hovers, p {check.p_value:.3f})")
-        return Verdict(False, f"{proposal}, but {why}", confirm=not check.saw_gas)
-    return Verdict(True, f"{proposal}; {check.n_hovers} hovers near the estimate agree "
-                   f"(p {check.p_value:.2f})")
+        return Verdict(False, f"{proposal}, but the hovers near the estimate disagree with "
+                       f"it (last saw {check.observed:.1f}, predicted "
+                       f"{check.predicted:.1f}; p {check.p_value:.3f})")
+    return Verdict(True, f"{proposal}; the hovers near the estimate agree (last saw "
+                   f"{check.observed:.1f} where {check.predicted:.1f} was predicted; p "
+                   f"{check.p_value:.2f})")

@@ -4,6 +4,17 @@
 - `info`: fly to the reachable point whose next hover is expected to reduce the posterior's
   entropy the most, with predicted readings taken from the same OGS model (every
   hypothesis's predicted reading there, now, at its fitted release rate).
+- `acquire` (before the first detection, whatever the rule): fly to the reachable point
+  most likely to see the plume. Every candidate source gets a weight from an honest
+  no-detection likelihood at a nominal release `acquire_release` (a hover that saw nothing
+  where candidate j's plume would have been above the detection level makes j unlikely:
+  log w_j -= min(q Mbar_hj / threshold, 3), Mbar the hover's mean unit-release prediction),
+  and a point's score is the weighted probability that a hover there sees the plume now,
+  sum_j w_j (1 - exp(-q M_pj / threshold)) / sum_j w_j. The fitted release rate cannot do
+  this: with no gas seen it fits 0 for every candidate, so nothing is excluded.
+- `confirm` (convergence proposed but not yet tested): the point within `confirm_radius_m`
+  of the MAP where the MAP hypothesis now predicts the most gas (just downwind of it), so
+  the next hover is a sharp out-of-sample test of the estimate.
 Every target is clipped to the geofence rectangle and to the maximum leg length.
 Positions are local east/north metres.
 """
@@ -25,6 +36,7 @@ class Choice:
     rule: str
     expected_gain_nats: float | None = None
     clipped: bool = False
+    p_see: float | None = None  # 'acquire': probability the hover there sees the plume
 
 
 def clip_to_box(e: float, n: float, box) -> tuple[float, float]:
@@ -83,17 +95,66 @@ def reachable_points(cur, fence_box, max_leg_m: float, spacing_m: float) -> np.n
     return pts[d <= max_leg_m]
 
 
+def no_detection_weights(M: np.ndarray, east_m, north_m, release: float, threshold: float,
+                         max_penalty: float = 3.0) -> np.ndarray:
+    """Weights (m,) of the candidates given hovers that saw nothing: M (k, m) unit-release
+    predictions at the readings, east_m/north_m (k,) their positions (a hover = a run of
+    readings at one point); release in sensor units * m^2/s, threshold in sensor units."""
+    e, n = np.asarray(east_m, float), np.asarray(north_m, float)
+    logw = np.zeros(M.shape[1])
+    start = 0
+    for i in range(1, len(e) + 1):
+        if i == len(e) or e[i] != e[start] or n[i] != n[start]:
+            mbar = M[start:i].mean(axis=0)
+            logw -= np.minimum(release * mbar / threshold, max_penalty)
+            start = i
+    w = np.exp(logw - logw.max()) if len(logw) else logw
+    return w
+
+
+def detection_probability(cols: np.ndarray, release: float, threshold: float) -> np.ndarray:
+    """P(a hover sees the plume) from unit-release predictions `cols` (any shape)."""
+    return 1.0 - np.exp(-release * np.maximum(cols, 0.0) / threshold)
+
+
 def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[float, float],
                 fence_box, max_leg_m: float, *, hover_readings: float = 3.0,
                 lattice_m: float | None = None, top_mass: float = 0.999,
-                max_hypotheses: int = 600, seed: int = 0) -> Choice:
-    """The next waypoint under `rule` ('map' or 'info'), constrained to fence and leg."""
+                max_hypotheses: int = 600, seed: int = 0, acquire_release: float = 100.0,
+                detection_level: float | None = None) -> Choice:
+    """The next waypoint under `rule` ('map', 'info', 'acquire' or 'confirm'), constrained
+    to fence and leg. `detection_level` (sensor units above ambient) for 'acquire': default 4 noise
+    floors."""
     map_pt = (post.map_east_m, post.map_north_m)
+    if rule == "confirm":
+        ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
+        pts = np.array([map_pt] + [(map_pt[0] + r * np.cos(a), map_pt[1] + r * np.sin(a))
+                                   for r in (2.0, 4.0) for a in ang])
+        j = int(np.argmax(post.posterior.ravel()))
+        pred = ogs.predict(pts[:, 0], pts[:, 1], post)[:, j]
+        best = int(np.argmax(pred))
+        t, clipped = constrain(cur, (pts[best, 0], pts[best, 1]), fence_box, max_leg_m)
+        return Choice(t[0], t[1], "confirm", None, clipped)
+    if rule == "acquire":
+        spacing = lattice_m or max(2.0 * post.grid.spacing_m, max_leg_m / 8.0)
+        pts = reachable_points(cur, fence_box, max_leg_m, spacing)
+        if not len(pts):
+            pts = np.array([cur], dtype=float)
+        thr = detection_level or 4.0 * ogs.cfg.sensor.noise_floor
+        w = no_detection_weights(ogs.matrix(), ogs.east, ogs.north, acquire_release, thr)
+        cols = ogs.sim.sample_shifted(pts[:, 0], pts[:, 1], ogs.cand_east, ogs.cand_north)
+        p_see = detection_probability(cols, acquire_release, thr) @ w / max(w.sum(), 1e-300)
+        # a point hovered at already has told its story under this wind: the plume there
+        # now is what the weights say, so no extra rule; prefer nearer among equals
+        dist = np.hypot(pts[:, 0] - cur[0], pts[:, 1] - cur[1])
+        best = int(np.argmax(p_see - 0.01 * dist / max_leg_m))
+        t, clipped = constrain(cur, (pts[best, 0], pts[best, 1]), fence_box, max_leg_m)
+        return Choice(t[0], t[1], "acquire", None, clipped, float(p_see[best]))
     if rule == "map":
         t, clipped = constrain(cur, map_pt, fence_box, max_leg_m)
         return Choice(t[0], t[1], "map", None, clipped)
     if rule != "info":
-        raise ValueError(f"unknown planner rule {rule!r}; use 'info' or 'map'")
+        raise ValueError(f"unknown planner rule {rule!r}; use 'info', 'map' or 'acquire'")
     spacing = lattice_m or max(2.0 * post.grid.spacing_m, max_leg_m / 8.0)
     pts = reachable_points(cur, fence_box, max_leg_m, spacing)
     mp, _ = constrain(cur, map_pt, fence_box, max_leg_m)
