@@ -92,3 +92,21 @@ def test_combined_check_does_not_let_repeated_tests_pass_a_wrong_estimate():
     good = [predictive_check(o, 50.0, at_en=(1.0, 0.0), **kw) for o in (40.0, 65.0, 52.0)]
     c = combined_check(good, (0.0, 0.0), radius_m=10.0)
     assert c.passed and c.p_value > 0.3
+
+
+@pytest.mark.timeout(600)
+def test_a_mission_over_clean_air_ends_with_no_leak_detected(tmp_path):
+    """No source at all (release 0): the mission flies, acquires, never detects, and
+    reports `detected: false` with no location; the plans before a detection are 'acquire'."""
+    import json
+
+    from tests.test_mission import PlumeEnv, fly, make_cfg, make_vehicle
+
+    cfg = make_cfg(flight={"max_iterations": 3})
+    result, records, _ = fly(cfg, make_vehicle(cfg, env=PlumeEnv(rate=0.0)), tmp_path / "r")
+    assert result["detected"] is False and result["source"] is None
+    assert result["message"] == "no leak detected" and not result["converged"]
+    assert result["n_readings"] > 0 and result["detection_level"] > 0
+    assert json.loads((tmp_path / "r" / "result.json").read_text())["detected"] is False
+    plans = [r for r in records if r["type"] == "plan"]
+    assert plans and {p["rule"] for p in plans} == {"acquire"}
