@@ -75,7 +75,7 @@ def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable
         jn = int(np.clip(np.searchsorted(g.north - g.spacing_m / 2, src.north_m) - 1, 0,
                          len(g.north) - 1))
         in95 = bool(post.credible_mask(0.95)[jn, ie])
-        d = detect(np.asarray(mission.ogs.gas), post.ambient, cfg.sensor.noise_floor)
+        d = detect(np.asarray(mission.search.ogs.gas), post.ambient, cfg.sensor.noise_floor)
         max_excess, hits = d.max_excess, d.n_hits
     # an agent without detection (result.json without `detected`) reports a source always
     detected = bool(res.get("detected", res.get("source") is not None))

@@ -13,7 +13,7 @@
   sum_j w_j (1 - exp(-q M_pj / threshold)) / sum_j w_j. The fitted release rate cannot do
   this: with no gas seen it fits 0 for every candidate, so nothing is excluded.
 - `confirm` (convergence proposed but not yet tested): the point within `confirm_radius_m`
-  of the MAP where the MAP hypothesis now predicts the most gas (just downwind of it), so
+  (4 m) of the MAP where the MAP hypothesis now predicts the most gas (just downwind of it), so
   the next hover is a sharp out-of-sample test of the estimate.
 Every target is clipped to the geofence rectangle and to the maximum leg length.
 Positions are local east/north metres.
@@ -121,7 +121,8 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
                 fence_box, max_leg_m: float, *, hover_readings: float = 3.0,
                 lattice_m: float | None = None, top_mass: float = 0.999,
                 max_hypotheses: int = 600, seed: int = 0, acquire_release: float = 100.0,
-                detection_level: float | None = None) -> Choice:
+                detection_level: float | None = None, confirm_radius_m: float = 4.0
+                ) -> Choice:
     """The next waypoint under `rule` ('map', 'info', 'acquire' or 'confirm'), constrained
     to fence and leg. `detection_level` (sensor units above ambient) for 'acquire': default 4 noise
     floors."""
@@ -129,7 +130,8 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
     if rule == "confirm":
         ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
         pts = np.array([map_pt] + [(map_pt[0] + r * np.cos(a), map_pt[1] + r * np.sin(a))
-                                   for r in (2.0, 4.0) for a in ang])
+                                   for r in (confirm_radius_m / 2, confirm_radius_m)
+                                   for a in ang])
         j = int(np.argmax(post.posterior.ravel()))
         pred = ogs.predict(pts[:, 0], pts[:, 1], post)[:, j]
         best = int(np.argmax(pred))
