@@ -245,7 +245,8 @@ def cmd_fly(args) -> int:
 
     result = asyncio.run(go())
     display.close()
-    print(json.dumps({k: result.get(k) for k in ("source", "credible_area_m2", "release_rate",
+    print(json.dumps({k: result.get(k) for k in ("status", "source", "p_leak",
+                                                  "credible_area_m2", "release_rate",
                                                   "iterations", "end_reason", "converged")},
                      indent=2))
     print(f"run directory: {run_dir}")
@@ -261,7 +262,12 @@ def cmd_fly(args) -> int:
         print(f"agent fly: stopped by {name}; sent {sent}; flight log flushed to "
               f"{run_dir / 'flight.jsonl'}", file=sys.stderr)
         return on_signal.exit_code
-    return 0 if result.get("source") is not None and result.get("end_reason") in (
+    answered = result.get("status") in ("leak_detected", "no_leak_detected")
+    if result.get("status") == "no_leak_detected":
+        print("agent fly: no leak detected (p_leak "
+              f"{result.get('p_leak', 0.0):.2f}); map.png shows where a leak of "
+              f"{result.get('min_release_rate', 0.0):.3g} would have been seen", file=sys.stderr)
+    return 0 if answered and result.get("end_reason") in (
         "converged", "max_iterations", "flight_time") else 1
 
 

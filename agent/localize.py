@@ -97,8 +97,8 @@ def warm_up() -> float:
 
 def result_dict(post: Posterior, cfg: Config, **extra) -> dict:
     """The `result.json` content: the answer (`status`: leak_detected, no_leak_detected or
-    too_little_data; `detected`, `p_leak`), the estimate in local metres and WGS84 (the most
-    likely location given a leak, reported whatever the status), credible areas, rate, and
+    too_little_data; `detected`, `p_leak`), the estimate in local metres and WGS84 (`source`
+    only with a detection; `most_likely_if_leak` whatever the status), credible areas, rate, and
     the exclusion summary (fraction of the area where a leak of `min_release_rate` would have
     been seen with probability >= 0.9)."""
     origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
@@ -106,14 +106,20 @@ def result_dict(post: Posterior, cfg: Config, **extra) -> dict:
     mlat, mlon = origin.to_wgs84(post.mean_east_m, post.mean_north_m)
     out = {
         "status": post.status,
+        "message": {"leak_detected": "leak detected", "no_leak_detected": "no leak detected",
+                    "too_little_data": "too little data"}.get(post.status, post.status),
         "detected": post.detected,
         "p_leak": post.p_leak,
         "detect_threshold": post.detect_p,
         "min_release_rate": post.min_release_rate,
         "excluded_area_fraction_90": post.excluded_fraction(0.9),
         "n_observations": post.n_observations,
-        "source": {"east_m": post.map_east_m, "north_m": post.map_north_m, "lat": lat,
-                   "lon": lon},
+        # no point estimate without a detection: the most likely place given a leak is kept
+        # apart, for whoever wants it
+        "source": ({"east_m": post.map_east_m, "north_m": post.map_north_m, "lat": lat,
+                    "lon": lon} if post.detected else None),
+        "most_likely_if_leak": {"east_m": post.map_east_m, "north_m": post.map_north_m,
+                                "lat": lat, "lon": lon},
         "posterior_mean": {"east_m": post.mean_east_m, "north_m": post.mean_north_m,
                            "lat": mlat, "lon": mlon},
         "credible_area_m2": {"50": post.area50_m2, "95": post.area95_m2},

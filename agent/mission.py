@@ -389,7 +389,7 @@ class Mission:
         choice = self.search.next_target(self._here(), self.fence.box, self.s.iteration)
         self.log.append("plan", self._now(), rule=choice.rule, east_m=choice.east_m,
                         north_m=choice.north_m, expected_gain_nats=choice.expected_gain_nats,
-                        clipped=choice.clipped)
+                        clipped=choice.clipped, p_see=choice.p_see)
         return (choice.east_m, choice.north_m)
 
     async def _fly_to(self, target: tuple[float, float]) -> None:
@@ -526,6 +526,8 @@ class Mission:
             self.log.append("event", self._now(), kind="confirm", reason=v.reason,
                             nearest_reading_m=v.nearest_reading_m,
                             target=[post.map_east_m, post.map_north_m])
+        elif v.reason:  # proposed, but the check disagrees: search on
+            self.log.append("event", self._now(), kind="not_converged", reason=v.reason)
         # the budget holds even when min_iterations >= max_iterations
         if self.s.iteration >= f.max_iterations:
             raise MissionEnd("max_iterations", f"{f.max_iterations} iterations done")
@@ -585,8 +587,9 @@ class Mission:
                      sensor=self.sensor.counts(),
                      waypoints=[list(w) for w in self.s.waypoints],
                      wind_calibration=self.search.calibration_summary())
-        if post is None:
-            result = {"source": None, **extra}
+        if post is None:  # not one reading: nothing to answer with
+            result = {"source": None, "status": "too_little_data", "detected": False,
+                      "message": "no readings", **extra}
             (self.run_dir / "result.json").write_text(json.dumps(result, indent=2))
         else:
             meas = measurements_from_log(records)

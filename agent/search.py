@@ -21,6 +21,7 @@ import numpy as np
 from agent.io.config import Config
 from agent.io.flightlog import measurements_from_log
 from agent.io.measurements import Measurements
+from agent.science import convergence
 from agent.science.ogs import OneShotGridSearch, Posterior
 from agent.science.planner import Choice, choose_next
 from agent.science.wind import WindCalibration, WindSeries, WindTracker
@@ -106,9 +107,11 @@ class Search:
         self.ogs: OneShotGridSearch | None = None
         self.post: Posterior | None = None
         self.map_history: list[tuple[float, float]] = []
-        self.confirm = False  # the next target is the estimate itself (rule map)
+        self.confirm = False  # the next target tests the estimate (rule confirm)
         self._apw: list[AutopilotWind] = []
         self._windows: list = []  # closed wind windows awaiting the history (close_wind)
+        self._before: tuple[Posterior | None, int, int] = (None, 0, 0)  # before the hover
+        self.tests: list[convergence.PredictiveCheck] = []  # out-of-sample hover checks
 
     # ---- read -------------------------------------------------------------------------
     def add_attitude(self, samples: list[tuple[Attitude, Velocity | None]]) -> None:
@@ -205,10 +208,35 @@ class Search:
         """Advance the simulation to the latest reading and score every candidate."""
         if self.ogs is None:
             self.ogs = start_ogs(self.cfg, float(t_s[0]), self.wind, self.backend)
+        # the estimate this hover tests, and where its readings and windows start
+        self._before = (self.post, self.ogs.n, self.ogs.n_observations)
         self.ogs.add_readings(t_s, east_m, north_m, gas, self.wind)
         self.post = self.ogs.posterior()
         self.map_history.append((self.post.map_east_m, self.post.map_north_m))
+        self._test_last_hover()
         return self.post
+
+    def detection(self) -> convergence.Detection:
+        """Leak detected so far (agent.science.convergence.detect on every reading)."""
+        gas = np.asarray(self.ogs.gas if self.ogs is not None else [])
+        amb = self.post.ambient if self.post is not None else 0.0
+        return convergence.detect(gas, amb, self.cfg.sensor.noise_floor)
+
+    def _test_last_hover(self) -> None:
+        """Out-of-sample check of the last hover: what the estimate before it predicted
+        there (its fitted release, the wind actually flown) against what it saw."""
+        o, post, (prev, k0, w0) = self.ogs, self.post, self._before
+        if prev is None or o.n <= k0 or o.n_observations <= w0:
+            return
+        j = int(np.argmax(prev.posterior.ravel()))
+        pred = float(prev.release_scale.ravel()[j] * o.matrix()[w0:, j].mean())
+        obs = float(np.mean(o.gas[k0:]) - post.ambient)
+        floor = self.cfg.sensor.noise_floor
+        self.tests.append(convergence.predictive_check(
+            obs, pred, noise_floor=floor, n=o.n - k0, at_en=(o.east[-1], o.north[-1]),
+            from_en=(prev.map_east_m, prev.map_north_m),
+            rel_sigma=math.hypot(self.cfg.sensor.noise_fraction, self.cfg.model.model_error),
+            informative_level=4.0 * floor))
 
     # ---- converged? -------------------------------------------------------------------
     def verdict(self, iteration: int) -> Verdict:
@@ -226,25 +254,35 @@ class Search:
                 why = f"MAP stable within {f.converge_tol_m} m for {f.converge_updates} updates"
         if why is None:
             return Verdict()
-        # a small credible region far from every reading is the model's extrapolation,
-        # not yet a finding (false convergences seen in evaluation): look there first
-        near = float(np.hypot(np.asarray(self.ogs.east) - post.map_east_m,
-                              np.asarray(self.ogs.north) - post.map_north_m).min())
-        if f.converge_visit_m <= 0 or near <= f.converge_visit_m:
-            return Verdict(converged=True, reason=why, nearest_reading_m=near)
-        self.confirm = True
-        return Verdict(confirm=True, reason=why, nearest_reading_m=near)
+        # the rule only proposes: agent.science.convergence decides (detection, a visit,
+        # out-of-sample checks of the hovers near the estimate by the same hypothesis)
+        o = self.ogs
+        near = float(np.hypot(np.asarray(o.east) - post.map_east_m,
+                              np.asarray(o.north) - post.map_north_m).min())
+        last = math.hypot(o.east[-1] - post.map_east_m, o.north[-1] - post.map_north_m)
+        check = convergence.combined_check(self.tests, (post.map_east_m, post.map_north_m),
+                                           radius_m=f.converge_visit_m,
+                                           same_m=max(f.converge_tol_m, 1.0))
+        v = convergence.decide(why, self.detection(), check, last, f.converge_visit_m)
+        self.confirm = v.confirm
+        return Verdict(converged=v.converged, confirm=v.confirm, reason=v.reason,
+                       nearest_reading_m=near)
 
     # ---- plan -------------------------------------------------------------------------
     def next_target(self, here: tuple[float, float], fence_box, iteration: int,
                     rule: str | None = None) -> Choice:
-        """The next waypoint from `here` by `rule` (flight.planner by default; the estimate
-        itself after a `confirm` verdict)."""
+        """The next waypoint from `here` by `rule` (flight.planner by default; 'confirm'
+        after a verdict that asks for a test of the estimate; 'acquire' before the first
+        detection)."""
         f = self.cfg.flight
-        rule = "map" if self.confirm else (rule or f.planner)
+        rule = "confirm" if self.confirm else (rule or f.planner)
+        if not self.detection().detected:  # no plume seen yet: go where it likely is
+            rule = "acquire"
         self.confirm = False
+        visit = f.converge_visit_m if f.converge_visit_m > 0 else 4.0
         return choose_next(rule, self.ogs, self.post, here, fence_box, f.max_leg_m,
-                           hover_readings=max(f.hover_s / 5.0, 1.0), seed=iteration)
+                           hover_readings=max(f.hover_s / 5.0, 1.0), seed=iteration,
+                           confirm_radius_m=min(4.0, 0.8 * visit))
 
     # ---- from a log -------------------------------------------------------------------
     @classmethod
