@@ -21,7 +21,6 @@ compute is free); `--clock wall` runs it at 20x wall time.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import csv
 import dataclasses
@@ -34,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.io.args import ArgParser, choice_list
 from agent.io.config import load_config
 from agent.io.geo import Origin
 from agent.mission import Mission
@@ -175,14 +175,20 @@ def _progress(total: int):
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sim-harness evaluate", description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", default="0-9", help="e.g. 0-49 or 1,4,7")
-    ap.add_argument("--rules", default="info,map", help="waypoint rules, comma separated")
+    ap = ArgParser(prog="sim-harness evaluate", description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", default="0-9",
+                    help="trial seeds (leak position, wind, noise): e.g. 0-49 or 1,4,7")
+    ap.add_argument("--rules", default="info,map", type=choice_list(("info", "map"), "rules"),
+                    help="waypoint rules to score, comma separated (info, map)")
     ap.add_argument("--truth", default="turbulent", choices=PLUME_KINDS,
                     help="the in-process vehicle's ground-truth plume")
-    ap.add_argument("--wind", default="variable", choices=("none", "constant", "variable"))
-    ap.add_argument("--config", default="configs/site_default.yaml")
-    ap.add_argument("--out", default=f"runs/eval-{time.strftime('%Y%m%d-%H%M%S')}")
+    ap.add_argument("--wind", default="variable", choices=("none", "constant", "variable"),
+                    help="the truth's wind schedule (variable: the paper's, redrawn every 30 s)")
+    ap.add_argument("--config", default="configs/site_default.yaml",
+                    help="the agent's site config")
+    ap.add_argument("--out", default=f"runs/eval-{time.strftime('%Y%m%d-%H%M%S')}",
+                    help="output directory: summary.json, summary.md, trials.csv, one run "
+                    "directory per trial")
     ap.add_argument("--workers", type=int, default=2, help="processes (1 = in this process)")
     ap.add_argument("--clock", default="lockstep", choices=("lockstep", "wall"),
                     help="vehicle clock: lockstep (0.1 s per agent call: reproducible, "
@@ -192,17 +198,15 @@ def main(argv: list[str] | None = None) -> int:
         seeds = parse_seeds(args.seeds)
     except ValueError as e:
         ap.error(str(e))
-    rules = [r.strip() for r in args.rules.split(",") if r.strip()]
-    if not rules or any(r not in ("info", "map") for r in rules):
-        ap.error(f"--rules {args.rules!r}: use info, map or info,map")
+    rules = list(args.rules)
     if args.workers < 1:
         ap.error(f"--workers {args.workers}: use 1 or more")
     try:
         load_config(args.config)
     except (OSError, ValueError) as e:
         ap.error(f"--config: {e}")
+    ap.out_dir(args.out)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     jobs = [(s, r) for s in seeds for r in rules]
     kw = dict(config=args.config, out=str(out), wind=args.wind,
               lockstep=args.clock == "lockstep", truth=args.truth)
