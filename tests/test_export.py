@@ -80,8 +80,9 @@ def test_readings_csv_round_trips_to_the_same_estimate(run_dir, exported, tmp_pa
     assert b["n_readings"] == a["n_readings"]
     # same readings, same wind at every reading: the same most probable cell; the wind between
     # hovers is interpolated from readings instead of held per window, hence the tolerances
-    assert math.hypot(b["source"]["east_m"] - a["source"]["east_m"],
-                      b["source"]["north_m"] - a["source"]["north_m"]) <= 1.0
+    sa, sb = a["most_likely_if_leak"], b["most_likely_if_leak"]  # (`source` once detected)
+    assert b["status"] == a["status"]
+    assert math.hypot(sb["east_m"] - sa["east_m"], sb["north_m"] - sa["north_m"]) <= 1.0
     assert b["credible_area_m2"]["95"] == pytest.approx(a["credible_area_m2"]["95"], rel=0.25)
     assert b["release_rate"] == pytest.approx(a["release_rate"], rel=0.25)
 
@@ -121,7 +122,8 @@ def test_geojson_structure_and_content(run_dir, exported) -> None:
     lon, lat = pt["geometry"]["coordinates"]
     assert abs(lat - ORIGIN[0]) < 0.01 and abs(lon - ORIGIN[1]) < 0.01  # not swapped
     e, n = origin.to_local(lat, lon)
-    assert (e, n) == pytest.approx((res["source"]["east_m"], res["source"]["north_m"]), abs=1e-3)
+    src = res["source"] or res["most_likely_if_leak"]  # named so when no leak was detected
+    assert (e, n) == pytest.approx((src["east_m"], src["north_m"]), abs=1e-3)
 
     # regions: 50% inside 95%, areas and probability match the posterior they came from
     with np.load(run_dir / "posterior.npz") as z:

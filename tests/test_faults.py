@@ -44,7 +44,9 @@ SCENARIO = {
     "wind": {"kind": "constant", "speed_mps": 2.0, "toward_deg": 90.0},
     "sensor": {"ambient": 420.0, "noise_fraction": 0.1, "noise_floor": 2.0, "rate_hz": 2.0},
     "plume": {"cell_m": 2.0, "margin_m": 10.0, "spinup_s": 60.0},
-    "vehicle": {"flavour": "px4", "east_m": 5.0, "north_m": 5.0, "speedup": 20.0},
+    # ArduCopter: its gotos are DO_REPOSITION commands, which the faults count and deny
+    # (on PX4 the agent streams offboard setpoints instead: tests/test_px4_sitl.py)
+    "vehicle": {"flavour": "ardupilot", "east_m": 5.0, "north_m": 5.0, "speedup": 20.0},
 }
 DO_REPOSITION = 192  # MAV_CMD_DO_REPOSITION: what MAVSDK's goto_location sends
 NORMAL_ENDS = ("converged", "max_iterations")
@@ -114,7 +116,7 @@ def test_link_drop_then_back_resumes_the_mission(tmp_path) -> None:
     assert_safe(r, NORMAL_ENDS, mode="LAND")
     lost, back = events(r, "link_lost"), events(r, "link_restored")
     assert len(lost) == 1 and len(back) == 1
-    assert back[0]["mode"] == lost[0]["mode"] == "AUTO.LOITER"  # PX4's, after a reposition
+    assert back[0]["mode"] == lost[0]["mode"] == "GUIDED"  # the agent's own
     assert back[0]["inside"] is True
     assert r["agent_exit_code"] == 0
 
@@ -122,7 +124,7 @@ def test_link_drop_then_back_resumes_the_mission(tmp_path) -> None:
 def test_link_drop_too_long_ends_without_commands(tmp_path) -> None:
     r = fly_with(tmp_path, [{"kind": "link_drop", "t_s": 6.0}],
                  link={"reconnect_timeout_s": 2.0})
-    assert_safe(r, "link_lost", mode="HOLD")  # the scripted vehicle has no failsafe of its own
+    assert_safe(r, "link_lost", mode="GUIDED")  # no GCS failsafe configured: it holds
     (lost,) = events(r, "link_lost")
     assert commands_after(r, lost["t_s"]) == []
     assert r["vehicle_state"]["up_m"] > 2.0  # still in the air, left to the autopilot
@@ -163,13 +165,13 @@ def test_ignored_goto_is_retried_and_the_mission_goes_on(tmp_path) -> None:
 
 
 def test_pilot_mode_switch_ends_agent_control(tmp_path) -> None:
-    r = fly_with(tmp_path, [{"kind": "pilot_mode", "t_s": 6.0, "params": {"mode": "POSCTL"}}])
-    assert_safe(r, "pilot_override", mode="POSCTL")
+    r = fly_with(tmp_path, [{"kind": "pilot_mode", "t_s": 6.0, "params": {"mode": "LOITER"}}])
+    assert_safe(r, "pilot_override", mode="LOITER")
     (end,) = events(r, "end")
     assert commands_after(r, r["fault_t_s"]) == [] or all(
         c["t_s"] < end["t_s"] for c in commands_after(r, r["fault_t_s"]))
     assert commands_after(r, end["t_s"]) == []
-    assert r["final_mode"] == "POSCTL" and r["agent_exit_code"] == 1
+    assert r["final_mode"] == "LOITER" and r["agent_exit_code"] == 1
 
 
 # --- battery, GPS ----------------------------------------------------------------------------

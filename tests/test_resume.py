@@ -137,7 +137,7 @@ def test_sigterm_sends_hold_flushes_and_exits_nonzero(tmp_path) -> None:
     assert result["end_reason"] == "signal" and result["end_action"] == "hold"
     assert [r for r in records if r["type"] == "command"][-1]["kind"] == "hold"
     state = json.loads((run_dir / "vehicle_state.json").read_text())
-    assert state["mode"] == "HOLD" and state["up_m"] > 2.0
+    assert state["mode"] == "BRAKE" and state["up_m"] > 2.0  # ArduCopter's hold (MAVSDK hold())
 
 
 def test_second_sigint_exits_at_once() -> None:

@@ -202,11 +202,15 @@ def estimate_geojson(run: Run) -> dict:
     origin = Origin(run.cfg.site.origin.lat, run.cfg.site.origin.lon)
     feats = []
     res = run.result
-    src = res.get("source")
+    # without a detection there is no estimate, but GIS users still see where a leak would
+    # most likely be, named as such
+    src = res.get("source") or res.get("most_likely_if_leak")
+    name = ("leak estimate (most probable source cell)" if res.get("source") else
+            "no leak detected: the most probable source cell if there is one")
     if src:
         feats.append({"type": "Feature", "geometry": {
             "type": "Point", "coordinates": _lonlat(origin, [(src["east_m"], src["north_m"])])[0]},
-            "properties": {"name": "leak estimate (most probable source cell)",
+            "properties": {"name": name,
                            "east_m": src["east_m"], "north_m": src["north_m"],
                            "release_rate": res.get("release_rate"),
                            "release_rate_units": res.get("release_rate_units"),
