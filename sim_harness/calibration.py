@@ -31,13 +31,13 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from agent.io.measurements import Measurements
 
+from .executors import process_pool
 from .experiments import FULL, OfflineSpec, make_flight, model_config
 from .scenario import PLUME_KINDS
 
@@ -170,7 +170,7 @@ def run(truths: Sequence[str], seeds: Sequence[int], out: Path | None,
     t0 = time.perf_counter()
     jobs = [(t, s) for t in truths for s in seeds]
     if workers > 1:
-        with ProcessPoolExecutor(workers) as ex:
+        with process_pool(workers) as ex:
             rows = list(ex.map(trial, *zip(*[(spec, t, s, cache) for t, s in jobs],
                                            strict=True)))
     else:

@@ -28,7 +28,7 @@ import json
 import math
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +39,7 @@ from agent.io.geo import Origin
 from agent.mission import Mission
 from agent.science.convergence import detect
 
+from .executors import process_pool
 from .inprocess import InProcessVehicle
 from .scenario import PLUME_KINDS, PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
 
@@ -217,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append(one_trial(s, r, **kw))
                 bar.update()
         else:
-            with ProcessPoolExecutor(args.workers) as ex:
+            with process_pool(args.workers) as ex:
                 futs = [ex.submit(one_trial, s, r, **kw) for s, r in jobs]
                 for fut in as_completed(futs):
                     rows.append(fut.result())

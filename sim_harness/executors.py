@@ -3,9 +3,19 @@ current process (`SerialExecutor`: tests, debugging), or a Dask cluster (`cluste
 
 from __future__ import annotations
 
+import multiprocessing
+import os
 from collections.abc import Iterator
-from concurrent.futures import Executor, Future
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from contextlib import contextmanager
+
+
+def process_pool(workers: int | None = None) -> ProcessPoolExecutor:
+    """A local pool of `workers` processes (default: one per core) started by a fork server:
+    a plain fork() of a process whose numba kernels already ran on OpenMP threads kills the
+    child ('fork() called from a process already using GNU OpenMP')."""
+    return ProcessPoolExecutor(workers or os.cpu_count() or 1,
+                               mp_context=multiprocessing.get_context("forkserver"))
 
 
 class SerialExecutor(Executor):

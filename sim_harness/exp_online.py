@@ -58,10 +58,9 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
-import os
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -73,7 +72,7 @@ from agent.io.config import Config, config_from_dict
 from agent.io.measurements import Measurements
 from agent.science.wind import WindSeries
 
-from .executors import cluster
+from .executors import cluster, process_pool
 from .experiments import method_kwargs as offline_method_kwargs
 from .methods import NAMES, Site, make
 from .scenario import (
@@ -372,7 +371,7 @@ def run(spec: OnlineSpec, out: str | Path | None = None, executor: Executor | No
     """Run every trial of `spec` through `executor` (default: a process pool of `workers`,
     default the cores); write trials.csv, summary.md and the plots into `out` if given."""
     own = executor is None
-    ex = executor or ProcessPoolExecutor(workers or os.cpu_count() or 1)
+    ex = executor or process_pool(workers)
     t0 = time.perf_counter()
     try:
         futs = [ex.submit(run_trial, spec, *p) for p in trial_plan(spec)]

@@ -45,10 +45,9 @@ import dataclasses
 import itertools
 import json
 import math
-import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,6 +56,7 @@ import numpy as np
 from agent.io.args import ArgParser, choice_list, progress
 from agent.io.measurements import Measurements
 
+from .executors import process_pool
 from .experiments import SUCCESS_M, OfflineSpec, make_flight, model_config
 from .methods import Site, make
 
@@ -207,7 +207,7 @@ def run(spec: TuningSpec, out: str | Path | None = None, executor: Executor | No
     if bad:
         raise ValueError(f"no grid for {bad}")
     own = executor is None
-    ex = executor or ProcessPoolExecutor(workers or os.cpu_count() or 1)
+    ex = executor or process_pool(workers)
     t0 = time.perf_counter()
     grids = {m: settings_grid(m, spec.grids[m]) for m in spec.methods}
     try:

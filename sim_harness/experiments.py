@@ -64,10 +64,9 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
-import os
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -77,7 +76,7 @@ from agent.io.args import ArgParser, choice_list, parse_seeds, progress
 from agent.io.config import Config, config_from_dict
 from agent.io.measurements import Measurements
 
-from .executors import cluster
+from .executors import cluster, process_pool
 from .methods import NAMES, BayesOptMethod, OGSMethod, Site, make
 from .scenario import (
     PLUME_KINDS,
@@ -350,7 +349,7 @@ def run(spec: OfflineSpec, out: str | Path | None = None, executor: Executor | N
     setups = [setup_for(spec, exp, cond, fac, m) for _, exp, cond, fac, m in plan]
     fits = list(dict.fromkeys((p[0], p[4], su) for p, su in zip(plan, setups, strict=True)))
     own = executor is None
-    ex = executor or ProcessPoolExecutor(workers or os.cpu_count() or 1)
+    ex = executor or process_pool(workers)
     t0 = time.perf_counter()
     try:
         fkeys = list(dict.fromkeys((s, *su.flight) for s, _, su in fits))

@@ -91,7 +91,9 @@ def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
     r = runs["mission"]
     assert r["agent_exit_code"] == 0, (r.get("end_reason"), r.get("end_message"))
     assert r["end_reason"] in ("converged", "max_iterations")
-    assert r["iterations"] >= 1 and r["source"] is not None
+    # an answer from the readings: a source, or "no leak detected" with the most likely cell
+    assert r["iterations"] >= 1 and r.get("most_likely_if_leak") is not None
+    assert r.get("status") in ("leak_detected", "no_leak_detected")
     modes = [m for _, m in _modes(r, armed_only=True)]
     # take-off in PX4's own modes (a 1 Hz HEARTBEAT may miss the short AUTO.LOITER between
     # take-off and OFFBOARD), the search in OFFBOARD only, then the land end action
