@@ -18,7 +18,8 @@ import time
 import numba
 import numpy as np
 
-from agent.science.fluid import Grid, TurbulentPlume, UniformWindPlume, choose_dt
+from agent.science.fluid import Grid, UniformWindPlume, choose_dt
+from sim_harness.truth.turbulent import TurbulentPlume
 
 WIND = (2.5, 1.5)  # m/s
 DIFFUSIVITY = 1.0  # m^2/s

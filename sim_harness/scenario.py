@@ -4,7 +4,7 @@ A scenario YAML (see configs/scenario_default.yaml) says where the leak is, how 
 releases, how the wind blows (none, constant, or variable as in the paper: the direction
 redrawn uniformly within +-spread every `redraw_s`), and how the sensor reads. The truth
 plume (`plume.kind`) is never the agent's own uniform-wind model:
-  turbulent (default)  `agent.science.fluid.TurbulentPlume`: Stam's full velocity step with
+  turbulent (default)  `sim_harness.truth.turbulent.TurbulentPlume`: Stam's full velocity step with
                        small-scale turbulence, BFECC density advection;
   semi_lagrangian      the same with Stam's plain semi-Lagrangian density step (more
                        numerical, direction-dependent crosswind diffusion);
@@ -29,9 +29,10 @@ import numpy as np
 import yaml
 
 from agent.io.config import _build
-from agent.science.fluid import Grid, TurbulentPlume, choose_dt
+from agent.science.fluid import Grid, choose_dt
 
 from .puff import FilamentPlume
+from .truth.turbulent import TurbulentPlume
 
 
 @dataclass(frozen=True)

@@ -8,9 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from agent.science.fluid import Grid, TurbulentPlume
+from agent.science.fluid import Grid
 from sim_harness.puff import FilamentPlume
 from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
+from sim_harness.truth.turbulent import TurbulentPlume
 
 BIG = Grid(240, 240, 0.5, -60.0, -60.0)  # 120 m x 120 m, centred on the source (0, 0)
 

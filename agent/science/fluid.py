@@ -7,16 +7,11 @@ sensor units above ambient (e.g. ppm); a point source of rate q (sensor units * 
 adds mass q*dt per step; D is an eddy diffusivity (m^2/s). Edges are open: gas leaves the
 domain and the outside is clean air (zero ghost cells).
 
-Two simulators share one interface (step, advance_to, sample, field, mass, set_field,
-get_state/from_state):
-
-* `UniformWindPlume` -- the agent's model: spatially uniform wind, exact transport by
-  integer shifts plus a sub-cell frame offset, explicit separable diffusion (or Stam's
-  implicit one). Shift invariant, so one run serves every candidate source
-  (`sample_shifted`, the One-shot Grid Search read).
-* `TurbulentPlume` -- ground truth for the simulator harness: Stam's full velocity step on
-  a random perturbation around the uniform wind; density advected by BFECC-corrected
-  semi-Lagrangian steps (default) or by Stam's plain semi-Lagrangian step.
+`UniformWindPlume` is the agent's model: spatially uniform wind, exact transport by integer
+shifts plus a sub-cell frame offset, explicit separable diffusion (or Stam's implicit one).
+Shift invariant, so one run serves every candidate source (`sample_shifted`, the One-shot
+Grid Search read). Its base `Plume` (step, advance_to, sample, field, mass, set_field) is
+shared with the harness's ground truth, `sim_harness.truth.turbulent.TurbulentPlume`.
 
 Implicit diffusion uses Jacobi sweeps (the authors' solver, also vectorisable in numpy);
 the sweep count comes from a tolerance, see `diffusion_sweeps`. The uniform-wind model's
@@ -29,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
@@ -46,8 +41,6 @@ MAX_SWEEPS = 2000
 EXPLICIT_MAX_A = 0.25
 #: Diffusion schemes of `UniformWindPlume`.
 DIFFUSION_SCHEMES = ("explicit", "implicit")
-#: Density advection schemes of `TurbulentPlume`.
-DENSITY_ADVECTION = ("bfecc", "semi_lagrangian")
 
 WindFn = Callable[[float], tuple[float, float]]
 
@@ -163,8 +156,10 @@ def _kernels(backend: str) -> ModuleType:
     raise ValueError(f"backend must be 'numba' or 'reference', not {backend!r}")
 
 
-class _Plume:
-    """Shared state and interface: grid, source, time keeping, padded density field."""
+class Plume:
+    """Shared state and interface of the agent's model and the harness's ground truth
+    (`sim_harness.truth.turbulent.TurbulentPlume`): grid, source, time keeping, padded
+    density field."""
 
     def __init__(
         self, grid: Grid, source_east_m: float, source_north_m: float, release_rate: float,
@@ -236,38 +231,8 @@ class _Plume:
                               np.ascontiguousarray(fy).ravel(), out)
         return out.reshape(e.shape)
 
-    def _base_state(self) -> dict:
-        return {
-            "kind": type(self).__name__,
-            "grid": asdict(self.grid),
-            "source_east_m": self.source_east_m,
-            "source_north_m": self.source_north_m,
-            "release_rate": self.release_rate,
-            "diffusivity_m2ps": self.diffusivity_m2ps,
-            "dt_s": self.dt_s,
-            "t0_s": self.t0_s,
-            "n_steps": self.n_steps,
-            "backend": self.backend,
-            "diffusion_tol": self.diffusion_tol,
-            "c": self._c[1:-1, 1:-1].copy(),
-        }
 
-    @staticmethod
-    def _base_kwargs(state: dict) -> dict:
-        return {
-            "grid": Grid(**state["grid"]),
-            "source_east_m": state["source_east_m"],
-            "source_north_m": state["source_north_m"],
-            "release_rate": state["release_rate"],
-            "diffusivity_m2ps": state["diffusivity_m2ps"],
-            "dt_s": state["dt_s"],
-            "t0_s": state["t0_s"],
-            "backend": state["backend"],
-            "diffusion_tol": state["diffusion_tol"],
-        }
-
-
-class UniformWindPlume(_Plume):
+class UniformWindPlume(Plume):
     """Plume from one point source in a spatially uniform, time-varying wind: the agent's model.
 
     Transport is exact (no numerical diffusion): the field is stored in a frame offset from
@@ -383,244 +348,3 @@ class UniformWindPlume(_Plume):
         (n_north, n_east) (e.g. an initial puff); resets the frame offset to 0."""
         self._c[1:-1, 1:-1] = c
         self._r_e = self._r_n = 0.0
-
-    def get_state(self) -> dict:
-        """Checkpoint: floats, the grid as a dict, and `c` = the STORED-frame field."""
-        state = self._base_state()
-        state.update(r_east_m=self._r_e, r_north_m=self._r_n, diffusion=self.diffusion)
-        return state
-
-    @classmethod
-    def from_state(cls, state: dict) -> UniformWindPlume:
-        """Rebuild a simulator from `get_state()` output."""
-        # checkpoints written before the explicit scheme existed were implicit
-        sim = cls(**cls._base_kwargs(state), diffusion=state.get("diffusion", "implicit"))
-        sim._c[1:-1, 1:-1] = state["c"]
-        sim._r_e = float(state["r_east_m"])
-        sim._r_n = float(state["r_north_m"])
-        sim.n_steps = int(state["n_steps"])
-        return sim
-
-
-class TurbulentPlume(_Plume):
-    """Ground-truth plume: Stam's full velocity step on a random perturbation of the wind.
-
-    Velocity u = W(t) + u' (m/s): W the uniform wind passed to `step`, u' a perturbation with
-    zero-gradient (open) ghost cells, evolved per step by Stam's vel_step:
-      add force: u' := rho*u' + sigma*sqrt(1 - rho^2)*g_n, rho = exp(-dt/T)  (random kick and
-        relaxation: an Ornstein-Uhlenbeck process of rms sigma and correlation time T),
-      diffuse u' (viscosity nu, implicit), project, self-advect u' by W + u', project.
-    g_n is a fresh random divergence-free field per step, unit rms per component: the curl of
-    a Gaussian random stream function with correlation exp(-r^2 / (2 L^2)) (periodic over the
-    grid; seeded numpy Generator). So, but for viscosity, numerical diffusion, self-advection
-    and the edges, u' is a stationary Gaussian field with rms sigma = turbulence_mps per
-    component and spatial correlation length L = turbulence_length_m, carried by the wind
-    (frozen turbulence) and decorrelating with time constant T = turbulence_time_s in the
-    frame moving with the wind (measured rms of u': 0.23..0.30 m/s for sigma = 0.3 m/s,
-    W = 2 m/s, 1 m cells). It starts stationary (u' = sigma*g_0, no spin-up). Pressure:
-    Jacobi, warm-started, `pressure_sweeps` per projection (approximate, like Stam's 20
-    Gauss-Seidel sweeps; the forcing itself is divergence-free).
-    Density, per step: advection by the full u (clean air flows in, see below), emit q*dt at
-    source + W*dt/2, implicit diffusion with D. With turbulence_mps = 0 the perturbation
-    stays identically zero and is not computed.
-
-    Density advection, `density_advection` (the velocity self-advection is always Stam's):
-      "bfecc" (default): BFECC (back and forth error compensation and correction; Dupont &
-        Liu 2003, Kim et al. 2005) around Stam's step, limited to the min/max of the old field
-        over the bilinear stencil (Selle et al. 2008; `fluid_kernels.advect_bfecc`). Why: so
-        that the stated diffusivity D means what it says, independent of the wind direction.
-        Plain semi-Lagrangian advection adds f(1-f) cell^2 of variance per step and axis (f the
-        sub-cell fraction moved per step along that axis), a numerical diffusivity
-        f(1-f) cell^2/(2 dt) ~ |u_axis| cell/2 whose crosswind part depends on the wind's
-        angle to the grid: none along an axis, 0.62 m^2/s at 45 deg (2.5 m/s, 1 m cells,
-        dt = 1/6 s). BFECC cancels that first-order smoothing; the limiter keeps the step
-        free of new extrema, so c >= 0 exactly.
-      "semi_lagrangian": Stam's original step, d := d0 read bilinearly at x - u*dt.
-    Measured crosswind D_match (the D at which the exact-transport `UniformWindPlume` has the
-    same time-averaged crosswind variance) for D = 1 m^2/s, 2.5 m/s, 1 m cells, 8..60 m
-    downwind:
-      no turbulence:        bfecc 0.96..1.00 at 0, 22.5, 30 and 45 deg;
-                            semi_lagrangian 1.01..1.06 at 0 deg, 1.44 at 22.5 deg,
-                            1.57..1.62 at 45 deg;
-      turbulence 0.3 m/s:   bfecc 1.10..1.17 at 0 deg, 1.08..1.20 at 45 deg (the excess over 1
-                            is dispersion by u' itself, the same in every direction);
-                            semi_lagrangian 1.26..1.27 at 0 deg, 1.73..1.86 at 45 deg.
-    Neither scheme conserves mass exactly: semi-Lagrangian steps not where u' keeps residual
-    divergence, the BFECC limiter not where it clips (next to the source, sharp features).
-    Measured mass errors: bfecc <= 0.16% without and <= 0.30% with turbulence (SL <= 1.3%);
-    the mean flux through sections downwind is within 1.1% of q. Cost: three bilinear passes
-    instead of one, ~0.4 ms more per step on 160 x 160 cells (about +12%, see
-    `sim_harness.bench_fluid`).
-    """
-
-    def __init__(
-        self, grid: Grid, source_east_m: float, source_north_m: float, release_rate: float,
-        diffusivity_m2ps: float, dt_s: float, t0_s: float = 0.0, backend: str = "numba",
-        turbulence_mps: float = 0.3, turbulence_length_m: float = 8.0,
-        turbulence_time_s: float = 5.0, viscosity_m2ps: float = 0.5, seed: int = 0,
-        pressure_sweeps: int = 40, diffusion_tol: float = DIFFUSION_TOL,
-        density_advection: str = "bfecc",
-    ) -> None:
-        super().__init__(grid, source_east_m, source_north_m, release_rate, diffusivity_m2ps,
-                         dt_s, t0_s, backend, diffusion_tol)
-        if turbulence_mps < 0 or not turbulence_length_m > 0 or not turbulence_time_s > 0:
-            raise ValueError("bad turbulence parameters")
-        if density_advection not in DENSITY_ADVECTION:
-            raise ValueError(f"density_advection must be one of {DENSITY_ADVECTION}, "
-                             f"not {density_advection!r}")
-        self.density_advection = density_advection
-        self.turbulence_mps = float(turbulence_mps)
-        self.turbulence_length_m = float(turbulence_length_m)
-        self.turbulence_time_s = float(turbulence_time_s)
-        self.viscosity_m2ps = float(viscosity_m2ps)
-        self.seed = int(seed)
-        self.pressure_sweeps = int(pressure_sweeps)
-        h = grid.cell_m
-        self.viscosity_number = self.viscosity_m2ps * self.dt_s / h**2
-        self.n_visc_sweeps = diffusion_sweeps(self.viscosity_number, 1e-4)
-        padded = (grid.n_north + 2, grid.n_east + 2)
-        self._u = np.zeros(padded)  # perturbation u' east / north (m/s)
-        self._v = np.zeros(padded)
-        self._u0 = np.zeros(padded)
-        self._v0 = np.zeros(padded)
-        self._uf = np.zeros(padded)  # full velocity W + u' (m/s)
-        self._vf = np.zeros(padded)
-        self._p = np.zeros(padded)  # pressure (m^2/s), warm start between projections
-        self._div = np.zeros(padded)
-        self._w1 = np.zeros(padded)  # BFECC work arrays
-        self._w2 = np.zeros(padded)
-        self._wind = (0.0, 0.0)
-        self._active = self.turbulence_mps > 0
-        self._rng = np.random.default_rng(self.seed)
-        self._xi = np.zeros(grid.shape)  # white noise behind g
-        self._filter_u, self._filter_v = self._spectral_filters()
-        if self._active:
-            gu, gv = self._random_field()
-            self._u[1:-1, 1:-1] = self.turbulence_mps * gu
-            self._v[1:-1, 1:-1] = self.turbulence_mps * gv
-            self._k.set_bnd(1, self._u)
-            self._k.set_bnd(1, self._v)
-            self._k.project(self._u, self._v, self._p, self._div, self._tmp, h,
-                            self.pressure_sweeps)
-
-    def _spectral_filters(self) -> tuple[np.ndarray, np.ndarray]:
-        """rfft2 multipliers taking white noise (unit variance per cell) to the two components
-        of curl(psi), normalised to unit rms per component."""
-        n_n, n_e = self.grid.shape
-        h = self.grid.cell_m
-        ell = self.turbulence_length_m
-        ky = 2 * np.pi * np.fft.fftfreq(n_n, d=h)[:, None]
-        kx_full = 2 * np.pi * np.fft.fftfreq(n_e, d=h)[None, :]
-        kx = 2 * np.pi * np.fft.rfftfreq(n_e, d=h)[None, :]
-        # |H|^2 = exp(-k^2 L^2 / 2): psi correlation exp(-r^2 / (2 L^2)); Var = mean |A|^2
-        var = np.mean((kx_full**2 + ky**2) * np.exp(-(kx_full**2 + ky**2) * ell**2 / 2)) / 2
-        hk = np.exp(-(kx**2 + ky**2) * ell**2 / 4) / math.sqrt(max(var, 1e-300))
-        return 1j * ky * hk, -1j * kx * hk
-
-    def _random_field(self) -> tuple[np.ndarray, np.ndarray]:
-        """Fresh unit-rms divergence-free random field g (east, north), each (n_north, n_east)."""
-        self._rng.standard_normal(out=self._xi)
-        xi_hat = np.fft.rfft2(self._xi)
-        s = self.grid.shape
-        return (np.fft.irfft2(self._filter_u * xi_hat, s=s),
-                np.fft.irfft2(self._filter_v * xi_hat, s=s))
-
-    def _velocity_step(self, we: float, wn: float) -> None:
-        k = self._k
-        h = self.grid.cell_m
-        dt = self.dt_s
-        rho = math.exp(-dt / self.turbulence_time_s)
-        kick = self.turbulence_mps * math.sqrt(1.0 - rho * rho)
-        gu, gv = self._random_field()
-        u_in = self._u[1:-1, 1:-1]
-        v_in = self._v[1:-1, 1:-1]
-        u_in *= rho
-        u_in += kick * gu
-        v_in *= rho
-        v_in += kick * gv
-        k.set_bnd(1, self._u)
-        k.set_bnd(1, self._v)
-        if self.n_visc_sweeps > 0:
-            self._u, self._u0 = self._u0, self._u
-            self._v, self._v0 = self._v0, self._v
-            k.diffuse(1, self._u, self._u0, self.viscosity_number, self._tmp, self.n_visc_sweeps)
-            k.diffuse(1, self._v, self._v0, self.viscosity_number, self._tmp, self.n_visc_sweeps)
-        k.project(self._u, self._v, self._p, self._div, self._tmp, h, self.pressure_sweeps)
-        self._u, self._u0 = self._u0, self._u
-        self._v, self._v0 = self._v0, self._v
-        np.add(self._u0, we, out=self._uf)
-        np.add(self._v0, wn, out=self._vf)
-        k.advect(1, self._u, self._u0, self._uf, self._vf, dt / h)
-        k.advect(1, self._v, self._v0, self._uf, self._vf, dt / h)
-        k.project(self._u, self._v, self._p, self._div, self._tmp, h, self.pressure_sweeps)
-
-    def step(self, wind_east_mps: float, wind_north_mps: float) -> None:
-        """Advance one dt with mean wind W = (east, north) (m/s, toward)."""
-        we, wn = float(wind_east_mps), float(wind_north_mps)
-        self._wind = (we, wn)
-        dt = self.dt_s
-        if self._active:
-            self._velocity_step(we, wn)
-        np.add(self._u, we, out=self._uf)
-        np.add(self._v, wn, out=self._vf)
-        self._c, self._c0 = self._c0, self._c
-        if self.density_advection == "bfecc":
-            self._k.advect_bfecc(0, self._c, self._c0, self._uf, self._vf, dt / self.grid.cell_m,
-                                 self._w1, self._w2)
-        else:
-            self._k.advect(0, self._c, self._c0, self._uf, self._vf, dt / self.grid.cell_m)
-        self._deposit(self.source_east_m + 0.5 * we * dt, self.source_north_m + 0.5 * wn * dt)
-        self._diffuse_density()
-        self.n_steps += 1
-
-    def sample(self, east_m: np.ndarray, north_m: np.ndarray) -> np.ndarray:
-        """Concentration at points (m), any (broadcastable) shape; bilinear, 0 outside."""
-        return self._read(east_m, north_m, 0.0, 0.0)
-
-    def field(self) -> np.ndarray:
-        """Concentration at the cell centres, (n_north, n_east)."""
-        return self._c[1:-1, 1:-1].copy()
-
-    def velocity(self) -> tuple[np.ndarray, np.ndarray]:
-        """Full velocity W + u' (east, north) (m/s) at the cell centres after the last step,
-        each (n_north, n_east)."""
-        we, wn = self._wind
-        return self._u[1:-1, 1:-1] + we, self._v[1:-1, 1:-1] + wn
-
-    def set_field(self, c: np.ndarray) -> None:
-        """Replace the concentration by a field on the cell centres (n_north, n_east)."""
-        self._c[1:-1, 1:-1] = c
-
-    def get_state(self) -> dict:
-        """Checkpoint: floats, arrays and the generator state (a dict of ints)."""
-        state = self._base_state()
-        state.update(
-            turbulence_mps=self.turbulence_mps, turbulence_length_m=self.turbulence_length_m,
-            turbulence_time_s=self.turbulence_time_s, viscosity_m2ps=self.viscosity_m2ps,
-            seed=self.seed, pressure_sweeps=self.pressure_sweeps,
-            density_advection=self.density_advection,
-            u=self._u.copy(), v=self._v.copy(), p=self._p.copy(),
-            wind=np.array(self._wind), rng_state=self._rng.bit_generator.state,
-        )
-        return state
-
-    @classmethod
-    def from_state(cls, state: dict) -> TurbulentPlume:
-        """Rebuild a simulator from `get_state()` output (a state without
-        `density_advection` predates BFECC and is restored as "semi_lagrangian")."""
-        sim = cls(
-            **cls._base_kwargs(state), turbulence_mps=state["turbulence_mps"],
-            turbulence_length_m=state["turbulence_length_m"],
-            turbulence_time_s=state["turbulence_time_s"],
-            viscosity_m2ps=state["viscosity_m2ps"], seed=state["seed"],
-            pressure_sweeps=state["pressure_sweeps"],
-            density_advection=state.get("density_advection", "semi_lagrangian"),
-        )
-        sim._c[1:-1, 1:-1] = state["c"]
-        sim._u[:] = state["u"]
-        sim._v[:] = state["v"]
-        sim._p[:] = state["p"]
-        sim._wind = (float(state["wind"][0]), float(state["wind"][1]))
-        sim._rng.bit_generator.state = state["rng_state"]
-        sim.n_steps = int(state["n_steps"])
-        return sim

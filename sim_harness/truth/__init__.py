@@ -1,0 +1,1 @@
+"""Ground-truth plumes of the harness: physics the agent does not model."""
