@@ -171,3 +171,57 @@ def test_checkpoint_round_trip_and_atomic_replace(tmp_path) -> None:
     write_checkpoint(tmp_path, {"iteration": 2, "queue": []})
     assert read_checkpoint(tmp_path) == {"version": 1, "iteration": 2, "queue": []}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.json"]
+
+
+# --- the battery reserve measured in flight -------------------------------------------------
+
+
+def _state(t_s: float, battery: float):
+    from agent.vehicle.link import VehicleState
+    return VehicleState(connected=True, armed=True, in_air=True, flight_mode="HOLD",
+                        healthy=True, battery_remaining=battery, position=None, home=None,
+                        attitude=None, velocity=None, time_s=t_s)
+
+
+def test_battery_reserve_uses_the_measured_drain_when_it_is_faster() -> None:
+    """A pack draining at 20 %/min (the configured model says 3 %/min) must end the mission
+    when the way home at the measured rate no longer fits, not at the configured one."""
+    from agent.safety.guards import BATTERY_WINDOW_S, Guards
+
+    c = cfg(flight={"battery_use_per_min": 0.03, "min_battery": 0.25})
+    f = c.flight
+    dist = 150.0
+    drain_per_s = 0.20 / 60.0
+
+    def reserve(use: float) -> float:
+        return safety.battery_reserve(dist, f.altitude_m, speed_mps=f.speed_mps,
+                                      use_per_min=use, min_battery=f.min_battery,
+                                      factor=f.reserve_factor)
+
+    slow, fast = reserve(0.03), reserve(0.20)
+    assert slow < fast - 0.02  # the case separates the two rates
+    guards = Guards(f, safety.fence_from_config(c))
+    b0, t, found = 0.9, 0.0, None
+    while found is None and t < 600.0:
+        found = guards.check(_state(t, b0 - drain_per_s * t), None, dist)
+        t += 1.0
+    assert found is not None and found.kind == "battery" and found.end
+    battery_then = b0 - drain_per_s * (t - 1.0)
+    assert slow < battery_then <= fast + 1e-9  # the measured rate decided, not the model
+    assert found.fields["use_per_min"] == pytest.approx(0.20, rel=1e-6)
+    assert t - 1.0 >= BATTERY_WINDOW_S
+
+
+def test_battery_reserve_keeps_the_configured_rate_until_a_window_is_measured() -> None:
+    from agent.safety.guards import BATTERY_WINDOW_S, Guards
+
+    c = cfg(flight={"battery_use_per_min": 0.05})
+    guards = Guards(c.flight, safety.fence_from_config(c))
+    # a step down of 10% in 5 s (a voltage sag, say) is not a 120 %/min drain yet
+    for t, b in [(0.0, 0.9), (5.0, 0.8)]:
+        guards.check(_state(t, b), None, 10.0)
+    assert guards.battery_use_per_min() == pytest.approx(0.05)
+    # a pack draining slower than the model never lowers the configured rate
+    for t in range(6, int(BATTERY_WINDOW_S) + 30):
+        guards.check(_state(float(t), 0.8 - 0.001 * t / 60.0), None, 10.0)
+    assert guards.battery_use_per_min() == pytest.approx(0.05)

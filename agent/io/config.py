@@ -200,7 +200,9 @@ class FlightCfg:
                              lo=0)
     max_flight_s: float = _f(900.0, "flight-time budget, s (vehicle clock)", lo=10.0)
     battery_use_per_min: float = _f(0.03, "battery fraction used per minute of flight (the "
-                                    "consumption model of the reserve and `agent plan`)",
+                                    "least the reserve assumes; in flight the drain measured "
+                                    "over the last 60 s counts when it is faster; `agent "
+                                    "plan` uses this)",
                                     lo=0.0, hi=1.0)
     min_battery: float = _f(0.25, "battery fraction to land with; the reserve is this plus "
                             "the return home", lo=0.0, hi=1.0)

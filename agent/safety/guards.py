@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from agent.safety import rules
 from agent.vehicle.link import VehicleState, Velocity
 
+BATTERY_WINDOW_S = 60.0  # the drain is measured over this much vehicle time, s
+
 
 @dataclass(frozen=True)
 class Finding:
@@ -37,6 +39,25 @@ class Guards:
     _over_since: float | None = None  # start of an overspeed against flight.speed_mps
     _last_vel_t: float | None = None
     _last_fix: tuple[float, tuple[float, float]] | None = None
+    _battery: list[tuple[float, float]] = field(default_factory=list)  # (t_s, fraction)
+
+    def battery_use_per_min(self) -> float:
+        """Fraction of the battery used per minute: the more of flight.battery_use_per_min
+        and the drain measured over the last BATTERY_WINDOW_S of samples (once that long)."""
+        f = self.flight
+        if len(self._battery) < 2 or self._battery[-1][0] - self._battery[0][0] < \
+                BATTERY_WINDOW_S:
+            return f.battery_use_per_min
+        (t0, b0), (t1, b1) = self._battery[0], self._battery[-1]
+        return max(f.battery_use_per_min, (b0 - b1) / ((t1 - t0) / 60.0))
+
+    def _sample_battery(self, st: VehicleState) -> None:
+        t = st.time_s
+        if t is None or (self._battery and t <= self._battery[-1][0]):
+            return
+        self._battery.append((t, st.battery_remaining))
+        while len(self._battery) > 2 and t - self._battery[1][0] >= BATTERY_WINDOW_S:
+            self._battery.pop(0)
 
     def forget_position(self) -> None:
         """After a return inside the fence or a link outage: the next fix starts afresh."""
@@ -47,13 +68,16 @@ class Guards:
         """The first problem in `st` (position `here`, `dist_home_m` from home), or None."""
         f = self.flight
         if st.battery_remaining is not None:
+            self._sample_battery(st)
+            use = self.battery_use_per_min()
             need = rules.battery_reserve(dist_home_m, f.altitude_m, speed_mps=f.speed_mps,
-                                         use_per_min=f.battery_use_per_min,
+                                         use_per_min=use,
                                          min_battery=f.min_battery, factor=f.reserve_factor)
             if st.battery_remaining < need:
                 return Finding("battery", f"battery {st.battery_remaining:.0%} under the reserve "
                                f"{need:.0%} ({f.min_battery:.0%} + the way home, "
-                               f"{dist_home_m:.0f} m)", end=True, action=f.reserve_action)
+                               f"{dist_home_m:.0f} m at {use:.0%}/min)", end=True,
+                               action=f.reserve_action, fields={"use_per_min": use})
         if here is None or st.position is None:
             return None
         v = st.velocity
