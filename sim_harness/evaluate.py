@@ -67,7 +67,7 @@ def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable
     t0 = time.monotonic()
     mission = Mission(cfg, veh, Path(out) / f"{truth}-{rule}-{seed}", poll_s=0.005)
     res = asyncio.run(mission.run())
-    post = mission.s.post
+    post = mission.progress.post
     in95, max_excess, hits = False, math.nan, 0
     if post is not None:
         g = post.grid

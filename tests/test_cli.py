@@ -28,9 +28,10 @@ import yaml
 
 from agent.cli import main
 from agent.io.config import Config, config_from_dict
-from agent.science.wind import WindCalibration, attitude_for_wind
+from agent.science.wind import WindCalibration
 from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, WindSchedule
 from sim_harness.synth import lawnmower, synth_flight
+from tests.conftest import calibration_hovers
 
 REPO = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -355,12 +356,7 @@ def test_plan_plot_writes_png(tmp_path, capsys) -> None:
 
 
 def _hover_csv(path: Path, true: WindCalibration, n_windy: int, n_calm: int, seed: int):
-    rng = np.random.default_rng(seed)
-    speed = np.concatenate([rng.uniform(1.0, 8.0, n_windy), np.zeros(n_calm)])
-    d = rng.uniform(0, 2 * math.pi, speed.size)
-    yaw = rng.uniform(-math.pi, math.pi, speed.size)
-    we, wn = speed * np.sin(d), speed * np.cos(d)
-    r, p = attitude_for_wind(we, wn, yaw, true)
+    r, p, yaw, we, wn = calibration_hovers(true, n_windy, n_calm, seed)
     return _write_csv(path, ["roll_rad", "pitch_rad", "yaw_rad", "wind_east_mps",
                              "wind_north_mps"],
                       ([repr(float(x)) for x in row] for row in zip(r, p, yaw, we, wn,

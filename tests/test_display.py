@@ -11,7 +11,7 @@ from agent.io.flightlog import FlightLog
 
 
 def _mission(log: FlightLog) -> SimpleNamespace:
-    return SimpleNamespace(log=log, s=SimpleNamespace(phase="fly"))
+    return SimpleNamespace(log=log, progress=SimpleNamespace(phase="fly"))
 
 
 def test_events_printed_as_the_mission_logs_them(tmp_path: Path) -> None:

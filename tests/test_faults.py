@@ -25,39 +25,20 @@ from agent.io.config import load_config
 from agent.io.flightlog import read_flightlog
 from agent.safety.rules import contains, fence_from_config
 from sim_harness.sitl import run_sitl
+from tests.conftest import FAULTS_SCENARIO, FAULTS_SITE
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 
-SITE = {
-    "site": {"origin": {"lat": 55.9445, "lon": -3.1892}, "east_m": [0, 40], "north_m": [0, 40]},
-    "sensor": {"ambient": 420.0, "max_value": 5000.0},
-    "model": {"cell_m": 2.0, "candidate_spacing_m": 2.0},
-    "flight": {"altitude_m": 4.0, "hover_s": 6, "speed_mps": 4.0,
-               "start_waypoints": [[12, 12], [26, 24]], "max_leg_m": 20,
-               "max_iterations": 2, "min_iterations": 2},
-    "fence": {"margin_m": 5},
-    "link": {"reconnect_timeout_s": 10, "command_backoff_s": 0.2},
-}
-SCENARIO = {
-    "name": "faults", "seed": 1,
-    "source": {"east_m": 15.0, "north_m": 25.0, "release_rate": 500.0},
-    "wind": {"kind": "constant", "speed_mps": 2.0, "toward_deg": 90.0},
-    "sensor": {"ambient": 420.0, "noise_fraction": 0.1, "noise_floor": 2.0, "rate_hz": 2.0},
-    "plume": {"cell_m": 2.0, "margin_m": 10.0, "spinup_s": 60.0},
-    # ArduCopter: its gotos are DO_REPOSITION commands, which the faults count and deny
-    # (on PX4 the agent streams offboard setpoints instead: tests/test_px4_sitl.py)
-    "vehicle": {"flavour": "ardupilot", "east_m": 5.0, "north_m": 5.0, "speedup": 20.0},
-}
 DO_REPOSITION = 192  # MAV_CMD_DO_REPOSITION: what MAVSDK's goto_location sends
 NORMAL_ENDS = ("converged", "max_iterations")
 
 
 def fly_with(tmp_path: Path, faults: list[dict], **site_overrides) -> dict:
     """One SITL mission with the fault schedule -> result (plus records, cfg, fault time)."""
-    site = copy.deepcopy(SITE)
+    site = copy.deepcopy(FAULTS_SITE)
     for section, values in site_overrides.items():
         site.setdefault(section, {}).update(values)
-    sc = dict(SCENARIO, faults=[dict(f, relative_to="goto:2") for f in faults])
+    sc = dict(FAULTS_SCENARIO, faults=[dict(f, relative_to="goto:2") for f in faults])
     (tmp_path / "site.yaml").write_text(yaml.safe_dump(site))
     (tmp_path / "scenario.yaml").write_text(yaml.safe_dump(sc))
     run_dir = tmp_path / "run"

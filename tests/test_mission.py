@@ -1,198 +1,50 @@
-"""Tests for the mission loop (`agent.mission.Mission`) on the in-process vehicle.
+"""Tests for the mission loop (`agent.mission.Mission`) on the in-process vehicle: normal
+missions, budgets, end actions, the fence and leg limits, the turbulent truth end to end,
+the autopilot's wind, the lockstep clock.
 
 Every test flies a real mission: `Mission(cfg, vehicle, run_dir).run()` on an
-`InProcessVehicle` (vehicle clock `SPEEDUP` x wall) over a 40 m x 40 m site with a coarse
-model (2 m cells and candidates) and short hovers, and checks the result dict, the
+`InProcessVehicle` (lockstep clock) over a 40 m x 40 m site with a coarse model (2 m cells
+and candidates) and short hovers (tests/conftest.py), and checks the result dict, the
 flight.jsonl records and the vehicle's final state. The gas comes from a small analytic
 environment (the steady 2-D plume of a hidden point source in a constant wind, ambient
 420, seeded noise) except for one end-to-end test on the turbulent `TruthEnvironment`.
-
-Fault tests (pilot switch, link loss) act from a side task as soon as the log holds a
-reading, i.e. while the mission is under way, and then check that no command was sent after.
 """
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
-import copy
 import io
 import json
 import math
 import re
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import agent.search as search_mod
 from agent.cli import main as cli_main
-from agent.io.config import Config, config_from_dict, fence_box
-from agent.io.flightlog import read_flightlog
-from agent.io.geo import Origin
-from agent.mission import Mission
+from agent.io.config import fence_box
 from agent.science.planner import Choice
-from sim_harness.inprocess import InProcessVehicle
 from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
-
-ORIGIN = (47.3977, 8.5456)
-SITE = (0.0, 40.0)
-SOURCE = (12.0, 22.0)  # the hidden leak of the analytic plume, local metres
-WIND = (2.0, 0.0)  # toward east, m/s
-HOME = (20.0, 5.0)  # vehicle start (home), local metres
-START_WPS = [[30.0, 14.0], [30.0, 28.0]]  # 18 m downwind of the source, either side
-SPEEDUP = 50.0
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-# Bound on the localization error with the analytic plume, m. The source sits between
-# candidate centres (odd metres), 1.41 m from the nearest four; in trial runs (seeds 0..5,
-# both planner rules, known ambient) every estimate was one of those. 4 m admits the next
-# ring of candidates and excludes the rest of the 40 m x 40 m site.
-BOUND_M = 4.0
-
-BASE = {
-    "site": {"origin": {"lat": ORIGIN[0], "lon": ORIGIN[1]}, "east_m": list(SITE),
-             "north_m": list(SITE)},
-    # the ambient is known: with 'auto' (a low quantile) and every start hover inside this
-    # strong plume, the ambient is overestimated and the estimate slides downwind
-    "sensor": {"ambient": 420.0},
-    "model": {"cell_m": 2.0, "candidate_spacing_m": 2.0},
-    "fence": {"margin_m": 5.0},
-    "flight": {"start_waypoints": START_WPS, "hover_s": 6.0, "max_leg_m": 20.0},
-}
-
-
-def make_cfg(**sections) -> Config:
-    """BASE with `section={key: value}` overrides merged in, validated."""
-    data = copy.deepcopy(BASE)
-    for name, values in sections.items():
-        data.setdefault(name, {}).update(values)
-    return config_from_dict(data)
-
-
-class PlumeEnv:
-    """Analytic truth: wind(t) constant; gas(t, e, n) = ambient 420 + the steady plume of a
-    2-D point source in uniform wind U with diffusivity K (the agent's model equation, in
-    an unbounded plane): c = Q / (2 pi K) exp(U x / 2K) K0(U r / 2K), x downwind of the
-    source, r the distance to it (>= 0.5 m), K0 by quadrature; with 10% multiplicative and
-    2-unit additive seeded noise."""
-
-    _T = np.linspace(0.0, 8.0, 801)  # K0(z) = int_0^inf exp(-z cosh t) dt, z >= 0.1 here
-
-    def __init__(self, source=SOURCE, rate=1500.0, wind=WIND, diffusivity=2.0, seed=0):
-        self.source, self.rate, self.w, self.k = source, rate, wind, diffusivity
-        self.rng = np.random.default_rng(seed)
-
-    def wind(self, t_s: float) -> tuple[float, float]:
-        return self.w
-
-    def concentration(self, east_m: float, north_m: float) -> float:
-        u = math.hypot(*self.w)
-        de, dn = east_m - self.source[0], north_m - self.source[1]
-        x = (de * self.w[0] + dn * self.w[1]) / u
-        r = max(math.hypot(de, dn), 0.5)
-        a = u / (2.0 * self.k)
-        integrand = np.exp(a * x - a * r * np.cosh(self._T))
-        k0_term = float(np.sum(integrand[1:] + integrand[:-1]) * 0.5 * (self._T[1] - self._T[0]))
-        return self.rate / (2.0 * math.pi * self.k) * k0_term
-
-    def gas(self, t_s: float, east_m: float, north_m: float) -> float:
-        c = self.concentration(east_m, north_m)
-        return (420.0 + c * (1.0 + 0.1 * self.rng.standard_normal())
-                + 2.0 * self.rng.standard_normal())
-
-
-class DeadSensorEnv(PlumeEnv):
-    """The sensor reads NaN from `dies_s` of vehicle time on (from the start by default)."""
-
-    def __init__(self, dies_s: float = 0.0):
-        super().__init__()
-        self.dies_s = dies_s
-
-    def gas(self, t_s: float, east_m: float, north_m: float) -> float:
-        return math.nan if t_s >= self.dies_s else super().gas(t_s, east_m, north_m)
-
-
-class RecordingVehicle(InProcessVehicle):
-    """Also records, for every goto, where the vehicle was when the target took effect."""
-
-    def __init__(self, *args, **kw):
-        super().__init__(*args, **kw)
-        self.goto_from: list[tuple[float, float]] = []
-
-    async def goto(self, lat_deg, lon_deg, abs_alt_m, speed_mps) -> None:
-        await super().goto(lat_deg, lon_deg, abs_alt_m, speed_mps)
-        self.goto_from.append((float(self.pos[0]), float(self.pos[1])))
-
-
-def make_vehicle(cfg: Config, env=None, start=HOME, cls=InProcessVehicle, **kw):
-    """The in-process vehicle on a lockstep clock (0.1 s of vehicle time per sensor poll),
-    so no outcome depends on the machine's load."""
-    kw.setdefault("lockstep_s", 0.1)
-    return cls(env if env is not None else PlumeEnv(), Origin(cfg.site.origin.lat,
-                                                              cfg.site.origin.lon),
-               start, speedup=SPEEDUP, **kw)
-
-
-def fly(cfg: Config, vehicle, run_dir: Path, trigger=None) -> tuple[dict, list[dict], dict]:
-    """Run one mission -> (result, flight.jsonl records, trigger info). `trigger(vehicle)`
-    is called once, from a side task, as soon as the log holds a 'reading' record; the info
-    then holds the number of commands the vehicle had received before it."""
-    info: dict = {}
-
-    async def go() -> dict:
-        # lockstep: the vehicle clock moves only when polled, so the agent need not wait
-        mission = Mission(cfg, vehicle, run_dir,
-                          poll_s=0.001 if getattr(vehicle, "lockstep_s", None) else 0.02)
-
-        async def watch() -> None:
-            log = run_dir / "flight.jsonl"
-            while not any(r["type"] == "reading" for r in read_flightlog(log)[0]):
-                await asyncio.sleep(0.005)
-            info["n_commands"] = len(vehicle.commands)
-            trigger(vehicle)
-
-        task = asyncio.create_task(watch()) if trigger is not None else None
-        try:
-            return await mission.run()
-        finally:
-            if task is not None:
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
-
-    result = asyncio.run(go())
-    records, torn = read_flightlog(run_dir / "flight.jsonl")
-    assert torn == 0
-    return result, records, info
-
-
-def of_type(records, kind: str) -> list[dict]:
-    return [r for r in records if r["type"] == kind]
-
-
-def gotos(records) -> list[tuple[float, float]]:
-    return [(r["east_m"], r["north_m"]) for r in of_type(records, "command")
-            if r["kind"] == "goto"]
-
-
-def end_event(records) -> dict:
-    (end,) = [r for r in of_type(records, "event") if r["kind"] == "end"]
-    return end
-
-
-def settle(vehicle, cond, vehicle_s: float) -> None:
-    """Let the vehicle clock run on (up to `vehicle_s` more vehicle seconds) until cond()."""
-    t_end = vehicle.t + vehicle_s
-    while not cond() and vehicle.t < t_end:
-        vehicle.drain_gas()  # one lockstep tick (on a wall clock: a poll)
-        if vehicle.lockstep_s is None:
-            time.sleep(0.005)
-
-
-def dist(a, b) -> float:
-    return math.hypot(a[0] - b[0], a[1] - b[1])
-
+from tests.conftest import (
+    BOUND_M,
+    HOME,
+    PNG_MAGIC,
+    SITE,
+    SOURCE,
+    START_WPS,
+    WIND,
+    PlumeEnv,
+    RecordingVehicle,
+    dist,
+    end_event,
+    fly,
+    gotos,
+    make_cfg,
+    make_vehicle,
+    of_type,
+    settle,
+)
 
 # --- normal missions (one per planner rule, shared) -------------------------------------
 
@@ -509,183 +361,6 @@ def test_targets_are_clipped_to_fence_and_leg(tmp_path, monkeypatch) -> None:
         assert fe0 <= r["east_m"] <= fe1 and fn0 <= r["north_m"] <= fn1
 
 
-# --- the pilot, the link, the sensor ------------------------------------------------------------
-
-
-@pytest.mark.parametrize("mode,raw", [("POSCTL", "POSCTL"), ("ALTCTL", "ALTCTL"),
-                                      # a pilot's Hold: MAVSDK calls it HOLD, as it called the
-                                      # agent's own reposition; the raw mode tells them apart
-                                      ("HOLD", "AUTO.LOITER"),
-                                      ("RETURN_TO_LAUNCH", "AUTO.RTL"), ("LAND", "AUTO.LAND")])
-def test_pilot_mode_switch_ends_agent_control(tmp_path, mode, raw) -> None:
-    cfg = make_cfg()
-    vehicle = make_vehicle(cfg)
-    result, records, info = fly(cfg, vehicle, tmp_path / "run",
-                                trigger=lambda v: v.pilot_mode(mode))
-    assert "n_commands" in info  # the switch happened mid-mission
-    assert result["end_reason"] == "pilot_override"
-    assert len(vehicle.commands) == info["n_commands"]  # nothing sent after the switch
-    assert len(of_type(records, "command")) == info["n_commands"]
-    (override,) = [r for r in of_type(records, "event") if r["kind"] == "pilot_override"]
-    assert override["mode"] == raw
-    # the readings so far still give an estimate (a `source` only once a leak is detected)
-    assert result["most_likely_if_leak"] is not None
-    if mode in ("POSCTL", "ALTCTL", "HOLD"):
-        assert vehicle.mode == mode and vehicle.in_air is True
-
-
-def test_link_loss_ends_the_mission_without_commands(tmp_path) -> None:
-    cfg = make_cfg()
-    vehicle = make_vehicle(cfg)
-
-    def cut(v) -> None:
-        v.link_up = False
-
-    result, records, info = fly(cfg, vehicle, tmp_path / "run", trigger=cut)
-    assert "n_commands" in info
-    assert result["end_reason"] == "link_lost"
-    assert len(vehicle.commands) == info["n_commands"]  # not even attempted
-    assert len(of_type(records, "command")) == info["n_commands"]
-    assert vehicle.in_air is True
-
-
-def test_dead_sensor_ends_with_the_end_action(tmp_path) -> None:
-    cfg = make_cfg()
-    vehicle = make_vehicle(cfg, env=DeadSensorEnv(dies_s=1.0))  # alive at the pre-flight
-    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
-    assert result["end_reason"] == "sensor_dead"
-    assert [r["kind"] for r in of_type(records, "event")].count("hover_extended") == 2
-    assert of_type(records, "reading") == [] and result["source"] is None
-    assert vehicle.commands == ["arm", "takeoff", "goto", "land"]
-
-
-@pytest.mark.parametrize("case", ["home_outside_fence", "battery_low", "no_battery"])
-def test_preflight_refusal_never_arms(tmp_path, case) -> None:
-    cfg = make_cfg()
-    start = (20.0, -15.0) if case == "home_outside_fence" else HOME  # fence: 5 m margin
-    vehicle = make_vehicle(cfg, start=start)
-    if case == "battery_low":
-        vehicle.battery = 0.3
-    elif case == "no_battery":
-        vehicle.battery = None
-    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
-    assert result["end_reason"] == "preflight"
-    check = {"home_outside_fence": "fence", "battery_low": "battery", "no_battery": "battery"}
-    assert f"'{check[case]}'" in result["end_message"]
-    assert vehicle.commands == [] and vehicle.armed is False and vehicle.in_air is False
-    assert [r["check"] for r in of_type(records, "event")
-            if r["kind"] == "preflight_refused"] == [check[case]]
-    assert json.loads((tmp_path / "run" / "result.json").read_text())["end_reason"] == "preflight"
-
-
-def test_unexpected_error_in_flight_still_lands_and_writes_the_result(tmp_path,
-                                                                      monkeypatch) -> None:
-    """The top-level guard: a bug mid-mission (injected into the estimator update) ends the
-    flight with the end action, a logged traceback and result.json."""
-    calls = {"n": 0}
-    real = Mission._update
-
-    def flaky(self, hover):
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise RuntimeError("injected fault")
-        return real(self, hover)
-
-    monkeypatch.setattr(Mission, "_update", flaky)
-    cfg = make_cfg()
-    vehicle = make_vehicle(cfg)
-    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
-    assert result["end_reason"] == "internal_error" and "injected fault" in result["end_message"]
-    assert vehicle.commands[-1] == "land" and result["end_action"] == "land"
-    (err,) = [r for r in of_type(records, "event") if r["kind"] == "internal_error"]
-    assert "RuntimeError" in err["traceback"]
-    assert (tmp_path / "run" / "result.json").exists()
-    assert of_type(records, "reading")  # nothing already recorded is lost
-
-
-def test_unexpected_error_on_the_ground_disarms(tmp_path, monkeypatch) -> None:
-    """Armed, then a bug before the take-off: the vehicle is disarmed, not left armed."""
-    cfg = make_cfg()
-    vehicle = make_vehicle(cfg)
-
-    async def broken_takeoff(rel_alt_m):
-        raise ValueError("injected take-off fault")
-
-    monkeypatch.setattr(vehicle, "takeoff", broken_takeoff)
-    result, _, _ = fly(cfg, vehicle, tmp_path / "run")
-    assert result["end_reason"] == "internal_error"
-    assert vehicle.commands == ["arm", "disarm"] and vehicle.armed is False
-
-
-def test_vehicle_ignoring_the_commanded_speed_is_stopped(tmp_path) -> None:
-    """An autopilot that flies faster than flight.speed_mps (ArduCopter at WPNAV_SPEED when
-    the speed command is lost): caught after flight.overspeed_s, mission ends with hold."""
-    cfg = make_cfg(flight={"speed_mps": 2.0, "overspeed_s": 1.0})
-    vehicle = make_vehicle(cfg)
-    vehicle.ignore_speed = True  # flies at its 5 m/s
-    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
-    assert result["end_reason"] == "overspeed" and "flight.speed_mps" in result["end_message"]
-    assert vehicle.commands[-1] == "hold"
-
-
-def test_commanded_speed_is_sent_and_kept(tmp_path) -> None:
-    cfg = make_cfg(flight={"speed_mps": 2.5, "max_iterations": 2, "min_iterations": 3})
-    vehicle = make_vehicle(cfg)
-    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
-    assert result["end_reason"] == "max_iterations"
-    sent = [r["speed_mps"] for r in of_type(records, "command") if r["kind"] == "goto"]
-    assert sent and set(sent) == {2.5}
-    assert vehicle.speed == 2.5
-
-
-def test_stop_request_while_connecting_ends_at_once(tmp_path) -> None:
-    """Ctrl-C while the link is still connecting: no waiting out the connect timeout."""
-    cfg = make_cfg(link={"connect_timeout_s": 3600.0})
-    vehicle = make_vehicle(cfg)
-    never = asyncio.Event
-
-    async def hang(timeout_s):
-        await never().wait()
-
-    vehicle.connect = hang
-
-    async def go():
-        mission = Mission(cfg, vehicle, tmp_path / "run")
-        asyncio.get_running_loop().call_soon(mission.request_stop, "SIGINT")
-        return await mission.run()
-
-    result = asyncio.run(go())
-    assert result["end_reason"] == "signal" and "connecting" in result["end_message"]
-    assert vehicle.commands == []
-
-
-def test_resume_refuses_a_vehicle_in_a_mode_the_agent_did_not_set(tmp_path) -> None:
-    """After a pilot's Hold (MAVSDK: HOLD, like the agent's old reposition mode) the agent
-    must not take the vehicle back on --resume."""
-    cfg = make_cfg()
-    vehicle = make_vehicle(cfg)
-    fly(cfg, vehicle, tmp_path / "run", trigger=lambda v: v.pilot_mode("HOLD"))
-    (tmp_path / "run" / "result.json").unlink()
-
-    async def go():
-        return await Mission(cfg, vehicle, tmp_path / "run", resume=True).run()
-
-    n = len(vehicle.commands)
-    result = asyncio.run(go())
-    assert result["end_reason"] == "resume_refused" and "AUTO.LOITER" in result["end_message"]
-    assert len(vehicle.commands) == n
-    assert result["most_likely_if_leak"] is not None  # rebuilt from the log, not worse
-
-
-def test_sensor_dead_before_take_off_is_refused_unarmed(tmp_path) -> None:
-    cfg = make_cfg()
-    vehicle = make_vehicle(cfg, env=DeadSensorEnv())
-    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
-    assert result["end_reason"] == "preflight" and "'sensor'" in result["end_message"]
-    assert vehicle.commands == [] and vehicle.armed is False
-    assert (tmp_path / "run" / "result.json").exists()
-
-
 # --- end to end on the turbulent truth ----------------------------------------------------------
 
 
@@ -712,23 +387,6 @@ def test_turbulent_truth_end_to_end(tmp_path) -> None:
     assert dist((s["east_m"], s["north_m"]), source) <= 5.0, s
     assert vehicle.commands[:2] == ["arm", "takeoff"] and vehicle.commands[-1] == "land"
     assert 0.4 * sc.source.release_rate <= result["release_rate"] <= 2.5 * sc.source.release_rate
-
-
-# --- the run directory -----------------------------------------------------------------------
-
-
-def test_existing_flight_log_is_refused(tmp_path) -> None:
-    run_dir = tmp_path / "run"
-    run_dir.mkdir()
-    old = b'{"type":"config","t_s":null,"wall":1.0,"config":{}}\n'
-    (run_dir / "flight.jsonl").write_bytes(old)
-    cfg = make_cfg()
-    vehicle = make_vehicle(cfg)
-    with pytest.raises(FileExistsError, match="flight.jsonl"):
-        Mission(cfg, vehicle, run_dir)
-    assert (run_dir / "flight.jsonl").read_bytes() == old
-    assert sorted(p.name for p in run_dir.iterdir()) == ["flight.jsonl"]
-    assert vehicle.commands == []
 
 
 @pytest.mark.parametrize("mismatch", [False, True])

@@ -31,7 +31,7 @@ from sim_harness.sitl import (
     vehicle_command,
     wait_ready,
 )
-from tests.test_faults import SCENARIO, SITE
+from tests.conftest import FAULTS_SCENARIO, FAULTS_SITE
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 
@@ -40,12 +40,12 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 def vehicle_process(tmp_path: Path, run_dir: Path, **site_flight):
     """Write site.yaml and scenario.yaml, start the vehicle, yield (config path, port);
     stop the vehicle on the way out."""
-    site = json.loads(json.dumps(SITE))
+    site = json.loads(json.dumps(FAULTS_SITE))
     site["flight"].update(site_flight)
     cfg = tmp_path / "site.yaml"
     cfg.write_text(yaml.safe_dump(site))
     scen = tmp_path / "scenario.yaml"
-    scen.write_text(yaml.safe_dump(dict(SCENARIO, faults=[])))
+    scen.write_text(yaml.safe_dump(dict(FAULTS_SCENARIO, faults=[])))
     run_dir.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
     with open(tmp_path / "vehicle.log", "w") as vlog:

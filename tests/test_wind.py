@@ -23,6 +23,7 @@ from agent.science.wind import (
     thrust_tilt,
     wind_from_attitude,
 )
+from tests.conftest import calibration_hovers
 
 DIRECTIONS_DEG = list(range(0, 361, 15))  # includes 0 and 360: the wrap
 YAWS_DEG = [0.0, 37.0, 90.0, 200.0, -135.0]
@@ -237,24 +238,12 @@ def test_implausible_tilts_and_nonfinite_rejected() -> None:
 # --- calibration fitting --------------------------------------------------------------------
 
 
-def _hovers(true: WindCalibration, n_windy: int, n_calm: int, seed: int, noise_deg=0.0):
-    rng = np.random.default_rng(seed)
-    speed = np.concatenate([rng.uniform(1.0, 8.0, n_windy), np.zeros(n_calm)])
-    d = rng.uniform(0, 2 * math.pi, speed.size)
-    yaw = rng.uniform(-math.pi, math.pi, speed.size)
-    we, wn = speed * np.sin(d), speed * np.cos(d)
-    r, p = attitude_for_wind(we, wn, yaw, true)
-    r = r + math.radians(noise_deg) * rng.standard_normal(r.size)
-    p = p + math.radians(noise_deg) * rng.standard_normal(p.size)
-    return r, p, yaw, we, wn
-
-
 TRUE_CAL = WindCalibration(k=12.0, p=0.85, roll_bias_rad=math.radians(0.37),
                            pitch_bias_rad=math.radians(-0.22))
 
 
 def test_fit_calibration_with_calm_hovers_exact() -> None:
-    cal = fit_calibration(*_hovers(TRUE_CAL, 20, 3, seed=1))
+    cal = fit_calibration(*calibration_hovers(TRUE_CAL, 20, 3, seed=1))
     assert cal.k == pytest.approx(12.0, rel=1e-9)
     assert cal.p == pytest.approx(0.85, rel=1e-9)
     assert math.degrees(cal.roll_bias_rad) == pytest.approx(0.37, abs=1e-9)
@@ -263,7 +252,7 @@ def test_fit_calibration_with_calm_hovers_exact() -> None:
 
 def test_fit_calibration_with_calm_hovers_noisy() -> None:
     """0.02 deg noise on the hover means: bias within 0.03 deg, k within 2%, p within 0.01."""
-    cal = fit_calibration(*_hovers(TRUE_CAL, 20, 3, seed=2, noise_deg=0.02))
+    cal = fit_calibration(*calibration_hovers(TRUE_CAL, 20, 3, seed=2, noise_deg=0.02))
     assert cal.k == pytest.approx(12.0, rel=0.02)
     assert cal.p == pytest.approx(0.85, abs=0.01)
     assert math.degrees(cal.roll_bias_rad) == pytest.approx(0.37, abs=0.03)
@@ -273,7 +262,7 @@ def test_fit_calibration_with_calm_hovers_noisy() -> None:
 def test_fit_calibration_without_calm_hovers() -> None:
     """The bias is found by a 0.1 deg grid search: within half a step (0.05 deg) plus
     rounding; k within 2% and p within 0.01 follow from that small bias error."""
-    cal = fit_calibration(*_hovers(TRUE_CAL, 24, 0, seed=3))
+    cal = fit_calibration(*calibration_hovers(TRUE_CAL, 24, 0, seed=3))
     assert math.degrees(cal.roll_bias_rad) == pytest.approx(0.37, abs=0.051)
     assert math.degrees(cal.pitch_bias_rad) == pytest.approx(-0.22, abs=0.051)
     assert cal.k == pytest.approx(12.0, rel=0.02)
@@ -284,7 +273,7 @@ def test_fit_calibration_without_calm_hovers() -> None:
 
 
 def test_fit_calibration_needs_two_windy_hovers() -> None:
-    r, p, yaw, we, wn = _hovers(TRUE_CAL, 1, 4, seed=4)
+    r, p, yaw, we, wn = calibration_hovers(TRUE_CAL, 1, 4, seed=4)
     with pytest.raises(ValueError, match="two hovers"):
         fit_calibration(r, p, yaw, we, wn)
 

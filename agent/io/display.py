@@ -70,7 +70,7 @@ class TerminalDisplay:
 
     def line(self, mission) -> str:
         st = mission.link.state()
-        s = mission.s
+        s = mission.progress
         link = "up" if st.connected else "DOWN"
         pos = "?"
         if st.position is not None:
@@ -136,10 +136,10 @@ class TerminalDisplay:
                 self._offset = 0
         self.events()
         now = time.monotonic()
-        changed = mission.s.phase != self._last_phase
+        changed = mission.progress.phase != self._last_phase
         if now - self._last < self.every_s and not (changed and self.tty):
             return
-        self._last, self._last_phase = now, mission.s.phase
+        self._last, self._last_phase = now, mission.progress.phase
         text = self.line(mission)
         if self.tty:
             self.stream.write("\r\x1b[2K" + text[:200])

@@ -1,0 +1,248 @@
+"""The vehicle as the mission loop sees it: one snapshot per poll, commands, waits, checks.
+
+Every poll of a wait or hover takes one `Snapshot` of the vehicle state; every safety check
+of that poll (stop request, link, pilot override, sensor, the guards of
+`agent.safety.guards`) runs on it. Gas readings are drained once per poll (`sense`); what
+is not a hover reading only tells the sensor check that the sensor is alive
+(`skip_readings`). Units: m, s on the vehicle clock unless a docstring says wall clock;
+positions in local east/north metres.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from agent.flight import faults
+from agent.flight.interrupts import Disturbance, LinkDown, MissionEnd
+from agent.io.config import Config
+from agent.io.flightlog import FlightLog
+from agent.io.geo import Origin
+from agent.safety import rules as safety
+from agent.safety.guards import Guards
+from agent.safety.ownership import ModeOwnership
+from agent.safety.sensor_check import SensorCheck
+from agent.vehicle.link import LinkError, VehicleLink, VehicleState
+
+# which modes (agent.vehicle.modes.modes_after) each agent command leads to
+COMMAND_MODES = {"arm": "arm", "takeoff": "takeoff", "goto": "search", "hold": "hold",
+                 "land": "land", "rtl": "rtl"}
+
+
+def mode_name(st: VehicleState) -> str | None:
+    """The autopilot's own mode name (HEARTBEAT), else MAVSDK's."""
+    return st.mode.name if st.mode is not None else st.flight_mode
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """One read of the vehicle: its state, the vehicle clock `t_s` (s; 0 before telemetry),
+    its `mode` (`mode_name`), the position `here` (local east/north m, None without a fix)
+    and its distance from home `dist_home_m` (m; 0 while either is unknown)."""
+
+    state: VehicleState
+    t_s: float
+    mode: str | None
+    here: tuple[float, float] | None
+    dist_home_m: float
+
+
+class Cockpit:
+    """The link with the mission's safety state. `feed_wind(attitude, autopilot_wind)` gets
+    every attitude sample (none on the ground) and autopilot wind estimate drained; `show()`
+    refreshes the display."""
+
+    def __init__(self, cfg: Config, link: VehicleLink, log: FlightLog, origin: Origin,
+                 poll_s: float, feed_wind: Callable[[list, list], None],
+                 show: Callable[[], None]) -> None:
+        self.cfg = cfg
+        self.link = link
+        self.log = log
+        self.origin = origin
+        self.poll_s = poll_s
+        self.fence = safety.fence_from_config(cfg)
+        self.guards = Guards(cfg.flight, self.fence)
+        self.sensor = SensorCheck.from_config(cfg.sensor)
+        self.owner = ModeOwnership(lag_s=cfg.flight.mode_lag_s)
+        self.feed_wind = feed_wind
+        self.show = show
+        self.home_abs_alt: float | None = None
+        self.home_en: tuple[float, float] | None = None
+        self.in_charge = False  # armed by the agent or handed over airborne
+        self.stopped = asyncio.Event()  # a stop request, for waits that cannot poll
+        self.stop_request: str | None = None
+        self.returning = False  # flying back inside the fence: no fence/jump checks
+        self.ending = False  # the end action: no checks, a lost link is final
+        self.breaches = 0
+        self.disturbed = 0  # disturbances since the last completed hover
+        self.last_mode: str | None = None
+        self.end_action_sent: str | None = None
+        self._stale = False
+
+    # ---- reading the vehicle -----------------------------------------------------------
+    def snapshot(self) -> Snapshot:
+        st = self.link.state()
+        t = float(st.time_s) if st.time_s is not None else 0.0
+        here = None if st.position is None else self.origin.to_local(st.position.lat_deg,
+                                                                      st.position.lon_deg)
+        dist = 0.0
+        if here is not None and self.home_en is not None:
+            dist = math.hypot(here[0] - self.home_en[0], here[1] - self.home_en[1])
+        return Snapshot(st, t, mode_name(st), here, dist)
+
+    def now(self) -> float:
+        """The vehicle clock (s)."""
+        t = self.link.state().time_s
+        return float(t) if t is not None else 0.0
+
+    def here(self) -> tuple[float, float]:
+        """The vehicle's position (local east/north m); it must have a fix."""
+        p = self.link.state().position
+        return self.origin.to_local(p.lat_deg, p.lon_deg)
+
+    def dist_home(self) -> float:
+        return self.snapshot().dist_home_m
+
+    @staticmethod
+    def dist_to(snap: Snapshot, e: float, n: float) -> float:
+        """Distance (m) from the snapshot's position to (e, n); inf without a fix."""
+        return math.inf if snap.here is None else math.hypot(snap.here[0] - e, snap.here[1] - n)
+
+    def expect(self, command: str) -> frozenset[str]:
+        """The modes `command` leads to on this vehicle (see agent.vehicle.modes)."""
+        return self.link.modes_after(command)
+
+    def sense(self) -> list:
+        """Attitude and autopilot wind to `feed_wind`; returns the new gas readings."""
+        samples = self.link.drain_attitude()
+        if not self.link.state().in_air:
+            samples = []  # on the ground the tilt says nothing about the wind
+        self.feed_wind(samples, self.link.drain_autopilot_wind())
+        return self.link.drain_gas()
+
+    def skip_readings(self) -> None:
+        """Sense, keeping no gas reading: they only tell the sensor check it is alive."""
+        for r in self.sense():
+            self.sensor.seen(r.t_s, r.name)
+
+    # ---- checks ------------------------------------------------------------------------
+    def request_stop(self, why: str) -> None:
+        if self.stop_request is None:
+            self.stop_request = why
+        self.stopped.set()
+
+    async def guard(self) -> None:
+        """Every safety check, each poll; a lost link is waited for here."""
+        try:
+            self.check_vehicle()
+        except LinkDown:
+            await faults.await_link(self)
+            self.check_vehicle()
+
+    def check_vehicle(self) -> None:
+        """Raise MissionEnd, LinkDown or Disturbance for the first problem of one snapshot."""
+        f = self.cfg.flight
+        if self.stop_request is not None:
+            raise MissionEnd("signal", f"stopped by {self.stop_request}",
+                             action=f.signal_action)
+        snap = self.snapshot()
+        st, now, mode = snap.state, snap.t_s, snap.mode
+        if not st.connected:
+            raise LinkDown()
+        why = self.owner.check(mode, now) if self.in_charge else None
+        if why is not None:
+            self.log.append("event", now, kind="pilot_override", mode=mode,
+                            mavsdk_mode=st.flight_mode, own=sorted(self.owner.own))
+            raise MissionEnd("pilot_override", f"{why}: someone else has the vehicle; the "
+                             "agent stopped commanding", command_end=False)
+        self.last_mode = mode
+        if self.sensor.dead(now):
+            raise MissionEnd("sensor_dead", f"no {self.cfg.sensor.name} reading for "
+                             f"{self.sensor.silent_s(now):.0f} s (sensor.dead_timeout_s "
+                             f"{self.cfg.sensor.dead_timeout_s:.0f} s)")
+        stale = self.sensor.stale(now)
+        if stale != self._stale:
+            self._stale = stale
+            self.log.append("event", now, kind="sensor_stale" if stale else "sensor_recovered",
+                            silent_s=self.sensor.silent_s(now))
+        if not self.in_charge:
+            return
+        found = self.guards.check(st, snap.here, snap.dist_home_m, returning=self.returning)
+        if found is None:
+            return
+        if found.end:
+            raise MissionEnd(found.kind, found.message, action=found.action)
+        raise Disturbance(found.kind, found.message, **found.fields)
+
+    # ---- acting ------------------------------------------------------------------------
+    async def command(self, kind: str, make, **fields) -> None:
+        """Send a command (`make()` returns the awaitable), retrying a denied or unanswered
+        one link.command_retries times with doubling backoff (wall clock), watching the
+        vehicle meanwhile. All attempts failed = MissionEnd('command_failed')."""
+        lc = self.cfg.link
+        err: Exception | None = None
+        for attempt in range(lc.command_retries + 1):
+            if not self.link.state().connected:
+                if self.ending:
+                    raise LinkError(f"{kind}: vehicle link lost")
+                await faults.await_link(self)
+            if not self.ending:
+                self.skip_readings()  # commands are sent in transit: no hover readings
+                self.check_vehicle()  # the pilot may have taken over while we computed
+            self.log.append("command", self.now(), kind=kind, **fields,
+                            **({"attempt": attempt + 1} if attempt else {}))
+            try:
+                await make()
+                snap = self.snapshot()
+                self.owner.commanded(self.expect(COMMAND_MODES[kind]), snap.t_s,
+                                     current=snap.mode)
+                return
+            except LinkError as e:
+                err = e
+                self.log.append("event", self.now(), kind="command_failed", command=kind,
+                                attempt=attempt + 1, message=str(e))
+            if attempt < lc.command_retries:
+                t_end = time.monotonic() + lc.command_backoff_s * 2 ** attempt
+                while (left := t_end - time.monotonic()) > 0:  # back off, keeping watch
+                    await asyncio.sleep(min(left, max(self.poll_s, 0.05)))
+                    self.skip_readings()  # not hover readings, but the sensor is alive
+                    if not self.ending:
+                        await self.guard()
+        raise MissionEnd("command_failed", f"{kind} failed {lc.command_retries + 1} times "
+                         f"(last: {err}); the mission ends")
+
+    async def wait(self, cond: Callable[[Snapshot], bool], timeout_s: float, reason: str,
+                   message: str) -> None:
+        """Wait on the vehicle clock for cond(snapshot), checking safety meanwhile."""
+        t_end = self.now() + timeout_s
+        while not cond(self.snapshot()):
+            if self.now() > t_end:
+                raise MissionEnd(reason, f"{message} within {timeout_s:.0f} s")
+            await asyncio.sleep(self.poll_s)
+            self.skip_readings()
+            await self.guard()
+            self.show()
+
+    async def arrive(self, target: tuple[float, float], reason: str, message: str) -> None:
+        """Wait until within flight.arrive_tol_m of `target` (flight.leg_timeout_s)."""
+        f = self.cfg.flight
+        e, n = target
+        await self.wait(lambda snap: self.dist_to(snap, e, n) <= f.arrive_tol_m,
+                        f.leg_timeout_s, reason, message)
+
+    async def send_goto(self, target: tuple[float, float], cur: tuple[float, float],
+                        returning: bool = False) -> None:
+        """The one place a goto is sent: refused (UnsafeCommand) unless the target is inside
+        the fence, the altitude in the band and the leg from `cur` (the position the target
+        was clipped from: the same snapshot, not a later read) within the limit."""
+        alt = self.cfg.flight.altitude_m
+        safety.assert_safe_goto(self.fence, cur, target, alt, returning)
+        e, n = target
+        lat, lon = self.origin.to_wgs84(e, n)
+        abs_alt = self.home_abs_alt + alt
+        speed = self.cfg.flight.speed_mps
+        await self.command("goto", lambda: self.link.goto(lat, lon, abs_alt, speed), east_m=e,
+                           north_m=n, lat=lat, lon=lon, abs_alt_m=abs_alt, speed_mps=speed)

@@ -1,0 +1,95 @@
+"""The end of a mission: the end action, never an armed vehicle left on the ground, and the
+answer (result.json and, with readings, the outputs of `agent.localize.write_outputs`)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from agent.flight.cockpit import Cockpit
+from agent.flight.interrupts import LinkDown, MissionEnd
+from agent.io.config import Config
+from agent.io.flightlog import measurements_from_log
+from agent.localize import write_outputs
+from agent.search import Search
+from agent.vehicle.link import LinkError
+
+if TYPE_CHECKING:
+    from agent.mission import MissionProgress
+
+
+async def end_action(c: Cockpit, action: str, announce: Callable[[str], None]) -> None:
+    """land, rtl or hold, if the vehicle is not known to be on the ground (`announce` gets
+    the phase 'end:<action>'); then wait (5 s at most) for the mode it leads to. A failure
+    is logged, not raised."""
+    st = c.link.state()
+    if st.in_air is False:
+        return
+    c.ending = True
+    announce(f"end:{action}")
+    try:
+        if action == "land":
+            await c.command("land", c.link.land)
+        elif action == "rtl":
+            await c.command("rtl", c.link.return_to_launch)
+        else:
+            await c.command("hold", c.link.hold)
+        c.end_action_sent = action
+        await _await_mode(c, c.expect(action), timeout_s=5.0)
+    except (LinkError, MissionEnd, LinkDown) as e:
+        c.log.append("event", c.now(), kind="end_action_failed", action=action,
+                     message=str(e))
+
+
+async def _await_mode(c: Cockpit, modes: frozenset[str], timeout_s: float) -> None:
+    """Wait (wall clock, bounded) until the vehicle reports one of `modes`."""
+    t_end = time.monotonic() + timeout_s
+    while modes and c.snapshot().mode not in modes:
+        if time.monotonic() > t_end or not c.link.state().connected:
+            return
+        await asyncio.sleep(max(c.poll_s, 0.02))
+        c.link.drain_gas()
+
+
+async def disarm_if_grounded(c: Cockpit) -> None:
+    """Never leave a vehicle the agent armed sitting armed on the ground."""
+    st = c.link.state()
+    if not (c.in_charge and st.connected and st.armed and st.in_air is False):
+        return
+    try:
+        await c.link.disarm()
+        c.log.append("command", c.now(), kind="disarm")
+    except LinkError as e:
+        c.log.append("event", c.now(), kind="disarm_failed", message=str(e))
+
+
+def write_result(run_dir: Path, cfg: Config, search: Search, progress: MissionProgress,
+                 records: list[dict], end: MissionEnd, c: Cockpit) -> dict:
+    """The answer: result.json (and map, exports) from the search's posterior and the
+    readings in the flight log `records`; without a posterior, status too_little_data."""
+    post = progress.post
+    now = c.now()
+    flight_s = (now - progress.t_takeoff_s) if progress.t_takeoff_s is not None else 0.0
+    extra = dict(iterations=progress.iteration, distance_flown_m=progress.distance_m,
+                 flight_time_s=flight_s, converged=end.reason == "converged",
+                 end_reason=end.reason, end_message=str(end),
+                 end_action=c.end_action_sent, final_mode=c.snapshot().mode,
+                 sensor=c.sensor.counts(),
+                 waypoints=[list(w) for w in progress.waypoints],
+                 wind_calibration=search.calibration_summary())
+    if post is None:  # not one reading: nothing to answer with
+        result = {"source": None, "status": "too_little_data", "detected": False,
+                  "message": "no readings", **extra}
+        (run_dir / "result.json").write_text(json.dumps(result, indent=2))
+        return result
+    meas = measurements_from_log(records)
+    return write_outputs(run_dir, post, search.wind, cfg, meas,
+                         path_en=np.asarray(progress.path),
+                         waypoints_en=np.asarray(progress.waypoints),
+                         title="gas-leak search", **extra)
