@@ -49,6 +49,8 @@ def fly_with(tmp_path: Path, faults: list[dict], **site_overrides) -> dict:
     r["records"] = records
     r["cfg"] = load_config(tmp_path / "site.yaml")
     gotos = [x for x in records if x["type"] == "command" and x["kind"] == "goto"]
+    assert len(gotos) >= 2, ("the mission ended before its second goto (the faults start "
+                             "there)", r.get("end_reason"), r.get("end_message"))
     r["fault_t_s"] = gotos[1]["t_s"] + min(f["t_s"] for f in faults)
     return r
 
