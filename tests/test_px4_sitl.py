@@ -108,9 +108,9 @@ def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
 
 def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:
     """In OFFBOARD, the speed while cruising (over half the commanded speed) has its median
-    within 15% of flight.speed_mps and its 95th percentile within 25%. Measured (4 m/s):
-    median 3.73-3.82, 95th percentile 4.40-4.71 (PX4 overshoots the carrot at leg starts:
-    peaks to 4.7 m/s for ~3 s on 2 of 6 legs; issue 15 keeps this open)."""
+    and its 95th percentile within 15% of flight.speed_mps. Measured (4 m/s, position +
+    velocity + acceleration feed-forward setpoints): median 4.04-4.06, 95th percentile
+    4.36-4.43, max 4.63 (position-only setpoints: 95th percentile 4.40-4.71)."""
     r = runs["mission"]
     v_cmd = yaml.safe_load(SITE.read_text())["flight"]["speed_mps"]
     spans, t_in = [], None
@@ -126,7 +126,7 @@ def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:
     cruise = [s for s in speeds if s > 0.5 * v_cmd]
     assert len(cruise) > 100
     assert statistics.median(cruise) == pytest.approx(v_cmd, rel=0.15)
-    assert sorted(cruise)[int(0.95 * len(cruise))] <= 1.25 * v_cmd
+    assert sorted(cruise)[int(0.95 * len(cruise))] <= 1.15 * v_cmd
 
 
 @pytest.mark.parametrize("mode", PILOT_MODES)

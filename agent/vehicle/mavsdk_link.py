@@ -38,9 +38,17 @@ from mavsdk import Autopilot, ComponentType, Configuration, LogLevel, Mavsdk, lo
 from mavsdk.exceptions import MavsdkError
 from mavsdk.plugins.action import Action, ActionError
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
-from mavsdk.plugins.offboard import Offboard, OffboardError, PositionGlobalYaw
+from mavsdk.plugins.offboard import (
+    AccelerationNed,
+    Offboard,
+    OffboardError,
+    PositionGlobalYaw,
+    PositionNedYaw,
+    VelocityNedYaw,
+)
 from mavsdk.plugins.telemetry import Telemetry
 
+from agent.io.geo import Origin
 from agent.vehicle import modes
 from agent.vehicle.link import (
     Attitude,
@@ -155,6 +163,8 @@ class MavsdkLink:
         self._time_s: float | None = None
         self._vel_from_local = False
         self._vel_hist: deque[Velocity] = deque(maxlen=4096)
+        # latest LOCAL_POSITION_NED: (t_s, north_m, east_m, down_m, vn, ve, vd m/s)
+        self._local_ned: tuple[float, float, float, float, float, float, float] | None = None
         self._gas: deque[GasReading] = deque(maxlen=buffer_len)
         self._att: deque[Attitude] = deque(maxlen=buffer_len)
         self._wind: deque[AutopilotWind] = deque(maxlen=buffer_len)
@@ -398,6 +408,7 @@ class MavsdkLink:
     def _on_local_position(self, f: dict[str, Any]) -> None:
         v = Velocity(f["time_boot_ms"] / 1000.0, f["vx"], f["vy"], f["vz"])
         with self._lock:
+            self._local_ned = (v.t_s, f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"])
             if not self._vel_from_local:
                 self._vel_from_local = True
                 self._vel_hist.clear()
@@ -618,21 +629,45 @@ class MavsdkLink:
             self._offboard.stop()
 
     async def _send_setpoint(self, sp: Setpoint) -> None:
-        """Set the offboard setpoint (SET_POSITION_TARGET_GLOBAL_INT, AMSL). MAVSDK resends
-        the latest one at 20 Hz from its own thread, so a Python stall (the mission
-        computing, holding the GIL) does not trip PX4's offboard-loss failsafe; MAVSDK stops
-        resending by itself once a HEARTBEAT shows another mode."""
+        """Set the offboard setpoint. With LOCAL_POSITION_NED present: position + velocity +
+        acceleration feed-forward in PX4's local NED frame (SET_POSITION_TARGET_LOCAL_NED), so
+        PX4 tracks the carrot without the lag it made up by overshooting (position-only
+        setpoints: 95th percentile 4.40-4.71 m/s for 4 on SIH); else position only, WGS84
+        AMSL. MAVSDK resends the latest one at 20 Hz from its own thread, so a Python stall
+        (the mission computing, holding the GIL) does not trip PX4's offboard-loss failsafe;
+        MAVSDK stops resending by itself once a HEARTBEAT shows another mode."""
         system = self._system
         if system is None or self._closed:
             raise LinkError("setpoint: not connected")
         if self._ob_plugin is None:
             self._ob_plugin = Offboard(system)
+        ned = self._to_local_ned(sp)
         try:
-            self._ob_plugin.set_position_global(PositionGlobalYaw(
-                sp.lat_deg, sp.lon_deg, sp.abs_alt_m, sp.yaw_deg,
-                PositionGlobalYaw.AltitudeType.AMSL))
+            if ned is None:
+                self._ob_plugin.set_position_global(PositionGlobalYaw(
+                    sp.lat_deg, sp.lon_deg, sp.abs_alt_m, sp.yaw_deg,
+                    PositionGlobalYaw.AltitudeType.AMSL))
+            else:
+                self._ob_plugin.set_position_velocity_acceleration_ned(
+                    PositionNedYaw(ned[0], ned[1], ned[2], sp.yaw_deg),
+                    VelocityNedYaw(sp.north_mps, sp.east_mps, 0.0, sp.yaw_deg),
+                    AccelerationNed(sp.north_mps2, sp.east_mps2, 0.0))
         except MavsdkError as e:
             raise LinkError(f"setpoint: {e}") from e
+
+    def _to_local_ned(self, sp: Setpoint) -> tuple[float, float, float] | None:
+        """The setpoint in PX4's local NED frame (north, east, down m), placed relative to the
+        vehicle: its global fix, and its local position carried to the fix's time by its
+        velocity (the two messages are not sent together). None without both."""
+        with self._lock:
+            p, loc = self._position, self._local_ned
+        if p is None or loc is None or abs(p.t_s - loc[0]) > 1.0:
+            return None
+        t, n, e, d, vn, ve, vd = loc
+        dt = p.t_s - t
+        de, dn = Origin(p.lat_deg, p.lon_deg).to_local(sp.lat_deg, sp.lon_deg)
+        return (n + vn * dt + float(dn), e + ve * dt + float(de),
+                d + vd * dt - (sp.abs_alt_m - p.abs_alt_m))
 
     async def _start_offboard(self) -> None:
         """MAVSDK Offboard.start (DO_SET_MODE OFFBOARD); LinkError unless accepted."""

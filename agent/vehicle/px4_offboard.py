@@ -42,7 +42,8 @@ def _mode(st: VehicleState) -> str | None:
 class Setpoint:
     """One position setpoint: WGS84 (deg), altitude AMSL (m), yaw from north clockwise
     (deg), and the carrot's velocity and acceleration north/east (m/s, m/s^2) as
-    feed-forward for a link that sends it (MavsdkLink sends the position only)."""
+    feed-forward (MavsdkLink sends all three in PX4's local NED frame when it has
+    LOCAL_POSITION_NED)."""
 
     lat_deg: float
     lon_deg: float
