@@ -351,8 +351,11 @@ def test_convergence_far_from_every_reading_is_confirmed_first(tmp_path) -> None
     estimate (rule confirm: near it, where it predicts gas) and only then ends converged,
     with a reading near the estimate."""
     visit = 2.5
+    # the configured tilt law (the in-flight fit moved the wind by a few cm/s and the
+    # confirm target 2.9 m from the estimate: a planner matter, not this rule's)
     cfg = make_cfg(flight={"planner": "info", "converge_area95_m2": 1e6, "min_iterations": 1,
-                           "converge_visit_m": visit, "max_iterations": 8})
+                           "converge_visit_m": visit, "max_iterations": 8},
+                   wind={"self_calibrate": False})
     vehicle = make_vehicle(cfg)
     result, records, _ = fly(cfg, vehicle, tmp_path / "run")
     confirms = [r for r in of_type(records, "event") if r["kind"] == "confirm"]

@@ -96,4 +96,5 @@ def test_settle_and_calibration_keys_are_validated(key, value, needle) -> None:
 def test_settle_keys_defaults() -> None:
     w = config_from_dict({}).wind
     assert (w.settle_speed_mps, w.settle_tilt_rate_dps, w.settle_s) == (0.3, 3.0, 1.0)
-    assert w.self_calibrate is False and w.calibration_pattern is False  # fit and flag only
+    # the in-flight fit is flown with by default (issue 15); the start pattern is opt-in
+    assert w.self_calibrate is True and w.calibration_pattern is False

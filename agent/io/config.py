@@ -159,16 +159,17 @@ class WindCfg:
     settle_s: float = _f(1.0, "how long a hovering vehicle must have been steady (speed, "
                          "acceleration and tilt rate) before its samples count, s", lo=0.0,
                          hi=30.0)
-    self_calibrate: bool = _f(False, "fly with the in-flight fit of k, p and the attitude "
-                              "bias (from legs, hovers and the autopilot's wind) once it is "
-                              "determined; false: fit, log and flag a mismatch only (on real "
-                              "ArduCopter SITL in variable wind the fit made the wind worse)")
+    self_calibrate: bool = _f(True, "fly with the in-flight fit of k, p and the attitude "
+                              "bias (legs between two slow windows that agree on the wind, "
+                              "and the autopilot's wind) once it is determined and consistent; "
+                              "false: fit, log and flag a mismatch only")
     calibration_pattern: bool = _f(False, "fly a short triangle (3 legs 120 deg apart, "
                                    "inside the fence) after take-off to calibrate at once")
     calibration_leg_m: float = _f(25.0, "leg length of the calibration pattern, m", lo=3.0,
                                   hi=200.0)
-    calibration_group_s: float = _f(90.0, "the wind is taken as constant over this long in "
-                                    "the calibration fit, s", lo=10.0, hi=3600.0)
+    calibration_group_s: float = _f(90.0, "longest group (slow window, legs, slow window) "
+                                    "whose wind is taken as one in the calibration fit, s",
+                                    lo=10.0, hi=3600.0)
 
 
 @dataclass(frozen=True)

@@ -110,38 +110,100 @@ class _Data:
     n_groups: int
 
 
+def _brackets(segments: Sequence[WindSegment], prior: WindCalibration, max_span_s: float,
+              max_gap_s: float, slow_mps: float, rel_tol: float, abs_tol_mps: float
+              ) -> list[list[int]]:
+    """Groups of one wind: each run of legs (transit windows faster than slow_mps) with the
+    slow windows (hovers, or a vehicle still settling) right before and after it, kept only
+    if the wind the two ends imply agrees (under the prior law, within rel_tol of their air
+    speed + abs_tol_mps: a 2x wrong law still tells a changed wind from a steady one) and the
+    group spans at most max_span_s. Why: a wind taken as constant over a change biases k
+    low (regression dilution; ArduCopter SITL, wind redrawn every 30 s, 90 s groups: k 15.3
+    -> 7.7); a change during the legs shows at the ends. Indices into `segments` (sorted by
+    start time)."""
+    def slow(s: WindSegment) -> bool:
+        return s.kind == "hover" or math.hypot(s.ground_east_mps, s.ground_north_mps) < slow_mps
+
+    def agree(hb: WindSegment, ha: WindSegment) -> bool:
+        (wbe, wbn), (wae, wan) = segment_wind(hb, prior), segment_wind(ha, prior)
+        air = max(math.hypot(hb.ground_east_mps - wbe, hb.ground_north_mps - wbn),
+                  math.hypot(ha.ground_east_mps - wae, ha.ground_north_mps - wan))
+        return math.hypot(wbe - wae, wbn - wan) <= rel_tol * air + abs_tol_mps
+
+    groups: list[list[int]] = []
+    i, n = 0, len(segments)
+    while i < n:
+        if slow(segments[i]):
+            i += 1
+            continue
+        first = last = i
+        while (last + 1 < n and not slow(segments[last + 1])
+               and segments[last + 1].t_start_s - segments[last].t_end_s <= max_gap_s):
+            last += 1
+        i = last + 1
+        if first == 0 or last + 1 >= n or not slow(segments[first - 1]) \
+                or not slow(segments[last + 1]):
+            continue
+        hb, ha = segments[first - 1], segments[last + 1]
+        if (segments[first].t_start_s - hb.t_end_s > max_gap_s
+                or ha.t_start_s - segments[last].t_end_s > max_gap_s
+                or ha.t_end_s - hb.t_start_s > max_span_s):
+            continue
+        if agree(hb, ha):
+            groups.append(list(range(first - 1, last + 2)))
+    # brackets that share an end window saw one wind throughout: one group while it spans
+    # at most max_span_s, else the shared window stays with the earlier group. (Merging
+    # across a whole hover made it worse: the wind may change during a long hover.)
+    merged: list[list[int]] = []
+    for g in groups:
+        if merged and merged[-1][-1] == g[0]:
+            if segments[g[-1]].t_end_s - segments[merged[-1][0]].t_start_s <= max_span_s:
+                merged[-1].extend(g[1:])
+                continue
+            g = g[1:]
+        merged.append(g)
+    return merged
+
+
 def _group(segments: Sequence[WindSegment], autopilot: Sequence[tuple[float, float, float]],
-           group_s: float, sigma_model: float):
-    """Windows into time groups of one wind; keep the groups that can tell k from W (a leg
-    or an autopilot wind in them)."""
-    t_mid = np.array([0.5 * (s.t_start_s + s.t_end_s) for s in segments])
-    t0 = float(t_mid.min())
-    gid = np.floor((t_mid - t0) / group_s).astype(int)
+           prior: WindCalibration, group_s: float, sigma_model: float, max_gap_s: float = 5.0,
+           slow_mps: float = 1.0, rel_tol: float = 0.25, abs_tol_mps: float = 0.4):
+    """Windows into groups of one wind (`_brackets`, at most group_s long), plus each hover
+    with the autopilot's own wind in it as a group of its own (that wind observes W). The
+    autopilot's samples of exactly zero are left out: an estimator that is not running
+    (ArduCopter without drag fusion sends WIND 0, 0) would say "no wind" and pull k to 0."""
+    segments = sorted(segments, key=lambda s: s.t_start_s)
     ap = np.asarray(list(autopilot), dtype=float).reshape(-1, 3)
-    ap = ap[np.all(np.isfinite(ap), axis=1)]
-    ap_gid = np.floor((ap[:, 0] - t0) / group_s).astype(int) if len(ap) else np.zeros(0, int)
-    transit = np.array([s.kind == "transit" for s in segments])
-    keep_groups = sorted(set(gid[transit]) | (set(ap_gid) & set(gid)))
-    index = {g: i for i, g in enumerate(keep_groups)}
-    sel = np.array([g in index for g in gid])
-    segs = [s for s, k in zip(segments, sel, strict=True) if k]
-    ap_rows = [(index[g], e, n) for g, (_, e, n) in zip(ap_gid, ap, strict=True) if g in index]
-    ap_g = sorted({g for g, _, _ in ap_rows})
-    ap_mean = [(g, np.mean([e for h, e, _ in ap_rows if h == g]),
-                np.mean([n for h, _, n in ap_rows if h == g])) for g in ap_g]
+    ap = ap[np.all(np.isfinite(ap), axis=1) & (np.hypot(ap[:, 1], ap[:, 2]) > 1e-3)]
+    members = _brackets(segments, prior, group_s, max_gap_s, slow_mps, rel_tol, abs_tol_mps)
+    used = {i for g in members for i in g}
+    span = [(segments[g[0]].t_start_s, segments[g[-1]].t_end_s) for g in members]
+    for i, s in enumerate(segments):
+        if i not in used and s.kind == "hover" and len(ap) and np.any(
+                (ap[:, 0] >= s.t_start_s) & (ap[:, 0] < s.t_end_s)):
+            members.append([i])
+            span.append((s.t_start_s, s.t_end_s))
+    order = sorted(range(len(members)), key=lambda g: span[g][0])
+    members, span = [members[g] for g in order], [span[g] for g in order]
+    idx = [i for g in members for i in g]
+    gid = np.array([g for g, m in enumerate(members) for _ in m], dtype=int)
+    segs = [segments[i] for i in idx]
+    ap_mean = []
+    for g, (a, b) in enumerate(span):
+        m = (ap[:, 0] >= a) & (ap[:, 0] < b) if len(ap) else np.zeros(0, bool)
+        if m.any():
+            ap_mean.append((g, float(ap[m, 1].mean()), float(ap[m, 2].mean())))
     yaw = np.array([s.yaw_rad for s in segs])
     spread = np.array([s.spread_mps for s in segs])
     nn = np.array([max(s.n, 1) for s in segs])
     data = _Data(np.array([s.tan_east for s in segs]), np.array([s.tan_north for s in segs]),
                  np.cos(yaw), np.sin(yaw), np.array([s.ground_east_mps for s in segs]),
                  np.array([s.ground_north_mps for s in segs]),
-                 np.sqrt(sigma_model**2 + spread**2 / nn),
-                 np.array([index[g] for g in gid[sel]], dtype=int),
+                 np.sqrt(sigma_model**2 + spread**2 / nn), gid,
                  np.array([g for g, _, _ in ap_mean], dtype=int),
                  np.array([e for _, e, _ in ap_mean]), np.array([n for _, _, n in ap_mean]),
-                 len(keep_groups))
-    spans = [(t0 + g * group_s, t0 + (g + 1) * group_s) for g in keep_groups]
-    return data, segs, spans
+                 len(members))
+    return data, segs, span
 
 
 def _model(d: _Data, k: float, p: float, bf: float, br: float):
@@ -202,22 +264,41 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
                          sigma_model_mps: float = 0.2, sigma_autopilot_mps: float = 0.5,
                          bias_sigma_deg: float = 0.5, max_p_std: float = 0.1,
                          max_k_rel_std: float = 0.15, mismatch_ratio: float = 1.25,
-                         min_samples: int = 3) -> CalibrationFit | None:
+                         max_chi2_dof: float = 6.0, min_samples: int = 3,
+                         _group_law: WindCalibration | None = None) -> CalibrationFit | None:
     """Fit k, p and the attitude bias from steady windows and the autopilot's wind.
 
     segments: the tracker's windows (hover and transit). autopilot: (t_s, east, north) m/s
     samples of the autopilot's own wind. prior: the configured law (start point, bias prior,
-    p when p is not determined). group_s: how long the wind is taken as constant, s.
+    p when p is not determined). group_s: the longest group (slow window, legs, slow window)
+    whose wind is taken as one, s; groups are formed twice: with loose end-agreement
+    tolerances under the prior, then with tight ones under that first fit.
     sigma_model_mps: per-window model error (gusts, unmodelled drag), m/s, added in quadrature
     to the window's own noise. Windows of fewer than `min_samples` samples are left out.
-    Returns None when there is nothing to fit.
+    The fit is `usable` (adopted by SelfCalibrator) only if it converged, k's relative sigma
+    is at most max_k_rel_std and the windows agree with it (chi2 per degree of freedom at
+    most max_chi2_dof). Returns None when there is nothing to fit.
     """
     prior = prior or WindCalibration()
+    segments, autopilot = list(segments), list(autopilot)
+    if _group_law is None:
+        first = fit_wind_calibration(
+            segments, autopilot, prior, group_s=group_s, sigma_model_mps=sigma_model_mps,
+            sigma_autopilot_mps=sigma_autopilot_mps, bias_sigma_deg=bias_sigma_deg,
+            max_p_std=max_p_std, max_k_rel_std=max_k_rel_std, mismatch_ratio=mismatch_ratio,
+            max_chi2_dof=max_chi2_dof, min_samples=min_samples, _group_law=prior)
+        if first is None or not first.usable:
+            return first
+        tight = (0.15, 0.25)  # rel_tol, abs_tol_mps under a law that fits
+        law = first.calibration(prior)
+    else:
+        tight, law = (0.5, 0.8), _group_law  # loose: the prior may be 2x off
     segments = [s for s in segments if s.n >= min_samples and all(np.isfinite(
         [s.tan_east, s.tan_north, s.yaw_rad, s.ground_east_mps, s.ground_north_mps]))]
     if not segments:
         return None
-    d, segs, spans = _group(segments, list(autopilot), group_s, sigma_model_mps)
+    d, segs, spans = _group(segments, list(autopilot), law, group_s, sigma_model_mps,
+                            rel_tol=tight[0], abs_tol_mps=tight[1])
     n_tr = sum(s.kind == "transit" for s in segs)
     n_ho = len(segs) - n_tr
     if d.n_groups == 0:
@@ -300,9 +381,13 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
     lt = math.log(t_med)
     var_log = cov[0, 0] + lt**2 * cov[1, 1] + 2 * lt * cov[0, 1]
     k_rel = sd[0]  # sigma of log k = relative sigma of k
-    usable = bool(ok and np.isfinite(k_rel) and k_rel <= max_k_rel_std)
+    usable = bool(ok and np.isfinite(k_rel) and k_rel <= max_k_rel_std
+                  and chi2 <= max_chi2_dof)
     if not ok:
         reason = "the fit did not converge"
+    elif chi2 > max_chi2_dof:
+        reason = (f"the windows disagree with one law (chi2/dof {chi2:.1f} > {max_chi2_dof}):"
+                  " wind changing within the groups, or a bad window")
     elif not usable:
         reason = (f"k not determined yet (relative sigma {k_rel:.2f} > {max_k_rel_std}): "
                   "legs in more directions or the autopilot's wind needed")
