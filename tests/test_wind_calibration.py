@@ -9,6 +9,7 @@ wind) must find K, P and the bias. Wind = the vector the air moves toward, east/
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -256,3 +257,33 @@ def test_mission_calibrates_a_vehicle_that_tilts_twice_as_much(tmp_path, self_ca
         assert max(err) <= 0.3
     else:
         assert min(err) > 1.0
+
+
+def test_wind_redrawn_between_legs_still_recovers_k() -> None:
+    """The wind is redrawn (2.5 m/s, a random direction) during each hover, as ArduCopter
+    SITL's is every 30 s. Taking one wind over 90 s fused different winds and fitted k 3.2
+    for 7.8 (hover wind 1.5 m/s off); one wind per leg and the hovers around it, checked to
+    agree, finds k within 5% and hover winds within 0.2 m/s, from a law 2x off."""
+    prior = WindCalibration(k=2 * TRUE.K, p=0.73)
+    pts = [(0, 0), (30, 0), (30, 30), (0, 10), (20, -20), (-10, -5), (10, 25)]
+    rng = np.random.default_rng(3)
+    segs, winds, t0 = [], [], 0.0
+    for i in range(len(pts) - 1):
+        th = rng.uniform(0, 2 * math.pi)
+        wind = (2.5 * math.cos(th), 2.5 * math.sin(th))
+        # a 0.3 m hop onto the leg's start: the hover before the leg, in the leg's wind
+        flight = fly([pts[i], pts[i + 1]], start=(pts[i][0] - 0.3, pts[i][1]), wind=wind,
+                     airframe=TRUE, att_noise_deg=0.2, seed=i)
+        for _, _, w in run_tracker(flight, WindTracker(prior)):
+            if w.segment is not None:
+                segs.append(replace(w.segment, t_start_s=w.segment.t_start_s + t0,
+                                    t_end_s=w.segment.t_end_s + t0))
+                winds.append(wind)
+        t0 += float(flight.t[-1]) + 0.1
+    fit = fit_wind_calibration(segs, (), prior)
+    assert fit.usable and fit.n_groups >= 4
+    assert fit.k == pytest.approx(TRUE.K, rel=0.05)
+    cal = fit.calibration()
+    err = [math.hypot(*np.subtract(segment_wind(s, cal), w))
+           for s, w in zip(segs, winds, strict=True) if s.kind == "hover"]
+    assert max(err) <= 0.2
