@@ -101,6 +101,7 @@ def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
     i = modes.index("OFFBOARD")
     assert "AUTO.TAKEOFF" in modes[:i] and set(modes[:i]) <= {"AUTO.LOITER", "AUTO.TAKEOFF"}
     assert modes[i + 1:] == ["AUTO.LAND"], modes
+    assert r["final_mode"] == "AUTO.LAND"  # written after the end action took effect
     sent = [g for g in r["ground"] if g["kind"] == "agent_sent"
             and g["type"] == "SET_POSITION_TARGET_GLOBAL_INT"]
     assert len(sent) > 100

@@ -435,11 +435,29 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
     truth = sc.truth()
     result.update(agent_exit_code=rc, ground=read_ground(run_dir / "ground.jsonl"),
                   truth=truth, wall_s=time.monotonic() - t0, run_dir=str(run_dir))
-    src = result.get("source")
+    src = result.get("source") or result.get("most_likely_if_leak")
     if src:
         result["error_m"] = math.hypot(src["east_m"] - truth["source_east_m"],
                                        src["north_m"] - truth["source_north_m"])
+    result["in95"] = truth_in_region(run_dir / "agent" / "posterior.npz",
+                                     truth["source_east_m"], truth["source_north_m"])
     return result
+
+
+def truth_in_region(path: Path, east_m: float, north_m: float, level: float = 0.95
+                    ) -> bool | None:
+    """Is the cell holding (east_m, north_m) (local m) inside the final posterior's `level`
+    credible region? None without a posterior."""
+    if not path.exists():
+        return None
+    import numpy as np
+
+    from agent.science.ogs import credible_mask
+
+    with np.load(path) as z:
+        post, east, north = z["posterior"], z["east"], z["north"]
+    ie, jn = int(np.abs(east - east_m).argmin()), int(np.abs(north - north_m).argmin())
+    return bool(credible_mask(post, level)[jn, ie])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -468,8 +486,10 @@ def main(argv: list[str] | None = None) -> int:
                     speed_factor=a.speed_factor)
     ground = r.pop("ground")
     r["modes"] = [g["mode"] for g in ground if g["kind"] == "mode"]
-    print(json.dumps({k: r.get(k) for k in ("agent_exit_code", "end_reason", "error_m",
-                                             "iterations", "wall_s", "modes", "final_mode")},
+    print(json.dumps({k: r.get(k) for k in ("agent_exit_code", "end_reason", "status",
+                                             "error_m", "in95", "credible_area_m2",
+                                             "iterations", "wall_s", "modes", "final_mode",
+                                             "wind_calibration")},
                      indent=1))
     return 0 if r["agent_exit_code"] == 0 else 1
 
