@@ -130,6 +130,28 @@ def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:
     assert sorted(cruise)[int(0.95 * len(cruise))] <= 1.15 * v_cmd
 
 
+def test_wind_law_calibrates_itself_on_the_sih_airframe(runs) -> None:
+    """SIH has no wind (truth 0) and its quad tilts ~2x ArduCopter SITL's, for which the
+    default law was fitted. With the default config the in-flight fit is adopted, the
+    mismatch flagged, and from then on the readings' wind has its median <= 0.2 m/s and the
+    transit windows their 90th percentile <= 0.5 m/s (measured: 0.15 and 0.37; with the
+    default law 0.98 and 4.35)."""
+    r = runs["mission"]
+    fit = r["wind_calibration"]
+    assert fit is not None and fit["usable"] and fit["applied"], fit
+    assert fit["mismatch"] and fit["speed_ratio"] < 0.7, fit
+    log = _flight(r)
+    t_fit = next(e["t_s"] for e in log if e["type"] == "wind_calibration" and e["applied"])
+    readings = [math.hypot(e["wind_east_mps"], e["wind_north_mps"]) for e in log
+                if e["type"] == "reading" and e["t_s"] >= t_fit]
+    transit = sorted(math.hypot(e["east_mps"], e["north_mps"]) for e in log
+                     if e["type"] == "wind" and e.get("kind") == "transit"
+                     and e["n_samples"] > 0 and e["t_start_s"] >= t_fit)
+    assert len(readings) > 20 and len(transit) >= 5, (len(readings), len(transit))
+    assert statistics.median(readings) <= 0.2
+    assert transit[int(0.9 * len(transit))] <= 0.5, transit
+
+
 @pytest.mark.parametrize("mode", PILOT_MODES)
 def test_pilot_switch_ends_the_agents_control(runs, mode: str) -> None:
     """The pilot switches mid-search: the agent ends with pilot_override at the next
