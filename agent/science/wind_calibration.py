@@ -8,12 +8,14 @@ window's yaw psi_j into R(psi_j) b) and the law speed = k * |tan|^p:
     v_j - W_g(j) = k |t_j - R(psi_j) b|^p * unit(t_j - R(psi_j) b)
 
 where v_j is the window's ground velocity (east, north m/s) and W_g the wind (the vector the
-air moves toward, east/north m/s), shared by the windows of one time group (`group_s`). Legs in
-different directions at known ground velocity separate k, p and W; hovers add air speed =
-wind; the autopilot's own wind (ArduPilot WIND, PX4 WIND_COV), where there is one, observes
-W_g directly. Weighted least squares (Levenberg-Marquardt) with a weak prior on the bias; the
-uncertainty is (J^T J)^-1 scaled by the reduced chi-square. When p is not determined (every
-window at about one air speed) it is held at the prior's value and only k is fitted.
+air moves toward, east/north m/s), shared by the windows of one group: a run of legs with
+the slow windows right before and after it whose winds agree (`_brackets`; at most
+`group_s` long). Legs in different directions at known ground velocity separate k, p and W;
+hovers add air speed = wind; the autopilot's own wind (ArduPilot WIND, PX4 WIND_COV),
+where there is one, observes W_g directly. Weighted least squares (Levenberg-Marquardt) with
+a weak prior on the bias; the uncertainty is (J^T J)^-1 scaled by the reduced chi-square.
+When p is not determined (every window at about one air speed) it is held at the prior's
+value and only k is fitted.
 """
 
 from __future__ import annotations
