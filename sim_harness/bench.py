@@ -43,22 +43,42 @@ def paper_scale_config():
 def paper_scale_flight(seed: int = 0) -> Measurements:
     """16 waypoints x 30 readings over 600 s; readings from a Gaussian plume formula
     (cheap: the benchmark times the agent, not the truth)."""
+    return scaling_flight(80.0, 480, seed)
+
+
+def scaling_config(side_m: float):
+    """The paper-scale config on a side_m x side_m site (1 m cells and candidates)."""
+    return config_from_dict({
+        "site": {"east_m": [0, side_m], "north_m": [0, side_m]},
+        "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0, "dt_s": 0.1, "spinup_s": 0.0},
+        "fence": {"margin_m": 0.0},
+        "flight": {"start_waypoints": [[side_m / 8, side_m / 8],
+                                       [7 * side_m / 8, 7 * side_m / 8]]},
+    })
+
+
+def scaling_flight(side_m: float, n_readings: int, seed: int = 0) -> Measurements:
+    """The paper-scale flight pattern on a side_m site: 16 lawnmower waypoints, n_readings
+    spread evenly over max(600 s, n_readings / 100 Hz) (a sensor logs at most 100 Hz, so a
+    long log is a long flight), the source at (0.625, 0.5) x side_m, the wind 2.5 m/s from
+    the east swinging +-29 deg (period 377 s). Readings from a Gaussian plume formula."""
     rng = np.random.default_rng(seed)
-    wps = lawnmower((0, 80), (0, 80))
-    t = np.linspace(0.1, 600.0, 480)
-    idx = np.repeat(np.arange(16), 30)
-    e, n = wps[idx, 0], wps[idx, 1]
+    wps = lawnmower((0, side_m), (0, side_m))
+    n = int(n_readings)
+    t = np.linspace(0.1, max(600.0, n / 100.0), n)
+    idx = (np.arange(n) * 16) // n
+    e, nn = wps[idx, 0], wps[idx, 1]
     theta = np.pi + 0.5 * np.sin(t / 60.0)
     we, wn = 2.5 * np.cos(theta), 2.5 * np.sin(theta)
-    dx, dy = e - 50.0, n - 40.0
+    dx, dy = e - 0.625 * side_m, nn - 0.5 * side_m
     ux, uy = we / 2.5, wn / 2.5
     along = dx * ux + dy * uy
     cross = -dx * uy + dy * ux
     sig = np.sqrt(2 * 2.0 * np.maximum(along, 0.1) / 2.5) + 0.5
     c = np.where(along > 0, 500 / (np.sqrt(2 * np.pi) * sig * 2.5)
                  * np.exp(-0.5 * (cross / sig) ** 2), 0.0)
-    gas = 420 + c * (1 + 0.1 * rng.standard_normal(480)) + 2 * rng.standard_normal(480)
-    return Measurements(t_s=t, east_m=e, north_m=n, gas=gas, wind_east_mps=we,
+    gas = 420 + c * (1 + 0.1 * rng.standard_normal(n)) + 2 * rng.standard_normal(n)
+    return Measurements(t_s=t, east_m=e, north_m=nn, gas=gas, wind_east_mps=we,
                         wind_north_mps=wn)
 
 

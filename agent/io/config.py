@@ -130,6 +130,10 @@ class ModelCfg:
     min_readings: int = _f(5, "fewer readings than this: too little data to answer", lo=1)
     max_release_rate: float = _f(1e5, "upper bound of the release rate, sensor units*m^2/s",
                                  lo=0.0, lo_open=True)
+    exact_max_cells: int = _f(60_000, "simulations up to this many cells run on the whole "
+                              "grid; larger ones only on the plume's footprint (cells under "
+                              "1e-12 of a step's emission dropped; the default site has "
+                              "34k cells)", lo=0)
     correlation_s: float = _f(30.0, "time over which model errors are correlated: an "
                               "observation of duration d counts min(1, d / this), s", lo=0.0)
 

@@ -44,6 +44,11 @@ MAX_SWEEPS = 2000
 #: Largest per-pass diffusion number of the explicit scheme: [1/4, 1/2, 1/4] at most, a
 #: positive kernel that damps the checkerboard mode (a = 1/2 would not).
 EXPLICIT_MAX_A = 0.25
+#: `UniformWindPlume(footprint_tol=...)` used by OGS on large grids: cells under this
+#: fraction of one step's unit emission (q dt / cell^2) are dropped, so only the plume's
+#: footprint is simulated. 1e-12 of 0.1 (1 m cells, 0.1 s): even at the largest release
+#: searched (1e5 units m^2/s) a dropped cell read under 1e-8 sensor units.
+FOOTPRINT_TOL = 1e-12
 #: Diffusion schemes of `UniformWindPlume`.
 DIFFUSION_SCHEMES = ("explicit", "implicit")
 #: Density advection schemes of `TurbulentPlume`.
@@ -288,15 +293,24 @@ class UniformWindPlume(_Plume):
     Reads are bilinear at x - r. The only smoothing is one bilinear splat per parcel and one
     bilinear read (which adds f(1-f) cell^2 < cell^2/4 of variance, f the sub-cell fraction).
     The stored domain (where gas can exist) is the grid displaced by r (< half a cell).
+
+    Footprint (`footprint_tol` > 0, explicit diffusion only): after each step, cells under
+    footprint_tol * q dt / cell^2 are set to 0 and the step works only on the bounding box
+    of the rest (the shift, the passes, one cell further per pass). The cost then follows
+    the plume, not the domain: in a steady wind a strip downwind of the source. 0 (the
+    default): the whole grid, exactly as without it.
     """
 
     def __init__(
         self, grid: Grid, source_east_m: float, source_north_m: float, release_rate: float,
         diffusivity_m2ps: float, dt_s: float, t0_s: float = 0.0, backend: str = "numba",
         diffusion_tol: float = DIFFUSION_TOL, diffusion: str = "explicit",
+        footprint_tol: float = 0.0,
     ) -> None:
         if diffusion not in DIFFUSION_SCHEMES:
             raise ValueError(f"diffusion must be one of {DIFFUSION_SCHEMES}, not {diffusion!r}")
+        if footprint_tol < 0:
+            raise ValueError("footprint_tol must be >= 0")
         super().__init__(grid, source_east_m, source_north_m, release_rate, diffusivity_m2ps,
                          dt_s, t0_s, backend, diffusion_tol)
         self.diffusion = diffusion
@@ -304,6 +318,45 @@ class UniformWindPlume(_Plume):
         self._r_e = 0.0  # stored-frame offset r (m)
         self._r_n = 0.0
         self._centre_idx: tuple[np.ndarray, np.ndarray] | None = None
+        self.footprint_tol = float(footprint_tol)
+        self._footprint = (self.footprint_tol > 0 and diffusion == "explicit"
+                           and self.n_substeps > 0)
+        self._thr = self.footprint_tol * abs(self.release_rate) * self.dt_s / grid.cell_m**2
+        self._box = np.array([1, 0, 1, 0], dtype=np.int64)  # nonzero cells, see shift_box
+
+    @property
+    def footprint_cells(self) -> int:
+        """Cells the last step worked on (the footprint's bounding box; the whole grid
+        without `footprint_tol`)."""
+        if not self._footprint:
+            return self.grid.n_east * self.grid.n_north
+        j0, j1, i0, i1 = (int(v) for v in self._box)
+        return max(0, j1 - j0 + 1) * max(0, i1 - i0 + 1)
+
+    def _step_footprint(self, wind_east_mps: float, wind_north_mps: float, ki: int,
+                        kj: int) -> None:
+        if ki != 0 or kj != 0:
+            self._k.shift_box(self._c, kj, ki, self._box)
+        a = self.diffusion_number / self.n_substeps
+        half = self.n_substeps // 2
+        self._k.diffuse_explicit_box(self._c, self._tmp, a, half, self._box, 0.0)
+        dt = self.dt_s
+        fe = self.source_east_m + 0.5 * wind_east_mps * dt - self._r_e
+        fn = self.source_north_m + 0.5 * wind_north_mps * dt - self._r_n
+        self._deposit(fe, fn)
+        if self.release_rate != 0.0:  # the splat's 2 x 2 cells join the box
+            fx, fy = self.grid.to_index(fe, fn)
+            i0, j0 = math.floor(float(fx) + 1.0), math.floor(float(fy) + 1.0)
+            lo_j, hi_j = max(j0, 1), min(j0 + 1, self.grid.n_north)
+            lo_i, hi_i = max(i0, 1), min(i0 + 1, self.grid.n_east)
+            if lo_j <= hi_j and lo_i <= hi_i:
+                b = self._box
+                if b[0] > b[1]:
+                    b[:] = (lo_j, hi_j, lo_i, hi_i)
+                else:
+                    b[:] = (min(b[0], lo_j), max(b[1], hi_j), min(b[2], lo_i), max(b[3], hi_i))
+        self._k.diffuse_explicit_box(self._c, self._tmp, a, half, self._box, self._thr)
+        self.n_steps += 1
 
     @property
     def offset_m(self) -> tuple[float, float]:
@@ -320,6 +373,9 @@ class UniformWindPlume(_Plume):
         kj = math.floor(r_n / h + 0.5)
         self._r_e = r_e - ki * h
         self._r_n = r_n - kj * h
+        if self._footprint:
+            self._step_footprint(wind_east_mps, wind_north_mps, ki, kj)
+            return
         if ki != 0 or kj != 0:
             self._k.shift_zero(self._c0, self._c, kj, ki)
             self._c, self._c0 = self._c0, self._c
@@ -383,19 +439,23 @@ class UniformWindPlume(_Plume):
         (n_north, n_east) (e.g. an initial puff); resets the frame offset to 0."""
         self._c[1:-1, 1:-1] = c
         self._r_e = self._r_n = 0.0
+        self._box = fluid_reference.nonzero_box(self._c)
 
     def get_state(self) -> dict:
         """Checkpoint: floats, the grid as a dict, and `c` = the STORED-frame field."""
         state = self._base_state()
-        state.update(r_east_m=self._r_e, r_north_m=self._r_n, diffusion=self.diffusion)
+        state.update(r_east_m=self._r_e, r_north_m=self._r_n, diffusion=self.diffusion,
+                     footprint_tol=self.footprint_tol)
         return state
 
     @classmethod
     def from_state(cls, state: dict) -> UniformWindPlume:
         """Rebuild a simulator from `get_state()` output."""
         # checkpoints written before the explicit scheme existed were implicit
-        sim = cls(**cls._base_kwargs(state), diffusion=state.get("diffusion", "implicit"))
+        sim = cls(**cls._base_kwargs(state), diffusion=state.get("diffusion", "implicit"),
+                  footprint_tol=float(state.get("footprint_tol", 0.0)))
         sim._c[1:-1, 1:-1] = state["c"]
+        sim._box = fluid_reference.nonzero_box(sim._c)
         sim._r_e = float(state["r_east_m"])
         sim._r_n = float(state["r_north_m"])
         sim.n_steps = int(state["n_steps"])

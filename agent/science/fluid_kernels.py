@@ -398,6 +398,84 @@ def diffuse_explicit(x: np.ndarray, tmp: np.ndarray, a: float, n_sub: int) -> No
                 x[j, i] = c * tmp[j, i] + a * (tmp[j - 1, i] + tmp[j + 1, i])
 
 
+@njit(cache=True)
+def shift_box(x: np.ndarray, kj: int, ki: int, box: np.ndarray) -> None:
+    """`shift_zero` in place for a field that is zero outside `box` = [j0, j1, i0, i1]
+    (padded-array indices of the interior, inclusive; empty when j0 > j1): the box's content
+    moves by (+kj, +ki) cells, what leaves the grid is lost, the vacated cells are zeroed
+    and `box` becomes the moved box clipped to the grid. Costs the box, not the grid."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    j0, j1, i0, i1 = box[0], box[1], box[2], box[3]
+    if j0 > j1 or i0 > i1:
+        return
+    nj0 = max(j0 + kj, 1)
+    nj1 = min(j1 + kj, ny)
+    ni0 = max(i0 + ki, 1)
+    ni1 = min(i1 + ki, nx)
+    if nj0 <= nj1 and ni0 <= ni1:
+        # destination order that reads every source cell before it is overwritten
+        for jj in range(nj1 - nj0 + 1):
+            j = nj1 - jj if kj > 0 else nj0 + jj
+            for ii in range(ni1 - ni0 + 1):
+                i = ni1 - ii if (kj == 0 and ki > 0) else ni0 + ii
+                x[j, i] = x[j - kj, i - ki]
+    for j in range(j0, j1 + 1):
+        inside_j = nj0 <= j <= nj1
+        for i in range(i0, i1 + 1):
+            if not (inside_j and ni0 <= i <= ni1):
+                x[j, i] = 0.0
+    if nj0 <= nj1 and ni0 <= ni1:
+        box[0], box[1], box[2], box[3] = nj0, nj1, ni0, ni1
+    else:
+        box[0], box[1], box[2], box[3] = 1, 0, 1, 0
+
+
+@njit(cache=True)
+def diffuse_explicit_box(x: np.ndarray, tmp: np.ndarray, a: float, n_sub: int,
+                         box: np.ndarray, thr: float) -> None:
+    """`diffuse_explicit` for a field that is zero outside `box` (see `shift_box`): each
+    pass reaches one cell further, so only the box grown by a cell per pass is computed
+    (the same arithmetic, so the same values). Then, if thr > 0, cells with |x| < thr are
+    set to 0 and `box` shrinks to the cells left (the plume's footprint)."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    c = 1.0 - 2.0 * a
+    set_bnd(0, x)
+    set_bnd(0, tmp)
+    j0, j1, i0, i1 = box[0], box[1], box[2], box[3]
+    if j0 > j1 or i0 > i1:
+        return
+    for _ in range(n_sub):
+        i0 = max(i0 - 1, 1)
+        i1 = min(i1 + 1, nx)
+        # rows j0-2..j1+2: the north pass below reads one row beyond its own
+        for j in range(max(j0 - 2, 1), min(j1 + 2, ny) + 1):
+            for i in range(i0, i1 + 1):
+                tmp[j, i] = c * x[j, i] + a * (x[j, i - 1] + x[j, i + 1])
+        j0 = max(j0 - 1, 1)
+        j1 = min(j1 + 1, ny)
+        for j in range(j0, j1 + 1):
+            for i in range(i0, i1 + 1):
+                x[j, i] = c * tmp[j, i] + a * (tmp[j - 1, i] + tmp[j + 1, i])
+    if thr > 0.0:
+        bj0, bj1, bi0, bi1 = ny + 1, 0, nx + 1, 0
+        for j in range(j0, j1 + 1):
+            for i in range(i0, i1 + 1):
+                if abs(x[j, i]) < thr:
+                    x[j, i] = 0.0
+                else:
+                    bj0 = min(bj0, j)
+                    bj1 = max(bj1, j)
+                    bi0 = min(bi0, i)
+                    bi1 = max(bi1, i)
+        if bj0 > bj1:
+            j0, j1, i0, i1 = 1, 0, 1, 0
+        else:
+            j0, j1, i0, i1 = bj0, bj1, bi0, bi1
+    box[0], box[1], box[2], box[3] = j0, j1, i0, i1
+
+
 @njit(cache=True, inline="always")
 def _backtrace(i: int, j: int, u: float, v: float, dt_over_h: float, nx: int, ny: int):
     """Back-trace cell (j, i) by (u, v)*dt, clamped to the ghost-cell centres: the lower-left

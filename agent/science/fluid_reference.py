@@ -196,6 +196,45 @@ def diffuse_explicit(x: np.ndarray, tmp: np.ndarray, a: float, n_sub: int) -> No
         x[1:-1, 1:-1] = c * tmp[1:-1, 1:-1] + a * (tmp[:-2, 1:-1] + tmp[2:, 1:-1])
 
 
+def nonzero_box(x: np.ndarray) -> np.ndarray:
+    """[j0, j1, i0, i1] of the nonzero interior cells of a padded field ([1, 0, 1, 0] if
+    none), padded-array indices, inclusive."""
+    jj, ii = np.nonzero(x[1:-1, 1:-1])
+    if not len(jj):
+        return np.array([1, 0, 1, 0], dtype=np.int64)
+    return np.array([jj.min() + 1, jj.max() + 1, ii.min() + 1, ii.max() + 1], dtype=np.int64)
+
+
+def shift_box(x: np.ndarray, kj: int, ki: int, box: np.ndarray) -> None:
+    """`fluid_kernels.shift_box` on the whole grid: shift in place, box = moved and clipped."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    src = x.copy()
+    shift_zero(x, src, kj, ki)
+    j0, j1, i0, i1 = (int(v) for v in box)
+    if j0 > j1 or i0 > i1:
+        return
+    nb = [max(j0 + kj, 1), min(j1 + kj, ny), max(i0 + ki, 1), min(i1 + ki, nx)]
+    box[:] = nb if nb[0] <= nb[1] and nb[2] <= nb[3] else [1, 0, 1, 0]
+
+
+def diffuse_explicit_box(x: np.ndarray, tmp: np.ndarray, a: float, n_sub: int,
+                         box: np.ndarray, thr: float) -> None:
+    """`fluid_kernels.diffuse_explicit_box` on the whole grid: diffuse, drop |x| < thr."""
+    if box[0] > box[1] or box[2] > box[3]:
+        return
+    diffuse_explicit(x, tmp, a, n_sub)
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    if thr > 0.0:
+        inner = x[1:-1, 1:-1]
+        inner[np.abs(inner) < thr] = 0.0
+        box[:] = nonzero_box(x)
+    else:
+        box[:] = [max(box[0] - n_sub, 1), min(box[1] + n_sub, ny),
+                  max(box[2] - n_sub, 1), min(box[3] + n_sub, nx)]
+
+
 def _stencil_index(
     d: np.ndarray, u: np.ndarray, v: np.ndarray, dt_over_h: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

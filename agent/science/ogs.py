@@ -47,7 +47,7 @@ import numpy as np
 
 from agent.io.config import Config
 from agent.science import fluid_kernels, fluid_reference
-from agent.science.fluid import Grid, UniformWindPlume, choose_dt
+from agent.science.fluid import FOOTPRINT_TOL, Grid, UniformWindPlume, choose_dt
 
 
 @dataclass(frozen=True)
@@ -404,13 +404,58 @@ def spinup_s(cfg: Config, wind_speed_mps: float) -> float:
     return float(np.clip(2 * size / max(wind_speed_mps, 0.5), 60.0, 600.0))
 
 
+class _Column:
+    """A float64 (or int64) array that grows by doubling: appends cost amortised O(1) and
+    hold 8 bytes a value (a Python list of floats holds ~32)."""
+
+    def __init__(self, dtype=float):
+        self._a = np.zeros(16, dtype=dtype)
+        self.size = 0
+
+    def extend(self, x: np.ndarray) -> None:
+        need = self.size + len(x)
+        if need > len(self._a):
+            grown = np.zeros(max(2 * len(self._a), need), dtype=self._a.dtype)
+            grown[:self.size] = self._a[:self.size]
+            self._a = grown
+        self._a[self.size:need] = x
+        self.size = need
+
+    @property
+    def values(self) -> np.ndarray:
+        """The values so far (a read-only view, (size,))."""
+        v = self._a[:self.size]
+        v.flags.writeable = False
+        return v
+
+
+def step_index(t0_s: float, dt_s: float, n_now: int, t_s: np.ndarray) -> np.ndarray:
+    """The simulation's step count after `advance_to(t)` from step n_now, for each t (s):
+    the first n >= n_now with t0 + n dt + dt/2 > t + 1e-9 dt, evaluated with the very float
+    expression `_Plume.advance_to` uses, so readings with equal values see the same field."""
+    half = 0.5 * dt_s
+    lim = np.asarray(t_s, float) + 1e-9 * dt_s
+    n = np.maximum(np.floor((lim - half - t0_s) / dt_s).astype(np.int64) + 1, n_now)
+    for _ in range(3):  # the estimate is off by at most one step of rounding either way
+        back = (n > n_now) & (t0_s + (n - 1) * dt_s + half > lim)
+        n = np.where(back, n - 1, n)
+        n = np.where(t0_s + n * dt_s + half <= lim, n + 1, n)
+    return n
+
+
 class OneShotGridSearch:
     """Incremental OGS: the simulation only ever moves forward; each reading's predictions
     are added to its observation window's row of M when the simulation passes its time
-    (memory: one row per window, not per reading). `wind` is read at each step, so append
-    new wind samples to the series before adding the readings they cover.
+    (memory: one row per window, not per reading). Readings of one window at one position
+    that fall in the same simulation step see the same field: they are read once and
+    counted (exact; a 100 Hz sensor at 0.1 s steps reads 10x less). `wind` is read at each
+    step, so append new wind samples to the series before adding the readings they cover.
 
-    Public: cfg, grid, cand_east/cand_north (m,), sim, backend, t/east/north/gas (lists,
+    Memory: M is (windows x candidates) in a doubling buffer; per reading 5 numbers (t,
+    east, north, gas, window: 40 bytes), so a flight's cost is bounded by the site and the
+    windows, not by the sensor rate.
+
+    Public: cfg, grid, cand_east/cand_north (m,), sim, backend, t/east/north/gas (arrays,
     one entry per reading), n (readings), n_observations, add_readings, matrix() (mean
     unit-release prediction per window, (k, m)), observations(), ambient(), posterior(),
     predict()."""
@@ -427,10 +472,13 @@ class OneShotGridSearch:
               if cfg.model.dt_s == "auto" else float(cfg.model.dt_s))
         t0 = t_first_s - spinup_s(cfg, first_wind_mps)
         self.backend = backend
+        # above model.exact_max_cells the simulation tracks only the plume's footprint
+        big = mg.n_east * mg.n_north > cfg.model.exact_max_cells
         self.sim = UniformWindPlume(mg, 0.0, 0.0, 1.0, cfg.model.diffusivity_m2ps, dt,
                                     t0_s=t0, backend=backend,
                                     diffusion_tol=cfg.model.diffusion_tol,
-                                    diffusion=cfg.model.diffusion)
+                                    diffusion=cfg.model.diffusion,
+                                    footprint_tol=FOOTPRINT_TOL if big else 0.0)
         self.angles, self.angle_w = direction_nodes(cfg.model.direction_sd_deg,
                                                     cfg.model.direction_nodes)
         self.min_release_rate = auto_min_release(cfg, first_wind_mps)
@@ -438,53 +486,84 @@ class OneShotGridSearch:
                                      cfg.model.release_levels)
         # sum of the unit-release predictions of each window's readings; grows by doubling
         self._M = np.zeros((0, self.cand_east.size))
+        self._cnt = np.zeros(0)  # readings per window
         self._tmp = np.zeros((0, self.cand_east.size))
-        self._win: list[int] = []  # window id of each reading
         self._wstate: tuple | None = None
-        self.t: list[float] = []
-        self.east: list[float] = []
-        self.north: list[float] = []
-        self.gas: list[float] = []
+        self._cols = {k: _Column() for k in ("t", "east", "north", "gas")}
+        self._win = _Column(np.int64)  # window id of each reading
 
     @property
     def n(self) -> int:
-        return len(self.gas)
+        return self._win.size
 
     @property
     def n_observations(self) -> int:
-        return self._win[-1] + 1 if self._win else 0
+        return int(self._win.values[-1]) + 1 if self._win.size else 0
+
+    @property
+    def t(self) -> np.ndarray:
+        """Reading times (s), (n,)."""
+        return self._cols["t"].values
+
+    @property
+    def east(self) -> np.ndarray:
+        """Reading positions east (m), (n,)."""
+        return self._cols["east"].values
+
+    @property
+    def north(self) -> np.ndarray:
+        """Reading positions north (m), (n,)."""
+        return self._cols["north"].values
+
+    @property
+    def gas(self) -> np.ndarray:
+        """Raw readings (sensor units), (n,)."""
+        return self._cols["gas"].values
 
     def add_readings(self, t_s, east_m, north_m, gas, wind: Callable[[float], tuple]) -> None:
         """Readings (arrays, sorted by time, not before the last one added)."""
         t_s, east_m, north_m, gas = (np.atleast_1d(np.asarray(a, dtype=float))
                                      for a in (t_s, east_m, north_m, gas))
-        if len(t_s) and self.t and t_s[0] < self.t[-1]:
+        if len(t_s) and self.n and t_s[0] < self.t[-1]:
             raise ValueError(f"reading at t={t_s[0]} s is before the last one ({self.t[-1]} s)")
         ids, self._wstate = window_ids(t_s, east_m, north_m, self.cfg.model.window_s,
                                        start=self._wstate)
         need = int(ids[-1]) + 1 if len(ids) else 0
         if need > len(self._M):  # amortised growth: no copy per update
-            grown = np.zeros((max(2 * len(self._M), need, 16), self.cand_east.size))
+            rows = max(2 * len(self._M), need, 16)
+            grown = np.zeros((rows, self.cand_east.size))
             grown[:len(self._M)] = self._M
             self._M = grown
-        start = 0
-        while start < len(t_s):
-            stop = start
-            while stop < len(t_s) and t_s[stop] == t_s[start]:
-                stop += 1
-            self.sim.advance_to(float(t_s[start]), wind)
-            if stop - start > len(self._tmp):
-                self._tmp = np.zeros((stop - start, self.cand_east.size))
-            rows = self._tmp[:stop - start]
-            pred = self.read(east_m[start:stop], north_m[start:stop], out=rows)
-            for r in range(stop - start):
-                self._M[ids[start + r]] += pred[r]
-            start = stop
-        self._win.extend(ids.tolist())
-        self.t.extend(t_s.tolist())
-        self.east.extend(east_m.tolist())
-        self.north.extend(north_m.tolist())
-        self.gas.extend(gas.tolist())
+            self._cnt = np.concatenate([self._cnt, np.zeros(rows - len(self._cnt))])
+        np.add.at(self._cnt, ids, 1.0)
+        if len(t_s):
+            sim = self.sim
+            steps = step_index(sim.t0_s, sim.dt_s, sim.n_steps, t_s)
+            # runs of readings that see one field at one point for one window: read once
+            new = np.ones(len(t_s), dtype=bool)
+            new[1:] = ((steps[1:] != steps[:-1]) | (ids[1:] != ids[:-1])
+                       | (east_m[1:] != east_m[:-1]) | (north_m[1:] != north_m[:-1]))
+            first = np.flatnonzero(new)
+            count = np.diff(np.append(first, len(t_s))).astype(float)
+            # the runs of one step are read together, after one advance
+            step_new = np.ones(len(first), dtype=bool)
+            step_new[1:] = steps[first[1:]] != steps[first[:-1]]
+            bounds = np.append(np.flatnonzero(step_new), len(first))
+            for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+                runs = first[lo:hi]
+                sim.advance_to(float(t_s[runs[0]]), wind)
+                if hi - lo > len(self._tmp):
+                    self._tmp = np.zeros((hi - lo, self.cand_east.size))
+                pred = self.read(east_m[runs], north_m[runs], out=self._tmp[:hi - lo])
+                for r in range(hi - lo):
+                    c = count[lo + r]
+                    if c == 1.0:
+                        self._M[ids[runs[r]]] += pred[r]
+                    else:
+                        self._M[ids[runs[r]]] += c * pred[r]
+        self._win.extend(ids)
+        for k, v in (("t", t_s), ("east", east_m), ("north", north_m), ("gas", gas)):
+            self._cols[k].extend(v)
 
     def read(self, east_m: np.ndarray, north_m: np.ndarray, out: np.ndarray | None = None
              ) -> np.ndarray:
@@ -507,27 +586,23 @@ class OneShotGridSearch:
             acc += w * tmp
         return acc
 
-    def _counts(self) -> np.ndarray:
-        return np.bincount(np.asarray(self._win, dtype=np.int64),
-                           minlength=self.n_observations).astype(float)
-
     def matrix(self) -> np.ndarray:
         """M, (k observations, n_candidates): mean unit-release prediction of each window."""
         k = self.n_observations
-        return self._M[:k] / np.maximum(self._counts(), 1.0)[:, None]
+        return self._M[:k] / np.maximum(self._cnt[:k], 1.0)[:, None]
 
     def ambient(self) -> float:
         amb = self.cfg.sensor.ambient
         if amb == "auto":
-            return estimate_ambient(np.asarray(self.gas), self.cfg.sensor.ambient_quantile,
+            return estimate_ambient(self.gas, self.cfg.sensor.ambient_quantile,
                                     self.cfg.sensor.noise_floor)
         return float(amb)
 
     def observations(self, ambient: float | None = None) -> Observations:
         """The readings pooled per window, excess over `ambient` (default: self.ambient())."""
         amb = self.ambient() if ambient is None else ambient
-        return Observations.pool(np.asarray(self._win, dtype=np.int64), self.t, self.east,
-                                 self.north, np.asarray(self.gas) - amb,
+        return Observations.pool(self._win.values, self.t, self.east,
+                                 self.north, self.gas - amb,
                                  self.cfg.model.correlation_s)
 
     def posterior(self) -> Posterior:
