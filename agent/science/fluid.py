@@ -49,6 +49,8 @@ EXPLICIT_MAX_A = 0.25
 #: footprint is simulated. 1e-12 of 0.1 (1 m cells, 0.1 s): even at the largest release
 #: searched (1e5 units m^2/s) a dropped cell read under 1e-8 sensor units.
 FOOTPRINT_TOL = 1e-12
+#: Steps between two trims of the footprint.
+FOOTPRINT_EVERY = 8
 #: Diffusion schemes of `UniformWindPlume`.
 DIFFUSION_SCHEMES = ("explicit", "implicit")
 #: Density advection schemes of `TurbulentPlume`.
@@ -355,7 +357,9 @@ class UniformWindPlume(_Plume):
                     b[:] = (lo_j, hi_j, lo_i, hi_i)
                 else:
                     b[:] = (min(b[0], lo_j), max(b[1], hi_j), min(b[2], lo_i), max(b[3], hi_i))
-        self._k.diffuse_explicit_box(self._c, self._tmp, a, half, self._box, self._thr)
+        # trimming every FOOTPRINT_EVERY steps costs a pass; the box grows a few cells between
+        trim = self._thr if self.n_steps % FOOTPRINT_EVERY == 0 else 0.0
+        self._k.diffuse_explicit_box(self._c, self._tmp, a, half, self._box, trim)
         self.n_steps += 1
 
     @property

@@ -415,20 +415,90 @@ def shift_box(x: np.ndarray, kj: int, ki: int, box: np.ndarray) -> None:
     ni1 = min(i1 + ki, nx)
     if nj0 <= nj1 and ni0 <= ni1:
         # destination order that reads every source cell before it is overwritten
+        m = ni1 - ni0 + 1
         for jj in range(nj1 - nj0 + 1):
             j = nj1 - jj if kj > 0 else nj0 + jj
-            for ii in range(ni1 - ni0 + 1):
-                i = ni1 - ii if (kj == 0 and ki > 0) else ni0 + ii
-                x[j, i] = x[j - kj, i - ki]
-    for j in range(j0, j1 + 1):
-        inside_j = nj0 <= j <= nj1
-        for i in range(i0, i1 + 1):
-            if not (inside_j and ni0 <= i <= ni1):
-                x[j, i] = 0.0
+            dst = x[j, ni0:ni1 + 1]
+            src = x[j - kj, ni0 - ki:ni1 - ki + 1]
+            if kj != 0:
+                dst[:] = src
+            elif ki > 0:
+                for k in range(m - 1, -1, -1):
+                    dst[k] = src[k]
+            else:
+                for k in range(m):
+                    dst[k] = src[k]
+    for j in range(j0, j1 + 1):  # zero what the moved box no longer covers
+        if nj0 <= j <= nj1 and ni0 <= ni1:
+            x[j, i0:min(ni0, i1 + 1)] = 0.0
+            x[j, max(ni1 + 1, i0):i1 + 1] = 0.0
+        else:
+            x[j, i0:i1 + 1] = 0.0
     if nj0 <= nj1 and ni0 <= ni1:
         box[0], box[1], box[2], box[3] = nj0, nj1, ni0, ni1
     else:
         box[0], box[1], box[2], box[3] = 1, 0, 1, 0
+
+
+@njit(cache=True)
+def _pass_box(x: np.ndarray, tmp: np.ndarray, c: float, a: float, ja: int, jb: int,
+              ia: int, ib: int, ta: int, tb: int) -> None:
+    """One explicit pass east (tmp rows ta..tb) then north (x rows ja..jb), columns ia..ib.
+    Unsigned indices: numba then drops its negative-index check and the loops vectorise
+    (signed ones ran 2-3x slower than the whole-grid kernel)."""
+    one = np.uint64(1)
+    m = np.uint64(ib - ia + 1)
+    i_a = np.uint64(ia)
+    for j in range(ta, tb + 1):
+        xr = x[j]
+        tr = tmp[j]
+        for k in range(m):
+            i = i_a + k
+            tr[i] = c * xr[i] + a * (xr[i - one] + xr[i + one])
+    for j in range(ja, jb + 1):
+        xr = x[j]
+        t_m = tmp[j - 1]
+        t_0 = tmp[j]
+        t_p = tmp[j + 1]
+        for k in range(m):
+            i = i_a + k
+            xr[i] = c * t_0[i] + a * (t_m[i] + t_p[i])
+
+
+@njit(cache=True)
+def _trim_box(x: np.ndarray, thr: float, box: np.ndarray) -> None:
+    """Set |x| < thr to 0 inside box; box := the bounding box of what is left."""
+    one = np.uint64(1)
+    j0, j1, i0, i1 = box[0], box[1], box[2], box[3]
+    m = np.uint64(i1 - i0 + 1)
+    i_a = np.uint64(i0)
+    bj0, bj1, bi0, bi1 = j1 + 1, j0 - 1, i1 + 1, i0 - 1
+    for j in range(j0, j1 + 1):
+        xr = x[j]
+        for k in range(m):
+            i = i_a + k
+            v = xr[i]
+            xr[i] = v if abs(v) >= thr else 0.0
+        first = -1
+        for k in range(m):
+            if xr[i_a + k] != 0.0:
+                first = i0 + k
+                break
+        if first < 0:
+            continue
+        last = first
+        for k in range(m):
+            if xr[i_a + (m - one - k)] != 0.0:
+                last = i1 - k
+                break
+        bj0 = min(bj0, j)
+        bj1 = max(bj1, j)
+        bi0 = min(bi0, first)
+        bi1 = max(bi1, last)
+    if bj0 > bj1:
+        box[0], box[1], box[2], box[3] = 1, 0, 1, 0
+    else:
+        box[0], box[1], box[2], box[3] = bj0, bj1, bi0, bi1
 
 
 @njit(cache=True)
@@ -449,31 +519,14 @@ def diffuse_explicit_box(x: np.ndarray, tmp: np.ndarray, a: float, n_sub: int,
     for _ in range(n_sub):
         i0 = max(i0 - 1, 1)
         i1 = min(i1 + 1, nx)
-        # rows j0-2..j1+2: the north pass below reads one row beyond its own
-        for j in range(max(j0 - 2, 1), min(j1 + 2, ny) + 1):
-            for i in range(i0, i1 + 1):
-                tmp[j, i] = c * x[j, i] + a * (x[j, i - 1] + x[j, i + 1])
+        # tmp rows j0-2..j1+2: the north pass reads one row beyond its own rows
+        ta, tb = max(j0 - 2, 1), min(j1 + 2, ny)
         j0 = max(j0 - 1, 1)
         j1 = min(j1 + 1, ny)
-        for j in range(j0, j1 + 1):
-            for i in range(i0, i1 + 1):
-                x[j, i] = c * tmp[j, i] + a * (tmp[j - 1, i] + tmp[j + 1, i])
-    if thr > 0.0:
-        bj0, bj1, bi0, bi1 = ny + 1, 0, nx + 1, 0
-        for j in range(j0, j1 + 1):
-            for i in range(i0, i1 + 1):
-                if abs(x[j, i]) < thr:
-                    x[j, i] = 0.0
-                else:
-                    bj0 = min(bj0, j)
-                    bj1 = max(bj1, j)
-                    bi0 = min(bi0, i)
-                    bi1 = max(bi1, i)
-        if bj0 > bj1:
-            j0, j1, i0, i1 = 1, 0, 1, 0
-        else:
-            j0, j1, i0, i1 = bj0, bj1, bi0, bi1
+        _pass_box(x, tmp, c, a, j0, j1, i0, i1, ta, tb)
     box[0], box[1], box[2], box[3] = j0, j1, i0, i1
+    if thr > 0.0:
+        _trim_box(x, thr, box)
 
 
 @njit(cache=True, inline="always")

@@ -404,6 +404,11 @@ def spinup_s(cfg: Config, wind_speed_mps: float) -> float:
     return float(np.clip(2 * size / max(wind_speed_mps, 0.5), 60.0, 600.0))
 
 
+#: Candidates scored per block (`OneShotGridSearch._score`): 65536 x 16 levels x 3 error
+#: scales = 25 MB of work arrays, whatever the grid.
+SCORE_BLOCK = 65536
+
+
 class _Column:
     """A float64 (or int64) array that grows by doubling: appends cost amortised O(1) and
     hold 8 bytes a value (a Python list of floats holds ~32)."""
@@ -610,7 +615,7 @@ class OneShotGridSearch:
         M = self.matrix()
         obs = self.observations(ambient)
         nm = noise_model(self.cfg)
-        ll = score_marginal(M, obs, self.levels, self.cfg, backend=self.backend)
+        ll = self._score(M, obs)
         rate, backend = self.min_release_rate, self.backend
 
         def excl() -> np.ndarray:
@@ -621,6 +626,20 @@ class OneShotGridSearch:
                                      prior_leak=m.prior_leak, detect_p=m.detect_p,
                                      min_readings=m.min_readings, exclusion=excl,
                                      n_observations=self.n_observations)
+
+    def _score(self, M: np.ndarray, obs: Observations) -> np.ndarray:
+        """`score_marginal` over blocks of SCORE_BLOCK candidates (each candidate's score
+        is its own, so the same values), bounding the scoring's work arrays (error scales
+        x candidates x release levels) on large grids."""
+        m = M.shape[1]
+        if m <= SCORE_BLOCK:
+            return score_marginal(M, obs, self.levels, self.cfg, backend=self.backend)
+        out = np.empty((m, len(self.levels)))
+        for lo in range(0, m, SCORE_BLOCK):
+            hi = min(lo + SCORE_BLOCK, m)
+            out[lo:hi] = score_marginal(np.ascontiguousarray(M[:, lo:hi]), obs, self.levels,
+                                        self.cfg, backend=self.backend)
+        return out
 
     def predict(self, east_m: np.ndarray, north_m: np.ndarray, post: Posterior) -> np.ndarray:
         """Predicted excess reading at points (p,) now, under every candidate: (p, m)."""
