@@ -36,6 +36,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+from array import array
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -219,26 +220,35 @@ def read_measurements_csv(
     site: pass fence.margin_m for its flights). Raises InputError on bad input.
     """
     p = str(path)
-    try:
-        with open(path, encoding="utf-8-sig", newline="") as fh:
-            raw_lines = fh.read().splitlines()
-    except FileNotFoundError:
-        raise InputError(p, "file not found; give the path of a measurement CSV") from None
-    except IsADirectoryError:
-        raise InputError(p, "is a directory, not a file; give a measurement CSV") from None
-    except UnicodeDecodeError as e:
-        raise InputError(p, f"not a UTF-8 text file ({e.reason}); expected a CSV") from None
-    except OSError as e:
-        raise InputError(p, f"cannot read file ({e.strerror or e}); check permissions") from None
 
-    # Content lines: (line number, text), skipping blanks and comments.
-    content = [(i + 1, s) for i, s in enumerate(raw_lines)
-               if s.strip() and not s.lstrip().startswith("#")]
-    if not content:
+    def fail_open(e: OSError | UnicodeDecodeError) -> InputError:
+        if isinstance(e, FileNotFoundError):
+            return InputError(p, "file not found; give the path of a measurement CSV")
+        if isinstance(e, IsADirectoryError):
+            return InputError(p, "is a directory, not a file; give a measurement CSV")
+        if isinstance(e, UnicodeDecodeError):
+            return InputError(p, f"not a UTF-8 text file ({e.reason}); expected a CSV")
+        return InputError(p, f"cannot read file ({e.strerror or e}); check permissions")
+
+    def content_lines():
+        """(line number, text) of the content lines (blanks and comments skipped), streamed:
+        a million-row file is never held as a list of lines."""
+        with open(path, encoding="utf-8-sig", newline="") as fh:
+            for i, s in enumerate(fh):
+                s = s.rstrip("\r\n")
+                if s.strip() and not s.lstrip().startswith("#"):
+                    yield i + 1, s
+
+    lines = content_lines()
+    try:
+        content_head = next(lines, None)
+    except (OSError, UnicodeDecodeError) as e:
+        raise fail_open(e) from None
+    if content_head is None:
         raise InputError(p, "file is empty; expected a header line "
                          f"'{','.join(CANONICAL_COLUMNS)}' and data rows")
 
-    header_line, header_text = content[0]
+    header_line, header_text = content_head
     header = [h.strip().lower() for h in next(csv.reader([header_text]))]
     problem = delimiter_problem(header, header_text)
     if problem:
@@ -287,13 +297,37 @@ def read_measurements_csv(
         used.update(ATTITUDE_COLUMNS)
     ignored = [h for h in header if h not in used]
 
-    rows = content[1:]
-    if not rows:
+    try:
+        first_row = next(lines, None)
+    except (OSError, UnicodeDecodeError) as e:
+        raise fail_open(e) from None
+    if first_row is None:
         raise InputError(p, "header only, no data rows; add one row per gas reading",
                          line=header_line)
+    lines.close()
 
     n_cols = len(header)
-    out: dict[str, list[float]] = {name: [] for name in _FIELD_NAMES}
+    fast = _read_clean(path, header_line, col_index, n_cols, pos_cols, has_wind_cols,
+                       has_att_cols, origin, east_range, north_range, margin_m)
+    if fast is not None:
+        meas, rows_read = fast
+        wind_source = "+".join(s for s, ok in (("wind", has_wind_cols),
+                                               ("attitude", has_att_cols)) if ok)
+        return meas, LoadReport(rows_read=rows_read, rows_used=rows_read, skipped=[],
+                                ignored_columns=ignored, position_columns=pos_cols,
+                                wind_source=wind_source)
+
+    def data_rows():
+        it = content_lines()
+        try:
+            next(it)  # the header
+            yield from it
+        except (OSError, UnicodeDecodeError) as e:
+            raise fail_open(e) from None
+
+    rows = data_rows()
+    out: dict[str, array] = {name: array("d") for name in _FIELD_NAMES}
+    rows_read = 0
     skipped: list[tuple[int, str]] = []
     prev_t: float | None = None
     prev_line = 0
@@ -303,6 +337,7 @@ def read_measurements_csv(
     bound = f"{tol:g} m tolerance" if not margin_m else f"{margin_m:g} m fence margin + 1 m"
 
     for line_no, text in rows:
+        rows_read += 1
         cells = [c.strip() for c in next(csv.reader([text]))]
         if len(cells) != n_cols:
             raise InputError(p, f"row has {len(cells)} cells, the header has {n_cols} "
@@ -378,7 +413,6 @@ def read_measurements_csv(
         for name, v in zip(_FIELD_NAMES, (t, east, north, gas, we, wn, *att), strict=True):
             out[name].append(float(v))
 
-    rows_read = len(rows)
     n_skip = len(skipped)
     if n_skip and (n_skip > max_skip_fraction * rows_read or n_skip == rows_read):
         reasons = Counter(_reason_key(r) for _, r in skipped)
@@ -389,13 +423,68 @@ def read_measurements_csv(
             f"the allowed {max_skip_fraction:.0%}; fix those gas/wind cells (a number in each) "
             "or delete those rows")
 
-    meas = Measurements(**{name: np.asarray(v, dtype=float) for name, v in out.items()})
+    meas = Measurements(**{name: np.frombuffer(v, dtype=float) if len(v) else np.zeros(0)
+                           for name, v in out.items()})
     wind_source = "+".join(s for s, ok in (("wind", has_wind_cols), ("attitude", has_att_cols))
                            if ok)
     report = LoadReport(rows_read=rows_read, rows_used=len(meas), skipped=skipped,
                         ignored_columns=ignored, position_columns=pos_cols,
                         wind_source=wind_source)
     return meas, report
+
+
+def _read_clean(path, header_line: int, col_index: dict[str, int], n_cols: int,
+                pos_cols: tuple[str, str], has_wind: bool, has_att: bool, origin: Origin,
+                east_range, north_range, margin_m: float) -> tuple[Measurements, int] | None:
+    """The fast path of `read_measurements_csv`: the whole table parsed by numpy and checked
+    column-wise. Returns (measurements, rows) only for a file the row-by-row reader would
+    accept with no row skipped (every cell a number, times sorted, finite positions inside
+    the site, every gas and wind usable); None otherwise, and the row-by-row reader then
+    names the first problem. About 20x faster on a million rows, 8 bytes a value."""
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # an empty file part etc.: let the slow path say
+            a = np.loadtxt(path, delimiter=",", skiprows=header_line, comments=None,
+                           dtype=float, ndmin=2, encoding="utf-8-sig")
+    except (ValueError, OSError, UnicodeDecodeError, Warning):
+        return None
+    if a.ndim != 2 or a.shape[1] != n_cols or a.shape[0] == 0:
+        return None
+
+    def col(name: str) -> np.ndarray:
+        return np.ascontiguousarray(a[:, col_index[name]])
+
+    t, pa, pb, gas = col("t_s"), col(pos_cols[0]), col(pos_cols[1]), col("gas")
+    if not (np.isfinite(t).all() and np.isfinite(pa).all() and np.isfinite(pb).all()
+            and np.isfinite(gas).all()) or np.any(np.diff(t) < 0):
+        return None
+    if pos_cols == LATLON_COLUMNS:
+        if np.any(np.abs(pa) > 90.0):
+            return None
+        east, north = origin.to_local(pa, pb)
+    else:
+        east, north = pa, pb
+    tol = SITE_TOLERANCE_M + max(0.0, float(margin_m))
+    e_lo, e_hi = float(min(east_range)), float(max(east_range))
+    n_lo, n_hi = float(min(north_range)), float(max(north_range))
+    if not (np.all((e_lo - tol <= east) & (east <= e_hi + tol))
+            and np.all((n_lo - tol <= north) & (north <= n_hi + tol))):
+        return None
+    nan = np.full(len(t), np.nan)
+    we, wn = (col("wind_east_mps"), col("wind_north_mps")) if has_wind else (nan, nan)
+    att = [col(c) for c in ATTITUDE_COLUMNS] if has_att else [nan, nan, nan]
+    wind_ok = np.isfinite(we) & np.isfinite(wn)
+    att_ok = np.isfinite(att[0]) & np.isfinite(att[1]) & np.isfinite(att[2])
+    if not np.all(wind_ok | att_ok):
+        return None  # rows to skip: the row-by-row reader lists them
+    we, wn = np.where(wind_ok, we, np.nan), np.where(wind_ok, wn, np.nan)
+    att = [np.where(att_ok, x, np.nan) for x in att]
+    meas = Measurements(t_s=t, east_m=np.asarray(east, float), north_m=np.asarray(north, float),
+                        gas=gas, wind_east_mps=we, wind_north_mps=wn, roll_rad=att[0],
+                        pitch_rad=att[1], yaw_rad=att[2])
+    return meas, len(t)
 
 
 __all__ = [
