@@ -11,7 +11,7 @@ import numpy as np
 from agent.io.config import Config
 from agent.io.geo import Origin
 from agent.io.measurements import Measurements
-from agent.science.ogs import OneShotGridSearch, Posterior
+from agent.science.ogs import Cost, OneShotGridSearch, Posterior, check_cost, window_ids
 from agent.science.wind import WindCalibration, WindSeries, hover_wind
 
 
@@ -55,6 +55,13 @@ def wind_series(meas: Measurements, cfg: Config) -> WindSeries:
     return WindSeries.from_samples(t, e, n)
 
 
+def check_size(meas: Measurements, cfg: Config) -> Cost:
+    """Refuse (ConfigError naming the fix) a localization whose memory would exceed
+    model.memory_budget_mb, from the readings' own observation windows, before any work."""
+    ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, cfg.model.window_s)
+    return check_cost(cfg, int(ids[-1]) + 1 if len(ids) else 0)
+
+
 def localize(meas: Measurements, cfg: Config, backend: str = "numba",
              wind: WindSeries | None = None,
              progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None,
@@ -65,6 +72,7 @@ def localize(meas: Measurements, cfg: Config, backend: str = "numba",
     on the chunking, since the simulation only moves forward."""
     from agent.search import estimate
 
+    check_size(meas, cfg)
     wind = wind if wind is not None else wind_series(meas, cfg)
     return estimate(cfg, meas, wind, backend, progress=progress)[1], wind
 

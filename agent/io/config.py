@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import os
 import types
 import typing
 from dataclasses import dataclass, field
@@ -130,6 +131,9 @@ class ModelCfg:
     min_readings: int = _f(5, "fewer readings than this: too little data to answer", lo=1)
     max_release_rate: float = _f(1e5, "upper bound of the release rate, sensor units*m^2/s",
                                  lo=0.0, lo_open=True)
+    memory_budget_mb: Any = _f("auto", "largest memory one estimate may hold, MB, or "
+                               "'auto' (half the machine's RAM): a site, grid or flight "
+                               "over it is refused before work starts, naming the fix")
     exact_max_cells: int = _f(60_000, "simulations up to this many cells run on the whole "
                               "grid; larger ones only on the plume's footprint (cells under "
                               "1e-12 of a step's emission dropped; the default site has "
@@ -371,6 +375,17 @@ def _auto_or_number(value, path: str, lo_open: float = 0.0) -> None:
         raise ConfigError(f"{path}: got {value!r}; expected 'auto' or a number > {lo_open}")
 
 
+def memory_budget_mb(cfg: Config) -> float:
+    """model.memory_budget_mb in MB ('auto': half the physical memory; 4096 if unknown)."""
+    b = cfg.model.memory_budget_mb
+    if b != "auto":
+        return float(b)
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**20 / 2
+    except (ValueError, OSError, AttributeError):
+        return 4096.0
+
+
 def validate(cfg: Config) -> Config:
     """Cross-field checks, including the safety ones. Returns cfg or raises ConfigError."""
     for key in ("east_m", "north_m"):
@@ -399,6 +414,14 @@ def validate(cfg: Config) -> Config:
     if (e1 - e0) / cfg.model.cell_m * (n1 - n0) / cfg.model.cell_m > 4e6:
         raise ConfigError(f"model.cell_m: {cfg.model.cell_m} m gives over 4 million cells on "
                           "this site; use a larger cell")
+    if cfg.model.memory_budget_mb != "auto":
+        _auto_or_number(cfg.model.memory_budget_mb, "model.memory_budget_mb", 0.0)
+    from agent.science.ogs import check_cost
+
+    # the flight's windows at most: its time split into windows, plus one per hover
+    f = cfg.flight
+    n_wps = len(f.start_waypoints) if isinstance(f.start_waypoints, list) else 0
+    check_cost(cfg, math.ceil(f.max_flight_s / cfg.model.window_s) + f.max_iterations + n_wps)
     tilts, speeds = cfg.wind.table_tilt_deg, cfg.wind.table_speed_mps
     if tilts or speeds:
         t = _number_list(tilts, "wind.table_tilt_deg")

@@ -142,6 +142,25 @@ def sample_shifted_serial(
 
 
 @njit(cache=True)
+def window_ids(t: np.ndarray, e: np.ndarray, n: np.ndarray, window_s: float,
+               max_move_m: float, max_gap_s: float, wid: int, state: np.ndarray,
+               ids: np.ndarray) -> int:
+    """`agent.science.ogs.window_ids`' loop: ids (k,) := the window of each reading; state
+    = (first t, first east, first north, last t) of the open window, updated; returns the
+    last window id."""
+    t0, e0, n0, tl = state[0], state[1], state[2], state[3]
+    for i in range(t.shape[0]):
+        if (wid < 0 or t[i] - tl > max_gap_s or t[i] - t0 >= window_s - 1e-9
+                or math.hypot(e[i] - e0, n[i] - n0) > max_move_m):
+            wid += 1
+            t0, e0, n0 = t[i], e[i], n[i]
+        ids[i] = wid
+        tl = t[i]
+    state[0], state[1], state[2], state[3] = t0, e0, n0, tl
+    return wid
+
+
+@njit(cache=True)
 def score_candidates(
     M: np.ndarray, g: np.ndarray, w: np.ndarray, floor: float, rho: float, eps: float,
     a_max: float, ll: np.ndarray, a: np.ndarray,

@@ -181,16 +181,14 @@ def window_ids(t_s, east_m, north_m, window_s: float, max_move_m: float = 3.0,
     position moved over max_move_m from the window's first reading, the readings paused
     over max_gap_s, or the window has lasted window_s. `start` = the state returned by the
     previous call (window id, first t, first east, first north, last t) to continue it."""
-    t, e, n = (np.asarray(a, float) for a in (t_s, east_m, north_m))
+    t, e, n = (np.ascontiguousarray(a, dtype=float) for a in (t_s, east_m, north_m))
     ids = np.empty(len(t), dtype=np.int64)
     wid, t0, e0, n0, tl = start if start is not None else (-1, -np.inf, np.nan, np.nan, -np.inf)
-    for i in range(len(t)):
-        if (wid < 0 or t[i] - tl > max_gap_s or t[i] - t0 >= window_s - 1e-9
-                or math.hypot(e[i] - e0, n[i] - n0) > max_move_m):
-            wid, t0, e0, n0 = wid + 1, t[i], e[i], n[i]
-        ids[i] = wid
-        tl = t[i]
-    return ids, (wid, t0, e0, n0, tl)
+    state = np.array([t0, e0, n0, tl], dtype=float)
+    wid = fluid_kernels.window_ids(t, e, n, float(window_s), float(max_move_m),
+                                   float(max_gap_s), int(wid), state, ids)
+    return ids, (int(wid), float(state[0]), float(state[1]), float(state[2]),
+                 float(state[3]))
 
 
 @dataclass(frozen=True)
@@ -645,3 +643,70 @@ class OneShotGridSearch:
         """Predicted excess reading at points (p,) now, under every candidate: (p, m)."""
         cols = self.read(np.asarray(east_m, float), np.asarray(north_m, float))
         return cols * post.release_scale.ravel()[None, :]
+
+
+#: Bytes per candidate beyond M's rows: candidate points, the scores and the posterior's
+#: (candidates x release levels) work arrays (4 of them), its maps and the exclusion map.
+_BYTES_PER_CANDIDATE_LEVEL = 4 * 8
+_BYTES_PER_CANDIDATE = 12 * 8
+
+
+@dataclass(frozen=True)
+class Cost:
+    """What one OGS run holds (bytes) and does, from the config and the flight's size."""
+
+    sim_cells: int
+    candidates: int
+    windows: int
+    sim_bytes: int
+    candidate_bytes: int
+
+    @property
+    def total_bytes(self) -> int:
+        return self.sim_bytes + self.candidate_bytes
+
+
+def cost(cfg: Config, n_windows: int) -> Cost:
+    """The memory model (see docs/DESIGN.md, cost): the simulation's 3 padded fields; per
+    candidate, M's rows (a doubling buffer: up to 2x the windows, at least 16) and the
+    matrix() copy, 4 arrays of the release levels in scoring and the posterior, a dozen
+    maps; the scoring's blocks. Checked against tracemalloc peaks of `agent localize`."""
+    mg = model_grid(cfg)
+    sg = SearchGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
+    m = sg.east.size * sg.north.size
+    k = max(int(n_windows), 1)
+    rows = max(16, 2 * k) + k
+    lv = cfg.model.release_levels
+    per = 8 * rows + _BYTES_PER_CANDIDATE_LEVEL * lv + _BYTES_PER_CANDIDATE
+    block = 3 * 8 * min(m, SCORE_BLOCK) * lv * cfg.model.model_error_levels
+    return Cost(sim_cells=mg.n_east * mg.n_north, candidates=m, windows=k,
+                sim_bytes=3 * 8 * (mg.n_east + 2) * (mg.n_north + 2),
+                candidate_bytes=m * per + block)
+
+
+def check_cost(cfg: Config, n_windows: int, budget_mb: float | None = None) -> Cost:
+    """Refuse, before any work, a run whose memory (`cost`) exceeds model.memory_budget_mb:
+    a ConfigError naming the field to change and the value that fits."""
+    from agent.io.config import ConfigError, memory_budget_mb
+
+    c = cost(cfg, n_windows)
+    budget = memory_budget_mb(cfg) if budget_mb is None else budget_mb
+    mb = c.total_bytes / 2**20
+    if mb <= budget:
+        return c
+    sim_mb, cand_mb = c.sim_bytes / 2**20, c.candidate_bytes / 2**20
+    room = budget - sim_mb
+    what = (f"{c.candidates:,} candidates and {c.windows} observation windows need "
+            f"~{cand_mb:,.0f} MB, the {c.sim_cells:,}-cell simulation ~{sim_mb:,.0f} MB: "
+            f"{mb:,.0f} MB in all, over model.memory_budget_mb ({budget:,.0f} MB)")
+    if cand_mb >= sim_mb and room > 0:
+        # candidates scale as 1 / spacing^2
+        need = cfg.model.candidate_spacing_m * math.sqrt(cand_mb / (0.9 * room))
+        raise ConfigError(f"model.candidate_spacing_m: {cfg.model.candidate_spacing_m:g} m "
+                          f"on this site: {what}; use model.candidate_spacing_m: "
+                          f"{math.ceil(need * 10) / 10:g} or more, a smaller site, or a "
+                          "larger model.memory_budget_mb")
+    need = cfg.model.cell_m * math.sqrt(sim_mb / (0.5 * max(budget, 1.0)))
+    raise ConfigError(f"model.cell_m: {cfg.model.cell_m:g} m on this site: {what}; use "
+                      f"model.cell_m: {math.ceil(need * 10) / 10:g} or more, a smaller site, "
+                      "or a larger model.memory_budget_mb")

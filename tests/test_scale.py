@@ -1,0 +1,241 @@
+"""Cost as the work grows (issue 14): the footprint simulation, merged reads, blocked
+scoring, the fast CSV path and the memory limits, each against the exact computation it
+replaces."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.cli import main
+from agent.io import measurements as mm
+from agent.io.config import ConfigError, config_from_dict
+from agent.io.geo import Origin
+from agent.io.measurements import Measurements
+from agent.localize import check_size
+from agent.science import fluid_kernels, fluid_reference, ogs
+from agent.science.fluid import FOOTPRINT_TOL, Grid, UniformWindPlume
+from agent.science.ogs import OneShotGridSearch, step_index
+from agent.science.wind import WindSeries
+
+
+def _run(grid: Grid, steps: int, tol: float, backend: str = "numba",
+         wind=(2.0, 1.2)) -> UniformWindPlume:
+    s = UniformWindPlume(grid, 0.0, 0.0, 1.0, 1.5, 0.1, backend=backend, footprint_tol=tol)
+    for _ in range(steps):
+        s.step(*wind)
+    return s
+
+
+def test_footprint_matches_the_whole_grid_and_covers_a_fraction_of_it():
+    g = Grid(240, 200, 1.0, -120.0, -100.0)
+    exact = _run(g, 500, 0.0)
+    fast = _run(g, 500, FOOTPRINT_TOL)
+    diff = np.abs(fast.field() - exact.field()).max()
+    assert diff < 1e-9 * exact.field().max()
+    assert fast.mass() == pytest.approx(exact.mass(), rel=1e-9)
+    # a steady wind: a strip downwind of the source, not the 2x domain
+    assert fast.footprint_cells < 0.5 * g.n_east * g.n_north
+    assert exact.footprint_cells == g.n_east * g.n_north
+
+
+def test_footprint_numba_equals_reference_bit_for_bit():
+    g = Grid(90, 70, 1.0, -45.0, -35.0)
+    a = _run(g, 300, FOOTPRINT_TOL, "numba", wind=(-1.7, 2.3))
+    b = _run(g, 300, FOOTPRINT_TOL, "reference", wind=(-1.7, 2.3))
+    np.testing.assert_array_equal(a._c, b._c)
+    np.testing.assert_array_equal(a._box, b._box)
+
+
+@pytest.mark.parametrize("kj,ki", [(1, 0), (-1, 0), (0, 1), (0, -1), (2, -3), (-2, 3),
+                                   (5, 5), (-40, 0), (0, 70)])
+def test_shift_box_is_shift_zero(kj, ki):
+    rng = np.random.default_rng(abs(kj) * 10 + abs(ki))
+    x = np.zeros((32, 42))
+    box = np.array([5, 20, 3, 30], dtype=np.int64)
+    x[5:21, 3:31] = rng.random((16, 28))
+    want = np.zeros_like(x)
+    fluid_kernels.shift_zero(want, x.copy(), kj, ki)
+    fluid_kernels.shift_box(x, kj, ki, box)
+    np.testing.assert_array_equal(x, want)
+    np.testing.assert_array_equal(fluid_reference.nonzero_box(x) if want.any() else box,
+                                  box if want.any() else [1, 0, 1, 0])
+    if want.any():  # the box still holds every nonzero cell
+        j0, j1, i0, i1 = box
+        inner = np.zeros_like(x, dtype=bool)
+        inner[j0:j1 + 1, i0:i1 + 1] = True
+        assert not x[~inner].any()
+
+
+def test_step_index_is_the_step_count_advance_to_reaches():
+    g = Grid(20, 20, 1.0, -10.0, -10.0)
+    s = UniformWindPlume(g, 0.0, 0.0, 1.0, 1.5, 0.1, t0_s=-3.3)
+    # random times and the exact boundaries t0 + n dt + dt/2 (and a hair either side)
+    n = np.arange(0, 200, 7)
+    edges = s.t0_s + n * s.dt_s + 0.5 * s.dt_s
+    ts = np.sort(np.concatenate([np.random.default_rng(0).uniform(-3.3, 17.0, 300), edges,
+                                 np.nextafter(edges, -np.inf), np.nextafter(edges, np.inf)]))
+    predicted = step_index(s.t0_s, s.dt_s, s.n_steps, ts)
+    got = []
+    for t in ts:
+        s.advance_to(float(t), lambda _t: (0.0, 0.0))
+        got.append(s.n_steps)
+    np.testing.assert_array_equal(predicted, got)
+
+
+CFG = {"site": {"east_m": [0, 40], "north_m": [0, 30]},
+       "model": {"cell_m": 1.0, "candidate_spacing_m": 2.0, "dt_s": 0.1, "spinup_s": 30.0},
+       "fence": {"margin_m": 0.0}, "flight": {"start_waypoints": [[5, 5]]}}
+
+
+def _fast_flight(hz: float = 100.0):
+    """Three hovers at `hz` (many readings share a simulation step), time-varying wind."""
+    t = np.concatenate([np.arange(1, 801) / hz + 10.0 * h for h in range(3)])
+    pos = np.repeat([[30.0, 15.0], [20.0, 20.0], [10.0, 10.0]], 800, axis=0)
+    wind = WindSeries.from_samples(np.arange(-60.0, 60.0), 2.0 + np.sin(np.arange(120) / 9),
+                                   0.8 * np.cos(np.arange(120) / 7))
+    return t, pos[:, 0], pos[:, 1], 420.0 + np.sin(t), wind
+
+
+def test_merged_reads_equal_one_read_per_reading():
+    cfg = config_from_dict(CFG)
+    t, e, n, gas, wind = _fast_flight()
+    o = OneShotGridSearch(cfg, float(t[0]))
+    o.add_readings(t[:1000], e[:1000], n[:1000], gas[:1000], wind)
+    o.add_readings(t[1000:], e[1000:], n[1000:], gas[1000:], wind)
+    # the plain way: advance to each reading, read it alone, sum per window
+    ref = OneShotGridSearch(cfg, float(t[0]))
+    ids, _ = ogs.window_ids(t, e, n, cfg.model.window_s)
+    rows = np.zeros((ids[-1] + 1, ref.cand_east.size))
+    for i in range(len(t)):
+        ref.sim.advance_to(float(t[i]), wind)
+        rows[ids[i]] += ref.read(e[i:i + 1], n[i:i + 1])[0]
+    want = rows / np.bincount(ids)[:, None]
+    assert o.n == len(t) and o.n_observations == ids[-1] + 1
+    np.testing.assert_allclose(o.matrix(), want, rtol=1e-12, atol=1e-300)
+    assert want.max() > 1e-3  # the readings saw the plume: the comparison has content
+    np.testing.assert_array_equal(o.gas, gas)
+
+
+def test_blocked_scoring_gives_the_same_posterior(monkeypatch):
+    cfg = config_from_dict(CFG)
+    t, e, n, gas, wind = _fast_flight(hz=5.0)
+    gas = gas + 40.0 * np.exp(-0.5 * ((n - 15.0) / 3.0) ** 2)
+    o = OneShotGridSearch(cfg, float(t[0]))
+    o.add_readings(t, e, n, gas, wind)
+    whole = o.posterior()
+    monkeypatch.setattr(ogs, "SCORE_BLOCK", 37)  # 300 candidates in 9 blocks
+    blocked = o.posterior()
+    np.testing.assert_array_equal(blocked.log_likelihood, whole.log_likelihood)
+    assert blocked.p_leak == whole.p_leak
+
+
+def test_fast_path_above_exact_max_cells_keeps_the_posterior():
+    """The footprint (on above model.exact_max_cells) against the whole grid, same flight:
+    same most likely cell, total variation of the posterior under 1e-6."""
+    base = {**CFG, "site": {"east_m": [0, 60], "north_m": [0, 60]}}
+    rng = np.random.default_rng(1)
+    t = np.linspace(1.0, 240.0, 240)
+    wps = np.array([[10, 10], [30, 10], [50, 10], [50, 30], [30, 30], [10, 30], [10, 50],
+                    [30, 50]], float)
+    idx = (np.arange(240) * len(wps)) // 240
+    e, n = wps[idx, 0], wps[idx, 1]
+    we, wn = 2.0 * np.ones(240), 0.4 * np.sin(t / 40.0)
+    dx, dy = e - 20.0, n - 28.0
+    sig = np.sqrt(2 * 1.5 * np.maximum(dx, 0.1) / 2.0) + 0.5
+    gas = (420.0 + np.where(dx > 0, 300 / (sig * 2.0) * np.exp(-0.5 * (dy / sig) ** 2), 0.0)
+           + 2.0 * rng.standard_normal(240))
+    meas = Measurements(t_s=t, east_m=e, north_m=n, gas=gas, wind_east_mps=we,
+                        wind_north_mps=wn)
+    wind = WindSeries.from_samples(t, we, wn)
+    posts = []
+    for cells in (10**9, 1000):
+        cfg = config_from_dict({**base, "model": {**base["model"], "exact_max_cells": cells}})
+        o = OneShotGridSearch(cfg, 1.0, 2.0)
+        assert o.sim._footprint == (cells == 1000)
+        o.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
+        posts.append(o.posterior())
+    exact, fast = posts
+    assert np.argmax(exact.posterior) == np.argmax(fast.posterior)
+    assert 0.5 * np.abs(exact.posterior - fast.posterior).sum() < 1e-6
+    assert abs(exact.map_east_m - 20.0) <= 4.0 and abs(exact.map_north_m - 28.0) <= 4.0
+
+
+def test_a_site_over_the_memory_budget_is_refused_naming_the_fix():
+    big = {"site": {"east_m": [0, 2000], "north_m": [0, 2000]},
+           "model": {"memory_budget_mb": 2048}}
+    with pytest.raises(ConfigError, match=r"model\.candidate_spacing_m: 1 m .* use "
+                                          r"model\.candidate_spacing_m: ([0-9.]+)") as e:
+        config_from_dict(big)
+    fix = float(str(e.value).split("use model.candidate_spacing_m: ")[1].split()[0])
+    cfg = config_from_dict({**big, "model": {**big["model"], "candidate_spacing_m": fix}})
+    assert ogs.cost(cfg, 79).total_bytes <= 2048 * 2**20
+
+
+def test_a_simulation_over_the_budget_names_the_cell_size():
+    cfg = {"site": {"east_m": [0, 400], "north_m": [0, 400]},
+           "model": {"cell_m": 0.5, "candidate_spacing_m": 20.0, "memory_budget_mb": 50}}
+    with pytest.raises(ConfigError, match=r"model\.cell_m: 0\.5 m .* use model\.cell_m: "):
+        config_from_dict(cfg)
+
+
+def test_a_long_flight_over_the_budget_is_refused_before_work(tmp_path: Path, capsys):
+    """`agent localize` counts the flight's windows first: 2000 windows x 6400 candidates
+    do not fit 100 MB; exit 2 with the fix, no traceback, no output written."""
+    n = 40000
+    t = np.arange(n) * 0.5
+    e = np.where((np.arange(n) // 20) % 2 == 0, 10.0, 60.0)  # a new window every 10 s
+    meas = Measurements(t_s=t, east_m=e, north_m=np.full(n, 40.0), gas=np.full(n, 420.0),
+                        wind_east_mps=np.ones(n), wind_north_mps=np.zeros(n))
+    csv = tmp_path / "long.csv"
+    meas.to_csv(csv)
+    site = tmp_path / "site.yaml"
+    site.write_text("site: {east_m: [0, 80], north_m: [0, 80]}\n"
+                    "model: {memory_budget_mb: 100}\nflight: {start_waypoints: [[10, 10]]}\n")
+    rc = main(["localize", "--config", str(site), "--measurements", str(csv),
+               "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "model.candidate_spacing_m" in err and "2000 observation windows" in err
+    assert "Traceback" not in err and not (tmp_path / "out" / "result.json").exists()
+    cfg = config_from_dict({"site": {"east_m": [0, 80], "north_m": [0, 80]},
+                            "model": {"memory_budget_mb": 100}})
+    with pytest.raises(ConfigError):
+        check_size(meas, cfg)
+
+
+def test_csv_fast_path_equals_the_row_by_row_reader(tmp_path: Path, monkeypatch):
+    rng = np.random.default_rng(3)
+    k = 500
+    meas = Measurements(t_s=np.sort(rng.uniform(0, 100, k)), east_m=rng.uniform(0, 80, k),
+                        north_m=rng.uniform(0, 80, k), gas=420 + rng.gamma(1, 5, k),
+                        wind_east_mps=np.where(rng.random(k) < 0.1, np.nan,
+                                               rng.normal(0, 2, k)),
+                        wind_north_mps=rng.normal(0, 2, k), roll_rad=rng.normal(0, .1, k),
+                        pitch_rad=rng.normal(0, .1, k), yaw_rad=rng.uniform(-3, 3, k))
+    p = tmp_path / "m.csv"
+    meas.to_csv(p)
+    text = p.read_text().splitlines()
+    p.write_text("# a comment\n\n" + text[0] + "\n" + "\n".join(
+        (" " + s + " ") if i % 7 == 0 else s for i, s in enumerate(text[1:])) + "\n\n")
+    args = (p, Origin(0.0, 0.0), (0, 80), (0, 80))
+    fast, rep_fast = mm.read_measurements_csv(*args)
+    calls = []
+    real = mm._read_clean
+    monkeypatch.setattr(mm, "_read_clean", lambda *a: calls.append(real(*a)) or None)
+    slow, rep_slow = mm.read_measurements_csv(*args)
+    assert calls and calls[0] is not None  # the fast path took this file
+    for name in mm._FIELD_NAMES:
+        np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name))
+    assert rep_fast == rep_slow and rep_fast.rows_used == k
+
+
+def test_csv_a_bad_row_still_gets_its_line_number(tmp_path: Path):
+    p = tmp_path / "m.csv"
+    rows = [f"{i},{10 + i % 5},{20},{420 + i},1.0,0.0" for i in range(50)]
+    rows[31] = "31,10,20,oops,1.0,0.0"
+    p.write_text("t_s,east_m,north_m,gas,wind_east_mps,wind_north_mps\n" + "\n".join(rows))
+    with pytest.raises(mm.InputError, match=r"m\.csv:33: column gas: not a number"):
+        mm.read_measurements_csv(p, Origin(0.0, 0.0), (0, 80), (0, 80))
