@@ -150,6 +150,23 @@ def write_posterior_npz(path: Path, post: Posterior) -> None:
                         min_release_rate=post.min_release_rate, **extra)
 
 
+#: Above this many readings the map shows one point per position (see `plot_points`).
+PLOT_MAX_POINTS = 20_000
+
+
+def plot_points(east: np.ndarray, north: np.ndarray, gas: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The readings to draw: all of them, or above PLOT_MAX_POINTS the last reading at each
+    position (the one drawn on top, so the map looks the same) in time order: a long
+    log at a hover's position is one marker, not a million (matplotlib's time and memory)."""
+    if len(east) <= PLOT_MAX_POINTS:
+        return east, north, gas
+    pos = np.stack([east, north], axis=1)[::-1]
+    _, first = np.unique(pos, axis=0, return_index=True)
+    keep = np.sort(len(east) - 1 - first)
+    return east[keep], north[keep], gas[keep]
+
+
 def write_outputs(out_dir: str | Path, post: Posterior, wind: WindSeries, cfg: Config,
                   meas: Measurements | None = None, *, path_en=None, waypoints_en=None,
                   truth_en=None, title: str = "", **extra) -> dict:
@@ -164,12 +181,12 @@ def write_outputs(out_dir: str | Path, post: Posterior, wind: WindSeries, cfg: C
     tmp.replace(out / "result.json")
     write_posterior_npz(out / "posterior.npz", post)
     ee, ne = post.grid.edges()
+    me, mn, mg = ((None, None, None) if meas is None else
+                  plot_points(meas.east_m, meas.north_m, meas.gas))
     wind_arr = ((wind.t_s, wind.east_mps, wind.north_mps) if len(wind.t_s) else None)
     plot_map(out / "map.png", east_edges=ee, north_edges=ne, posterior=post.posterior,
              site_east=cfg.east_range, site_north=cfg.north_range,
-             meas_east=None if meas is None else meas.east_m,
-             meas_north=None if meas is None else meas.north_m,
-             meas_gas=None if meas is None else meas.gas, wind=wind_arr,
+             meas_east=me, meas_north=mn, meas_gas=mg, wind=wind_arr,
              map_en=(post.map_east_m, post.map_north_m), truth_en=truth_en, path_en=path_en,
              waypoints_en=waypoints_en,
              credible95_mask=post.credible_mask(0.95) if post.detected else None,

@@ -105,16 +105,18 @@ def peak_memory_mb(backend: str) -> float:
         tracemalloc.stop()
 
 
-def time_online_updates(rule: str, backend: str = "numba") -> dict:
+def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0) -> dict:
     """One online update per hover of the paper-scale flight (new hover's readings ->
     simulation advanced -> posterior -> next waypoint), timed for the last 8 of 16 hovers
-    (late in the 10-minute flight, where M is largest). Returns p50/p95 in ms."""
+    (late in the 10-minute flight, where M is largest). Returns p50/p95 in ms. `side_m`:
+    the same flight on a larger site (`scaling_config`)."""
     from agent.io.config import fence_box
     from agent.science.ogs import OneShotGridSearch
     from agent.science.planner import choose_next
     from agent.science.wind import WindSeries
 
-    cfg, meas = paper_scale_config(), paper_scale_flight()
+    cfg, meas = ((paper_scale_config(), paper_scale_flight()) if side_m == 80.0 else
+                 (scaling_config(side_m), scaling_flight(side_m, 480)))
     wind = WindSeries.from_samples(meas.t_s, meas.wind_east_mps, meas.wind_north_mps)
     ogs = OneShotGridSearch(cfg, float(meas.t_s[0]), backend=backend)
     times = []
@@ -128,6 +130,101 @@ def time_online_updates(rule: str, backend: str = "numba") -> dict:
         times.append(time.perf_counter() - t0)
     late = np.array(times[8:]) * 1e3
     return {"p50_ms": float(np.percentile(late, 50)), "p95_ms": float(np.percentile(late, 95))}
+
+
+#: The scaling table: site sides (m) x readings (`scaling_flight`).
+SCALING_SIDES = (80, 160, 320, 640)
+SCALING_READINGS = (1_000, 10_000, 100_000, 1_000_000)
+
+
+def localize_cost(side_m: float, n_readings: int) -> dict:
+    """One offline localization of `scaling_flight(side_m, n_readings)` (readings already
+    in memory: the CSV is not timed): wall time (s) and tracemalloc peak (MB) in the same
+    run, or the refusal of the memory limit before work."""
+    from agent.io.config import ConfigError
+
+    cfg, meas = scaling_config(side_m), scaling_flight(side_m, n_readings)
+    tracemalloc.start()
+    try:
+        t0 = time.perf_counter()
+        try:
+            localize(meas, cfg)
+        except ConfigError as e:
+            return {"side_m": side_m, "readings": n_readings, "refused": str(e)}
+        dt = time.perf_counter() - t0
+        peak = tracemalloc.get_traced_memory()[1] / 2**20
+    finally:
+        tracemalloc.stop()
+    return {"side_m": side_m, "readings": n_readings, "time_s": dt, "peak_mb": peak}
+
+
+def growth_exponent(x, y) -> float:
+    """Least-squares slope of log y on log x (NaN with fewer than 2 points)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
+    if ok.sum() < 2:
+        return math.nan
+    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
+
+
+def scaling(sides=SCALING_SIDES, readings=SCALING_READINGS, full: bool = False,
+            online_side_m: float | None = 500.0) -> dict:
+    """The scaling table: every site side at the fewest readings and every reading count on
+    the smallest site (`full`: every pair), time and peak memory per cell, and the growth
+    exponents against site area and readings; the online update p95 (one core) on a
+    `online_side_m` site. JIT is warmed first."""
+    from agent.io.args import progress_bar
+
+    cells = ([(s, r) for s in sides for r in readings] if full else
+             [(s, readings[0]) for s in sides] + [(sides[0], r) for r in readings[1:]])
+    localize(paper_scale_flight(), paper_scale_config())  # JIT, caches
+    bar = progress_bar(len(cells) + (2 if online_side_m else 0), desc="scaling", unit="cell")
+    rows = []
+    for s, r in cells:
+        rows.append(localize_cost(float(s), int(r)))
+        bar.update()
+    done = [x for x in rows if "time_s" in x]
+
+    def fit(key, along, fixed_key, fixed):
+        pts = [x for x in done if x[fixed_key] == fixed]
+        return growth_exponent([x[along] ** (2 if along == "side_m" else 1) for x in pts],
+                               [x[key] for x in pts])
+
+    out = {"cells": rows, "exponents": {
+        "time_vs_area": fit("time_s", "side_m", "readings", readings[0]),
+        "memory_vs_area": fit("peak_mb", "side_m", "readings", readings[0]),
+        "time_vs_readings": fit("time_s", "readings", "side_m", float(sides[0])),
+        "memory_vs_readings": fit("peak_mb", "readings", "side_m", float(sides[0]))}}
+    if online_side_m:
+        threads = numba.get_num_threads()
+        numba.set_num_threads(1)
+        try:
+            for rule in ("map", "info"):
+                out[f"online_{rule}_{online_side_m:g}m"] = time_online_updates(
+                    rule, side_m=online_side_m)
+                bar.update()
+        finally:
+            numba.set_num_threads(threads)
+    bar.close()
+    return out
+
+
+def print_scaling(sc: dict) -> None:
+    print(f"{'site':>8}{'readings':>11}{'time':>10}{'peak memory':>14}")
+    for x in sc["cells"]:
+        head = f"{x['side_m']:>6.0f} m{x['readings']:>11,}"
+        if "refused" in x:
+            print(f"{head}   refused: {x['refused']}")
+        else:
+            print(f"{head}{x['time_s']:>9.3g}s{x['peak_mb']:>11.4g} MB")
+    e = sc["exponents"]
+    print(f"growth exponents: time ~ area^{e['time_vs_area']:.2f}, memory ~ "
+          f"area^{e['memory_vs_area']:.2f}; time ~ readings^{e['time_vs_readings']:.2f}, "
+          f"memory ~ readings^{e['memory_vs_readings']:.2f}")
+    for k, v in sc.items():
+        if k.startswith("online_"):
+            print(f"{k.replace('_', ' ')} (1 core): p50 {v['p50_ms']:.0f} ms, "
+                  f"p95 {v['p95_ms']:.0f} ms")
 
 
 def cold_start_s(backend: str = "numba") -> float:
@@ -207,6 +304,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="bench_results/bench.json",
                     help="JSON written here; an existing file is kept as *.prev.json and "
                          "compared against")
+    ap.add_argument("--scaling", choices=("cross", "full", "off"), default="cross",
+                    help="the scaling table: every site side at 1k readings and every "
+                         "reading count at 80 m (cross, default), all 16 cells (full; "
+                         "long), or none")
+    ap.add_argument("--quick", action="store_true",
+                    help="only a small scaling table (sides 40/80 m, 300/3000 readings; "
+                         "seconds): checks the machinery, not the figures")
     args = ap.parse_args(argv)
     out_path = Path(args.out)
     if out_path.suffix != ".json":
@@ -216,6 +320,13 @@ def main(argv: list[str] | None = None) -> int:
     if out_path.exists():
         prev = json.loads(out_path.read_text()).get("figures", {})
         out_path.replace(out_path.with_suffix(".prev.json"))
+    if args.quick:
+        sc = scaling((40, 80), (300, 3000), online_side_m=None)
+        print_scaling(sc)
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        out_path.write_text(json.dumps({"scaling": sc}, indent=2))
+        print(f"wrote {out_path}")
+        return 0
     rows, out = measure()
     print(f"{'figure':<40}{'numba':>11}{'reference':>13}{'ratio':>8}{'previous':>13}")
     for name, a, b, unit in rows:
@@ -225,6 +336,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<40}{a:>9.3g}{unit:>2}{ref}{was_s}")
     turb = out["step"]["turbulent_numba_ms"]
     print(f"{'TurbulentPlume step (truth), 160x160':<40}{turb:>9.3g}ms")
+    if args.scaling != "off":
+        out["scaling"] = scaling(full=args.scaling == "full")
+        print_scaling(out["scaling"])
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text(json.dumps(out, indent=2))
     print(f"wrote {out_path}" + (f" (previous run: {out_path.with_suffix('.prev.json')})"

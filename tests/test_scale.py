@@ -4,6 +4,7 @@ replaces."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -239,3 +240,29 @@ def test_csv_a_bad_row_still_gets_its_line_number(tmp_path: Path):
     p.write_text("t_s,east_m,north_m,gas,wind_east_mps,wind_north_mps\n" + "\n".join(rows))
     with pytest.raises(mm.InputError, match=r"m\.csv:33: column gas: not a number"):
         mm.read_measurements_csv(p, Origin(0.0, 0.0), (0, 80), (0, 80))
+
+
+def test_bench_growth_exponent_recovers_a_power_law():
+    from sim_harness.bench import growth_exponent
+
+    x = np.array([1e3, 1e4, 1e5, 1e6])
+    assert growth_exponent(x, 3.0 * x**0.7) == pytest.approx(0.7, abs=1e-12)
+    assert math.isnan(growth_exponent([1.0], [2.0]))
+
+
+def test_bench_quick_scaling_table(tmp_path: Path, capsys):
+    import json
+
+    from sim_harness.bench import main as bench_main
+
+    out = tmp_path / "b.json"
+    assert bench_main(["--quick", "--out", str(out)]) == 0
+    sc = json.loads(out.read_text())["scaling"]
+    assert [(c["side_m"], c["readings"]) for c in sc["cells"]] == [(40, 300), (80, 300),
+                                                                  (40, 3000)]
+    assert all(c["time_s"] > 0 and c["peak_mb"] > 0 for c in sc["cells"])
+    # memory follows the candidates (4x the area: ~4x), not the readings (10x: far less)
+    big = {(c["side_m"], c["readings"]): c["peak_mb"] for c in sc["cells"]}
+    assert big[(80, 300)] > 2.5 * big[(40, 300)]
+    assert big[(40, 3000)] < 2.0 * big[(40, 300)]
+    assert "growth exponents" in capsys.readouterr().out
