@@ -134,10 +134,10 @@ class ModelCfg:
     memory_budget_mb: Any = _f("auto", "largest memory one estimate may hold, MB, or "
                                "'auto' (half the machine's RAM): a site, grid or flight "
                                "over it is refused before work starts, naming the fix")
-    exact_max_cells: int = _f(60_000, "simulations up to this many cells run on the whole "
+    exact_max_cells: int = _f(150_000, "simulations up to this many cells run on the whole "
                               "grid; larger ones only on the plume's footprint (cells under "
                               "1e-12 of a step's emission dropped; the default site has "
-                              "34k cells)", lo=0)
+                              "34k cells, at 0.5 m cells 132k)", lo=0)
     correlation_s: float = _f(30.0, "time over which model errors are correlated: an "
                               "observation of duration d counts min(1, d / this), s", lo=0.0)
 
