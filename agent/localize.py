@@ -154,17 +154,29 @@ def write_posterior_npz(path: Path, post: Posterior) -> None:
 PLOT_MAX_POINTS = 20_000
 
 
-def plot_points(east: np.ndarray, north: np.ndarray, gas: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The readings to draw: all of them, or above PLOT_MAX_POINTS the last reading at each
-    position (the one drawn on top, so the map looks the same) in time order: a long
-    log at a hover's position is one marker, not a million (matplotlib's time and memory)."""
+def plot_points(east: np.ndarray, north: np.ndarray) -> np.ndarray:
+    """Indices of the readings to draw: all of them, or above PLOT_MAX_POINTS the last
+    reading at each position (the one drawn on top, so the map looks the same), in time
+    order: a long log at a hover's position is one marker, not a million (matplotlib's time
+    and memory)."""
     if len(east) <= PLOT_MAX_POINTS:
-        return east, north, gas
+        return np.arange(len(east))
     pos = np.stack([east, north], axis=1)[::-1]
     _, first = np.unique(pos, axis=0, return_index=True)
-    keep = np.sort(len(east) - 1 - first)
-    return east[keep], north[keep], gas[keep]
+    return np.sort(len(east) - 1 - first)
+
+
+def plot_wind(wind: WindSeries, n_readings: int, keep: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The wind samples to draw: per reading, those of the readings drawn (`keep`); a long
+    series otherwise thinned evenly to PLOT_MAX_POINTS arrows."""
+    if not len(wind.t_s):
+        return None
+    arrs = (wind.t_s, wind.east_mps, wind.north_mps)
+    if len(wind.t_s) == n_readings:
+        return tuple(np.asarray(a)[keep] for a in arrs)
+    step = max(1, -(-len(wind.t_s) // PLOT_MAX_POINTS))
+    return tuple(np.asarray(a)[::step] for a in arrs)
 
 
 def write_outputs(out_dir: str | Path, post: Posterior, wind: WindSeries, cfg: Config,
@@ -181,9 +193,11 @@ def write_outputs(out_dir: str | Path, post: Posterior, wind: WindSeries, cfg: C
     tmp.replace(out / "result.json")
     write_posterior_npz(out / "posterior.npz", post)
     ee, ne = post.grid.edges()
+    keep = (np.arange(len(wind.t_s)) if meas is None else
+            plot_points(meas.east_m, meas.north_m))
     me, mn, mg = ((None, None, None) if meas is None else
-                  plot_points(meas.east_m, meas.north_m, meas.gas))
-    wind_arr = ((wind.t_s, wind.east_mps, wind.north_mps) if len(wind.t_s) else None)
+                  (meas.east_m[keep], meas.north_m[keep], meas.gas[keep]))
+    wind_arr = plot_wind(wind, -1 if meas is None else len(meas), keep)
     plot_map(out / "map.png", east_edges=ee, north_edges=ne, posterior=post.posterior,
              site_east=cfg.east_range, site_north=cfg.north_range,
              meas_east=me, meas_north=mn, meas_gas=mg, wind=wind_arr,

@@ -266,3 +266,20 @@ def test_bench_quick_scaling_table(tmp_path: Path, capsys):
     assert big[(80, 300)] > 2.5 * big[(40, 300)]
     assert big[(40, 3000)] < 2.0 * big[(40, 300)]
     assert "growth exponents" in capsys.readouterr().out
+
+
+def test_map_draws_the_last_reading_of_each_position_of_a_long_log(monkeypatch):
+    from agent import localize as loc
+
+    monkeypatch.setattr(loc, "PLOT_MAX_POINTS", 10)
+    e = np.array([1.0, 1.0, 2.0, 2.0, 1.0, 3.0, 3.0, 3.0, 2.0, 2.0, 4.0, 4.0])
+    n = np.zeros(12)
+    np.testing.assert_array_equal(loc.plot_points(e[:10], n[:10]), np.arange(10))
+    keep = loc.plot_points(e, n)
+    np.testing.assert_array_equal(keep, [4, 7, 9, 11])  # last at 1, 3, 2, 4; time order
+    wind = WindSeries.from_samples(np.arange(12.0), np.arange(12.0), np.zeros(12))
+    t, we, _ = loc.plot_wind(wind, 12, keep)
+    np.testing.assert_array_equal(t, keep)
+    np.testing.assert_array_equal(we, keep)
+    long = WindSeries.from_samples(np.arange(35.0), np.ones(35), np.zeros(35))
+    assert len(loc.plot_wind(long, 12, keep)[0]) <= 10
