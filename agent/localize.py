@@ -11,7 +11,7 @@ import numpy as np
 from agent.io.config import Config
 from agent.io.geo import Origin
 from agent.io.measurements import Measurements
-from agent.science.ogs import OneShotGridSearch, Posterior
+from agent.science.ogs import Cost, OneShotGridSearch, Posterior, check_cost, window_ids
 from agent.science.wind import WindCalibration, WindSeries, hover_wind
 
 
@@ -55,6 +55,13 @@ def wind_series(meas: Measurements, cfg: Config) -> WindSeries:
     return WindSeries.from_samples(t, e, n)
 
 
+def check_size(meas: Measurements, cfg: Config) -> Cost:
+    """Refuse (ConfigError naming the fix) a localization whose memory would exceed
+    model.memory_budget_mb, from the readings' own observation windows, before any work."""
+    ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, cfg.model.window_s)
+    return check_cost(cfg, int(ids[-1]) + 1 if len(ids) else 0)
+
+
 def localize(meas: Measurements, cfg: Config, backend: str = "numba",
              wind: WindSeries | None = None,
              progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None,
@@ -65,6 +72,7 @@ def localize(meas: Measurements, cfg: Config, backend: str = "numba",
     on the chunking, since the simulation only moves forward."""
     from agent.search import estimate
 
+    check_size(meas, cfg)
     wind = wind if wind is not None else wind_series(meas, cfg)
     return estimate(cfg, meas, wind, backend, progress=progress)[1], wind
 
@@ -142,6 +150,35 @@ def write_posterior_npz(path: Path, post: Posterior) -> None:
                         min_release_rate=post.min_release_rate, **extra)
 
 
+#: Above this many readings the map shows one point per position (see `plot_points`).
+PLOT_MAX_POINTS = 20_000
+
+
+def plot_points(east: np.ndarray, north: np.ndarray) -> np.ndarray:
+    """Indices of the readings to draw: all of them, or above PLOT_MAX_POINTS the last
+    reading at each position (the one drawn on top, so the map looks the same), in time
+    order: a long log at a hover's position is one marker, not a million (matplotlib's time
+    and memory)."""
+    if len(east) <= PLOT_MAX_POINTS:
+        return np.arange(len(east))
+    pos = np.stack([east, north], axis=1)[::-1]
+    _, first = np.unique(pos, axis=0, return_index=True)
+    return np.sort(len(east) - 1 - first)
+
+
+def plot_wind(wind: WindSeries, n_readings: int, keep: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The wind samples to draw: per reading, those of the readings drawn (`keep`); a long
+    series otherwise thinned evenly to PLOT_MAX_POINTS arrows."""
+    if not len(wind.t_s):
+        return None
+    arrs = (wind.t_s, wind.east_mps, wind.north_mps)
+    if len(wind.t_s) == n_readings:
+        return tuple(np.asarray(a)[keep] for a in arrs)
+    step = max(1, -(-len(wind.t_s) // PLOT_MAX_POINTS))
+    return tuple(np.asarray(a)[::step] for a in arrs)
+
+
 def write_outputs(out_dir: str | Path, post: Posterior, wind: WindSeries, cfg: Config,
                   meas: Measurements | None = None, *, path_en=None, waypoints_en=None,
                   truth_en=None, title: str = "", **extra) -> dict:
@@ -156,12 +193,14 @@ def write_outputs(out_dir: str | Path, post: Posterior, wind: WindSeries, cfg: C
     tmp.replace(out / "result.json")
     write_posterior_npz(out / "posterior.npz", post)
     ee, ne = post.grid.edges()
-    wind_arr = ((wind.t_s, wind.east_mps, wind.north_mps) if len(wind.t_s) else None)
+    keep = (np.arange(len(wind.t_s)) if meas is None else
+            plot_points(meas.east_m, meas.north_m))
+    me, mn, mg = ((None, None, None) if meas is None else
+                  (meas.east_m[keep], meas.north_m[keep], meas.gas[keep]))
+    wind_arr = plot_wind(wind, -1 if meas is None else len(meas), keep)
     plot_map(out / "map.png", east_edges=ee, north_edges=ne, posterior=post.posterior,
              site_east=cfg.east_range, site_north=cfg.north_range,
-             meas_east=None if meas is None else meas.east_m,
-             meas_north=None if meas is None else meas.north_m,
-             meas_gas=None if meas is None else meas.gas, wind=wind_arr,
+             meas_east=me, meas_north=mn, meas_gas=mg, wind=wind_arr,
              map_en=(post.map_east_m, post.map_north_m), truth_en=truth_en, path_en=path_en,
              waypoints_en=waypoints_en,
              credible95_mask=post.credible_mask(0.95) if post.detected else None,

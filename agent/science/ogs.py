@@ -47,7 +47,7 @@ import numpy as np
 
 from agent.io.config import Config
 from agent.science import fluid_kernels, fluid_reference
-from agent.science.fluid import Grid, UniformWindPlume, choose_dt
+from agent.science.fluid import FOOTPRINT_TOL, Grid, UniformWindPlume, choose_dt
 
 
 @dataclass(frozen=True)
@@ -181,16 +181,14 @@ def window_ids(t_s, east_m, north_m, window_s: float, max_move_m: float = 3.0,
     position moved over max_move_m from the window's first reading, the readings paused
     over max_gap_s, or the window has lasted window_s. `start` = the state returned by the
     previous call (window id, first t, first east, first north, last t) to continue it."""
-    t, e, n = (np.asarray(a, float) for a in (t_s, east_m, north_m))
+    t, e, n = (np.ascontiguousarray(a, dtype=float) for a in (t_s, east_m, north_m))
     ids = np.empty(len(t), dtype=np.int64)
     wid, t0, e0, n0, tl = start if start is not None else (-1, -np.inf, np.nan, np.nan, -np.inf)
-    for i in range(len(t)):
-        if (wid < 0 or t[i] - tl > max_gap_s or t[i] - t0 >= window_s - 1e-9
-                or math.hypot(e[i] - e0, n[i] - n0) > max_move_m):
-            wid, t0, e0, n0 = wid + 1, t[i], e[i], n[i]
-        ids[i] = wid
-        tl = t[i]
-    return ids, (wid, t0, e0, n0, tl)
+    state = np.array([t0, e0, n0, tl], dtype=float)
+    wid = fluid_kernels.window_ids(t, e, n, float(window_s), float(max_move_m),
+                                   float(max_gap_s), int(wid), state, ids)
+    return ids, (int(wid), float(state[0]), float(state[1]), float(state[2]),
+                 float(state[3]))
 
 
 @dataclass(frozen=True)
@@ -404,13 +402,63 @@ def spinup_s(cfg: Config, wind_speed_mps: float) -> float:
     return float(np.clip(2 * size / max(wind_speed_mps, 0.5), 60.0, 600.0))
 
 
+#: Candidates scored per block (`OneShotGridSearch._score`): 65536 x 16 levels x 3 error
+#: scales = 25 MB of work arrays, whatever the grid.
+SCORE_BLOCK = 65536
+
+
+class _Column:
+    """A float64 (or int64) array that grows by doubling: appends cost amortised O(1) and
+    hold 8 bytes a value (a Python list of floats holds ~32)."""
+
+    def __init__(self, dtype=float):
+        self._a = np.zeros(16, dtype=dtype)
+        self.size = 0
+
+    def extend(self, x: np.ndarray) -> None:
+        need = self.size + len(x)
+        if need > len(self._a):
+            grown = np.zeros(max(2 * len(self._a), need), dtype=self._a.dtype)
+            grown[:self.size] = self._a[:self.size]
+            self._a = grown
+        self._a[self.size:need] = x
+        self.size = need
+
+    @property
+    def values(self) -> np.ndarray:
+        """The values so far (a read-only view, (size,))."""
+        v = self._a[:self.size]
+        v.flags.writeable = False
+        return v
+
+
+def step_index(t0_s: float, dt_s: float, n_now: int, t_s: np.ndarray) -> np.ndarray:
+    """The simulation's step count after `advance_to(t)` from step n_now, for each t (s):
+    the first n >= n_now with t0 + n dt + dt/2 > t + 1e-9 dt, evaluated with the very float
+    expression `_Plume.advance_to` uses, so readings with equal values see the same field."""
+    half = 0.5 * dt_s
+    lim = np.asarray(t_s, float) + 1e-9 * dt_s
+    n = np.maximum(np.floor((lim - half - t0_s) / dt_s).astype(np.int64) + 1, n_now)
+    for _ in range(3):  # the estimate is off by at most one step of rounding either way
+        back = (n > n_now) & (t0_s + (n - 1) * dt_s + half > lim)
+        n = np.where(back, n - 1, n)
+        n = np.where(t0_s + n * dt_s + half <= lim, n + 1, n)
+    return n
+
+
 class OneShotGridSearch:
     """Incremental OGS: the simulation only ever moves forward; each reading's predictions
     are added to its observation window's row of M when the simulation passes its time
-    (memory: one row per window, not per reading). `wind` is read at each step, so append
-    new wind samples to the series before adding the readings they cover.
+    (memory: one row per window, not per reading). Readings of one window at one position
+    that fall in the same simulation step see the same field: they are read once and
+    counted (exact; a 100 Hz sensor at 0.1 s steps reads 10x less). `wind` is read at each
+    step, so append new wind samples to the series before adding the readings they cover.
 
-    Public: cfg, grid, cand_east/cand_north (m,), sim, backend, t/east/north/gas (lists,
+    Memory: M is (windows x candidates) in a doubling buffer; per reading 5 numbers (t,
+    east, north, gas, window: 40 bytes), so a flight's cost is bounded by the site and the
+    windows, not by the sensor rate.
+
+    Public: cfg, grid, cand_east/cand_north (m,), sim, backend, t/east/north/gas (arrays,
     one entry per reading), n (readings), n_observations, add_readings, matrix() (mean
     unit-release prediction per window, (k, m)), observations(), ambient(), posterior(),
     predict()."""
@@ -427,10 +475,13 @@ class OneShotGridSearch:
               if cfg.model.dt_s == "auto" else float(cfg.model.dt_s))
         t0 = t_first_s - spinup_s(cfg, first_wind_mps)
         self.backend = backend
+        # above model.exact_max_cells the simulation tracks only the plume's footprint
+        big = mg.n_east * mg.n_north > cfg.model.exact_max_cells
         self.sim = UniformWindPlume(mg, 0.0, 0.0, 1.0, cfg.model.diffusivity_m2ps, dt,
                                     t0_s=t0, backend=backend,
                                     diffusion_tol=cfg.model.diffusion_tol,
-                                    diffusion=cfg.model.diffusion)
+                                    diffusion=cfg.model.diffusion,
+                                    footprint_tol=FOOTPRINT_TOL if big else 0.0)
         self.angles, self.angle_w = direction_nodes(cfg.model.direction_sd_deg,
                                                     cfg.model.direction_nodes)
         self.min_release_rate = auto_min_release(cfg, first_wind_mps)
@@ -438,53 +489,84 @@ class OneShotGridSearch:
                                      cfg.model.release_levels)
         # sum of the unit-release predictions of each window's readings; grows by doubling
         self._M = np.zeros((0, self.cand_east.size))
+        self._cnt = np.zeros(0)  # readings per window
         self._tmp = np.zeros((0, self.cand_east.size))
-        self._win: list[int] = []  # window id of each reading
         self._wstate: tuple | None = None
-        self.t: list[float] = []
-        self.east: list[float] = []
-        self.north: list[float] = []
-        self.gas: list[float] = []
+        self._cols = {k: _Column() for k in ("t", "east", "north", "gas")}
+        self._win = _Column(np.int64)  # window id of each reading
 
     @property
     def n(self) -> int:
-        return len(self.gas)
+        return self._win.size
 
     @property
     def n_observations(self) -> int:
-        return self._win[-1] + 1 if self._win else 0
+        return int(self._win.values[-1]) + 1 if self._win.size else 0
+
+    @property
+    def t(self) -> np.ndarray:
+        """Reading times (s), (n,)."""
+        return self._cols["t"].values
+
+    @property
+    def east(self) -> np.ndarray:
+        """Reading positions east (m), (n,)."""
+        return self._cols["east"].values
+
+    @property
+    def north(self) -> np.ndarray:
+        """Reading positions north (m), (n,)."""
+        return self._cols["north"].values
+
+    @property
+    def gas(self) -> np.ndarray:
+        """Raw readings (sensor units), (n,)."""
+        return self._cols["gas"].values
 
     def add_readings(self, t_s, east_m, north_m, gas, wind: Callable[[float], tuple]) -> None:
         """Readings (arrays, sorted by time, not before the last one added)."""
         t_s, east_m, north_m, gas = (np.atleast_1d(np.asarray(a, dtype=float))
                                      for a in (t_s, east_m, north_m, gas))
-        if len(t_s) and self.t and t_s[0] < self.t[-1]:
+        if len(t_s) and self.n and t_s[0] < self.t[-1]:
             raise ValueError(f"reading at t={t_s[0]} s is before the last one ({self.t[-1]} s)")
         ids, self._wstate = window_ids(t_s, east_m, north_m, self.cfg.model.window_s,
                                        start=self._wstate)
         need = int(ids[-1]) + 1 if len(ids) else 0
         if need > len(self._M):  # amortised growth: no copy per update
-            grown = np.zeros((max(2 * len(self._M), need, 16), self.cand_east.size))
+            rows = max(2 * len(self._M), need, 16)
+            grown = np.zeros((rows, self.cand_east.size))
             grown[:len(self._M)] = self._M
             self._M = grown
-        start = 0
-        while start < len(t_s):
-            stop = start
-            while stop < len(t_s) and t_s[stop] == t_s[start]:
-                stop += 1
-            self.sim.advance_to(float(t_s[start]), wind)
-            if stop - start > len(self._tmp):
-                self._tmp = np.zeros((stop - start, self.cand_east.size))
-            rows = self._tmp[:stop - start]
-            pred = self.read(east_m[start:stop], north_m[start:stop], out=rows)
-            for r in range(stop - start):
-                self._M[ids[start + r]] += pred[r]
-            start = stop
-        self._win.extend(ids.tolist())
-        self.t.extend(t_s.tolist())
-        self.east.extend(east_m.tolist())
-        self.north.extend(north_m.tolist())
-        self.gas.extend(gas.tolist())
+            self._cnt = np.concatenate([self._cnt, np.zeros(rows - len(self._cnt))])
+        np.add.at(self._cnt, ids, 1.0)
+        if len(t_s):
+            sim = self.sim
+            steps = step_index(sim.t0_s, sim.dt_s, sim.n_steps, t_s)
+            # runs of readings that see one field at one point for one window: read once
+            new = np.ones(len(t_s), dtype=bool)
+            new[1:] = ((steps[1:] != steps[:-1]) | (ids[1:] != ids[:-1])
+                       | (east_m[1:] != east_m[:-1]) | (north_m[1:] != north_m[:-1]))
+            first = np.flatnonzero(new)
+            count = np.diff(np.append(first, len(t_s))).astype(float)
+            # the runs of one step are read together, after one advance
+            step_new = np.ones(len(first), dtype=bool)
+            step_new[1:] = steps[first[1:]] != steps[first[:-1]]
+            bounds = np.append(np.flatnonzero(step_new), len(first))
+            for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+                runs = first[lo:hi]
+                sim.advance_to(float(t_s[runs[0]]), wind)
+                if hi - lo > len(self._tmp):
+                    self._tmp = np.zeros((hi - lo, self.cand_east.size))
+                pred = self.read(east_m[runs], north_m[runs], out=self._tmp[:hi - lo])
+                for r in range(hi - lo):
+                    c = count[lo + r]
+                    if c == 1.0:
+                        self._M[ids[runs[r]]] += pred[r]
+                    else:
+                        self._M[ids[runs[r]]] += c * pred[r]
+        self._win.extend(ids)
+        for k, v in (("t", t_s), ("east", east_m), ("north", north_m), ("gas", gas)):
+            self._cols[k].extend(v)
 
     def read(self, east_m: np.ndarray, north_m: np.ndarray, out: np.ndarray | None = None
              ) -> np.ndarray:
@@ -507,27 +589,23 @@ class OneShotGridSearch:
             acc += w * tmp
         return acc
 
-    def _counts(self) -> np.ndarray:
-        return np.bincount(np.asarray(self._win, dtype=np.int64),
-                           minlength=self.n_observations).astype(float)
-
     def matrix(self) -> np.ndarray:
         """M, (k observations, n_candidates): mean unit-release prediction of each window."""
         k = self.n_observations
-        return self._M[:k] / np.maximum(self._counts(), 1.0)[:, None]
+        return self._M[:k] / np.maximum(self._cnt[:k], 1.0)[:, None]
 
     def ambient(self) -> float:
         amb = self.cfg.sensor.ambient
         if amb == "auto":
-            return estimate_ambient(np.asarray(self.gas), self.cfg.sensor.ambient_quantile,
+            return estimate_ambient(self.gas, self.cfg.sensor.ambient_quantile,
                                     self.cfg.sensor.noise_floor)
         return float(amb)
 
     def observations(self, ambient: float | None = None) -> Observations:
         """The readings pooled per window, excess over `ambient` (default: self.ambient())."""
         amb = self.ambient() if ambient is None else ambient
-        return Observations.pool(np.asarray(self._win, dtype=np.int64), self.t, self.east,
-                                 self.north, np.asarray(self.gas) - amb,
+        return Observations.pool(self._win.values, self.t, self.east,
+                                 self.north, self.gas - amb,
                                  self.cfg.model.correlation_s)
 
     def posterior(self) -> Posterior:
@@ -535,7 +613,7 @@ class OneShotGridSearch:
         M = self.matrix()
         obs = self.observations(ambient)
         nm = noise_model(self.cfg)
-        ll = score_marginal(M, obs, self.levels, self.cfg, backend=self.backend)
+        ll = self._score(M, obs)
         rate, backend = self.min_release_rate, self.backend
 
         def excl() -> np.ndarray:
@@ -547,7 +625,88 @@ class OneShotGridSearch:
                                      min_readings=m.min_readings, exclusion=excl,
                                      n_observations=self.n_observations)
 
+    def _score(self, M: np.ndarray, obs: Observations) -> np.ndarray:
+        """`score_marginal` over blocks of SCORE_BLOCK candidates (each candidate's score
+        is its own, so the same values), bounding the scoring's work arrays (error scales
+        x candidates x release levels) on large grids."""
+        m = M.shape[1]
+        if m <= SCORE_BLOCK:
+            return score_marginal(M, obs, self.levels, self.cfg, backend=self.backend)
+        out = np.empty((m, len(self.levels)))
+        for lo in range(0, m, SCORE_BLOCK):
+            hi = min(lo + SCORE_BLOCK, m)
+            out[lo:hi] = score_marginal(np.ascontiguousarray(M[:, lo:hi]), obs, self.levels,
+                                        self.cfg, backend=self.backend)
+        return out
+
     def predict(self, east_m: np.ndarray, north_m: np.ndarray, post: Posterior) -> np.ndarray:
         """Predicted excess reading at points (p,) now, under every candidate: (p, m)."""
         cols = self.read(np.asarray(east_m, float), np.asarray(north_m, float))
         return cols * post.release_scale.ravel()[None, :]
+
+
+#: Bytes per candidate beyond M's rows: candidate points, the scores and the posterior's
+#: (candidates x release levels) work arrays (4 of them), its maps and the exclusion map.
+_BYTES_PER_CANDIDATE_LEVEL = 4 * 8
+_BYTES_PER_CANDIDATE = 12 * 8
+
+
+@dataclass(frozen=True)
+class Cost:
+    """What one OGS run holds (bytes) and does, from the config and the flight's size."""
+
+    sim_cells: int
+    candidates: int
+    windows: int
+    sim_bytes: int
+    candidate_bytes: int
+
+    @property
+    def total_bytes(self) -> int:
+        return self.sim_bytes + self.candidate_bytes
+
+
+def cost(cfg: Config, n_windows: int) -> Cost:
+    """The memory model (see docs/DESIGN.md, cost): the simulation's 3 padded fields; per
+    candidate, M's rows (a doubling buffer: up to 2x the windows, at least 16) and the
+    matrix() copy, 4 arrays of the release levels in scoring and the posterior, a dozen
+    maps; the scoring's blocks. Checked against tracemalloc peaks of `agent localize`."""
+    mg = model_grid(cfg)
+    sg = SearchGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
+    m = sg.east.size * sg.north.size
+    k = max(int(n_windows), 1)
+    rows = max(16, 2 * k) + k
+    lv = cfg.model.release_levels
+    per = 8 * rows + _BYTES_PER_CANDIDATE_LEVEL * lv + _BYTES_PER_CANDIDATE
+    block = 3 * 8 * min(m, SCORE_BLOCK) * lv * cfg.model.model_error_levels
+    return Cost(sim_cells=mg.n_east * mg.n_north, candidates=m, windows=k,
+                sim_bytes=3 * 8 * (mg.n_east + 2) * (mg.n_north + 2),
+                candidate_bytes=m * per + block)
+
+
+def check_cost(cfg: Config, n_windows: int, budget_mb: float | None = None) -> Cost:
+    """Refuse, before any work, a run whose memory (`cost`) exceeds model.memory_budget_mb:
+    a ConfigError naming the field to change and the value that fits."""
+    from agent.io.config import ConfigError, memory_budget_mb
+
+    c = cost(cfg, n_windows)
+    budget = memory_budget_mb(cfg) if budget_mb is None else budget_mb
+    mb = c.total_bytes / 2**20
+    if mb <= budget:
+        return c
+    sim_mb, cand_mb = c.sim_bytes / 2**20, c.candidate_bytes / 2**20
+    room = budget - sim_mb
+    what = (f"{c.candidates:,} candidates and {c.windows} observation windows need "
+            f"~{cand_mb:,.0f} MB, the {c.sim_cells:,}-cell simulation ~{sim_mb:,.0f} MB: "
+            f"{mb:,.0f} MB in all, over model.memory_budget_mb ({budget:,.0f} MB)")
+    if cand_mb >= sim_mb and room > 0:
+        # candidates scale as 1 / spacing^2
+        need = cfg.model.candidate_spacing_m * math.sqrt(cand_mb / (0.9 * room))
+        raise ConfigError(f"model.candidate_spacing_m: {cfg.model.candidate_spacing_m:g} m "
+                          f"on this site: {what}; use model.candidate_spacing_m: "
+                          f"{math.ceil(need * 10) / 10:g} or more, a smaller site, or a "
+                          "larger model.memory_budget_mb")
+    need = cfg.model.cell_m * math.sqrt(sim_mb / (0.5 * max(budget, 1.0)))
+    raise ConfigError(f"model.cell_m: {cfg.model.cell_m:g} m on this site: {what}; use "
+                      f"model.cell_m: {math.ceil(need * 10) / 10:g} or more, a smaller site, "
+                      "or a larger model.memory_budget_mb")
