@@ -70,6 +70,7 @@ import numpy as np
 from agent.io.args import ArgParser, choice_list, parse_seeds, progress
 from agent.io.config import Config, config_from_dict
 from agent.io.measurements import Measurements
+from agent.science.fluid_reference import bilinear_stencil
 from agent.science.wind import WindSeries
 
 from .executors import cluster, process_pool
@@ -252,9 +253,7 @@ class TruthFrames:
         x, y = float(ix) - self.i0, float(jy) - self.j0
         i = min(max(int(math.floor(x)), 0), f.shape[1] - 2)
         j = min(max(int(math.floor(y)), 0), f.shape[0] - 2)
-        s, u = x - i, y - j
-        return float((1 - u) * ((1 - s) * f[j, i] + s * f[j, i + 1])
-                     + u * ((1 - s) * f[j + 1, i] + s * f[j + 1, i + 1]))
+        return float(bilinear_stencil(f, i, j, x - i, y - j))
 
 
 def wind_log(spec: OnlineSpec, wind) -> WindSeries:

@@ -19,6 +19,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from agent.science import fluid_reference
+
 
 @njit(cache=True)
 def set_bnd(b: int, x: np.ndarray) -> None:
@@ -87,6 +89,10 @@ def splat(x: np.ndarray, fx: float, fy: float, amount: float) -> None:
                 x[j, i] += amount * wj * wi
 
 
+#: `fluid_reference.bilinear_stencil` compiled: the one bilinear formula of every kernel
+bilinear_stencil = njit(cache=True, inline="always")(fluid_reference.bilinear_stencil)
+
+
 @njit(cache=True, inline="always")
 def _bilinear(x: np.ndarray, fx: float, fy: float) -> float:
     """Bilinear read at fractional cell position (fx, fy); 0 outside [-0.5, n-0.5]^2.
@@ -99,13 +105,7 @@ def _bilinear(x: np.ndarray, fx: float, fy: float) -> float:
     py = fy + 1.0
     i0 = int(px)  # px >= 0.5, so int() is floor
     j0 = int(py)
-    s1 = px - i0
-    t1 = py - j0
-    s0 = 1.0 - s1
-    t0 = 1.0 - t1
-    return t0 * (s0 * x[j0, i0] + s1 * x[j0, i0 + 1]) + t1 * (
-        s0 * x[j0 + 1, i0] + s1 * x[j0 + 1, i0 + 1]
-    )
+    return bilinear_stencil(x, i0, j0, px - i0, py - j0)
 
 
 @njit(cache=True)

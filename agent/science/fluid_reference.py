@@ -62,6 +62,18 @@ def splat(x: np.ndarray, fx: float, fy: float, amount: float) -> None:
                 x[j, i] += amount * wj * wi
 
 
+def bilinear_stencil(x: np.ndarray, i0, j0, s1, t1):
+    """The bilinear formula, once for every kernel: x interpolated between x[j0, i0] and its
+    east, north and north-east neighbours with the fractions s1 (east) and t1 (north) in
+    [0, 1]. Plain arithmetic, so the same function serves scalars, numpy arrays (fancy
+    indices) and, compiled, the numba kernels (`fluid_kernels.bilinear_stencil`)."""
+    s0 = 1.0 - s1
+    t0 = 1.0 - t1
+    return t0 * (s0 * x[j0, i0] + s1 * x[j0, i0 + 1]) + t1 * (
+        s0 * x[j0 + 1, i0] + s1 * x[j0 + 1, i0 + 1]
+    )
+
+
 def _bilinear(x: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
     """Bilinear read at fractional cell positions (any shape); 0 outside [-0.5, n-0.5]^2."""
     ny = x.shape[0] - 2
@@ -71,14 +83,7 @@ def _bilinear(x: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
     py = np.where(inside, fy + 1.0, 1.0)
     i0 = px.astype(np.intp)
     j0 = py.astype(np.intp)
-    s1 = px - i0
-    t1 = py - j0
-    s0 = 1.0 - s1
-    t0 = 1.0 - t1
-    val = t0 * (s0 * x[j0, i0] + s1 * x[j0, i0 + 1]) + t1 * (
-        s0 * x[j0 + 1, i0] + s1 * x[j0 + 1, i0 + 1]
-    )
-    return np.where(inside, val, 0.0)
+    return np.where(inside, bilinear_stencil(x, i0, j0, px - i0, py - j0), 0.0)
 
 
 def sample_points(x: np.ndarray, fx: np.ndarray, fy: np.ndarray, out: np.ndarray) -> None:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from agent.science.fluid_kernels import lin_solve, set_bnd
+from agent.science.fluid_kernels import bilinear_stencil, lin_solve, set_bnd
 
 
 @njit(cache=True, inline="always")
@@ -38,11 +38,7 @@ def advect(
     for j in range(1, ny + 1):
         for i in range(1, nx + 1):
             i0, j0, s1, t1 = _backtrace(i, j, u[j, i], v[j, i], dt_over_h, nx, ny)
-            s0 = 1.0 - s1
-            t0 = 1.0 - t1
-            d[j, i] = t0 * (s0 * d0[j0, i0] + s1 * d0[j0, i0 + 1]) + t1 * (
-                s0 * d0[j0 + 1, i0] + s1 * d0[j0 + 1, i0 + 1]
-            )
+            d[j, i] = bilinear_stencil(d0, i0, j0, s1, t1)
     set_bnd(b, d)
 
 
@@ -61,11 +57,7 @@ def advect_limited(
     for j in range(1, ny + 1):
         for i in range(1, nx + 1):
             i0, j0, s1, t1 = _backtrace(i, j, u[j, i], v[j, i], dt_over_h, nx, ny)
-            s0 = 1.0 - s1
-            t0 = 1.0 - t1
-            x = t0 * (s0 * d0[j0, i0] + s1 * d0[j0, i0 + 1]) + t1 * (
-                s0 * d0[j0 + 1, i0] + s1 * d0[j0 + 1, i0 + 1]
-            )
+            x = bilinear_stencil(d0, i0, j0, s1, t1)
             i1 = i0 + 1 if s1 > 0.0 else i0  # a zero-weight neighbour is not in the stencil
             j1 = j0 + 1 if t1 > 0.0 else j0
             a00 = lim[j0, i0]

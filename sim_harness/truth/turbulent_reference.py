@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.science.fluid_reference import lin_solve, set_bnd
+from agent.science.fluid_reference import bilinear_stencil, lin_solve, set_bnd
 
 
 def _stencil_index(
@@ -29,11 +29,7 @@ def advect(
 ) -> None:
     """Semi-Lagrangian advection: d := d0 read bilinearly at the clamped back-traced point."""
     i0, j0, s1, t1 = _stencil_index(d, u, v, dt_over_h)
-    s0 = 1.0 - s1
-    t0 = 1.0 - t1
-    d[1:-1, 1:-1] = t0 * (s0 * d0[j0, i0] + s1 * d0[j0, i0 + 1]) + t1 * (
-        s0 * d0[j0 + 1, i0] + s1 * d0[j0 + 1, i0 + 1]
-    )
+    d[1:-1, 1:-1] = bilinear_stencil(d0, i0, j0, s1, t1)
     set_bnd(b, d)
 
 
@@ -44,11 +40,7 @@ def advect_limited(
     """`advect` of d0 clamped to [min, max] of lim over the same bilinear stencil,
     zero-weight neighbours excluded (the BFECC limiter)."""
     i0, j0, s1, t1 = _stencil_index(d, u, v, dt_over_h)
-    s0 = 1.0 - s1
-    t0 = 1.0 - t1
-    x = t0 * (s0 * d0[j0, i0] + s1 * d0[j0, i0 + 1]) + t1 * (
-        s0 * d0[j0 + 1, i0] + s1 * d0[j0 + 1, i0 + 1]
-    )
+    x = bilinear_stencil(d0, i0, j0, s1, t1)
     i1 = np.where(s1 > 0.0, i0 + 1, i0)  # a zero-weight neighbour is not in the stencil
     j1 = np.where(t1 > 0.0, j0 + 1, j0)
     a00 = lim[j0, i0]
