@@ -447,16 +447,12 @@ def validate(cfg: Config) -> Config:
 
 
 def fence_box(cfg: Config) -> tuple[tuple[float, float], tuple[float, float]]:
-    """The geofence rectangle (east range, north range), local metres: the search area grown
-    by fence.margin_m, or the bounding box of fence.polygon."""
-    poly = cfg.fence.polygon
-    if poly:
-        es = [float(p[0]) for p in poly]
-        ns = [float(p[1]) for p in poly]
-        return (min(es), max(es)), (min(ns), max(ns))
-    m = cfg.fence.margin_m
-    (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
-    return (e0 - m, e1 + m), (n0 - m, n1 + m)
+    """The geofence's bounding rectangle (east range, north range), local metres: the search
+    area grown by fence.margin_m, or the bounding box of fence.polygon. The fence itself is
+    defined in one place, `agent.safety.rules.fence_vertices`."""
+    from agent.safety.rules import fence_from_config  # late: safety imports this module
+
+    return fence_from_config(cfg).box
 
 
 def config_from_dict(data: dict | None) -> Config:

@@ -167,6 +167,16 @@ def estimate_ambient(gas: np.ndarray, quantile: float, noise_floor: float = 0.0)
     return float(np.quantile(gas, quantile)) + lift
 
 
+def ambient_level(gas, sensor, floor_corrected: bool = True) -> float:
+    """The ambient in force (sensor units): `sensor.ambient`, or for 'auto' `estimate_ambient`
+    of the readings `gas` at sensor.ambient_quantile, lifted by sensor.noise_floor unless
+    `floor_corrected` is False (the baselines of sim_harness.methods use the plain quantile)."""
+    if sensor.ambient == "auto":
+        return estimate_ambient(np.asarray(gas, dtype=float), sensor.ambient_quantile,
+                                sensor.noise_floor if floor_corrected else 0.0)
+    return float(sensor.ambient)
+
+
 def correlation_weights(t_s: np.ndarray, correlation_s: float) -> np.ndarray:
     """w_i = min(1, gap to the previous reading / correlation_s); the first reading has 1."""
     if correlation_s <= 0 or len(t_s) == 0:
@@ -517,11 +527,7 @@ class OneShotGridSearch:
         return self._M[:k] / np.maximum(self._counts(), 1.0)[:, None]
 
     def ambient(self) -> float:
-        amb = self.cfg.sensor.ambient
-        if amb == "auto":
-            return estimate_ambient(np.asarray(self.gas), self.cfg.sensor.ambient_quantile,
-                                    self.cfg.sensor.noise_floor)
-        return float(amb)
+        return ambient_level(self.gas, self.cfg.sensor)
 
     def observations(self, ambient: float | None = None) -> Observations:
         """The readings pooled per window, excess over `ambient` (default: self.ambient())."""

@@ -26,7 +26,7 @@ import numpy as np
 from agent.io.config import Config, SiteCfg
 from agent.io.measurements import Measurements
 from agent.localize import wind_series
-from agent.science.ogs import SearchGrid, estimate_ambient
+from agent.science.ogs import SearchGrid, ambient_level
 from agent.science.planner import constrain, reachable_points
 
 Box = tuple[tuple[float, float], tuple[float, float]]
@@ -102,14 +102,6 @@ class Readings:
         return np.stack([self.east_m, self.north_m], axis=1)
 
 
-def ambient_level(gas: np.ndarray, cfg: Config) -> float:
-    """The configured ambient, or 'auto': the low quantile OGS uses."""
-    amb = cfg.sensor.ambient
-    if amb == "auto":
-        return estimate_ambient(np.asarray(gas, float), cfg.sensor.ambient_quantile)
-    return float(amb)
-
-
 def prepare(meas: Measurements, cfg: Config) -> Readings:
     if len(meas) == 0:
         raise ValueError("no readings")
@@ -119,7 +111,7 @@ def prepare(meas: Measurements, cfg: Config) -> Readings:
         wn = np.interp(meas.t_s, ws.t_s, ws.north_mps)
     else:
         we = wn = np.zeros(len(meas))
-    amb = ambient_level(meas.gas, cfg)
+    amb = ambient_level(meas.gas, cfg.sensor, floor_corrected=False)
     return Readings(meas.t_s.copy(), meas.east_m.copy(), meas.north_m.copy(), meas.gas.copy(),
                     meas.gas - amb, amb, we, wn)
 

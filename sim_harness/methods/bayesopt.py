@@ -43,8 +43,8 @@ from agent.localize import wind_series
 from agent.science.fluid import Grid, UniformWindPlume, WindFn, choose_dt
 from agent.science.ogs import (
     Observations,
+    ambient_level,
     auto_min_release,
-    estimate_ambient,
     log_marginal,
     model_grid,
     release_levels,
@@ -142,10 +142,7 @@ class OGSObjective:
         m = cfg.model
         self.dt = (choose_dt(m.cell_m, m.diffusivity_m2ps, m.max_wind_mps, courant=m.courant)
                    if m.dt_s == "auto" else float(m.dt_s))
-        amb = cfg.sensor.ambient  # OGS's own rule (the floor-corrected low quantile)
-        self.ambient = (estimate_ambient(meas.gas, cfg.sensor.ambient_quantile,
-                                         cfg.sensor.noise_floor) if amb == "auto"
-                        else float(amb))
+        self.ambient = ambient_level(meas.gas, cfg.sensor)  # OGS's own (floor-corrected)
         self.g = meas.gas - self.ambient
         self.ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, m.window_s)
         self.obs = Observations.pool(self.ids, meas.t_s, meas.east_m, meas.north_m, self.g,

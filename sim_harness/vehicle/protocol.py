@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from . import modes
 from .autopilot import DENIED, FlightController
-from .commands import execute, on_setpoint
+from .commands import CommandTarget, execute, on_setpoint
 from .config import Environment, TruthState, VehicleConfig
 from .faults import Fault, FaultSchedule
 from .gas import GasSensor
@@ -241,7 +241,9 @@ class ScriptedVehicle:
         if mtype in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(m)
         elif mtype in ("SET_POSITION_TARGET_GLOBAL_INT", "SET_POSITION_TARGET_LOCAL_NED"):
-            on_setpoint(self, m)
+            t = self.vehicle_time()
+            with self._lock:
+                on_setpoint(self.fc, self.cfg, m, t)
         elif mtype == "SET_MODE":
             with self._lock:
                 name = modes.from_custom_mode(int(m.custom_mode), self.fc.px4)
@@ -288,13 +290,19 @@ class ScriptedVehicle:
             self._ack(m, cmd, last[2])  # a retry (within 1 s wall): same answer, not run again
             return
         with self._lock:
-            result = execute(self, cmd, m, is_int, t)
+            result = execute(self._command_target(), cmd, m, is_int, t)
         self._last_cmd = (key, t, result)
         text = f"{name}{'(int)' if is_int else ''} {args}"
         self.command_log.append((t, text, result))
         log.debug("command %s -> %d", text, result)
         self._ack(m, cmd, result)
         self._flush_once()
+
+    def _command_target(self) -> CommandTarget:
+        def send_interval(msg_id: int, interval_us: int) -> None:
+            self._send(self._tx.message_interval_encode(msg_id, interval_us))
+
+        return CommandTarget(self.fc, self.cfg, self.streams, self._pending_once, send_interval)
 
     @staticmethod
     def _cmd_name(cmd: int) -> str:
