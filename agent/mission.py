@@ -122,7 +122,7 @@ class Mission:
 
     # ---- the loop, top to bottom -------------------------------------------------------
     async def run(self) -> dict:
-        cfg, c = self.cfg, self.cockpit
+        cfg, cockpit = self.cfg, self.cockpit
         if self.resume:
             self.log.append("event", None, kind="resume_requested")
         else:
@@ -132,34 +132,34 @@ class Mission:
         end: MissionEnd | None = None
         try:
             self._phase("connect")
-            await startup.connect(c)
+            await startup.connect(cockpit)
             if self.resume:
                 resume.restore(self)
             else:
                 await self._take_off_or_require_airborne()
-                toward = self.queue[0] if self.queue else c.here()
-                await fly_calibration_pattern(c, toward, self._fly_to)
+                toward = self.queue[0] if self.queue else cockpit.here()
+                await fly_calibration_pattern(cockpit, toward, self._fly_to)
             await self._search()
         except MissionEnd as e:
             end = e
         except UnsafeCommand as e:
             end = MissionEnd("unsafe_command", str(e), action="hold")
         except LinkError as e:
-            end = MissionEnd("link_error", str(e), command_end=c.in_charge)
+            end = MissionEnd("link_error", str(e), command_end=cockpit.in_charge)
         except (asyncio.CancelledError, KeyboardInterrupt):
             end = MissionEnd("signal", "cancelled", action=cfg.flight.signal_action,
-                             command_end=c.in_charge)
+                             command_end=cockpit.in_charge)
         except Exception as e:  # noqa: BLE001 - the guard: any bug still ends the flight safely
-            self.log.append("event", c.now(), kind="internal_error",
+            self.log.append("event", cockpit.now(), kind="internal_error",
                             error=f"{type(e).__name__}: {e}",
                             traceback=traceback.format_exc(limit=20))
             end = MissionEnd("internal_error", f"{type(e).__name__}: {e}",
-                             command_end=c.in_charge)
-        self.log.append("event", c.now(), kind="end", reason=end.reason, message=str(end),
-                        sensor=c.sensor.counts())
+                             command_end=cockpit.in_charge)
+        self.log.append("event", cockpit.now(), kind="end", reason=end.reason, message=str(end),
+                        sensor=cockpit.sensor.counts())
         if end.command_end:
-            await ending.end_action(c, end.action or cfg.flight.end_action, self._phase)
-        await ending.disarm_if_grounded(c)
+            await ending.end_action(cockpit, end.action or cfg.flight.end_action, self._phase)
+        await ending.disarm_if_grounded(cockpit)
         return self._finish(end)
 
     async def _search(self) -> None:
@@ -195,7 +195,7 @@ class Mission:
 
     # ---- the steps ---------------------------------------------------------------------
     async def _take_off_or_require_airborne(self) -> None:
-        c, f = self.cockpit, self.cfg.flight
+        cockpit, f = self.cockpit, self.cfg.flight
         st = self.link.state()
         if st.in_air:
             self._phase("airborne")
@@ -204,40 +204,40 @@ class Mission:
                              "false; take off manually or set flight.takeoff: true",
                              command_end=False)
         else:
-            await startup.preflight(c)
+            await startup.preflight(cockpit)
             self._phase("takeoff")
-            await c.command("arm", self.link.arm)
-            c.in_charge = True  # from here on a mode we did not command is the pilot's
+            await cockpit.command("arm", self.link.arm)
+            cockpit.in_charge = True  # from here on a mode we did not command is the pilot's
             alt = f.altitude_m
-            await c.command("takeoff", lambda: self.link.takeoff(alt), alt_m=alt)
-            await c.wait(lambda snap: snap.state.position is not None
-                         and snap.state.position.rel_alt_m >= 0.9 * alt, f.leg_timeout_s,
-                         "takeoff_timeout", "did not reach the takeoff altitude")
-        c.in_charge = True
-        self.progress.t_takeoff_s = c.now()
-        self.progress.path.append(c.here())
+            await cockpit.command("takeoff", lambda: self.link.takeoff(alt), alt_m=alt)
+            await cockpit.wait(lambda snap: snap.state.position is not None
+                               and snap.state.position.rel_alt_m >= 0.9 * alt, f.leg_timeout_s,
+                               "takeoff_timeout", "did not reach the takeoff altitude")
+        cockpit.in_charge = True
+        self.progress.t_takeoff_s = cockpit.now()
+        self.progress.path.append(cockpit.here())
         resume.checkpoint(self)
 
     def _plan(self) -> tuple[float, float]:
         self._phase("plan")
-        c = self.cockpit
-        choice = self.search.next_target(c.here(), self.fence.box, self.progress.iteration)
-        self.log.append("plan", c.now(), rule=choice.rule, east_m=choice.east_m,
+        cockpit = self.cockpit
+        choice = self.search.next_target(cockpit.here(), self.fence.box, self.progress.iteration)
+        self.log.append("plan", cockpit.now(), rule=choice.rule, east_m=choice.east_m,
                         north_m=choice.north_m, expected_gain_nats=choice.expected_gain_nats,
                         clipped=choice.clipped, p_see=choice.p_see)
         return (choice.east_m, choice.north_m)
 
     async def _fly_to(self, target: tuple[float, float]) -> None:
-        c = self.cockpit
-        cur = c.here()
+        cockpit = self.cockpit
+        cur = cockpit.here()
         (e, n), clipped = safety.constrain_target(self.fence, cur, target)
         if clipped:
-            self.log.append("event", c.now(), kind="clipped", asked=list(target), sent=[e, n])
+            self.log.append("event", cockpit.now(), kind="clipped", asked=list(target), sent=[e, n])
         self._phase("fly")
         self.progress.waypoints.append((e, n))
-        await c.send_goto((e, n), cur)
-        await c.arrive((e, n), "leg_timeout", f"waypoint ({e:.1f}, {n:.1f}) not reached")
-        here = c.here()
+        await cockpit.send_goto((e, n), cur)
+        await cockpit.arrive((e, n), "leg_timeout", f"waypoint ({e:.1f}, {n:.1f}) not reached")
+        here = cockpit.here()
         self.progress.distance_m += math.hypot(here[0] - cur[0], here[1] - cur[1])
         self.progress.path.append(here)
 
@@ -246,19 +246,19 @@ class Mission:
         (under min_valid_readings) is extended by the same time up to max_short_hovers
         times (flight.short_hover: repeat; then the sensor is dead) or returned marked
         short (skip)."""
-        c, f, sen = self.cockpit, self.cfg.flight, self.cfg.sensor
+        cockpit, f, sen = self.cockpit, self.cfg.flight, self.cfg.sensor
         self._phase("hover")
-        c.skip_readings()  # what arrived in transit is not a hover reading
-        t0 = c.now()
+        cockpit.skip_readings()  # what arrived in transit is not a hover reading
+        t0 = cockpit.now()
         ts, gs, rejected = [], [], Counter()
         attempts = f.max_short_hovers if f.short_hover == "repeat" else 1
         for attempt in range(attempts):
-            t_end = c.now() + f.hover_s
-            while c.now() < t_end:
-                await asyncio.sleep(c.poll_s)
-                await c.guard()
-                for r in c.sense():
-                    why = c.sensor.check(r.t_s, r.name, r.value)
+            t_end = cockpit.now() + f.hover_s
+            while cockpit.now() < t_end:
+                await asyncio.sleep(cockpit.poll_s)
+                await cockpit.guard()
+                for r in cockpit.sense():
+                    why = cockpit.sensor.check(r.t_s, r.name, r.value)
                     if why is None:
                         ts.append(r.t_s)
                         gs.append(r.value)
@@ -268,7 +268,7 @@ class Mission:
                 self._show()
             if len(gs) >= f.min_valid_readings:
                 break
-            self.log.append("event", c.now(), kind="hover_extended"
+            self.log.append("event", cockpit.now(), kind="hover_extended"
                             if f.short_hover == "repeat" else "hover_short", valid=len(gs),
                             attempt=attempt + 1, rejected=dict(rejected))
         short = len(gs) < f.min_valid_readings
@@ -276,9 +276,9 @@ class Mission:
             raise MissionEnd("sensor_dead", f"only {len(gs)} valid gas readings in "
                              f"{attempts * f.hover_s:.0f} s hovering; check the sensor "
                              f"(name {sen.name!r}; rejected: {dict(rejected) or 'none'})")
-        here = c.here()
+        here = cockpit.here()
         order = np.argsort(ts, kind="stable")
-        return Hover(t0, c.now(), here[0], here[1], np.asarray(ts, float)[order],
+        return Hover(t0, cockpit.now(), here[0], here[1], np.asarray(ts, float)[order],
                      np.asarray(gs, float)[order], dict(rejected), short)
 
     def _count_short(self, hover: Hover) -> None:
@@ -302,13 +302,13 @@ class Mission:
     def _record(self, h: Hover) -> None:
         """Close the wind windows up to now into the wind history; log them and the
         readings (each with the wind the model uses at its time)."""
-        c = self.cockpit
-        c.sense()  # every attitude sample up to now into the tracker (later gas: unused)
-        for r in (self.search.close_wind(c.now())
+        cockpit = self.cockpit
+        cockpit.sense()  # every attitude sample up to now into the tracker (later gas: unused)
+        for r in (self.search.close_wind(cockpit.now())
                   + self.search.reading_records(h.t_s, h.east_m, h.north_m, h.gas)):
             self.log.append(r.type, r.t_s, **r.fields)
         if h.rejected:
-            self.log.append("event", c.now(), kind="readings_rejected",
+            self.log.append("event", cockpit.now(), kind="readings_rejected",
                             count=sum(h.rejected.values()), reasons=h.rejected)
 
     def _update(self, h: Hover) -> Posterior:

@@ -108,7 +108,7 @@ class Search:
         self.post: Posterior | None = None
         self.map_history: list[tuple[float, float]] = []
         self.confirm = False  # the next target tests the estimate (rule confirm)
-        self._apw: list[AutopilotWind] = []
+        self._autopilot_wind: list[AutopilotWind] = []
         self._windows: list = []  # closed wind windows awaiting the history (close_wind)
         self._before: tuple[Posterior | None, int, int] = (None, 0, 0)  # before the hover
         self.tests: list[convergence.PredictiveCheck] = []  # out-of-sample hover checks
@@ -122,7 +122,7 @@ class Search:
                              None if vel is None else vel.north_mps)
 
     def add_autopilot_wind(self, winds: list[AutopilotWind]) -> None:
-        self._apw.extend(winds)
+        self._autopilot_wind.extend(winds)
 
     # ---- estimate the wind ------------------------------------------------------------
     def close_wind(self, t_now_s: float) -> list[Record]:
@@ -131,7 +131,7 @@ class Search:
         wc = self.cfg.wind
         out = self._calibrate(t_now_s)
         for t_a, t_b, w in self._windows:
-            ap = [x for x in self._apw if t_a <= x.t_s < t_b]
+            ap = [x for x in self._autopilot_wind if t_a <= x.t_s < t_b]
             ap_en = (float(np.mean([x.east_mps for x in ap])),
                      float(np.mean([x.north_mps for x in ap]))) if ap else None
             we, wn, src = w.east_mps, w.north_mps, w.source
@@ -155,7 +155,7 @@ class Search:
                     attitude=[w.east_mps, w.north_mps], autopilot=list(ap_en))))
             # the window's mean holds over the window (same history online and offline)
             self.wind = self.wind.appended(t_a, we, wn).appended(t_b, we, wn)
-        self._apw = [x for x in self._apw if x.t_s >= t_now_s]
+        self._autopilot_wind = [x for x in self._autopilot_wind if x.t_s >= t_now_s]
         return out
 
     def _calibrate(self, t_now_s: float) -> list[Record]:
@@ -164,7 +164,7 @@ class Search:
         now on, wait in `_windows`. Returns the fit's records (and a mismatch flag, once)."""
         fit, self._windows = self.calib.update(
             self.tracker.close(t_now_s, partial=True),
-            [(x.t_s, x.east_mps, x.north_mps) for x in self._apw if x.t_s < t_now_s])
+            [(x.t_s, x.east_mps, x.north_mps) for x in self._autopilot_wind if x.t_s < t_now_s])
         self.tracker.cal = self.calib.calibration()
         if fit is None:
             return []

@@ -106,7 +106,7 @@ class InProcessVehicle:
         self._gas: list[GasReading] = []
         self._att: list = []
         self._last_att: tuple = (None, None)  # the latest (attitude, velocity), kept on drains
-        self._apw: list[AutopilotWind] = []
+        self._autopilot_wind: list[AutopilotWind] = []
         self.commands: list[str] = []
 
     @property
@@ -156,7 +156,7 @@ class InProcessVehicle:
             self._att.append(self._last_att)
             if self.in_air:
                 we, wn = self.env.wind(self.t)
-                self._apw.append(AutopilotWind(self.t, we, wn))
+                self._autopilot_wind.append(AutopilotWind(self.t, we, wn))
         if self.t >= self._next_gas:
             self._next_gas += self.gas_dt
             g = self.env.gas(self.t, float(self.quad.e), float(self.quad.n))
@@ -244,7 +244,7 @@ class InProcessVehicle:
         return self._take("_att")
 
     def drain_autopilot_wind(self):
-        return self._take("_apw")
+        return self._take("_autopilot_wind")
 
     def _cmd(self, kind: str) -> None:
         self._advance()

@@ -15,25 +15,25 @@ from agent.science.wind_calibration import calibration_pattern
 
 
 async def fly_calibration_pattern(
-    c: Cockpit, toward: tuple[float, float],
+    cockpit: Cockpit, toward: tuple[float, float],
     fly_to: Callable[[tuple[float, float]], Awaitable[None]],
 ) -> None:
     """Fly the pattern from here, its first leg toward `toward` (local east/north m), with
     the mission's `fly_to`; a disturbance ends the pattern (the search starts)."""
-    w = c.cfg.wind
+    w = cockpit.cfg.wind
     if not w.calibration_pattern:
         return
-    pts = calibration_pattern(c.here(), toward, c.fence.box, w.calibration_leg_m)
-    c.log.append("event", c.now(), kind="calibration_pattern",
-                 waypoints=[list(p) for p in pts])
+    pts = calibration_pattern(cockpit.here(), toward, cockpit.fence.box, w.calibration_leg_m)
+    cockpit.log.append("event", cockpit.now(), kind="calibration_pattern",
+                       waypoints=[list(p) for p in pts])
     for p in pts:
         try:
             await fly_to(p)
         except Disturbance as d:
-            await faults.recover(c, d)
+            await faults.recover(cockpit, d)
             return
-        t_end = c.now() + w.settle_s + w.window_s
-        while c.now() < t_end:
-            await asyncio.sleep(c.poll_s)
-            await c.guard()
-            c.skip_readings()
+        t_end = cockpit.now() + w.settle_s + w.window_s
+        while cockpit.now() < t_end:
+            await asyncio.sleep(cockpit.poll_s)
+            await cockpit.guard()
+            cockpit.skip_readings()

@@ -87,7 +87,7 @@ class Cockpit:
         st = self.link.state()
         t = float(st.time_s) if st.time_s is not None else 0.0
         here = None if st.position is None else self.origin.to_local(st.position.lat_deg,
-                                                                      st.position.lon_deg)
+                                                                     st.position.lon_deg)
         dist = 0.0
         if here is not None and self.home_en is not None:
             dist = math.hypot(here[0] - self.home_en[0], here[1] - self.home_en[1])

@@ -24,63 +24,63 @@ if TYPE_CHECKING:
     from agent.mission import MissionProgress
 
 
-async def end_action(c: Cockpit, action: str, announce: Callable[[str], None]) -> None:
+async def end_action(cockpit: Cockpit, action: str, announce: Callable[[str], None]) -> None:
     """land, rtl or hold, if the vehicle is not known to be on the ground (`announce` gets
     the phase 'end:<action>'); then wait (5 s at most) for the mode it leads to. A failure
     is logged, not raised."""
-    st = c.link.state()
+    st = cockpit.link.state()
     if st.in_air is False:
         return
-    c.ending = True
+    cockpit.ending = True
     announce(f"end:{action}")
     try:
         if action == "land":
-            await c.command("land", c.link.land)
+            await cockpit.command("land", cockpit.link.land)
         elif action == "rtl":
-            await c.command("rtl", c.link.return_to_launch)
+            await cockpit.command("rtl", cockpit.link.return_to_launch)
         else:
-            await c.command("hold", c.link.hold)
-        c.end_action_sent = action
-        await _await_mode(c, c.expect(action), timeout_s=5.0)
+            await cockpit.command("hold", cockpit.link.hold)
+        cockpit.end_action_sent = action
+        await _await_mode(cockpit, cockpit.expect(action), timeout_s=5.0)
     except (LinkError, MissionEnd, LinkDown) as e:
-        c.log.append("event", c.now(), kind="end_action_failed", action=action,
-                     message=str(e))
+        cockpit.log.append("event", cockpit.now(), kind="end_action_failed", action=action,
+                           message=str(e))
 
 
-async def _await_mode(c: Cockpit, modes: frozenset[str], timeout_s: float) -> None:
+async def _await_mode(cockpit: Cockpit, modes: frozenset[str], timeout_s: float) -> None:
     """Wait (wall clock, bounded) until the vehicle reports one of `modes`."""
     t_end = time.monotonic() + timeout_s
-    while modes and c.snapshot().mode not in modes:
-        if time.monotonic() > t_end or not c.link.state().connected:
+    while modes and cockpit.snapshot().mode not in modes:
+        if time.monotonic() > t_end or not cockpit.link.state().connected:
             return
-        await asyncio.sleep(max(c.poll_s, 0.02))
-        c.link.drain_gas()
+        await asyncio.sleep(max(cockpit.poll_s, 0.02))
+        cockpit.link.drain_gas()
 
 
-async def disarm_if_grounded(c: Cockpit) -> None:
+async def disarm_if_grounded(cockpit: Cockpit) -> None:
     """Never leave a vehicle the agent armed sitting armed on the ground."""
-    st = c.link.state()
-    if not (c.in_charge and st.connected and st.armed and st.in_air is False):
+    st = cockpit.link.state()
+    if not (cockpit.in_charge and st.connected and st.armed and st.in_air is False):
         return
     try:
-        await c.link.disarm()
-        c.log.append("command", c.now(), kind="disarm")
+        await cockpit.link.disarm()
+        cockpit.log.append("command", cockpit.now(), kind="disarm")
     except LinkError as e:
-        c.log.append("event", c.now(), kind="disarm_failed", message=str(e))
+        cockpit.log.append("event", cockpit.now(), kind="disarm_failed", message=str(e))
 
 
 def write_result(run_dir: Path, cfg: Config, search: Search, progress: MissionProgress,
-                 records: list[dict], end: MissionEnd, c: Cockpit) -> dict:
+                 records: list[dict], end: MissionEnd, cockpit: Cockpit) -> dict:
     """The answer: result.json (and map, exports) from the search's posterior and the
     readings in the flight log `records`; without a posterior, status too_little_data."""
     post = progress.post
-    now = c.now()
+    now = cockpit.now()
     flight_s = (now - progress.t_takeoff_s) if progress.t_takeoff_s is not None else 0.0
     extra = dict(iterations=progress.iteration, distance_flown_m=progress.distance_m,
                  flight_time_s=flight_s, converged=end.reason == "converged",
                  end_reason=end.reason, end_message=str(end),
-                 end_action=c.end_action_sent, final_mode=c.snapshot().mode,
-                 sensor=c.sensor.counts(),
+                 end_action=cockpit.end_action_sent, final_mode=cockpit.snapshot().mode,
+                 sensor=cockpit.sensor.counts(),
                  waypoints=[list(w) for w in progress.waypoints],
                  wind_calibration=search.calibration_summary())
     if post is None:  # not one reading: nothing to answer with

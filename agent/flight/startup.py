@@ -11,72 +11,73 @@ from agent.flight.interrupts import MissionEnd
 from agent.safety.preflight import preflight_problem
 
 
-async def connect(c: Cockpit) -> None:
+async def connect(cockpit: Cockpit) -> None:
     """Connect (a stop request cancels it), wait (wall clock, link.connect_timeout_s) for
     a healthy vehicle with a position, and take home from it."""
-    cfg = c.cfg
-    connecting = asyncio.ensure_future(c.link.connect(cfg.link.connect_timeout_s))
-    stop = asyncio.ensure_future(c.stopped.wait())
+    cfg = cockpit.cfg
+    connecting = asyncio.ensure_future(cockpit.link.connect(cfg.link.connect_timeout_s))
+    stop = asyncio.ensure_future(cockpit.stopped.wait())
     await asyncio.wait({connecting, stop}, return_when=asyncio.FIRST_COMPLETED)
     stop.cancel()
     if not connecting.done():
         connecting.cancel()
         await asyncio.gather(connecting, return_exceptions=True)
-        raise MissionEnd("signal", f"stopped by {c.stop_request} while connecting; "
+        raise MissionEnd("signal", f"stopped by {cockpit.stop_request} while connecting; "
                          "nothing was sent", command_end=False)
     connecting.result()  # LinkError if it failed
     deadline = time.monotonic() + cfg.link.connect_timeout_s
-    while not c.link.state().healthy or c.link.state().position is None:
-        if c.stop_request is not None:
-            raise MissionEnd("signal", f"stopped by {c.stop_request} while waiting for "
+    while not cockpit.link.state().healthy or cockpit.link.state().position is None:
+        if cockpit.stop_request is not None:
+            raise MissionEnd("signal", f"stopped by {cockpit.stop_request} while waiting for "
                              "the vehicle's health; nothing was sent", command_end=False)
         if time.monotonic() > deadline:
             raise MissionEnd("not_healthy", "vehicle connected but not healthy (GPS/home/"
                              f"sensors) within {cfg.link.connect_timeout_s} s",
                              command_end=False)
-        await asyncio.sleep(c.poll_s)
-    snap = c.snapshot()
+        await asyncio.sleep(cockpit.poll_s)
+    snap = cockpit.snapshot()
     st = snap.state
     home = st.home or st.position
-    c.home_abs_alt = home.abs_alt_m - (0.0 if st.home else st.position.rel_alt_m)
-    c.home_en = c.origin.to_local(home.lat_deg, home.lon_deg)
-    c.last_mode = snap.mode
-    c.sensor.restart(snap.t_s)
-    c.log.append("event", st.time_s, kind="connected", mode=snap.mode,
-                 autopilot=None if st.mode is None else st.mode.autopilot,
-                 in_air=st.in_air, home_lat=home.lat_deg, home_lon=home.lon_deg,
-                 home_abs_alt_m=c.home_abs_alt)
+    cockpit.home_abs_alt = home.abs_alt_m - (0.0 if st.home else st.position.rel_alt_m)
+    cockpit.home_en = cockpit.origin.to_local(home.lat_deg, home.lon_deg)
+    cockpit.last_mode = snap.mode
+    cockpit.sensor.restart(snap.t_s)
+    cockpit.log.append("event", st.time_s, kind="connected", mode=snap.mode,
+                       autopilot=None if st.mode is None else st.mode.autopilot,
+                       in_air=st.in_air, home_lat=home.lat_deg, home_lon=home.lon_deg,
+                       home_abs_alt_m=cockpit.home_abs_alt)
 
 
-async def preflight(c: Cockpit) -> None:
+async def preflight(cockpit: Cockpit) -> None:
     """Checks before arming (`agent.safety.preflight`), then a valid gas reading within
     sensor.dead_timeout_s (vehicle clock); a refusal ends the mission (exit 2)."""
-    cfg = c.cfg
-    st = c.link.state()
+    cfg = cockpit.cfg
+    st = cockpit.link.state()
 
     def refuse(check: str, message: str) -> MissionEnd:
-        c.log.append("event", c.now(), kind="preflight_refused", check=check, message=message)
+        cockpit.log.append("event", cockpit.now(), kind="preflight_refused", check=check,
+                           message=message)
         return MissionEnd("preflight", f"pre-flight check '{check}' failed: {message}; "
                           "the vehicle was not armed", command_end=False)
 
-    here = c.here()
-    problem = preflight_problem(cfg, c.fence, st, here)
+    here = cockpit.here()
+    problem = preflight_problem(cfg, cockpit.fence, st, here)
     if problem is not None:
         raise refuse(*problem)
-    t_end = c.now() + cfg.sensor.dead_timeout_s
+    t_end = cockpit.now() + cfg.sensor.dead_timeout_s
     while True:
-        readings = c.link.drain_gas()
-        if any(c.sensor.check(r.t_s, r.name, r.value) is None for r in readings):
+        readings = cockpit.link.drain_gas()
+        if any(cockpit.sensor.check(r.t_s, r.name, r.value) is None for r in readings):
             break
-        if c.now() > t_end:
+        if cockpit.now() > t_end:
             raise refuse("sensor", f"no valid {cfg.sensor.name!r} reading (MAVLink "
                          f"NAMED_VALUE_FLOAT) within sensor.dead_timeout_s "
                          f"{cfg.sensor.dead_timeout_s:g} s; check the sensor and "
                          "sensor.name")
-        if c.stop_request is not None:
-            raise MissionEnd("signal", f"stopped by {c.stop_request} before take-off",
+        if cockpit.stop_request is not None:
+            raise MissionEnd("signal", f"stopped by {cockpit.stop_request} before take-off",
                              command_end=False)
-        await asyncio.sleep(c.poll_s)
-    c.sensor.restart(c.now())
-    c.log.append("event", c.now(), kind="preflight_ok", east_m=here[0],
-                 north_m=here[1], battery=st.battery_remaining)
+        await asyncio.sleep(cockpit.poll_s)
+    cockpit.sensor.restart(cockpit.now())
+    cockpit.log.append("event", cockpit.now(), kind="preflight_ok", east_m=here[0],
+                       north_m=here[1], battery=st.battery_remaining)
