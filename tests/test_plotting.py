@@ -1,4 +1,5 @@
-"""Tests for agent.io.plotting.plot_map: writes a valid PNG with all and with minimal inputs."""
+"""Tests for agent.io.plotting: what plot_map and plot_plan draw (data, markers, legend,
+layout) and that they write a valid PNG with all and with minimal inputs."""
 
 from __future__ import annotations
 
@@ -47,19 +48,45 @@ def test_all_options(tmp_path: Path) -> None:
     wind = (np.linspace(0, 300, k), rng.normal(2.0, 0.3, k), rng.normal(-1.0, 0.3, k))
     wind[1][3] = np.nan
     out = tmp_path / "sub" / "map.png"
-    plot_map(out, east_edges=ee, north_edges=ne, posterior=post, site_east=(0, 200),
-             site_north=(-50, 75), meas_east=me, meas_north=mn, meas_gas=gas, wind=wind,
-             map_en=(118.0, 11.0), truth_en=(120.0, 10.0), path_en=path,
-             waypoints_en=path[::10], credible95_mask=_mask95(post), title="all options")
+    fig = plot_map(out, east_edges=ee, north_edges=ne, posterior=post, site_east=(0, 200),
+                   site_north=(-50, 75), meas_east=me, meas_north=mn, meas_gas=gas, wind=wind,
+                   map_en=(118.0, 11.0), truth_en=(120.0, 10.0), path_en=path,
+                   waypoints_en=path[::10], credible95_mask=_mask95(post), title="all options")
     _check_png(out)
+    ax = fig.axes[0]
+    assert ax.get_title() == "all options"
+    # the posterior, cell for cell, as the background
+    (mesh,) = [c for c in ax.collections if type(c).__name__ == "QuadMesh"]
+    assert np.allclose(np.asarray(mesh.get_array()).reshape(post.shape), post)
+    # every reading where it was taken, the NaN reading among them (drawn unfilled)
+    (readings,) = [c for c in ax.collections if c.get_label() == "_readings"]
+    assert np.allclose(readings.get_offsets(), np.column_stack([me, mn]))
+    # the flown path and the waypoints as given; MAP and truth at their positions
+    assert any(ln.get_xydata().shape == path.shape and np.allclose(ln.get_xydata(), path)
+               for ln in ax.lines)
+    (squares,) = [ln for ln in ax.lines if ln.get_label() == "_waypoints"]
+    assert np.allclose(squares.get_xydata(), path[::10])
+    markers = {ln.get_marker(): tuple(ln.get_xydata()[0]) for ln in ax.lines
+               if len(ln.get_xydata()) == 1}
+    assert markers["X"] == (118.0, 11.0) and markers["*"] == (120.0, 10.0)
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "MAP (118.0, 11.0) m" in texts and "true source (120.0, 10.0) m" in texts
 
 
 def test_only_posterior(tmp_path: Path) -> None:
     ee, ne, post = _grid()
     out = tmp_path / "map.png"
-    plot_map(out, east_edges=ee, north_edges=ne, posterior=post, site_east=(0, 200),
-             site_north=(-50, 75))
+    fig = plot_map(out, east_edges=ee, north_edges=ne, posterior=post, site_east=(0, 200),
+                   site_north=(-50, 75))
     _check_png(out)
+    ax = fig.axes[0]
+    # the posterior and the site outline only: no readings, path, markers or wind
+    assert not [c for c in ax.collections if c.get_label() == "_readings"]
+    assert [c.get_label() for c in ax.child_axes] == ["inset_axes"]  # the colour bar
+    (site,) = ax.lines
+    assert site.get_xydata().min(axis=0).tolist() == [0.0, -50.0]
+    assert site.get_xydata().max(axis=0).tolist() == [200.0, 75.0]
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["site"]
 
 
 def test_wind_series_not_per_reading_and_edge_cases(tmp_path: Path) -> None:
