@@ -167,7 +167,7 @@ def test_calibration_pattern_stays_inside_the_fence() -> None:
 
 def _write_log(path, wins, cfg_wind: dict) -> None:
     """A flight.jsonl with the records the mission writes: config, then one 'wind' record
-    per window (agent.mission._record)."""
+    per window (agent.mission.Mission._record)."""
     log = FlightLog(path)
     log.append("config", None, config=config_from_dict({"wind": cfg_wind}).to_dict())
     for a, b, w in wins:

@@ -175,7 +175,7 @@ def run_tracker(flight: Flight, tracker) -> list:
 
 def reading_winds(windows, times: np.ndarray) -> np.ndarray:
     """The wind the mission pairs with readings at these times: each window's value held
-    over the window (agent.mission._record), as (n, 2) east/north m/s."""
+    over the window (agent.mission.Mission._record), as (n, 2) east/north m/s."""
     from agent.science.wind import WindSeries
 
     series = WindSeries.from_samples([], [], [])
