@@ -148,11 +148,14 @@ def explicit_substeps(a: float) -> int:
     return 2 * max(1, math.ceil(a / (2 * EXPLICIT_MAX_A) - 1e-12)) if a > 0 else 0
 
 
-def _kernels(backend: str) -> ModuleType:
+def kernel_module(backend: str, numba: ModuleType = fluid_kernels,
+                  reference: ModuleType = fluid_reference) -> ModuleType:
+    """The kernels of `backend`: 'numba' (compiled, `numba`) or 'reference' (plain numpy, the
+    oracle, `reference`); the pair defaults to the agent's own kernels."""
     if backend == "numba":
-        return fluid_kernels
+        return numba
     if backend == "reference":
-        return fluid_reference
+        return reference
     raise ValueError(f"backend must be 'numba' or 'reference', not {backend!r}")
 
 
@@ -179,7 +182,7 @@ class Plume:
         self.backend = backend
         self.diffusion_tol = float(diffusion_tol)
         self.n_steps = 0
-        self._k = _kernels(backend)
+        self._k = kernel_module(backend)
         #: diffusion number a = D*dt/cell^2 (-) and the Jacobi sweeps it needs
         self.diffusion_number = self.diffusivity_m2ps * self.dt_s / grid.cell_m**2
         self.n_sweeps = diffusion_sweeps(self.diffusion_number, self.diffusion_tol)

@@ -7,20 +7,15 @@ units; see `agent.science.fluid`).
 from __future__ import annotations
 
 import math
-from types import ModuleType
 
 import numpy as np
 
-from agent.science.fluid import DIFFUSION_TOL, Grid, Plume, diffusion_sweeps
+from agent.science.fluid import DIFFUSION_TOL, Grid, Plume, diffusion_sweeps, kernel_module
 
 from . import turbulent_kernels, turbulent_reference
 
 #: Density advection schemes of `TurbulentPlume`.
 DENSITY_ADVECTION = ("bfecc", "semi_lagrangian")
-
-
-def _flow_kernels(backend: str) -> ModuleType:
-    return turbulent_kernels if backend == "numba" else turbulent_reference
 
 
 class TurbulentPlume(Plume):
@@ -90,7 +85,7 @@ class TurbulentPlume(Plume):
             raise ValueError(f"density_advection must be one of {DENSITY_ADVECTION}, "
                              f"not {density_advection!r}")
         self.density_advection = density_advection
-        self._flow = _flow_kernels(backend)
+        self._flow = kernel_module(backend, turbulent_kernels, turbulent_reference)
         self.turbulence_mps = float(turbulence_mps)
         self.turbulence_length_m = float(turbulence_length_m)
         self.turbulence_time_s = float(turbulence_time_s)
