@@ -167,7 +167,7 @@ class Mission:
         while True:
             if self.pending is None:
                 planned = not self.queue  # an iteration = a hover after the start waypoints
-                target = self.queue.pop(0) if self.queue else self._plan()
+                target = self.queue.pop(0) if self.queue else self._plan()  # plan
                 self.pending = (target, planned)
                 resume.checkpoint(self)
             target, planned = self.pending
