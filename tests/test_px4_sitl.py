@@ -101,6 +101,7 @@ def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
     i = modes.index("OFFBOARD")
     assert "AUTO.TAKEOFF" in modes[:i] and set(modes[:i]) <= {"AUTO.LOITER", "AUTO.TAKEOFF"}
     assert modes[i + 1:] == ["AUTO.LAND"], modes
+    assert r["final_mode"] == "AUTO.LAND"  # written after the end action took effect
     sent = [g for g in r["ground"] if g["kind"] == "agent_sent"
             and g["type"] == "SET_POSITION_TARGET_GLOBAL_INT"]
     assert len(sent) > 100
@@ -108,9 +109,9 @@ def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
 
 def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:
     """In OFFBOARD, the speed while cruising (over half the commanded speed) has its median
-    within 15% of flight.speed_mps and its 95th percentile within 25%. Measured (4 m/s):
-    median 3.73-3.82, 95th percentile 4.40-4.71 (PX4 overshoots the carrot at leg starts:
-    peaks to 4.7 m/s for ~3 s on 2 of 6 legs; issue 15 keeps this open)."""
+    and its 95th percentile within 15% of flight.speed_mps. Measured (4 m/s, position +
+    velocity + acceleration feed-forward setpoints): median 4.04-4.06, 95th percentile
+    4.36-4.43, max 4.63 (position-only setpoints: 95th percentile 4.40-4.71)."""
     r = runs["mission"]
     v_cmd = yaml.safe_load(SITE.read_text())["flight"]["speed_mps"]
     spans, t_in = [], None
@@ -126,7 +127,29 @@ def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:
     cruise = [s for s in speeds if s > 0.5 * v_cmd]
     assert len(cruise) > 100
     assert statistics.median(cruise) == pytest.approx(v_cmd, rel=0.15)
-    assert sorted(cruise)[int(0.95 * len(cruise))] <= 1.25 * v_cmd
+    assert sorted(cruise)[int(0.95 * len(cruise))] <= 1.15 * v_cmd
+
+
+def test_wind_law_calibrates_itself_on_the_sih_airframe(runs) -> None:
+    """SIH has no wind (truth 0) and its quad tilts ~2x ArduCopter SITL's, for which the
+    default law was fitted. With the default config the in-flight fit is adopted, the
+    mismatch flagged, and from then on the readings' wind has its median <= 0.2 m/s and the
+    transit windows their 90th percentile <= 0.5 m/s (measured: 0.15 and 0.37; with the
+    default law 0.98 and 4.35)."""
+    r = runs["mission"]
+    fit = r["wind_calibration"]
+    assert fit is not None and fit["usable"] and fit["applied"], fit
+    assert fit["mismatch"] and fit["speed_ratio"] < 0.7, fit
+    log = _flight(r)
+    t_fit = next(e["t_s"] for e in log if e["type"] == "wind_calibration" and e["applied"])
+    readings = [math.hypot(e["wind_east_mps"], e["wind_north_mps"]) for e in log
+                if e["type"] == "reading" and e["t_s"] >= t_fit]
+    transit = sorted(math.hypot(e["east_mps"], e["north_mps"]) for e in log
+                     if e["type"] == "wind" and e.get("kind") == "transit"
+                     and e["n_samples"] > 0 and e["t_start_s"] >= t_fit)
+    assert len(readings) > 20 and len(transit) >= 5, (len(readings), len(transit))
+    assert statistics.median(readings) <= 0.2
+    assert transit[int(0.9 * len(transit))] <= 0.5, transit
 
 
 @pytest.mark.parametrize("mode", PILOT_MODES)

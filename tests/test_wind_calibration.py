@@ -9,6 +9,7 @@ wind) must find K, P and the bias. Wind = the vector the air moves toward, east/
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -43,8 +44,10 @@ def _hover_errors(windows, cal, wind=WIND) -> np.ndarray:
 
 @pytest.mark.parametrize("k0", [2 * TRUE.K, TRUE.K / 2])
 def test_recovers_hidden_coefficients_from_a_law_2x_off(k0) -> None:
-    """k within 10% (measured ~0.2%), p within 0.05, bias within 0.1 deg; the truth inside
-    3 sigma; hover wind error <= 0.3 m/s after (over 1 m/s with the starting law)."""
+    """k within 10% (measured ~0.2%), p within 0.05, bias within 0.15 deg (each leg with
+    its hovers has a wind of its own, so the bias is less determined than with one wind for
+    the flight: pitch bias measured 0.10 deg off); the truth inside 3 sigma; hover wind error
+    <= 0.3 m/s after (over 1 m/s with the starting law)."""
     prior = WindCalibration(k=k0, p=0.73)
     _, wins = _windows(prior)
     fit = fit_wind_calibration([w.segment for _, _, w in wins if w.segment], (), prior)
@@ -53,8 +56,8 @@ def test_recovers_hidden_coefficients_from_a_law_2x_off(k0) -> None:
     assert abs(fit.k - TRUE.K) <= 3 * fit.k_std
     assert fit.p == pytest.approx(TRUE.P, abs=0.05)
     assert abs(fit.p - TRUE.P) <= 3 * fit.p_std
-    assert math.degrees(fit.roll_bias_rad) == pytest.approx(TRUE.roll_bias_deg, abs=0.1)
-    assert math.degrees(fit.pitch_bias_rad) == pytest.approx(TRUE.pitch_bias_deg, abs=0.1)
+    assert math.degrees(fit.roll_bias_rad) == pytest.approx(TRUE.roll_bias_deg, abs=0.15)
+    assert math.degrees(fit.pitch_bias_rad) == pytest.approx(TRUE.pitch_bias_deg, abs=0.15)
     assert _hover_errors(wins, prior).max() > 1.0
     assert _hover_errors(wins, fit.calibration()).max() <= 0.3
     # the configured law is contradicted by the ground speeds: flagged, by the right factor
@@ -124,10 +127,9 @@ def test_a_right_law_is_not_flagged_and_one_leg_is_not_enough() -> None:
     fit = fit_wind_calibration([w.segment for _, _, w in wins if w.segment], (), true)
     assert fit.usable and not fit.mismatch
     assert fit.speed_ratio == pytest.approx(1.0, abs=0.05)
-    # one straight leg alone (no hover, no autopilot): k and the wind trade off
-    fit = fit_wind_calibration(_one_leg(), (), WindCalibration())
-    assert fit is not None and fit.n_transit >= 1 and not fit.usable
-    assert "not determined" in fit.reason
+    # one straight leg alone (no slow window before and after it, no autopilot): k and the
+    # wind trade off, so it forms no group and there is no fit
+    assert _one_leg() and fit_wind_calibration(_one_leg(), (), WindCalibration()) is None
 
 
 def test_self_calibrator_applies_only_a_usable_fit_and_only_when_asked() -> None:
@@ -255,3 +257,33 @@ def test_mission_calibrates_a_vehicle_that_tilts_twice_as_much(tmp_path, self_ca
         assert max(err) <= 0.3
     else:
         assert min(err) > 1.0
+
+
+def test_wind_redrawn_between_legs_still_recovers_k() -> None:
+    """The wind is redrawn (2.5 m/s, a random direction) during each hover, as ArduCopter
+    SITL's is every 30 s. Taking one wind over 90 s fused different winds and fitted k 3.2
+    for 7.8 (hover wind 1.5 m/s off); one wind per leg and the hovers around it, checked to
+    agree, finds k within 5% and hover winds within 0.2 m/s, from a law 2x off."""
+    prior = WindCalibration(k=2 * TRUE.K, p=0.73)
+    pts = [(0, 0), (30, 0), (30, 30), (0, 10), (20, -20), (-10, -5), (10, 25)]
+    rng = np.random.default_rng(3)
+    segs, winds, t0 = [], [], 0.0
+    for i in range(len(pts) - 1):
+        th = rng.uniform(0, 2 * math.pi)
+        wind = (2.5 * math.cos(th), 2.5 * math.sin(th))
+        # a 0.3 m hop onto the leg's start: the hover before the leg, in the leg's wind
+        flight = fly([pts[i], pts[i + 1]], start=(pts[i][0] - 0.3, pts[i][1]), wind=wind,
+                     airframe=TRUE, att_noise_deg=0.2, seed=i)
+        for _, _, w in run_tracker(flight, WindTracker(prior)):
+            if w.segment is not None:
+                segs.append(replace(w.segment, t_start_s=w.segment.t_start_s + t0,
+                                    t_end_s=w.segment.t_end_s + t0))
+                winds.append(wind)
+        t0 += float(flight.t[-1]) + 0.1
+    fit = fit_wind_calibration(segs, (), prior)
+    assert fit.usable and fit.n_groups >= 4
+    assert fit.k == pytest.approx(TRUE.K, rel=0.05)
+    cal = fit.calibration()
+    err = [math.hypot(*np.subtract(segment_wind(s, cal), w))
+           for s, w in zip(segs, winds, strict=True) if s.kind == "hover"]
+    assert max(err) <= 0.2
