@@ -173,3 +173,21 @@ def test_wind_cov_is_read_as_the_vector_the_air_moves_toward() -> None:
     link._on_wind_cov({"time_usec": 13_500_000, "wind_x": None, "wind_y": None})  # NaN
     (w,) = link.drain_autopilot_wind()
     assert (w.t_s, w.east_mps, w.north_mps) == (12.5, -2.0, 1.5)
+
+
+def test_setpoint_is_placed_in_the_local_ned_frame_relative_to_the_vehicle() -> None:
+    """A setpoint 10 m east and 5 m north of the vehicle's fix, 2 m above it, goes out at the
+    vehicle's local NED position + (5, 10, -2), the local position carried to the fix's time
+    by its velocity."""
+    from agent.io.geo import Origin
+    from agent.vehicle.link import Position
+    from agent.vehicle.mavsdk_link import MavsdkLink
+    from agent.vehicle.px4_offboard import Setpoint
+
+    link = MavsdkLink("udpin://127.0.0.1:9", "CO2", bridge_mavsdk_log=False)
+    here = (55.9445, -3.1892)
+    link._local_ned = (9.9, 100.0, -50.0, -4.0, 1.0, 2.0, 0.0)  # 0.1 s before the fix
+    link._position = Position(10.0, here[0], here[1], 60.0, 4.0)
+    lat, lon = Origin(*here).to_wgs84(10.0, 5.0)
+    n, e, d = link._to_local_ned(Setpoint(float(lat), float(lon), 62.0, 0.0, 0.0, 0.0))
+    assert (n, e, d) == pytest.approx((100.1 + 5.0, -49.8 + 10.0, -6.0), abs=1e-3)
