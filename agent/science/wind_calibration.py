@@ -291,10 +291,18 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
             max_chi2_dof=max_chi2_dof, min_samples=min_samples, _group_law=prior)
         if first is None or not first.usable:
             return first
-        tight = (0.15, 0.25)  # rel_tol, abs_tol_mps under a law that fits
-        law = first.calibration(prior)
+        second = fit_wind_calibration(
+            segments, autopilot, prior, group_s=group_s, sigma_model_mps=sigma_model_mps,
+            sigma_autopilot_mps=sigma_autopilot_mps, bias_sigma_deg=bias_sigma_deg,
+            max_p_std=max_p_std, max_k_rel_std=max_k_rel_std, mismatch_ratio=mismatch_ratio,
+            max_chi2_dof=max_chi2_dof, min_samples=min_samples,
+            _group_law=first.calibration(prior))
+        return second if second is not None else replace(
+            first, usable=False, reason="no group's end windows agree under the first fit")
+    if _group_law is prior:
+        tight, law = (0.5, 0.8), prior  # loose: the prior may be 2x off
     else:
-        tight, law = (0.5, 0.8), _group_law  # loose: the prior may be 2x off
+        tight, law = (0.15, 0.35), _group_law  # rel_tol, abs_tol_mps under a law that fits
     segments = [s for s in segments if s.n >= min_samples and all(np.isfinite(
         [s.tan_east, s.tan_north, s.yaw_rad, s.ground_east_mps, s.ground_north_mps]))]
     if not segments:
