@@ -494,3 +494,26 @@ def test_inprocess_goto_flies_at_the_commanded_speed() -> None:
         assert 4.9 < top <= 5.0 + 1e-9 and abs(max(speeds) - 3.0) < 0.02
 
     asyncio.run(fly())
+
+
+def test_vehicle_clock_slows_down_instead_of_jumping_after_a_stall(monkeypatch) -> None:
+    """Like SITL, a starved sim thread runs slower than `speedup`: a 3 s wall stall (a
+    loaded machine) advances the vehicle clock by speedup x MAX_TICK_WALL_S, not 3 x speedup
+    (60 vehicle s at 20x, which the agent read as a dead gas sensor)."""
+    from sim_harness.vehicle import protocol
+
+    cfg = VehicleConfig(speedup=20.0)
+    v = ScriptedVehicle(cfg, ConstantWindBlobEnv(wind_en=(1.0, 0.0)))
+    wall = [100.0]
+    monkeypatch.setattr(protocol.time, "monotonic", lambda: wall[0])
+    v._vt_wall = wall[0]
+    t0 = v.vehicle_time()
+    for _ in range(10):  # normal ticks of 2.5 ms keep the speed-up exactly
+        wall[0] += 0.0025
+        v._tick_clock()
+    assert v.vehicle_time() - t0 == pytest.approx(10 * 0.0025 * 20.0)
+    t1 = v.vehicle_time()
+    wall[0] += 3.0  # the stall
+    v._tick_clock()
+    assert v.vehicle_time() - t1 == pytest.approx(20.0 * protocol.MAX_TICK_WALL_S)
+    assert v.vehicle_time() - t1 < cfg.speedup * 3.0 / 10

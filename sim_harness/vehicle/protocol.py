@@ -6,6 +6,9 @@ listens with ``udpin://``) from an ephemeral port and answers whoever talks back
 
 Clock: the vehicle's own clock (``time_boot_ms``/``time_usec``) runs ``speedup`` times faster
 than the wall clock; physics, battery, gas sampling and stream scheduling all run on it.
+Like SITL's, it is advanced by the sim thread, at most ``MAX_TICK_WALL_S`` of wall time per
+tick: a process starved by a loaded machine runs slower than ``speedup`` instead of jumping
+ahead (a jump of tens of vehicle seconds with no gas sample read as a dead sensor).
 Only the HEARTBEAT is paced by the wall clock (MAVSDK's link timeouts are wall-clock).
 """
 
@@ -32,6 +35,7 @@ from .telemetry import MSG, MessageBuilder, Streams, tb_ms
 
 log = logging.getLogger(__name__)
 BOOT_S = 1.0  # the vehicle clock at start
+MAX_TICK_WALL_S = 0.05  # most wall time one sim tick turns into vehicle time, s
 
 
 class _UdpWriter:
@@ -75,7 +79,8 @@ class ScriptedVehicle:
         self._tx: Any = None
         self._tx_gas: Any = None
         self._rx: Any = None
-        self._t0_wall = time.monotonic()
+        self._vt = BOOT_S  # the vehicle clock, advanced by the sim thread (_tick_clock)
+        self._vt_wall = time.monotonic()
         self._msgs = MessageBuilder(config, self.fc, time.time())
         self._pending_once: set[int] = set()
         self._last_cmd: tuple[tuple, float, int] | None = None
@@ -132,7 +137,15 @@ class ScriptedVehicle:
         """The vehicle clock, seconds since boot."""
         if self._clock is not None:
             return self._clock()
-        return BOOT_S + self.cfg.speedup * (time.monotonic() - self._t0_wall)
+        return self._vt
+
+    def _tick_clock(self) -> float:
+        """Advance the vehicle clock by speedup x the wall time since the last tick, that
+        wall time capped at MAX_TICK_WALL_S (sim thread only)."""
+        now = time.monotonic()
+        self._vt += self.cfg.speedup * min(now - self._vt_wall, MAX_TICK_WALL_S)
+        self._vt_wall = now
+        return self._vt
 
     def truth_state(self) -> TruthState:
         with self._lock:
@@ -179,7 +192,7 @@ class ScriptedVehicle:
             mavlink.MAVLink(writer, srcSystem=self.cfg.system_id, srcComponent=gas_comp)
         self._rx = mavlink.MAVLink(None)
         self._rx.robust_parsing = True
-        self._t0_wall = time.monotonic()
+        self._vt_wall = time.monotonic()
         self._msgs.t0_unix = time.time()
 
     def _send(self, msg: Any, tx: Any = None) -> None:
@@ -319,7 +332,7 @@ class ScriptedVehicle:
         behind_logged = 0.0
         while not self._stop.is_set():
             t0 = time.monotonic()
-            t = self.vehicle_time()
+            t = self._tick_clock() if self._clock is None else self._clock()
             self._apply_faults(t)
             try:
                 w = self.env.wind(t)
