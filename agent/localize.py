@@ -13,6 +13,7 @@ from agent.io.geo import Origin
 from agent.io.measurements import Measurements
 from agent.science.ogs import OneShotGridSearch, Posterior
 from agent.science.wind import WindCalibration, WindSeries, hover_wind
+from agent.science.wind_calibration import summary_line
 
 
 def hover_groups(meas: Measurements, max_move_m: float = 3.0, max_gap_s: float = 5.0
@@ -167,5 +168,6 @@ def write_outputs(out_dir: str | Path, post: Posterior, wind: WindSeries, cfg: C
              credible95_mask=post.credible_mask(0.95) if post.detected else None,
              exclusion=post.exclusion,
              exclusion_label=f"{post.min_release_rate:.3g} {cfg.sensor.units}*m^2/s",
-             title=f"{title} [{post.status.replace('_', ' ')}, p_leak {post.p_leak:.2f}]")
+             title=f"{title} [{post.status.replace('_', ' ')}, p_leak {post.p_leak:.2f}]"
+             + (f"\n{line}" if (line := summary_line(extra.get("wind_calibration"))) else ""))
     return result

@@ -287,3 +287,16 @@ def test_wind_redrawn_between_legs_still_recovers_k() -> None:
     err = [math.hypot(*np.subtract(segment_wind(s, cal), w))
            for s, w in zip(segs, winds, strict=True) if s.kind == "hover"]
     assert max(err) <= 0.2
+
+
+def test_the_map_line_states_the_law_flown_and_its_uncertainty() -> None:
+    from agent.science.wind_calibration import summary_line
+
+    prior = WindCalibration(k=2 * TRUE.K, p=0.73)
+    fit = fit_wind_calibration([w.segment for _, _, w in _windows(prior)[1] if w.segment],
+                               (), prior)
+    line = summary_line(dict(fit.summary(), applied=True))
+    assert f"k {fit.k:.3g} +- {fit.k_std:.2g}" in line and f"p {fit.p:.2f} +- " in line
+    assert "fitted in flight" in line and "contradicted" in line  # k was 2x off
+    assert "not adopted" in summary_line(dict(fit.summary(), applied=False))
+    assert summary_line(None) == ""

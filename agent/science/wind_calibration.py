@@ -483,6 +483,20 @@ def calibration_pattern(start_en: tuple[float, float], toward_en: tuple[float, f
     return []
 
 
+def summary_line(summary: dict | None) -> str:
+    """One line for the map: the tilt law flown with and its 1-sigma uncertainty, from
+    `CalibrationFit.summary()` plus `applied` (result.json's `wind_calibration`)."""
+    if not summary:
+        return ""
+    p = (f"p {summary['p']:.2f} held" if summary.get("p_fixed") else f"p {summary['p']:.2f} +- "
+         f"{summary['p_std']:.2f}")
+    state = ("fitted in flight" if summary.get("applied") else
+             "fit not adopted: the configured law was flown")
+    flag = ", configured law contradicted" if summary.get("mismatch") else ""
+    return (f"wind law k {summary['k']:.3g} +- {summary['k_std']:.2g}, {p} "
+            f"({state}{flag})")
+
+
 def rederive(windows: list, cal: WindCalibration) -> list:
     """The tracker's windows [(t_a, t_b, WindEstimate)] with each wind recomputed from its
     segment under `cal` (held windows unchanged)."""
