@@ -110,8 +110,9 @@ def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
 def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:
     """In OFFBOARD, the speed while cruising (over half the commanded speed) has its median
     and its 95th percentile within 15% of flight.speed_mps. Measured (4 m/s, position +
-    velocity + acceleration feed-forward setpoints): median 4.04-4.06, 95th percentile
-    4.36-4.43, max 4.63 (position-only setpoints: 95th percentile 4.40-4.71)."""
+    velocity + acceleration feed-forward setpoints, three missions, one in this tier under
+    load): median 3.97-4.06, 95th percentile 4.28-4.48, max 4.39-4.68 (position-only
+    setpoints: 95th percentile 4.40-4.71)."""
     r = runs["mission"]
     v_cmd = yaml.safe_load(SITE.read_text())["flight"]["speed_mps"]
     spans, t_in = [], None
