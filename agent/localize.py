@@ -59,22 +59,24 @@ def check_size(meas: Measurements, cfg: Config) -> Cost:
     """Refuse (ConfigError naming the fix) a localization whose memory would exceed
     model.memory_budget_mb, from the readings' own observation windows, before any work."""
     ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, cfg.model.window_s)
-    return check_cost(cfg, int(ids[-1]) + 1 if len(ids) else 0)
+    return check_cost(cfg, int(ids[-1]) + 1 if len(ids) else 0, refine=True)
 
 
 def localize(meas: Measurements, cfg: Config, backend: str = "numba",
              wind: WindSeries | None = None,
              progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None,
              ) -> tuple[Posterior, WindSeries]:
-    """One offline OGS run over all readings (sorted by time). `wind` defaults to the one
-    derived from the readings (`wind_series`). `progress` wraps the chunks of reading
-    indices the simulation advances through (a progress bar); the result does not depend
-    on the chunking, since the simulation only moves forward."""
+    """One offline OGS run over all readings (sorted by time); above
+    model.coarse_to_fine_candidates candidates coarse-to-fine (`agent.search.coarse_to_fine`).
+    `wind` defaults to the one derived from the readings (`wind_series`). `progress` wraps
+    the chunks of reading indices the simulation advances through (a progress bar, once per
+    pass); the result does not depend on the chunking, since the simulation only moves
+    forward."""
     from agent.search import estimate
 
     check_size(meas, cfg)
     wind = wind if wind is not None else wind_series(meas, cfg)
-    return estimate(cfg, meas, wind, backend, progress=progress)[1], wind
+    return estimate(cfg, meas, wind, backend, progress=progress, refine=True)[1], wind
 
 
 def warm_up() -> float:
@@ -138,6 +140,8 @@ def result_dict(post: Posterior, cfg: Config, **extra) -> dict:
         "n_readings": post.n_readings,
         "frame": "local east/north metres about site.origin; lat/lon WGS84",
     }
+    if "coarse_to_fine" in post.extra:
+        out["coarse_to_fine"] = post.extra["coarse_to_fine"]
     out.update(extra)
     return out
 

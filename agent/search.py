@@ -22,7 +22,17 @@ from agent.io.config import Config
 from agent.io.flightlog import measurements_from_log
 from agent.io.measurements import Measurements
 from agent.science import convergence
-from agent.science.ogs import OneShotGridSearch, Posterior
+from agent.science.ogs import (
+    Blocks,
+    OneShotGridSearch,
+    Posterior,
+    SearchGrid,
+    detect_probability,
+    log_marginal,
+    noise_model,
+    posterior_refined,
+    refine_factor,
+)
 from agent.science.planner import Choice, choose_next
 from agent.science.wind import WindCalibration, WindSeries, WindTracker
 from agent.science.wind_calibration import SelfCalibrator, observations_from_log
@@ -50,31 +60,91 @@ class Verdict:
 
 
 def start_ogs(cfg: Config, t_first_s: float, wind: WindSeries,
-              backend: str = "numba") -> OneShotGridSearch:
+              backend: str = "numba", *, points: tuple[np.ndarray, np.ndarray] | None = None
+              ) -> OneShotGridSearch:
     """The one OGS bootstrap: the simulation starts at the first reading's time with the wind
-    of that moment (its speed sets the spin-up)."""
+    of that moment (its speed sets the spin-up). `points`: custom candidates (east, north)."""
     first = wind(float(t_first_s))
     return OneShotGridSearch(cfg, float(t_first_s), first_wind_mps=math.hypot(*first),
-                             backend=backend)
+                             backend=backend, points=points)
 
 
 def estimate(cfg: Config, meas: Measurements, wind: WindSeries, backend: str = "numba",
-             progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None
-             ) -> tuple[OneShotGridSearch, Posterior]:
+             progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None,
+             refine: bool = False) -> tuple[OneShotGridSearch, Posterior]:
     """One OGS run over every reading of `meas` (time-sorted) in the wind history `wind`.
     `progress` wraps the chunks of reading indices the simulation advances through (a
-    progress bar); the result does not depend on the chunking, since the simulation only
-    moves forward."""
+    progress bar, once per pass); the result does not depend on the chunking, since the
+    simulation only moves forward. `refine` (offline): above model.coarse_to_fine_candidates
+    candidates, two passes (`coarse_to_fine`); the OGS returned is then the fine pass's,
+    over the refined candidates only (its posterior() refuses)."""
     if len(meas) == 0:
         raise ValueError("no readings to localize from")
+    f = refine_factor(cfg) if refine else 0
+    if f:
+        return coarse_to_fine(cfg, meas, wind, f, backend, progress)
     ogs = start_ogs(cfg, float(meas.t_s[0]), wind, backend)
+    _feed(ogs, meas, wind, progress)
+    return ogs, ogs.posterior()
+
+
+def _feed(ogs: OneShotGridSearch, meas: Measurements, wind: WindSeries,
+          progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None) -> None:
     if progress is None:
         ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
-    else:
-        for idx in progress(np.array_split(np.arange(len(meas)), min(len(meas), 40))):
-            ogs.add_readings(meas.t_s[idx], meas.east_m[idx], meas.north_m[idx],
-                             meas.gas[idx], wind)
-    return ogs, ogs.posterior()
+        return
+    for idx in progress(np.array_split(np.arange(len(meas)), min(len(meas), 40))):
+        ogs.add_readings(meas.t_s[idx], meas.east_m[idx], meas.north_m[idx],
+                         meas.gas[idx], wind)
+
+
+def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: int,
+                   backend: str = "numba",
+                   progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None
+                   ) -> tuple[OneShotGridSearch, Posterior]:
+    """Two OGS passes over the same readings: pass 1 scores the centroids of `factor` x
+    `factor` blocks of the fine candidates, pass 2 (a second simulation) the fine candidates
+    of the blocks holding REFINE_MASS of pass 1's posterior, dilated by REFINE_DILATE blocks
+    (at most model.coarse_to_fine_candidates of them). Outside, each fine candidate keeps
+    its block's coarse score (`posterior_refined`). Posterior.extra['coarse_to_fine'] says
+    what was refined."""
+    grid = SearchGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
+    blocks = Blocks.of(grid, factor)
+    t0 = float(meas.t_s[0])
+    coarse = start_ogs(cfg, t0, wind, backend, points=(blocks.east, blocks.north))
+    _feed(coarse, meas, wind, progress)
+    ambient = coarse.ambient()
+    obs = coarse.observations(ambient)  # the readings' windows: the same in both passes
+    m_coarse = coarse.matrix()
+    ll_coarse = coarse._score(m_coarse, obs)
+    levels, rate, n_obs = coarse.levels, coarse.min_release_rate, coarse.n_observations
+    del coarse  # its simulation and buffers, before the second
+    mask, mass_in, truncated = blocks.region(log_marginal(ll_coarse),
+                                             max_fine=cfg.model.coarse_to_fine_candidates)
+    refined = np.flatnonzero(mask[blocks.parent])
+    ee, nn = grid.points()
+    fine = start_ogs(cfg, t0, wind, backend, points=(ee[refined], nn[refined]))
+    del ee, nn
+    _feed(fine, meas, wind, progress)
+    m_fine = fine.matrix()
+    ll_fine = fine._score(m_fine, obs)
+    nm = noise_model(cfg)
+
+    def exclusion() -> np.ndarray:
+        out = detect_probability(m_coarse, obs, rate, backend=backend, **nm)[blocks.parent]
+        out[refined] = detect_probability(m_fine, obs, rate, backend=backend, **nm)
+        return out
+
+    m = cfg.model
+    info = {"factor": factor, "coarse_spacing_m": blocks.spacing_m,
+            "coarse_candidates": int(blocks.count.size), "refined_candidates": int(refined.size),
+            "refined_fraction": refined.size / blocks.parent.size,
+            "coarse_mass_refined": mass_in, "truncated": truncated,
+            "outside": "each fine candidate holds its coarse block's score"}
+    return fine, posterior_refined(blocks, refined, ll_fine, ll_coarse, levels, ambient,
+                                   len(meas), prior_leak=m.prior_leak, detect_p=m.detect_p,
+                                   min_readings=m.min_readings, exclusion=exclusion,
+                                   n_observations=n_obs, extra={"coarse_to_fine": info})
 
 
 def wind_from_log(records: list[dict]) -> WindSeries | None:

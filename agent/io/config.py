@@ -138,6 +138,14 @@ class ModelCfg:
                               "grid; larger ones only on the plume's footprint (cells under "
                               "1e-12 of a step's emission dropped; the default site has "
                               "34k cells, at 0.5 m cells 132k)", lo=0)
+    coarse_to_fine: str = _f("auto", "offline localization of more candidates than "
+                             "model.coarse_to_fine_candidates: 'auto' scores a coarse grid "
+                             "first, then the fine one only where the coarse posterior lives "
+                             "(a second simulation); 'off' scores every fine candidate",
+                             choices=("auto", "off"))
+    coarse_to_fine_candidates: int = _f(250_000, "candidate count above which "
+                                        "model.coarse_to_fine applies; also the most "
+                                        "candidates each of its passes scores", lo=16)
     correlation_s: float = _f(30.0, "time over which model errors are correlated: an "
                               "observation of duration d counts min(1, d / this), s", lo=0.0)
 

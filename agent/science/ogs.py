@@ -474,11 +474,18 @@ class OneShotGridSearch:
     predict()."""
 
     def __init__(self, cfg: Config, t_first_s: float, first_wind_mps: float = 1.0,
-                 backend: str = "numba"):
+                 backend: str = "numba", *,
+                 points: tuple[np.ndarray, np.ndarray] | None = None):
+        """`points`: (east, north) candidates (m,) to score instead of the grid's cell
+        centres (the passes of `coarse_to_fine`; `posterior()` then refuses: the caller
+        assembles the answer from `_score`)."""
         self.cfg = cfg
         self.grid = SearchGrid.over(cfg.east_range, cfg.north_range,
                                     cfg.model.candidate_spacing_m)
-        self.cand_east, self.cand_north = self.grid.points()
+        self.custom_points = points is not None
+        self.cand_east, self.cand_north = (
+            self.grid.points() if points is None else
+            (np.ascontiguousarray(points[0], float), np.ascontiguousarray(points[1], float)))
         mg = model_grid(cfg)
         dt = (choose_dt(mg.cell_m, cfg.model.diffusivity_m2ps, cfg.model.max_wind_mps,
                         courant=cfg.model.courant)
@@ -615,6 +622,9 @@ class OneShotGridSearch:
                                  self.cfg.model.correlation_s)
 
     def posterior(self) -> Posterior:
+        if self.custom_points:
+            raise ValueError("an OGS over custom candidate points has no grid posterior: "
+                             "assemble it from _score (see posterior_refined)")
         ambient = self.ambient()
         M = self.matrix()
         obs = self.observations(ambient)
@@ -651,6 +661,150 @@ class OneShotGridSearch:
         return cols * post.release_scale.ravel()[None, :]
 
 
+#: Coarse-to-fine (offline, `agent.search.estimate(refine=True)`): the coarse posterior's
+#: smallest set of blocks holding this much mass is refined, dilated by REFINE_DILATE blocks.
+REFINE_MASS = 0.999
+REFINE_DILATE = 2
+
+
+def refine_factor(cfg: Config) -> int:
+    """Fine candidates per coarse block side for an offline run, 0 for none: with
+    model.coarse_to_fine 'auto' and more candidates than model.coarse_to_fine_candidates,
+    the smallest integer f whose f x f blocks number at most that many."""
+    m = cfg.model
+    sg = SearchGrid.over(cfg.east_range, cfg.north_range, m.candidate_spacing_m)
+    n = sg.east.size * sg.north.size
+    if m.coarse_to_fine != "auto" or n <= m.coarse_to_fine_candidates:
+        return 0
+    f = max(2, math.ceil(math.sqrt(n / m.coarse_to_fine_candidates)))
+    while math.ceil(sg.east.size / f) * math.ceil(sg.north.size / f) > \
+            m.coarse_to_fine_candidates:
+        f += 1
+    return f
+
+
+@dataclass(frozen=True)
+class Blocks:
+    """The fine candidate grid cut into f x f blocks (the last row / column of blocks may be
+    narrower): the coarse candidates are the blocks' centroids (local east/north m).
+    parent (n_fine,): block index of each fine candidate (flattened row-major, like the grid);
+    count (n_blocks,): fine candidates per block; shape: (blocks north, blocks east)."""
+
+    grid: SearchGrid
+    factor: int
+    parent: np.ndarray
+    east: np.ndarray
+    north: np.ndarray
+    count: np.ndarray
+    shape: tuple[int, int]
+
+    @classmethod
+    def of(cls, grid: SearchGrid, factor: int) -> Blocks:
+        f = int(factor)
+        nn, ne = grid.shape
+        bn, be = -(-nn // f), -(-ne // f)
+
+        def centroids(c, nb):
+            lab = np.arange(c.size) // f
+            return np.bincount(lab, weights=c, minlength=nb) / np.bincount(lab, minlength=nb)
+
+        ce, cn = centroids(grid.east, be), centroids(grid.north, bn)
+        parent = ((np.arange(nn) // f)[:, None] * be + (np.arange(ne) // f)[None, :]).ravel()
+        ee, bb = np.meshgrid(ce, cn)
+        return cls(grid, f, parent, ee.ravel(), bb.ravel(),
+                   np.bincount(parent, minlength=bn * be).astype(float), (bn, be))
+
+    @property
+    def spacing_m(self) -> float:
+        return self.factor * self.grid.spacing_m
+
+    def region(self, ll_blocks: np.ndarray, mass: float = REFINE_MASS,
+               dilate: int = REFINE_DILATE, max_fine: int | None = None
+               ) -> tuple[np.ndarray, float, bool]:
+        """The blocks to refine, from the coarse log-likelihoods ll_blocks (n_blocks,) (a
+        uniform prior over the fine candidates: a block weighs its count): the smallest set
+        holding `mass` of the coarse posterior, dilated by `dilate` blocks. Over `max_fine`
+        fine candidates, the most probable blocks that fit instead (truncated). Returns
+        (mask (n_blocks,) bool, coarse mass inside, truncated)."""
+        w = self.count * np.exp(ll_blocks - ll_blocks.max())
+        w = w / w.sum()
+        core = credible_mask(w, mass).reshape(self.shape)
+        d = int(dilate)
+        grown = core.copy()
+        bn, be = self.shape
+        for dn in range(-d, d + 1):
+            for de in range(-d, d + 1):
+                src = core[max(0, -dn):bn - max(0, dn), max(0, -de):be - max(0, de)]
+                grown[max(0, dn):bn - max(0, -dn), max(0, de):be - max(0, -de)] |= src
+        mask = grown.ravel()
+        truncated = max_fine is not None and self.count[mask].sum() > max_fine
+        if truncated:
+            order = np.argsort(w)[::-1]
+            keep = order[:int(np.searchsorted(np.cumsum(self.count[order]), max_fine,
+                                              side="right"))]
+            mask = np.zeros(w.size, dtype=bool)
+            mask[keep] = True
+        return mask, float(w[mask].sum()), bool(truncated)
+
+
+def posterior_refined(blocks: Blocks, refined: np.ndarray, ll_fine: np.ndarray,
+                      ll_coarse: np.ndarray, levels: np.ndarray, ambient: float, n: int, *,
+                      prior_leak: float = 0.5, detect_p: float = 0.95, min_readings: int = 1,
+                      exclusion: Callable[[], np.ndarray] | None = None,
+                      n_observations: int = 0, extra: dict | None = None) -> Posterior:
+    """The coarse-to-fine answer on the full fine grid: each fine candidate of the refined
+    blocks (flat indices `refined` (r,), scores ll_fine (r, L)) has its own score, every
+    other one its block's coarse score ll_coarse (n_blocks, L) held over the block
+    (piecewise constant, so the mass outside the refined region stays what the coarse pass
+    gave it, and p_leak and the credible regions are over the whole site). The same
+    summaries as `posterior_from_scores` with a uniform prior over the fine candidates,
+    computed without a (fine candidates x levels) array."""
+    grid = blocks.grid
+    shape = grid.shape
+    llc, llf = log_marginal(ll_coarse), log_marginal(ll_fine)
+    ll = llc[blocks.parent]
+    ll[refined] = llf
+    log_bf = _logmeanexp(ll)
+    logit = log_bf + math.log(prior_leak / (1.0 - prior_leak))
+    p_leak = float(1.0 / (1.0 + math.exp(-logit))) if logit > -700 else 0.0
+    mx = ll.max()
+    post = np.exp(ll - mx)
+    post /= post.sum()
+    loglev = np.log(levels)
+
+    def geo(ll_ja):
+        joint = np.exp(ll_ja - ll_ja.max(axis=1, keepdims=True))
+        return np.exp((joint @ loglev) / joint.sum(axis=1))
+
+    a_geo = geo(ll_coarse)[blocks.parent]
+    a_geo[refined] = geo(ll_fine)
+    outside = blocks.count.copy()
+    np.subtract.at(outside, blocks.parent[refined], 1.0)  # fine candidates not refined
+    wa = (np.exp(ll_fine - mx).sum(axis=0)
+          + (outside[:, None] * np.exp(ll_coarse - mx)).sum(axis=0))
+    q05, q50, q95 = (float(np.exp(v)) for v in weighted_quantiles(
+        loglev, wa / wa.sum(), (0.05, 0.5, 0.95)))
+    post2 = post.reshape(shape)
+    jn, ie = np.unravel_index(int(np.argmax(post2)), shape)
+    area = grid.cell_area_m2
+    enough = n >= min_readings
+    detected = bool(enough and p_leak >= detect_p)
+    status = ("too_little_data" if not enough else
+              "leak_detected" if detected else "no_leak_detected")
+    pe, pn = post2.sum(axis=0), post2.sum(axis=1)
+    return Posterior(
+        grid=grid, posterior=post2, log_likelihood=ll.reshape(shape),
+        release_scale=a_geo.reshape(shape),
+        map_east_m=float(grid.east[ie]), map_north_m=float(grid.north[jn]),
+        mean_east_m=float(pe @ grid.east), mean_north_m=float(pn @ grid.north),
+        area50_m2=float(credible_mask(post2, 0.5).sum() * area),
+        area95_m2=float(credible_mask(post2, 0.95).sum() * area),
+        release_rate=q50, release_rate_90=(q05, q95), ambient=ambient, n_readings=n,
+        p_leak=p_leak, detected=detected, status=status, min_release_rate=float(levels[0]),
+        exclusion_fn=exclusion, n_observations=n_observations,
+        log_bayes_factor=float(log_bf), detect_p=detect_p, extra=dict(extra or {}))
+
+
 #: Bytes per candidate beyond M's rows: candidate points, the scores and the posterior's
 #: (candidates x release levels) work arrays (4 of them), its maps and the exclusion map.
 _BYTES_PER_CANDIDATE_LEVEL = 4 * 8
@@ -672,11 +826,13 @@ class Cost:
         return self.sim_bytes + self.candidate_bytes
 
 
-def cost(cfg: Config, n_windows: int) -> Cost:
+def cost(cfg: Config, n_windows: int, refine: bool = False) -> Cost:
     """The memory model (see docs/DESIGN.md, cost): the simulation's 3 padded fields; per
     candidate, M's rows (a doubling buffer: up to 2x the windows, at least 16) and the
     matrix() copy, 4 arrays of the release levels in scoring and the posterior, a dozen
-    maps; the scoring's blocks. Checked against tracemalloc peaks of `agent localize`."""
+    maps; the scoring's blocks. Checked against tracemalloc peaks of `agent localize`.
+    `refine` (offline) with `refine_factor`: the coarse pass's candidates and at most
+    model.coarse_to_fine_candidates fine ones are scored, every fine one holds the maps."""
     mg = model_grid(cfg)
     sg = SearchGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
     m = sg.east.size * sg.north.size
@@ -684,18 +840,24 @@ def cost(cfg: Config, n_windows: int) -> Cost:
     rows = max(16, 2 * k) + k
     lv = cfg.model.release_levels
     per = 8 * rows + _BYTES_PER_CANDIDATE_LEVEL * lv + _BYTES_PER_CANDIDATE
-    block = 3 * 8 * min(m, SCORE_BLOCK) * lv * cfg.model.model_error_levels
+    f = refine_factor(cfg) if refine else 0
+    scored = (m if not f else
+              -(-sg.east.size // f) * -(-sg.north.size // f)
+              + min(m, cfg.model.coarse_to_fine_candidates))
+    block = 3 * 8 * min(scored, SCORE_BLOCK) * lv * cfg.model.model_error_levels
+    maps = m * _BYTES_PER_CANDIDATE if f else 0
     return Cost(sim_cells=mg.n_east * mg.n_north, candidates=m, windows=k,
                 sim_bytes=3 * 8 * (mg.n_east + 2) * (mg.n_north + 2),
-                candidate_bytes=m * per + block)
+                candidate_bytes=scored * per + block + maps)
 
 
-def check_cost(cfg: Config, n_windows: int, budget_mb: float | None = None) -> Cost:
+def check_cost(cfg: Config, n_windows: int, budget_mb: float | None = None,
+               refine: bool = False) -> Cost:
     """Refuse, before any work, a run whose memory (`cost`) exceeds model.memory_budget_mb:
     a ConfigError naming the field to change and the value that fits."""
     from agent.io.config import ConfigError, memory_budget_mb
 
-    c = cost(cfg, n_windows)
+    c = cost(cfg, n_windows, refine)
     budget = memory_budget_mb(cfg) if budget_mb is None else budget_mb
     mb = c.total_bytes / 2**20
     if mb <= budget:
