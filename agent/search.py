@@ -27,6 +27,7 @@ from agent.science.ogs import (
     OneShotGridSearch,
     Posterior,
     SearchGrid,
+    coarse_config,
     detect_probability,
     log_marginal,
     noise_model,
@@ -103,15 +104,17 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
                    progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None
                    ) -> tuple[OneShotGridSearch, Posterior]:
     """Two OGS passes over the same readings: pass 1 scores the centroids of `factor` x
-    `factor` blocks of the fine candidates, pass 2 (a second simulation) the fine candidates
-    of the blocks holding REFINE_MASS of pass 1's posterior, dilated by REFINE_DILATE blocks
-    (at most model.coarse_to_fine_candidates of them). Outside, each fine candidate keeps
-    its block's coarse score (`posterior_refined`). Posterior.extra['coarse_to_fine'] says
+    `factor` blocks of the fine candidates on a coarser simulation (`coarse_config`);
+    pass 2, the full simulation, the fine candidates of the blocks holding REFINE_MASS of
+    pass 1's posterior, dilated by REFINE_DILATE blocks (at most
+    model.coarse_to_fine_candidates of them). Outside, each fine candidate keeps its
+    block's coarse score (`posterior_refined`). Posterior.extra['coarse_to_fine'] says
     what was refined."""
     grid = SearchGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
     blocks = Blocks.of(grid, factor)
     t0 = float(meas.t_s[0])
-    coarse = start_ogs(cfg, t0, wind, backend, points=(blocks.east, blocks.north))
+    coarse = start_ogs(coarse_config(cfg, factor), t0, wind, backend,
+                       points=(blocks.east, blocks.north))
     _feed(coarse, meas, wind, progress)
     ambient = coarse.ambient()
     obs = coarse.observations(ambient)  # the readings' windows: the same in both passes
@@ -137,6 +140,7 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
 
     m = cfg.model
     info = {"factor": factor, "coarse_spacing_m": blocks.spacing_m,
+            "coarse_cell_m": coarse_config(cfg, factor).model.cell_m,
             "coarse_candidates": int(blocks.count.size), "refined_candidates": int(refined.size),
             "refined_fraction": refined.size / blocks.parent.size,
             "coarse_mass_refined": mass_in, "truncated": truncated,

@@ -148,14 +148,33 @@ def localize_cost(side_m: float, n_readings: int) -> dict:
     try:
         t0 = time.perf_counter()
         try:
-            localize(meas, cfg)
+            post, _ = localize(meas, cfg)
         except ConfigError as e:
             return {"side_m": side_m, "readings": n_readings, "refused": str(e)}
         dt = time.perf_counter() - t0
         peak = tracemalloc.get_traced_memory()[1] / 2**20
     finally:
         tracemalloc.stop()
-    return {"side_m": side_m, "readings": n_readings, "time_s": dt, "peak_mb": peak}
+    out = {"side_m": side_m, "readings": n_readings, "time_s": dt, "peak_mb": peak}
+    if "coarse_to_fine" in post.extra:
+        out["coarse_to_fine"] = post.extra["coarse_to_fine"]
+    return out
+
+
+def coarse_to_fine_cost(sides=(500.0, 2000.0), n_readings: int = 480) -> dict:
+    """Large sites at 1 m candidates (`localize_cost`, coarse-to-fine above
+    model.coarse_to_fine_candidates), each with its time as a ratio to the paper-scale
+    site's (80 m, measured first in the same run, JIT warm) and the tracemalloc peak."""
+    localize(paper_scale_flight(), paper_scale_config())  # JIT, caches
+    base = localize_cost(80.0, n_readings)
+    rows = [base]
+    for s in sides:
+        row = localize_cost(float(s), n_readings)
+        if "time_s" in row:
+            row["time_ratio"] = row["time_s"] / base["time_s"]
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return {"cells": rows}
 
 
 def growth_exponent(x, y) -> float:

@@ -683,6 +683,23 @@ def refine_factor(cfg: Config) -> int:
     return f
 
 
+def coarse_config(cfg: Config, factor: int) -> Config:
+    """The coarse pass's config: simulation cells s = floor(block spacing / cell) times
+    larger (at least 1) and a numeric dt s times longer (same Courant number; explicit
+    diffusion only gets more stable), so pass 1 costs ~1/s^3 of pass 2's simulation. Its
+    plume is smoother than the fine one (a coarser grid diffuses more): a wider coarse
+    posterior, so a wider refined region, not a missed one."""
+    import dataclasses
+
+    m = cfg.model
+    s = max(1, int(math.floor(factor * m.candidate_spacing_m / m.cell_m + 1e-9)))
+    if s == 1:
+        return cfg
+    dt = m.dt_s if m.dt_s == "auto" else min(float(m.dt_s) * s, 1.0)
+    return dataclasses.replace(cfg, model=dataclasses.replace(m, cell_m=m.cell_m * s,
+                                                              dt_s=dt))
+
+
 @dataclass(frozen=True)
 class Blocks:
     """The fine candidate grid cut into f x f blocks (the last row / column of blocks may be
@@ -841,14 +858,16 @@ def cost(cfg: Config, n_windows: int, refine: bool = False) -> Cost:
     lv = cfg.model.release_levels
     per = 8 * rows + _BYTES_PER_CANDIDATE_LEVEL * lv + _BYTES_PER_CANDIDATE
     f = refine_factor(cfg) if refine else 0
-    scored = (m if not f else
-              -(-sg.east.size // f) * -(-sg.north.size // f)
-              + min(m, cfg.model.coarse_to_fine_candidates))
-    block = 3 * 8 * min(scored, SCORE_BLOCK) * lv * cfg.model.model_error_levels
-    maps = m * _BYTES_PER_CANDIDATE if f else 0
+    block = 3 * 8 * min(m, SCORE_BLOCK) * lv * cfg.model.model_error_levels
+    if not f:
+        cand = m * per
+    else:  # one pass at a time; the coarse pass's M and scores are kept for the answer
+        m_c = -(-sg.east.size // f) * -(-sg.north.size // f)
+        cand = (max(m_c, min(m, cfg.model.coarse_to_fine_candidates)) * per
+                + m_c * 8 * (k + lv) + m * _BYTES_PER_CANDIDATE)
     return Cost(sim_cells=mg.n_east * mg.n_north, candidates=m, windows=k,
                 sim_bytes=3 * 8 * (mg.n_east + 2) * (mg.n_north + 2),
-                candidate_bytes=scored * per + block + maps)
+                candidate_bytes=cand + block)
 
 
 def check_cost(cfg: Config, n_windows: int, budget_mb: float | None = None,
