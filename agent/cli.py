@@ -143,6 +143,12 @@ def cmd_localize(args) -> int:
     result = write_outputs(args.out, post, wind, cfg, meas, title=f"localize {path.name}",
                            compute_s=elapsed, input=str(path))
     print(_summary(result, cfg, report))
+    if "coarse_to_fine" in result:
+        c = result["coarse_to_fine"]
+        print(f"coarse-to-fine    {c['coarse_spacing_m']:g} m blocks first, then "
+              f"{c['refined_candidates']:,} fine candidates ({100 * c['refined_fraction']:.1f}%"
+              f" of the site, {100 * c['coarse_mass_refined']:.1f}% of the coarse posterior"
+              f"{'; capped at model.coarse_to_fine_candidates' if c['truncated'] else ''})")
     print(f"wrote {Path(args.out) / 'result.json'}, map.png ({elapsed:.2f} s)")
     return 0
 

@@ -9,6 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from agent.io.config import ConfigError, config_from_dict
 from agent.localize import check_size, localize
 from agent.science.ogs import (
     Blocks,
@@ -149,3 +150,34 @@ def test_the_memory_model_is_bounded_by_the_passes_not_the_fine_grid():
     small = paper_scale_config()  # below the threshold: the one-pass model
     assert check_size(paper_scale_flight(), small).total_bytes == cost(
         small, check_size(paper_scale_flight(), small).windows).total_bytes
+
+
+def test_the_config_keys_are_checked():
+    with pytest.raises(ConfigError, match=r"model\.coarse_to_fine"):
+        config_from_dict({"model": {"coarse_to_fine": "always"}})
+    with pytest.raises(ConfigError, match=r"model\.coarse_to_fine_candidates"):
+        config_from_dict({"model": {"coarse_to_fine_candidates": 3}})
+    assert config_from_dict({"model": {"coarse_to_fine": "off"}}).model.coarse_to_fine == "off"
+
+
+def test_agent_localize_reports_the_refinement(tmp_path, capsys):
+    import json
+
+    import yaml
+
+    from agent.cli import main
+
+    cfg = {"site": {"east_m": [0, 80], "north_m": [0, 80]},
+           "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0, "dt_s": 0.1, "spinup_s": 0.0,
+                     "coarse_to_fine_candidates": 1000},
+           "fence": {"margin_m": 0.0}, "flight": {"start_waypoints": [[10, 10], [70, 70]]}}
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
+    paper_scale_flight().to_csv(tmp_path / "m.csv")
+    rc = main(["localize", "--config", str(tmp_path / "c.yaml"), "--measurements",
+               str(tmp_path / "m.csv"), "--out", str(tmp_path / "out")])
+    assert rc == 0
+    assert "coarse-to-fine    3 m blocks first" in capsys.readouterr().out
+    res = json.loads((tmp_path / "out" / "result.json").read_text())
+    assert res["coarse_to_fine"]["factor"] == 3
+    with np.load(tmp_path / "out" / "posterior.npz") as z:
+        assert z["posterior"].shape == (80, 80)
