@@ -155,7 +155,9 @@ def localize_cost(side_m: float, n_readings: int) -> dict:
         peak = tracemalloc.get_traced_memory()[1] / 2**20
     finally:
         tracemalloc.stop()
-    out = {"side_m": side_m, "readings": n_readings, "time_s": dt, "peak_mb": peak}
+    out = {"side_m": side_m, "readings": n_readings, "time_s": dt, "peak_mb": peak,
+           "map_m": [post.map_east_m, post.map_north_m], "p_leak": post.p_leak,
+           "area95_m2": post.area95_m2}
     if "coarse_to_fine" in post.extra:
         out["coarse_to_fine"] = post.extra["coarse_to_fine"]
     return out
@@ -330,6 +332,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="only a small scaling table (sides 40/80 m, 300/3000 readings; "
                          "seconds): checks the machinery, not the figures")
+    ap.add_argument("--large", action="store_true",
+                    help="also the 500 m and 2000 m sites at 1 m candidates "
+                         "(coarse-to-fine at 2000 m), time as a ratio to the 80 m site's "
+                         "in the same run; ~1-3 min")
     args = ap.parse_args(argv)
     out_path = Path(args.out)
     if out_path.suffix != ".json":
@@ -358,6 +364,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.scaling != "off":
         out["scaling"] = scaling(full=args.scaling == "full")
         print_scaling(out["scaling"])
+    if args.large:
+        out["large_sites"] = coarse_to_fine_cost()
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text(json.dumps(out, indent=2))
     print(f"wrote {out_path}" + (f" (previous run: {out_path.with_suffix('.prev.json')})"
