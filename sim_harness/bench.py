@@ -105,11 +105,14 @@ def peak_memory_mb(backend: str) -> float:
         tracemalloc.stop()
 
 
-def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0) -> dict:
+def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0,
+                        spacing_m: float = 1.0) -> dict:
     """One online update per hover of the paper-scale flight (new hover's readings ->
     simulation advanced -> posterior -> next waypoint), timed for the last 8 of 16 hovers
     (late in the 10-minute flight, where M is largest). Returns p50/p95 in ms. `side_m`:
-    the same flight on a larger site (`scaling_config`)."""
+    the same flight on a larger site (`scaling_config`); `spacing_m`: its candidates'."""
+    import dataclasses
+
     from agent.io.config import fence_box
     from agent.science.ogs import OneShotGridSearch
     from agent.science.planner import choose_next
@@ -117,6 +120,9 @@ def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0)
 
     cfg, meas = ((paper_scale_config(), paper_scale_flight()) if side_m == 80.0 else
                  (scaling_config(side_m), scaling_flight(side_m, 480)))
+    if spacing_m != 1.0:
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(
+            cfg.model, candidate_spacing_m=float(spacing_m)))
     wind = WindSeries.from_samples(meas.t_s, meas.wind_east_mps, meas.wind_north_mps)
     ogs = OneShotGridSearch(cfg, float(meas.t_s[0]), backend=backend)
     times = []
