@@ -757,8 +757,8 @@ class Blocks:
         truncated = max_fine is not None and self.count[mask].sum() > max_fine
         if truncated:
             order = np.argsort(w)[::-1]
-            keep = order[:int(np.searchsorted(np.cumsum(self.count[order]), max_fine,
-                                              side="right"))]
+            keep = order[:max(1, int(np.searchsorted(np.cumsum(self.count[order]), max_fine,
+                                                     side="right")))]
             mask = np.zeros(w.size, dtype=bool)
             mask[keep] = True
         return mask, float(w[mask].sum()), bool(truncated)
