@@ -105,11 +105,14 @@ def peak_memory_mb(backend: str) -> float:
         tracemalloc.stop()
 
 
-def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0) -> dict:
+def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0,
+                        spacing_m: float = 1.0) -> dict:
     """One online update per hover of the paper-scale flight (new hover's readings ->
     simulation advanced -> posterior -> next waypoint), timed for the last 8 of 16 hovers
     (late in the 10-minute flight, where M is largest). Returns p50/p95 in ms. `side_m`:
-    the same flight on a larger site (`scaling_config`)."""
+    the same flight on a larger site (`scaling_config`); `spacing_m`: its candidates'."""
+    import dataclasses
+
     from agent.io.config import fence_box
     from agent.science.ogs import OneShotGridSearch
     from agent.science.planner import choose_next
@@ -117,6 +120,9 @@ def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0)
 
     cfg, meas = ((paper_scale_config(), paper_scale_flight()) if side_m == 80.0 else
                  (scaling_config(side_m), scaling_flight(side_m, 480)))
+    if spacing_m != 1.0:
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(
+            cfg.model, candidate_spacing_m=float(spacing_m)))
     wind = WindSeries.from_samples(meas.t_s, meas.wind_east_mps, meas.wind_north_mps)
     ogs = OneShotGridSearch(cfg, float(meas.t_s[0]), backend=backend)
     times = []
@@ -148,14 +154,35 @@ def localize_cost(side_m: float, n_readings: int) -> dict:
     try:
         t0 = time.perf_counter()
         try:
-            localize(meas, cfg)
+            post, _ = localize(meas, cfg)
         except ConfigError as e:
             return {"side_m": side_m, "readings": n_readings, "refused": str(e)}
         dt = time.perf_counter() - t0
         peak = tracemalloc.get_traced_memory()[1] / 2**20
     finally:
         tracemalloc.stop()
-    return {"side_m": side_m, "readings": n_readings, "time_s": dt, "peak_mb": peak}
+    out = {"side_m": side_m, "readings": n_readings, "time_s": dt, "peak_mb": peak,
+           "map_m": [post.map_east_m, post.map_north_m], "p_leak": post.p_leak,
+           "area95_m2": post.area95_m2}
+    if "coarse_to_fine" in post.extra:
+        out["coarse_to_fine"] = post.extra["coarse_to_fine"]
+    return out
+
+
+def coarse_to_fine_cost(sides=(500.0, 2000.0), n_readings: int = 480) -> dict:
+    """Large sites at 1 m candidates (`localize_cost`, coarse-to-fine above
+    model.coarse_to_fine_candidates), each with its time as a ratio to the paper-scale
+    site's (80 m, measured first in the same run, JIT warm) and the tracemalloc peak."""
+    localize(paper_scale_flight(), paper_scale_config())  # JIT, caches
+    base = localize_cost(80.0, n_readings)
+    rows = [base]
+    for s in sides:
+        row = localize_cost(float(s), n_readings)
+        if "time_s" in row:
+            row["time_ratio"] = row["time_s"] / base["time_s"]
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return {"cells": rows}
 
 
 def growth_exponent(x, y) -> float:
@@ -311,6 +338,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="only a small scaling table (sides 40/80 m, 300/3000 readings; "
                          "seconds): checks the machinery, not the figures")
+    ap.add_argument("--large", action="store_true",
+                    help="also the 500 m and 2000 m sites at 1 m candidates "
+                         "(coarse-to-fine at 2000 m), time as a ratio to the 80 m site's "
+                         "in the same run; ~1-3 min")
     args = ap.parse_args(argv)
     out_path = Path(args.out)
     if out_path.suffix != ".json":
@@ -339,6 +370,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.scaling != "off":
         out["scaling"] = scaling(full=args.scaling == "full")
         print_scaling(out["scaling"])
+    if args.large:
+        out["large_sites"] = coarse_to_fine_cost()
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text(json.dumps(out, indent=2))
     print(f"wrote {out_path}" + (f" (previous run: {out_path.with_suffix('.prev.json')})"
