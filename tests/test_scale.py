@@ -4,6 +4,7 @@ replaces."""
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -166,13 +167,33 @@ def test_fast_path_above_exact_max_cells_keeps_the_posterior():
 
 def test_a_site_over_the_memory_budget_is_refused_naming_the_fix():
     big = {"site": {"east_m": [0, 2000], "north_m": [0, 2000]},
-           "model": {"memory_budget_mb": 2048}}
+           "model": {"memory_budget_mb": 2048, "coarse_to_fine": "off"}}
     with pytest.raises(ConfigError, match=r"model\.candidate_spacing_m: 1 m .* use "
                                           r"model\.candidate_spacing_m: ([0-9.]+)") as e:
         config_from_dict(big)
     fix = float(str(e.value).split("use model.candidate_spacing_m: ")[1].split()[0])
     cfg = config_from_dict({**big, "model": {**big["model"], "candidate_spacing_m": fix}})
     assert ogs.cost(cfg, 79).total_bytes <= 2048 * 2**20
+
+
+def test_a_site_that_fits_only_coarse_to_fine_loads_but_agent_fly_refuses_it(tmp_path: Path,
+                                                                             capsys):
+    """2000 m at 1 m candidates in 2 GB: offline localization fits in two passes, so the
+    config loads; the flying agent scores every candidate (~9.6 GB) and is refused before
+    connecting, naming the spacing that fits."""
+    big = {"site": {"east_m": [0, 2000], "north_m": [0, 2000]},
+           "model": {"memory_budget_mb": 2048},
+           "fence": {"margin_m": 5}, "flight": {"start_waypoints": [[10, 10]]}}
+    cfg = config_from_dict(big)
+    assert ogs.cost(cfg, 79, refine=True).total_bytes <= 2048 * 2**20 < ogs.cost(
+        cfg, 79).total_bytes
+    site = tmp_path / "site.yaml"
+    site.write_text(json.dumps(big))
+    rc = main(["fly", "--config", str(site), "--url", "udpin://127.0.0.1:9",
+               "--run-dir", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "model.candidate_spacing_m: 1 m" in err and "Traceback" not in err
+    assert not (tmp_path / "run").exists()
 
 
 def test_a_simulation_over_the_budget_names_the_cell_size():

@@ -386,6 +386,14 @@ def _auto_or_number(value, path: str, lo_open: float = 0.0) -> None:
         raise ConfigError(f"{path}: got {value!r}; expected 'auto' or a number > {lo_open}")
 
 
+def flight_windows(cfg: Config) -> int:
+    """The most observation windows a flight can make: its time budget split into
+    model.window_s windows, plus one per hover."""
+    f = cfg.flight
+    n_wps = len(f.start_waypoints) if isinstance(f.start_waypoints, list) else 0
+    return math.ceil(f.max_flight_s / cfg.model.window_s) + f.max_iterations + n_wps
+
+
 def memory_budget_mb(cfg: Config) -> float:
     """model.memory_budget_mb in MB ('auto': half the physical memory; 4096 if unknown)."""
     b = cfg.model.memory_budget_mb
@@ -429,10 +437,9 @@ def validate(cfg: Config) -> Config:
         _auto_or_number(cfg.model.memory_budget_mb, "model.memory_budget_mb", 0.0)
     from agent.science.ogs import check_cost
 
-    # the flight's windows at most: its time split into windows, plus one per hover
-    f = cfg.flight
-    n_wps = len(f.start_waypoints) if isinstance(f.start_waypoints, list) else 0
-    check_cost(cfg, math.ceil(f.max_flight_s / cfg.model.window_s) + f.max_iterations + n_wps)
+    # the least any command needs: offline localization may refine coarse-to-fine;
+    # `agent fly` scores every candidate and checks that before connecting (flight_windows)
+    check_cost(cfg, flight_windows(cfg), refine=True)
     tilts, speeds = cfg.wind.table_tilt_deg, cfg.wind.table_speed_mps
     if tilts or speeds:
         t = _number_list(tilts, "wind.table_tilt_deg")
