@@ -116,8 +116,9 @@ class ModelCfg:
     miss_probability: float = _f(0.3, "chance that an observation inside the modelled plume "
                                  "sees none of it (intermittency); such a miss costs a "
                                  "candidate at most -log of this", lo=0.0, hi=0.95)
-    window_s: float = _f(16.0, "readings of one hover are pooled into observations of at "
-                         "most this long, s", lo=0.1)
+    window_s: float = _f(32.0, "readings of one hover are pooled into observations of at "
+                         "most this long, s (a hover at one place is one look at the "
+                         "plume there: its readings share the model's error)", lo=0.1)
     min_release_rate: Any = _f("auto", "smallest release the search is for, sensor "
                                "units*m^2/s, or 'auto' (its mean plume reads 2 noise "
                                "floors 10 m downwind in the first wind)")
@@ -130,8 +131,9 @@ class ModelCfg:
     min_readings: int = _f(5, "fewer readings than this: too little data to answer", lo=1)
     max_release_rate: float = _f(1e5, "upper bound of the release rate, sensor units*m^2/s",
                                  lo=0.0, lo_open=True)
-    correlation_s: float = _f(30.0, "time over which model errors are correlated: an "
-                              "observation of duration d counts min(1, d / this), s", lo=0.0)
+    correlation_s: float = _f(15.0, "an observation of duration d counts min(1, d / this): "
+                              "shorter looks average less of the plume's fluctuation, s",
+                              lo=0.0)
 
 
 @dataclass(frozen=True)

@@ -539,7 +539,10 @@ class OneShotGridSearch:
         rate, backend = self.min_release_rate, self.backend
 
         def excl() -> np.ndarray:
-            return detect_probability(M, obs, rate, backend=backend, **nm)
+            # the background error b excuses gas where the model predicts none; in "would
+            # this source have been seen" it would only add false alarms (1.4% a window with
+            # b 0.25, seen even where the source's plume never reached), so it is left out
+            return detect_probability(M, obs, rate, backend=backend, **dict(nm, b2=0.0))
 
         m = self.cfg.model
         return posterior_from_scores(self.grid, ll, self.levels, ambient, self.n,
