@@ -263,7 +263,8 @@ class Search:
         check = convergence.combined_check(self.tests, (post.map_east_m, post.map_north_m),
                                            radius_m=f.converge_visit_m,
                                            same_m=max(f.converge_tol_m, 1.0))
-        v = convergence.decide(why, self.detection(), check, last, f.converge_visit_m)
+        v = convergence.decide(why, self.detection(), check, last, f.converge_visit_m,
+                               p_leak=post.p_leak, detect_p=self.cfg.model.detect_p)
         self.confirm = v.confirm
         return Verdict(converged=v.converged, confirm=v.confirm, reason=v.reason,
                        nearest_reading_m=near)

@@ -77,6 +77,10 @@ def test_decide_needs_a_detection_a_visit_and_a_passed_check():
     assert not v.converged and v.confirm  # untested: fly where the estimate predicts gas
     v = decide("small area", det, predictive_check(2.0, 60.0, **kw), 2.0, 10.0)
     assert not v.converged and not v.confirm and "disagree" in v.reason
+    # the estimator's own no-source hypothesis not yet ruled out: search on, no confirm
+    v = decide("small area", det, good, 2.0, 10.0, p_leak=0.9, detect_p=0.95)
+    assert not v.converged and not v.confirm and "p_leak" in v.reason
+    assert decide("small area", det, good, 2.0, 10.0, p_leak=0.96, detect_p=0.95).converged
 
 
 def test_combined_check_does_not_let_repeated_tests_pass_a_wrong_estimate():

@@ -212,9 +212,9 @@ class FlightCfg:
     converge_updates: int = _f(3, "stable for this many updates = converged", lo=1)
     converge_area95_m2: float = _f(25.0, "or: 95% credible area under this = converged, m^2",
                                    lo=0.0)
-    converge_max_area95_m2: float = _f(400.0, "a stable MAP counts only with the 95% area "
-                                       "under this, m^2 (the robust likelihood's regions are "
-                                       "honest, so wider than the old ones)", lo=0.0)
+    converge_max_area95_m2: float = _f(250.0, "a stable MAP counts only with the 95% area "
+                                       "under this, m^2 (400 let a MAP 7.7 m off converge "
+                                       "on one agreeing hover)", lo=0.0)
     converge_visit_m: float = _f(10.0, "convergence counts only once a hover was this close "
                                  "to the estimate; until then the next waypoint is the "
                                  "estimate itself, m (0: off)", lo=0.0)

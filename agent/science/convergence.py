@@ -141,15 +141,21 @@ class Verdict:
 
 
 def decide(proposal: str | None, detection: Detection, check: PredictiveCheck,
-           nearest_reading_m: float, visit_m: float) -> Verdict:
+           nearest_reading_m: float, visit_m: float, *, p_leak: float = 1.0,
+           detect_p: float = 0.0) -> Verdict:
     """Accept a convergence `proposal` (the credible-region rule's reason, or None) only
-    with a detection, the last hover within `visit_m` (m) of the estimate
-    (`nearest_reading_m`) and a passed check. `confirm` asks for a hover that can test it."""
+    with a detection (`detection`, and the estimator's `p_leak` >= `detect_p`: the answer
+    a converged mission reports must say "leak detected"), the last hover within `visit_m`
+    (m) of the estimate (`nearest_reading_m`) and a passed check. `confirm` asks for a
+    hover that can test it."""
     if proposal is None:
         return Verdict(False, "no proposal")
     if not detection.detected:
         return Verdict(False, f"{proposal}, but no leak detected ({detection.n_hits} "
                        "readings above the detection level)")
+    if p_leak < detect_p:
+        return Verdict(False, f"{proposal}, but p_leak {p_leak:.2f} < {detect_p:.2f}: the "
+                       "readings do not yet rule out 'no source'")
     if visit_m > 0 and nearest_reading_m > visit_m:
         return Verdict(False, f"{proposal}, but the last hover is {nearest_reading_m:.1f} m "
                        f"from the estimate (> {visit_m:.0f} m)", confirm=True)
