@@ -117,8 +117,9 @@ class ModelCfg:
     miss_probability: float = _f(0.3, "chance that an observation inside the modelled plume "
                                  "sees none of it (intermittency); such a miss costs a "
                                  "candidate at most -log of this", lo=0.0, hi=0.95)
-    window_s: float = _f(16.0, "readings of one hover are pooled into observations of at "
-                         "most this long, s", lo=0.1)
+    window_s: float = _f(32.0, "readings of one hover are pooled into observations of at "
+                         "most this long, s (a hover at one place is one look at the "
+                         "plume there: its readings share the model's error)", lo=0.1)
     min_release_rate: Any = _f("auto", "smallest release the search is for, sensor "
                                "units*m^2/s, or 'auto' (its mean plume reads 2 noise "
                                "floors 10 m downwind in the first wind)")
@@ -146,8 +147,9 @@ class ModelCfg:
     coarse_to_fine_candidates: int = _f(250_000, "candidate count above which "
                                         "model.coarse_to_fine applies; also the most "
                                         "candidates each of its passes scores", lo=16)
-    correlation_s: float = _f(30.0, "time over which model errors are correlated: an "
-                              "observation of duration d counts min(1, d / this), s", lo=0.0)
+    correlation_s: float = _f(15.0, "an observation of duration d counts min(1, d / this): "
+                              "shorter looks average less of the plume's fluctuation, s",
+                              lo=0.0)
 
 
 @dataclass(frozen=True)
@@ -229,9 +231,9 @@ class FlightCfg:
     converge_updates: int = _f(3, "stable for this many updates = converged", lo=1)
     converge_area95_m2: float = _f(25.0, "or: 95% credible area under this = converged, m^2",
                                    lo=0.0)
-    converge_max_area95_m2: float = _f(400.0, "a stable MAP counts only with the 95% area "
-                                       "under this, m^2 (the robust likelihood's regions are "
-                                       "honest, so wider than the old ones)", lo=0.0)
+    converge_max_area95_m2: float = _f(250.0, "a stable MAP counts only with the 95% area "
+                                       "under this, m^2 (400 let a MAP 7.7 m off converge "
+                                       "on one agreeing hover)", lo=0.0)
     converge_visit_m: float = _f(10.0, "convergence counts only once a hover was this close "
                                  "to the estimate; until then the next waypoint is the "
                                  "estimate itself, m (0: off)", lo=0.0)
