@@ -28,9 +28,8 @@ from agent.science.ogs import (
     Posterior,
     SearchGrid,
     coarse_config,
-    detect_probability,
+    exclusion_probability,
     log_marginal,
-    noise_model,
     posterior_refined,
     refine_factor,
 )
@@ -131,11 +130,10 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     _feed(fine, meas, wind, progress)
     m_fine = fine.matrix()
     ll_fine = fine._score(m_fine, obs)
-    nm = noise_model(cfg)
 
     def exclusion() -> np.ndarray:
-        out = detect_probability(m_coarse, obs, rate, backend=backend, **nm)[blocks.parent]
-        out[refined] = detect_probability(m_fine, obs, rate, backend=backend, **nm)
+        out = exclusion_probability(m_coarse, obs, rate, cfg, backend)[blocks.parent]
+        out[refined] = exclusion_probability(m_fine, obs, rate, cfg, backend)
         return out
 
     m = cfg.model

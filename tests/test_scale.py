@@ -13,7 +13,7 @@ import pytest
 
 from agent.cli import main
 from agent.io import measurements as mm
-from agent.io.config import ConfigError, config_from_dict
+from agent.io.config import ConfigError, config_from_dict, flight_windows
 from agent.io.geo import Origin
 from agent.io.measurements import Measurements
 from agent.localize import check_size
@@ -173,7 +173,7 @@ def test_a_site_over_the_memory_budget_is_refused_naming_the_fix():
         config_from_dict(big)
     fix = float(str(e.value).split("use model.candidate_spacing_m: ")[1].split()[0])
     cfg = config_from_dict({**big, "model": {**big["model"], "candidate_spacing_m": fix}})
-    assert ogs.cost(cfg, 79).total_bytes <= 2048 * 2**20
+    assert ogs.cost(cfg, flight_windows(cfg)).total_bytes <= 2048 * 2**20
 
 
 def test_a_site_that_fits_only_coarse_to_fine_loads_but_agent_fly_refuses_it(tmp_path: Path,

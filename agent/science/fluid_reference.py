@@ -104,69 +104,6 @@ def sample_shifted_serial(x, fx, fy, sx, sy, out) -> None:
     sample_shifted(x, fx, fy, sx, sy, out)
 
 
-def score_candidates(M, g, w, floor, rho, eps, a_max, ll, a) -> None:
-    """OGS likelihood of every candidate, vectorised (see fluid_kernels.score_candidates)."""
-    s2 = floor**2 + (rho * np.maximum(g, 0.0)) ** 2
-    ws = (w / s2)[:, None]
-    num = (ws * g[:, None] * M).sum(axis=0)
-    den = (ws * M * M).sum(axis=0)
-    aj = np.where(den > 0, np.maximum(num, 0.0) / np.where(den > 0, den, 1.0), 0.0)
-    aj = np.minimum(aj, a_max)
-    pred = M * aj[None, :]
-    var = floor**2 + (rho**2 + eps**2) * pred * pred
-    ll[:] = -0.5 * (w[:, None] * ((g[:, None] - pred) ** 2 / var + np.log(var))).sum(axis=0)
-    a[:] = aj
-
-
-def score_observations(M, z, n, w, levels, floor, rho, c, sm2, nu, miss, b2, ll) -> None:
-    """Vectorised `fluid_kernels.score_observations` (same model), ll (E, m, L)."""
-    hn = 0.5 * (nu + 1.0)
-    s0 = b2 + floor**2 / (n * c**2)
-    l0 = (-hn * np.log1p(z * z / (nu * s0)) - 0.5 * np.log(s0))[:, None, None]  # (k, 1, 1)
-    raw = M[:, :, None] * levels[None, None, :]  # (k, m, L)
-    keep = raw >= 1e-6 * c * (1.0 - miss)
-    mu = raw / (1.0 - miss)
-    nn = n[:, None, None]
-    r = z[:, None, None] - np.arcsinh(mu / c)
-    with np.errstate(divide="ignore"):
-        lmiss = np.log(miss)
-    for e, v in enumerate(np.atleast_1d(sm2)):
-        s2 = b2 + (v * nn * mu**2 + floor**2 + rho**2 * mu**2) / (nn * (c**2 + mu**2))
-        lh = np.log(1.0 - miss) - hn * np.log1p(r * r / (nu * s2)) - 0.5 * np.log(s2)
-        t = np.logaddexp(lh, lmiss + l0) - l0
-        ll[e] = (w[:, None, None] * np.where(keep, t, 0.0)).sum(axis=0)
-
-
-def detect_probability(M, n, w, rate, floor, rho, c, sm2, miss, b2, k_sigma, out) -> None:
-    """Vectorised `fluid_kernels.detect_probability`."""
-    mu = rate * M / (1.0 - miss)
-    nn = n[:, None]
-    s2 = b2 + (sm2 * nn * mu**2 + floor**2 + rho**2 * mu**2) / (nn * (c**2 + mu**2))
-    zt = np.arcsinh(k_sigma * floor / np.sqrt(n) / c)[:, None]
-    x = (np.arcsinh(mu / c) - zt) / np.sqrt(2.0 * s2)
-    p_miss = miss + (1.0 - miss) * 0.5 * np.vectorize(math.erfc)(x)
-    logs = np.where(M > 0.0, w[:, None] * np.log(np.maximum(p_miss, 1e-300)), 0.0)
-    out[:] = 1.0 - np.exp(logs.sum(axis=0))
-
-
-def expected_gains(pred, sigma, hyp, z, prior, out) -> None:
-    """Expected entropy reduction per point, vectorised over draws and hypotheses, every
-    hypothesis on its own (see fluid_kernels.expected_gains)."""
-    logp = np.log(np.maximum(prior, 1e-300))
-    pos = prior > 0
-    h0 = -float((prior[pos] * logp[pos]).sum())
-    for x in range(pred.shape[0]):
-        y = pred[x, hyp] + sigma[x, hyp] * z  # (s,)
-        r = (y[:, None] - pred[x][None, :]) / sigma[x][None, :]
-        ll = logp[None, :] - 0.5 * r * r - np.log(sigma[x])[None, :]
-        ll -= ll.max(axis=1, keepdims=True)
-        post = np.exp(ll)
-        post /= post.sum(axis=1, keepdims=True)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            hpost = -np.where(post > 0, post * np.log(post), 0.0).sum(axis=1)
-        out[x] = h0 - hpost.mean()
-
-
 def lin_solve(
     b: int, x: np.ndarray, x0: np.ndarray, a: float, c: float, tmp: np.ndarray, n_sweeps: int
 ) -> None:

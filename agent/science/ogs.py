@@ -46,7 +46,7 @@ from statistics import NormalDist
 import numpy as np
 
 from agent.io.config import Config
-from agent.science import fluid_kernels, fluid_reference
+from agent.science import ogs_kernels, ogs_reference
 from agent.science.fluid import FOOTPRINT_TOL, Grid, UniformWindPlume, choose_dt
 
 
@@ -195,7 +195,7 @@ def window_ids(t_s, east_m, north_m, window_s: float, max_move_m: float = 3.0,
     ids = np.empty(len(t), dtype=np.int64)
     wid, t0, e0, n0, tl = start if start is not None else (-1, -np.inf, np.nan, np.nan, -np.inf)
     state = np.array([t0, e0, n0, tl], dtype=float)
-    wid = fluid_kernels.window_ids(t, e, n, float(window_s), float(max_move_m),
+    wid = ogs_kernels.window_ids(t, e, n, float(window_s), float(max_move_m),
                                    float(max_gap_s), int(wid), state, ids)
     return ids, (int(wid), float(state[0]), float(state[1]), float(state[2]),
                  float(state[3]))
@@ -291,7 +291,7 @@ def score(M: np.ndarray, obs: Observations, levels: np.ndarray, *, floor: float,
     v = np.atleast_1d(np.asarray(sm2, dtype=float))
     ll = np.zeros((v.size, M.shape[1], len(levels)))
     if M.shape[0]:
-        k = fluid_kernels if backend == "numba" else fluid_reference
+        k = ogs_kernels if backend == "numba" else ogs_reference
         z = np.arcsinh(np.asarray(obs.g, float) / c)
         k.score_observations(np.ascontiguousarray(M, dtype=float), z,
                              np.asarray(obs.n, float), np.asarray(obs.w, float),
@@ -309,11 +309,22 @@ def detect_probability(M: np.ndarray, obs: Observations, rate: float, *, floor: 
     out = np.zeros(M.shape[1])
     if M.shape[0] == 0:
         return out
-    k = fluid_kernels if backend == "numba" else fluid_reference
+    k = ogs_kernels if backend == "numba" else ogs_reference
     k.detect_probability(np.ascontiguousarray(M, dtype=float), np.asarray(obs.n, float),
                          np.asarray(obs.w, float), float(rate), float(floor), float(rho),
                          float(c), float(sm2), float(miss), float(b2), float(k_sigma), out)
     return out
+
+
+def exclusion_probability(M: np.ndarray, obs: Observations, rate: float, cfg: Config,
+                          backend: str = "numba") -> np.ndarray:
+    """The exclusion map, (m,): P(a source of `rate` at each candidate would have been
+    seen) under the configured noise model. The background error b excuses gas where the
+    model predicts none; in "would this source have been seen" it would only add false
+    alarms (1.4% a window with b 0.25, seen even where the source's plume never reached),
+    so it is left out."""
+    return detect_probability(M, obs, rate, backend=backend,
+                              **dict(noise_model(cfg), b2=0.0))
 
 
 def auto_min_release(cfg: Config, wind_speed_mps: float) -> float:
@@ -628,15 +639,11 @@ class OneShotGridSearch:
         ambient = self.ambient()
         M = self.matrix()
         obs = self.observations(ambient)
-        nm = noise_model(self.cfg)
         ll = self._score(M, obs)
         rate, backend = self.min_release_rate, self.backend
 
         def excl() -> np.ndarray:
-            # the background error b excuses gas where the model predicts none; in "would
-            # this source have been seen" it would only add false alarms (1.4% a window with
-            # b 0.25, seen even where the source's plume never reached), so it is left out
-            return detect_probability(M, obs, rate, backend=backend, **dict(nm, b2=0.0))
+            return exclusion_probability(M, obs, rate, self.cfg, backend)
 
         m = self.cfg.model
         return posterior_from_scores(self.grid, ll, self.levels, ambient, self.n,

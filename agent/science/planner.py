@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.science import planner_kernels, planner_reference
 from agent.science.fluid import kernel_module
 from agent.science.ogs import OneShotGridSearch, Posterior
 
@@ -77,7 +78,7 @@ def expected_gain(pred: np.ndarray, prior: np.ndarray, sigma: np.ndarray,
     hyp = np.minimum(np.searchsorted(cdf, u * cdf[-1]), len(prior) - 1)
     z = rng.standard_normal(n_samples)
     gains = np.empty(pred.shape[0])
-    k = kernel_module(backend)
+    k = kernel_module(backend, planner_kernels, planner_reference)
     k.expected_gains(np.ascontiguousarray(pred, dtype=float),
                      np.ascontiguousarray(sigma, dtype=float), hyp.astype(np.int64), z,
                      np.ascontiguousarray(prior, dtype=float), gains)
