@@ -217,7 +217,7 @@ def cmd_fly(args) -> int:
 
     cfg = _fly_config(args)  # an unsafe config is refused here, before any connection
     from agent.io.config import flight_windows
-    from agent.science.ogs import check_cost
+    from agent.science.cost import check_cost
 
     check_cost(cfg, flight_windows(cfg))  # in flight every candidate is scored: one pass
     url = cfg.link.url if args.url is None else args.url

@@ -11,7 +11,8 @@ import numpy as np
 from agent.io.config import Config
 from agent.io.geo import Origin
 from agent.io.measurements import Measurements
-from agent.science.ogs import Cost, OneShotGridSearch, Posterior, check_cost, window_ids
+from agent.science.cost import Cost, check_cost
+from agent.science.ogs import OneShotGridSearch, Posterior, window_ids
 from agent.science.wind import WindCalibration, WindSeries, hover_wind
 from agent.science.wind_calibration import summary_line
 

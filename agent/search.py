@@ -22,16 +22,13 @@ from agent.io.config import Config
 from agent.io.flightlog import measurements_from_log
 from agent.io.measurements import Measurements
 from agent.science import convergence
+from agent.science.coarse_to_fine import Blocks, coarse_config, posterior_refined, refine_factor
 from agent.science.ogs import (
-    Blocks,
     OneShotGridSearch,
     Posterior,
     SearchGrid,
-    coarse_config,
     exclusion_probability,
     log_marginal,
-    posterior_refined,
-    refine_factor,
 )
 from agent.science.planner import Choice, choose_next
 from agent.science.wind import WindCalibration, WindSeries, WindTracker

@@ -11,14 +11,9 @@ import pytest
 
 from agent.io.config import ConfigError, config_from_dict
 from agent.localize import check_size, localize
-from agent.science.ogs import (
-    Blocks,
-    SearchGrid,
-    cost,
-    posterior_from_scores,
-    posterior_refined,
-    refine_factor,
-)
+from agent.science.coarse_to_fine import Blocks, posterior_refined, refine_factor
+from agent.science.cost import cost
+from agent.science.ogs import SearchGrid, posterior_from_scores
 from sim_harness.bench import paper_scale_config, paper_scale_flight, scaling_config
 
 #: scaling_flight's hidden source, as a fraction of the site side (east, north)

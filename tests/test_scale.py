@@ -17,7 +17,7 @@ from agent.io.config import ConfigError, config_from_dict, flight_windows
 from agent.io.geo import Origin
 from agent.io.measurements import Measurements
 from agent.localize import check_size
-from agent.science import fluid_kernels, fluid_reference, ogs
+from agent.science import cost, fluid_kernels, fluid_reference, ogs
 from agent.science.fluid import FOOTPRINT_TOL, Grid, UniformWindPlume
 from agent.science.ogs import OneShotGridSearch, step_index
 from agent.science.wind import WindSeries
@@ -173,7 +173,7 @@ def test_a_site_over_the_memory_budget_is_refused_naming_the_fix():
         config_from_dict(big)
     fix = float(str(e.value).split("use model.candidate_spacing_m: ")[1].split()[0])
     cfg = config_from_dict({**big, "model": {**big["model"], "candidate_spacing_m": fix}})
-    assert ogs.cost(cfg, flight_windows(cfg)).total_bytes <= 2048 * 2**20
+    assert cost.cost(cfg, flight_windows(cfg)).total_bytes <= 2048 * 2**20
 
 
 def test_a_site_that_fits_only_coarse_to_fine_loads_but_agent_fly_refuses_it(tmp_path: Path,
@@ -185,7 +185,7 @@ def test_a_site_that_fits_only_coarse_to_fine_loads_but_agent_fly_refuses_it(tmp
            "model": {"memory_budget_mb": 2048},
            "fence": {"margin_m": 5}, "flight": {"start_waypoints": [[10, 10]]}}
     cfg = config_from_dict(big)
-    assert ogs.cost(cfg, 79, refine=True).total_bytes <= 2048 * 2**20 < ogs.cost(
+    assert cost.cost(cfg, 79, refine=True).total_bytes <= 2048 * 2**20 < cost.cost(
         cfg, 79).total_bytes
     site = tmp_path / "site.yaml"
     site.write_text(json.dumps(big))

@@ -437,7 +437,7 @@ def validate(cfg: Config) -> Config:
                           "this site; use a larger cell")
     if cfg.model.memory_budget_mb != "auto":
         _auto_or_number(cfg.model.memory_budget_mb, "model.memory_budget_mb", 0.0)
-    from agent.science.ogs import check_cost
+    from agent.science.cost import check_cost
 
     # the least any command needs: offline localization may refine coarse-to-fine;
     # `agent fly` scores every candidate and checks that before connecting (flight_windows)

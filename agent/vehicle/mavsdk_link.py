@@ -48,7 +48,6 @@ from mavsdk.plugins.offboard import (
 )
 from mavsdk.plugins.telemetry import Telemetry
 
-from agent.io.geo import Origin
 from agent.vehicle import modes
 from agent.vehicle.link import (
     Attitude,
@@ -60,7 +59,7 @@ from agent.vehicle.link import (
     Velocity,
 )
 from agent.vehicle.modes import Mode
-from agent.vehicle.px4_offboard import Px4Offboard, Setpoint
+from agent.vehicle.px4_offboard import Px4Offboard, Setpoint, setpoint_local_ned
 
 log = logging.getLogger(__name__)
 _mavsdk_log = logging.getLogger("mavsdk")
@@ -656,18 +655,9 @@ class MavsdkLink:
             raise LinkError(f"setpoint: {e}") from e
 
     def _to_local_ned(self, sp: Setpoint) -> tuple[float, float, float] | None:
-        """The setpoint in PX4's local NED frame (north, east, down m), placed relative to the
-        vehicle: its global fix, and its local position carried to the fix's time by its
-        velocity (the two messages are not sent together). None without both."""
         with self._lock:
             p, loc = self._position, self._local_ned
-        if p is None or loc is None or abs(p.t_s - loc[0]) > 1.0:
-            return None
-        t, n, e, d, vn, ve, vd = loc
-        dt = p.t_s - t
-        de, dn = Origin(p.lat_deg, p.lon_deg).to_local(sp.lat_deg, sp.lon_deg)
-        return (n + vn * dt + float(dn), e + ve * dt + float(de),
-                d + vd * dt - (sp.abs_alt_m - p.abs_alt_m))
+        return setpoint_local_ned(sp, p, loc)
 
     async def _start_offboard(self) -> None:
         """MAVSDK Offboard.start (DO_SET_MODE OFFBOARD); LinkError unless accepted."""

@@ -26,7 +26,7 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 
 from agent.io.geo import Origin
-from agent.vehicle.link import LinkError, VehicleState
+from agent.vehicle.link import LinkError, Position, VehicleState
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +53,21 @@ class Setpoint:
     yaw_deg: float
     north_mps2: float = 0.0
     east_mps2: float = 0.0
+
+
+def setpoint_local_ned(sp: Setpoint, fix: Position | None,
+                       local: tuple[float, ...] | None) -> tuple[float, float, float] | None:
+    """`sp` in PX4's local NED frame (north, east, down m), placed relative to the vehicle:
+    its global `fix`, and its `local` position (t_s, n, e, d, vn, ve, vd: LOCAL_POSITION_NED)
+    carried to the fix's time by its velocity (the two messages are not sent together). None
+    without both or when they are over 1 s apart."""
+    if fix is None or local is None or abs(fix.t_s - local[0]) > 1.0:
+        return None
+    t, n, e, d, vn, ve, vd = local
+    dt = fix.t_s - t
+    de, dn = Origin(fix.lat_deg, fix.lon_deg).to_local(sp.lat_deg, sp.lon_deg)
+    return (n + vn * dt + float(dn), e + ve * dt + float(de),
+            d + vd * dt - (sp.abs_alt_m - fix.abs_alt_m))
 
 
 def carrot_step(carrot: tuple[float, float], v_mps: float, end: tuple[float, float],

@@ -1,0 +1,181 @@
+"""Coarse-to-fine candidates for large sites (offline): score the centres of f x f blocks
+of fine candidates on a coarser simulation, then the fine candidates only in the blocks that
+hold the coarse posterior (`agent.search.estimate` runs the two passes). Units: m."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.io.config import Config
+from agent.science.ogs import (
+    Posterior,
+    SearchGrid,
+    _logmeanexp,
+    credible_mask,
+    log_marginal,
+    weighted_quantiles,
+)
+
+#: Coarse-to-fine (offline, `agent.search.estimate(refine=True)`): the coarse posterior's
+#: smallest set of blocks holding this much mass is refined, dilated by REFINE_DILATE blocks.
+REFINE_MASS = 0.999
+REFINE_DILATE = 2
+
+
+def refine_factor(cfg: Config) -> int:
+    """Fine candidates per coarse block side for an offline run, 0 for none: with
+    model.coarse_to_fine 'auto' and more candidates than model.coarse_to_fine_candidates,
+    the smallest integer f whose f x f blocks number at most that many."""
+    m = cfg.model
+    sg = SearchGrid.over(cfg.east_range, cfg.north_range, m.candidate_spacing_m)
+    n = sg.east.size * sg.north.size
+    if m.coarse_to_fine != "auto" or n <= m.coarse_to_fine_candidates:
+        return 0
+    f = max(2, math.ceil(math.sqrt(n / m.coarse_to_fine_candidates)))
+    while math.ceil(sg.east.size / f) * math.ceil(sg.north.size / f) > \
+            m.coarse_to_fine_candidates:
+        f += 1
+    return f
+
+
+def coarse_config(cfg: Config, factor: int) -> Config:
+    """The coarse pass's config: simulation cells s = floor(block spacing / cell) times
+    larger (at least 1) and a numeric dt s times longer (same Courant number; explicit
+    diffusion only gets more stable), so pass 1 costs ~1/s^3 of pass 2's simulation. Its
+    plume is smoother than the fine one (a coarser grid diffuses more): a wider coarse
+    posterior, so a wider refined region, not a missed one."""
+    import dataclasses
+
+    m = cfg.model
+    s = max(1, int(math.floor(factor * m.candidate_spacing_m / m.cell_m + 1e-9)))
+    if s == 1:
+        return cfg
+    dt = m.dt_s if m.dt_s == "auto" else min(float(m.dt_s) * s, 1.0)
+    return dataclasses.replace(cfg, model=dataclasses.replace(m, cell_m=m.cell_m * s,
+                                                              dt_s=dt))
+
+
+@dataclass(frozen=True)
+class Blocks:
+    """The fine candidate grid cut into f x f blocks (the last row / column of blocks may be
+    narrower): the coarse candidates are the blocks' centroids (local east/north m).
+    parent (n_fine,): block index of each fine candidate (flattened row-major, like the grid);
+    count (n_blocks,): fine candidates per block; shape: (blocks north, blocks east)."""
+
+    grid: SearchGrid
+    factor: int
+    parent: np.ndarray
+    east: np.ndarray
+    north: np.ndarray
+    count: np.ndarray
+    shape: tuple[int, int]
+
+    @classmethod
+    def of(cls, grid: SearchGrid, factor: int) -> Blocks:
+        f = int(factor)
+        nn, ne = grid.shape
+        bn, be = -(-nn // f), -(-ne // f)
+
+        def centroids(c, nb):
+            lab = np.arange(c.size) // f
+            return np.bincount(lab, weights=c, minlength=nb) / np.bincount(lab, minlength=nb)
+
+        ce, cn = centroids(grid.east, be), centroids(grid.north, bn)
+        parent = ((np.arange(nn) // f)[:, None] * be + (np.arange(ne) // f)[None, :]).ravel()
+        ee, bb = np.meshgrid(ce, cn)
+        return cls(grid, f, parent, ee.ravel(), bb.ravel(),
+                   np.bincount(parent, minlength=bn * be).astype(float), (bn, be))
+
+    @property
+    def spacing_m(self) -> float:
+        return self.factor * self.grid.spacing_m
+
+    def region(self, ll_blocks: np.ndarray, mass: float = REFINE_MASS,
+               dilate: int = REFINE_DILATE, max_fine: int | None = None
+               ) -> tuple[np.ndarray, float, bool]:
+        """The blocks to refine, from the coarse log-likelihoods ll_blocks (n_blocks,) (a
+        uniform prior over the fine candidates: a block weighs its count): the smallest set
+        holding `mass` of the coarse posterior, dilated by `dilate` blocks. Over `max_fine`
+        fine candidates, the most probable blocks that fit instead (truncated). Returns
+        (mask (n_blocks,) bool, coarse mass inside, truncated)."""
+        w = self.count * np.exp(ll_blocks - ll_blocks.max())
+        w = w / w.sum()
+        core = credible_mask(w, mass).reshape(self.shape)
+        d = int(dilate)
+        grown = core.copy()
+        bn, be = self.shape
+        for dn in range(-d, d + 1):
+            for de in range(-d, d + 1):
+                src = core[max(0, -dn):bn - max(0, dn), max(0, -de):be - max(0, de)]
+                grown[max(0, dn):bn - max(0, -dn), max(0, de):be - max(0, -de)] |= src
+        mask = grown.ravel()
+        truncated = max_fine is not None and self.count[mask].sum() > max_fine
+        if truncated:
+            order = np.argsort(w)[::-1]
+            keep = order[:max(1, int(np.searchsorted(np.cumsum(self.count[order]), max_fine,
+                                                     side="right")))]
+            mask = np.zeros(w.size, dtype=bool)
+            mask[keep] = True
+        return mask, float(w[mask].sum()), bool(truncated)
+
+
+def posterior_refined(blocks: Blocks, refined: np.ndarray, ll_fine: np.ndarray,
+                      ll_coarse: np.ndarray, levels: np.ndarray, ambient: float, n: int, *,
+                      prior_leak: float = 0.5, detect_p: float = 0.95, min_readings: int = 1,
+                      exclusion: Callable[[], np.ndarray] | None = None,
+                      n_observations: int = 0, extra: dict | None = None) -> Posterior:
+    """The coarse-to-fine answer on the full fine grid: each fine candidate of the refined
+    blocks (flat indices `refined` (r,), scores ll_fine (r, L)) has its own score, every
+    other one its block's coarse score ll_coarse (n_blocks, L) held over the block
+    (piecewise constant, so the mass outside the refined region stays what the coarse pass
+    gave it, and p_leak and the credible regions are over the whole site). The same
+    summaries as `posterior_from_scores` with a uniform prior over the fine candidates,
+    computed without a (fine candidates x levels) array."""
+    grid = blocks.grid
+    shape = grid.shape
+    llc, llf = log_marginal(ll_coarse), log_marginal(ll_fine)
+    ll = llc[blocks.parent]
+    ll[refined] = llf
+    log_bf = _logmeanexp(ll)
+    logit = log_bf + math.log(prior_leak / (1.0 - prior_leak))
+    p_leak = float(1.0 / (1.0 + math.exp(-logit))) if logit > -700 else 0.0
+    mx = ll.max()
+    post = np.exp(ll - mx)
+    post /= post.sum()
+    loglev = np.log(levels)
+
+    def geo(ll_ja):
+        joint = np.exp(ll_ja - ll_ja.max(axis=1, keepdims=True))
+        return np.exp((joint @ loglev) / joint.sum(axis=1))
+
+    a_geo = geo(ll_coarse)[blocks.parent]
+    a_geo[refined] = geo(ll_fine)
+    outside = blocks.count.copy()
+    np.subtract.at(outside, blocks.parent[refined], 1.0)  # fine candidates not refined
+    wa = (np.exp(ll_fine - mx).sum(axis=0)
+          + (outside[:, None] * np.exp(ll_coarse - mx)).sum(axis=0))
+    q05, q50, q95 = (float(np.exp(v)) for v in weighted_quantiles(
+        loglev, wa / wa.sum(), (0.05, 0.5, 0.95)))
+    post2 = post.reshape(shape)
+    jn, ie = np.unravel_index(int(np.argmax(post2)), shape)
+    area = grid.cell_area_m2
+    enough = n >= min_readings
+    detected = bool(enough and p_leak >= detect_p)
+    status = ("too_little_data" if not enough else
+              "leak_detected" if detected else "no_leak_detected")
+    pe, pn = post2.sum(axis=0), post2.sum(axis=1)
+    return Posterior(
+        grid=grid, posterior=post2, log_likelihood=ll.reshape(shape),
+        release_scale=a_geo.reshape(shape),
+        map_east_m=float(grid.east[ie]), map_north_m=float(grid.north[jn]),
+        mean_east_m=float(pe @ grid.east), mean_north_m=float(pn @ grid.north),
+        area50_m2=float(credible_mask(post2, 0.5).sum() * area),
+        area95_m2=float(credible_mask(post2, 0.95).sum() * area),
+        release_rate=q50, release_rate_90=(q05, q95), ambient=ambient, n_readings=n,
+        p_leak=p_leak, detected=detected, status=status, min_release_rate=float(levels[0]),
+        exclusion_fn=exclusion, n_observations=n_observations,
+        log_bayes_factor=float(log_bf), detect_p=detect_p, extra=dict(extra or {}))
