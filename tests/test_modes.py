@@ -71,3 +71,19 @@ def test_end_action_mode_follows_the_search_mode():
     assert own.check("OFFBOARD", 30.5) is None  # lag
     assert own.check("AUTO.LAND", 31.0) is None
     assert own.check("AUTO.LOITER", 31.5) is not None  # a pilot's Hold after our land
+
+
+def test_old_mode_past_the_lag_is_refused_only_after_heartbeats_show_it():
+    """A busy machine delays the link: 3 s of vehicle time passed but only one heartbeat
+    arrived since the ack (it may predate the change), so the old mode is still accepted;
+    the second heartbeat that still shows it is a refusal (or someone else's mode)."""
+    own = ModeOwnership(lag_s=3.0)
+    own.commanded(frozenset({"GUIDED"}), 10.0, current="STABILIZE", heartbeats=40)
+    assert own.check("STABILIZE", 13.5, heartbeats=41) is None
+    assert "stayed in STABILIZE" in own.check("STABILIZE", 13.6, heartbeats=42)
+    # within the lag, heartbeats alone do not decide: the old mode is accepted
+    own.commanded(frozenset({"GUIDED"}), 20.0, current="STABILIZE", heartbeats=50)
+    own.before = frozenset({"STABILIZE"})
+    assert own.check("STABILIZE", 21.0, heartbeats=55) is None
+    # a mode the agent never had is the pilot's at once, heartbeats or not
+    assert own.check("LOITER", 21.0, heartbeats=50) is not None

@@ -152,7 +152,7 @@ class Cockpit:
         st, now, mode = snap.state, snap.t_s, snap.mode
         if not st.connected:
             raise LinkDown()
-        why = self.owner.check(mode, now) if self.in_charge else None
+        why = self.owner.check(mode, now, st.heartbeats) if self.in_charge else None
         if why is not None:
             self.log.append("event", now, kind="pilot_override", mode=mode,
                             mavsdk_mode=st.flight_mode, own=sorted(self.owner.own))
@@ -198,7 +198,7 @@ class Cockpit:
                 await make()
                 snap = self.snapshot()
                 self.owner.commanded(self.expect(COMMAND_MODES[kind]), snap.t_s,
-                                     current=snap.mode)
+                                     current=snap.mode, heartbeats=snap.state.heartbeats)
                 return
             except LinkError as e:
                 err = e

@@ -76,6 +76,7 @@ class VehicleState:
     velocity: Velocity | None
     time_s: float | None  # latest vehicle clock seen
     mode: Mode | None = None  # the autopilot HEARTBEAT's own mode (ownership is decided on it)
+    heartbeats: int | None = None  # autopilot HEARTBEATs received so far (None: not counted)
 
 
 class VehicleLink(Protocol):

@@ -163,6 +163,7 @@ class MavsdkLink:
         self._vel_from_local = False
         self._vel_hist: deque[Velocity] = deque(maxlen=4096)
         # latest LOCAL_POSITION_NED: (t_s, north_m, east_m, down_m, vn, ve, vd m/s)
+        self._heartbeats = 0
         self._local_ned: tuple[float, float, float, float, float, float, float] | None = None
         self._gas: deque[GasReading] = deque(maxlen=buffer_len)
         self._att: deque[Attitude] = deque(maxlen=buffer_len)
@@ -381,6 +382,7 @@ class MavsdkLink:
             if m != self._mode:
                 log.info("flight mode %s", m.name)
             self._mode = m
+            self._heartbeats += 1
 
     def _on_attitude(self, f: dict[str, Any]) -> None:
         a = Attitude(f["time_boot_ms"] / 1000.0, f["roll"], f["pitch"], f["yaw"])
@@ -490,6 +492,7 @@ class MavsdkLink:
                 velocity=self._velocity,
                 time_s=self._time_s,
                 mode=self._mode,
+                heartbeats=self._heartbeats,
             )
 
     def home_from_autopilot(self) -> bool:
