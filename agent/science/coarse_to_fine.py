@@ -14,8 +14,9 @@ from agent.io.config import Config
 from agent.science.ogs import (
     Posterior,
     SearchGrid,
-    _logmeanexp,
+    assemble_posterior,
     credible_mask,
+    leak_probability,
     log_marginal,
     weighted_quantiles,
 )
@@ -136,13 +137,10 @@ def posterior_refined(blocks: Blocks, refined: np.ndarray, ll_fine: np.ndarray,
     summaries as `posterior_from_scores` with a uniform prior over the fine candidates,
     computed without a (fine candidates x levels) array."""
     grid = blocks.grid
-    shape = grid.shape
     llc, llf = log_marginal(ll_coarse), log_marginal(ll_fine)
     ll = llc[blocks.parent]
     ll[refined] = llf
-    log_bf = _logmeanexp(ll)
-    logit = log_bf + math.log(prior_leak / (1.0 - prior_leak))
-    p_leak = float(1.0 / (1.0 + math.exp(-logit))) if logit > -700 else 0.0
+    p_leak, log_bf = leak_probability(ll, prior_leak)
     mx = ll.max()
     post = np.exp(ll - mx)
     post /= post.sum()
@@ -158,24 +156,10 @@ def posterior_refined(blocks: Blocks, refined: np.ndarray, ll_fine: np.ndarray,
     np.subtract.at(outside, blocks.parent[refined], 1.0)  # fine candidates not refined
     wa = (np.exp(ll_fine - mx).sum(axis=0)
           + (outside[:, None] * np.exp(ll_coarse - mx)).sum(axis=0))
-    q05, q50, q95 = (float(np.exp(v)) for v in weighted_quantiles(
-        loglev, wa / wa.sum(), (0.05, 0.5, 0.95)))
-    post2 = post.reshape(shape)
-    jn, ie = np.unravel_index(int(np.argmax(post2)), shape)
-    area = grid.cell_area_m2
-    enough = n >= min_readings
-    detected = bool(enough and p_leak >= detect_p)
-    status = ("too_little_data" if not enough else
-              "leak_detected" if detected else "no_leak_detected")
-    pe, pn = post2.sum(axis=0), post2.sum(axis=1)
-    return Posterior(
-        grid=grid, posterior=post2, log_likelihood=ll.reshape(shape),
-        release_scale=a_geo.reshape(shape),
-        map_east_m=float(grid.east[ie]), map_north_m=float(grid.north[jn]),
-        mean_east_m=float(pe @ grid.east), mean_north_m=float(pn @ grid.north),
-        area50_m2=float(credible_mask(post2, 0.5).sum() * area),
-        area95_m2=float(credible_mask(post2, 0.95).sum() * area),
-        release_rate=q50, release_rate_90=(q05, q95), ambient=ambient, n_readings=n,
-        p_leak=p_leak, detected=detected, status=status, min_release_rate=float(levels[0]),
-        exclusion_fn=exclusion, n_observations=n_observations,
-        log_bayes_factor=float(log_bf), detect_p=detect_p, extra=dict(extra or {}))
+    q = tuple(float(np.exp(v)) for v in weighted_quantiles(loglev, wa / wa.sum(),
+                                                           (0.05, 0.5, 0.95)))
+    return assemble_posterior(grid, post, ll, a_geo, q, ambient=ambient, n=n, p_leak=p_leak,
+                              log_bf=log_bf, min_release_rate=float(levels[0]),
+                              detect_p=detect_p, min_readings=min_readings,
+                              exclusion=exclusion, n_observations=n_observations,
+                              extra=extra)

@@ -360,6 +360,45 @@ def log_marginal(ll_ja: np.ndarray) -> np.ndarray:
     return _logmeanexp(ll_ja, axis=1)
 
 
+def leak_probability(ll: np.ndarray, prior_leak: float) -> tuple[float, float]:
+    """(p_leak, log Bayes factor) of a source among the candidates (log-likelihood ratios
+    ll (m,) against no source, uniform prior) with prior P(leak) `prior_leak`."""
+    log_bf = _logmeanexp(ll)
+    logit = log_bf + math.log(prior_leak / (1.0 - prior_leak))
+    return (float(1.0 / (1.0 + math.exp(-logit))) if logit > -700 else 0.0), float(log_bf)
+
+
+def assemble_posterior(grid: SearchGrid, post: np.ndarray, ll: np.ndarray,
+                       release_scale: np.ndarray, release_q: tuple, *, ambient: float,
+                       n: int, p_leak: float, log_bf: float, min_release_rate: float,
+                       detect_p: float, min_readings: int,
+                       exclusion: Callable[[], np.ndarray] | None, n_observations: int,
+                       extra: dict | None = None) -> Posterior:
+    """The Posterior's summaries from the normalised posterior and the per-candidate
+    log-likelihood and release scale (all (m,)), release quantiles (q05, q50, q95)."""
+    shape = grid.shape
+    post2 = post.reshape(shape)
+    jn, ie = np.unravel_index(int(np.argmax(post2)), shape)
+    area = grid.cell_area_m2
+    enough = n >= min_readings
+    detected = bool(enough and p_leak >= detect_p)
+    status = ("too_little_data" if not enough else
+              "leak_detected" if detected else "no_leak_detected")
+    pe, pn = post2.sum(axis=0), post2.sum(axis=1)
+    q05, q50, q95 = release_q
+    return Posterior(
+        grid=grid, posterior=post2, log_likelihood=ll.reshape(shape),
+        release_scale=release_scale.reshape(shape),
+        map_east_m=float(grid.east[ie]), map_north_m=float(grid.north[jn]),
+        mean_east_m=float(pe @ grid.east), mean_north_m=float(pn @ grid.north),
+        area50_m2=float(credible_mask(post2, 0.5).sum() * area),
+        area95_m2=float(credible_mask(post2, 0.95).sum() * area),
+        release_rate=q50, release_rate_90=(q05, q95), ambient=ambient, n_readings=n,
+        p_leak=p_leak, detected=detected, status=status, min_release_rate=min_release_rate,
+        exclusion_fn=exclusion, n_observations=n_observations, log_bayes_factor=log_bf,
+        detect_p=detect_p, extra=dict(extra or {}))
+
+
 def posterior_from_scores(grid: SearchGrid, ll_ja: np.ndarray, levels: np.ndarray,
                           ambient: float, n: int, *, prior_leak: float = 0.5,
                           detect_p: float = 0.95, min_readings: int = 1,
@@ -367,38 +406,20 @@ def posterior_from_scores(grid: SearchGrid, ll_ja: np.ndarray, levels: np.ndarra
                           n_observations: int = 0) -> Posterior:
     """Summarise the log-likelihood ratios ll_ja (m, L) (candidate x release level, against
     no source): uniform prior over candidates, log-uniform over the levels."""
-    shape = grid.shape
     ll = log_marginal(ll_ja)
-    log_bf = _logmeanexp(ll)
-    logit = log_bf + math.log(prior_leak / (1.0 - prior_leak))
-    p_leak = float(1.0 / (1.0 + math.exp(-logit))) if logit > -700 else 0.0
+    p_leak, log_bf = leak_probability(ll, prior_leak)
     post = np.exp(ll - ll.max())
     post /= post.sum()
     joint = np.exp(ll_ja - ll.max())
     cond = joint / joint.sum(axis=1, keepdims=True)  # P(level | candidate)
     a_geo = np.exp(cond @ np.log(levels))
     wa = (joint / joint.sum()).sum(axis=0)  # marginal over the levels
-    q05, q50, q95 = (float(np.exp(v)) for v in weighted_quantiles(
-        np.log(levels), wa, (0.05, 0.5, 0.95)))
-    post2 = post.reshape(shape)
-    ee, nn = np.meshgrid(grid.east, grid.north)
-    jn, ie = np.unravel_index(int(np.argmax(post2)), shape)
-    area = grid.cell_area_m2
-    enough = n >= min_readings
-    detected = bool(enough and p_leak >= detect_p)
-    status = ("too_little_data" if not enough else
-              "leak_detected" if detected else "no_leak_detected")
-    return Posterior(
-        grid=grid, posterior=post2, log_likelihood=ll.reshape(shape),
-        release_scale=a_geo.reshape(shape),
-        map_east_m=float(grid.east[ie]), map_north_m=float(grid.north[jn]),
-        mean_east_m=float((post2 * ee).sum()), mean_north_m=float((post2 * nn).sum()),
-        area50_m2=float(credible_mask(post2, 0.5).sum() * area),
-        area95_m2=float(credible_mask(post2, 0.95).sum() * area),
-        release_rate=q50, release_rate_90=(q05, q95), ambient=ambient, n_readings=n,
-        p_leak=p_leak, detected=detected, status=status, min_release_rate=float(levels[0]),
-        exclusion_fn=exclusion,
-        n_observations=n_observations, log_bayes_factor=float(log_bf), detect_p=detect_p)
+    q = tuple(float(np.exp(v)) for v in weighted_quantiles(np.log(levels), wa,
+                                                           (0.05, 0.5, 0.95)))
+    return assemble_posterior(grid, post, ll, a_geo, q, ambient=ambient, n=n, p_leak=p_leak,
+                              log_bf=log_bf, min_release_rate=float(levels[0]),
+                              detect_p=detect_p, min_readings=min_readings,
+                              exclusion=exclusion, n_observations=n_observations)
 
 
 def model_grid(cfg: Config, extra_margin_m: float | None = None) -> Grid:
