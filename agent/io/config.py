@@ -101,6 +101,27 @@ class ModelCfg:
                                 hi=10.0)
     model_error_levels: int = _f(3, "discrepancy scales averaged (1: model_error only)",
                                  lo=1, hi=9)
+    sharp_prior: float = _f(0.5, "prior probability of the sharp error regime: the "
+                            "likelihood is averaged over two regimes, the robust one "
+                            "(model_error .. model_error_max, miss_probability, tail_dof) "
+                            "and a sharp one (sharp_model_error .. sharp_model_error_max, "
+                            "sharp_miss_probability, sharp_tail_dof), so a flight the model "
+                            "explains closely gets tight regions and one it does not gets "
+                            "robust ones (0: the robust regime only)", lo=0.0, hi=1.0)
+    sharp_model_error: float = _f(0.15, "smallest model discrepancy of the sharp regime "
+                                  "(asinh scale)", lo=0.0, hi=10.0)
+    sharp_model_error_max: float = _f(0.6, "largest model discrepancy of the sharp regime, "
+                                      "averaged over model_error_levels scales", lo=0.0,
+                                      hi=10.0)
+    sharp_miss_probability: float = _f(0.05, "miss_probability of the sharp regime", lo=0.0,
+                                       hi=0.95)
+    sharp_tail_dof: float = _f(10.0, "tail_dof of the sharp regime", lo=0.5, hi=1e6)
+    fluctuation_max: float = _f(1.0, "fluctuation intensity the error models are built "
+                                "for: where the plume was seen (windows 2 sensor floors "
+                                "above ambient), the median std/mean of its readings less "
+                                "the sensor noise; above it (an intermittent plume) the "
+                                "sharp regime is left out and each window weighs "
+                                "(fluctuation_max / intensity)^2", lo=0.0, lo_open=True)
     tail_dof: float = _f(3.0, "degrees of freedom of the Student-t model error (heavy "
                          "tails: a missed or unexpected plume is not impossible)", lo=0.5,
                          hi=1e6)

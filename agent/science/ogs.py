@@ -40,7 +40,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from statistics import NormalDist
 
 import numpy as np
@@ -204,7 +204,8 @@ def window_ids(t_s, east_m, north_m, window_s: float, max_move_m: float = 3.0,
 @dataclass(frozen=True)
 class Observations:
     """Readings pooled per window: mean excess g (k,), readings n (k,), weights w (k,),
-    mean position east/north (k,) m, duration (k,) s."""
+    mean position east/north (k,) m, duration (k,) s, standard deviation of the readings
+    sd (k,) (None: not known)."""
 
     g: np.ndarray
     n: np.ndarray
@@ -212,6 +213,21 @@ class Observations:
     east: np.ndarray
     north: np.ndarray
     duration_s: np.ndarray
+    sd: np.ndarray | None = None
+
+    def fluctuation_intensity(self, floor: float, rho: float) -> float:
+        """The plume's fluctuation intensity where it was seen: the median, over windows
+        of at least 2 sensor floors mean excess, of the readings' standard deviation less
+        the sensor's noise (floor, fraction rho), over their mean. NaN without such
+        windows or without sd."""
+        if self.sd is None:
+            return math.nan
+        g = np.asarray(self.g, float)
+        seen = g >= 2.0 * floor
+        if not seen.any():
+            return math.nan
+        var = self.sd[seen] ** 2 - floor**2 - (rho * g[seen]) ** 2
+        return float(np.median(np.sqrt(np.maximum(var, 0.0)) / g[seen]))
 
     @classmethod
     def pool(cls, ids: np.ndarray, t_s, east_m, north_m, excess, correlation_s: float,
@@ -232,7 +248,9 @@ class Observations:
                    float(np.median(np.diff(t))) if len(t) > 1 else 1.0)
         dur = t_hi - t_lo + dt_read
         w = np.minimum(1.0, dur / correlation_s) if correlation_s > 0 else np.ones(k)
-        return cls(mean(excess), cnt, w, mean(east_m), mean(north_m), dur)
+        g = mean(excess)
+        sd = np.sqrt(np.maximum(mean(np.square(excess)) - g * g, 0.0))
+        return cls(g, cnt, w, mean(east_m), mean(north_m), dur, sd)
 
 
 def direction_nodes(sd_deg: float, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -246,7 +264,8 @@ def direction_nodes(sd_deg: float, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def noise_model(cfg: Config) -> dict:
-    """The likelihood's constants from the config (see the module docstring)."""
+    """The likelihood's constants from the config (the robust regime; see the module
+    docstring)."""
     floor = float(cfg.sensor.noise_floor)
     return {"floor": floor, "rho": float(cfg.sensor.noise_fraction), "c": floor,
             "sm2": float(cfg.model.model_error) ** 2, "nu": float(cfg.model.tail_dof),
@@ -254,27 +273,91 @@ def noise_model(cfg: Config) -> dict:
             "b2": float(cfg.model.background_error) ** 2}
 
 
+def _scales(lo: float, hi: float, n: int) -> np.ndarray:
+    if n <= 1 or hi <= lo:
+        return np.array([float(lo)])
+    return np.geomspace(max(lo, 1e-3), hi, n)
+
+
 def error_levels(cfg: Config) -> np.ndarray:
-    """The model-discrepancy scales marginalised over (asinh units), geometric from
+    """The model-discrepancy scales of the robust regime (asinh units), geometric from
     model.model_error to model.model_error_max."""
     m = cfg.model
-    if m.model_error_levels <= 1 or m.model_error_max <= m.model_error:
-        return np.array([float(m.model_error)])
-    return np.geomspace(max(m.model_error, 1e-3), m.model_error_max, m.model_error_levels)
+    return _scales(m.model_error, m.model_error_max, m.model_error_levels)
+
+
+@dataclass(frozen=True)
+class ErrorRegime:
+    """One error model of the likelihood: its prior weight, discrepancy variances sm2 (E,)
+    (averaged with equal weights), miss probability and Student-t dof."""
+
+    prior: float
+    sm2: np.ndarray
+    miss: float
+    nu: float
+
+
+def error_regimes(cfg: Config, intermittent: bool = False) -> list[ErrorRegime]:
+    """The regimes the likelihood averages over: the robust one and, with prior
+    model.sharp_prior > 0 and a plume that is not `intermittent`, the sharp one."""
+    m = cfg.model
+    robust = ErrorRegime(1.0 - m.sharp_prior, error_levels(cfg) ** 2,
+                         float(m.miss_probability), float(m.tail_dof))
+    if m.sharp_prior <= 0.0 or intermittent:
+        return [replace(robust, prior=1.0)]
+    sharp = ErrorRegime(float(m.sharp_prior), _scales(
+        m.sharp_model_error, m.sharp_model_error_max, m.model_error_levels) ** 2,
+        float(m.sharp_miss_probability), float(m.sharp_tail_dof))
+    return [r for r in (robust, sharp) if r.prior > 0.0]
+
+
+def for_intermittency(obs: Observations, cfg: Config) -> tuple[Observations, bool]:
+    """(observations, intermittent): where the plume's readings fluctuate more than
+    model.fluctuation_max times their mean (`Observations.fluctuation_intensity` i), the
+    error models' window means are i / fluctuation_max times as uncertain as they assume,
+    so each window weighs (fluctuation_max / i)^2 (and the sharp regime is left out)."""
+    i = obs.fluctuation_intensity(cfg.sensor.noise_floor, cfg.sensor.noise_fraction)
+    ref = cfg.model.fluctuation_max
+    if not i > ref:  # NaN (no plume seen) included
+        return obs, False
+    return replace(obs, w=np.asarray(obs.w, float) * (ref / i) ** 2), True
+
+
+def log_no_source(obs: Observations, *, floor: float, c: float, b2: float, nu: float
+                  ) -> float:
+    """log p(observations | no source) under a regime of `nu` dof, with the Student-t's
+    normalising constant (the scores leave it out: it cancels within a regime)."""
+    z = np.arcsinh(np.asarray(obs.g, float) / c)
+    s0 = b2 + floor**2 / (np.asarray(obs.n, float) * c**2)
+    l0 = -0.5 * (nu + 1.0) * np.log1p(z * z / (nu * s0)) - 0.5 * np.log(s0)
+    const = (math.lgamma(0.5 * (nu + 1.0)) - math.lgamma(0.5 * nu)
+             - 0.5 * math.log(nu * math.pi))
+    return float(np.sum(np.asarray(obs.w, float) * (l0 + const)))
 
 
 def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, cfg: Config,
                    backend: str = "numba") -> np.ndarray:
-    """`score` averaged (in likelihood) over the model-error scales of `error_levels`
-    (uniform prior): (m, L) log-likelihood ratios against no source, whose background term
-    does not depend on the scale, so the ratios average directly."""
+    """`score` averaged in likelihood over the error regimes of `error_regimes` and each
+    regime's discrepancy scales, the windows weighed `for_intermittency`: (m, L)
+    log-likelihood ratios against no source, itself averaged over the regimes. A regime's
+    ratios are relative to its own no-source likelihood, so they are mixed as absolute
+    likelihoods:
+    log sum_r pi_r exp(ll_r + H_r) - log sum_r pi_r exp(H_r), H_r = log p(obs | H0, r)."""
     nm = noise_model(cfg)
-    nm["sm2"] = error_levels(cfg) ** 2
-    stack = score(M, obs, levels, backend=backend, **nm)
-    if len(stack) == 1:
-        return stack[0]
-    mx = stack.max(axis=0)
-    return mx + np.log(np.mean(np.exp(stack - mx), axis=0))
+    obs, intermittent = for_intermittency(obs, cfg)
+    parts, h0 = [], []
+    for r in error_regimes(cfg, intermittent):
+        stack = score(M, obs, levels, backend=backend, **dict(nm, sm2=r.sm2, miss=r.miss,
+                                                              nu=r.nu))
+        parts.append(math.log(r.prior) + _logmeanexp(stack, axis=0))
+        h0.append(math.log(r.prior) + log_no_source(obs, floor=nm["floor"], c=nm["c"],
+                                                    b2=nm["b2"], nu=r.nu))
+    if len(parts) == 1:
+        return parts[0]
+    h = np.array(h0)
+    hmax = float(h.max())
+    num = np.logaddexp.reduce(np.stack(parts) + (h - hmax)[:, None, None], axis=0)
+    return num - float(np.log(np.exp(h - hmax).sum()))
 
 
 def release_levels(lo: float, hi: float, n: int) -> np.ndarray:
