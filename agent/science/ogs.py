@@ -349,12 +349,12 @@ def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, cfg: Co
     for r in error_regimes(cfg, intermittent):
         stack = score(M, obs, levels, backend=backend, **dict(nm, sm2=r.sm2, miss=r.miss,
                                                               nu=r.nu))
-        parts.append(math.log(r.prior) + _logmeanexp(stack, axis=0))
+        parts.append(_logmeanexp(stack, axis=0))
         h0.append(math.log(r.prior) + log_no_source(obs, floor=nm["floor"], c=nm["c"],
                                                     b2=nm["b2"], nu=r.nu))
     if len(parts) == 1:
         return parts[0]
-    h = np.array(h0)
+    h = np.array(h0)  # log pi_r + H_r
     hmax = float(h.max())
     num = np.logaddexp.reduce(np.stack(parts) + (h - hmax)[:, None, None], axis=0)
     return num - float(np.log(np.exp(h - hmax).sum()))
