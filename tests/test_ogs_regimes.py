@@ -197,3 +197,27 @@ def test_pooled_windows_carry_the_readings_spread():
     t = np.arange(ids.size, dtype=float)
     obs = Observations.pool(ids, t, np.zeros(ids.size), np.zeros(ids.size), x, 15.0)
     np.testing.assert_allclose(obs.sd, [np.std(x[ids == k]) for k in range(3)], rtol=1e-9)
+
+
+def test_an_intermittent_plume_is_no_less_a_leak():
+    """The window weights of an intermittent plume widen where the leak is, not whether
+    there is one: p_leak comes from the unweighed scores, the location from the weighed."""
+    rng = np.random.default_rng(8)
+    cfg = _cfg(fluctuation_max=1.0)
+    grid = SearchGrid.over((0, 40), (0, 2), 1.0)
+    dx = np.linspace(2, 38, 12)[:, None] - grid.east[None, :]
+    M = np.hstack([np.where(dx > 0, np.exp(-0.5 * (dx / ln) ** 2) * 0.02, 0.0)
+                   for ln in (6.0, 3.0)])
+    levels = release_levels(200.0, 2000.0, 6)
+    g = 600.0 * M[:, 10] * (rng.random(12) < 0.6)
+    spiky = _obs(g, np.full(12, 30), np.ones(12), sd=2.5 * g + 2.0)
+    assert for_intermittency(spiky, cfg)[1]
+    ll = score_marginal(M, spiky, levels, cfg)
+    ev = score_marginal(M, spiky, levels, cfg, weigh=False)
+    post = posterior_from_scores(grid, ll, levels, 0.0, 12, evidence_ja=ev)
+    weighed_only = posterior_from_scores(grid, ll, levels, 0.0, 12)
+    # the weighed windows alone would call this no leak (log Bayes factor -0.13)
+    assert post.log_bayes_factor > weighed_only.log_bayes_factor + 1.0  # measured 1.61
+    assert weighed_only.log_bayes_factor < 0.0
+    assert post.area95_m2 == weighed_only.area95_m2  # the location is the weighed one's
+    assert post.area95_m2 > posterior_from_scores(grid, ev, levels, 0.0, 12).area95_m2

@@ -336,15 +336,17 @@ def log_no_source(obs: Observations, *, floor: float, c: float, b2: float, nu: f
 
 
 def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, cfg: Config,
-                   backend: str = "numba") -> np.ndarray:
+                   backend: str = "numba", weigh: bool = True) -> np.ndarray:
     """`score` averaged in likelihood over the error regimes of `error_regimes` and each
-    regime's discrepancy scales, the windows weighed `for_intermittency`: (m, L)
+    regime's discrepancy scales, the windows weighed `for_intermittency` (unless not
+    `weigh`: the evidence for a leak, see `OneShotGridSearch.posterior`): (m, L)
     log-likelihood ratios against no source, itself averaged over the regimes. A regime's
     ratios are relative to its own no-source likelihood, so they are mixed as absolute
     likelihoods:
     log sum_r pi_r exp(ll_r + H_r) - log sum_r pi_r exp(H_r), H_r = log p(obs | H0, r)."""
     nm = noise_model(cfg)
-    obs, intermittent = for_intermittency(obs, cfg)
+    weighed, intermittent = for_intermittency(obs, cfg)
+    obs = weighed if weigh else obs
     parts, h0 = [], []
     for r in error_regimes(cfg, intermittent):
         stack = score(M, obs, levels, backend=backend, **dict(nm, sm2=r.sm2, miss=r.miss,
@@ -486,11 +488,14 @@ def posterior_from_scores(grid: SearchGrid, ll_ja: np.ndarray, levels: np.ndarra
                           ambient: float, n: int, *, prior_leak: float = 0.5,
                           detect_p: float = 0.95, min_readings: int = 1,
                           exclusion: Callable[[], np.ndarray] | None = None,
-                          n_observations: int = 0) -> Posterior:
+                          n_observations: int = 0, evidence_ja: np.ndarray | None = None
+                          ) -> Posterior:
     """Summarise the log-likelihood ratios ll_ja (m, L) (candidate x release level, against
-    no source): uniform prior over candidates, log-uniform over the levels."""
+    no source): uniform prior over candidates, log-uniform over the levels. p_leak from
+    `evidence_ja` (m, L) where given (the unweighed scores of an intermittent plume)."""
     ll = log_marginal(ll_ja)
-    p_leak, log_bf = leak_probability(ll, prior_leak)
+    p_leak, log_bf = leak_probability(
+        ll if evidence_ja is None else log_marginal(evidence_ja), prior_leak)
     post = np.exp(ll - ll.max())
     post /= post.sum()
     joint = np.exp(ll_ja - ll.max())
@@ -744,6 +749,10 @@ class OneShotGridSearch:
         M = self.matrix()
         obs = self.observations(ambient)
         ll = self._score(M, obs)
+        # an intermittent plume's windows weigh less for where the leak is, not for
+        # whether there is one: gas far above the floor is no less there
+        evidence = self._score(M, obs, weigh=False) if for_intermittency(
+            obs, self.cfg)[1] else None
         rate, backend = self.min_release_rate, self.backend
 
         def excl() -> np.ndarray:
@@ -753,20 +762,21 @@ class OneShotGridSearch:
         return posterior_from_scores(self.grid, ll, self.levels, ambient, self.n,
                                      prior_leak=m.prior_leak, detect_p=m.detect_p,
                                      min_readings=m.min_readings, exclusion=excl,
-                                     n_observations=self.n_observations)
+                                     n_observations=self.n_observations,
+                                     evidence_ja=evidence)
 
-    def _score(self, M: np.ndarray, obs: Observations) -> np.ndarray:
+    def _score(self, M: np.ndarray, obs: Observations, weigh: bool = True) -> np.ndarray:
         """`score_marginal` over blocks of SCORE_BLOCK candidates (each candidate's score
         is its own, so the same values), bounding the scoring's work arrays (error scales
         x candidates x release levels) on large grids."""
         m = M.shape[1]
         if m <= SCORE_BLOCK:
-            return score_marginal(M, obs, self.levels, self.cfg, backend=self.backend)
+            return score_marginal(M, obs, self.levels, self.cfg, self.backend, weigh)
         out = np.empty((m, len(self.levels)))
         for lo in range(0, m, SCORE_BLOCK):
             hi = min(lo + SCORE_BLOCK, m)
             out[lo:hi] = score_marginal(np.ascontiguousarray(M[:, lo:hi]), obs, self.levels,
-                                        self.cfg, backend=self.backend)
+                                        self.cfg, self.backend, weigh)
         return out
 
     def predict(self, east_m: np.ndarray, north_m: np.ndarray, post: Posterior) -> np.ndarray:
