@@ -86,6 +86,12 @@ def _summary(result: dict, cfg: Config, report=None) -> str:
             f"ambient         {result['ambient']:.1f} {cfg.sensor.units}   "
             f"readings used: {result['n_readings']}",
         ]
+    plume = result.get("plume") or {}
+    if plume.get("intermittent"):
+        lines.append(f"plume           intermittent (readings fluctuate "
+                     f"{plume['fluctuation_intensity']:.1f}x their mean where it was seen, "
+                     f"over model.fluctuation_max {cfg.model.fluctuation_max:g}): each hover "
+                     "weighs less and the regions are wider")
     if report is not None:
         lines.append(f"rows read {report.rows_read}, used {report.rows_used}, skipped "
                      f"{len(report.skipped)}")

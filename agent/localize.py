@@ -142,8 +142,9 @@ def result_dict(post: Posterior, cfg: Config, **extra) -> dict:
         "n_readings": post.n_readings,
         "frame": "local east/north metres about site.origin; lat/lon WGS84",
     }
-    if "coarse_to_fine" in post.extra:
-        out["coarse_to_fine"] = post.extra["coarse_to_fine"]
+    for key in ("plume", "coarse_to_fine"):
+        if key in post.extra:
+            out[key] = post.extra[key]
     out.update(extra)
     return out
 

@@ -7,14 +7,16 @@ plume (`turbulent`: BFECC turbulent Eulerian; `filament`: Farrell puffs with mea
 `semi_lagrangian`), and writes
   DIR/trials.csv    one row per mission (FIELDS);
   DIR/summary.json  {"<rule>": {"success_rate", "false_convergence_rate", "coverage95",
-                    "median_error_m", "median_readings", "trials", ...}};
+                    "median_error_m", "median_readings", "trials", "coverage50",
+                    "coverage80", ...}};
   DIR/summary.md    the same as a table.
 Definitions: success = the mission reported a source (detected) within 5 m of the truth;
 false convergence = declared converged and >= 5 m off (rate over the declared
 convergences); coverage95 = the truth inside the final posterior's 95% credible region
-(every mission with a posterior); median readings = readings used when converging (median
-over converged missions). Rates are fractions. Trials run in a process pool (`--workers`),
-with a progress bar on a terminal. The vehicle clock is lockstep by default (`--clock
+(every mission with a posterior; coverage50 and coverage80 the same for those levels);
+median readings = readings used when converging (median over converged missions). Rates
+are fractions. Trials run in a process pool (`--workers`), with a progress bar on a
+terminal. The vehicle clock is lockstep by default (`--clock
 lockstep`: 0.1 s per call of the agent, so a rerun gives the same table on any machine and
 compute is free); `--clock wall` runs it at 20x wall time.
 """
@@ -44,7 +46,8 @@ from .inprocess import InProcessVehicle
 from .scenario import PLUME_KINDS, PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
 
 FIELDS = ("seed", "rule", "truth", "src_east_m", "src_north_m", "detected", "converged",
-          "est_east_m", "est_north_m", "error_m", "in95", "area95_m2", "n_readings",
+          "est_east_m", "est_north_m", "error_m", "in50", "in80", "in95", "area95_m2",
+          "n_readings",
           "max_excess", "hits", "iterations", "distance_m", "flight_s", "end_reason", "wall_s")
 SUCCESS_M = 5.0
 
@@ -68,14 +71,16 @@ def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable
     mission = Mission(cfg, veh, Path(out) / f"{truth}-{rule}-{seed}", poll_s=0.005)
     res = asyncio.run(mission.run())
     post = mission.progress.post
-    in95, max_excess, hits = False, math.nan, 0
+    inside = dict.fromkeys(("in50", "in80", "in95"), False)
+    max_excess, hits = math.nan, 0
     if post is not None:
         g = post.grid
         ie = int(np.clip(np.searchsorted(g.east - g.spacing_m / 2, src.east_m) - 1, 0,
                          len(g.east) - 1))
         jn = int(np.clip(np.searchsorted(g.north - g.spacing_m / 2, src.north_m) - 1, 0,
                          len(g.north) - 1))
-        in95 = bool(post.credible_mask(0.95)[jn, ie])
+        inside = {f"in{round(100 * lv)}": bool(post.credible_mask(lv)[jn, ie])
+                  for lv in (0.5, 0.8, 0.95)}
         d = detect(np.asarray(mission.search.ogs.gas), post.ambient, cfg.sensor.noise_floor)
         max_excess, hits = d.max_excess, d.n_hits
     # an agent without detection (result.json without `detected`) reports a source always
@@ -87,7 +92,7 @@ def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable
             "src_north_m": src.north_m, "detected": detected,
             "converged": bool(res.get("converged", False)),
             "est_east_m": s["east_m"], "est_north_m": s["north_m"], "error_m": err,
-            "in95": in95, "area95_m2": (res.get("credible_area_m2") or {}).get("95", math.nan),
+            **inside, "area95_m2": (res.get("credible_area_m2") or {}).get("95", math.nan),
             "n_readings": 0 if post is None else post.n_readings, "max_excess": max_excess,
             "hits": hits,
             "iterations": res["iterations"], "distance_m": res["distance_flown_m"],
@@ -114,8 +119,9 @@ def score_rows(rows: list[dict]) -> dict:
             "trials": len(rr),
             "success_rate": float(ok.mean()),
             "false_convergence_rate": float(false.sum() / conv.sum()) if conv.any() else 0.0,
-            "coverage95": (float(np.mean([bool(r["in95"]) for r in has_post]))
-                           if has_post else None),
+            **{f"coverage{lv}": (float(np.mean([r.get(f"in{lv}") in (True, "True")
+                                                for r in has_post])) if has_post else None)
+               for lv in (50, 80, 95)},
             "median_error_m": _median([e for e in err if np.isfinite(e)]),
             "median_readings": _median([r["n_readings"] for r, c in zip(rr, conv, strict=True)
                                         if c]),
@@ -136,13 +142,14 @@ def summarise(scores: dict) -> str:
     def f(v, fmt):
         return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt % v
 
-    lines = ["| rule | trials | success (<5 m) | false convergences | coverage95 | "
-             "median error (m) | p90 error (m) | median readings to converge | detected | "
+    lines = ["| rule | trials | success (<5 m) | false convergences | coverage 50 / 80 / 95 "
+             "| median error (m) | p90 error (m) | median readings to converge | detected | "
              "median iterations | median flight (s) |", "|---|" + "---|" * 10]
     for rule, s in scores.items():
         lines.append(
             f"| {rule} | {s['trials']} | {s['success_rate']:.0%} | "
             f"{s['false_convergences']}/{s['converged']} ({s['false_convergence_rate']:.0%}) | "
+            f"{f(s.get('coverage50'), '%.2f')} / {f(s.get('coverage80'), '%.2f')} / "
             f"{f(s['coverage95'], '%.2f')} | "
             f"{f(s['median_error_m'], '%.1f')} | {f(s['p90_error_m'], '%.1f')} | "
             f"{f(s['median_readings'], '%.0f')} | {s['detected']} | "

@@ -474,3 +474,31 @@ def test_agent_fly_refuses_a_malformed_url_before_connecting(tmp_path, capsys, u
     err = capsys.readouterr().err
     assert "--url" in err and says in err
     assert not (tmp_path / "r").exists()
+
+
+def test_an_intermittent_plume_is_reported_and_widens_the_regions(flight, local_run,
+                                                                   tmp_path, capsys) -> None:
+    """The same flight with each reading's excess seen only 30% of the time (x 1/0.3 when
+    seen: the same mean): result.json says the plume was intermittent (intensity well over
+    1, the smooth flight's under it), the summary says so, the leak is still detected, and
+    the 95% region is wider than the smooth flight's."""
+    meas = flight["meas"]
+    rng = np.random.default_rng(9)
+    base = float(np.median(meas.gas))
+    seen = rng.random(len(meas)) < 0.3
+    gas = base + (meas.gas - base) * seen / 0.3
+    path = _write_csv(tmp_path / "spiky.csv", ["t_s", "east_m", "north_m", "gas",
+                                               "wind_east_mps", "wind_north_mps"],
+                      ([f"{meas.t_s[i]:.3f}", f"{meas.east_m[i]:.3f}",
+                        f"{meas.north_m[i]:.3f}", f"{gas[i]:.4f}",
+                        f"{meas.wind_east_mps[i]:.4f}", f"{meas.wind_north_mps[i]:.4f}"]
+                       for i in range(len(meas))))
+    rc, stdout, _ = _localize(flight, path, tmp_path / "o", capsys)
+    assert rc == 0
+    r = json.loads((tmp_path / "o" / "result.json").read_text())
+    smooth = json.loads((local_run[1] / "result.json").read_text())
+    assert not smooth["plume"]["intermittent"] and smooth["plume"]["fluctuation_intensity"] < 1
+    assert r["plume"]["intermittent"] and r["plume"]["fluctuation_intensity"] > 1.3
+    assert "plume           intermittent" in stdout
+    assert r["detected"]
+    assert r["credible_area_m2"]["95"] > smooth["credible_area_m2"]["95"]

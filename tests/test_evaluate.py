@@ -13,13 +13,15 @@ import yaml
 from sim_harness.evaluate import main, parse_seeds, score_rows
 
 
-def _row(seed, err, conv, in95=True, n=100, detected=True):
+def _row(seed, err, conv, in95=True, n=100, detected=True, in50=False):
     return {"seed": seed, "rule": "info", "error_m": err, "converged": conv, "in95": in95,
-            "n_readings": n, "detected": detected, "iterations": 5, "flight_s": 200.0}
+            "in80": in95, "in50": in50, "n_readings": n, "detected": detected,
+            "iterations": 5, "flight_s": 200.0}
 
 
 def test_scores_follow_the_definitions():
-    rows = [_row(0, 1.0, True, n=60), _row(1, 4.9, True, n=80), _row(2, 7.0, True, False),
+    rows = [_row(0, 1.0, True, n=60, in50=True), _row(1, 4.9, True, n=80),
+            _row(2, 7.0, True, False),
             _row(3, 30.0, False, False), _row(4, math.nan, False, False, detected=False),
             _row(5, 2.0, False, True, n=0)]
     s = score_rows(rows)["info"]
@@ -28,6 +30,7 @@ def test_scores_follow_the_definitions():
     assert s["converged"] == 3 and s["false_convergences"] == 1
     assert s["false_convergence_rate"] == pytest.approx(1 / 3)  # of declared convergences
     assert s["coverage95"] == pytest.approx(2 / 5)  # trials with a posterior (n > 0)
+    assert s["coverage50"] == pytest.approx(1 / 5) and s["coverage80"] == s["coverage95"]
     assert s["median_error_m"] == pytest.approx(4.9)  # over reported sources
     assert s["median_readings"] == pytest.approx(80)  # converged trials only
     assert s["detected"] == 5

@@ -488,8 +488,8 @@ def posterior_from_scores(grid: SearchGrid, ll_ja: np.ndarray, levels: np.ndarra
                           ambient: float, n: int, *, prior_leak: float = 0.5,
                           detect_p: float = 0.95, min_readings: int = 1,
                           exclusion: Callable[[], np.ndarray] | None = None,
-                          n_observations: int = 0, evidence_ja: np.ndarray | None = None
-                          ) -> Posterior:
+                          n_observations: int = 0, evidence_ja: np.ndarray | None = None,
+                          extra: dict | None = None) -> Posterior:
     """Summarise the log-likelihood ratios ll_ja (m, L) (candidate x release level, against
     no source): uniform prior over candidates, log-uniform over the levels. p_leak from
     `evidence_ja` (m, L) where given (the unweighed scores of an intermittent plume)."""
@@ -507,7 +507,8 @@ def posterior_from_scores(grid: SearchGrid, ll_ja: np.ndarray, levels: np.ndarra
     return assemble_posterior(grid, post, ll, a_geo, q, ambient=ambient, n=n, p_leak=p_leak,
                               log_bf=log_bf, min_release_rate=float(levels[0]),
                               detect_p=detect_p, min_readings=min_readings,
-                              exclusion=exclusion, n_observations=n_observations)
+                              exclusion=exclusion, n_observations=n_observations,
+                              extra=extra)
 
 
 def model_grid(cfg: Config, extra_margin_m: float | None = None) -> Grid:
@@ -751,8 +752,10 @@ class OneShotGridSearch:
         ll = self._score(M, obs)
         # an intermittent plume's windows weigh less for where the leak is, not for
         # whether there is one: gas far above the floor is no less there
-        evidence = self._score(M, obs, weigh=False) if for_intermittency(
-            obs, self.cfg)[1] else None
+        intermittent = for_intermittency(obs, self.cfg)[1]
+        evidence = self._score(M, obs, weigh=False) if intermittent else None
+        i = obs.fluctuation_intensity(self.cfg.sensor.noise_floor,
+                                      self.cfg.sensor.noise_fraction)
         rate, backend = self.min_release_rate, self.backend
 
         def excl() -> np.ndarray:
@@ -763,7 +766,9 @@ class OneShotGridSearch:
                                      prior_leak=m.prior_leak, detect_p=m.detect_p,
                                      min_readings=m.min_readings, exclusion=excl,
                                      n_observations=self.n_observations,
-                                     evidence_ja=evidence)
+                                     evidence_ja=evidence, extra={"plume": {
+                                         "fluctuation_intensity": None if math.isnan(i)
+                                         else i, "intermittent": intermittent}})
 
     def _score(self, M: np.ndarray, obs: Observations, weigh: bool = True) -> np.ndarray:
         """`score_marginal` over blocks of SCORE_BLOCK candidates (each candidate's score
