@@ -85,6 +85,7 @@ def warm_up() -> float:
     """Load (or compile, on a fresh install) every numba kernel of the agent's path by a
     tiny localization and an 'info' plan with the same argument types as a flight's; call
     before take-off so the first update in the air does not pay for it. Returns seconds."""
+    import dataclasses
     import time
 
     from agent.io.config import config_from_dict, fence_box
@@ -104,6 +105,10 @@ def warm_up() -> float:
     ogs.add_readings(t[4:], e[4:], e[4:], 420.0 + t[4:], wind)
     post = ogs.posterior()
     choose_next("info", ogs, post, (6.0, 6.0), fence_box(cfg), 10.0)
+    # and the large-site path: the footprint simulation and the grid reads
+    big = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, exact_max_cells=1))
+    ogs = OneShotGridSearch(big, 1.0)
+    ogs.add_readings(t, e, e, 420.0 + t, wind)
     return time.perf_counter() - t0
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from agent.io.config import config_from_dict
 from agent.io.measurements import Measurements
-from agent.localize import localize
+from agent.localize import localize, warm_up
 
 from .bench_fluid import bench_step
 from .synth import lawnmower
@@ -173,7 +173,8 @@ def coarse_to_fine_cost(sides=(500.0, 2000.0), n_readings: int = 480) -> dict:
     """Large sites at 1 m candidates (`localize_cost`, coarse-to-fine above
     model.coarse_to_fine_candidates), each with its time as a ratio to the paper-scale
     site's (80 m, measured first in the same run, JIT warm) and the tracemalloc peak."""
-    localize(paper_scale_flight(), paper_scale_config())  # JIT, caches
+    warm_up()  # JIT, caches, also of the large-site kernels
+    localize(paper_scale_flight(), paper_scale_config())
     base = localize_cost(80.0, n_readings)
     rows = [base]
     for s in sides:

@@ -134,9 +134,9 @@ def test_blocked_scoring_gives_the_same_posterior(monkeypatch):
     assert blocked.p_leak == whole.p_leak
 
 
-def test_fast_path_above_exact_max_cells_keeps_the_posterior():
-    """The footprint (on above model.exact_max_cells) against the whole grid, same flight:
-    same most likely cell, total variation of the posterior under 1e-6."""
+def _hidden_source_posterior(cells: int, dt_s: float = 0.1) -> ogs.Posterior:
+    """The posterior of a 60 m site's flight (source at (20, 28)) with
+    model.exact_max_cells = cells (1000: the footprint and the grid reads are on)."""
     base = {**CFG, "site": {"east_m": [0, 60], "north_m": [0, 60]}}
     rng = np.random.default_rng(1)
     t = np.linspace(1.0, 240.0, 240)
@@ -149,20 +149,79 @@ def test_fast_path_above_exact_max_cells_keeps_the_posterior():
     sig = np.sqrt(2 * 1.5 * np.maximum(dx, 0.1) / 2.0) + 0.5
     gas = (420.0 + np.where(dx > 0, 300 / (sig * 2.0) * np.exp(-0.5 * (dy / sig) ** 2), 0.0)
            + 2.0 * rng.standard_normal(240))
-    meas = Measurements(t_s=t, east_m=e, north_m=n, gas=gas, wind_east_mps=we,
-                        wind_north_mps=wn)
     wind = WindSeries.from_samples(t, we, wn)
-    posts = []
-    for cells in (10**9, 1000):
-        cfg = config_from_dict({**base, "model": {**base["model"], "exact_max_cells": cells}})
-        o = OneShotGridSearch(cfg, 1.0, 2.0)
-        assert o.sim._footprint == (cells == 1000)
-        o.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
-        posts.append(o.posterior())
-    exact, fast = posts
-    assert np.argmax(exact.posterior) == np.argmax(fast.posterior)
-    assert 0.5 * np.abs(exact.posterior - fast.posterior).sum() < 1e-6
+    cfg = config_from_dict({**base, "model": {**base["model"], "exact_max_cells": cells,
+                                              "dt_s": dt_s}})
+    o = OneShotGridSearch(cfg, 1.0, 2.0)
+    assert o.sim._footprint == (cells == 1000)
+    assert bool(o._grid_stride) == (cells == 1000)
+    o.add_readings(t, e, n, gas, wind)
+    return o.posterior()
+
+
+def _tv(a: ogs.Posterior, b: ogs.Posterior) -> float:
+    return 0.5 * float(np.abs(a.posterior - b.posterior).sum())
+
+
+def test_fast_path_above_exact_max_cells_keeps_the_posterior(monkeypatch):
+    """The footprint and the grid reads (on above model.exact_max_cells, passes not
+    merged) against the whole grid, same flight: same most likely cell, total variation
+    of the posterior under 1e-6."""
+    monkeypatch.setattr(ogs, "MERGE_PASSES", False)
+    exact, fast = _hidden_source_posterior(10**9), _hidden_source_posterior(1000)
+    assert not fast.extra and np.argmax(exact.posterior) == np.argmax(fast.posterior)
+    assert _tv(exact, fast) < 1e-6
     assert abs(exact.map_east_m - 20.0) <= 4.0 and abs(exact.map_north_m - 28.0) <= 4.0
+
+
+def test_merged_passes_move_the_posterior_less_than_halving_dt():
+    """The merged passes (the default above model.exact_max_cells) are an approximation
+    of the split ones: the posterior they give differs from the exact one by less than the
+    exact one's own change when dt doubles (0.1 s -> 0.2 s; measured: total variation
+    0.0033 merged, 0.0040 doubled dt, 0.0018 halved), same most likely cell."""
+    exact, coarse_dt = _hidden_source_posterior(10**9), _hidden_source_posterior(10**9, 0.2)
+    merged = _hidden_source_posterior(1000)
+    assert np.argmax(exact.posterior) == np.argmax(merged.posterior)
+    assert 0 < _tv(exact, merged) < _tv(exact, coarse_dt)
+    assert merged.p_leak == pytest.approx(exact.p_leak, abs=1e-3)
+
+
+def test_merged_passes_add_the_exact_variance_and_keep_the_mass():
+    """One puff, no release: merged passes (1 of a = 0.15 per step) grow its variance by
+    exactly 2 D t per axis and keep its mass, like the split passes."""
+    g = Grid(120, 120, 1.0, -60.0, -60.0)
+    s = UniformWindPlume(g, 0.0, 0.0, 0.0, 1.5, 0.1, footprint_tol=FOOTPRINT_TOL,
+                         merge_passes=True)
+    assert s.footprint_passes == 1 and s.n_substeps == 2
+    puff = np.zeros(g.shape)
+    puff[60, 60] = 1.0
+    s.set_field(puff)
+    for _ in range(200):
+        s.step(0.0, 0.0)
+    c = s.field()
+    x = g.east_centres()
+    m = c.sum()
+    var_e = float((c.sum(axis=0) * (x - (c.sum(axis=0) * x).sum() / m) ** 2).sum() / m)
+    assert m == pytest.approx(1.0, rel=1e-9)
+    assert var_e == pytest.approx(2 * 1.5 * 20.0, rel=1e-6)
+
+
+@pytest.mark.parametrize("backend", ["numba", "reference"])
+@pytest.mark.parametrize("stride", [1, 2, 3])
+def test_grid_reads_equal_the_generic_read(backend, stride):
+    """`add_shifted_grid` (only the footprint's shifts, accumulated) against
+    `sample_shifted` of every shift, points inside, near the edges and outside."""
+    g = Grid(90, 70, 1.0, -45.0, -35.0)
+    s = _run(g, 300, FOOTPRINT_TOL, backend, wind=(-1.7, 2.3))
+    assert s._box[1] - s._box[0] < g.n_north - 5  # the box is smaller than the grid
+    se = -20.0 + stride * np.arange(14) + 0.5
+    sn = -15.0 + stride * np.arange(11) + 0.5
+    ee, nn = np.meshgrid(se, sn)
+    for pe, pn in [(-10.3, 12.7), (0.2, 0.1), (-44.6, 34.4), (30.0, -30.0), (200.0, 0.0)]:
+        want = s.sample_shifted(np.array([pe]), np.array([pn]), ee.ravel(), nn.ravel())[0]
+        got = np.full(ee.size, 0.5)
+        s.add_shifted_grid(pe, pn, float(se[0]), float(sn[0]), stride, ee.shape, 3.0, got)
+        np.testing.assert_allclose(got, 0.5 + 3.0 * want, rtol=1e-12, atol=1e-15)
 
 
 def test_a_site_over_the_memory_budget_is_refused_naming_the_fix():

@@ -268,14 +268,17 @@ class UniformWindPlume(Plume):
     footprint_tol * q dt / cell^2 are set to 0 and the step works only on the bounding box
     of the rest (the shift, the passes, one cell further per pass). The cost then follows
     the plume, not the domain: in a steady wind a strip downwind of the source. 0 (the
-    default): the whole grid, exactly as without it.
+    default): the whole grid, exactly as without it. `merge_passes` (with the footprint):
+    the step's diffusion in the fewest passes of a <= EXPLICIT_MAX_A, the emission
+    alternately before and after them: the same variance per step, an approximation of the
+    split passes (a = 0.15: half the passes; tested against them).
     """
 
     def __init__(
         self, grid: Grid, source_east_m: float, source_north_m: float, release_rate: float,
         diffusivity_m2ps: float, dt_s: float, t0_s: float = 0.0, backend: str = "numba",
         diffusion_tol: float = DIFFUSION_TOL, diffusion: str = "explicit",
-        footprint_tol: float = 0.0,
+        footprint_tol: float = 0.0, merge_passes: bool = False,
     ) -> None:
         if diffusion not in DIFFUSION_SCHEMES:
             raise ValueError(f"diffusion must be one of {DIFFUSION_SCHEMES}, not {diffusion!r}")
@@ -292,6 +295,13 @@ class UniformWindPlume(Plume):
         self._footprint = (self.footprint_tol > 0 and diffusion == "explicit"
                            and self.n_substeps > 0)
         self._thr = self.footprint_tol * abs(self.release_rate) * self.dt_s / grid.cell_m**2
+        #: passes per step of the footprint: n_substeps, split half before and half after
+        #: the emission; with merge_passes the fewest passes of a <= EXPLICIT_MAX_A, the
+        #: emission before them on even steps and after them on odd ones
+        self.merge_passes = bool(merge_passes) and self._footprint
+        self.footprint_passes = (max(1, math.ceil(self.diffusion_number / EXPLICIT_MAX_A
+                                                  - 1e-12)) if self.merge_passes
+                                 else self.n_substeps)
         self._box = np.array([1, 0, 1, 0], dtype=np.int64)  # nonzero cells, see shift_box
 
     @property
@@ -307,9 +317,14 @@ class UniformWindPlume(Plume):
                         kj: int) -> None:
         if ki != 0 or kj != 0:
             self._k.shift_box(self._c, kj, ki, self._box)
-        a = self.diffusion_number / self.n_substeps
-        half = self.n_substeps // 2
-        self._k.diffuse_explicit_box(self._c, self._tmp, a, half, self._box, 0.0)
+        a = self.diffusion_number / self.footprint_passes
+        if self.merge_passes:
+            before = 0 if self.n_steps % 2 == 0 else self.footprint_passes
+        else:
+            before = self.footprint_passes // 2
+        after = self.footprint_passes - before
+        if before:
+            self._k.diffuse_explicit_box(self._c, self._tmp, a, before, self._box, 0.0)
         dt = self.dt_s
         fe = self.source_east_m + 0.5 * wind_east_mps * dt - self._r_e
         fn = self.source_north_m + 0.5 * wind_north_mps * dt - self._r_n
@@ -327,7 +342,10 @@ class UniformWindPlume(Plume):
                     b[:] = (min(b[0], lo_j), max(b[1], hi_j), min(b[2], lo_i), max(b[3], hi_i))
         # trimming every FOOTPRINT_EVERY steps costs a pass; the box grows a few cells between
         trim = self._thr if self.n_steps % FOOTPRINT_EVERY == 0 else 0.0
-        self._k.diffuse_explicit_box(self._c, self._tmp, a, half, self._box, trim)
+        if after:
+            self._k.diffuse_explicit_box(self._c, self._tmp, a, after, self._box, trim)
+        elif trim:
+            self._k.diffuse_explicit_box(self._c, self._tmp, a, 0, self._box, trim)
         self.n_steps += 1
 
     @property
@@ -391,6 +409,22 @@ class UniformWindPlume(Plume):
         kernel(self._c, np.ascontiguousarray(ix), np.ascontiguousarray(jy),
                np.ascontiguousarray(sx), np.ascontiguousarray(sy), out)
         return out
+
+    def add_shifted_grid(self, east_m: float, north_m: float, first_east_m: float,
+                         first_north_m: float, stride: int, shape: tuple[int, int],
+                         weight: float, out: np.ndarray) -> None:
+        """out += weight * `sample_shifted` at one point (m) for the shifts of a regular
+        grid: (n_north, n_east) = shape, the first at (first_east_m, first_north_m), `stride`
+        cells apart, flattened row-major into out (n_north * n_east,). Reads only the shifts
+        whose stencil meets the footprint; the same values as `sample_shifted` to rounding
+        (the stencil's fractions are computed once, ~1e-15 relative)."""
+        ix, jy = self.grid.to_index(east_m - self._r_e, north_m - self._r_n)
+        h = self.grid.cell_m
+        box = (self._box if self._footprint else
+               np.array([1, self.grid.n_north, 1, self.grid.n_east], dtype=np.int64))
+        self._k.add_shifted_grid(self._c, float(ix) - first_east_m / h,
+                                 float(jy) - first_north_m / h, int(stride), int(shape[1]),
+                                 int(shape[0]), box, float(weight), out)
 
     def field(self) -> np.ndarray:
         """Ground-frame concentration at the cell centres, (n_north, n_east)."""

@@ -323,3 +323,40 @@ def diffuse_explicit_box(x: np.ndarray, tmp: np.ndarray, a: float, n_sub: int,
     box[0], box[1], box[2], box[3] = j0, j1, i0, i1
     if thr > 0.0:
         _trim_box(x, thr, box)
+
+
+@njit(cache=True)
+def add_shifted_grid(x: np.ndarray, fx: float, fy: float, stride: int, n_east: int,
+                     n_north: int, box: np.ndarray, weight: float, out: np.ndarray) -> None:
+    """out[jj * n_east + ii] += weight * bilinear read of x at (fx - ii*stride,
+    fy - jj*stride): `sample_shifted` for shifts on a regular grid of `stride` cells
+    (fx, fy: the point minus the first shift, cell units). x is zero outside `box` (see
+    `shift_box`), so only the shifts whose 2 x 2 stencil meets the box are read: the cost
+    follows the plume, not the grid. The stencil's fractions are the same for every shift."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    j0, j1, i0, i1 = box[0], box[1], box[2], box[3]
+    if j0 > j1 or i0 > i1:
+        return
+    px = fx + 1.0
+    py = fy + 1.0
+    ib = math.floor(px)
+    jb = math.floor(py)
+    s1 = px - ib
+    t1 = py - jb
+    # padded stencil columns ib - ii*stride and +1 meet [i0, i1]
+    ii_lo = max(0, -((i1 - ib) // stride))
+    ii_hi = min(n_east - 1, (ib + 1 - i0) // stride)
+    jj_lo = max(0, -((j1 - jb) // stride))
+    jj_hi = min(n_north - 1, (jb + 1 - j0) // stride)
+    for jj in range(jj_lo, jj_hi + 1):
+        j = jb - jj * stride
+        pyc = py - jj * stride
+        if not (pyc >= 0.5 and pyc <= ny + 0.5):
+            continue
+        row = jj * n_east
+        for ii in range(ii_lo, ii_hi + 1):
+            pxc = px - ii * stride
+            if pxc >= 0.5 and pxc <= nx + 0.5:
+                i = ib - ii * stride
+                out[row + ii] += weight * bilinear_stencil(x, i, j, s1, t1)

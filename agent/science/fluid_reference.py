@@ -175,3 +175,10 @@ def diffuse_explicit_box(x: np.ndarray, tmp: np.ndarray, a: float, n_sub: int,
     else:
         box[:] = [max(box[0] - n_sub, 1), min(box[1] + n_sub, ny),
                   max(box[2] - n_sub, 1), min(box[3] + n_sub, nx)]
+
+
+def add_shifted_grid(x: np.ndarray, fx: float, fy: float, stride: int, n_east: int,
+                     n_north: int, box: np.ndarray, weight: float, out: np.ndarray) -> None:
+    """`fluid_kernels.add_shifted_grid` by the generic read of every shift."""
+    ii, jj = np.meshgrid(np.arange(n_east), np.arange(n_north))
+    out += weight * _bilinear(x, fx - stride * ii.ravel(), fy - stride * jj.ravel())

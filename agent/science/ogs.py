@@ -444,6 +444,11 @@ def spinup_s(cfg: Config, wind_speed_mps: float) -> float:
     return float(np.clip(2 * size / max(wind_speed_mps, 0.5), 60.0, 600.0))
 
 
+#: Above model.exact_max_cells the footprint's diffusion runs in merged passes
+#: (`UniformWindPlume(merge_passes=True)`: half the passes at the default a = 0.15; an
+#: approximation that moves the posterior less than halving dt does, tests/test_scale.py).
+MERGE_PASSES = True
+
 #: Candidates scored per block (`OneShotGridSearch._score`): 65536 x 16 levels x 3 error
 #: scales = 25 MB of work arrays, whatever the grid.
 SCORE_BLOCK = 65536
@@ -530,9 +535,16 @@ class OneShotGridSearch:
                                     t0_s=t0, backend=backend,
                                     diffusion_tol=cfg.model.diffusion_tol,
                                     diffusion=cfg.model.diffusion,
-                                    footprint_tol=FOOTPRINT_TOL if big else 0.0)
+                                    footprint_tol=FOOTPRINT_TOL if big else 0.0,
+                                    merge_passes=big and MERGE_PASSES)
         self.angles, self.angle_w = direction_nodes(cfg.model.direction_sd_deg,
                                                     cfg.model.direction_nodes)
+        # above the threshold, grid candidates a whole number of cells apart are read by
+        # `add_shifted_grid` straight into M: only where the footprint is, no (p, m) copy
+        stride = self.grid.spacing_m / mg.cell_m
+        self._grid_stride = (round(stride) if big and points is None and len(self.angles) == 1
+                             and round(stride) >= 1 and abs(stride - round(stride)) < 1e-9
+                             else 0)
         self.min_release_rate = auto_min_release(cfg, first_wind_mps)
         self.levels = release_levels(self.min_release_rate, cfg.model.max_release_rate,
                                      cfg.model.release_levels)
@@ -604,6 +616,14 @@ class OneShotGridSearch:
             for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
                 runs = first[lo:hi]
                 sim.advance_to(float(t_s[runs[0]]), wind)
+                if self._grid_stride:
+                    for r in range(hi - lo):
+                        sim.add_shifted_grid(
+                            float(east_m[runs[r]]), float(north_m[runs[r]]),
+                            float(self.grid.east[0]), float(self.grid.north[0]),
+                            self._grid_stride, self.grid.shape, float(count[lo + r]),
+                            self._M[ids[runs[r]]])
+                    continue
                 if hi - lo > len(self._tmp):
                     self._tmp = np.zeros((hi - lo, self.cand_east.size))
                 pred = self.read(east_m[runs], north_m[runs], out=self._tmp[:hi - lo])
