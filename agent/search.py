@@ -22,7 +22,13 @@ from agent.io.config import Config
 from agent.io.flightlog import measurements_from_log
 from agent.io.measurements import Measurements
 from agent.science import convergence
-from agent.science.coarse_to_fine import Blocks, coarse_config, posterior_refined, refine_factor
+from agent.science.coarse_to_fine import (
+    Blocks,
+    coarse_config,
+    online_config,
+    posterior_refined,
+    refine_factor,
+)
 from agent.science.ogs import (
     OneShotGridSearch,
     Posterior,
@@ -74,13 +80,15 @@ def estimate(cfg: Config, meas: Measurements, wind: WindSeries, backend: str = "
     progress bar, once per pass); the result does not depend on the chunking, since the
     simulation only moves forward. `refine` (offline): above model.coarse_to_fine_candidates
     candidates, two passes (`coarse_to_fine`); the OGS returned is then the fine pass's,
-    over the refined candidates only (its posterior() refuses)."""
+    over the refined candidates only (its posterior() refuses). Without `refine` (what a
+    flight computed: replay, plan --log, the harness) the candidates are the flight's,
+    `online_config`."""
     if len(meas) == 0:
         raise ValueError("no readings to localize from")
     f = refine_factor(cfg) if refine else 0
     if f:
         return coarse_to_fine(cfg, meas, wind, f, backend, progress)
-    ogs = start_ogs(cfg, float(meas.t_s[0]), wind, backend)
+    ogs = start_ogs(cfg if refine else online_config(cfg), float(meas.t_s[0]), wind, backend)
     _feed(ogs, meas, wind, progress)
     return ogs, ogs.posterior()
 
@@ -276,7 +284,8 @@ class Search:
                gas: np.ndarray) -> Posterior:
         """Advance the simulation to the latest reading and score every candidate."""
         if self.ogs is None:
-            self.ogs = start_ogs(self.cfg, float(t_s[0]), self.wind, self.backend)
+            self.ogs = start_ogs(online_config(self.cfg), float(t_s[0]), self.wind,
+                                 self.backend)
         # the estimate this hover tests, and where its readings and windows start
         self._before = (self.post, self.ogs.n, self.ogs.n_observations)
         self.ogs.add_readings(t_s, east_m, north_m, gas, self.wind)

@@ -114,6 +114,7 @@ def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0,
     import dataclasses
 
     from agent.io.config import fence_box
+    from agent.science.coarse_to_fine import online_config
     from agent.science.ogs import OneShotGridSearch
     from agent.science.planner import choose_next
     from agent.science.wind import WindSeries
@@ -124,7 +125,8 @@ def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0,
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(
             cfg.model, candidate_spacing_m=float(spacing_m)))
     wind = WindSeries.from_samples(meas.t_s, meas.wind_east_mps, meas.wind_north_mps)
-    ogs = OneShotGridSearch(cfg, float(meas.t_s[0]), backend=backend)
+    # the flight's candidates (agent.search.Search): coarser above model.online_candidates
+    ogs = OneShotGridSearch(online_config(cfg), float(meas.t_s[0]), backend=backend)
     times = []
     for h in range(16):
         sl = slice(30 * h, 30 * (h + 1))

@@ -238,10 +238,11 @@ def test_a_site_over_the_memory_budget_is_refused_naming_the_fix():
 def test_a_site_that_fits_only_coarse_to_fine_loads_but_agent_fly_refuses_it(tmp_path: Path,
                                                                              capsys):
     """2000 m at 1 m candidates in 2 GB: offline localization fits in two passes, so the
-    config loads; the flying agent scores every candidate (~9.6 GB) and is refused before
+    config loads; a flying agent told to score every candidate in flight
+    (model.online_candidates over the 4 million) would need ~9.6 GB and is refused before
     connecting, naming the spacing that fits."""
     big = {"site": {"east_m": [0, 2000], "north_m": [0, 2000]},
-           "model": {"memory_budget_mb": 2048},
+           "model": {"memory_budget_mb": 2048, "online_candidates": 10**8},
            "fence": {"margin_m": 5}, "flight": {"start_waypoints": [[10, 10]]}}
     cfg = config_from_dict(big)
     assert cost.cost(cfg, 79, refine=True).total_bytes <= 2048 * 2**20 < cost.cost(
@@ -363,3 +364,36 @@ def test_map_draws_the_last_reading_of_each_position_of_a_long_log(monkeypatch):
     np.testing.assert_array_equal(we, keep)
     long = WindSeries.from_samples(np.arange(35.0), np.ones(35), np.zeros(35))
     assert len(loc.plot_wind(long, 12, keep)[0]) <= 10
+
+
+@pytest.mark.parametrize("sd_deg", [0.0, 10.0])
+def test_predict_at_some_candidates_equals_the_columns_of_all(sd_deg):
+    """The planner reads only the hypotheses it keeps: the same values, bit for bit, as
+    the columns of the read of every candidate (with and without direction rotations)."""
+    cfg = config_from_dict({**CFG, "model": {**CFG["model"], "direction_sd_deg": sd_deg}})
+    t, e, n, gas, wind = _fast_flight(hz=5.0)
+    o = OneShotGridSearch(cfg, float(t[0]))
+    o.add_readings(t, e, n, gas, wind)
+    post = o.posterior()
+    keep = np.argsort(post.posterior.ravel())[::-1][:37]
+    pts = np.array([[12.0, 14.0], [30.0, 15.0], [22.5, 3.25]] * 4)
+    whole = o.predict(pts[:, 0], pts[:, 1], post)
+    some = o.predict(pts[:, 0], pts[:, 1], post, candidates=keep)
+    assert whole.max() > 0
+    np.testing.assert_array_equal(some, whole[:, keep])
+
+
+def test_online_candidates_coarsen_only_a_large_site():
+    """In flight a site over model.online_candidates is scored on a multiple of the
+    spacing (the same simulation); the paper-scale site is left alone."""
+    from agent.science.coarse_to_fine import online_config, online_factor
+
+    small = config_from_dict(CFG)
+    assert online_config(small) is small
+    big = config_from_dict({**CFG, "site": {"east_m": [0, 500], "north_m": [0, 500]},
+                            "model": {**CFG["model"], "candidate_spacing_m": 1.0}})
+    assert online_factor(big) == 2
+    on = online_config(big)
+    g = ogs.SearchGrid.over(on.east_range, on.north_range, on.model.candidate_spacing_m)
+    assert g.spacing_m == 2.0 and g.east.size * g.north.size == 62_500
+    assert on.model.cell_m == big.model.cell_m and on.model.dt_s == big.model.dt_s

@@ -147,6 +147,14 @@ class ModelCfg:
     coarse_to_fine_candidates: int = _f(250_000, "candidate count above which "
                                         "model.coarse_to_fine applies; also the most "
                                         "candidates each of its passes scores", lo=16)
+    online_candidates: int = _f(65_536, "in flight (and plan --log, resume, the harness) "
+                                "a site with more candidates than this is scored on f x "
+                                "model.candidate_spacing_m, f the smallest integer leaving at "
+                                "most this many (500 m at 1 m: 2 m); agent localize keeps "
+                                "the fine grid", lo=16)
+    time_budget_s: Any = _f("auto", "longest one estimate (agent localize) may take on this "
+                            "machine, s, or 'auto' (600 s): a site, grid or flight over it by "
+                            "the cost model is refused before work starts, naming the fix")
     correlation_s: float = _f(15.0, "an observation of duration d counts min(1, d / this): "
                               "shorter looks average less of the plume's fluctuation, s",
                               lo=0.0)

@@ -43,6 +43,36 @@ def refine_factor(cfg: Config) -> int:
     return f
 
 
+def online_factor(cfg: Config) -> int:
+    """The candidate spacing's multiple in flight: 1 up to model.online_candidates
+    candidates, else the smallest integer f whose grid at f x model.candidate_spacing_m has
+    at most that many."""
+    m = cfg.model
+    (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
+    f = 1
+    while True:
+        sg = SearchGrid.over((e0, e1), (n0, n1), f * m.candidate_spacing_m)
+        if sg.east.size * sg.north.size <= m.online_candidates or \
+                min(sg.east.size, sg.north.size) <= 2:
+            return f
+        f += 1
+
+
+def online_config(cfg: Config) -> Config:
+    """The config the flight's search scores with (`agent.search.Search`, `estimate` without
+    `refine`): cfg itself up to model.online_candidates candidates, else the candidates
+    `online_factor` times further apart on the same simulation (a fine simulation read at
+    fewer shifts: each candidate's score is exact, the grid is coarser)."""
+    import dataclasses
+
+    f = online_factor(cfg)
+    if f == 1:
+        return cfg
+    m = cfg.model
+    return dataclasses.replace(cfg, model=dataclasses.replace(
+        m, candidate_spacing_m=m.candidate_spacing_m * f))
+
+
 def coarse_config(cfg: Config, factor: int) -> Config:
     """The coarse pass's config: simulation cells s = floor(block spacing / cell) times
     larger (at least 1) and a numeric dt s times longer (same Courant number; explicit

@@ -637,24 +637,26 @@ class OneShotGridSearch:
         for k, v in (("t", t_s), ("east", east_m), ("north", north_m), ("gas", gas)):
             self._cols[k].extend(v)
 
-    def read(self, east_m: np.ndarray, north_m: np.ndarray, out: np.ndarray | None = None
-             ) -> np.ndarray:
-        """Unit-release prediction of every candidate at points (p,) now, (p, m): the field
-        read at the point's offset from the candidate, averaged over the rotations of
-        `direction_nodes` about the source (a rotated offset = a rotated wind history:
-        the model is isotropic, so every direction costs a read, not a simulation)."""
+    def read(self, east_m: np.ndarray, north_m: np.ndarray, out: np.ndarray | None = None,
+             candidates: np.ndarray | None = None) -> np.ndarray:
+        """Unit-release prediction of every candidate (or of the flat indices `candidates`,
+        (h,)) at points (p,) now, (p, m) (or (p, h)): the field read at the point's offset
+        from the candidate, averaged over the rotations of `direction_nodes` about the
+        source (a rotated offset = a rotated wind history: the model is isotropic, so every
+        direction costs a read, not a simulation)."""
         e, n = np.asarray(east_m, float), np.asarray(north_m, float)
+        ce, cn = ((self.cand_east, self.cand_north) if candidates is None else
+                  (self.cand_east[candidates], self.cand_north[candidates]))
         if len(self.angles) == 1:
-            return self.sim.sample_shifted(e, n, self.cand_east, self.cand_north, out=out)
-        acc = np.zeros((e.size, self.cand_east.size)) if out is None else out
+            return self.sim.sample_shifted(e, n, ce, cn, out=out)
+        acc = np.zeros((e.size, ce.size)) if out is None else out
         acc[:] = 0.0
         tmp = np.empty_like(acc)
         for ang, w in zip(self.angles, self.angle_w, strict=True):
             c, s = math.cos(ang), math.sin(ang)
             # field at R(-ang)(x - l) = read at R(-ang) x, candidates R(-ang) l
-            self.sim.sample_shifted(c * e + s * n, -s * e + c * n,
-                                    c * self.cand_east + s * self.cand_north,
-                                    -s * self.cand_east + c * self.cand_north, out=tmp)
+            self.sim.sample_shifted(c * e + s * n, -s * e + c * n, c * ce + s * cn,
+                                    -s * ce + c * cn, out=tmp)
             acc += w * tmp
         return acc
 
@@ -706,7 +708,11 @@ class OneShotGridSearch:
                                         self.cfg, backend=self.backend)
         return out
 
-    def predict(self, east_m: np.ndarray, north_m: np.ndarray, post: Posterior) -> np.ndarray:
-        """Predicted excess reading at points (p,) now, under every candidate: (p, m)."""
-        cols = self.read(np.asarray(east_m, float), np.asarray(north_m, float))
-        return cols * post.release_scale.ravel()[None, :]
+    def predict(self, east_m: np.ndarray, north_m: np.ndarray, post: Posterior,
+                candidates: np.ndarray | None = None) -> np.ndarray:
+        """Predicted excess reading at points (p,) now, under every candidate: (p, m); or
+        under the flat candidate indices `candidates` (h,) only: (p, h), the same values."""
+        cols = self.read(np.asarray(east_m, float), np.asarray(north_m, float),
+                         candidates=candidates)
+        scale = post.release_scale.ravel()
+        return cols * (scale if candidates is None else scale[candidates])[None, :]

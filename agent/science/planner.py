@@ -134,7 +134,7 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
                                    for r in (confirm_radius_m / 2, confirm_radius_m)
                                    for a in ang])
         j = int(np.argmax(post.posterior.ravel()))
-        pred = ogs.predict(pts[:, 0], pts[:, 1], post)[:, j]
+        pred = ogs.predict(pts[:, 0], pts[:, 1], post, candidates=np.array([j]))[:, 0]
         best = int(np.argmax(pred))
         t, clipped = constrain(cur, (pts[best, 0], pts[best, 1]), fence_box, max_leg_m)
         return Choice(t[0], t[1], "confirm", None, clipped)
@@ -168,7 +168,7 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
     n_top = int(min(max_hypotheses, np.searchsorted(np.cumsum(flat[order]), top_mass) + 1))
     keep = order[:max(n_top, 2)]
     prior = flat[keep] / flat[keep].sum()
-    pred = ogs.predict(pts[:, 0], pts[:, 1], post)[:, keep]  # (p, h) excess readings
+    pred = ogs.predict(pts[:, 0], pts[:, 1], post, candidates=keep)  # (p, h) excess
     cfg = ogs.cfg
     rho2 = cfg.sensor.noise_fraction**2 + cfg.model.model_error**2
     sigma = np.sqrt(cfg.sensor.noise_floor**2 / hover_readings + rho2 * pred**2)
