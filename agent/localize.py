@@ -11,7 +11,7 @@ import numpy as np
 from agent.io.config import Config
 from agent.io.geo import Origin
 from agent.io.measurements import Measurements
-from agent.science.cost import Cost, check_cost
+from agent.science.cost import Cost, TimeCost, check_cost, check_time
 from agent.science.ogs import OneShotGridSearch, Posterior, window_ids
 from agent.science.wind import WindCalibration, WindSeries, hover_wind
 from agent.science.wind_calibration import summary_line
@@ -64,6 +64,17 @@ def check_size(meas: Measurements, cfg: Config) -> Cost:
     return check_cost(cfg, int(ids[-1]) + 1 if len(ids) else 0, refine=True)
 
 
+def check_duration(meas: Measurements, cfg: Config, wind: WindSeries) -> TimeCost:
+    """Refuse (ConfigError naming the fix) a localization whose modelled time
+    (`agent.science.cost.time_cost`) exceeds model.time_budget_s, from the readings' own
+    span, count and windows and the spin-up at the first reading's wind, before any work."""
+    ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, cfg.model.window_s)
+    span = float(meas.t_s[-1] - meas.t_s[0]) if len(meas) else 0.0
+    speed = float(np.hypot(*wind(float(meas.t_s[0])))) if len(meas) else 0.5
+    return check_time(cfg, int(ids[-1]) + 1 if len(ids) else 0, span, len(meas),
+                      refine=True, wind_speed_mps=speed)
+
+
 def localize(meas: Measurements, cfg: Config, backend: str = "numba",
              wind: WindSeries | None = None,
              progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None,
@@ -78,6 +89,7 @@ def localize(meas: Measurements, cfg: Config, backend: str = "numba",
 
     check_size(meas, cfg)
     wind = wind if wind is not None else wind_series(meas, cfg)
+    check_duration(meas, cfg, wind)
     return estimate(cfg, meas, wind, backend, progress=progress, refine=True)[1], wind
 
 

@@ -150,8 +150,13 @@ def localize_cost(side_m: float, n_readings: int) -> dict:
     in memory: the CSV is not timed): wall time (s) and tracemalloc peak (MB) in the same
     run, or the refusal of the memory limit before work."""
     from agent.io.config import ConfigError
+    from agent.science.cost import time_cost
+    from agent.science.ogs import window_ids
 
     cfg, meas = scaling_config(side_m), scaling_flight(side_m, n_readings)
+    ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, cfg.model.window_s)
+    modelled = time_cost(cfg, int(ids[-1]) + 1, float(meas.t_s[-1] - meas.t_s[0]), len(meas),
+                         refine=True, wind_speed_mps=2.5).total_s
     tracemalloc.start()
     try:
         t0 = time.perf_counter()
@@ -163,7 +168,8 @@ def localize_cost(side_m: float, n_readings: int) -> dict:
         peak = tracemalloc.get_traced_memory()[1] / 2**20
     finally:
         tracemalloc.stop()
-    out = {"side_m": side_m, "readings": n_readings, "time_s": dt, "peak_mb": peak,
+    out = {"side_m": side_m, "readings": n_readings, "time_s": dt, "modelled_s": modelled,
+           "peak_mb": peak,
            "map_m": [post.map_east_m, post.map_north_m], "p_leak": post.p_leak,
            "area95_m2": post.area95_m2}
     if "coarse_to_fine" in post.extra:
@@ -240,13 +246,14 @@ def scaling(sides=SCALING_SIDES, readings=SCALING_READINGS, full: bool = False,
 
 
 def print_scaling(sc: dict) -> None:
-    print(f"{'site':>8}{'readings':>11}{'time':>10}{'peak memory':>14}")
+    print(f"{'site':>8}{'readings':>11}{'time':>10}{'modelled':>10}{'peak memory':>14}")
     for x in sc["cells"]:
         head = f"{x['side_m']:>6.0f} m{x['readings']:>11,}"
         if "refused" in x:
             print(f"{head}   refused: {x['refused']}")
         else:
-            print(f"{head}{x['time_s']:>9.3g}s{x['peak_mb']:>11.4g} MB")
+            print(f"{head}{x['time_s']:>9.3g}s{x['modelled_s']:>9.3g}s"
+                  f"{x['peak_mb']:>11.4g} MB")
     e = sc["exponents"]
     print(f"growth exponents: time ~ area^{e['time_vs_area']:.2f}, memory ~ "
           f"area^{e['memory_vs_area']:.2f}; time ~ readings^{e['time_vs_readings']:.2f}, "

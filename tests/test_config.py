@@ -193,8 +193,10 @@ def test_altitude_band_edges_are_allowed() -> None:
 
 
 def test_open_and_closed_lower_bounds() -> None:
-    assert config_from_dict({"model": {"cell_m": 0.05,
-                                       "candidate_spacing_m": 1}}).model.cell_m == 0.05
+    # 0.05 m cells: ~900k steps of 8 million cells, hours by the time model (over the
+    # 'auto' budget); a budget that allows it leaves the bound itself to test
+    assert config_from_dict({"model": {"cell_m": 0.05, "candidate_spacing_m": 1,
+                                       "time_budget_s": 1e6}}).model.cell_m == 0.05
     assert config_from_dict({"wind": {"k": 1e-6}}).wind.k == 1e-6
     assert "wind.k" in _error({"wind": {"k": -1}})
 

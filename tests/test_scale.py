@@ -288,6 +288,79 @@ def test_a_long_flight_over_the_budget_is_refused_before_work(tmp_path: Path, ca
         check_size(meas, cfg)
 
 
+def _named_value(err: str, field: str) -> float:
+    """The value a refusal proposes for `field` ('use FIELD: VALUE or more')."""
+    return float(err.split(f"use {field}: ")[1].split(" ")[0])
+
+
+def test_a_simulation_over_the_time_budget_is_refused_and_the_named_cell_fits():
+    """A 300 m site at 0.25 m cells: ~70k steps of 6 million cells, minutes by the time
+    model, over a 60 s budget; the refusal names model.cell_m and a value with which the
+    same site loads."""
+    site = {"site": {"east_m": [0, 300], "north_m": [0, 300]},
+            "model": {"cell_m": 0.25, "candidate_spacing_m": 5.0, "time_budget_s": 60},
+            "flight": {"start_waypoints": [[10, 10]]}}
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(site)
+    err = str(info.value)
+    assert err.startswith("model.cell_m: 0.25 m") and "model.time_budget_s (60 s)" in err
+    cell = _named_value(err, "model.cell_m")
+    assert 0.25 < cell < 2.0
+    ok = config_from_dict({**site, "model": {**site["model"], "cell_m": cell}})
+    c = cost.time_cost(ok, flight_windows(ok), ok.flight.max_flight_s, refine=True)
+    assert c.total_s <= 60
+
+
+def test_too_many_candidates_for_the_time_budget_names_the_spacing_that_fits():
+    """2000 m at 1 m candidates in one pass (coarse_to_fine off, memory no object): the
+    reads and the scoring dominate; the refusal names model.candidate_spacing_m, and the
+    value it names fits."""
+    site = {"site": {"east_m": [0, 2000], "north_m": [0, 2000]},
+            "model": {"coarse_to_fine": "off", "memory_budget_mb": 10**7,
+                      "time_budget_s": 250},
+            "flight": {"start_waypoints": [[10, 10]]}}
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(site)
+    err = str(info.value)
+    assert err.startswith("model.candidate_spacing_m: 1 m") and "4,000,000 candidates" in err
+    spacing = _named_value(err, "model.candidate_spacing_m")
+    assert spacing > 1.0
+    config_from_dict({**site, "model": {**site["model"], "candidate_spacing_m": spacing}})
+
+
+def test_the_default_site_fits_the_time_budget_with_room():
+    """The default site: the longest flight localizes in a small part of the 'auto' budget
+    (the flight's own duration), and the model grows with the flight and the grid."""
+    cfg = config_from_dict({})
+    w = flight_windows(cfg)
+    c = cost.time_cost(cfg, w, cfg.flight.max_flight_s, refine=True)
+    assert cost.time_budget_s(cfg) == cfg.flight.max_flight_s
+    assert 0 < c.total_s < 0.05 * cost.time_budget_s(cfg)
+    assert cost.time_cost(cfg, w, 2 * cfg.flight.max_flight_s).sim_s > c.sim_s
+    fine = config_from_dict({"model": {"cell_m": 0.5}})
+    assert cost.time_cost(fine, w, cfg.flight.max_flight_s).sim_s > 4 * c.sim_s
+
+
+def test_a_long_log_over_the_time_budget_is_refused_before_work(tmp_path: Path, capsys):
+    """`agent localize` times the readings it got: a 40 000 s log on the default site
+    does not fit a 20 s budget (the config itself, a 100 s flight, does); exit 2 naming
+    model.time_budget_s, no traceback, no output."""
+    n = 4000
+    t = np.arange(n) * 10.0
+    meas = Measurements(t_s=t, east_m=np.full(n, 30.0), north_m=np.full(n, 20.0),
+                        gas=np.full(n, 420.0), wind_east_mps=np.ones(n),
+                        wind_north_mps=np.zeros(n))
+    csv = tmp_path / "long.csv"
+    meas.to_csv(csv)
+    site = tmp_path / "site.yaml"
+    site.write_text("model: {time_budget_s: 20, spinup_s: 0}\nflight: {max_flight_s: 100}\n")
+    rc = main(["localize", "--config", str(site), "--measurements", str(csv),
+               "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "model.time_budget_s (20 s)" in err and "39,990 s of readings" in err
+    assert "Traceback" not in err and not (tmp_path / "out" / "result.json").exists()
+
+
 def test_csv_fast_path_equals_the_row_by_row_reader(tmp_path: Path, monkeypatch):
     rng = np.random.default_rng(3)
     k = 500

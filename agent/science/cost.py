@@ -1,5 +1,6 @@
-"""The memory model of one estimate (docs/DESIGN.md, "Cost as the work grows") and the
-refusal, before any work, of a run over model.memory_budget_mb. Bytes and MB."""
+"""The memory and time models of one estimate (docs/DESIGN.md, "Cost as the work grows")
+and the refusal, before any work, of a run over model.memory_budget_mb or
+model.time_budget_s. Bytes, MB, seconds."""
 
 from __future__ import annotations
 
@@ -7,8 +8,9 @@ import math
 from dataclasses import dataclass
 
 from agent.io.config import Config
-from agent.science.coarse_to_fine import refine_factor
-from agent.science.ogs import SCORE_BLOCK, SearchGrid, model_grid
+from agent.science.coarse_to_fine import coarse_config, refine_factor
+from agent.science.fluid import choose_dt, explicit_substeps
+from agent.science.ogs import SCORE_BLOCK, SearchGrid, model_grid, spinup_s
 
 #: Bytes per candidate beyond M's rows: candidate points, the scores and the posterior's
 #: (candidates x release levels) work arrays (4 of them), its maps and the exclusion map.
@@ -85,3 +87,134 @@ def check_cost(cfg: Config, n_windows: int, budget_mb: float | None = None,
     raise ConfigError(f"model.cell_m: {cfg.model.cell_m:g} m on this site: {what}; use "
                       f"model.cell_m: {math.ceil(need * 10) / 10:g} or more, a smaller site, "
                       "or a larger model.memory_budget_mb")
+
+
+#: The time model's constants (s), measured with `sim_harness.bench.time_model_constants`
+#: on one core of a shared 2-core x86-64 machine (load 2-4), rounded up: an explicit pass
+#: per cell (a grid over 4 MB: memory-bound; a smaller one stays in cache), one step's
+#: Python overhead, a read per candidate (generic bilinear + the add into M; the grid
+#: read of the large-site path), scoring per candidate x release level x error scale (the
+#: fixed part) and per window more, the posterior summary and exclusion map per candidate x
+#: level.
+T_PASS_CELL = 1.5e-9
+T_PASS_CELL_SMALL = 0.6e-9
+T_STEP = 40e-6
+T_READ = 10e-9
+T_READ_GRID = 2.5e-9
+T_SCORE = 15e-9
+T_SCORE_WINDOW = 0.8e-9
+T_POSTERIOR = 50e-9
+#: Share of the 2x domain the footprint simulation works on (measured 8-24% on the 500 m
+#: bench site with the wind swinging +-29 deg; a steadier wind is narrower).
+FOOTPRINT_SHARE = 0.25
+
+
+@dataclass(frozen=True)
+class TimeCost:
+    """Modelled seconds of one estimate: simulation, reads, scoring (incl. the posterior)."""
+
+    sim_s: float
+    read_s: float
+    score_s: float
+    steps: int
+    candidates: int
+
+    @property
+    def total_s(self) -> float:
+        return self.sim_s + self.read_s + self.score_s
+
+
+def _pass_time(cfg: Config, steps: int, reads: int, candidates: int, windows: int,
+               grid_reads: bool) -> TimeCost:
+    """One OGS pass of `steps` simulation steps, `reads` reads of `candidates`."""
+    m = cfg.model
+    mg = model_grid(cfg)
+    cells = mg.n_east * mg.n_north
+    dt = (choose_dt(mg.cell_m, m.diffusivity_m2ps, m.max_wind_mps, courant=m.courant)
+          if m.dt_s == "auto" else float(m.dt_s))
+    a = m.diffusivity_m2ps * dt / mg.cell_m**2
+    big = cells > m.exact_max_cells
+    passes = max(1, math.ceil(a / 0.25 - 1e-12)) if big else max(explicit_substeps(a), 1)
+    if m.diffusion == "implicit":
+        passes = 20  # ~ the Jacobi sweeps of a step at a <= 1 (choose_dt)
+    worked = cells * (FOOTPRINT_SHARE if big else 1.0)
+    per_cell = T_PASS_CELL if 24 * cells > 4 * 2**20 else T_PASS_CELL_SMALL
+    sim = steps * (T_STEP + (passes + big / 8) * worked * per_cell)
+    nodes = max(1, m.direction_nodes) if m.direction_sd_deg > 0 else 1
+    read = reads * candidates * nodes * (T_READ_GRID if grid_reads and nodes == 1
+                                         else T_READ)
+    e_lv = max(1, m.model_error_levels)
+    score = candidates * m.release_levels * (e_lv * (T_SCORE + windows * T_SCORE_WINDOW)
+                                             + T_POSTERIOR)
+    return TimeCost(sim, read, score, steps, candidates)
+
+
+def time_cost(cfg: Config, n_windows: int, duration_s: float, n_readings: int | None = None,
+              refine: bool = False, wind_speed_mps: float = 0.5) -> TimeCost:
+    """The time model (docs/DESIGN.md, cost): simulation steps (the readings' `duration_s`
+    plus the spin-up at `wind_speed_mps`; 0.5 m/s, the slowest, gives the longest 'auto'
+    spin-up) x passes x the cells worked on, one read of every candidate per step with
+    readings (at most `n_readings`), the scoring of candidates x release levels x error
+    scales x windows; `refine` (offline) with `refine_factor`: both coarse-to-fine passes,
+    the fine one over at most model.coarse_to_fine_candidates."""
+    m = cfg.model
+    mg = model_grid(cfg)
+    dt = (choose_dt(mg.cell_m, m.diffusivity_m2ps, m.max_wind_mps, courant=m.courant)
+          if m.dt_s == "auto" else float(m.dt_s))
+    span = max(float(duration_s), 0.0) + spinup_s(cfg, wind_speed_mps)
+    steps = math.ceil(span / dt)
+    reads = steps if n_readings is None else min(int(n_readings), steps)
+    k = max(int(n_windows), 1)
+    sg = SearchGrid.over(cfg.east_range, cfg.north_range, m.candidate_spacing_m)
+    n = sg.east.size * sg.north.size
+    f = refine_factor(cfg) if refine else 0
+    if not f:
+        return _pass_time(cfg, steps, reads, n, k, grid_reads=True)
+    coarse = coarse_config(cfg, f)
+    c_dt = (choose_dt(coarse.model.cell_m, m.diffusivity_m2ps, m.max_wind_mps,
+                      courant=m.courant) if m.dt_s == "auto" else float(coarse.model.dt_s))
+    c_steps = math.ceil(span / c_dt)
+    n_c = -(-sg.east.size // f) * -(-sg.north.size // f)
+    one = _pass_time(coarse, c_steps, min(reads, c_steps), n_c, k, grid_reads=False)
+    two = _pass_time(cfg, steps, reads, min(n, m.coarse_to_fine_candidates), k,
+                     grid_reads=False)
+    return TimeCost(one.sim_s + two.sim_s, one.read_s + two.read_s,
+                    one.score_s + two.score_s + n * T_POSTERIOR * m.release_levels, steps, n)
+
+
+def time_budget_s(cfg: Config) -> float:
+    """model.time_budget_s in s ('auto': flight.max_flight_s, an estimate no longer than
+    the flight it explains)."""
+    b = cfg.model.time_budget_s
+    return float(cfg.flight.max_flight_s if b == "auto" else b)
+
+
+def check_time(cfg: Config, n_windows: int, duration_s: float,
+               n_readings: int | None = None, refine: bool = False,
+               wind_speed_mps: float = 0.5) -> TimeCost:
+    """Refuse, before any work, a run whose modelled time (`time_cost`) exceeds
+    model.time_budget_s: a ConfigError naming the field to change and the value that fits."""
+    from agent.io.config import ConfigError
+
+    c = time_cost(cfg, n_windows, duration_s, n_readings, refine, wind_speed_mps)
+    budget = time_budget_s(cfg)
+    if c.total_s <= budget:
+        return c
+    m = cfg.model
+    what = (f"{c.steps:,} simulation steps over {duration_s:,.0f} s of readings and the "
+            f"spin-up (~{c.sim_s:,.0f} s) and {c.candidates:,} candidates (reads and "
+            f"scoring ~{c.read_s + c.score_s:,.0f} s): ~{c.total_s:,.0f} s by the cost "
+            f"model, over model.time_budget_s ({budget:,.0f} s)")
+    tail = ", a shorter flight, or a larger model.time_budget_s"
+    if c.sim_s > 0.5 * budget or c.sim_s >= c.read_s + c.score_s:
+        # cells ~ 1/cell^2, steps ~ 1/cell with 'auto' dt (fixed dt: only the cells)
+        power = 3.0 if m.dt_s == "auto" else 2.0
+        room = max(budget - c.read_s - c.score_s, 0.1 * budget)
+        need = m.cell_m * (c.sim_s / (0.9 * room)) ** (1.0 / power)
+        raise ConfigError(f"model.cell_m: {m.cell_m:g} m on this site: {what}; use "
+                          f"model.cell_m: {math.ceil(need * 10) / 10:g} or more{tail}")
+    room = max(budget - c.sim_s, 0.1 * budget)  # candidates ~ 1 / spacing^2
+    need = m.candidate_spacing_m * math.sqrt((c.read_s + c.score_s) / (0.9 * room))
+    raise ConfigError(f"model.candidate_spacing_m: {m.candidate_spacing_m:g} m on this "
+                      f"site: {what}; use model.candidate_spacing_m: "
+                      f"{math.ceil(need * 10) / 10:g} or more{tail}")
