@@ -137,7 +137,8 @@ class ModelCfg:
                                "over it is refused before work starts, naming the fix")
     exact_max_cells: int = _f(150_000, "simulations up to this many cells run on the whole "
                               "grid; larger ones only on the plume's footprint (cells under "
-                              "1e-12 of a step's emission dropped; the default site has "
+                              "1e-9 of a step's emission dropped, merged diffusion passes; "
+                              "the default site has "
                               "34k cells, at 0.5 m cells 132k)", lo=0)
     coarse_to_fine: str = _f("auto", "offline localization of more candidates than "
                              "model.coarse_to_fine_candidates: 'auto' scores a coarse grid "

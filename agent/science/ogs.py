@@ -47,7 +47,7 @@ import numpy as np
 
 from agent.io.config import Config
 from agent.science import ogs_kernels, ogs_reference
-from agent.science.fluid import FOOTPRINT_TOL, Grid, UniformWindPlume, choose_dt
+from agent.science.fluid import Grid, UniformWindPlume, choose_dt
 
 
 @dataclass(frozen=True)
@@ -448,6 +448,12 @@ def spinup_s(cfg: Config, wind_speed_mps: float) -> float:
 #: (`UniformWindPlume(merge_passes=True)`: half the passes at the default a = 0.15; an
 #: approximation that moves the posterior less than halving dt does, tests/test_scale.py).
 MERGE_PASSES = True
+#: The footprint's tolerance above model.exact_max_cells (`UniformWindPlume(footprint_tol)`):
+#: a dropped cell holds under 1e-9 of one step's unit emission, so at the largest release
+#: searched (1e5 units m^2/s, dt 0.1 s, 1 m cells) it reads under 1e-5 sensor units, 5e-6
+#: of the default noise floor. 19% faster than FOOTPRINT_TOL (1e-12) at 500 m; the
+#: posterior moves by 2e-8 (total variation, tests/test_scale.py's flight).
+LARGE_SITE_TOL = 1e-9
 
 #: Candidates scored per block (`OneShotGridSearch._score`): 65536 x 16 levels x 3 error
 #: scales = 25 MB of work arrays, whatever the grid.
@@ -535,7 +541,7 @@ class OneShotGridSearch:
                                     t0_s=t0, backend=backend,
                                     diffusion_tol=cfg.model.diffusion_tol,
                                     diffusion=cfg.model.diffusion,
-                                    footprint_tol=FOOTPRINT_TOL if big else 0.0,
+                                    footprint_tol=LARGE_SITE_TOL if big else 0.0,
                                     merge_passes=big and MERGE_PASSES)
         self.angles, self.angle_w = direction_nodes(cfg.model.direction_sd_deg,
                                                     cfg.model.direction_nodes)
