@@ -194,6 +194,62 @@ def coarse_to_fine_cost(sides=(500.0, 2000.0), n_readings: int = 480) -> dict:
     return {"cells": rows}
 
 
+def time_model_constants() -> dict:
+    """The time model's per-unit costs on this machine, one core (`agent.science.cost`'s
+    T_* constants, in ns): an explicit pass per cell (160^2 and 1000^2 grids), a generic
+    read and a grid read per candidate, scoring per candidate x level x error scale x
+    window (32 windows) and its fixed part (4 windows). Best of 3 each."""
+    from agent.io.config import config_from_dict
+    from agent.science import fluid_kernels as fk
+    from agent.science.ogs import Observations, score_marginal
+
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    warm_up()
+
+    def best(f) -> float:
+        out = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            f()
+            out = min(out, time.perf_counter() - t0)
+        return out
+
+    try:
+        rng = np.random.default_rng(0)
+        out = {}
+        for n in (160, 1000):
+            x, tmp = rng.random((n + 2, n + 2)), np.zeros((n + 2, n + 2))
+            box = np.array([1, n, 1, n], dtype=np.int64)
+            out[f"pass_per_cell_{n}_ns"] = best(lambda x=x, tmp=tmp, box=box: (
+                fk.diffuse_explicit_box(x, tmp, 0.075, 10, box.copy(), 0.0))) / (
+                10 * n * n) * 1e9
+        x, m = rng.random((1002, 1002)), 250_000
+        sx, sy, row = rng.uniform(0, 500, m), rng.uniform(0, 500, m), np.zeros((1, m))
+        p = np.array([700.0])
+        out["read_per_candidate_ns"] = best(lambda: fk.sample_shifted_serial(
+            x, p, p, sx, sy, row)) / m * 1e9
+        box, acc = np.array([1, 1000, 1, 1000], dtype=np.int64), np.zeros(m)
+        out["grid_read_per_candidate_ns"] = best(lambda: fk.add_shifted_grid(
+            x, 700.3, 700.2, 1, 500, 500, box, 1.0, acc)) / m * 1e9
+        cfg = config_from_dict({})
+        levels = np.geomspace(1.0, 1e5, cfg.model.release_levels)
+        e_lv, n_c = cfg.model.model_error_levels, 65536
+        per = {}
+        for k in (4, 32):
+            M = rng.random((k, n_c)) * (rng.random((k, n_c)) < 0.2)
+            obs = Observations(g=rng.random(k) * 10, n=np.full(k, 15.0), w=np.ones(k),
+                               east=np.zeros(k), north=np.zeros(k),
+                               duration_s=np.full(k, 20.0))
+            per[k] = best(lambda M=M, obs=obs: score_marginal(M, obs, levels, cfg)) / (
+                n_c * len(levels) * e_lv) * 1e9
+        out["score_per_window_ns"] = (per[32] - per[4]) / 28
+        out["score_fixed_ns"] = per[4] - 4 * out["score_per_window_ns"]
+        return out
+    finally:
+        numba.set_num_threads(threads)
+
+
 def growth_exponent(x, y) -> float:
     """Least-squares slope of log y on log x (NaN with fewer than 2 points)."""
     x, y = np.asarray(x, float), np.asarray(y, float)

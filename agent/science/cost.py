@@ -92,18 +92,21 @@ def check_cost(cfg: Config, n_windows: int, budget_mb: float | None = None,
 #: The time model's constants (s), measured with `sim_harness.bench.time_model_constants`
 #: on one core of a shared 2-core x86-64 machine (load 2-4), rounded up: an explicit pass
 #: per cell (a grid over 4 MB: memory-bound; a smaller one stays in cache), one step's
-#: Python overhead, a read per candidate (generic bilinear + the add into M; the grid
-#: read of the large-site path), scoring per candidate x release level x error scale (the
+#: Python overhead, a read's Python overhead (advance, runs, the add), a read per
+#: candidate (generic bilinear + the add into M; the grid read of the large-site path),
+#: scoring per candidate x release level x error scale (the
 #: fixed part) and per window more, the posterior summary and exclusion map per candidate x
-#: level.
+#: level, and what any run costs (windows, ambient, summary).
 T_PASS_CELL = 1.5e-9
 T_PASS_CELL_SMALL = 0.6e-9
 T_STEP = 40e-6
+T_READ_CALL = 80e-6
 T_READ = 10e-9
 T_READ_GRID = 2.5e-9
 T_SCORE = 15e-9
 T_SCORE_WINDOW = 0.8e-9
 T_POSTERIOR = 50e-9
+T_FIXED = 0.1
 #: Share of the 2x domain the footprint simulation works on (measured 8-24% on the 500 m
 #: bench site with the wind swinging +-29 deg; a steadier wind is narrower).
 FOOTPRINT_SHARE = 0.25
@@ -141,11 +144,11 @@ def _pass_time(cfg: Config, steps: int, reads: int, candidates: int, windows: in
     per_cell = T_PASS_CELL if 24 * cells > 4 * 2**20 else T_PASS_CELL_SMALL
     sim = steps * (T_STEP + (passes + big / 8) * worked * per_cell)
     nodes = max(1, m.direction_nodes) if m.direction_sd_deg > 0 else 1
-    read = reads * candidates * nodes * (T_READ_GRID if grid_reads and nodes == 1
-                                         else T_READ)
+    read = reads * (T_READ_CALL + candidates * nodes * (
+        T_READ_GRID if grid_reads and nodes == 1 else T_READ))
     e_lv = max(1, m.model_error_levels)
-    score = candidates * m.release_levels * (e_lv * (T_SCORE + windows * T_SCORE_WINDOW)
-                                             + T_POSTERIOR)
+    score = T_FIXED + candidates * m.release_levels * (
+        e_lv * (T_SCORE + windows * T_SCORE_WINDOW) + T_POSTERIOR)
     return TimeCost(sim, read, score, steps, candidates)
 
 
