@@ -470,3 +470,31 @@ def test_online_candidates_coarsen_only_a_large_site():
     g = ogs.SearchGrid.over(on.east_range, on.north_range, on.model.candidate_spacing_m)
     assert g.spacing_m == 2.0 and g.east.size * g.north.size == 62_500
     assert on.model.cell_m == big.model.cell_m and on.model.dt_s == big.model.dt_s
+
+
+@pytest.mark.parametrize("n_sub,trim", [(1, 0.0), (2, 0.0), (3, 1e-3)])
+def test_row_spans_diffuse_like_the_bounding_box(n_sub, trim):
+    """`diffuse_explicit_spans` (rows' own spans) against `diffuse_explicit_box` (their
+    bounding box) on a diagonal band: the same field bit for bit, the same box, and every
+    nonzero cell inside its row's span."""
+    rng = np.random.default_rng(n_sub)
+    x = np.zeros((122, 162))
+    for j in range(5, 100):  # a band at 45 degrees, 6-9 cells wide
+        w = int(rng.integers(6, 10))
+        x[j, 5 + j:5 + j + w] = 0.1 + rng.random(w)
+    lo, hi = fluid_reference.row_spans(x)
+    box = fluid_reference.nonzero_box(x)
+    a, b = x.copy(), x.copy()
+    box_a, box_b = box.copy(), box.copy()
+    for _ in range(4):
+        fluid_kernels.diffuse_explicit_box(a, np.zeros_like(a), 0.2, n_sub, box_a, trim)
+        fluid_kernels.diffuse_explicit_spans(b, np.zeros_like(b), 0.2, n_sub, box_b, lo, hi,
+                                             trim)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(box_a, box_b)
+    cols = np.arange(x.shape[1])
+    outside = (cols[None, :] < lo[:, None]) | (cols[None, :] > hi[:, None])
+    assert not b[outside].any()
+    # the spans are narrower than the box: the point of them
+    assert (hi - lo + 1)[lo <= hi].sum() < 0.5 * (box_b[1] - box_b[0] + 1) * (
+        box_b[3] - box_b[2] + 1)

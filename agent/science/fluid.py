@@ -303,6 +303,9 @@ class UniformWindPlume(Plume):
                                                   - 1e-12)) if self.merge_passes
                                  else self.n_substeps)
         self._box = np.array([1, 0, 1, 0], dtype=np.int64)  # nonzero cells, see shift_box
+        # per padded row, the columns that may be nonzero (diffuse_explicit_spans)
+        self._lo = np.ones(grid.n_north + 2, dtype=np.int64)
+        self._hi = np.zeros(grid.n_north + 2, dtype=np.int64)
 
     @property
     def footprint_cells(self) -> int:
@@ -317,6 +320,8 @@ class UniformWindPlume(Plume):
                         kj: int) -> None:
         if ki != 0 or kj != 0:
             self._k.shift_box(self._c, kj, ki, self._box)
+            self._k.shift_spans(self._lo, self._hi, self._box, kj, ki, self.grid.n_east,
+                                self.grid.n_north)
         a = self.diffusion_number / self.footprint_passes
         if self.merge_passes:
             before = 0 if self.n_steps % 2 == 0 else self.footprint_passes
@@ -324,7 +329,8 @@ class UniformWindPlume(Plume):
             before = self.footprint_passes // 2
         after = self.footprint_passes - before
         if before:
-            self._k.diffuse_explicit_box(self._c, self._tmp, a, before, self._box, 0.0)
+            self._k.diffuse_explicit_spans(self._c, self._tmp, a, before, self._box, self._lo,
+                                           self._hi, 0.0)
         dt = self.dt_s
         fe = self.source_east_m + 0.5 * wind_east_mps * dt - self._r_e
         fn = self.source_north_m + 0.5 * wind_north_mps * dt - self._r_n
@@ -340,12 +346,17 @@ class UniformWindPlume(Plume):
                     b[:] = (lo_j, hi_j, lo_i, hi_i)
                 else:
                     b[:] = (min(b[0], lo_j), max(b[1], hi_j), min(b[2], lo_i), max(b[3], hi_i))
+                for j in range(lo_j, hi_j + 1):
+                    if self._lo[j] > self._hi[j]:
+                        self._lo[j], self._hi[j] = lo_i, hi_i
+                    else:
+                        self._lo[j] = min(self._lo[j], lo_i)
+                        self._hi[j] = max(self._hi[j], hi_i)
         # trimming every FOOTPRINT_EVERY steps costs a pass; the box grows a few cells between
         trim = self._thr if self.n_steps % FOOTPRINT_EVERY == 0 else 0.0
-        if after:
-            self._k.diffuse_explicit_box(self._c, self._tmp, a, after, self._box, trim)
-        elif trim:
-            self._k.diffuse_explicit_box(self._c, self._tmp, a, 0, self._box, trim)
+        if after or trim:
+            self._k.diffuse_explicit_spans(self._c, self._tmp, a, after, self._box, self._lo,
+                                           self._hi, trim)
         self.n_steps += 1
 
     @property
@@ -446,3 +457,4 @@ class UniformWindPlume(Plume):
         self._c[1:-1, 1:-1] = c
         self._r_e = self._r_n = 0.0
         self._box = fluid_reference.nonzero_box(self._c)
+        self._lo, self._hi = fluid_reference.row_spans(self._c)

@@ -360,3 +360,131 @@ def add_shifted_grid(x: np.ndarray, fx: float, fy: float, stride: int, n_east: i
             if pxc >= 0.5 and pxc <= nx + 0.5:
                 i = ib - ii * stride
                 out[row + ii] += weight * bilinear_stencil(x, i, j, s1, t1)
+
+
+@njit(cache=True)
+def _row_pass(dst: np.ndarray, src: np.ndarray, c: float, a: float, i0: int, i1: int) -> None:
+    """dst[i] = c src[i] + a (src[i-1] + src[i+1]) for i0 <= i <= i1 (unsigned indices, see
+    `_pass_box`)."""
+    if i1 < i0:
+        return
+    one = np.uint64(1)
+    i_a = np.uint64(i0)
+    for k in range(np.uint64(i1 - i0 + 1)):
+        i = i_a + k
+        dst[i] = c * src[i] + a * (src[i - one] + src[i + one])
+
+
+@njit(cache=True)
+def _col_pass(dst: np.ndarray, t_m: np.ndarray, t_0: np.ndarray, t_p: np.ndarray, c: float,
+              a: float, i0: int, i1: int) -> None:
+    """dst[i] = c t_0[i] + a (t_m[i] + t_p[i]) for i0 <= i <= i1."""
+    if i1 < i0:
+        return
+    i_a = np.uint64(i0)
+    for k in range(np.uint64(i1 - i0 + 1)):
+        i = i_a + k
+        dst[i] = c * t_0[i] + a * (t_m[i] + t_p[i])
+
+
+@njit(cache=True)
+def _hull3(lo: np.ndarray, hi: np.ndarray, j: int, r0: int, r1: int) -> tuple[int, int]:
+    """Hull of the spans of rows j-1, j, j+1 that lie in [r0, r1] ((1, 0) if all empty)."""
+    L = 1 << 62
+    H = -1
+    for r in range(max(j - 1, r0), min(j + 1, r1) + 1):
+        if lo[r] <= hi[r]:
+            L = min(L, lo[r])
+            H = max(H, hi[r])
+    if H < 0:
+        return 1, 0
+    return L, H
+
+
+@njit(cache=True)
+def diffuse_explicit_spans(x: np.ndarray, tmp: np.ndarray, a: float, n_sub: int,
+                           box: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                           thr: float) -> None:
+    """`diffuse_explicit_box` on row spans: x is zero outside [lo[j], hi[j]] on row j
+    (padded indices, empty when lo > hi; rows outside box[0]..box[1] empty) and `box` is
+    the spans' hull. Each pass computes, row by row, only the cells the spans can reach
+    (a plume at an angle to the grid fills a band, not its bounding box): the same
+    arithmetic on the same cells, so the same values as the box kernel. Then, if thr > 0,
+    |x| < thr is set to 0 and the spans (and box) shrink to the cells left."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    c = 1.0 - 2.0 * a
+    set_bnd(0, x)
+    set_bnd(0, tmp)
+    j0, j1 = box[0], box[1]
+    if j0 > j1 or box[2] > box[3]:
+        return
+    nlo = np.empty_like(lo)
+    nhi = np.empty_like(hi)
+    for _ in range(n_sub):
+        for j in range(j0, j1 + 1):  # the east pass reaches a cell further
+            if lo[j] <= hi[j]:
+                lo[j] = max(lo[j] - 1, 1)
+                hi[j] = min(hi[j] + 1, nx)
+        a0, a1 = max(j0 - 1, 1), min(j1 + 1, ny)
+        for j in range(a0, a1 + 1):  # the north pass a row further
+            nlo[j], nhi[j] = _hull3(lo, hi, j, j0, j1)
+        for r in range(max(a0 - 1, 1), min(a1 + 1, ny) + 1):
+            # tmp rows wherever a north pass reads them
+            w0, w1 = _hull3(nlo, nhi, r, a0, a1)
+            _row_pass(tmp[r], x[r], c, a, w0, w1)
+        for j in range(a0, a1 + 1):
+            _col_pass(x[j], tmp[j - 1], tmp[j], tmp[j + 1], c, a, nlo[j], nhi[j])
+        for j in range(j0, j1 + 1):
+            lo[j], hi[j] = 1, 0
+        for j in range(a0, a1 + 1):
+            lo[j], hi[j] = nlo[j], nhi[j]
+        j0, j1 = a0, a1
+    bj0, bj1, bi0, bi1 = j1 + 1, j0 - 1, nx + 1, 0
+    for j in range(j0, j1 + 1):
+        if thr > 0.0 and lo[j] <= hi[j]:
+            xr = x[j]
+            first, last = -1, -1
+            for i in range(lo[j], hi[j] + 1):
+                v = xr[i]
+                if abs(v) < thr:
+                    xr[i] = 0.0
+                elif first < 0:
+                    first = i
+                    last = i
+                else:
+                    last = i
+            if first < 0:
+                lo[j], hi[j] = 1, 0
+            else:
+                lo[j], hi[j] = first, last
+        if lo[j] <= hi[j]:
+            bj0 = min(bj0, j)
+            bj1 = max(bj1, j)
+            bi0 = min(bi0, lo[j])
+            bi1 = max(bi1, hi[j])
+    if bj0 > bj1:
+        box[0], box[1], box[2], box[3] = 1, 0, 1, 0
+    else:
+        box[0], box[1], box[2], box[3] = bj0, bj1, bi0, bi1
+
+
+@njit(cache=True)
+def shift_spans(lo: np.ndarray, hi: np.ndarray, box: np.ndarray, kj: int, ki: int,
+                nx: int, ny: int) -> None:
+    """The spans after `shift_box` by (kj, ki): row j's span moves to row j + kj, its
+    columns by ki, clipped to the grid; `box` (already moved by shift_box) is left as is
+    and rows outside it emptied."""
+    n = lo.shape[0]
+    nlo = np.ones(n, dtype=lo.dtype)
+    nhi = np.zeros(n, dtype=hi.dtype)
+    for j in range(1, ny + 1):
+        t = j + kj
+        if lo[j] <= hi[j] and 1 <= t <= ny:
+            l2 = max(lo[j] + ki, 1)
+            h2 = min(hi[j] + ki, nx)
+            if l2 <= h2:
+                nlo[t] = l2
+                nhi[t] = h2
+    lo[:] = nlo
+    hi[:] = nhi

@@ -182,3 +182,29 @@ def add_shifted_grid(x: np.ndarray, fx: float, fy: float, stride: int, n_east: i
     """`fluid_kernels.add_shifted_grid` by the generic read of every shift."""
     ii, jj = np.meshgrid(np.arange(n_east), np.arange(n_north))
     out += weight * _bilinear(x, fx - stride * ii.ravel(), fy - stride * jj.ravel())
+
+
+def row_spans(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """lo, hi (ny+2,): first and last nonzero interior column of each padded row (padded
+    indices; lo = 1, hi = 0 for an empty row)."""
+    nz = x != 0
+    nz[:, 0] = nz[:, -1] = False
+    nz[0, :] = nz[-1, :] = False
+    any_ = nz.any(axis=1)
+    lo = np.where(any_, nz.argmax(axis=1), 1).astype(np.int64)
+    hi = np.where(any_, x.shape[1] - 1 - nz[:, ::-1].argmax(axis=1), 0).astype(np.int64)
+    return lo, hi
+
+
+def diffuse_explicit_spans(x: np.ndarray, tmp: np.ndarray, a: float, n_sub: int,
+                           box: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                           thr: float) -> None:
+    """`fluid_kernels.diffuse_explicit_spans` on the whole grid (the box as
+    `diffuse_explicit_box` leaves it; the spans those of the nonzero cells)."""
+    diffuse_explicit_box(x, tmp, a, n_sub, box, thr)
+    lo[:], hi[:] = row_spans(x)
+
+
+def shift_spans(lo: np.ndarray, hi: np.ndarray, box: np.ndarray, kj: int, ki: int,
+                nx: int, ny: int) -> None:
+    """Nothing to do: the reference recomputes the spans from the field."""
