@@ -11,7 +11,7 @@ import numpy as np
 from agent.io.config import Config
 from agent.io.geo import Origin
 from agent.io.measurements import Measurements
-from agent.science.cost import Cost, check_cost
+from agent.science.cost import Cost, TimeCost, check_cost, check_time
 from agent.science.ogs import OneShotGridSearch, Posterior, window_ids
 from agent.science.wind import WindCalibration, WindSeries, hover_wind
 from agent.science.wind_calibration import summary_line
@@ -64,6 +64,17 @@ def check_size(meas: Measurements, cfg: Config) -> Cost:
     return check_cost(cfg, int(ids[-1]) + 1 if len(ids) else 0, refine=True)
 
 
+def check_duration(meas: Measurements, cfg: Config, wind: WindSeries) -> TimeCost:
+    """Refuse (ConfigError naming the fix) a localization whose modelled time
+    (`agent.science.cost.time_cost`) exceeds model.time_budget_s, from the readings' own
+    span, count and windows and the spin-up at the first reading's wind, before any work."""
+    ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, cfg.model.window_s)
+    span = float(meas.t_s[-1] - meas.t_s[0]) if len(meas) else 0.0
+    speed = float(np.hypot(*wind(float(meas.t_s[0])))) if len(meas) else 0.5
+    return check_time(cfg, int(ids[-1]) + 1 if len(ids) else 0, span, len(meas),
+                      refine=True, wind_speed_mps=speed)
+
+
 def localize(meas: Measurements, cfg: Config, backend: str = "numba",
              wind: WindSeries | None = None,
              progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None,
@@ -78,6 +89,7 @@ def localize(meas: Measurements, cfg: Config, backend: str = "numba",
 
     check_size(meas, cfg)
     wind = wind if wind is not None else wind_series(meas, cfg)
+    check_duration(meas, cfg, wind)
     return estimate(cfg, meas, wind, backend, progress=progress, refine=True)[1], wind
 
 
@@ -85,6 +97,7 @@ def warm_up() -> float:
     """Load (or compile, on a fresh install) every numba kernel of the agent's path by a
     tiny localization and an 'info' plan with the same argument types as a flight's; call
     before take-off so the first update in the air does not pay for it. Returns seconds."""
+    import dataclasses
     import time
 
     from agent.io.config import config_from_dict, fence_box
@@ -104,6 +117,10 @@ def warm_up() -> float:
     ogs.add_readings(t[4:], e[4:], e[4:], 420.0 + t[4:], wind)
     post = ogs.posterior()
     choose_next("info", ogs, post, (6.0, 6.0), fence_box(cfg), 10.0)
+    # and the large-site path: the footprint simulation and the grid reads
+    big = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, exact_max_cells=1))
+    ogs = OneShotGridSearch(big, 1.0)
+    ogs.add_readings(t, e, e, 420.0 + t, wind)
     return time.perf_counter() - t0
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from agent.io.config import config_from_dict
 from agent.io.measurements import Measurements
-from agent.localize import localize
+from agent.localize import localize, warm_up
 
 from .bench_fluid import bench_step
 from .synth import lawnmower
@@ -114,6 +114,7 @@ def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0,
     import dataclasses
 
     from agent.io.config import fence_box
+    from agent.science.coarse_to_fine import online_config
     from agent.science.ogs import OneShotGridSearch
     from agent.science.planner import choose_next
     from agent.science.wind import WindSeries
@@ -124,7 +125,8 @@ def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0,
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(
             cfg.model, candidate_spacing_m=float(spacing_m)))
     wind = WindSeries.from_samples(meas.t_s, meas.wind_east_mps, meas.wind_north_mps)
-    ogs = OneShotGridSearch(cfg, float(meas.t_s[0]), backend=backend)
+    # the flight's candidates (agent.search.Search): coarser above model.online_candidates
+    ogs = OneShotGridSearch(online_config(cfg), float(meas.t_s[0]), backend=backend)
     times = []
     for h in range(16):
         sl = slice(30 * h, 30 * (h + 1))
@@ -148,8 +150,13 @@ def localize_cost(side_m: float, n_readings: int) -> dict:
     in memory: the CSV is not timed): wall time (s) and tracemalloc peak (MB) in the same
     run, or the refusal of the memory limit before work."""
     from agent.io.config import ConfigError
+    from agent.science.cost import time_cost
+    from agent.science.ogs import window_ids
 
     cfg, meas = scaling_config(side_m), scaling_flight(side_m, n_readings)
+    ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, cfg.model.window_s)
+    modelled = time_cost(cfg, int(ids[-1]) + 1, float(meas.t_s[-1] - meas.t_s[0]), len(meas),
+                         refine=True, wind_speed_mps=2.5).total_s
     tracemalloc.start()
     try:
         t0 = time.perf_counter()
@@ -161,7 +168,8 @@ def localize_cost(side_m: float, n_readings: int) -> dict:
         peak = tracemalloc.get_traced_memory()[1] / 2**20
     finally:
         tracemalloc.stop()
-    out = {"side_m": side_m, "readings": n_readings, "time_s": dt, "peak_mb": peak,
+    out = {"side_m": side_m, "readings": n_readings, "time_s": dt, "modelled_s": modelled,
+           "peak_mb": peak,
            "map_m": [post.map_east_m, post.map_north_m], "p_leak": post.p_leak,
            "area95_m2": post.area95_m2}
     if "coarse_to_fine" in post.extra:
@@ -173,7 +181,8 @@ def coarse_to_fine_cost(sides=(500.0, 2000.0), n_readings: int = 480) -> dict:
     """Large sites at 1 m candidates (`localize_cost`, coarse-to-fine above
     model.coarse_to_fine_candidates), each with its time as a ratio to the paper-scale
     site's (80 m, measured first in the same run, JIT warm) and the tracemalloc peak."""
-    localize(paper_scale_flight(), paper_scale_config())  # JIT, caches
+    warm_up()  # JIT, caches, also of the large-site kernels
+    localize(paper_scale_flight(), paper_scale_config())
     base = localize_cost(80.0, n_readings)
     rows = [base]
     for s in sides:
@@ -183,6 +192,62 @@ def coarse_to_fine_cost(sides=(500.0, 2000.0), n_readings: int = 480) -> dict:
         rows.append(row)
         print(json.dumps(row), flush=True)
     return {"cells": rows}
+
+
+def time_model_constants() -> dict:
+    """The time model's per-unit costs on this machine, one core (`agent.science.cost`'s
+    T_* constants, in ns): an explicit pass per cell (160^2 and 1000^2 grids), a generic
+    read and a grid read per candidate, scoring per candidate x level x error scale x
+    window (32 windows) and its fixed part (4 windows). Best of 3 each."""
+    from agent.io.config import config_from_dict
+    from agent.science import fluid_kernels as fk
+    from agent.science.ogs import Observations, score_marginal
+
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    warm_up()
+
+    def best(f) -> float:
+        out = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            f()
+            out = min(out, time.perf_counter() - t0)
+        return out
+
+    try:
+        rng = np.random.default_rng(0)
+        out = {}
+        for n in (160, 1000):
+            x, tmp = rng.random((n + 2, n + 2)), np.zeros((n + 2, n + 2))
+            box = np.array([1, n, 1, n], dtype=np.int64)
+            out[f"pass_per_cell_{n}_ns"] = best(lambda x=x, tmp=tmp, box=box: (
+                fk.diffuse_explicit_box(x, tmp, 0.075, 10, box.copy(), 0.0))) / (
+                10 * n * n) * 1e9
+        x, m = rng.random((1002, 1002)), 250_000
+        sx, sy, row = rng.uniform(0, 500, m), rng.uniform(0, 500, m), np.zeros((1, m))
+        p = np.array([700.0])
+        out["read_per_candidate_ns"] = best(lambda: fk.sample_shifted_serial(
+            x, p, p, sx, sy, row)) / m * 1e9
+        box, acc = np.array([1, 1000, 1, 1000], dtype=np.int64), np.zeros(m)
+        out["grid_read_per_candidate_ns"] = best(lambda: fk.add_shifted_grid(
+            x, 700.3, 700.2, 1, 500, 500, box, 1.0, acc)) / m * 1e9
+        cfg = config_from_dict({})
+        levels = np.geomspace(1.0, 1e5, cfg.model.release_levels)
+        e_lv, n_c = cfg.model.model_error_levels, 65536
+        per = {}
+        for k in (4, 32):
+            M = rng.random((k, n_c)) * (rng.random((k, n_c)) < 0.2)
+            obs = Observations(g=rng.random(k) * 10, n=np.full(k, 15.0), w=np.ones(k),
+                               east=np.zeros(k), north=np.zeros(k),
+                               duration_s=np.full(k, 20.0))
+            per[k] = best(lambda M=M, obs=obs: score_marginal(M, obs, levels, cfg)) / (
+                n_c * len(levels) * e_lv) * 1e9
+        out["score_per_window_ns"] = (per[32] - per[4]) / 28
+        out["score_fixed_ns"] = per[4] - 4 * out["score_per_window_ns"]
+        return out
+    finally:
+        numba.set_num_threads(threads)
 
 
 def growth_exponent(x, y) -> float:
@@ -237,13 +302,14 @@ def scaling(sides=SCALING_SIDES, readings=SCALING_READINGS, full: bool = False,
 
 
 def print_scaling(sc: dict) -> None:
-    print(f"{'site':>8}{'readings':>11}{'time':>10}{'peak memory':>14}")
+    print(f"{'site':>8}{'readings':>11}{'time':>10}{'modelled':>10}{'peak memory':>14}")
     for x in sc["cells"]:
         head = f"{x['side_m']:>6.0f} m{x['readings']:>11,}"
         if "refused" in x:
             print(f"{head}   refused: {x['refused']}")
         else:
-            print(f"{head}{x['time_s']:>9.3g}s{x['peak_mb']:>11.4g} MB")
+            print(f"{head}{x['time_s']:>9.3g}s{x['modelled_s']:>9.3g}s"
+                  f"{x['peak_mb']:>11.4g} MB")
     e = sc["exponents"]
     print(f"growth exponents: time ~ area^{e['time_vs_area']:.2f}, memory ~ "
           f"area^{e['memory_vs_area']:.2f}; time ~ readings^{e['time_vs_readings']:.2f}, "

@@ -134,9 +134,9 @@ def test_blocked_scoring_gives_the_same_posterior(monkeypatch):
     assert blocked.p_leak == whole.p_leak
 
 
-def test_fast_path_above_exact_max_cells_keeps_the_posterior():
-    """The footprint (on above model.exact_max_cells) against the whole grid, same flight:
-    same most likely cell, total variation of the posterior under 1e-6."""
+def _hidden_source_posterior(cells: int, dt_s: float = 0.1) -> ogs.Posterior:
+    """The posterior of a 60 m site's flight (source at (20, 28)) with
+    model.exact_max_cells = cells (1000: the footprint and the grid reads are on)."""
     base = {**CFG, "site": {"east_m": [0, 60], "north_m": [0, 60]}}
     rng = np.random.default_rng(1)
     t = np.linspace(1.0, 240.0, 240)
@@ -149,20 +149,79 @@ def test_fast_path_above_exact_max_cells_keeps_the_posterior():
     sig = np.sqrt(2 * 1.5 * np.maximum(dx, 0.1) / 2.0) + 0.5
     gas = (420.0 + np.where(dx > 0, 300 / (sig * 2.0) * np.exp(-0.5 * (dy / sig) ** 2), 0.0)
            + 2.0 * rng.standard_normal(240))
-    meas = Measurements(t_s=t, east_m=e, north_m=n, gas=gas, wind_east_mps=we,
-                        wind_north_mps=wn)
     wind = WindSeries.from_samples(t, we, wn)
-    posts = []
-    for cells in (10**9, 1000):
-        cfg = config_from_dict({**base, "model": {**base["model"], "exact_max_cells": cells}})
-        o = OneShotGridSearch(cfg, 1.0, 2.0)
-        assert o.sim._footprint == (cells == 1000)
-        o.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
-        posts.append(o.posterior())
-    exact, fast = posts
-    assert np.argmax(exact.posterior) == np.argmax(fast.posterior)
-    assert 0.5 * np.abs(exact.posterior - fast.posterior).sum() < 1e-6
+    cfg = config_from_dict({**base, "model": {**base["model"], "exact_max_cells": cells,
+                                              "dt_s": dt_s}})
+    o = OneShotGridSearch(cfg, 1.0, 2.0)
+    assert o.sim._footprint == (cells == 1000)
+    assert bool(o._grid_stride) == (cells == 1000)
+    o.add_readings(t, e, n, gas, wind)
+    return o.posterior()
+
+
+def _tv(a: ogs.Posterior, b: ogs.Posterior) -> float:
+    return 0.5 * float(np.abs(a.posterior - b.posterior).sum())
+
+
+def test_fast_path_above_exact_max_cells_keeps_the_posterior(monkeypatch):
+    """The footprint and the grid reads (on above model.exact_max_cells, passes not
+    merged) against the whole grid, same flight: same most likely cell, total variation
+    of the posterior under 1e-6."""
+    monkeypatch.setattr(ogs, "MERGE_PASSES", False)
+    exact, fast = _hidden_source_posterior(10**9), _hidden_source_posterior(1000)
+    assert not fast.extra and np.argmax(exact.posterior) == np.argmax(fast.posterior)
+    assert _tv(exact, fast) < 1e-6
     assert abs(exact.map_east_m - 20.0) <= 4.0 and abs(exact.map_north_m - 28.0) <= 4.0
+
+
+def test_merged_passes_move_the_posterior_less_than_halving_dt():
+    """The merged passes (the default above model.exact_max_cells) are an approximation
+    of the split ones: the posterior they give differs from the exact one by less than the
+    exact one's own change when dt doubles (0.1 s -> 0.2 s; measured: total variation
+    0.0033 merged, 0.0040 doubled dt, 0.0018 halved), same most likely cell."""
+    exact, coarse_dt = _hidden_source_posterior(10**9), _hidden_source_posterior(10**9, 0.2)
+    merged = _hidden_source_posterior(1000)
+    assert np.argmax(exact.posterior) == np.argmax(merged.posterior)
+    assert 0 < _tv(exact, merged) < _tv(exact, coarse_dt)
+    assert merged.p_leak == pytest.approx(exact.p_leak, abs=1e-3)
+
+
+def test_merged_passes_add_the_exact_variance_and_keep_the_mass():
+    """One puff, no release: merged passes (1 of a = 0.15 per step) grow its variance by
+    exactly 2 D t per axis and keep its mass, like the split passes."""
+    g = Grid(120, 120, 1.0, -60.0, -60.0)
+    s = UniformWindPlume(g, 0.0, 0.0, 0.0, 1.5, 0.1, footprint_tol=FOOTPRINT_TOL,
+                         merge_passes=True)
+    assert s.footprint_passes == 1 and s.n_substeps == 2
+    puff = np.zeros(g.shape)
+    puff[60, 60] = 1.0
+    s.set_field(puff)
+    for _ in range(200):
+        s.step(0.0, 0.0)
+    c = s.field()
+    x = g.east_centres()
+    m = c.sum()
+    var_e = float((c.sum(axis=0) * (x - (c.sum(axis=0) * x).sum() / m) ** 2).sum() / m)
+    assert m == pytest.approx(1.0, rel=1e-9)
+    assert var_e == pytest.approx(2 * 1.5 * 20.0, rel=1e-6)
+
+
+@pytest.mark.parametrize("backend", ["numba", "reference"])
+@pytest.mark.parametrize("stride", [1, 2, 3])
+def test_grid_reads_equal_the_generic_read(backend, stride):
+    """`add_shifted_grid` (only the footprint's shifts, accumulated) against
+    `sample_shifted` of every shift, points inside, near the edges and outside."""
+    g = Grid(90, 70, 1.0, -45.0, -35.0)
+    s = _run(g, 300, FOOTPRINT_TOL, backend, wind=(-1.7, 2.3))
+    assert s._box[1] - s._box[0] < g.n_north - 5  # the box is smaller than the grid
+    se = -20.0 + stride * np.arange(14) + 0.5
+    sn = -15.0 + stride * np.arange(11) + 0.5
+    ee, nn = np.meshgrid(se, sn)
+    for pe, pn in [(-10.3, 12.7), (0.2, 0.1), (-44.6, 34.4), (30.0, -30.0), (200.0, 0.0)]:
+        want = s.sample_shifted(np.array([pe]), np.array([pn]), ee.ravel(), nn.ravel())[0]
+        got = np.full(ee.size, 0.5)
+        s.add_shifted_grid(pe, pn, float(se[0]), float(sn[0]), stride, ee.shape, 3.0, got)
+        np.testing.assert_allclose(got, 0.5 + 3.0 * want, rtol=1e-12, atol=1e-15)
 
 
 def test_a_site_over_the_memory_budget_is_refused_naming_the_fix():
@@ -179,10 +238,11 @@ def test_a_site_over_the_memory_budget_is_refused_naming_the_fix():
 def test_a_site_that_fits_only_coarse_to_fine_loads_but_agent_fly_refuses_it(tmp_path: Path,
                                                                              capsys):
     """2000 m at 1 m candidates in 2 GB: offline localization fits in two passes, so the
-    config loads; the flying agent scores every candidate (~9.6 GB) and is refused before
+    config loads; a flying agent told to score every candidate in flight
+    (model.online_candidates over the 4 million) would need ~9.6 GB and is refused before
     connecting, naming the spacing that fits."""
     big = {"site": {"east_m": [0, 2000], "north_m": [0, 2000]},
-           "model": {"memory_budget_mb": 2048},
+           "model": {"memory_budget_mb": 2048, "online_candidates": 10**8},
            "fence": {"margin_m": 5}, "flight": {"start_waypoints": [[10, 10]]}}
     cfg = config_from_dict(big)
     assert cost.cost(cfg, 79, refine=True).total_bytes <= 2048 * 2**20 < cost.cost(
@@ -226,6 +286,79 @@ def test_a_long_flight_over_the_budget_is_refused_before_work(tmp_path: Path, ca
                             "model": {"memory_budget_mb": 100}})
     with pytest.raises(ConfigError):
         check_size(meas, cfg)
+
+
+def _named_value(err: str, field: str) -> float:
+    """The value a refusal proposes for `field` ('use FIELD: VALUE or more')."""
+    return float(err.split(f"use {field}: ")[1].split(" ")[0])
+
+
+def test_a_simulation_over_the_time_budget_is_refused_and_the_named_cell_fits():
+    """A 300 m site at 0.25 m cells: ~70k steps of 6 million cells, minutes by the time
+    model, over a 60 s budget; the refusal names model.cell_m and a value with which the
+    same site loads."""
+    site = {"site": {"east_m": [0, 300], "north_m": [0, 300]},
+            "model": {"cell_m": 0.25, "candidate_spacing_m": 5.0, "time_budget_s": 60},
+            "flight": {"start_waypoints": [[10, 10]]}}
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(site)
+    err = str(info.value)
+    assert err.startswith("model.cell_m: 0.25 m") and "model.time_budget_s (60 s)" in err
+    cell = _named_value(err, "model.cell_m")
+    assert 0.25 < cell < 2.0
+    ok = config_from_dict({**site, "model": {**site["model"], "cell_m": cell}})
+    c = cost.time_cost(ok, flight_windows(ok), ok.flight.max_flight_s, refine=True)
+    assert c.total_s <= 60
+
+
+def test_too_many_candidates_for_the_time_budget_names_the_spacing_that_fits():
+    """2000 m at 1 m candidates in one pass (coarse_to_fine off, memory no object): the
+    reads and the scoring dominate; the refusal names model.candidate_spacing_m, and the
+    value it names fits."""
+    site = {"site": {"east_m": [0, 2000], "north_m": [0, 2000]},
+            "model": {"coarse_to_fine": "off", "memory_budget_mb": 10**7,
+                      "time_budget_s": 250},
+            "flight": {"start_waypoints": [[10, 10]]}}
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(site)
+    err = str(info.value)
+    assert err.startswith("model.candidate_spacing_m: 1 m") and "4,000,000 candidates" in err
+    spacing = _named_value(err, "model.candidate_spacing_m")
+    assert spacing > 1.0
+    config_from_dict({**site, "model": {**site["model"], "candidate_spacing_m": spacing}})
+
+
+def test_the_default_site_fits_the_time_budget_with_room():
+    """The default site: the longest flight localizes in a small part of the 'auto' budget
+    (the flight's own duration), and the model grows with the flight and the grid."""
+    cfg = config_from_dict({})
+    w = flight_windows(cfg)
+    c = cost.time_cost(cfg, w, cfg.flight.max_flight_s, refine=True)
+    assert cost.time_budget_s(cfg) == cfg.flight.max_flight_s
+    assert 0 < c.total_s < 0.05 * cost.time_budget_s(cfg)
+    assert cost.time_cost(cfg, w, 2 * cfg.flight.max_flight_s).sim_s > c.sim_s
+    fine = config_from_dict({"model": {"cell_m": 0.5}})
+    assert cost.time_cost(fine, w, cfg.flight.max_flight_s).sim_s > 4 * c.sim_s
+
+
+def test_a_long_log_over_the_time_budget_is_refused_before_work(tmp_path: Path, capsys):
+    """`agent localize` times the readings it got: a 40 000 s log on the default site
+    does not fit a 20 s budget (the config itself, a 100 s flight, does); exit 2 naming
+    model.time_budget_s, no traceback, no output."""
+    n = 4000
+    t = np.arange(n) * 10.0
+    meas = Measurements(t_s=t, east_m=np.full(n, 30.0), north_m=np.full(n, 20.0),
+                        gas=np.full(n, 420.0), wind_east_mps=np.ones(n),
+                        wind_north_mps=np.zeros(n))
+    csv = tmp_path / "long.csv"
+    meas.to_csv(csv)
+    site = tmp_path / "site.yaml"
+    site.write_text("model: {time_budget_s: 20, spinup_s: 0}\nflight: {max_flight_s: 100}\n")
+    rc = main(["localize", "--config", str(site), "--measurements", str(csv),
+               "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "model.time_budget_s (20 s)" in err and "39,990 s of readings" in err
+    assert "Traceback" not in err and not (tmp_path / "out" / "result.json").exists()
 
 
 def test_csv_fast_path_equals_the_row_by_row_reader(tmp_path: Path, monkeypatch):
@@ -304,3 +437,64 @@ def test_map_draws_the_last_reading_of_each_position_of_a_long_log(monkeypatch):
     np.testing.assert_array_equal(we, keep)
     long = WindSeries.from_samples(np.arange(35.0), np.ones(35), np.zeros(35))
     assert len(loc.plot_wind(long, 12, keep)[0]) <= 10
+
+
+@pytest.mark.parametrize("sd_deg", [0.0, 10.0])
+def test_predict_at_some_candidates_equals_the_columns_of_all(sd_deg):
+    """The planner reads only the hypotheses it keeps: the same values, bit for bit, as
+    the columns of the read of every candidate (with and without direction rotations)."""
+    cfg = config_from_dict({**CFG, "model": {**CFG["model"], "direction_sd_deg": sd_deg}})
+    t, e, n, gas, wind = _fast_flight(hz=5.0)
+    o = OneShotGridSearch(cfg, float(t[0]))
+    o.add_readings(t, e, n, gas, wind)
+    post = o.posterior()
+    keep = np.argsort(post.posterior.ravel())[::-1][:37]
+    pts = np.array([[12.0, 14.0], [30.0, 15.0], [22.5, 3.25]] * 4)
+    whole = o.predict(pts[:, 0], pts[:, 1], post)
+    some = o.predict(pts[:, 0], pts[:, 1], post, candidates=keep)
+    assert whole.max() > 0
+    np.testing.assert_array_equal(some, whole[:, keep])
+
+
+def test_online_candidates_coarsen_only_a_large_site():
+    """In flight a site over model.online_candidates is scored on a multiple of the
+    spacing (the same simulation); the paper-scale site is left alone."""
+    from agent.science.coarse_to_fine import online_config, online_factor
+
+    small = config_from_dict(CFG)
+    assert online_config(small) is small
+    big = config_from_dict({**CFG, "site": {"east_m": [0, 500], "north_m": [0, 500]},
+                            "model": {**CFG["model"], "candidate_spacing_m": 1.0}})
+    assert online_factor(big) == 2
+    on = online_config(big)
+    g = ogs.SearchGrid.over(on.east_range, on.north_range, on.model.candidate_spacing_m)
+    assert g.spacing_m == 2.0 and g.east.size * g.north.size == 62_500
+    assert on.model.cell_m == big.model.cell_m and on.model.dt_s == big.model.dt_s
+
+
+@pytest.mark.parametrize("n_sub,trim", [(1, 0.0), (2, 0.0), (3, 1e-3)])
+def test_row_spans_diffuse_like_the_bounding_box(n_sub, trim):
+    """`diffuse_explicit_spans` (rows' own spans) against `diffuse_explicit_box` (their
+    bounding box) on a diagonal band: the same field bit for bit, the same box, and every
+    nonzero cell inside its row's span."""
+    rng = np.random.default_rng(n_sub)
+    x = np.zeros((122, 162))
+    for j in range(5, 100):  # a band at 45 degrees, 6-9 cells wide
+        w = int(rng.integers(6, 10))
+        x[j, 5 + j:5 + j + w] = 0.1 + rng.random(w)
+    lo, hi = fluid_reference.row_spans(x)
+    box = fluid_reference.nonzero_box(x)
+    a, b = x.copy(), x.copy()
+    box_a, box_b = box.copy(), box.copy()
+    for _ in range(4):
+        fluid_kernels.diffuse_explicit_box(a, np.zeros_like(a), 0.2, n_sub, box_a, trim)
+        fluid_kernels.diffuse_explicit_spans(b, np.zeros_like(b), 0.2, n_sub, box_b, lo, hi,
+                                             trim)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(box_a, box_b)
+    cols = np.arange(x.shape[1])
+    outside = (cols[None, :] < lo[:, None]) | (cols[None, :] > hi[:, None])
+    assert not b[outside].any()
+    # the spans are narrower than the box: the point of them
+    assert (hi - lo + 1)[lo <= hi].sum() < 0.5 * (box_b[1] - box_b[0] + 1) * (
+        box_b[3] - box_b[2] + 1)

@@ -158,7 +158,8 @@ class ModelCfg:
                                "over it is refused before work starts, naming the fix")
     exact_max_cells: int = _f(150_000, "simulations up to this many cells run on the whole "
                               "grid; larger ones only on the plume's footprint (cells under "
-                              "1e-12 of a step's emission dropped; the default site has "
+                              "1e-9 of a step's emission dropped, merged diffusion passes; "
+                              "the default site has "
                               "34k cells, at 0.5 m cells 132k)", lo=0)
     coarse_to_fine: str = _f("auto", "offline localization of more candidates than "
                              "model.coarse_to_fine_candidates: 'auto' scores a coarse grid "
@@ -168,6 +169,14 @@ class ModelCfg:
     coarse_to_fine_candidates: int = _f(250_000, "candidate count above which "
                                         "model.coarse_to_fine applies; also the most "
                                         "candidates each of its passes scores", lo=16)
+    online_candidates: int = _f(65_536, "in flight (and plan --log, resume, the harness) "
+                                "a site with more candidates than this is scored on f x "
+                                "model.candidate_spacing_m, f the smallest integer leaving at "
+                                "most this many (500 m at 1 m: 2 m); agent localize keeps "
+                                "the fine grid", lo=16)
+    time_budget_s: Any = _f("auto", "longest one estimate (agent localize) may take on this "
+                            "machine, s, or 'auto' (600 s): a site, grid or flight over it by "
+                            "the cost model is refused before work starts, naming the fix")
     correlation_s: float = _f(15.0, "an observation of duration d counts min(1, d / this): "
                               "shorter looks average less of the plume's fluctuation, s",
                               lo=0.0)
@@ -458,11 +467,15 @@ def validate(cfg: Config) -> Config:
                           "this site; use a larger cell")
     if cfg.model.memory_budget_mb != "auto":
         _auto_or_number(cfg.model.memory_budget_mb, "model.memory_budget_mb", 0.0)
-    from agent.science.cost import check_cost
+    if cfg.model.time_budget_s != "auto":
+        _auto_or_number(cfg.model.time_budget_s, "model.time_budget_s", 0.0)
+    from agent.science.cost import check_cost, check_time
 
     # the least any command needs: offline localization may refine coarse-to-fine;
     # `agent fly` scores every candidate and checks that before connecting (flight_windows)
     check_cost(cfg, flight_windows(cfg), refine=True)
+    # and the time to localize the longest flight (agent localize checks its own readings)
+    check_time(cfg, flight_windows(cfg), cfg.flight.max_flight_s, refine=True)
     tilts, speeds = cfg.wind.table_tilt_deg, cfg.wind.table_speed_mps
     if tilts or speeds:
         t = _number_list(tilts, "wind.table_tilt_deg")

@@ -47,7 +47,7 @@ import numpy as np
 
 from agent.io.config import Config
 from agent.science import ogs_kernels, ogs_reference
-from agent.science.fluid import FOOTPRINT_TOL, Grid, UniformWindPlume, choose_dt
+from agent.science.fluid import Grid, UniformWindPlume, choose_dt
 
 
 @dataclass(frozen=True)
@@ -533,6 +533,17 @@ def spinup_s(cfg: Config, wind_speed_mps: float) -> float:
     return float(np.clip(2 * size / max(wind_speed_mps, 0.5), 60.0, 600.0))
 
 
+#: Above model.exact_max_cells the footprint's diffusion runs in merged passes
+#: (`UniformWindPlume(merge_passes=True)`: half the passes at the default a = 0.15; an
+#: approximation that moves the posterior less than halving dt does, tests/test_scale.py).
+MERGE_PASSES = True
+#: The footprint's tolerance above model.exact_max_cells (`UniformWindPlume(footprint_tol)`):
+#: a dropped cell holds under 1e-9 of one step's unit emission, so at the largest release
+#: searched (1e5 units m^2/s, dt 0.1 s, 1 m cells) it reads under 1e-5 sensor units, 5e-6
+#: of the default noise floor. 19% faster than FOOTPRINT_TOL (1e-12) at 500 m; the
+#: posterior moves by 2e-8 (total variation, tests/test_scale.py's flight).
+LARGE_SITE_TOL = 1e-9
+
 #: Candidates scored per block (`OneShotGridSearch._score`): 65536 x 16 levels x 3 error
 #: scales = 25 MB of work arrays, whatever the grid.
 SCORE_BLOCK = 65536
@@ -619,9 +630,16 @@ class OneShotGridSearch:
                                     t0_s=t0, backend=backend,
                                     diffusion_tol=cfg.model.diffusion_tol,
                                     diffusion=cfg.model.diffusion,
-                                    footprint_tol=FOOTPRINT_TOL if big else 0.0)
+                                    footprint_tol=LARGE_SITE_TOL if big else 0.0,
+                                    merge_passes=big and MERGE_PASSES)
         self.angles, self.angle_w = direction_nodes(cfg.model.direction_sd_deg,
                                                     cfg.model.direction_nodes)
+        # above the threshold, grid candidates a whole number of cells apart are read by
+        # `add_shifted_grid` straight into M: only where the footprint is, no (p, m) copy
+        stride = self.grid.spacing_m / mg.cell_m
+        self._grid_stride = (round(stride) if big and points is None and len(self.angles) == 1
+                             and round(stride) >= 1 and abs(stride - round(stride)) < 1e-9
+                             else 0)
         self.min_release_rate = auto_min_release(cfg, first_wind_mps)
         self.levels = release_levels(self.min_release_rate, cfg.model.max_release_rate,
                                      cfg.model.release_levels)
@@ -693,6 +711,14 @@ class OneShotGridSearch:
             for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
                 runs = first[lo:hi]
                 sim.advance_to(float(t_s[runs[0]]), wind)
+                if self._grid_stride:
+                    for r in range(hi - lo):
+                        sim.add_shifted_grid(
+                            float(east_m[runs[r]]), float(north_m[runs[r]]),
+                            float(self.grid.east[0]), float(self.grid.north[0]),
+                            self._grid_stride, self.grid.shape, float(count[lo + r]),
+                            self._M[ids[runs[r]]])
+                    continue
                 if hi - lo > len(self._tmp):
                     self._tmp = np.zeros((hi - lo, self.cand_east.size))
                 pred = self.read(east_m[runs], north_m[runs], out=self._tmp[:hi - lo])
@@ -706,24 +732,26 @@ class OneShotGridSearch:
         for k, v in (("t", t_s), ("east", east_m), ("north", north_m), ("gas", gas)):
             self._cols[k].extend(v)
 
-    def read(self, east_m: np.ndarray, north_m: np.ndarray, out: np.ndarray | None = None
-             ) -> np.ndarray:
-        """Unit-release prediction of every candidate at points (p,) now, (p, m): the field
-        read at the point's offset from the candidate, averaged over the rotations of
-        `direction_nodes` about the source (a rotated offset = a rotated wind history:
-        the model is isotropic, so every direction costs a read, not a simulation)."""
+    def read(self, east_m: np.ndarray, north_m: np.ndarray, out: np.ndarray | None = None,
+             candidates: np.ndarray | None = None) -> np.ndarray:
+        """Unit-release prediction of every candidate (or of the flat indices `candidates`,
+        (h,)) at points (p,) now, (p, m) (or (p, h)): the field read at the point's offset
+        from the candidate, averaged over the rotations of `direction_nodes` about the
+        source (a rotated offset = a rotated wind history: the model is isotropic, so every
+        direction costs a read, not a simulation)."""
         e, n = np.asarray(east_m, float), np.asarray(north_m, float)
+        ce, cn = ((self.cand_east, self.cand_north) if candidates is None else
+                  (self.cand_east[candidates], self.cand_north[candidates]))
         if len(self.angles) == 1:
-            return self.sim.sample_shifted(e, n, self.cand_east, self.cand_north, out=out)
-        acc = np.zeros((e.size, self.cand_east.size)) if out is None else out
+            return self.sim.sample_shifted(e, n, ce, cn, out=out)
+        acc = np.zeros((e.size, ce.size)) if out is None else out
         acc[:] = 0.0
         tmp = np.empty_like(acc)
         for ang, w in zip(self.angles, self.angle_w, strict=True):
             c, s = math.cos(ang), math.sin(ang)
             # field at R(-ang)(x - l) = read at R(-ang) x, candidates R(-ang) l
-            self.sim.sample_shifted(c * e + s * n, -s * e + c * n,
-                                    c * self.cand_east + s * self.cand_north,
-                                    -s * self.cand_east + c * self.cand_north, out=tmp)
+            self.sim.sample_shifted(c * e + s * n, -s * e + c * n, c * ce + s * cn,
+                                    -s * ce + c * cn, out=tmp)
             acc += w * tmp
         return acc
 
@@ -784,7 +812,11 @@ class OneShotGridSearch:
                                         self.cfg, self.backend, weigh)
         return out
 
-    def predict(self, east_m: np.ndarray, north_m: np.ndarray, post: Posterior) -> np.ndarray:
-        """Predicted excess reading at points (p,) now, under every candidate: (p, m)."""
-        cols = self.read(np.asarray(east_m, float), np.asarray(north_m, float))
-        return cols * post.release_scale.ravel()[None, :]
+    def predict(self, east_m: np.ndarray, north_m: np.ndarray, post: Posterior,
+                candidates: np.ndarray | None = None) -> np.ndarray:
+        """Predicted excess reading at points (p,) now, under every candidate: (p, m); or
+        under the flat candidate indices `candidates` (h,) only: (p, h), the same values."""
+        cols = self.read(np.asarray(east_m, float), np.asarray(north_m, float),
+                         candidates=candidates)
+        scale = post.release_scale.ravel()
+        return cols * (scale if candidates is None else scale[candidates])[None, :]
