@@ -48,7 +48,10 @@ def cost(cfg: Config, n_windows: int, refine: bool = False) -> Cost:
     lv = cfg.model.release_levels
     per = 8 * rows + _BYTES_PER_CANDIDATE_LEVEL * lv + _BYTES_PER_CANDIDATE
     f = refine_factor(cfg) if refine else 0
-    block = 3 * 8 * min(m, SCORE_BLOCK) * lv * cfg.model.model_error_levels
+    regimes = 2 if cfg.model.sharp_prior > 0 else 1
+    # each regime's (error scales x block x levels) stack and the regimes' mixture
+    block = 8 * min(m, SCORE_BLOCK) * lv * (3 * cfg.model.model_error_levels
+                                            + 3 * regimes)
     if not f:
         cand = m * per
     else:  # one pass at a time; the coarse pass's M and scores are kept for the answer
@@ -146,7 +149,7 @@ def _pass_time(cfg: Config, steps: int, reads: int, candidates: int, windows: in
     nodes = max(1, m.direction_nodes) if m.direction_sd_deg > 0 else 1
     read = reads * (T_READ_CALL + candidates * nodes * (
         T_READ_GRID if grid_reads and nodes == 1 else T_READ))
-    e_lv = max(1, m.model_error_levels)
+    e_lv = max(1, m.model_error_levels) * (2 if m.sharp_prior > 0 else 1)  # both regimes
     score = T_FIXED + candidates * m.release_levels * (
         e_lv * (T_SCORE + windows * T_SCORE_WINDOW) + T_POSTERIOR)
     return TimeCost(sim, read, score, steps, candidates)
