@@ -332,6 +332,10 @@ class Search:
                 why = f"MAP stable within {f.converge_tol_m} m for {f.converge_updates} updates"
         if why is None:
             return Verdict()
+        mass = post.mass_within(f.converge_radius_m)
+        if mass < f.converge_mass:  # not yet sure to the stated accuracy
+            return Verdict(reason=f"{why}, but only {mass:.0%} within "
+                                  f"{f.converge_radius_m:g} m of the MAP")
         # the rule only proposes: agent.science.convergence decides (detection, a visit,
         # out-of-sample checks of the hovers near the estimate by the same hypothesis)
         o = self.ogs

@@ -50,7 +50,10 @@ BASE = {
     "sensor": {"ambient": 420.0},
     "model": {"cell_m": 2.0, "candidate_spacing_m": 2.0},
     "fence": {"margin_m": 5.0},
-    "flight": {"start_waypoints": START_WPS, "hover_s": 6.0, "max_leg_m": 20.0},
+    # 6 s hovers weigh 0.4 each: the posterior puts ~0.65 within 5 m of the MAP after 20 of
+    # them, so these short test missions ask for 0.6 (the default 0.95 is tested alone)
+    "flight": {"start_waypoints": START_WPS, "hover_s": 6.0, "max_leg_m": 20.0,
+               "converge_mass": 0.6},
 }
 
 

@@ -141,6 +141,11 @@ def test_easy_plume_converges_near_source(map_run) -> None:
     assert (last["map_east_m"], last["map_north_m"]) == (s["east_m"], s["north_m"])
     # converged = a small 95% area, or a stable MAP with the area under the cap
     assert last["area95_m2"] <= cfg.flight.converge_max_area95_m2
+    # ... and the posterior sure enough that the leak is near the answer
+    with np.load(map_run["dir"] / "posterior.npz") as z:
+        e, n = np.meshgrid(z["east"], z["north"])
+        near = np.hypot(e - s["east_m"], n - s["north_m"]) <= cfg.flight.converge_radius_m
+        assert z["posterior"][near].sum() >= cfg.flight.converge_mass
 
 
 @pytest.mark.parametrize("planner", ["map", "info"])

@@ -27,6 +27,7 @@ from agent.science.ogs import (
     estimate_ambient,
     log_marginal,
     model_grid,
+    posterior_from_scores,
     release_levels,
     score,
     window_ids,
@@ -43,6 +44,18 @@ def test_credible_mask_is_the_smallest_set_holding_the_mass():
     assert credible_mask(p, 0.95).sum() == 4
     m = credible_mask(p, 0.85)
     assert m.sum() == 3 and not m[1, 1]
+
+
+def test_mass_within_a_radius_of_the_map_is_the_gaussians():
+    """A round Gaussian posterior (sd 3 m, 0.25 m cells): the mass within r of its peak is
+    1 - exp(-r^2 / 2 sd^2)."""
+    g = SearchGrid.over((0, 40), (0, 40), 0.25)
+    e, n = np.meshgrid(g.east, g.north)
+    p = np.exp(-((e - 20.125) ** 2 + (n - 20.125) ** 2) / (2 * 3.0**2))
+    post = posterior_from_scores(g, np.log(p / p.sum())[..., None].reshape(-1, 1),
+                                 np.array([1.0]), 0.0, 10)
+    for r in (2.0, 5.0, 8.0):
+        assert post.mass_within(r) == pytest.approx(1 - np.exp(-r * r / 18.0), abs=0.01)
 
 
 def test_search_grid_covers_the_site_with_cell_centres():

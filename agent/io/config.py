@@ -257,6 +257,11 @@ class FlightCfg:
                             "the return home", lo=0.0, hi=1.0)
     reserve_factor: float = _f(1.5, "safety factor on the battery and time to fly home",
                                lo=1.0, hi=10.0)
+    converge_radius_m: float = _f(5.0, "convergence needs the posterior to put "
+                                  "converge_mass within this of the MAP, m (the answer's "
+                                  "stated accuracy)", lo=0.0, lo_open=True)
+    converge_mass: float = _f(0.95, "posterior probability within converge_radius_m of the "
+                              "MAP that convergence needs (0: no such test)", lo=0.0, hi=1.0)
     converge_tol_m: float = _f(3.0, "MAP moved less than this = stable, m", lo=0.0)
     converge_updates: int = _f(3, "stable for this many updates = converged", lo=1)
     converge_area95_m2: float = _f(25.0, "or: 95% credible area under this = converged, m^2",

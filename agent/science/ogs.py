@@ -140,6 +140,12 @@ class Posterior:
                 "detected": self.detected, "status": self.status,
                 "n_observations": self.n_observations}
 
+    def mass_within(self, radius_m: float) -> float:
+        """Posterior probability that the leak is within radius_m (m) of the MAP."""
+        e, n = np.meshgrid(self.grid.east, self.grid.north)
+        near = np.hypot(e - self.map_east_m, n - self.map_north_m) <= radius_m
+        return float(self.posterior[near].sum() / self.posterior.sum())
+
     def excluded_fraction(self, p: float = 0.9) -> float:
         """Fraction of the search area where a min_release_rate source would have been
         seen with probability >= p."""
