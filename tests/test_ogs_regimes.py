@@ -79,6 +79,25 @@ def test_one_regime_is_the_plain_marginal_and_identical_regimes_change_nothing()
     np.testing.assert_allclose(score_marginal(M, obs, levels, twin), plain, atol=1e-9)
 
 
+def test_regime_mixture_kernel_is_the_log_mean_of_the_weighted_likelihoods():
+    """mix_regimes (numba) == the numpy reference == log(sum_r w_r mean_e exp(ll)) /
+    sum_r w_r computed directly in extended range, for scores hundreds of nats apart."""
+    from agent.science import ogs_kernels, ogs_reference
+
+    rng = np.random.default_rng(7)
+    ll = rng.normal(0, 50, (2, 3, 40, 5))
+    logw = np.array([-310.0, -305.5])
+    got = np.empty((40, 5))
+    ref = np.empty((40, 5))
+    ogs_kernels.mix_regimes(ll, logw, got)
+    ogs_reference.mix_regimes(ll, logw, ref)
+    t = ll + logw[:, None, None, None]
+    want = (np.logaddexp.reduce(t.reshape(6, 40, 5), axis=0) - np.log(3)
+            - np.logaddexp.reduce(logw))
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ref, want, rtol=0, atol=1e-9)
+
+
 def _draw(rng, M, levels, cfg, n_read, leak: bool = True):
     """Observations from the model's prior: a candidate, a regime, a discrepancy scale and
     a release level; each window misses the plume with the regime's chance. Without a

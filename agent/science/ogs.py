@@ -353,19 +353,19 @@ def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, cfg: Co
     nm = noise_model(cfg)
     weighed, intermittent = for_intermittency(obs, cfg)
     obs = weighed if weigh else obs
-    parts, h0 = [], []
-    for r in error_regimes(cfg, intermittent):
-        stack = score(M, obs, levels, backend=backend, **dict(nm, sm2=r.sm2, miss=r.miss,
-                                                              nu=r.nu))
-        parts.append(_logmeanexp(stack, axis=0))
-        h0.append(math.log(r.prior) + log_no_source(obs, floor=nm["floor"], c=nm["c"],
-                                                    b2=nm["b2"], nu=r.nu))
-    if len(parts) == 1:
-        return parts[0]
-    h = np.array(h0)  # log pi_r + H_r
-    hmax = float(h.max())
-    num = np.logaddexp.reduce(np.stack(parts) + (h - hmax)[:, None, None], axis=0)
-    return num - float(np.log(np.exp(h - hmax).sum()))
+    regimes = error_regimes(cfg, intermittent)
+    ne = max(len(r.sm2) for r in regimes)
+    stack = np.zeros((len(regimes), ne, M.shape[1], len(levels)))
+    logw = np.empty(len(regimes))
+    for i, r in enumerate(regimes):
+        sm2 = np.resize(r.sm2, ne)  # a regime of one scale repeats it: the same mean
+        score(M, obs, levels, backend=backend, out=stack[i],
+              **dict(nm, sm2=sm2, miss=r.miss, nu=r.nu))
+        logw[i] = math.log(r.prior) + log_no_source(obs, floor=nm["floor"], c=nm["c"],
+                                                    b2=nm["b2"], nu=r.nu)
+    out = np.empty((M.shape[1], len(levels)))
+    (ogs_kernels if backend == "numba" else ogs_reference).mix_regimes(stack, logw, out)
+    return out
 
 
 def release_levels(lo: float, hi: float, n: int) -> np.ndarray:
@@ -375,12 +375,14 @@ def release_levels(lo: float, hi: float, n: int) -> np.ndarray:
 
 def score(M: np.ndarray, obs: Observations, levels: np.ndarray, *, floor: float, rho: float,
           c: float, sm2, nu: float, miss: float = 0.0, b2: float = 0.0,
-          backend: str = "numba") -> np.ndarray:
+          backend: str = "numba", out: np.ndarray | None = None) -> np.ndarray:
     """Log-likelihood ratio against no source of every candidate at every release level:
-    (m, L) for a scalar model-error variance sm2, (E, m, L) for an array of E of them.
-    M (k, m) mean unit-release predictions of the k observations."""
+    (m, L) for a scalar model-error variance sm2, (E, m, L) for an array of E of them
+    (written into `out` (E, m, L), C-contiguous, when given). M (k, m) mean unit-release
+    predictions of the k observations."""
     v = np.atleast_1d(np.asarray(sm2, dtype=float))
-    ll = np.zeros((v.size, M.shape[1], len(levels)))
+    ll = out if out is not None else np.zeros((v.size, M.shape[1], len(levels)))
+    ll[...] = 0.0
     if M.shape[0]:
         k = ogs_kernels if backend == "numba" else ogs_reference
         z = np.arcsinh(np.asarray(obs.g, float) / c)

@@ -111,6 +111,29 @@ def score_observations(
 
 
 @njit(cache=True)
+def mix_regimes(ll: np.ndarray, logw: np.ndarray, out: np.ndarray) -> None:
+    """out (m, L) := log(sum_r exp(logw_r) mean_e exp(ll[r, e])) - log(sum_r exp(logw_r))
+    for ll (R, E, m, L) (regime x error scale x candidate x level), logw (R,)."""
+    nr, ne, m, nl = ll.shape
+    wmax = logw.max()
+    norm = 0.0
+    for r in range(nr):
+        norm += math.exp(logw[r] - wmax)
+    lnorm = wmax + math.log(norm)
+    for j in range(m):
+        for q in range(nl):
+            mx = -np.inf
+            for r in range(nr):
+                for e in range(ne):
+                    mx = max(mx, ll[r, e, j, q] + logw[r])
+            acc = 0.0
+            for r in range(nr):
+                for e in range(ne):
+                    acc += math.exp(ll[r, e, j, q] + logw[r] - mx)
+            out[j, q] = mx + math.log(acc / ne) - lnorm
+
+
+@njit(cache=True)
 def detect_probability(
     M: np.ndarray, n: np.ndarray, w: np.ndarray, rate: float, floor: float, rho: float,
     c: float, sm2: float, miss: float, b2: float, k_sigma: float, out: np.ndarray,

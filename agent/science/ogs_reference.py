@@ -26,6 +26,15 @@ def score_observations(M, z, n, w, levels, floor, rho, c, sm2, nu, miss, b2, ll)
         ll[e] = (w[:, None, None] * np.where(keep, t, 0.0)).sum(axis=0)
 
 
+def mix_regimes(ll, logw, out) -> None:
+    """Vectorised `ogs_kernels.mix_regimes`."""
+    t = ll + logw[:, None, None, None]
+    mx = t.max(axis=(0, 1))
+    acc = np.exp(t - mx).sum(axis=(0, 1)) / ll.shape[1]
+    wmax = logw.max()
+    out[:] = mx + np.log(acc) - (wmax + np.log(np.exp(logw - wmax).sum()))
+
+
 def detect_probability(M, n, w, rate, floor, rho, c, sm2, miss, b2, k_sigma, out) -> None:
     """Vectorised `ogs_kernels.detect_probability`."""
     mu = rate * M / (1.0 - miss)
