@@ -31,7 +31,13 @@ from agent.science.ogs import (
     log_marginal,
 )
 from agent.science.planner import Choice, choose_next
-from agent.science.wind import WindCalibration, WindSeries, WindTracker
+from agent.science.wind import (
+    WindCalibration,
+    WindSegment,
+    WindSeries,
+    WindTracker,
+    segment_wind,
+)
 from agent.science.wind_calibration import SelfCalibrator, observations_from_log
 from agent.vehicle.link import Attitude, AutopilotWind, Velocity
 
@@ -148,13 +154,46 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
 
 def wind_from_log(records: list[dict]) -> WindSeries | None:
     """The wind history the agent used in flight: each logged window's mean held over the
-    window. None if the log has no wind windows."""
-    winds = [r for r in records if r.get("type") == "wind"]
-    if not winds:
+    window; a `wind_history` record (the history re-derived under a new tilt law) replaces
+    the windows logged before it. None if the log has no wind windows."""
+    windows = _windows_from_log(records)
+    if not windows:
         return None
-    return WindSeries.from_samples([x for r in winds for x in (r["t_start_s"], r["t_end_s"])],
-                                   [r["east_mps"] for r in winds for _ in (0, 1)],
-                                   [r["north_mps"] for r in winds for _ in (0, 1)])
+    return _series([(t_a, t_b, e, n) for t_a, t_b, e, n, _ in windows])
+
+
+def _windows_from_log(records: list[dict]) -> list[tuple]:
+    """[(t_start, t_end, east, north, wind record)] of the history in force at the log's end
+    (the record None for a window only a `wind_history` record gives)."""
+    out: list[tuple] = []
+    for r in records:
+        if r.get("type") == "wind":
+            out.append((r["t_start_s"], r["t_end_s"], r["east_mps"], r["north_mps"], r))
+        elif r.get("type") == "wind_history":
+            old = {(a, b): rec for a, b, _, _, rec in out}
+            out = [(a, b, e, n, old.get((a, b))) for a, b, e, n in r["windows"]]
+    return out
+
+
+def _series(windows: Iterable[tuple[float, float, float, float]]) -> WindSeries:
+    """Each window (t_start, t_end, east, north) held over its span."""
+    w = list(windows)
+    return WindSeries.from_samples([x for a, b, _, _ in w for x in (a, b)],
+                                   [e for _, _, e, _ in w for _ in (0, 1)],
+                                   [n for _, _, _, n in w for _ in (0, 1)])
+
+
+@dataclass
+class _Window:
+    """One window of the wind history: its span (s), what the tracker saw (None for a held
+    window), the autopilot's mean wind over it, and the wind the model uses (m/s)."""
+
+    t_start_s: float
+    t_end_s: float
+    segment: WindSegment | None
+    autopilot: tuple[float, float] | None
+    east_mps: float
+    north_mps: float
 
 
 class Search:
@@ -179,6 +218,9 @@ class Search:
         self.confirm = False  # the next target tests the estimate (rule confirm)
         self._autopilot_wind: list[AutopilotWind] = []
         self._windows: list = []  # closed wind windows awaiting the history (close_wind)
+        self.history: list[_Window] = []  # every window of self.wind, in time order
+        self._attitude_wind: tuple[float, float] | None = None  # the last window's, m/s
+        self._rerun = False  # the wind history changed under the estimate: re-run it
         self._before: tuple[Posterior | None, int, int] = (None, 0, 0)  # before the hover
         self.tests: list[convergence.PredictiveCheck] = []  # out-of-sample hover checks
 
@@ -196,21 +238,27 @@ class Search:
     # ---- estimate the wind ------------------------------------------------------------
     def close_wind(self, t_now_s: float) -> list[Record]:
         """Close the wind windows up to `t_now_s` into the wind history (the autopilot's
-        estimate preferred or fused as `wind.autopilot` says); the records to log."""
+        estimate preferred or fused as `wind.autopilot` says); the records to log. A refit
+        that moves a past window by over `wind.rederive_mps` first re-derives the whole
+        history with the new law (a `wind_history` record) and the next update re-runs the
+        estimate over every reading."""
         wc = self.cfg.wind
         out = self._calibrate(t_now_s)
+        out += self._rederive_history(t_now_s)
         for t_a, t_b, w in self._windows:
             ap = [x for x in self._autopilot_wind if t_a <= x.t_s < t_b]
             ap_en = (float(np.mean([x.east_mps for x in ap])),
                      float(np.mean([x.north_mps for x in ap]))) if ap else None
-            we, wn, src = w.east_mps, w.north_mps, w.source
+            # a held window holds the last window's wind under the law in force (the
+            # tracker's own last value may predate the fit)
+            if w.segment is not None or self._attitude_wind is None:
+                self._attitude_wind = (w.east_mps, w.north_mps)
+            (we, wn), src = self._model_wind(self._attitude_wind, ap_en), w.source
+            if ap_en is not None and wc.autopilot != "record":
+                src = "autopilot" if wc.autopilot == "prefer" else "fused"
             disagree = None
             if ap_en is not None and w.n_used > 0:
                 disagree = math.hypot(w.east_mps - ap_en[0], w.north_mps - ap_en[1])
-            if ap_en is not None and wc.autopilot == "prefer":
-                (we, wn), src = ap_en, "autopilot"
-            elif ap_en is not None and wc.autopilot == "fuse":
-                we, wn, src = (we + ap_en[0]) / 2, (wn + ap_en[1]) / 2, "fused"
             flagged = disagree is not None and disagree > wc.max_disagreement_mps
             out.append(Record("wind", t_b, dict(
                 t_start_s=t_a, t_end_s=t_b, east_mps=we, north_mps=wn, source=src,
@@ -224,8 +272,50 @@ class Search:
                     attitude=[w.east_mps, w.north_mps], autopilot=list(ap_en))))
             # the window's mean holds over the window (same history online and offline)
             self.wind = self.wind.appended(t_a, we, wn).appended(t_b, we, wn)
+            self.history.append(_Window(t_a, t_b, w.segment, ap_en, we, wn))
         self._autopilot_wind = [x for x in self._autopilot_wind if x.t_s >= t_now_s]
         return out
+
+    def _model_wind(self, attitude: tuple[float, float], ap_en: tuple[float, float] | None
+                    ) -> tuple[float, float]:
+        """The wind the model uses for a window (m/s): attitude's, or the autopilot's
+        preferred or fused as `wind.autopilot` says."""
+        mode = self.cfg.wind.autopilot
+        if ap_en is not None and mode == "prefer":
+            return ap_en
+        if ap_en is not None and mode == "fuse":
+            return (attitude[0] + ap_en[0]) / 2, (attitude[1] + ap_en[1]) / 2
+        return attitude
+
+    def _rederive_history(self, t_now_s: float) -> list[Record]:
+        """Every past window re-derived under the law in force; if one moves by over
+        `wind.rederive_mps`, that becomes the history (and the estimate is re-run at the
+        next update). Why: the windows before the first fit used the configured law, on
+        another airframe 2x off (PX4 SIH: hovers 1-1.5 m/s, legs 4 m/s in zero wind), and a
+        model advecting the plume with them misplaced the source by 13 m."""
+        if not self.history:
+            return []
+        cal = self.calib.calibration()
+        new, att = [], (0.0, 0.0)
+        for h in self.history:
+            if h.segment is not None:  # else held: the attitude wind before it holds
+                att = segment_wind(h.segment, cal)
+            new.append(self._model_wind(att, h.autopilot))
+        self._attitude_wind = att
+        moved = max(math.hypot(e - h.east_mps, n - h.north_mps)
+                    for (e, n), h in zip(new, self.history, strict=True))
+        if moved <= self.cfg.wind.rederive_mps:
+            return []
+        for (e, n), h in zip(new, self.history, strict=True):
+            h.east_mps, h.north_mps = e, n
+        self.wind = _series((h.t_start_s, h.t_end_s, h.east_mps, h.north_mps)
+                            for h in self.history)
+        self._rerun = self.ogs is not None
+        return [Record("wind_history", t_now_s, dict(
+            k=cal.k, p=cal.p, roll_bias_deg=math.degrees(cal.roll_bias_rad),
+            pitch_bias_deg=math.degrees(cal.pitch_bias_rad), max_change_mps=moved,
+            windows=[[h.t_start_s, h.t_end_s, h.east_mps, h.north_mps]
+                     for h in self.history]))]
 
     def _calibrate(self, t_now_s: float) -> list[Record]:
         """Close the tracker's windows and refit the tilt law (agent.science.wind_calibration)
@@ -275,6 +365,11 @@ class Search:
     def update(self, t_s: np.ndarray, east_m: np.ndarray, north_m: np.ndarray,
                gas: np.ndarray) -> Posterior:
         """Advance the simulation to the latest reading and score every candidate."""
+        if self._rerun and self.ogs is not None:  # the same readings in the new history
+            old = self.ogs
+            self.ogs = start_ogs(self.cfg, float(old.t[0]), self.wind, self.backend)
+            self.ogs.add_readings(old.t, old.east, old.north, old.gas, self.wind)
+        self._rerun = False
         if self.ogs is None:
             self.ogs = start_ogs(self.cfg, float(t_s[0]), self.wind, self.backend)
         # the estimate this hover tests, and where its readings and windows start
@@ -363,6 +458,11 @@ class Search:
         s = cls(cfg, backend)
         meas = measurements_from_log(records)
         s.wind = wind_from_log(records) or s.wind
+        s.history = [_Window(a, b, WindSegment.from_dict(r["segment"])
+                             if r is not None and isinstance(r.get("segment"), dict) else None,
+                             tuple(r["autopilot"]) if r is not None and r.get("autopilot")
+                             else None, e, n)
+                     for a, b, e, n, r in _windows_from_log(records)]
         s.calib.add(*observations_from_log(records))  # the tilt law fitted so far
         s.calib.refit()
         s.tracker.cal = s.calib.calibration()

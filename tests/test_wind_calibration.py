@@ -300,3 +300,58 @@ def test_the_map_line_states_the_law_flown_and_its_uncertainty() -> None:
     assert "fitted in flight" in line and "contradicted" in line  # k was 2x off
     assert "not adopted" in summary_line(dict(fit.summary(), applied=False))
     assert summary_line(None) == ""
+
+
+
+def test_history_flown_before_the_first_fit_is_rederived_and_the_estimate_rerun() -> None:
+    """The first hover's windows are derived with the configured law, 2x off on this
+    airframe (no leg ends in a settled window before it, so nothing to fit): they read the
+    wind over 1 m/s wrong. Once a fit is adopted the whole history is re-derived with it (a
+    `wind_history` record): every hover window then within 0.15 m/s of the truth, and the
+    estimate is the one a fresh run over the same readings in that history gives, which is
+    also what the log replays to."""
+    from agent.io.measurements import Measurements
+    from agent.search import Search, estimate, wind_from_log
+    from agent.vehicle.link import Attitude, Velocity
+    from tests.conftest import PlumeEnv, make_cfg
+
+    cfg = make_cfg(wind={"k": 2 * TRUE.K, "p": TRUE.P, "roll_bias_deg": 0.0})
+    wind = (2.0, -1.5)
+    env = PlumeEnv(wind=wind, seed=1)
+    legs = [(35.0, 5.0), (35.0, 35.0), (5.0, 20.0), (25.0, 5.0), (10.0, 35.0), (30.0, 20.0)]
+    fl = fly(legs, wind=wind, airframe=TRUE, start=(5.0, 5.0), att_noise_deg=0.2, seed=2)
+    search = Search(cfg)
+    records: list[dict] = []
+    i, first_err, post = 0, None, None
+    for t_arrive, _, t_end, (e, n) in fl.hovers:
+        j = int(np.searchsorted(fl.t, t_end))
+        search.add_attitude([(Attitude(float(fl.t[k]), float(fl.roll[k]), float(fl.pitch[k]),
+                                       float(fl.yaw[k])),
+                              Velocity(float(fl.t[k]), north_mps=float(fl.v_north[k]),
+                                       east_mps=float(fl.v_east[k]), down_mps=0.0))
+                             for k in range(i, j)])
+        i = j
+        t = np.arange(t_arrive, t_end, 0.5)
+        gas = np.array([env.gas(float(x), e, n) for x in t])
+        recs = search.close_wind(float(t_end)) + search.reading_records(t, e, n, gas)
+        records += [{"type": r.type, "t_s": r.t_s, **r.fields} for r in recs]
+        if first_err is None:
+            first_err = max(math.hypot(*np.subtract(search.wind(float(x)), wind)) for x in t)
+        post = search.update(t, np.full(t.size, e), np.full(t.size, n), gas)
+    assert first_err > 1.0  # the first hover, as flown
+    redone = [r for r in records if r["type"] == "wind_history"]
+    assert redone and redone[0]["max_change_mps"] > cfg.wind.rederive_mps
+    hover = [(r["t_start_s"] + r["t_end_s"]) / 2 for r in records
+             if r["type"] == "wind" and r["kind"] == "hover"]
+    assert max(math.hypot(*np.subtract(search.wind(x), wind)) for x in hover) <= 0.15
+    o = search.ogs
+    meas = Measurements(t_s=o.t, east_m=o.east, north_m=o.north, gas=o.gas)
+    _, fresh = estimate(cfg, meas, search.wind)
+    np.testing.assert_allclose(post.log_likelihood, fresh.log_likelihood, rtol=1e-9,
+                               atol=1e-9)
+    replayed = wind_from_log(records)
+    assert replayed is not None
+    assert np.allclose([replayed(x) for x in hover], [search.wind(x) for x in hover])
+    again, _ = Search.replay(cfg, records)
+    np.testing.assert_allclose(again.post.log_likelihood, post.log_likelihood, rtol=1e-9,
+                               atol=1e-9)

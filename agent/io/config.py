@@ -188,6 +188,11 @@ class WindCfg:
     calibration_group_s: float = _f(90.0, "longest group (slow window, legs, slow window) "
                                     "whose wind is taken as one in the calibration fit, s",
                                     lo=10.0, hi=3600.0)
+    rederive_mps: float = _f(0.25, "a refit of the tilt law that moves some past wind "
+                             "window by more than this re-derives the whole wind history "
+                             "with it and re-runs the estimate over every reading (the "
+                             "windows before the first fit were derived with the configured "
+                             "law), m/s", lo=0.0)
 
 
 @dataclass(frozen=True)
