@@ -36,6 +36,7 @@ from agent.science.wind import (
     WindSegment,
     WindSeries,
     WindTracker,
+    calm_debiased,
     segment_wind,
 )
 from agent.science.wind_calibration import SelfCalibrator, observations_from_log
@@ -279,13 +280,17 @@ class Search:
     def _model_wind(self, attitude: tuple[float, float], ap_en: tuple[float, float] | None
                     ) -> tuple[float, float]:
         """The wind the model uses for a window (m/s): attitude's, or the autopilot's
-        preferred or fused as `wind.autopilot` says."""
-        mode = self.cfg.wind.autopilot
-        if ap_en is not None and mode == "prefer":
-            return ap_en
-        if ap_en is not None and mode == "fuse":
-            return (attitude[0] + ap_en[0]) / 2, (attitude[1] + ap_en[1]) / 2
-        return attitude
+        preferred or fused as `wind.autopilot` says, its speed debiased for the noise
+        `wind.noise_mps` (a wind within its noise is calm: PX4 SIH in zero wind read
+        0.1-0.5 m/s after the fit, and advecting the model's plume with it put a source
+        6-12 m off in replays)."""
+        wc = self.cfg.wind
+        w = attitude
+        if ap_en is not None and wc.autopilot == "prefer":
+            w = ap_en
+        elif ap_en is not None and wc.autopilot == "fuse":
+            w = (attitude[0] + ap_en[0]) / 2, (attitude[1] + ap_en[1]) / 2
+        return calm_debiased(w[0], w[1], wc.noise_mps)
 
     def _rederive_history(self, t_now_s: float) -> list[Record]:
         """Every past window re-derived under the law in force; if one moves by over
