@@ -400,3 +400,73 @@ def test_tracker_windows_cover_time_and_hold_over_gaps():
     # the window removes the 0.15 deg roll bias to first order: 1 mm/s at 3 m/s
     assert all(abs(w.east_mps - 3.0) < 2e-3 and abs(w.north_mps) < 1e-9 for _, _, w in out)
     assert [w.n_used for _, _, w in out] == [7, 10, 0]
+
+
+def test_calm_debiased_speed_is_unbiased_for_noise_and_keeps_direction() -> None:
+    """A measured 2-D wind with noise sd per component: the debiased speed squared is an
+    unbiased estimate of |w|^2 (mean over draws), the direction is the measured one, a wind
+    within its noise is 0 and a strong one barely changes."""
+    from agent.science.wind import calm_debiased
+
+    rng = np.random.default_rng(4)
+    sd = 0.15
+    for true in [(0.0, 0.0), (0.3, 0.0), (1.0, -1.0)]:
+        m = np.asarray(true) + sd * rng.standard_normal((20000, 2))
+        d = np.array([calm_debiased(e, n, sd) for e, n in m])
+        # E|debiased|^2 = E max(0, |m|^2 - 2 sd^2): unbiased where the max is rarely active
+        if math.hypot(*true) >= 1.0:
+            assert np.mean(np.sum(d**2, axis=1)) == pytest.approx(np.hypot(*true) ** 2,
+                                                                   rel=0.01)
+        moved = np.hypot(*d.T) > 0
+        cross = m[moved, 0] * d[moved, 1] - m[moved, 1] * d[moved, 0]
+        assert np.allclose(cross, 0.0, atol=1e-12)  # same direction
+    assert calm_debiased(0.2, 0.05, sd) == (0.0, 0.0)
+    e, n = calm_debiased(2.5, 0.0, sd)
+    assert n == 0.0 and e == pytest.approx(2.5 * math.sqrt(1 - 2 * sd**2 / 2.5**2))
+    assert calm_debiased(0.2, 0.05, 0.0) == (0.2, 0.05)
+
+
+def test_calm_air_plume_located_with_a_wind_within_its_noise() -> None:
+    """Calm air, a continuous point source: the truth is 2-D diffusion, c(r, t) =
+    Q / (4 pi D) E1(r^2 / (4 D t)) (t since the leak began). The attitude wind reads
+    0.2 m/s toward north in every window (a bias left after the fit, within sqrt(2) of the
+    0.15 m/s noise). Fed to the model as measured, it skews the modelled plume north and
+    the estimate lands south of the source; debiased for the noise it is calm and the
+    estimate is the source's cell."""
+    from scipy.special import exp1
+
+    from agent.io.measurements import Measurements
+    from agent.science.wind import calm_debiased
+    from agent.search import estimate
+    from tests.conftest import make_cfg
+
+    cfg = make_cfg(model={"spinup_s": 300.0, "cell_m": 1.0, "candidate_spacing_m": 1.0},
+                   sensor={"ambient": 420.0})
+    src, q, d = (20.5, 20.5), 800.0, cfg.model.diffusivity_m2ps
+    rng = np.random.default_rng(0)
+    hovers = [(e, n) for e in (8.0, 20.0, 32.0) for n in (8.0, 20.0, 32.0)]
+    t, east, north = [], [], []
+    for k, (e, n) in enumerate(hovers):
+        ts = 20.0 * k + np.arange(0.0, 15.0, 0.5)
+        t += list(ts)
+        east += [e] * ts.size
+        north += [n] * ts.size
+    t, east, north = (np.asarray(x) for x in (t, east, north))
+    r2 = np.maximum((east - src[0]) ** 2 + (north - src[1]) ** 2, 0.25)
+    c = q / (4 * math.pi * d) * exp1(r2 / (4 * d * (t - t[0] + 300.0)))
+    gas = 420.0 + c * (1 + 0.1 * rng.standard_normal(t.size)) + 2.0 * rng.standard_normal(t.size)
+    meas = Measurements(t_s=t, east_m=east, north_m=north, gas=gas)
+    edges = np.arange(t[0], t[-1] + 5.0, 5.0)
+
+    def located(wind: tuple[float, float]) -> tuple[float, float]:
+        series = WindSeries.from_samples(np.repeat(edges, 2)[1:-1],
+                                         [wind[0]] * (2 * edges.size - 2),
+                                         [wind[1]] * (2 * edges.size - 2))
+        _, post = estimate(cfg, meas, series)
+        return post.map_east_m - src[0], post.map_north_m - src[1]
+
+    measured = (0.0, 0.2)
+    de, dn = located(measured)
+    assert dn < -2.0  # upwind of the source: the modelled plume was blown north
+    de, dn = located(calm_debiased(*measured, cfg.wind.noise_mps))
+    assert math.hypot(de, dn) <= 1.0

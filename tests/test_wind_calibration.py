@@ -311,6 +311,7 @@ def test_history_flown_before_the_first_fit_is_rederived_and_the_estimate_rerun(
     estimate is the one a fresh run over the same readings in that history gives, which is
     also what the log replays to."""
     from agent.io.measurements import Measurements
+    from agent.science.wind import calm_debiased
     from agent.search import Search, estimate, wind_from_log
     from agent.vehicle.link import Attitude, Velocity
     from tests.conftest import PlumeEnv, make_cfg
@@ -339,6 +340,11 @@ def test_history_flown_before_the_first_fit_is_rederived_and_the_estimate_rerun(
             first_err = max(math.hypot(*np.subtract(search.wind(float(x)), wind)) for x in t)
         post = search.update(t, np.full(t.size, e), np.full(t.size, n), gas)
     assert first_err > 1.0  # the first hover, as flown
+    # the model's wind is the attitude's with its speed debiased for the noise
+    sd = cfg.wind.noise_mps
+    assert all(np.allclose((r["east_mps"], r["north_mps"]),
+                           calm_debiased(r["attitude_east_mps"], r["attitude_north_mps"], sd))
+               for r in records if r["type"] == "wind" and r["kind"] != "held")
     redone = [r for r in records if r["type"] == "wind_history"]
     assert redone and redone[0]["max_change_mps"] > cfg.wind.rederive_mps
     hover = [(r["t_start_s"] + r["t_end_s"]) / 2 for r in records
