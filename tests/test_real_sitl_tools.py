@@ -156,3 +156,32 @@ def test_threads_do_not_outlive_the_tap():
     tap.start()
     tap.stop()
     assert threading.active_count() == before
+
+
+def test_replay_tool_reproduces_the_flight_and_refuses_bad_input(tmp_path, capsys):
+    """`python -m sim_harness.real_sitl.replay` on a mission's flight.jsonl: as flown it
+    gives the flight's own estimate (result.json); in calm air the source moves downwind;
+    a bad --truth or --set is exit 2 naming the fix."""
+    import json
+
+    from sim_harness.real_sitl import replay
+    from tests.conftest import SOURCE, PlumeEnv, fly, make_cfg, make_vehicle
+
+    cfg = make_cfg(flight={"max_iterations": 3})
+    result, _, _ = fly(cfg, make_vehicle(cfg, env=PlumeEnv()), tmp_path / "run")
+    log = str(tmp_path / "run" / "flight.jsonl")
+    truth = f"{SOURCE[0]},{SOURCE[1]}"
+    assert replay.main([log, "--truth", truth]) == 0
+    flown = json.loads(capsys.readouterr().out)
+    assert (flown["map_east_m"], flown["map_north_m"]) == (result["source"]["east_m"],
+                                                           result["source"]["north_m"])
+    assert flown["area95_m2"] == result["credible_area_m2"]["95"]
+    assert replay.main([log, "--truth", truth, "--wind", "zero"]) == 0
+    calm = json.loads(capsys.readouterr().out)
+    # the wind blows toward east at 2 m/s: a calm model puts the source downwind, where the
+    # gas was read
+    assert calm["map_east_m"] > flown["map_east_m"] + 5.0
+    assert replay.main([log, "--truth", "52"]) == 2
+    assert "east,north" in capsys.readouterr().err
+    assert replay.main([log, "--truth", truth, "--set", "spinup_s=60"]) == 2
+    assert "SECTION.KEY=VALUE" in capsys.readouterr().err
