@@ -188,8 +188,8 @@ class WindCfg:
     calibration_group_s: float = _f(90.0, "longest group (slow window, legs, slow window) "
                                     "whose wind is taken as one in the calibration fit, s",
                                     lo=10.0, hi=3600.0)
-    noise_mps: float = _f(0.15, "1-sigma error of a window's wind per component once the "
-                          "law is fitted (measured: PX4 SIH in zero wind 0.14-0.23, "
+    noise_mps: float = _f(0.2, "1-sigma error of a window's wind per component once the "
+                          "law is fitted (measured: PX4 SIH in zero wind 0.14-0.25, "
                           "ArduCopter SITL 0.10-0.14); the model uses each window's speed "
                           "debiased for it, so a wind within its noise is calm, m/s (0: off)",
                           lo=0.0)
