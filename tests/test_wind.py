@@ -430,7 +430,7 @@ def test_calm_air_plume_located_with_a_wind_within_its_noise() -> None:
     """Calm air, a continuous point source: the truth is 2-D diffusion, c(r, t) =
     Q / (4 pi D) E1(r^2 / (4 D t)) (t since the leak began). The attitude wind reads
     0.2 m/s toward north in every window (a bias left after the fit, within sqrt(2) of the
-    0.15 m/s noise). Fed to the model as measured, it skews the modelled plume north and
+    0.2 m/s noise). Fed to the model as measured, it skews the modelled plume north and
     the estimate lands south of the source; debiased for the noise it is calm and the
     estimate is the source's cell."""
     from scipy.special import exp1

@@ -292,7 +292,7 @@ def calm_debiased(east_mps: float, north_mps: float, sd_mps: float) -> tuple[flo
     speed becomes sqrt(max(0, |w|^2 - 2 sd^2)), the direction kept. A wind within its own
     noise (under sqrt(2) sd) is calm, 0: its direction is noise, and a model advecting the
     plume with it skews the plume over ~2D/|w| (D 1.5 m^2/s, 0.2 m/s: 15 m). A strong wind
-    barely changes (2.5 m/s, sd 0.15: -0.4%)."""
+    barely changes (2.5 m/s, sd 0.2: -0.6%)."""
     m2 = east_mps * east_mps + north_mps * north_mps
     if sd_mps <= 0.0 or m2 <= 0.0:
         return float(east_mps), float(north_mps)
