@@ -87,8 +87,13 @@ def _modes(r: dict, armed_only: bool = False) -> list[tuple[float | None, str]]:
             if g["kind"] == "mode" and (g["armed"] or not armed_only)]
 
 
+def _vehicle_sound(r: dict) -> None:
+    assert not r["px4_faults"], f"PX4 SITL itself failed, not the agent: {r['px4_faults']}"
+
+
 def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
     r = runs["mission"]
+    _vehicle_sound(r)
     assert r["agent_exit_code"] == 0, (r.get("end_reason"), r.get("end_message"))
     assert r["end_reason"] in ("converged", "max_iterations")
     # an answer from the readings: a source, or "no leak detected" with the most likely cell
@@ -164,12 +169,19 @@ def test_pilot_switch_ends_the_agents_control(runs, mode: str) -> None:
     HEARTBEAT, sends nothing that controls the vehicle once it saw the new mode, and the
     pilot's mode is kept."""
     r = runs[mode]
+    _vehicle_sound(r)
     switch = [g for g in r["ground"] if g["kind"] == "pilot_switch"]
     assert switch, "the agent never flew 15 s in OFFBOARD"
     t_sw = switch[0]["t_s"]
     assert r["end_reason"] == "pilot_override", (r.get("end_reason"), r.get("end_message"))
-    t_end = next(e["t_s"] for e in _flight(r) if e["type"] == "event" and e["kind"] == "end")
-    assert t_sw < t_end <= t_sw + DETECT_S
+    end = next(e for e in _flight(r) if e["type"] == "event" and e["kind"] == "end")
+    t_end = end["t_s"]
+    # Order by the wall clock both processes share: each stamps vehicle time from the last
+    # message it happened to read (the ground GLOBAL_POSITION_INT, the agent any stream), so
+    # vehicle times of two processes differ by a sample period (measured: an end 8 ms
+    # "before" the switch, detected within one HEARTBEAT).
+    assert switch[0]["wall"] < end["wall"]
+    assert t_end <= t_sw + DETECT_S
     late = [(g["t_s"], g["type"], g["command"]) for g in r["ground"]
             if g["kind"] == "agent_sent" and g["type"] in CONTROL and g["t_s"] > t_end + AFTER_S]
     assert late == []

@@ -41,6 +41,13 @@ TARBALL = Path(os.environ.get("PX4_SITL_TARBALL",
                               ROOT.parent / "shared" / "sitl" / "px4" / "px4-sitl.tar.gz"))
 READY = "Ready for takeoff"
 GROUND_READY = "ground process ready"
+# The agent and the ground process run niced below PX4, as a companion computer's work
+# never takes the autopilot's own processor: six missions side by side on two busy cores
+# once starved a PX4 of its simulated sensors at take-off (its log: "BARO #0 failed:
+# TIMEOUT!", "No valid data from Baro 0", then its own blind-land failsafe).
+COMPANION_NICE = 10
+# PX4 log lines that say the simulated vehicle itself broke, not the agent.
+PX4_FAULTS = ("failed:  TIMEOUT", "No valid data from", "Flight termination active")
 
 # PX4 custom modes (main, sub): HEARTBEAT custom_mode = main << 16 | sub << 24.
 PX4_MODES = {
@@ -180,11 +187,14 @@ class Px4Sitl:
             return False
         return mine != theirs
 
-    def popen(self, cmd: list[str], **kw) -> subprocess.Popen:
-        """Start a process inside the vehicle's network namespace; stopped by stop()."""
+    def popen(self, cmd: list[str], nice: int = 0, **kw) -> subprocess.Popen:
+        """Start a process inside the vehicle's network namespace; stopped by stop().
+        `nice`: added niceness (0 to 19), below PX4's priority."""
         if self._holder is None or self._holder.poll() is not None:
             raise RuntimeError("the network namespace is not running")
-        p = subprocess.Popen(["nsenter", "-t", str(self._holder.pid), "-n", "--", *cmd],
+        prefix = ["nice", "-n", str(nice)] if nice else []
+        p = subprocess.Popen(["nsenter", "-t", str(self._holder.pid), "-n", "--", *prefix,
+                              *cmd],
                              start_new_session=True, preexec_fn=die_with_parent, **kw)
         self._children.append(p)
         return p
@@ -339,9 +349,10 @@ def ground_main(argv: list[str]) -> int:
                 gcs.mav.manual_control_send(sysid, 0, 0, 500, 0, 0)
             if pilot_due and t_boot - manual_from >= 1.0:
                 main_mode, sub = PX4_MODES[a.pilot_mode]
+                # recorded before it is sent: its wall time precedes anything it causes
+                rec("pilot_switch", mode=a.pilot_mode, at_east_m=pos[0], at_north_m=pos[1])
                 gcs.mav.command_long_send(sysid, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0,
                                           1, main_mode, sub, 0, 0, 0, 0)
-                rec("pilot_switch", mode=a.pilot_mode, at_east_m=pos[0], at_north_m=pos[1])
                 switched = True
         if not got:
             time.sleep(0.01)
@@ -402,8 +413,8 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
         ground += ["--seed", str(seed)] if seed is not None else []
         ground += ["--pilot-mode", pilot_mode] if pilot_mode else []
         glog = open(run_dir / "ground.log", "w")
-        gproc = sitl.popen(ground, env=child_env, stdout=glog, stderr=subprocess.STDOUT,
-                           cwd=ROOT)
+        gproc = sitl.popen(ground, nice=COMPANION_NICE, env=child_env, stdout=glog,
+                           stderr=subprocess.STDOUT, cwd=ROOT)
         _wait_for_line(gproc, run_dir / "ground.log", GROUND_READY, 300.0)
         sitl.start_px4()
         sitl.wait_ready()
@@ -413,7 +424,8 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
             agent = sitl.popen([sys.executable, "-m", "agent.cli", "fly", "--url",
                                 f"udpin://127.0.0.1:{sitl.agent_port}", "--run-dir",
                                 str(run_dir / "agent"), "--config", config, "--quiet"],
-                               env=child_env, stdout=open(run_dir / "agent.log", "w"),
+                               nice=COMPANION_NICE, env=child_env,
+                               stdout=open(run_dir / "agent.log", "w"),
                                stderr=subprocess.STDOUT, cwd=ROOT)
             t_gate = time.monotonic() + 180.0
             while (takeoff_gate is not None and agent.poll() is None
@@ -439,6 +451,9 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
     if src:
         result["error_m"] = math.hypot(src["east_m"] - truth["source_east_m"],
                                        src["north_m"] - truth["source_north_m"])
+    result["px4_faults"] = sorted({line.strip() for line in
+                                   _text(run_dir / "px4" / "px4.log").splitlines()
+                                   if any(f in line for f in PX4_FAULTS)})
     result["in95"] = truth_in_region(run_dir / "agent" / "posterior.npz",
                                      truth["source_east_m"], truth["source_north_m"])
     return result
