@@ -34,6 +34,7 @@ from agent.science.ogs import (
     Posterior,
     SearchGrid,
     exclusion_probability,
+    for_intermittency,
     log_marginal,
 )
 from agent.science.planner import Choice, choose_next
@@ -131,6 +132,9 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     obs = coarse.observations(ambient)  # the readings' windows: the same in both passes
     m_coarse = coarse.matrix()
     ll_coarse = coarse._score(m_coarse, obs)
+    # as OneShotGridSearch.posterior: an intermittent plume's p_leak from unweighed scores
+    intermittent = for_intermittency(obs, cfg)[1]
+    ev_coarse = coarse._score(m_coarse, obs, weigh=False) if intermittent else None
     levels, rate, n_obs = coarse.levels, coarse.min_release_rate, coarse.n_observations
     del coarse  # its simulation and buffers, before the second
     mask, mass_in, truncated = blocks.region(log_marginal(ll_coarse),
@@ -142,6 +146,10 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     _feed(fine, meas, wind, progress)
     m_fine = fine.matrix()
     ll_fine = fine._score(m_fine, obs)
+    evidence = (fine._score(m_fine, obs, weigh=False), ev_coarse) if intermittent else None
+    i = obs.fluctuation_intensity(cfg.sensor.noise_floor, cfg.sensor.noise_fraction)
+    plume = {"fluctuation_intensity": None if math.isnan(i) else i,
+             "intermittent": intermittent}
 
     def exclusion() -> np.ndarray:
         out = exclusion_probability(m_coarse, obs, rate, cfg, backend)[blocks.parent]
@@ -158,7 +166,8 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     return fine, posterior_refined(blocks, refined, ll_fine, ll_coarse, levels, ambient,
                                    len(meas), prior_leak=m.prior_leak, detect_p=m.detect_p,
                                    min_readings=m.min_readings, exclusion=exclusion,
-                                   n_observations=n_obs, extra={"coarse_to_fine": info})
+                                   n_observations=n_obs, evidence=evidence,
+                                   extra={"coarse_to_fine": info, "plume": plume})
 
 
 def wind_from_log(records: list[dict]) -> WindSeries | None:

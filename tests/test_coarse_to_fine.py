@@ -58,6 +58,8 @@ def test_two_passes_match_the_exact_posterior_on_a_hidden_source_flight(both):
     assert exact.credible_mask(0.95)[jn, ie] and c2f.credible_mask(0.95)[jn, ie]
     assert c2f.exclusion.shape == exact.exclusion.shape
     assert abs(c2f.excluded_fraction() - exact.excluded_fraction()) < 0.01
+    # the same readings, so the same plume verdict (the windows are shared by both passes)
+    assert c2f.extra["plume"] == exact.extra["plume"]
 
 
 def test_outside_the_refined_blocks_the_fine_cells_hold_their_coarse_block_value(both):
@@ -92,6 +94,28 @@ def test_refining_every_block_is_the_exact_posterior():
     for k in ("mean_east_m", "mean_north_m", "area50_m2", "area95_m2", "release_rate",
               "p_leak", "log_bayes_factor"):
         assert getattr(a, k) == pytest.approx(getattr(b, k), rel=1e-9), k
+
+
+def test_refined_p_leak_comes_from_the_evidence_scores_where_given():
+    """An intermittent plume's p_leak is taken from its unweighed scores in both paths:
+    with every candidate refined, posterior_refined with `evidence` must agree with
+    posterior_from_scores with evidence_ja, while the location keeps the weighed scores."""
+    rng = np.random.default_rng(4)
+    grid = SearchGrid.over((0, 20), (0, 14), 1.0)
+    levels = np.geomspace(1.0, 100.0, 5)
+    m = grid.east.size * grid.north.size
+    ll = rng.normal(0, 3, (m, len(levels)))
+    ev = ll + rng.normal(2, 3, ll.shape)  # stronger evidence than the weighed scores
+    blocks = Blocks.of(grid, 3)
+    ll_c = rng.normal(0, 3, (blocks.count.size, len(levels)))
+    ev_c = rng.normal(0, 3, ll_c.shape)
+    a = posterior_refined(blocks, np.arange(m), ll, ll_c, levels, 1.0, 50,
+                          evidence=(ev, ev_c))
+    b = posterior_from_scores(grid, ll, levels, 1.0, 50, evidence_ja=ev)
+    plain = posterior_refined(blocks, np.arange(m), ll, ll_c, levels, 1.0, 50)
+    assert a.p_leak == pytest.approx(b.p_leak, rel=1e-9)
+    assert a.p_leak != pytest.approx(plain.p_leak, rel=1e-3)
+    np.testing.assert_allclose(a.posterior, plain.posterior, rtol=1e-12, atol=1e-300)
 
 
 def test_blocks_partition_the_grid_with_centroids_of_their_cells():

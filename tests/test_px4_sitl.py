@@ -113,13 +113,14 @@ def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
 
 
 def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:
-    """In OFFBOARD, the speed while cruising (over half the commanded speed) has its median
-    within 15% of flight.speed_mps and its 95th percentile within 20% (issue 15 asks 15%:
-    not met at the 95th percentile on the current code, whose missions fly more full-speed
-    leg starts, where PX4 overshoots the carrot's ramp). Measured (4 m/s, position +
-    velocity + acceleration feed-forward setpoints): earlier code, three missions: median
-    3.97-4.06, 95th percentile 4.28-4.48; current code, five missions: median 3.76-3.96,
-    95th percentile 4.38-4.78 (position-only setpoints: 4.40-4.71)."""
+    """In OFFBOARD, the speed SIH really flew (its ground truth, HIL_STATE_QUATERNION; the
+    EKF's GLOBAL_POSITION_INT velocity wanders by up to 0.5 m/s) while cruising (over half
+    the commanded speed) has its median within 15% of flight.speed_mps and its 95th
+    percentile within 20% (issue 15 asks 15%; PX4 overshoots the carrot by up to ~0.5 m/s
+    catching up the lag of its response at full-speed leg starts). Measured (4 m/s,
+    position + velocity + acceleration feed-forward setpoints), one mission: truth median
+    3.91, 95th percentile 4.33, max 4.55 (the EKF's: 4.04 / 4.48 / 4.59); the EKF's over
+    five earlier missions: median 3.76-3.96, 95th percentile 4.38-4.78."""
     r = runs["mission"]
     v_cmd = yaml.safe_load(SITE.read_text())["flight"]["speed_mps"]
     spans, t_in = [], None
@@ -131,7 +132,8 @@ def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:
             t_in = None
     assert spans
     speeds = [math.hypot(g["v_east_mps"], g["v_north_mps"]) for g in r["ground"]
-              if g["kind"] == "position" and any(a <= g["t_s"] <= b for a, b in spans)]
+              if g["kind"] == "sih_state" and g["t_s"] is not None
+              and any(a <= g["t_s"] <= b for a, b in spans)]
     cruise = [s for s in speeds if s > 0.5 * v_cmd]
     assert len(cruise) > 100
     assert statistics.median(cruise) == pytest.approx(v_cmd, rel=0.15)

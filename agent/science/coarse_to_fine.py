@@ -158,19 +158,28 @@ def posterior_refined(blocks: Blocks, refined: np.ndarray, ll_fine: np.ndarray,
                       ll_coarse: np.ndarray, levels: np.ndarray, ambient: float, n: int, *,
                       prior_leak: float = 0.5, detect_p: float = 0.95, min_readings: int = 1,
                       exclusion: Callable[[], np.ndarray] | None = None,
-                      n_observations: int = 0, extra: dict | None = None) -> Posterior:
+                      n_observations: int = 0,
+                      evidence: tuple[np.ndarray, np.ndarray] | None = None,
+                      extra: dict | None = None) -> Posterior:
     """The coarse-to-fine answer on the full fine grid: each fine candidate of the refined
     blocks (flat indices `refined` (r,), scores ll_fine (r, L)) has its own score, every
     other one its block's coarse score ll_coarse (n_blocks, L) held over the block
     (piecewise constant, so the mass outside the refined region stays what the coarse pass
     gave it, and p_leak and the credible regions are over the whole site). The same
     summaries as `posterior_from_scores` with a uniform prior over the fine candidates,
-    computed without a (fine candidates x levels) array."""
+    computed without a (fine candidates x levels) array. p_leak from `evidence` (fine,
+    coarse scores shaped like ll_fine, ll_coarse) where given: the unweighed scores of an
+    intermittent plume, as in `posterior_from_scores`."""
     grid = blocks.grid
-    llc, llf = log_marginal(ll_coarse), log_marginal(ll_fine)
-    ll = llc[blocks.parent]
-    ll[refined] = llf
-    p_leak, log_bf = leak_probability(ll, prior_leak)
+
+    def over_fine(fine_ja: np.ndarray, coarse_ja: np.ndarray) -> np.ndarray:
+        out = log_marginal(coarse_ja)[blocks.parent]
+        out[refined] = log_marginal(fine_ja)
+        return out
+
+    ll = over_fine(ll_fine, ll_coarse)
+    p_leak, log_bf = leak_probability(ll if evidence is None else over_fine(*evidence),
+                                      prior_leak)
     mx = ll.max()
     post = np.exp(ll - mx)
     post /= post.sum()

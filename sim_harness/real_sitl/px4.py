@@ -15,7 +15,9 @@ computer on the vehicle's network, and optionally the pilot: MANUAL_CONTROL (cen
 sticks) then DO_SET_MODE to the pilot's mode once the agent has flown in OFFBOARD for a
 while. Because it shares the vehicle's system id on the agent's port, MAVSDK sends it
 everything it sends the vehicle, so it also records every command and setpoint the agent
-sends (vehicle clock), for "nothing sent after the pilot took over". It writes JSON lines.
+sends (vehicle clock), for "nothing sent after the pilot took over", and SIH's ground-truth
+velocity (HIL_STATE_QUATERNION on the display link PX4 opens for SIH, 127.0.0.1:19410+N) as
+`sih_state` records, the speed really flown. It writes JSON lines.
 """
 
 from __future__ import annotations
@@ -281,6 +283,11 @@ def ground_main(argv: list[str]) -> int:
     sensor = mavutil.mavlink_connection(f"udpout:127.0.0.1:{14540 + a.instance}",
                                         source_system=sysid, source_component=158,
                                         dialect="common")
+    # SIH's own state (HIL_STATE_QUATERNION, 25 Hz, from its ground truth, not the EKF) on
+    # the display link PX4 starts for SIH: the speed the vehicle really flew
+    sih = mavutil.mavlink_connection(f"udpin:127.0.0.1:{19410 + a.instance}",
+                                     source_system=255, source_component=191,
+                                     dialect="common")
     out = open(a.out, "w")
 
     def rec(kind: str, **kw) -> None:
@@ -328,6 +335,11 @@ def ground_main(argv: list[str]) -> int:
                         t_offboard = t_boot
             elif typ == "COMMAND_ACK":
                 rec("ack", command=m.command, result=m.result)
+        while (m := sih.recv_match(blocking=False)) is not None:
+            got = True
+            if m.get_type() == "HIL_STATE_QUATERNION":
+                rec("sih_state", v_east_mps=m.vy / 100.0, v_north_mps=m.vx / 100.0,
+                    sih_t_s=m.time_usec / 1e6)
         while (m := sensor.recv_match(blocking=False)) is not None:
             got = True
             typ = m.get_type()
