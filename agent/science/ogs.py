@@ -355,7 +355,7 @@ def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, cfg: Co
     obs = weighed if weigh else obs
     regimes = error_regimes(cfg, intermittent)
     ne = max(len(r.sm2) for r in regimes)
-    stack = np.zeros((len(regimes), ne, M.shape[1], len(levels)))
+    stack = np.empty((len(regimes), ne, M.shape[1], len(levels)))  # score() zeroes it
     logw = np.empty(len(regimes))
     for i, r in enumerate(regimes):
         sm2 = np.resize(r.sm2, ne)  # a regime of one scale repeats it: the same mean
