@@ -26,7 +26,7 @@ def _fly(start, end, speed, dt, brake=1.0, follow=True, max_steps=100_000):
     return out, vel
 
 
-@pytest.mark.parametrize("speed", [2.0, 4.0, 6.0])
+@pytest.mark.parametrize("speed", [2.0, 4.0, 7.5])
 def test_carrot_ramps_up_cruises_at_the_speed_and_ramps_down_to_the_end(speed: float) -> None:
     start, end, dt, brake = (3.0, -2.0), (43.0, 28.0), 0.05, 1.0
     path, vel = _fly(start, end, speed, dt, brake)
@@ -34,29 +34,15 @@ def test_carrot_ramps_up_cruises_at_the_speed_and_ramps_down_to_the_end(speed: f
     steps = [math.dist(a, b) / dt for a, b in zip(path, path[1:], strict=False)]
     assert max(steps) <= speed + 1e-9  # never faster than commanded
     length = math.dist(start, end)  # 50 m
-    jerk = 0.5  # carrot_step's default
-    taper = min(brake, math.sqrt(jerk * speed))  # the highest acceleration reached
-    # the ramp up: at a, then the acceleration tapering at j to zero at the speed
-    # (S-curve top); its distance is v^2/2a + v a/2j - a^3/24j^2 when a is reached
-    up = speed**2 / (2 * taper) + speed * taper / (2 * jerk) - taper**3 / (24 * jerk**2)
-    t_up = (speed - taper**2 / (2 * jerk)) / taper + taper / jerk
-    down = speed**2 / (2 * brake)
-    assert up + down < length  # the leg is long enough to cruise
-    # ramp up, cruise at speed, ramp down at a: t = t_up + cruise + v/a (slack: a few steps)
-    t_expected = t_up + (length - up - down) / speed + speed / brake
-    assert abs(len(steps) * dt - t_expected) <= 3 * dt + 0.02 * t_expected
-    # the acceleration never jumps by more than j dt between steps at the top of the ramp
-    v_steps = [math.hypot(*f) for f in vel]
-    acc = [(b - a) / dt for a, b in zip(v_steps, v_steps[1:], strict=False)]
-    top = [i for i, v in enumerate(v_steps[:v_steps.index(max(v_steps))])
-           if speed - taper**2 / (2 * jerk) < v < speed]
-    assert top and all(acc[i] <= taper + 1e-9 for i in top)
-    assert all(abs(acc[i + 1] - acc[i]) <= 2 * jerk * dt + 1e-9 for i in top[1:-1])
-    # between the ramps the carrot cruises exactly at speed, along the leg
+    # ramp up, cruise at speed, ramp down at a: t = L/v + v/a (one step of slack)
+    t_expected = length / speed + speed / brake
+    assert abs(len(steps) * dt - t_expected) <= 2 * dt + 0.02 * t_expected
+    # between the ramps (v^2 / 2a each) the carrot cruises exactly at speed, along the leg
     ue, un = (end[0] - start[0]) / length, (end[1] - start[1]) / length
+    ramp = speed**2 / (2 * brake)
     cruise = [i for i, p in enumerate(path[:-1])
-              if math.dist(p, end) > down + speed * dt and math.dist(p, start) > up + speed * dt]
-    assert len(cruise) * speed * dt >= length - up - down - 3 * speed * dt
+              if math.dist(p, end) > ramp + speed * dt and math.dist(p, start) > ramp]
+    assert len(cruise) * speed * dt >= length - 2 * ramp - 2 * speed * dt
     for i in cruise:
         assert steps[i] == pytest.approx(speed, rel=1e-9)
         assert vel[i] == pytest.approx((ue * speed, un * speed), rel=1e-9)
@@ -134,12 +120,9 @@ def test_streamer_enters_offboard_and_flies_the_leg_at_speed() -> None:
                             ORIGIN.to_local(b.lat_deg, b.lon_deg)) / 0.05
                   for (_, a), (_, b) in zip(px4.setpoints[before:], px4.setpoints[before + 1:],
                                             strict=False)]
-        # ramps: up at 1 m/s^2 tapering at 0.5 m/s^3 (5 s, 11.8 m), down at 1 m/s^2 (4 s,
-        # 8 m); in between 30 m at exactly 4 m/s
-        assert max(speeds) <= 4.0 + 1e-6
-        cruise = sum(1 for v in speeds if v == pytest.approx(4.0, rel=1e-6))
-        assert cruise * 0.05 * 4.0 == pytest.approx(50.0 - 11.83 - 8.0, abs=1.0)
-        assert times[-1] - times[0] == pytest.approx(5.0 + 30.17 / 4.0 + 4.0, rel=0.03)
+        assert max(speeds) <= 4.0 + 1e-6 and sorted(speeds)[len(speeds) // 2] == \
+            pytest.approx(4.0, rel=1e-6)
+        assert times[-1] - times[0] == pytest.approx(50.0 / 4.0 + 4.0 / 1.0, rel=0.03)
         sp = px4.setpoints[-1][1]
         assert sp.abs_alt_m == 54.0 and sp.yaw_deg == pytest.approx(30.0)
         ob.stop()

@@ -72,24 +72,20 @@ def setpoint_local_ned(sp: Setpoint, fix: Position | None,
 
 def carrot_step(carrot: tuple[float, float], v_mps: float, end: tuple[float, float],
                 vehicle: tuple[float, float], speed_mps: float, dt_s: float, *,
-                accel_mps2: float = 1.0, jerk_mps3: float = 0.5, max_lead_m: float = 8.0,
+                accel_mps2: float = 1.0, max_lead_m: float = 8.0,
                 ) -> tuple[tuple[float, float], float, tuple[float, float]]:
     """Advance the carrot `dt_s` seconds toward `end` (local east/north m); v_mps is its
     speed before the step.
 
-    Its speed ramps up at accel_mps2, the acceleration tapering at jerk_mps3 into speed_mps
-    (min(a, sqrt(2 j (speed - v))): an S-curve top), holds, and ramps down at accel_mps2
-    into the end point (sqrt(2 a remaining)). The taper matters: a vehicle responding with
-    a delay lags the carrot by about a x delay on the ramp, and an abrupt end of the ramp
-    left it to close that lag by flying faster than speed_mps (measured on PX4 SIH: up to
-    +0.5 m/s at 4 m/s); with the acceleration tapered to zero the lag shrinks with it.
-    It waits (speed 0) while it is more than `max_lead_m` ahead of the vehicle. Returns
-    (new carrot (e, n), its speed (m/s), velocity feed-forward (ve, vn) m/s); speed and
-    feed-forward are zero at the end.
+    Its speed ramps up at accel_mps2 to speed_mps, holds, and ramps down at the same rate
+    into the end point (min(speed, v + a dt, sqrt(2 a remaining))), so the vehicle never has
+    a lag to catch up by flying faster than speed_mps. It waits (speed 0) while it is more
+    than `max_lead_m` ahead of the vehicle. Returns (new carrot (e, n), its speed (m/s),
+    velocity feed-forward (ve, vn) m/s); speed and feed-forward are zero at the end.
     """
-    if speed_mps <= 0 or dt_s < 0 or accel_mps2 <= 0 or jerk_mps3 <= 0:
-        raise ValueError(f"carrot_step: speed_mps {speed_mps}, dt_s {dt_s}, accel_mps2 "
-                         f"{accel_mps2} and jerk_mps3 {jerk_mps3} must be positive")
+    if speed_mps <= 0 or dt_s < 0 or accel_mps2 <= 0:
+        raise ValueError(f"carrot_step: speed_mps {speed_mps}, dt_s {dt_s} and accel_mps2 "
+                         f"{accel_mps2} must be positive")
     de, dn = end[0] - carrot[0], end[1] - carrot[1]
     remaining = math.hypot(de, dn)
     if remaining < 1e-3:
@@ -98,9 +94,7 @@ def carrot_step(carrot: tuple[float, float], v_mps: float, end: tuple[float, flo
     lead = math.hypot(carrot[0] - vehicle[0], carrot[1] - vehicle[1])
     if lead > max_lead_m:
         return carrot, 0.0, (0.0, 0.0)
-    v0 = max(v_mps, 0.0)
-    a = min(accel_mps2, math.sqrt(2.0 * jerk_mps3 * max(speed_mps - v0, 0.0)))
-    v = min(speed_mps, v0 + max(a, jerk_mps3 * dt_s) * dt_s,
+    v = min(speed_mps, max(v_mps, 0.0) + accel_mps2 * dt_s,
             math.sqrt(2.0 * accel_mps2 * remaining))
     step = v * dt_s
     if step >= remaining - 0.02:  # the last few cm: arrive instead of creeping

@@ -333,6 +333,8 @@ def ground_main(argv: list[str]) -> int:
                     mode = name
                     if name == "OFFBOARD" and t_offboard is None:
                         t_offboard = t_boot
+            elif typ == "LOCAL_POSITION_NED":
+                rec("local", north_m=m.x, east_m=m.y, v_north_mps=m.vx, v_east_mps=m.vy)
             elif typ == "COMMAND_ACK":
                 rec("ack", command=m.command, result=m.result)
         while (m := sih.recv_match(blocking=False)) is not None:
@@ -343,7 +345,10 @@ def ground_main(argv: list[str]) -> int:
         while (m := sensor.recv_match(blocking=False)) is not None:
             got = True
             typ = m.get_type()
-            if typ not in ("HEARTBEAT", "BAD_DATA"):
+            if typ == "SET_POSITION_TARGET_LOCAL_NED":  # the carrot, PX4's local NED
+                rec("agent_sent", type=typ, command=None, north_m=m.x, east_m=m.y,
+                    v_north_mps=m.vx, v_east_mps=m.vy)
+            elif typ not in ("HEARTBEAT", "BAD_DATA"):
                 rec("agent_sent", type=typ, command=getattr(m, "command", None))
         if t_boot is not None and pos is not None:
             if next_gas is None:
