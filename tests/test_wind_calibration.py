@@ -21,6 +21,7 @@ from agent.io.flightlog import FlightLog
 from agent.science.wind import WindCalibration, WindTracker, segment_wind
 from agent.science.wind_calibration import (
     SelfCalibrator,
+    _lm,
     calibration_pattern,
     fit_wind_calibration,
     observations_from_log,
@@ -361,3 +362,17 @@ def test_history_flown_before_the_first_fit_is_rederived_and_the_estimate_rerun(
     again, _ = Search.replay(cfg, records)
     np.testing.assert_allclose(again.post.log_likelihood, post.log_likelihood, rtol=1e-9,
                                atol=1e-9)
+
+
+def test_a_trial_step_that_overflows_is_rejected_not_raised() -> None:
+    """A Gauss-Newton step can land where a residual computed with math.exp overflows (a
+    scripted-vehicle mission ended with internal_error "OverflowError: math range error" in
+    the tilt-law fit). Such a step must count as a worse one (more damping), not raise:
+    here the first step goes to x ~ 1000, where exp(x) overflows, and the minimum is near
+    x = 690 (where 1e-300 exp(x) balances x - 1000)."""
+    def fun(x: np.ndarray) -> np.ndarray:
+        return np.array([x[0] - 1000.0, 1e-300 * math.exp(x[0])])
+
+    x, _, _ = _lm(fun, np.array([0.0]))
+    assert np.isfinite(x).all() and 600.0 < x[0] < 709.0
+    assert float(fun(x) @ fun(x)) < float(fun(np.zeros(1)) @ fun(np.zeros(1)))

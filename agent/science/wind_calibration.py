@@ -244,7 +244,11 @@ def _lm(fun, x0: np.ndarray, iters: int = 200) -> tuple[np.ndarray, np.ndarray, 
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
-            rn = fun(x + dx)
+            try:
+                rn = fun(x + dx)
+            except (OverflowError, FloatingPointError):  # a step far out of range: shorter
+                lam *= 4
+                continue
             cn = float(rn @ rn)
             if np.isfinite(cn) and cn <= cost:
                 x, r, lam, step_taken = x + dx, rn, max(lam / 3, 1e-12), True
