@@ -34,8 +34,8 @@ from agent.science.ogs import (
     Posterior,
     SearchGrid,
     exclusion_probability,
-    for_intermittency,
     log_marginal,
+    plume_summary,
 )
 from agent.science.planner import Choice, choose_next
 from agent.science.wind import (
@@ -133,7 +133,8 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     m_coarse = coarse.matrix()
     ll_coarse = coarse._score(m_coarse, obs)
     # as OneShotGridSearch.posterior: an intermittent plume's p_leak from unweighed scores
-    intermittent = for_intermittency(obs, cfg)[1]
+    plume = plume_summary(obs, cfg)
+    intermittent = plume["intermittent"]
     ev_coarse = coarse._score(m_coarse, obs, weigh=False) if intermittent else None
     levels, rate, n_obs = coarse.levels, coarse.min_release_rate, coarse.n_observations
     del coarse  # its simulation and buffers, before the second
@@ -147,9 +148,6 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     m_fine = fine.matrix()
     ll_fine = fine._score(m_fine, obs)
     evidence = (fine._score(m_fine, obs, weigh=False), ev_coarse) if intermittent else None
-    i = obs.fluctuation_intensity(cfg.sensor.noise_floor, cfg.sensor.noise_fraction)
-    plume = {"fluctuation_intensity": None if math.isnan(i) else i,
-             "intermittent": intermittent}
 
     def exclusion() -> np.ndarray:
         out = exclusion_probability(m_coarse, obs, rate, cfg, backend)[blocks.parent]

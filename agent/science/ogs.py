@@ -329,6 +329,14 @@ def for_intermittency(obs: Observations, cfg: Config) -> tuple[Observations, boo
     return replace(obs, w=np.asarray(obs.w, float) * (ref / i) ** 2), True
 
 
+def plume_summary(obs: Observations, cfg: Config) -> dict:
+    """The result's `plume` block: the readings' fluctuation intensity where the plume was
+    seen (None without such windows) and whether it was treated as intermittent."""
+    i = obs.fluctuation_intensity(cfg.sensor.noise_floor, cfg.sensor.noise_fraction)
+    return {"fluctuation_intensity": None if math.isnan(i) else i,
+            "intermittent": bool(i > cfg.model.fluctuation_max)}
+
+
 def log_no_source(obs: Observations, *, floor: float, c: float, b2: float, nu: float
                   ) -> float:
     """log p(observations | no source) under a regime of `nu` dof, with the Student-t's
@@ -788,10 +796,8 @@ class OneShotGridSearch:
         ll = self._score(M, obs)
         # an intermittent plume's windows weigh less for where the leak is, not for
         # whether there is one: gas far above the floor is no less there
-        intermittent = for_intermittency(obs, self.cfg)[1]
-        evidence = self._score(M, obs, weigh=False) if intermittent else None
-        i = obs.fluctuation_intensity(self.cfg.sensor.noise_floor,
-                                      self.cfg.sensor.noise_fraction)
+        plume = plume_summary(obs, self.cfg)
+        evidence = self._score(M, obs, weigh=False) if plume["intermittent"] else None
         rate, backend = self.min_release_rate, self.backend
 
         def excl() -> np.ndarray:
@@ -802,9 +808,7 @@ class OneShotGridSearch:
                                      prior_leak=m.prior_leak, detect_p=m.detect_p,
                                      min_readings=m.min_readings, exclusion=excl,
                                      n_observations=self.n_observations,
-                                     evidence_ja=evidence, extra={"plume": {
-                                         "fluctuation_intensity": None if math.isnan(i)
-                                         else i, "intermittent": intermittent}})
+                                     evidence_ja=evidence, extra={"plume": plume})
 
     def _score(self, M: np.ndarray, obs: Observations, weigh: bool = True) -> np.ndarray:
         """`score_marginal` over blocks of SCORE_BLOCK candidates (each candidate's score
