@@ -4,8 +4,11 @@ Scale (the paper's offline scale): an 80 m x 80 m search area at 1 cell/m^2 (a 1
 simulation: twice the area per side plus two cells), a 10-minute flight at 0.1 s steps
 (6000 steps), 16 waypoints with 30 readings each (480), an 80 x 80 candidate grid.
 Prints one table (numba fast path, plain-numpy reference, their ratio, and the previous
-run's numba figure if bench_results/bench.json exists) and writes bench_results/bench.json.
-Online updates are timed on one numba thread (the companion computer's budget).
+run's numba figure if bench_results/bench.json exists) and writes bench_results/bench.json,
+with the machine it ran on (cores, CPU model, memory, versions) and its load (the 1/5/15-min
+load averages before and after, and `--note`, e.g. that other jobs shared the machine); the
+printed text goes beside it as bench.txt. Online updates are timed on one numba thread (the
+companion computer's budget).
 """
 
 from __future__ import annotations
@@ -150,13 +153,14 @@ def localize_cost(side_m: float, n_readings: int) -> dict:
     in memory: the CSV is not timed): wall time (s) and tracemalloc peak (MB) in the same
     run, or the refusal of the memory limit before work."""
     from agent.io.config import ConfigError
-    from agent.science.cost import time_cost
+    from agent.science.cost import cost, time_cost
     from agent.science.ogs import window_ids
 
     cfg, meas = scaling_config(side_m), scaling_flight(side_m, n_readings)
     ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, cfg.model.window_s)
     modelled = time_cost(cfg, int(ids[-1]) + 1, float(meas.t_s[-1] - meas.t_s[0]), len(meas),
                          refine=True, wind_speed_mps=2.5).total_s
+    modelled_mb = cost(cfg, int(ids[-1]) + 1, refine=True).total_bytes / 2**20
     tracemalloc.start()
     try:
         t0 = time.perf_counter()
@@ -169,7 +173,7 @@ def localize_cost(side_m: float, n_readings: int) -> dict:
     finally:
         tracemalloc.stop()
     out = {"side_m": side_m, "readings": n_readings, "time_s": dt, "modelled_s": modelled,
-           "peak_mb": peak,
+           "peak_mb": peak, "modelled_mb": modelled_mb,
            "map_m": [post.map_east_m, post.map_north_m], "p_leak": post.p_leak,
            "area95_m2": post.area95_m2}
     if "coarse_to_fine" in post.extra:
@@ -302,14 +306,15 @@ def scaling(sides=SCALING_SIDES, readings=SCALING_READINGS, full: bool = False,
 
 
 def print_scaling(sc: dict) -> None:
-    print(f"{'site':>8}{'readings':>11}{'time':>10}{'modelled':>10}{'peak memory':>14}")
+    print(f"{'site':>8}{'readings':>11}{'time':>10}{'modelled':>10}{'peak memory':>14}"
+          f"{'modelled':>12}")
     for x in sc["cells"]:
         head = f"{x['side_m']:>6.0f} m{x['readings']:>11,}"
         if "refused" in x:
             print(f"{head}   refused: {x['refused']}")
         else:
             print(f"{head}{x['time_s']:>9.3g}s{x['modelled_s']:>9.3g}s"
-                  f"{x['peak_mb']:>11.4g} MB")
+                  f"{x['peak_mb']:>11.4g} MB{x.get('modelled_mb', math.nan):>9.4g} MB")
     e = sc["exponents"]
     print(f"growth exponents: time ~ area^{e['time_vs_area']:.2f}, memory ~ "
           f"area^{e['memory_vs_area']:.2f}; time ~ readings^{e['time_vs_readings']:.2f}, "
@@ -390,7 +395,69 @@ def measure() -> tuple[list[tuple[str, float, float, str]], dict]:
     return rows, out
 
 
+def machine_info() -> dict:
+    """The machine a bench ran on: cores (os.cpu_count, the affinity mask's), CPU model
+    (/proc/cpuinfo's first 'model name', else platform.processor), total memory (MB,
+    /proc/meminfo), OS, Python, numpy and numba versions."""
+    cpu, mem = platform.processor() or platform.machine(), None
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal:"):
+                mem = int(line.split()[1]) / 1024  # kB -> MB
+                break
+    except OSError:
+        pass
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        usable = os.cpu_count()
+    return {"cores": os.cpu_count(), "cores_usable": usable, "cpu_model": cpu,
+            "memory_total_mb": mem, "os": platform.platform(),
+            "python": platform.python_version(), "numpy": np.__version__,
+            "numba": numba.__version__}
+
+
+def load_average() -> list[float] | None:
+    """os.getloadavg() (1, 5, 15 min), None where the OS has none."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except (AttributeError, OSError):
+        return None
+
+
+class _Tee:
+    """stdout and a list of what was printed (the bench's text, saved beside its JSON)."""
+
+    def __init__(self, stream):
+        self.stream, self.parts = stream, []
+
+    def write(self, s: str) -> int:
+        self.parts.append(s)
+        return self.stream.write(s)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+    def __getattr__(self, name):
+        return getattr(self.stream, name)
+
+
 def main(argv: list[str] | None = None) -> int:
+    tee = _Tee(sys.stdout)
+    sys.stdout = tee
+    try:
+        return _main(argv, tee)
+    finally:
+        sys.stdout = tee.stream
+
+
+def _main(argv: list[str] | None, tee: _Tee) -> int:
+    import datetime
+
     from agent.io.args import ArgParser
 
     ap = ArgParser(prog="sim-harness bench", description=__doc__.split("\n")[0])
@@ -408,7 +475,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="also the 500 m and 2000 m sites at 1 m candidates "
                          "(coarse-to-fine at 2000 m), time as a ratio to the 80 m site's "
                          "in the same run; ~1-3 min")
+    ap.add_argument("--note", default="",
+                    help="free text saved with the figures, e.g. 'other jobs shared the "
+                         "machine' (the load averages are recorded either way)")
     args = ap.parse_args(argv)
+    started = {"utc": datetime.datetime.now(datetime.UTC).isoformat(
+        timespec="seconds"), "load_before": load_average()}
     out_path = Path(args.out)
     if out_path.suffix != ".json":
         ap.error(f"--out {out_path}: give a file name ending in .json")
@@ -420,9 +492,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         sc = scaling((40, 80), (300, 3000), online_side_m=None)
         print_scaling(sc)
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        out_path.write_text(json.dumps({"scaling": sc}, indent=2))
-        print(f"wrote {out_path}")
+        _write(out_path, {"scaling": sc}, started, args, tee)
         return 0
     rows, out = measure()
     print(f"{'figure':<40}{'numba':>11}{'reference':>13}{'ratio':>8}{'previous':>13}")
@@ -438,11 +508,27 @@ def main(argv: list[str] | None = None) -> int:
         print_scaling(out["scaling"])
     if args.large:
         out["large_sites"] = coarse_to_fine_cost()
+    _write(out_path, out, started, args, tee,
+           f" (previous run: {out_path.with_suffix('.prev.json')})" if prev else "")
+    return 0
+
+
+def _write(out_path: Path, out: dict, started: dict, args, tee: _Tee, extra: str = "") -> None:
+    """The JSON with the machine and its load before / after, and the printed text beside
+    it (same name, .txt)."""
+    out = {**out, "host": machine_info(), "run": {
+        **started, "load_after": load_average(), "note": args.note,
+        "argv": ["sim-harness", "bench", *sys.argv[2:]] if sys.argv[1:2] == ["bench"]
+        else sys.argv}}
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text(json.dumps(out, indent=2))
-    print(f"wrote {out_path}" + (f" (previous run: {out_path.with_suffix('.prev.json')})"
-                                 if prev else ""))
-    return 0
+    print(f"wrote {out_path} and {out_path.with_suffix('.txt')}{extra}")
+    load = out["run"]
+    text = "".join(tee.parts) + (
+        f"machine: {out['host']['cores']} cores, {out['host']['cpu_model']}, "
+        f"{out['host']['memory_total_mb'] or 0:.0f} MB; load before {load['load_before']}, "
+        f"after {load['load_after']}" + (f"; {args.note}" if args.note else "") + "\n")
+    out_path.with_suffix(".txt").write_text(text)
 
 
 if __name__ == "__main__":

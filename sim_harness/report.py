@@ -1,0 +1,711 @@
+"""`sim-harness report`: the docs' tables of figures, made from the committed result files.
+
+Every table of figures in docs/RESULTS.md and docs/DESIGN.md that comes from a run sits
+between markers, and this module makes its text from the result files in docs/results/:
+
+    <!-- report:evaluate_regimes -->
+    | truth | success | ... |          (a block: a table, rewritten whole)
+    <!-- /report -->
+
+    ... in 48<!-- /report --> of 60 flights   (an inline value: `<!-- report:value:NAME -->`)
+
+`sim-harness report --check` (the default) exits 1 naming every block whose text differs
+from what its function makes of the data, `--write` rewrites them in place, `--list` names
+the registered blocks and the files they read. tests/test_report.py runs the check on the
+committed docs, so a doc cannot drift from its data, nor the data from the doc.
+
+Adding a block (see docs/DESIGN.md, "Figures in the docs"): one function that reads result
+files through `Results` and returns markdown, registered under a name with `@block`
+(`@value` for an inline figure); then put the markers in the doc and run `--write`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+import statistics
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS_DIR = ROOT / "docs" / "results"
+DOCS = (ROOT / "docs" / "RESULTS.md", ROOT / "docs" / "DESIGN.md")
+
+#: `<!-- report:NAME -->body<!-- /report -->`; NAME is a block or `value:NAME`.
+MARKER = re.compile(r"<!-- report:(?P<name>[A-Za-z0-9_.:-]+) -->(?P<body>.*?)<!-- /report -->",
+                    re.S)
+
+
+class ReportError(ValueError):
+    """Bad input: a block the registry does not know, a result file missing or malformed
+    (the message names it and the fix; exit 2)."""
+
+
+class Results:
+    """Read access to one results directory (docs/results/ by default), with errors that
+    name the file. Each reader caches nothing: files are small."""
+
+    def __init__(self, root: Path | str = RESULTS_DIR):
+        self.root = Path(root)
+
+    def path(self, name: str) -> Path:
+        p = self.root / name
+        if not p.is_file():
+            raise ReportError(f"result file {p} not found; commit it or fix the block that "
+                              f"reads it (sim_harness/report.py)")
+        return p
+
+    def json(self, name: str) -> dict:
+        try:
+            return json.loads(self.path(name).read_text())
+        except json.JSONDecodeError as e:
+            raise ReportError(f"result file {self.root / name}: not JSON ({e})") from e
+
+    def csv(self, name: str) -> list[dict[str, str]]:
+        with self.path(name).open(newline="") as f:
+            return list(csv.DictReader(f))
+
+    def md_table(self, name: str, heading: str, index: int = 0) -> list[dict[str, str]]:
+        """The `index`-th markdown table under the first heading containing `heading` in a
+        summary file the experiments wrote (e.g. exp1345_summary.md): its rows as dicts
+        keyed by the header cells."""
+        lines = self.path(name).read_text().splitlines()
+        start = next((i for i, s in enumerate(lines)
+                      if s.startswith("#") and heading in s), None)
+        if start is None:
+            raise ReportError(f"result file {self.root / name}: no heading with {heading!r}")
+        tables, cur = [], []
+        for s in lines[start + 1:]:
+            if s.startswith("#"):
+                break
+            if s.startswith("|"):
+                cur.append([c.strip() for c in s.strip().strip("|").split("|")])
+            elif cur:
+                tables.append(cur)
+                cur = []
+        if cur:
+            tables.append(cur)
+        if index >= len(tables):
+            raise ReportError(f"result file {self.root / name}: under {heading!r} no table "
+                              f"#{index}")
+        head, _, *rows = tables[index]
+        bad = [r for r in rows if len(r) != len(head)]
+        if bad:
+            raise ReportError(f"result file {self.root / name}: a row of {len(bad[0])} cells "
+                              f"under a header of {len(head)} ({heading!r})")
+        return [dict(zip(head, r, strict=True)) for r in rows]
+
+
+@dataclass(frozen=True)
+class Block:
+    name: str
+    make: Callable[[Results], str]
+    reads: tuple[str, ...]
+    inline: bool
+
+
+#: Every block the docs may carry, by name (`value:NAME` for inline figures).
+BLOCKS: dict[str, Block] = {}
+
+
+def block(name: str, *reads: str, inline: bool = False) -> Callable:
+    """Register `fn(results) -> markdown` as the table block `name`; `reads`: the result
+    files it reads (for `--list`)."""
+    def deco(fn):
+        if name in BLOCKS:
+            raise ValueError(f"report block {name!r} registered twice")
+        BLOCKS[name] = Block(name, fn, reads, inline=inline)
+        return fn
+    return deco
+
+
+def value(name: str, *reads: str) -> Callable:
+    """Register `fn(results) -> str` as the inline figure `value:name` (one line)."""
+    return block(f"value:{name}", *reads, inline=True)
+
+
+# ---- formatting ---------------------------------------------------------------------------
+
+def pct(x: float) -> str:
+    """0.955 -> '96%' (half up, not to even)."""
+    return f"{math.floor(100 * float(x) + 0.5):.0f}%"
+
+
+def num(x: float, digits: int = 1) -> str:
+    """Rounded half up (the medians of even counts end in .5), not to even."""
+    q = 10 ** digits
+    return f"{math.floor(float(x) * q + 0.5) / q:.{digits}f}"
+
+
+def count(rate: float, n: int) -> int:
+    """A rate of n trials back to a count (the JSON stores rates)."""
+    return int(round(float(rate) * n))
+
+
+def table(head: list[str], rows: list[list[str]]) -> str:
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def historical(commit: str, command: str) -> str:
+    """The line to put above a table whose data was never committed (not a block)."""
+    return (f"*Historical figures (not regenerated: their result files were not committed): "
+            f"commit {commit}, `{command}`.*")
+
+
+# ---- rendering and checking ---------------------------------------------------------------
+
+def render(name: str, results: Results) -> str:
+    """The text between a block's markers: a table on its own lines, or an inline value."""
+    b = BLOCKS.get(name)
+    if b is None:
+        raise ReportError(f"unknown report block {name!r}; register it in "
+                          f"sim_harness/report.py (`@block` / `@value`) or remove its markers")
+    text = b.make(results).strip()
+    if b.inline:
+        if "\n" in text:
+            raise ReportError(f"inline report value {name!r} made more than one line")
+        return text
+    return f"\n{text}\n"
+
+
+def refresh(text: str, results: Results) -> tuple[str, list[str]]:
+    """The doc's text with every block rewritten, and the names of those that changed."""
+    stale: list[str] = []
+
+    def sub(m: re.Match) -> str:
+        new = render(m["name"], results)
+        if new != m["body"]:
+            stale.append(m["name"])
+        return f"<!-- report:{m['name']} -->{new}<!-- /report -->"
+
+    return MARKER.sub(sub, text), stale
+
+
+def check(docs=DOCS, results: Results | None = None, write: bool = False) -> dict[str, list[str]]:
+    """{doc path: stale block names} over `docs` (rewritten in place if `write`)."""
+    results = results or Results()
+    out = {}
+    for d in docs:
+        d = Path(d)
+        text = d.read_text()
+        new, stale = refresh(text, results)
+        if stale:
+            out[str(d)] = stale
+            if write:
+                d.write_text(new)
+    return out
+
+
+def used_blocks(docs=DOCS) -> set[str]:
+    return {m["name"] for d in docs for m in MARKER.finditer(Path(d).read_text())}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from agent.io.args import ArgParser
+
+    ap = ArgParser(prog="sim-harness report", description=__doc__.split("\n")[0])
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--check", action="store_true",
+                   help="exit 1 naming each block whose text differs from what the data "
+                        "makes (the default)")
+    g.add_argument("--write", action="store_true", help="rewrite the stale blocks in place")
+    g.add_argument("--list", action="store_true",
+                   help="the registered blocks, the files each reads, and where it is used")
+    g.add_argument("--show", metavar="NAME", help="print one block's text as made now")
+    ap.add_argument("--docs", nargs="+", default=[str(d) for d in DOCS],
+                    help="markdown files to check or rewrite (default: docs/RESULTS.md "
+                         "docs/DESIGN.md)")
+    ap.add_argument("--results", default=str(RESULTS_DIR),
+                    help="the result files' directory (default: docs/results)")
+    args = ap.parse_args(argv)
+    for d in args.docs:
+        if not Path(d).is_file():
+            ap.error(f"--docs {d}: no such file")
+    if not Path(args.results).is_dir():
+        ap.error(f"--results {args.results}: no such directory")
+    results = Results(args.results)
+    try:
+        if args.list:
+            used = {m["name"]: str(d) for d in args.docs
+                    for m in MARKER.finditer(Path(d).read_text())}
+            for b in BLOCKS.values():
+                print(f"{b.name:<36} {', '.join(b.reads) or '-':<60} "
+                      f"{used.get(b.name, '(not used)')}")
+            return 0
+        if args.show:
+            print(render(args.show, results).strip())
+            return 0
+        stale = check(args.docs, results, write=args.write)
+    except ReportError as e:
+        print(f"sim-harness report: error: {e}", file=sys.stderr)
+        return 2
+    for d, names in stale.items():
+        verb = "rewrote" if args.write else "stale"
+        print(f"{d}: {verb} {len(names)} block(s): {', '.join(names)}")
+    if stale and not args.write:
+        print("run `sim-harness report --write` to regenerate them from docs/results/ "
+              "(and commit the result files they read)", file=sys.stderr)
+        return 1
+    if not stale:
+        print(f"{len(args.docs)} doc(s) match their data "
+              f"({sum(1 for _ in used_blocks(args.docs))} blocks)")
+    return 0
+
+
+# ==== the blocks ===========================================================================
+# One function per block: read result files, return markdown. The wording of a table's
+# header is the function's; the doc's prose around the markers stays the doc's.
+
+TRUTHS = ("turbulent", "semi_lagrangian", "filament", "intermittent")
+TRUTH_LABEL = {"turbulent": "turbulent", "semi_lagrangian": "semi-Lagrangian",
+               "filament": "filament", "intermittent": "intermittent"}
+SMOOTH = TRUTHS[:3]
+
+
+def _cov(d: dict) -> str:
+    return " / ".join(pct(d[f"coverage{q}"]).rstrip("%") for q in (50, 80, 95)) + "%"
+
+
+# ---- RESULTS.md: reliability of the credible regions (sim-harness calibration) -----------
+
+@block("calibration_regimes", "calibration_regimes.json", "calibration_regimes_heldout.json",
+       "calibration_weights15.json")
+def _calibration_regimes(r: Results) -> str:
+    tune, held = r.json("calibration_regimes.json"), r.json("calibration_regimes_heldout.json")
+    was = r.json("calibration_weights15.json")
+    rows = []
+    for t in TRUTHS:
+        for seeds, d, w in (("0-9", tune[t], was.get(t)), ("100-109", held[t], None)):
+            rows.append([TRUTH_LABEL[t], seeds, _cov(d), f"{d['median_area95_m2']:.0f} m^2",
+                         f"{num(d['median_error_m'])} m", f"{num(d['p90_error_m'])} m",
+                         pct(d["success"]), pct(d["detected"]),
+                         f"{_cov(w)}, {w['median_area95_m2']:.0f} m^2, "
+                         f"{num(w['median_error_m'])} m" if w else "-"])
+    return table(["truth", "seeds", "coverage 50 / 80 / 95", "median 95% area",
+                  "median error", "p90 error", "success (< 5 m)", "detected",
+                  "was: coverage, area, error"], rows)
+
+
+def _inside(r: Results, truths, q: int) -> int:
+    """Flights with the truth inside the q% region over both seed sets (rates x trials)."""
+    return sum(count(d[t][f"coverage{q}"], d[t]["trials"])
+               for d in (r.json("calibration_regimes.json"),
+                         r.json("calibration_regimes_heldout.json")) for t in truths)
+
+
+def _flights(r: Results, truths) -> int:
+    return sum(d[t]["trials"] for d in (r.json("calibration_regimes.json"),
+                                        r.json("calibration_regimes_heldout.json"))
+               for t in truths)
+
+
+@value("smooth_in50", "calibration_regimes.json", "calibration_regimes_heldout.json")
+def _smooth_in50(r: Results) -> str:
+    return str(_inside(r, SMOOTH, 50))
+
+
+@value("smooth_in80", "calibration_regimes.json", "calibration_regimes_heldout.json")
+def _smooth_in80(r: Results) -> str:
+    return str(_inside(r, SMOOTH, 80))
+
+
+@value("smooth_in95", "calibration_regimes.json", "calibration_regimes_heldout.json")
+def _smooth_in95(r: Results) -> str:
+    return f"{_inside(r, SMOOTH, 95)}/{_flights(r, SMOOTH)}"
+
+
+@value("smooth_flights", "calibration_regimes.json", "calibration_regimes_heldout.json")
+def _smooth_flights(r: Results) -> str:
+    return str(_flights(r, SMOOTH))
+
+
+@value("smooth_expected50", "calibration_regimes.json", "calibration_regimes_heldout.json")
+def _smooth_expected50(r: Results) -> str:
+    return f"{0.5 * _flights(r, SMOOTH):.0f}"
+
+
+@value("smooth_expected80", "calibration_regimes.json", "calibration_regimes_heldout.json")
+def _smooth_expected80(r: Results) -> str:
+    return f"{0.8 * _flights(r, SMOOTH):.0f}"
+
+
+@value("intermittent_in95", "calibration_regimes.json", "calibration_regimes_heldout.json")
+def _intermittent_in95(r: Results) -> str:
+    return f"{_inside(r, ['intermittent'], 95)}/{_flights(r, ['intermittent'])}"
+
+
+@value("intermittent_in80", "calibration_regimes.json", "calibration_regimes_heldout.json")
+def _intermittent_in80(r: Results) -> str:
+    return f"{_inside(r, ['intermittent'], 80)}/{_flights(r, ['intermittent'])}"
+
+
+@value("intermittent_detected", "calibration_regimes.json", "calibration_regimes_heldout.json")
+def _intermittent_detected(r: Results) -> str:
+    n = sum(count(d["intermittent"]["detected"], d["intermittent"]["trials"])
+            for d in (r.json("calibration_regimes.json"),
+                      r.json("calibration_regimes_heldout.json")))
+    return f"{n}/{_flights(r, ['intermittent'])}"
+
+
+# ---- RESULTS.md: the offline experiments (sim-harness experiments: *_summary.md) ---------
+
+METHOD_LABEL = {
+    "ogs-map": "OGS, rule map", "ogs-info": "OGS, rule info",
+    "gp": "GP regression", "kernel-dmv": "Kernel DM+V", "td-kernel-dmvw": "TD Kernel DM+V/W",
+    "infotaxis": "infotaxis", "bo-lcb0.5": "BO, LCB alpha 0.5", "bo-lcb1": "BO, LCB alpha 1",
+    "bo-lcb2": "BO, LCB alpha 2", "bo-lcb3": "BO, LCB alpha 3", "bo-ei": "BO, EI",
+    "bo-pi": "BO, PI"}
+
+
+def _wall_min(r: Results, name: str) -> str:
+    m = re.search(r"[Ww]all time (\d+(?:\.\d+)?) s", r.path(name).read_text())
+    if not m:
+        raise ReportError(f"result file {r.root / name}: no 'Wall time N s'")
+    return f"{float(m[1]) / 60:.0f} min"
+
+
+@block("runs", "exp1345_summary.md", "exp2_summary.md", "tuning.md")
+def _runs(r: Results) -> str:
+    rows = [["experiments 1, 3, 4, 5 (offline)",
+             "`sim-harness experiments offline --full --workers 2 --out runs/exp-full`",
+             _wall_min(r, "exp1345_summary.md")],
+            ["experiment 2 (online)",
+             "`sim-harness online --full --workers 1 --out runs/exp2-full`",
+             _wall_min(r, "exp2_summary.md")],
+            ["baseline settings search",
+             "`sim-harness tune --full --workers 2 --out runs/tuning-full`",
+             _wall_min(r, "tuning.md") + " (machine shared)"]]
+    return table(["run", "command", "wall"], rows)
+
+
+def _exp_rows(r: Results, name: str, heading: str) -> list[dict[str, str]]:
+    return r.md_table(name, heading)
+
+
+def _em(row: dict) -> str:
+    return f"{row['median error (m)']} m, {row['success (<5 m)']}"
+
+
+@block("exp1", "exp1345_summary.md")
+def _exp1(r: Results) -> str:
+    rows = []
+    for x in _exp_rows(r, "exp1345_summary.md", "Experiment 1"):
+        rows.append([METHOD_LABEL.get(x["method"], x["method"]), f"{x['median error (m)']} m",
+                     f"{x['p90 error (m)']} m", x["success (<5 m)"],
+                     f"{x['median fit time (s)']} s"])
+    return table(["method", "median error", "p90", "success", "median fit time"], rows)
+
+
+@block("exp3", "exp1345_summary.md")
+def _exp3(r: Results) -> str:
+    rows = {}
+    for x in _exp_rows(r, "exp1345_summary.md", "Experiment 3"):
+        rows.setdefault(x["model cell (m)"], {})[x["method"]] = x
+    out = []
+    for cell, d in rows.items():
+        o, b = d["ogs-map"], d["bo-lcb3"]
+        out.append([f"{cell} m",
+                    f"{o['location samples']} in {o['simulations']} simulation; "
+                    f"{o['median error (m)']} m, {o['success (<5 m)']}, "
+                    f"{o['median fit time (s)']} s",
+                    f"{b['simulations']} simulations; {b['median error (m)']} m, "
+                    f"{b['success (<5 m)']}, {b['median fit time (s)']} s",
+                    b["time BO/OGS"]])
+    return table(["model cell", "OGS (rule map): samples, error, success, time",
+                  "BO-LCB3: samples, error, success, time", "BO / OGS time"], out)
+
+
+@block("exp4", "exp1345_summary.md")
+def _exp4(r: Results) -> str:
+    out = [[x["condition"], f"{x['median error (m)']} m", f"{x['p90 error (m)']} m",
+            x["success (<5 m)"]] for x in _exp_rows(r, "exp1345_summary.md", "Experiment 4")]
+    return table(["perturbation", "median error", "p90 error", "success"], out)
+
+
+def _exp5(r: Results, name: str, truths) -> str:
+    rows: dict[str, dict[str, str]] = {}
+    for x in _exp_rows(r, name, "Experiment 5"):
+        rows.setdefault(x["method"], {})[x["condition"].removeprefix("truth ")] = _em(x)
+    head = ["method", *[TRUTH_LABEL[t] for t in truths]]
+    return table(head, [[METHOD_LABEL.get(m, m), *[d.get(t, "-") for t in truths]]
+                        for m, d in rows.items()])
+
+
+@block("exp5", "exp1345_summary.md")
+def _exp5_first(r: Results) -> str:
+    return _exp5(r, "exp1345_summary.md", SMOOTH)
+
+
+@block("exp5_merged", "exp15_merged_summary.md")
+def _exp5_merged(r: Results) -> str:
+    return _exp5(r, "exp15_merged_summary.md", TRUTHS)
+
+
+def _exp2(r: Results, name: str) -> str:
+    by: dict[str, dict[str, dict]] = {}
+    for x in r.md_table(name, "All starts"):
+        by.setdefault(x["method"], {})[x["wind"]] = x
+    order = [m for m in ("ogs-info", "ogs-map", "gp", "kernel-dmv", "td-kernel-dmvw",
+                         "infotaxis") if m in by] + [m for m in by if m not in METHOD_LABEL]
+    out = []
+    for m in order:
+        cells, ok, n = [], 0.0, 0
+        for w in ("none", "constant", "variable"):
+            x = by[m][w]
+            cells.append(f"{x['median final error (m)']} / {x['p90 (m)']} m / "
+                         f"{x['success (<5 m)']}; {x['median readings to converge']}")
+            k = int(x["trials"])
+            ok += float(x["success (<5 m)"].rstrip("%")) / 100 * k
+            n += k
+        out.append([METHOD_LABEL.get(m, m), *cells, f"{pct(ok / n)} of {n}"])
+    return table(["method", "no wind: median / p90 / success; readings to converge",
+                  "constant", "variable", "success, all trials"], out)
+
+
+@block("exp2", "exp2_summary.md")
+def _exp2_first(r: Results) -> str:
+    return _exp2(r, "exp2_summary.md")
+
+
+@block("exp2_merged", "exp2_merged_summary.md")
+def _exp2_merged(r: Results) -> str:
+    return _exp2(r, "exp2_merged_summary.md")
+
+
+@block("exp2_regimes", "exp2_regimes_summary.md")
+def _exp2_regimes(r: Results) -> str:
+    return _exp2(r, "exp2_regimes_summary.md")
+
+
+def _exp2_success(r: Results, name: str, method: str, wind: str | None = None) -> float:
+    rows = [x for x in r.md_table(name, "All starts") if x["method"] == method
+            and (wind is None or x["wind"] == wind)]
+    if not rows:
+        raise ReportError(f"result file {r.root / name}: no rows for {method} {wind or ''}")
+    n = sum(int(x["trials"]) for x in rows)
+    return sum(float(x["success (<5 m)"].rstrip("%")) / 100 * int(x["trials"])
+               for x in rows) / n
+
+
+@block("tuning", "tuning.md")
+def _tuning(r: Results) -> str:
+    rows: dict[str, dict[str, dict]] = {}
+    for x in r.md_table("tuning.md", "Settings grid search"):
+        rows.setdefault(x["method"], {})[x["which"]] = x
+    out = []
+    for m, d in rows.items():
+        p, b = d["paper"], d["best"]
+        out.append([METHOD_LABEL.get(m, m),
+                    f"{p['train median (m)']} / {p['held-out median (m)']} m",
+                    b["settings"],
+                    f"{b['train median (m)']} / {b['held-out median (m)']} m",
+                    f"{p['held-out success']} / {b['held-out success']}"])
+    return table(["method", "paper settings: train / held-out median", "best settings",
+                  "best: train / held-out median", "held-out success: paper / best"], out)
+
+
+@block("headline", "exp1345_summary.md", "exp2_summary.md", "exp2_regimes_summary.md",
+       "exp15_merged_summary.md")
+def _headline(r: Results) -> str:
+    e1 = {x["method"]: x for x in _exp_rows(r, "exp1345_summary.md", "Experiment 1")}
+    o = e1["ogs-map"]
+    base = [m for m in e1 if not m.startswith("ogs")]
+    best = min(base, key=lambda m: (-float(e1[m]["success (<5 m)"].rstrip("%")),
+                                    float(e1[m]["median error (m)"])))
+    others = "; ".join(f"{METHOD_LABEL[m]} {e1[m]['median error (m)']} m / "
+                       f"{e1[m]['success (<5 m)']}"
+                       for m in ("infotaxis", "gp", "kernel-dmv", "td-kernel-dmvw"))
+    row1 = ["1 offline, 10 flights",
+            f"{o['median error (m)']} m median, {o['success (<5 m)']} success, "
+            f"{o['median fit time (s)']} s a fit",
+            f"{METHOD_LABEL[best]}: {e1[best]['median error (m)']} m, "
+            f"{e1[best]['success (<5 m)']}, {e1[best]['median fit time (s)']} s a fit", others]
+    first = "exp2_summary.md"
+    latest = "exp2_regimes_summary.md"
+    winds = " / ".join(pct(_exp2_success(r, latest, "ogs-info", w))
+                       for w in ("none", "constant", "variable"))
+    base2 = ("gp", "kernel-dmv", "td-kernel-dmvw", "infotaxis")
+    b2 = max(base2, key=lambda m: _exp2_success(r, first, m))
+    row2 = ["2 online, 72 trials a method",
+            f"rule info: {pct(_exp2_success(r, first, 'ogs-info'))} (first run); latest "
+            f"{pct(_exp2_success(r, latest, 'ogs-info'))} (no / constant / variable wind "
+            f"{winds}), rule map {pct(_exp2_success(r, latest, 'ogs-map'))}",
+            f"{METHOD_LABEL[b2]}: {pct(_exp2_success(r, first, b2))}",
+            ", ".join(f"{METHOD_LABEL[m]} {pct(_exp2_success(r, first, m))}"
+                      for m in base2 if m != b2)]
+    e3 = _exp_rows(r, "exp1345_summary.md", "Experiment 3")
+    og = [x for x in e3 if x["method"] == "ogs-map"]
+    bo = [x for x in e3 if x["method"] == "bo-lcb3"]
+
+    def span(rows, key, unit=""):
+        v = sorted(float(x[key].rstrip("%")) for x in rows)
+        def fmt(a: float) -> str:
+            return num(a) if unit == " m" else f"{a:g}"
+
+        return f"{fmt(v[0])}-{fmt(v[-1])}{unit}" if v[0] != v[-1] else f"{fmt(v[0])}{unit}"
+
+    ratios = sorted(float(x["time BO/OGS"].rstrip("x")) for x in bo)
+    row3 = ["3 BO vs OGS, 0.5-2 m cells",
+            f"{span(og, 'median error (m)', ' m')}, {span(og, 'success (<5 m)', '%')}, "
+            f"{span(og, 'median fit time (s)', ' s')}",
+            f"BO-LCB3 with 30 samples: {span(bo, 'median error (m)', ' m')}, "
+            f"{span(bo, 'success (<5 m)', '%')}",
+            f"BO is {ratios[0]:.0f}x to {ratios[-1]:.0f}x slower"]
+    e5 = _exp_rows(r, "exp1345_summary.md", "Experiment 5")
+    o5 = [x for x in e5 if x["method"] == "ogs-map"]
+    b5 = [x for x in e5 if x["method"] == "bo-lcb3"]
+    g5 = [x for x in e5 if x["method"] == "gp"]
+    d5 = [x for x in e5 if x["method"] == "kernel-dmv"]
+    row5 = ["5 other truths", f"{span(o5, 'median error (m)', ' m')}, "
+            f"{span(o5, 'success (<5 m)', '%')}",
+            f"BO-LCB3 {span(b5, 'median error (m)', ' m')}, "
+            f"{span(b5, 'success (<5 m)', '%')}",
+            f"GP {span(g5, 'median error (m)', ' m')}; DM+V {span(d5, 'median error (m)', ' m')}"]
+    row4 = ["4 sensitivity", "see the experiment 4 table (wind direction is the weak point)",
+            "-", "-"]
+    return table(["experiment", "OGS", "best baseline", "the others"],
+                 [row1, row2, row3, row4, row5])
+
+
+# ---- RESULTS.md: the flying agent's missions (sim-harness evaluate) ----------------------
+
+def _eval(r: Results, name: str) -> dict:
+    """An evaluate summary (rule info): the JSON's flat dict (older runs nest it by rule)."""
+    d = r.json(name)
+    return d.get("info", d)
+
+
+def _trials(r: Results, name: str) -> list[dict[str, str]]:
+    return r.csv(name)
+
+
+def _area95(r: Results, name: str) -> float:
+    return statistics.median(float(x["area95_m2"]) for x in _trials(r, name))
+
+
+def _fc(d: dict) -> str:
+    return f"{d['false_convergences']}/{d['converged']}"
+
+
+def _inrate(r: Results, name: str, q: int) -> float | None:
+    rows = _trials(r, name)
+    if rows and f"in{q}" not in rows[0]:
+        return None
+    return sum(x[f"in{q}"] == "True" for x in rows) / len(rows)
+
+
+@block("evaluate_regimes", "evaluate_turbulent_regimes.json", "evaluate_filament_regimes.json",
+       "evaluate_turbulent_merged.json", "evaluate_filament_merged.json",
+       "evaluate_turbulent_merged_trials.csv", "evaluate_filament_merged_trials.csv")
+def _evaluate_regimes(r: Results) -> str:
+    rows = []
+    for t in ("turbulent", "filament"):
+        d, w = (_eval(r, f"evaluate_{t}_regimes.json"), _eval(r, f"evaluate_{t}_merged.json"))
+        wtr = f"evaluate_{t}_merged_trials.csv"
+        w50, w80 = _inrate(r, wtr, 50), _inrate(r, wtr, 80)
+        wcov = " / ".join("-" if v is None else num(v, 2) for v in (w50, w80)) + \
+            f" / {num(w['coverage95'], 2)}"
+        rows.append([t, f"{pct(d['success_rate'])} (was {pct(w['success_rate'])})",
+                     f"{_fc(d)} ({_fc(w)})",
+                     f"{num(d['coverage50'], 2)} / {num(d['coverage80'], 2)} / "
+                     f"{num(d['coverage95'], 2)} ({wcov})",
+                     f"{num(d['median_error_m'])} m ({num(w['median_error_m'])})",
+                     f"{num(d['p90_error_m'])} m ({num(w['p90_error_m'])})",
+                     f"{d['detected']}/{d['trials']}",
+                     f"{d['median_readings']:g} ({w['median_readings']:g})",
+                     f"{d['median_iterations']:g} ({w['median_iterations']:g})",
+                     f"{num(d['median_area95_m2'], 0)} m^2 ({num(_area95(r, wtr), 0)})"])
+    return table(["truth, seeds 0-49", "success (< 5 m)", "false convergences",
+                  "coverage 50 / 80 / 95", "median error", "p90 error", "detected",
+                  "median readings to converge", "median iterations", "median 95% area"], rows)
+
+
+@value("evaluate_regimes_coverage", "evaluate_turbulent_regimes.json",
+       "evaluate_filament_regimes.json")
+def _evaluate_regimes_coverage(r: Results) -> str:
+    ds = [_eval(r, f"evaluate_{t}_regimes.json") for t in ("turbulent", "filament")]
+    n = sum(d["trials"] for d in ds)
+    return " / ".join(pct(sum(d[f"coverage{q}"] * d["trials"] for d in ds) / n).rstrip("%")
+                      for q in (50, 80, 95)) + f"% of the {n} missions"
+
+
+def _eval_row(r: Results, name: str, csvname: str) -> list[str]:
+    d = _eval(r, name)
+    fc = _fc(d)
+    if d["false_convergences"]:
+        fc += f" ({pct(d['false_convergence_rate'])})"
+    return [pct(d["success_rate"]), fc, num(d["coverage95"], 2),
+            f"{num(d['median_error_m'])} m", f"{num(d['p90_error_m'])} m",
+            f"{d['detected']}/{d['trials']}", f"{d['median_readings']:g}",
+            f"{d['median_iterations']:g}", f"{d['median_flight_s']:.0f} s",
+            f"{num(_area95(r, csvname), 0)} m^2"]
+
+
+_EVAL_HEAD = ["success (< 5 m)", "false convergences", "coverage95", "median error",
+              "p90 error", "detected", "median readings to converge", "median iterations",
+              "median flight", "median 95% area"]
+
+
+@block("evaluate_before_after", "evaluate_turbulent_before.json",
+       "evaluate_turbulent_after.json", "evaluate_filament_before.json",
+       "evaluate_filament_after.json", "evaluate_turbulent_after_trials.csv",
+       "evaluate_filament_after_trials.csv")
+def _evaluate_before_after(r: Results) -> str:
+    rows = []
+    for t in ("turbulent", "filament"):
+        for code in ("before", "after"):
+            d = _eval(r, f"evaluate_{t}_{code}.json")
+            csvname = f"evaluate_{t}_{code}_trials.csv"
+            if (r.root / csvname).is_file():
+                row = _eval_row(r, f"evaluate_{t}_{code}.json", csvname)
+            else:  # the before runs' trials were not committed: no median area
+                row = _eval_row(r, f"evaluate_{t}_{code}.json",
+                                f"evaluate_{t}_after_trials.csv")[:-1] + ["-"]
+            rows.append([f"{t}, 0-{d['trials'] - 1}", code, *row])
+    return table(["truth, seeds", "code", *_EVAL_HEAD], rows)
+
+
+@block("evaluate_merged", "evaluate_turbulent_merged.json", "evaluate_filament_merged.json",
+       "evaluate_turbulent_merged_trials.csv", "evaluate_filament_merged_trials.csv")
+def _evaluate_merged(r: Results) -> str:
+    rows = [[t, *_eval_row(r, f"evaluate_{t}_merged.json", f"evaluate_{t}_merged_trials.csv")]
+            for t in ("turbulent", "filament")]
+    return table(["truth, seeds 0-49", *_EVAL_HEAD], rows)
+
+
+def _misses(r: Results, csvname: str) -> list[str]:
+    out = []
+    for x in _trials(r, csvname):
+        err = float(x["error_m"])
+        if x["detected"] != "True":
+            out.append(f"seed {x['seed']} ended \"no leak detected\" "
+                       f"({float(x['area95_m2']):.0f} m^2, truth "
+                       f"{'inside' if x['in95'] == 'True' else 'outside'})")
+        elif not err < 5.0:
+            how = "converged" if x["converged"] == "True" else "ran to the cap"
+            out.append(f"seed {x['seed']} {how} {err:.1f} m off "
+                       f"({float(x['area95_m2']):.0f} m^2, truth "
+                       f"{'inside' if x['in95'] == 'True' else 'outside'})")
+    return out
+
+
+@value("evaluate_merged_misses", "evaluate_turbulent_merged_trials.csv",
+       "evaluate_filament_merged_trials.csv")
+def _evaluate_merged_misses(r: Results) -> str:
+    return "; ".join(f"{t}: " + (", ".join(m) if m else "none")
+                     for t in ("turbulent", "filament")
+                     for m in [_misses(r, f"evaluate_{t}_merged_trials.csv")])
+
+
+@value("evaluate_regimes_misses", "evaluate_turbulent_regimes_trials.csv",
+       "evaluate_filament_regimes_trials.csv")
+def _evaluate_regimes_misses(r: Results) -> str:
+    return "; ".join(f"{t}: " + (", ".join(m) if m else "none")
+                     for t in ("turbulent", "filament")
+                     for m in [_misses(r, f"evaluate_{t}_regimes_trials.csv")])
