@@ -510,6 +510,35 @@ def _tuning(r: Results) -> str:
                   "best: train / held-out median", "held-out success: paper / best"], out)
 
 
+def _tolerated(rows: list[dict[str, str]]) -> str:
+    """Experiment 4 in a line: per perturbation, the range of settings that keep the
+    unperturbed success rate, and the wind direction's success per step."""
+    def ok(x):
+        return float(x["success (<5 m)"].rstrip("%"))
+
+    base = ok(next(x for x in rows if x["condition"] == "baseline"))
+    groups: dict[str, list[tuple[str, float]]] = {}
+    for x in rows:
+        if x["condition"] == "baseline":
+            continue
+        m = re.fullmatch(r"(.*?) (\+?pi/\d+|x?[\d.]+(?: x true| m)?)", x["condition"])
+        if not m:
+            raise ReportError(f"experiment 4 condition {x['condition']!r} not understood")
+        groups.setdefault(m[1], []).append((m[2], ok(x)))
+    kept, lost = [], []
+    for what, xs in groups.items():
+        good = [s for s, v in xs if v >= base]
+        if len(good) == len(xs):
+            kept.append(f"{what} {good[0]} to {good[-1]}")
+        elif good:
+            bad = ", ".join(s for s, v in xs if v < base)
+            kept.append(f"{what} {good[0]} to {good[-1]} (not {bad})")
+        else:
+            lost.append(f"{what} " + ", ".join(f"{s} {v:.0f}%" for s, v in xs))
+    return (f"keeps its {base:.0f}% success with " + "; ".join(kept)
+            + (f"; below it at every step of {'; '.join(lost)}" if lost else ""))
+
+
 @block("headline", "exp1345_summary.md", "exp2_summary.md", "exp2_regimes_summary.md",
        "exp15_merged_summary.md")
 def _headline(r: Results) -> str:
@@ -567,7 +596,7 @@ def _headline(r: Results) -> str:
             f"BO-LCB3 {span(b5, 'median error (m)', ' m')}, "
             f"{span(b5, 'success (<5 m)', '%')}",
             f"GP {span(g5, 'median error (m)', ' m')}; DM+V {span(d5, 'median error (m)', ' m')}"]
-    row4 = ["4 sensitivity", "see the experiment 4 table (wind direction is the weak point)",
+    row4 = ["4 sensitivity", _tolerated(_exp_rows(r, "exp1345_summary.md", "Experiment 4")),
             "-", "-"]
     return table(["experiment", "OGS", "best baseline", "the others"],
                  [row1, row2, row3, row4, row5])
@@ -709,3 +738,115 @@ def _evaluate_regimes_misses(r: Results) -> str:
     return "; ".join(f"{t}: " + (", ".join(m) if m else "none")
                      for t in ("turbulent", "filament")
                      for m in [_misses(r, f"evaluate_{t}_regimes_trials.csv")])
+
+
+# ---- DESIGN.md: speed and memory (`make bench`: docs/results/bench.json) -----------------
+
+#: bench.json's figure name -> (the doc's wording, the target); p50 / p95 rows are paired.
+BENCH_ROWS = (
+    ("plume step 160x160, explicit", "plume step 160 x 160, explicit diffusion", ""),
+    ("plume step 160x160, implicit (Jacobi)", "plume step 160 x 160, implicit (Jacobi)", ""),
+    ("OGS read, 480 x 6400", "OGS read, 480 readings x 6400 candidates", ""),
+    ("offline localization, paper scale", "offline localization, paper scale, "
+     "readings to posterior", "< 1 s"),
+    ("online update, map", "online update late in the flight, rule map, p50 / p95 (1 core)",
+     "p95 < 100 ms"),
+    ("online update, info", "online update, rule info, p50 / p95 (1 core)",
+     "p95 < 100 ms, <= 2x map"),
+    ("cold start (first localization)", "cold start: first localization in a fresh process "
+     "(JIT cache warm)", ""),
+    ("JIT compile, empty cache (warm_up)", "JIT compile with an empty cache (`warm_up()`, "
+     "once per install)", ""),
+    ("peak memory, localization", "peak memory of one localization (tracemalloc)", ""),
+)
+
+
+def _g(x: float | None, unit: str) -> str:
+    if x is None:
+        return ""
+    return f"{x:.3g} {unit}" if x < 100 else f"{x:.0f} {unit}"
+
+
+def _bench_machine(b: dict) -> str:
+    h, run = b["host"], b["run"]
+    lb, la = run.get("load_before"), run.get("load_after")
+    load = (f"load averages (1 / 5 / 15 min) {' / '.join(f'{x:g}' for x in lb)} before, "
+            f"{' / '.join(f'{x:g}' for x in la)} after" if lb and la else "load not recorded")
+    return (f"`{' '.join(run['argv'])}` at {run['utc']} on {h['cores']} cores "
+            f"({h['cpu_model']}), {h['memory_total_mb'] / 1024:.1f} GB, Python "
+            f"{h['python']}, numba {h['numba']}; {load}"
+            + (f"; {run['note']}" if run.get("note") else "") + ".")
+
+
+@block("bench_speed", "bench.json")
+def _bench_speed(r: Results) -> str:
+    b = r.json("bench.json")
+    f = b["figures"]
+    rows = []
+    for key, label, target in BENCH_ROWS:
+        if key.startswith("online update"):
+            p50, p95 = f[f"{key}, p50 (1 core)"], f[f"{key}, p95 (1 core)"]
+            u = p50["unit"]
+            fast = f"{p50['numba']:.0f} / {p95['numba']:.0f} {u}"
+            ref = f"{p50['reference']:.0f} / {p95['reference']:.0f} {u}"
+            ratio = f"{p95['reference'] / p95['numba']:.1f}x"
+        else:
+            x = f[key]
+            fast, ref = _g(x["numba"], x["unit"]), _g(x["reference"], x["unit"])
+            ratio = f"{x['reference'] / x['numba']:.1f}x" if x["reference"] else ""
+        rows.append([label, fast, ref, ratio, target])
+    rows.append(["TurbulentPlume step (the truth, BFECC), 160 x 160",
+                 _g(b["step"]["turbulent_numba_ms"], "ms"), "", "", ""])
+    return (_bench_machine(b) + "\n\n" +
+            table(["figure", "numba", "numpy reference", "ratio", "target"], rows))
+
+
+@block("bench_scaling", "bench.json")
+def _bench_scaling(r: Results) -> str:
+    b = r.json("bench.json")
+    sc = b["scaling"]
+    rows = []
+    for x in sc["cells"]:
+        if "refused" in x:
+            rows.append([f"{x['side_m']:.0f} m", f"{x['readings']:,}", "refused", "", "", ""])
+            continue
+        rows.append([f"{x['side_m']:.0f} m", f"{x['readings']:,}", _g(x["time_s"], "s"),
+                     _g(x["modelled_s"], "s"), _g(x["peak_mb"], "MB"),
+                     _g(x.get("modelled_mb"), "MB")])
+    e = sc["exponents"]
+    online = "; ".join(f"online update at {k.split('_')[2]}, rule {k.split('_')[1]} (1 core): "
+                       f"p50 {v['p50_ms']:.0f} / p95 {v['p95_ms']:.0f} ms"
+                       for k, v in sc.items() if k.startswith("online_"))
+    return (table(["site side", "readings", "time", "modelled time", "peak memory (traced)",
+                   "modelled memory"], rows) +
+            f"\n\nGrowth exponents: time ~ area^{e['time_vs_area']:.2f}, memory ~ "
+            f"area^{e['memory_vs_area']:.2f}; time ~ readings^{e['time_vs_readings']:.2f}, "
+            f"memory ~ readings^{e['memory_vs_readings']:.2f}. " + online + ".")
+
+
+def _scaling_cell(r: Results, side: float, readings: int) -> dict:
+    for x in r.json("bench.json")["scaling"]["cells"]:
+        if x["side_m"] == side and x["readings"] == readings and "peak_mb" in x:
+            return x
+    raise ReportError(f"{r.root / 'bench.json'}: no scaling cell {side:g} m x {readings}")
+
+
+@value("memory_model_vs_traced", "bench.json")
+def _memory_model_vs_traced(r: Results) -> str:
+    a, b = _scaling_cell(r, 80.0, 1000), _scaling_cell(r, 160.0, 1000)
+    return (f"{a['modelled_mb']:.1f} / {b['modelled_mb']:.1f} MB modelled for "
+            f"{a['peak_mb']:.1f} / {b['peak_mb']:.1f} MB traced at 80 / 160 m (1,000 readings, "
+            f"`make bench`'s scaling table)")
+
+
+# ---- DESIGN.md: defaults quoted in the text (agent.io.config) ----------------------------
+
+def _default(section: str, key: str):
+    from agent.io.config import config_from_dict
+
+    return getattr(getattr(config_from_dict({}), section), key)
+
+
+for _sec, _key, _unit in (("model", "window_s", " s"), ("model", "release_levels", "")):
+    value(f"default:{_sec}.{_key}")(
+        lambda r, s=_sec, k=_key, u=_unit: f"{_default(s, k):g}{u}")
