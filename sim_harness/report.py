@@ -35,9 +35,10 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS_DIR = ROOT / "docs" / "results"
 DOCS = (ROOT / "docs" / "RESULTS.md", ROOT / "docs" / "DESIGN.md")
 
-#: `<!-- report:NAME -->body<!-- /report -->`; NAME is a block or `value:NAME`.
-MARKER = re.compile(r"<!-- report:(?P<name>[A-Za-z0-9_.:-]+) -->(?P<body>.*?)<!-- /report -->",
-                    re.S)
+#: `<!-- report:NAME -->body<!-- /report -->`; NAME is a block or `value:NAME`. A marker
+#: right after a backtick is a doc quoting the syntax (`<!-- report:NAME -->`), not a block.
+MARKER = re.compile(r"(?<!`)<!-- report:(?P<name>[A-Za-z0-9_.:-]+) -->(?P<body>.*?)"
+                    r"<!-- /report -->", re.S)
 
 
 class ReportError(ValueError):
@@ -540,7 +541,7 @@ def _tolerated(rows: list[dict[str, str]]) -> str:
 
 
 @block("headline", "exp1345_summary.md", "exp2_summary.md", "exp2_regimes_summary.md",
-       "exp15_merged_summary.md")
+       "calibration_regimes.json")
 def _headline(r: Results) -> str:
     e1 = {x["method"]: x for x in _exp_rows(r, "exp1345_summary.md", "Experiment 1")}
     o = e1["ogs-map"]
@@ -550,9 +551,11 @@ def _headline(r: Results) -> str:
     others = "; ".join(f"{METHOD_LABEL[m]} {e1[m]['median error (m)']} m / "
                        f"{e1[m]['success (<5 m)']}"
                        for m in ("infotaxis", "gp", "kernel-dmv", "td-kernel-dmvw"))
+    cal = r.json("calibration_regimes.json")["turbulent"]
     row1 = ["1 offline, 10 flights",
             f"{o['median error (m)']} m median, {o['success (<5 m)']} success, "
-            f"{o['median fit time (s)']} s a fit",
+            f"{o['median fit time (s)']} s a fit; latest (two error regimes, the calibration "
+            f"run): {num(cal['median_error_m'])} m, {pct(cal['success'])}",
             f"{METHOD_LABEL[best]}: {e1[best]['median error (m)']} m, "
             f"{e1[best]['success (<5 m)']}, {e1[best]['median fit time (s)']} s a fit", others]
     first = "exp2_summary.md"
@@ -772,10 +775,14 @@ def _bench_machine(b: dict) -> str:
     lb, la = run.get("load_before"), run.get("load_after")
     load = (f"load averages (1 / 5 / 15 min) {' / '.join(f'{x:g}' for x in lb)} before, "
             f"{' / '.join(f'{x:g}' for x in la)} after" if lb and la else "load not recorded")
-    return (f"`{' '.join(run['argv'])}` at {run['utc']} on {h['cores']} cores "
+    argv = list(run["argv"])
+    if "--note" in argv:  # the note is quoted once, at the end
+        i = argv.index("--note")
+        del argv[i:i + 2]
+    return (f"`{' '.join(argv)}` at {run['utc']} on {h['cores']} cores "
             f"({h['cpu_model']}), {h['memory_total_mb'] / 1024:.1f} GB, Python "
             f"{h['python']}, numba {h['numba']}; {load}"
-            + (f"; {run['note']}" if run.get("note") else "") + ".")
+            + (f"; note: {run['note']}" if run.get("note") else "") + ".")
 
 
 @block("bench_speed", "bench.json")
@@ -814,7 +821,8 @@ def _bench_scaling(r: Results) -> str:
                      _g(x["modelled_s"], "s"), _g(x["peak_mb"], "MB"),
                      _g(x.get("modelled_mb"), "MB")])
     e = sc["exponents"]
-    online = "; ".join(f"online update at {k.split('_')[2]}, rule {k.split('_')[1]} (1 core): "
+    online = "; ".join(f"online update at {k.split('_')[2].removesuffix('m')} m, rule "
+                       f"{k.split('_')[1]} (1 core): "
                        f"p50 {v['p50_ms']:.0f} / p95 {v['p95_ms']:.0f} ms"
                        for k, v in sc.items() if k.startswith("online_"))
     return (table(["site side", "readings", "time", "modelled time", "peak memory (traced)",
@@ -837,6 +845,17 @@ def _memory_model_vs_traced(r: Results) -> str:
     return (f"{a['modelled_mb']:.1f} / {b['modelled_mb']:.1f} MB modelled for "
             f"{a['peak_mb']:.1f} / {b['peak_mb']:.1f} MB traced at 80 / 160 m (1,000 readings, "
             f"`make bench`'s scaling table)")
+
+
+@value("memory_model_exceeded", "bench.json")
+def _memory_model_exceeded(r: Results) -> str:
+    over = [x for x in r.json("bench.json")["scaling"]["cells"]
+            if "peak_mb" in x and x["peak_mb"] > x.get("modelled_mb", math.inf)]
+    if not over:
+        return "every traced peak of the table is under its modelled memory"
+    return "the traced peak exceeds the modelled memory at " + ", ".join(
+        f"{x['side_m']:.0f} m with {x['readings']:,} readings ({x['peak_mb']:.0f} against "
+        f"{x['modelled_mb']:.0f} MB)" for x in over)
 
 
 # ---- DESIGN.md: defaults quoted in the text (agent.io.config) ----------------------------

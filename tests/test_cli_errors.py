@@ -431,7 +431,7 @@ def test_sitl_seed_moves_the_leak(no_sitl) -> None:
 
 
 @pytest.mark.parametrize("cmd", [["sitl"], ["vehicle"], ["bench"], ["experiments"],
-                                 ["experiments", "offline"], ["online"], ["tune"]])
+                                 ["experiments", "offline"], ["online"], ["tune"], ["report"]])
 def test_sim_harness_help_texts(cmd, monkeypatch, capsys) -> None:
     """Program names as typed, every option explained, no internal issue numbers."""
     from agent.io.args import ArgParser

@@ -154,3 +154,26 @@ def test_bench_records_machine_and_load(tmp_path, monkeypatch):
     assert d["run"]["note"] == "shared machine"
     txt = out.with_suffix(".txt").read_text()
     assert "scaling table here" in txt and "shared machine" in txt and "load before" in txt
+
+
+def test_the_design_docs_recipe_for_a_new_block_works(tmp_path, monkeypatch):
+    """DESIGN.md's example of adding a block, run as written against a result file of its
+    shape: it registers, renders, and --write puts its table between the markers."""
+    import re
+
+    text = (Path(report.ROOT) / "docs" / "DESIGN.md").read_text()
+    code = re.search(r"```python\n(@block\(\"my_table\".*?)```", text, re.S)[1]
+    monkeypatch.setattr(report, "BLOCKS", dict(BLOCKS))
+    exec(code, vars(report).copy())  # the module's names: block, value, table, num, pct
+    (tmp_path / "my_result.json").write_text(json.dumps({"rows": [
+        {"lag_s": 0.5, "median_error_m": 1.24, "success": 0.9},
+        {"lag_s": 2, "median_error_m": 3.06, "success": 0.75}]}))
+    doc = tmp_path / "doc.md"
+    doc.write_text("<!-- report:my_table -->\n<!-- /report -->\nworst "
+                   "<!-- report:value:my_worst -->?<!-- /report -->\n")
+    res = Results(tmp_path)
+    assert check([doc], res, write=True) == {str(doc): ["my_table", "value:my_worst"]}
+    out = doc.read_text()
+    assert "| 0.5 s | 1.2 m | 90% |" in out and "| 2 s | 3.1 m | 75% |" in out
+    assert "worst <!-- report:value:my_worst -->3.1 m<!-- /report -->" in out
+    assert check([doc], res) == {}
