@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-fast lint sitl sitl-ardupilot bench clean
+.PHONY: install test test-fast lint sitl sitl-ardupilot bench report clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -35,8 +35,13 @@ sitl: $(STAMP)
 sitl-ardupilot: $(STAMP)
 	$(BIN)/sim-harness ardupilot-sitl $(ARGS)
 
+# e.g. make bench ARGS='--out docs/results/bench.json --note "other jobs shared the machine"'
 bench: $(STAMP)
-	$(BIN)/sim-harness bench
+	$(BIN)/sim-harness bench $(ARGS)
+
+# the docs' tables of figures against docs/results (ARGS=--write regenerates them)
+report: $(STAMP)
+	$(BIN)/sim-harness report $(ARGS)
 
 clean:
 	rm -rf $(VENV) runs bench_results *.egg-info

@@ -721,7 +721,8 @@ def _misses(r: Results, csvname: str) -> list[str]:
                        f"{'inside' if x['in95'] == 'True' else 'outside'})")
         elif not err < 5.0:
             how = "converged" if x["converged"] == "True" else "ran to the cap"
-            out.append(f"seed {x['seed']} {how} {err:.1f} m off "
+            e = f"{err:.2f}" if err < 10 else f"{err:.1f}"  # 5.07 m is no 5.0 m success
+            out.append(f"seed {x['seed']} {how} {e} m off "
                        f"({float(x['area95_m2']):.0f} m^2, truth "
                        f"{'inside' if x['in95'] == 'True' else 'outside'})")
     return out

@@ -86,9 +86,9 @@ def test_the_misses_are_read_from_the_trials(copies):
     lines = p.read_text().splitlines()
     head = lines[0].split(",")
     row = dict(zip(head, lines[1].split(","), strict=True))
-    row.update(seed="77", error_m="7.04", detected="True", converged="True")
+    row.update(seed="77", error_m="7.043", detected="True", converged="True")
     p.write_text("\n".join([*lines, ",".join(row[h] for h in head)]) + "\n")
-    assert "seed 77 converged 7.0 m off" in render("value:evaluate_merged_misses", res)
+    assert "seed 77 converged 7.04 m off" in render("value:evaluate_merged_misses", res)
 
 
 def test_cli_check_exits_1_naming_the_stale_block(copies, capsys):
