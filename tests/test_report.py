@@ -177,3 +177,49 @@ def test_the_design_docs_recipe_for_a_new_block_works(tmp_path, monkeypatch):
     assert "| 0.5 s | 1.2 m | 90% |" in out and "| 2 s | 3.1 m | 75% |" in out
     assert "worst <!-- report:value:my_worst -->3.1 m<!-- /report -->" in out
     assert check([doc], res) == {}
+
+
+#: Tables in the docs that hold no measured figures (layout, the cost model's terms).
+NOT_FIGURES = ("| module | one job |", "| part | memory | time |")
+
+
+def loose_tables(text: str) -> list[str]:
+    """Tables of `text` neither inside a block's markers nor under a paragraph that says
+    'historical figures': their first lines."""
+    import re
+
+    lines, loose, inside = text.split("\n"), [], False
+    for i, s in enumerate(lines):
+        if re.fullmatch(r"<!-- report:[\w.:-]+ -->", s):
+            inside = True
+        elif s.startswith("<!-- /report -->"):
+            inside = False
+        if (not s.startswith("|") or inside or (i and lines[i - 1].startswith("|"))
+                or s.startswith(NOT_FIGURES)):
+            continue
+        j, para = i - 1, []
+        while j >= 0 and not lines[j].strip():
+            j -= 1
+        while j >= 0 and lines[j].strip():
+            para.append(lines[j])
+            j -= 1
+        if "historical figures" not in " ".join(para).lower():
+            loose.append(f"{i + 1}: {s[:60]}")
+    return loose
+
+
+def test_loose_tables_finds_an_unmarked_table():
+    t = "| a | b |\n|---|---|\n| 1 | 2 |\n"
+    assert loose_tables("Intro.\n\n" + t) == ["3: | a | b |"]
+    assert loose_tables("*Historical figures (commit abc).*\n\n" + t) == []
+    assert loose_tables("<!-- report:x -->\n" + t + "<!-- /report -->\n") == []
+    assert loose_tables("| module | one job |\n|---|---|\n") == []
+
+
+def test_every_table_of_figures_is_generated_or_marked_historical():
+    """A table in RESULTS.md / DESIGN.md is a report block, or the paragraph right above it
+    says 'historical figures' (its data was never committed: commit and command given)."""
+    loose = [f"{d.name}:{x}" for d in DOCS for x in loose_tables(d.read_text())]
+    assert not loose, ("tables of figures neither generated (sim_harness/report.py, "
+                       "docs/DESIGN.md 'Figures in the docs') nor marked '*Historical "
+                       f"figures ...*' with their commit: {loose}")
