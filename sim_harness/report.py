@@ -7,7 +7,8 @@ between markers, and this module makes its text from the result files in docs/re
     | truth | success | ... |          (a block: a table, rewritten whole)
     <!-- /report -->
 
-    ... in 48<!-- /report --> of 60 flights   (an inline value: `<!-- report:value:NAME -->`)
+    ... inside in <!-- report:value:smooth_in50 -->48<!-- /report --> of 60 flights
+                                            (an inline figure: one line, no newline)
 
 `sim-harness report --check` (the default) exits 1 naming every block whose text differs
 from what its function makes of the data, `--write` rewrites them in place, `--list` names
