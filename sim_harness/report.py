@@ -495,6 +495,16 @@ def _exp2_success(r: Results, name: str, method: str, wind: str | None = None) -
                for x in rows) / n
 
 
+@value("exp2_regimes_map_change", "exp2_merged_summary.md", "exp2_regimes_summary.md")
+def _exp2_regimes_map_change(r: Results) -> str:
+    """Rule map's success, the merged run against the two-regimes run: overall, calm air."""
+    def pts(wind):
+        a = _exp2_success(r, "exp2_merged_summary.md", "ogs-map", wind)
+        b = _exp2_success(r, "exp2_regimes_summary.md", "ogs-map", wind)
+        return f"{math.floor(100 * (a - b) + 0.5):.0f} points ({pct(a)} -> {pct(b)})"
+    return f"{pts(None)} overall and {pts('none')} in calm air"
+
+
 @block("tuning", "tuning.md")
 def _tuning(r: Results) -> str:
     rows: dict[str, dict[str, dict]] = {}
