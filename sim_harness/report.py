@@ -211,7 +211,11 @@ def used_blocks(docs=DOCS) -> set[str]:
 def main(argv: list[str] | None = None) -> int:
     from agent.io.args import ArgParser
 
-    ap = ArgParser(prog="sim-harness report", description=__doc__.split("\n")[0])
+    ap = ArgParser(prog="sim-harness report",
+                   description="The docs' tables of figures, made from the committed result "
+                               "files (docs/results/); exit 0 all fresh, 1 some stale, 2 bad "
+                               "input. How to add a block: docs/DESIGN.md, 'Figures in the "
+                               "docs'.")
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--check", action="store_true",
                    help="exit 1 naming each block whose text differs from what the data "
