@@ -1,4 +1,4 @@
-"""`agent` command line: localize, fly, plan, export, calibrate-wind, config.
+"""`agent` command line: localize, fly, replay, plan, export, calibrate-wind, config.
 
 Exit codes: 0 done; 1 mission ended without a usable estimate or on a fault; 2 bad input
 (config, measurement file, arguments) — one line naming the file, line, key or column and
@@ -245,7 +245,14 @@ def cmd_fly(args) -> int:
         run_dir = Path(args.run_dir or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
     link = MavsdkLink(url, cfg.sensor.name)
     display = TerminalDisplay(enabled=not args.quiet)
-    mission = Mission(cfg, link, run_dir, display=display, resume=bool(args.resume))
+    live = _start_live(args, cfg)  # the live map (--live), bound before anything is logged
+    try:
+        mission = Mission(cfg, link, run_dir, display=live.display(display) if live else
+                          display, resume=bool(args.resume))
+    except BaseException:
+        if live is not None:
+            live.stop()
+        raise
     if not args.quiet:  # Mission.run warms the JIT first: seconds, once per install
         print("loading the numerical kernels (the first run after install compiles them)",
               file=sys.stderr)
@@ -260,6 +267,8 @@ def cmd_fly(args) -> int:
             return await mission.run()
         finally:
             await link.close()
+            if live is not None:
+                live.stop()
 
     result = asyncio.run(go())
     display.close()
@@ -287,6 +296,51 @@ def cmd_fly(args) -> int:
               f"{result.get('min_release_rate', 0.0):.3g} would have been seen", file=sys.stderr)
     return 0 if answered and result.get("end_reason") in (
         "converged", "max_iterations", "flight_time") else 1
+
+
+def _start_live(args, cfg: Config):
+    """The live map of --live [HOST:]PORT (agent.io.live), started; None without --live."""
+    if getattr(args, "live", None) is None:
+        return None
+    from agent.io.live import start_session
+
+    try:
+        return start_session(args.live, cfg, getattr(args, "live_tiles", None))
+    except (ValueError, OSError) as e:
+        raise UsageError(str(e)) from None
+
+
+def cmd_replay(args) -> int:
+    """Play a finished (or interrupted) flight back through the live map."""
+    from agent.io.live import replay
+
+    run = Path(args.run_dir)
+    if not run.is_dir():
+        raise UsageError(f"RUN_DIR {run}: not a directory; give the run directory of "
+                         "`agent fly` (it holds flight.jsonl)")
+    records = _read_log(run / "flight.jsonl", "RUN_DIR")
+    cfg = load_config(args.config) if args.config else _log_config(records)
+    if cfg is None:
+        raise UsageError(f"RUN_DIR {run}: its flight.jsonl holds no config record; give "
+                         "--config site.yaml")
+    if not args.interval >= 0:
+        raise UsageError(f"--interval {args.interval}: give the wall seconds between "
+                         "estimate updates, 0 or more")
+    live = _start_live(args, cfg)
+    try:
+        n = sum(r.get("type") == "posterior" for r in records)
+        print(f"replaying {run / 'flight.jsonl'}: {n} estimate update(s), one every "
+              f"{args.interval:g} s", file=sys.stderr)
+        replay(records, cfg, live.latest, live.site, interval_s=args.interval)
+        if args.once:
+            return 0
+        print("replay done; the page shows the end. Ctrl-C to stop serving.", file=sys.stderr)
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        live.stop()
 
 
 def cmd_plan(args) -> int:
@@ -507,6 +561,16 @@ def cmd_config(args) -> int:
     return 0
 
 
+def _live_args(p, required: bool = False) -> None:
+    p.add_argument("--live", metavar="[HOST:]PORT", required=required,
+                   help="serve the live map (read-only web page, works offline) on "
+                   "127.0.0.1:PORT, or HOST:PORT (any other address than loopback needs the "
+                   "token printed at start); PORT 0: any free port")
+    p.add_argument("--live-tiles", metavar="URL", help="optional map tiles under the live map, "
+                   "e.g. https://tile.openstreetmap.org/{z}/{x}/{y}.png (default: none; the "
+                   "page draws the local east/north frame itself)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = ArgParser(prog="agent", description=__doc__.splitlines()[0],
                    epilog="`agent CMD --help` for each command; exit 2 = bad input.")
@@ -536,7 +600,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", metavar="RUN_DIR", help="continue the mission in RUN_DIR after "
                    "an agent restart (vehicle airborne, in the agent's mode)")
     p.add_argument("--quiet", action="store_true", help="no live terminal display")
+    _live_args(p)
     p.set_defaults(fn=cmd_fly)
+    p = sub.add_parser("replay", help="play a finished flight back through the live map",
+                       description="Serve the live map (as `agent fly --live`) and play a run's "
+                       "flight.jsonl back through it: each estimate update re-derived from "
+                       "the log as the flight computed it.")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="the run directory of `agent fly`")
+    p.add_argument("--config", metavar="SITE.yaml", help="the site config (default: the "
+                   "config the log recorded)")
+    p.add_argument("--interval", type=float, default=1.0, metavar="S",
+                   help="wall seconds between estimate updates (default: %(default)s)")
+    p.add_argument("--once", action="store_true", help="exit when played (default: keep "
+                   "serving the end until Ctrl-C)")
+    _live_args(p, required=True)
+    p.set_defaults(fn=cmd_replay)
     p = sub.add_parser("plan", help="dry run: check and show the start waypoints",
                        description="Check the start waypoints against the fence, leg limit, "
                        "time and battery budget; optionally draw them, export them to "

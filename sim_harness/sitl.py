@@ -144,11 +144,13 @@ def vehicle_command(scenario: str, config: str, port: int, run_dir: str | Path,
 
 
 def agent_command(config: str | None, port: int, run_dir: str | Path, *, quiet: bool = True,
-                  resume: bool = False) -> list[str]:
-    """`agent fly` against the vehicle on `port`; `resume` continues the run in run_dir."""
+                  resume: bool = False, live: str | None = None) -> list[str]:
+    """`agent fly` against the vehicle on `port`; `resume` continues the run in run_dir;
+    `live` ([HOST:]PORT) serves the live map."""
     cmd = [sys.executable, "-m", "agent.cli", "fly", "--url", f"udpin://127.0.0.1:{port}"]
     cmd += ["--resume", str(run_dir)] if resume else ["--run-dir", str(run_dir)]
     cmd += ["--config", config] if config else []
+    cmd += ["--live", live] if live is not None else []
     return cmd + (["--quiet"] if quiet else [])
 
 
@@ -162,10 +164,11 @@ def stop_process(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
 
 
 def run_sitl(scenario: str, config: str, run_dir: str | Path, *, seed: int | None = None,
-             timeout_s: float = 900.0, quiet: bool = False, seeded_source: bool = False
-             ) -> dict:
+             timeout_s: float = 900.0, quiet: bool = False, seeded_source: bool = False,
+             live: str | None = None) -> dict:
     """Run one SITL mission; return result.json plus truth and error. Stops everything.
-    `seeded_source`: the leak's position drawn from the seed (`with_seeded_source`)."""
+    `seeded_source`: the leak's position drawn from the seed (`with_seeded_source`);
+    `live` ([HOST:]PORT): the agent serves the live map there (its address on stderr)."""
     sc = load_scenario(scenario)
     if seed is not None:
         sc = sc.replace(seed=seed)
@@ -177,14 +180,16 @@ def run_sitl(scenario: str, config: str, run_dir: str | Path, *, seed: int | Non
     port = free_udp_port()
     env = child_env()
     vcmd = vehicle_command(scenario, config, port, run_dir, seed, seeded_source)
-    acmd = agent_command(config, port, run_dir, quiet=quiet)
+    acmd = agent_command(config, port, run_dir, quiet=quiet, live=live)
     out = None if not quiet else subprocess.DEVNULL
     with open(run_dir / "vehicle.log", "w") as vlog:
         vehicle = subprocess.Popen(vcmd, stdout=vlog, stderr=subprocess.STDOUT, env=env)
         agent = None
         try:
             wait_ready(vehicle, run_dir / "vehicle.log")
-            agent = subprocess.Popen(acmd, env=env, stdout=out, stderr=out)
+            # with --live its stderr says where the map is (and its token)
+            agent = subprocess.Popen(acmd, env=env, stdout=out,
+                                     stderr=None if live is not None else out)
             rc = agent.wait(timeout_s)
         except subprocess.TimeoutExpired:
             rc = -1
@@ -268,12 +273,23 @@ def _main(argv: list[str]) -> int:
     ap.add_argument("--timeout", type=float, default=900.0,
                     help="give up after this many wall seconds (default: %(default)s)")
     ap.add_argument("--quiet", action="store_true", help="no live agent display")
+    ap.add_argument("--live", metavar="[HOST:]PORT", help="the agent serves the live map "
+                    "(read-only web page) on 127.0.0.1:PORT or HOST:PORT (a token is printed "
+                    "for any address but loopback)")
     args = ap.parse_args(argv)
     _check_inputs(args.scenario, args.config)
+    if args.live is not None:
+        from agent.io.live import parse_address
+
+        try:
+            parse_address(args.live)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
     run_dir = args.run_dir or f"runs/sitl-{time.strftime('%Y%m%d-%H%M%S')}"
     t0 = time.monotonic()
     r = run_sitl(args.scenario, args.config, run_dir, seed=args.seed, timeout_s=args.timeout,
-                 quiet=args.quiet, seeded_source=args.seed is not None and not args.keep_source)
+                 quiet=args.quiet, seeded_source=args.seed is not None and not args.keep_source,
+                 live=args.live)
     wall = time.monotonic() - t0
     t = r["truth"]
     print("\n== SITL result ==")
