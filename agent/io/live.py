@@ -610,12 +610,12 @@ class LiveServer:
         loop = asyncio.new_event_loop()
         asyncio.set_event_loop(loop)
         self._loop = loop
-        runner = web.AppRunner(self._app(), access_log=None, handle_signals=False)
+        runner = web.AppRunner(self._app(), access_log=None, handle_signals=False,
+                               shutdown_timeout=1.0)
         try:
             loop.run_until_complete(runner.setup())
             self._stop, self._news = asyncio.Event(), asyncio.Event()
-            site = web.TCPSite(runner, self.address.host, self.address.port,
-                               shutdown_timeout=1.0)
+            site = web.TCPSite(runner, self.address.host, self.address.port)
             loop.run_until_complete(site.start())
             self.port = int(runner.addresses[0][1])
         except BaseException as e:  # noqa: BLE001 - handed to start()'s caller
@@ -630,7 +630,12 @@ class LiveServer:
             loop.run_until_complete(self._stop.wait())
         finally:
             self.latest.unlisten(self._poke)
+            self._wake()  # the long polls answer now
             loop.run_until_complete(runner.cleanup())
+            rest = asyncio.all_tasks(loop)  # connections still open (a frozen client)
+            for task in rest:
+                task.cancel()
+            loop.run_until_complete(asyncio.gather(*rest, return_exceptions=True))
             loop.close()
 
     def _poke(self) -> None:
