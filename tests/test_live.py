@@ -191,11 +191,12 @@ def test_flight_view_says_why_each_waypoint_and_flags_faults() -> None:
     v.feed([{"type": "command", "t_s": 21.0, "kind": "goto", "east_m": 20.0, "north_m": 35.0}])
     assert v.next["sent"] and "clipped" in v.next["why"] and v.next["north_m"] == 35.0
     v.feed([{"type": "event", "t_s": 30.0, "kind": "fence_return", "at": [0, 0], "to": [1, 1]},
-            {"type": "command", "t_s": 31.0, "kind": "goto", "east_m": 1.0, "north_m": 1.0},
-            {"type": "event", "t_s": 32.0, "kind": "link_lost", "mode": "OFFBOARD"},
+            {"type": "command", "t_s": 31.0, "kind": "goto", "east_m": 1.0, "north_m": 1.0}])
+    assert v.next["why"] == "back inside the fence"
+    v.feed([{"type": "event", "t_s": 32.0, "kind": "link_lost", "mode": "OFFBOARD"},
             {"type": "event", "t_s": 40.0, "kind": "end", "reason": "link_error",
              "message": "gone"}])
-    assert v.next["why"] == "back inside the fence"
+    assert v.next is None
     faults = [e["text"] for e in v.events if e["fault"]]
     assert any("fence return" in t for t in faults) and any("link lost" in t for t in faults)
     assert any("link_error" in t for t in faults)
@@ -329,8 +330,13 @@ def test_snapshots_follow_every_estimate_update(live_run) -> None:
     assert sum(h[4] for h in last["hovers"]) == len(readings)
     assert max(h[3] for h in last["hovers"]) == max(r["gas"] for r in readings)
     assert last["wind"]["east_mps"] == pytest.approx(of_type(records, "wind")[-1]["east_mps"])
+    assert last["next"] is None  # the end: no next waypoint
+    # after each plan, the next waypoint and why are the plan's
     plans = of_type(records, "plan")
-    assert last["next"]["rule"] == plans[-1]["rule"]
+    planned = [s["next"] for s in snaps if s["phase"] == "fly" and s["next"]
+               and s["next"]["rule"] not in ("start", "calibration")]
+    assert planned and {p["rule"] for p in planned} <= {p["rule"] for p in plans}
+    assert all(p["why"] for p in planned)
     assert len(last["track"]) == 1 + len(posts)  # the take-off point and every hover
 
 

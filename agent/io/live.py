@@ -192,6 +192,7 @@ class FlightView:
                 "iteration", "map_east_m", "map_north_m", "area50_m2", "area95_m2",
                 "p_leak", "status", "release_rate", "n_readings", "detected")}
             self._calibrating = False
+            self.next = None  # the target was reached and hovered at: the plan comes next
         elif typ == "plan":
             self._plan = r
             self.next = {"east_m": r.get("east_m"), "north_m": r.get("north_m"),
@@ -255,6 +256,7 @@ class FlightView:
                 isinstance(r.get("east_m"), int | float):
             self.track.append([float(r["east_m"]), float(r["north_m"])])
         elif kind == "end":
+            self.next = None
             self.end = {"reason": r.get("reason"), "message": r.get("message"),
                         "t_s": r.get("t_s"), "fault": r.get("reason") not in GOOD_ENDS}
 
