@@ -251,7 +251,7 @@ def cmd_fly(args) -> int:
                           display, resume=bool(args.resume))
     except BaseException:
         if live is not None:
-            live.stop()
+            live.stop(linger_s=0)
         raise
     if not args.quiet:  # Mission.run warms the JIT first: seconds, once per install
         print("loading the numerical kernels (the first run after install compiles them)",

@@ -283,6 +283,7 @@ def _comparable(records: list[dict]) -> list[dict]:
     return out
 
 
+@pytest.mark.timeout(300)  # a mission that waited for its frozen clients would never end
 def test_a_frozen_or_vanished_client_costs_the_flight_nothing(plain_run, live_run) -> None:
     assert live_run["feed"].errors == 0 and live_run["err"] == ""
     plain = json.loads((plain_run["dir"] / "result.json").read_text())
@@ -424,3 +425,54 @@ def test_start_session_announces_loopback_without_a_token() -> None:
         assert _get(f"http://127.0.0.1:{sess.server.port}/state?after=5")[0] == 200
     finally:
         sess.stop()
+
+
+def test_agent_fly_live_serves_to_the_end_then_stops(tmp_path, monkeypatch, capsys) -> None:
+    """`agent fly --live` on a link that never answers (a short connect timeout): the page's
+    long poll gets every snapshot to the end (the mission ended, its reason), then the
+    server stops: its port refuses, its thread is gone."""
+    import agent.io.live as live_mod
+
+    site = tmp_path / "site.yaml"
+    site.write_text(yaml.safe_dump(make_cfg(link={"connect_timeout_s": 1.0}).to_dict()))
+    seen: list[dict] = []
+    servers: list[LiveServer] = []
+
+    def watch(server: LiveServer) -> None:  # a page: long polls until the server is gone
+        after = -1
+        while True:
+            try:
+                status, body = _get(f"http://127.0.0.1:{server.port}/state?after={after}")
+            except OSError:
+                return
+            snap = json.loads(body)
+            if snap is not None and snap["seq"] != after:
+                seen.append(snap)
+                after = snap["seq"]
+
+    watchers: list[threading.Thread] = []
+    real_announce = live_mod.announce
+
+    def announce_and_watch(server, stream=None):
+        real_announce(server, stream)
+        servers.append(server)
+        watchers.append(threading.Thread(target=watch, args=(server,), daemon=True))
+        watchers[-1].start()
+
+    monkeypatch.setattr(live_mod, "announce", announce_and_watch)
+    port = socket.socket()
+    port.bind(("127.0.0.1", 0))
+    udp = port.getsockname()[1]
+    port.close()
+    rc = cli_main(["fly", "--config", str(site), "--url", f"udpin://127.0.0.1:{udp}",
+                   "--run-dir", str(tmp_path / "run"), "--live", "127.0.0.1:0", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 1 and f"live map: http://127.0.0.1:{servers[0].port}/ " in err
+    watchers[0].join(30.0)
+    assert not watchers[0].is_alive()
+    assert seen and seen[-1]["phase"] == "done"
+    assert seen[-1]["end"]["reason"] == "link_error" and seen[-1]["end"]["fault"]
+    assert [s["seq"] for s in seen] == sorted({s["seq"] for s in seen})
+    with pytest.raises(OSError):
+        socket.create_connection(("127.0.0.1", servers[0].port), timeout=5).close()
+    assert not [t for t in threading.enumerate() if t.name == "live-map"]

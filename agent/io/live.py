@@ -572,6 +572,8 @@ class LiveServer:
         self._error: BaseException | None = None
         self._stop: asyncio.Event | None = None
         self._news: asyncio.Event | None = None
+        self._served = threading.Condition()
+        self._served_seq: int | None = None  # the newest seq a /state request answered with
 
     @property
     def url(self) -> str:
@@ -588,6 +590,14 @@ class LiveServer:
             self._thread.join()
             raise self._error
         return self.url
+
+    def wait_served(self, seq: int, timeout_s: float) -> bool:
+        """Wait (up to `timeout_s`, wall) until some page has fetched snapshot `seq`; at
+        once False if no page ever asked for one."""
+        with self._served:
+            return self._served.wait_for(
+                lambda: self._served_seq is None or self._served_seq >= seq, timeout_s
+            ) and self._served_seq is not None
 
     def stop(self) -> None:
         loop, stop = self._loop, self._stop
@@ -697,6 +707,10 @@ class LiveServer:
                 except TimeoutError:
                     pass
                 seq, body = self.latest.get()
+            with self._served:
+                self._served_seq = max(seq, -1 if self._served_seq is None
+                                       else self._served_seq)
+                self._served.notify_all()
             return web.Response(body=body, content_type="application/json")
 
         app = web.Application(middlewares=[guard])
@@ -751,7 +765,11 @@ class LiveSession:
     def display(self, inner=None) -> Displays:
         return Displays(inner, LiveFeed(self.latest, self.site))
 
-    def stop(self) -> None:
+    def stop(self, linger_s: float = 5.0) -> None:
+        """Stop serving, once the pages that were watching have the last snapshot (the
+        end), waiting at most `linger_s` (wall) for them."""
+        if linger_s > 0:
+            self.server.wait_served(self.latest.get()[0], linger_s)
         self.server.stop()
 
 
