@@ -119,6 +119,9 @@ def test_read_only_routes_and_a_self_contained_page() -> None:
             for method in ("POST", "PUT", "DELETE", "PATCH"):
                 assert _send(base + path, method) == 405, (method, path)
         assert _get(base + "/command")[0] == 404
+        # loopback without a token: a page naming another host (DNS rebinding) is refused
+        assert _get(base + "/state", Host="evil.example")[0] == 403
+        assert _get(base + "/state?after=5", Host=f"localhost:{srv.port}")[0] == 200
         status, page = _get(base + "/")
         assert status == 200
         text = page.decode()
@@ -205,10 +208,14 @@ def test_flight_view_says_why_each_waypoint_and_flags_faults() -> None:
 
 
 # ---- a real mission ----------------------------------------------------------------------------
+def mission_cfg():  # the test mission: the start pattern and 4 planned hovers
+    return make_cfg(flight={"max_iterations": 4})
+
+
 @pytest.fixture(scope="module")
 def plain_run(tmp_path_factory) -> dict:
     """The lockstep test mission without the live map."""
-    cfg = make_cfg()
+    cfg = mission_cfg()
     run_dir = tmp_path_factory.mktemp("plain")
     result, records, _ = fly(cfg, make_vehicle(cfg), run_dir)
     return {"cfg": cfg, "dir": run_dir, "result": result, "records": records}
@@ -247,7 +254,7 @@ def _frozen_clients(port: int) -> list[socket.socket]:
 @pytest.fixture(scope="module")
 def live_run(tmp_path_factory) -> dict:
     """The same mission with the live map served, frozen and vanished clients on it."""
-    cfg = make_cfg()
+    cfg = mission_cfg()
     run_dir = tmp_path_factory.mktemp("live")
     latest = Recording()
     err = io.StringIO()

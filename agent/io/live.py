@@ -328,7 +328,8 @@ def build_snapshot(seq: int, site: Site, view: FlightView, post=None, *,
                    published_wall: float | None = None) -> dict:
     """The page's whole state at one moment (plain JSON types), from the flight log so far
     (`view`), the latest posterior `post` (or its encoded `grid`, `encode_posterior`) and
-    the vehicle's position (local m). Pure: the same inputs give the same dict."""
+    the vehicle's position (local m). Pure: the same inputs (and `published_wall`, the
+    unix time stamped on it, now by default) give the same dict."""
     origin = Origin(site.origin_lat, site.origin_lon)
     est = None
     if view.estimate is not None:
@@ -682,6 +683,11 @@ class LiveServer:
                 return web.Response(status=401, text="401: this live map needs its token: "
                                     "open the URL the agent printed at start (…/?token=…)\n",
                                     headers=headers)
+            if self.token is None and not is_loopback(_hostname(request.host)):
+                # loopback without a token: only pages that name a loopback host (no web
+                # page elsewhere reading it through a rebound DNS name)
+                return web.Response(status=403, text="403: open this live map as "
+                                    f"http://127.0.0.1:{self.port}/\n", headers=headers)
             resp = await handler(request)
             resp.headers.update(headers)
             return resp
@@ -726,15 +732,24 @@ class LiveServer:
         return given is not None and hmac.compare_digest(given.encode(), self.token.encode())
 
 
+def _hostname(host: str) -> str:
+    """The host of a Host header ('127.0.0.1:8080', '[::1]:80', 'localhost')."""
+    if host.startswith("["):
+        return host[1:].partition("]")[0]
+    return host.rpartition(":")[0] if host.count(":") == 1 else host
+
+
 def announce(server: LiveServer, stream=None) -> None:
     """Say where the live map is, and its rules, on stderr."""
     stream = stream or sys.stderr
     if server.token is None:
         print(f"live map: {server.url}  (read-only; this machine only)", file=stream)
     else:
-        print(f"live map: {server.url}  (read-only; listening on {server.address.host}: "
-              "the page and its data need this token, give the URL only to the crew)",
-              file=stream)
+        anywhere = server.address.host in ("0.0.0.0", "::")
+        print(f"live map: {server.url}  (read-only; the page and its data need this token: "
+              "give the URL only to the crew"
+              + ("; open it with this machine's address in place of "
+                 f"{server.address.host}" if anywhere else "") + ")", file=stream)
     stream.flush()
 
 
