@@ -17,16 +17,28 @@ Loopback only, a free port from the kernel; the browser and the server are stopp
 from __future__ import annotations
 
 import asyncio
+import http.server
 import json
+import math
 import os
 import shutil
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 import pytest
 
-from agent.io.live import Latest, LiveAddress, LiveFeed, LiveServer, Site
+from agent.io.live import (
+    FlightView,
+    Latest,
+    LiveAddress,
+    LiveFeed,
+    LiveServer,
+    Site,
+    build_snapshot,
+    snapshot_bytes,
+)
 from agent.mission import Mission
 from tests.conftest import make_cfg, make_vehicle, of_type
 
@@ -44,7 +56,7 @@ def _required() -> bool:
     return os.environ.get("CI") == "true" or os.environ.get("GASLEAK_REQUIRE_SITL") == "1"
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def browser():
     missing = [str(p) for p in (CHROMIUM, CHROMEDRIVER) if not p.exists()]
     if missing:
@@ -160,3 +172,61 @@ def test_the_page_shows_every_estimate_update_and_the_end(browser, tmp_path) -> 
     delays = [s["delay_s"] for s in gate.shown]
     print(f"\npublish -> render: max {max(delays):.3f} s, median "
           f"{sorted(delays)[len(delays) // 2]:.3f} s over {len(delays)} updates")
+
+
+# a 1x1 PNG, the tile every request gets
+PNG = bytes.fromhex("89504e470d0a1a0a0000000d49484452000000010000000108060000001f15c489"
+                    "0000000d4944415478da63f8cfc0f01f0005000201f3b8a6a20000000049454e44ae426082")
+
+
+def test_map_tiles_only_when_asked_for_and_where_the_site_is(browser) -> None:
+    """--live-tiles: the page asks the tile server for the tiles under the site (web
+    mercator z/x/y: the one holding the site's centre among them), and nothing else."""
+    asked: list[str] = []
+
+    class Tiles(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 - http.server's name
+            asked.append(self.path)
+            self.send_response(200)
+            self.send_header("Content-Type", "image/png")
+            self.send_header("Content-Length", str(len(PNG)))
+            self.end_headers()
+            self.wfile.write(PNG)
+
+        def log_message(self, *a):
+            pass
+
+    tiles = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Tiles)
+    t = threading.Thread(target=tiles.serve_forever, daemon=True)
+    t.start()
+    cfg = make_cfg()
+    url = f"http://127.0.0.1:{tiles.server_address[1]}/{{z}}/{{x}}/{{y}}.png"
+    latest = Latest()
+    site = Site.of(cfg, url)
+    latest.publish(1, snapshot_bytes(build_snapshot(1, site, FlightView())))
+    server = LiveServer(latest, LiveAddress("127.0.0.1", 0), tiles=url)
+    server.start()
+    try:
+        browser.get(server.url)
+        t0 = time.time()
+        while not asked and time.time() - t0 < 10:
+            time.sleep(0.05)
+        seq = browser.execute_script("return document.body.dataset.seq;")
+    finally:
+        server.stop()
+        tiles.shutdown()
+        tiles.server_close()
+    assert seq == "1" and asked
+    zxy = [tuple(int(x) for x in p.strip("/").removesuffix(".png").split("/")) for p in asked]
+    (z,) = {z for z, _, _ in zxy}
+    assert 14 <= z <= 21  # a 50 m site on a ~900 px canvas: metres per pixel ~0.1
+    lat = cfg.site.origin.lat + math.degrees(20.0 / 6378137.0)  # the site's centre (20, 20)
+    lon = cfg.site.origin.lon + math.degrees(20.0 / (6378137.0 * math.cos(
+        math.radians(cfg.site.origin.lat))))
+    n = 2 ** z
+    x = int((lon + 180) / 360 * n)
+    r = math.radians(lat)
+    y = int((1 - math.log(math.tan(r) + 1 / math.cos(r)) / math.pi) / 2 * n)
+    assert (z, x, y) in zxy
+    # only tiles near it (the view is the fence's box, 50 m across)
+    assert all(abs(tx - x) <= 2 and abs(ty - y) <= 2 for _, tx, ty in zxy)
