@@ -301,6 +301,9 @@ def cmd_fly(args) -> int:
 def _start_live(args, cfg: Config):
     """The live map of --live [HOST:]PORT (agent.io.live), started; None without --live."""
     if getattr(args, "live", None) is None:
+        if getattr(args, "live_tiles", None):
+            raise UsageError("--live-tiles draws tiles under the live map: give --live "
+                             "[HOST:]PORT too")
         return None
     from agent.io.live import start_session
 

@@ -417,6 +417,9 @@ def test_live_bad_input_exit_2(tmp_path, live_run, capsys) -> None:
         err = capsys.readouterr().err
         assert rc == 2 and f"--live 127.0.0.1:{port}: cannot listen" in err
         assert not (run / "flight.jsonl").exists()
+    rc = cli_main(["fly", "--config", str(site), "--url", "udpin://127.0.0.1:1",
+                   "--run-dir", str(run), "--live-tiles", "https://t/{z}/{x}/{y}.png"])
+    assert rc == 2 and "give --live" in capsys.readouterr().err
     assert sitl_main(["--live", "host:port"]) == 2
     assert "--live 'host:port'" in capsys.readouterr().err
     assert agent_command("s.yaml", 5, "d", live="0")[-3:] == ["--live", "0", "--quiet"]

@@ -526,7 +526,8 @@ def replay(records: list[dict], cfg: Config, latest: Latest, site: Site, *,
     estimate update (then `interval_s` wall seconds of pause) and at the end. Returns the
     number of snapshots published."""
     view = FlightView()
-    posts = dict(replay_estimates(cfg, records, backend))
+    posts = replay_estimates(cfg, records, backend)  # lazily: the first update shows at once
+    ahead = next(posts, None)
     seq, post, grid, start = 0, None, None, 0
 
     def publish() -> None:
@@ -541,8 +542,9 @@ def replay(records: list[dict], cfg: Config, latest: Latest, site: Site, *,
             continue
         view.feed(records[start:i + 1])
         start = i + 1
-        if typ == "posterior" and i in posts:
-            post, grid = posts[i], encode_posterior(posts[i])
+        if typ == "posterior" and ahead is not None and ahead[0] == i:
+            post, grid = ahead[1], encode_posterior(ahead[1])
+            ahead = next(posts, None)
         view.phase = "update" if typ == "posterior" else "plan"
         publish()
         if typ == "posterior" and interval_s > 0:
