@@ -83,6 +83,8 @@ def browser():
     finally:
         driver.quit()
         shutil.rmtree(profile, ignore_errors=True)
+        proc = driver.service.process
+        assert proc is None or proc.poll() is not None  # chromedriver (and chromium) gone
 
 
 class PageGate(Latest):
@@ -230,3 +232,30 @@ def test_map_tiles_only_when_asked_for_and_where_the_site_is(browser) -> None:
     assert (z, x, y) in zxy
     # only tiles near it (the view is the fence's box, 50 m across)
     assert all(abs(tx - x) <= 2 and abs(ty - y) <= 2 for _, tx, ty in zxy)
+
+
+def test_the_page_passes_its_token_and_says_when_it_has_none(browser) -> None:
+    """On an address that needs the token: the page opened with the URL printed at start
+    (…/?token=…) sends it with every poll and shows each new state; opened without it,
+    the server refuses the page (401), saying what to open."""
+    latest = Latest()
+    latest.publish(1, snapshot_bytes(build_snapshot(1, Site.of(make_cfg()), FlightView())))
+    server = LiveServer(latest, LiveAddress("127.0.0.1", 0), token="crew-token-123")
+    server.start()
+    try:
+        browser.get(server.url)
+        assert server.url.endswith("/?token=crew-token-123")
+        _wait(lambda: browser.execute_script("return document.body.dataset.seq;") == "1")
+        latest.publish(2, snapshot_bytes(build_snapshot(2, Site.of(make_cfg()), FlightView())))
+        _wait(lambda: browser.execute_script("return document.body.dataset.seq;") == "2")
+        browser.get(f"http://127.0.0.1:{server.port}/")
+        assert "401" in browser.page_source and "printed at start" in browser.page_source
+    finally:
+        server.stop()
+
+
+def _wait(cond, timeout_s: float = LIMIT_S) -> None:
+    t0 = time.time()
+    while not cond():
+        assert time.time() - t0 <= timeout_s, "not on the page in time"
+        time.sleep(0.01)
