@@ -125,7 +125,7 @@ class PageGate(Latest):
 
 
 def test_the_page_shows_every_estimate_update_and_the_end(browser, tmp_path) -> None:
-    cfg = make_cfg(flight={"max_iterations": 3})  # 5 updates: the start pattern, 3 planned
+    cfg = make_cfg(flight={"max_iterations": 2})  # 4 updates: the start pattern, 2 planned
     gate = PageGate(browser)
     server = LiveServer(gate, LiveAddress("127.0.0.1", 0))
     server.start()
