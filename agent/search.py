@@ -387,7 +387,8 @@ class Search:
         """Advance the simulation to the latest reading and score every candidate."""
         if self._rerun and self.ogs is not None:  # the same readings in the new history
             old = self.ogs
-            self.ogs = start_ogs(self.cfg, float(old.t[0]), self.wind, self.backend)
+            self.ogs = start_ogs(online_config(self.cfg), float(old.t[0]), self.wind,
+                                 self.backend)
             self.ogs.add_readings(old.t, old.east, old.north, old.gas, self.wind)
         self._rerun = False
         if self.ogs is None:

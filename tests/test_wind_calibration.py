@@ -304,20 +304,14 @@ def test_the_map_line_states_the_law_flown_and_its_uncertainty() -> None:
 
 
 
-def test_history_flown_before_the_first_fit_is_rederived_and_the_estimate_rerun() -> None:
-    """The first hover's windows are derived with the configured law, 2x off on this
-    airframe (no leg ends in a settled window before it, so nothing to fit): they read the
-    wind over 1 m/s wrong. Once a fit is adopted the whole history is re-derived with it (a
-    `wind_history` record): every hover window then within 0.15 m/s of the truth, and the
-    estimate is the one a fresh run over the same readings in that history gives, which is
-    also what the log replays to."""
-    from agent.io.measurements import Measurements
-    from agent.science.wind import calm_debiased
-    from agent.search import Search, estimate, wind_from_log
+def _fly_with_refit(cfg):
+    """Six hovers of a 2x-off airframe through `Search` (the first fit re-derives the
+    history): the search, its log records, the first hover's worst wind error (m/s) and the
+    last posterior."""
+    from agent.search import Search
     from agent.vehicle.link import Attitude, Velocity
-    from tests.conftest import PlumeEnv, make_cfg
+    from tests.conftest import PlumeEnv
 
-    cfg = make_cfg(wind={"k": 2 * TRUE.K, "p": TRUE.P, "roll_bias_deg": 0.0})
     wind = (2.0, -1.5)
     env = PlumeEnv(wind=wind, seed=1)
     legs = [(35.0, 5.0), (35.0, 35.0), (5.0, 20.0), (25.0, 5.0), (10.0, 35.0), (30.0, 20.0)]
@@ -340,6 +334,24 @@ def test_history_flown_before_the_first_fit_is_rederived_and_the_estimate_rerun(
         if first_err is None:
             first_err = max(math.hypot(*np.subtract(search.wind(float(x)), wind)) for x in t)
         post = search.update(t, np.full(t.size, e), np.full(t.size, n), gas)
+    return search, records, first_err, post
+
+
+def test_history_flown_before_the_first_fit_is_rederived_and_the_estimate_rerun() -> None:
+    """The first hover's windows are derived with the configured law, 2x off on this
+    airframe (no leg ends in a settled window before it, so nothing to fit): they read the
+    wind over 1 m/s wrong. Once a fit is adopted the whole history is re-derived with it (a
+    `wind_history` record): every hover window then within 0.15 m/s of the truth, and the
+    estimate is the one a fresh run over the same readings in that history gives, which is
+    also what the log replays to."""
+    from agent.io.measurements import Measurements
+    from agent.science.wind import calm_debiased
+    from agent.search import Search, estimate, wind_from_log
+    from tests.conftest import make_cfg
+
+    cfg = make_cfg(wind={"k": 2 * TRUE.K, "p": TRUE.P, "roll_bias_deg": 0.0})
+    wind = (2.0, -1.5)
+    search, records, first_err, post = _fly_with_refit(cfg)
     assert first_err > 1.0  # the first hover, as flown
     # the model's wind is the attitude's with its speed debiased for the noise
     sd = cfg.wind.noise_mps
@@ -362,6 +374,25 @@ def test_history_flown_before_the_first_fit_is_rederived_and_the_estimate_rerun(
     again, _ = Search.replay(cfg, records)
     np.testing.assert_allclose(again.post.log_likelihood, post.log_likelihood, rtol=1e-9,
                                atol=1e-9)
+
+
+def test_the_rerun_after_a_refit_keeps_the_flights_coarser_candidates() -> None:
+    """On a site over model.online_candidates the flight scores a coarser grid
+    (`online_config`); the re-run after a refit must score the same grid, not the full
+    one (it did: 16 allowed candidates, 4 x 4 before the refit, 20 x 20 after)."""
+    from agent.science.coarse_to_fine import online_config
+    from agent.science.ogs import SearchGrid
+    from tests.conftest import make_cfg
+
+    cfg = make_cfg(wind={"k": 2 * TRUE.K, "p": TRUE.P, "roll_bias_deg": 0.0},
+                   model={"online_candidates": 16})
+    on = online_config(cfg)
+    full = SearchGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
+    flown = SearchGrid.over(on.east_range, on.north_range, on.model.candidate_spacing_m)
+    assert flown.east.size * flown.north.size <= 16 < full.east.size * full.north.size
+    search, records, _, post = _fly_with_refit(cfg)
+    assert any(r["type"] == "wind_history" for r in records)  # the estimate was re-run
+    assert post.posterior.shape == (flown.north.size, flown.east.size)
 
 
 def test_a_trial_step_that_overflows_is_rejected_not_raised() -> None:
