@@ -65,8 +65,22 @@ def test_one_small_mission_writes_the_scoreboard(tmp_path):
     s = summary["map"]
     assert set(s) >= {"success_rate", "false_convergence_rate", "coverage95",
                       "median_error_m", "median_readings", "trials"}
-    assert s["trials"] == 1 and 0.0 <= s["success_rate"] <= 1.0
     rows = list(csv.DictReader((out / "trials.csv").open()))
     assert len(rows) == 1 and rows[0]["truth"] == "filament"
-    assert 10.0 <= float(rows[0]["src_east_m"]) <= 20.0
-    assert int(rows[0]["n_readings"]) > 0 and rows[0]["end_reason"]
+    r = rows[0]
+    assert 10.0 <= float(r["src_east_m"]) <= 20.0
+    assert int(r["n_readings"]) > 0 and r["end_reason"]
+    # the row's error is the estimate's distance to the hidden source, and the summary
+    # scores this one mission by the definitions: a source reported within 5 m is a
+    # success, no source reported is a miss whatever the 95% region holds
+    detected = r["detected"] == "True"
+    if detected:
+        err = math.hypot(float(r["est_east_m"]) - float(r["src_east_m"]),
+                         float(r["est_north_m"]) - float(r["src_north_m"]))
+        assert float(r["error_m"]) == pytest.approx(err)
+    else:
+        assert math.isnan(float(r["error_m"])) and s["median_error_m"] is None
+    assert s["trials"] == 1 and s["detected"] == int(detected)
+    assert s["success_rate"] == float(detected and float(r["error_m"]) <= 5.0)
+    assert s["coverage95"] == float(r["in95"] == "True")
+    assert s["converged"] == int(r["converged"] == "True")
