@@ -1,15 +1,36 @@
 """Synthetic recorded flights: a vehicle flies a waypoint pattern through a scenario's truth
-plume, hovering and reading the sensor; attitude comes from the wind through the drag model.
-Used by tests (recovery of a hidden source) and the evaluation."""
+plume, hovering and reading the sensor; attitude comes from the wind through the harness's
+own airframe (`sim_harness.vehicle.dynamics.Airframe`: rotor and body drag balanced by the
+thrust), never the agent's tilt law, so a test localizing from these attitudes checks the
+agent's wind estimate against physics it does not share. Used by tests (recovery of a
+hidden source) and the evaluation."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from agent.io.measurements import Measurements
-from agent.science.wind import WindCalibration, attitude_for_wind
 
 from .scenario import Scenario, TruthEnvironment
+from .vehicle.dynamics import Airframe, G
+
+
+def hover_attitude(wind_east_mps: float, wind_north_mps: float, yaw_rad: float,
+                   airframe: Airframe | None = None, roll_bias_rad: float = math.radians(0.15)
+                   ) -> tuple[float, float]:
+    """(roll, pitch) rad, aerospace ZYX, of a vehicle holding still in this wind (the
+    vector the air moves toward, east/north m/s): its thrust balances gravity and the drag
+    (`Airframe.drag_accel`), so it leans upwind; plus the AHRS roll bias the in-process
+    vehicle also reports (+0.15 deg)."""
+    de, dn = (airframe or Airframe()).drag_accel(wind_east_mps, wind_north_mps)
+    fe, fn = -de, -dn  # the thrust's horizontal part, m/s^2
+    norm = math.sqrt(fe * fe + fn * fn + G * G)
+    zn, ze, zd = -fn / norm, -fe / norm, G / norm  # body z (down) in north/east/down
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    xp, yp = cy * zn + sy * ze, -sy * zn + cy * ze
+    return math.asin(max(-1.0, min(1.0, -yp))) + roll_bias_rad, math.atan2(xp, zd)
 
 
 def lawnmower(east_range, north_range, n_east: int = 4, n_north: int = 4,
@@ -34,11 +55,11 @@ def synth_flight(sc: Scenario, east_range, north_range, waypoints: np.ndarray, *
     """Fly `waypoints` (w, 2) in order; read at sensor.rate_hz while hovering.
 
     The recorded wind columns carry the true wind scaled by wind_error[0] and rotated by
-    wind_error[1] radians (to study sensitivity); attitude columns come from the true wind.
+    wind_error[1] radians (to study sensitivity); attitude columns come from the true wind
+    through `hover_attitude` (the default airframe: 6.2 deg in 3 m/s).
     """
     env = env or TruthEnvironment(sc, east_range, north_range)
     rng = np.random.default_rng(sc.seed + 31337)
-    cal = WindCalibration()
     dt_read = 1.0 / sc.sensor.rate_hz
     t = t_start_s
     pos = np.asarray(waypoints[0], dtype=float)
@@ -51,7 +72,7 @@ def synth_flight(sc: Scenario, east_range, north_range, waypoints: np.ndarray, *
             we, wn = env.wind(t)
             g = env.gas(t, pos[0], pos[1])
             yaw = 0.0
-            r, p = attitude_for_wind(we, wn, yaw, cal)
+            r, p = hover_attitude(we, wn, yaw)
             r += np.radians(attitude_noise_deg) * rng.standard_normal()
             p += np.radians(attitude_noise_deg) * rng.standard_normal()
             sc_, rot = wind_error

@@ -180,9 +180,9 @@ def test_latlon_columns_give_same_estimate(flight, local_run, tmp_path, capsys) 
 
 
 def test_attitude_columns_give_estimate(flight, local_run, tmp_path, capsys) -> None:
-    """Wind from attitude (0.3 deg noise, default calibration) instead of wind columns:
-    the same BOUND_M about the truth, and within 3 m of the wind-column estimate (the
-    hover-averaged attitude wind is within ~0.1 m/s and a few degrees of the truth)."""
+    """Wind from attitude (0.3 deg noise; made by the harness's airframe drag balance,
+    read with the agent's default tilt law, a different function) instead of wind columns:
+    the same BOUND_M about the truth, and within 3 m of the wind-column estimate."""
     rc, _, _ = _localize(flight, flight["attitude"], tmp_path / "o", capsys)
     assert rc == 0
     e, n = _estimate(tmp_path / "o")

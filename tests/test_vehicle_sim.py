@@ -232,6 +232,28 @@ def test_hover_attitude_leans_upwind_by_the_airframe_tilt(sim, flavour) -> None:
     assert tilt == pytest.approx(Airframe().hover_tilt_rad(math.hypot(*wind)), abs=1e-4)
 
 
+@pytest.mark.parametrize("yaw", [0.0, 1.1, -2.5])
+def test_synthetic_flights_attitude_is_the_airframes_not_the_agents_law(yaw) -> None:
+    """`sim_harness.synth.hover_attitude` (recorded-flight attitude) is the harness's own
+    drag balance: its tilt is Airframe.hover_tilt_rad, it leans upwind at any yaw, and it
+    is the attitude the point-mass vehicle settles to in that wind."""
+    from sim_harness.synth import hover_attitude
+    from sim_harness.vehicle.dynamics import Limits, PointMassQuad
+
+    wind = (-2.0, 3.0)
+    roll, pitch = hover_attitude(*wind, yaw, roll_bias_rad=0.0)
+    tilt = math.acos(math.cos(roll) * math.cos(pitch))
+    assert tilt == pytest.approx(Airframe().hover_tilt_rad(math.hypot(*wind)), rel=1e-9)
+    we, wn = wind_from_attitude(roll, pitch, yaw, WindCalibration(roll_bias_rad=0.0))
+    assert math.degrees(abs(math.atan2(float(we), float(wn)) - math.atan2(*wind))) < 1e-6
+    q = PointMassQuad(Airframe(), Limits(), up_m=5.0)
+    q.yaw = yaw
+    for _ in range(2000):  # 20 s at 10 ms holding the origin
+        q.step(0.01, wind, (0.0, 0.0, 5.0), 5.0)
+    assert q.roll_pitch() == pytest.approx((roll, pitch), abs=1e-6)
+    assert hover_attitude(*wind, yaw)[0] == pytest.approx(roll + math.radians(0.15))
+
+
 # --- battery -----------------------------------------------------------------------------------
 
 
