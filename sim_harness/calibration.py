@@ -44,7 +44,7 @@ from .scenario import PLUME_KINDS
 LEVELS = (0.5, 0.8, 0.95)
 FIELDS = ("truth", "seed", "src_east_m", "src_north_m", "est_east_m", "est_north_m",
           "error_m", "in50", "in80", "in95", "area50_m2", "area95_m2", "p_leak", "detected",
-          "release_est", "n_readings", "fit_s")
+          "release_est", "n_readings", "fit_s", "log_score_bits")
 #: experiment 1's flights at the 1 m model cell of the full-mode tables
 SPEC = dataclasses.replace(FULL, experiments=(1,), methods=("ogs-map",))
 
@@ -94,7 +94,30 @@ def trial(spec: OfflineSpec, truth: str, seed: int, cache: Path | None = None) -
            "release_est": post.release_rate, "n_readings": len(meas), "fit_s": fit_s}
     for lv in LEVELS:
         row[f"in{round(lv * 100)}"] = bool(post.credible_mask(lv)[jn, ie])
+    row["log_score_bits"] = log_score_bits(post, src)
     return row
+
+
+def log_score_bits(post, src: tuple[float, float], side_m: float = 3.0) -> float:
+    """Sharpness at the truth: log2 of the posterior mass in the `side_m` x `side_m` square
+    centred on the true source `src` (east, north m) over a flat prior's mass there (the
+    square's area over the candidate grid's). The posterior is read as constant over each
+    candidate's cell (so the mass is the cells' overlaps with the square). 0 = no better than
+    no data; an arbitrarily wide region scores ~0 however well it covers.
+    (Written for issue 24's sharpness check; a canonical one may replace it.)"""
+    g = post.grid
+
+    def overlap(centres: np.ndarray, c: float) -> np.ndarray:  # (n,) m of each cell
+        step = float(centres[1] - centres[0])
+        lo = np.maximum(centres - step / 2, c - side_m / 2)
+        hi = np.minimum(centres + step / 2, c + side_m / 2)
+        return np.clip(hi - lo, 0.0, None) / step
+
+    w = np.outer(overlap(g.north, src[1]), overlap(g.east, src[0]))
+    p = np.asarray(post.posterior, dtype=float)
+    mass = float((p * w).sum() / p.sum())
+    flat = float(w.sum() / w.size)  # the flat prior over the same cells
+    return math.log2(max(mass, 1e-300) / flat)
 
 
 def binomial_interval(n: int, p: float, conf: float = 0.9) -> tuple[float, float]:

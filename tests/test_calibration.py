@@ -7,7 +7,9 @@ intermittent one with random releases and a 150 m eddy scale), seeds 200-209 (di
 the seeds the likelihood was tuned on, 100-111, and those reported, 0-9), 2 m model cell.
 If the 95% region held the truth with probability >= 0.9 (the issue's target), seeing fewer
 than k_min of n covered would happen with probability under 1%; likewise the 50% region
-against a rate of 0.5 (not overconfident at the core either).
+against a rate of 0.5 (not overconfident at the core either). Coverage alone passes an
+arbitrarily wide region, so the same trials are also held to a sharpness floor: the log
+score at the truth (`log_score_bits`, bits over a flat prior in the 3 m x 3 m square there).
 """
 
 from __future__ import annotations
@@ -16,9 +18,10 @@ import dataclasses
 from concurrent.futures import ProcessPoolExecutor
 from math import comb
 
+import numpy as np
 import pytest
 
-from sim_harness.calibration import SPEC, binomial_interval, summarise, trial
+from sim_harness.calibration import SPEC, binomial_interval, log_score_bits, summarise, trial
 
 SEEDS = range(200, 210)
 TRUTHS = ("filament", "intermittent")
@@ -42,6 +45,23 @@ def test_k_min_and_interval_are_binomial_quantiles():
     assert lo == pytest.approx(0.42) and hi == pytest.approx(0.58)
 
 
+def test_log_score_is_bits_over_a_flat_prior_in_the_square_at_the_truth():
+    from agent.science.ogs import SearchGrid
+
+    class Post:  # only what the score reads
+        def __init__(self, p):
+            self.grid, self.posterior = g, p
+
+    g = SearchGrid.over((0.0, 40.0), (0.0, 30.0), 1.0)  # 1200 cells of 1 m^2
+    assert log_score_bits(Post(np.ones(g.shape)), (20.5, 10.5)) == pytest.approx(0.0)
+    one = np.zeros(g.shape)
+    one[10, 20] = 1.0  # all the mass in the truth's own cell, inside the 3 x 3 m square
+    assert log_score_bits(Post(one), (20.5, 10.5)) == pytest.approx(np.log2(1200 / 9))
+    # half the square's cells overlap the square by half: mass 1/2 there
+    assert log_score_bits(Post(one), (22.0, 10.5)) == pytest.approx(np.log2(600 / 9))
+    assert log_score_bits(Post(one), (30.5, 20.5)) < -100  # the mass elsewhere
+
+
 def _one(args):
     truth, seed = args
     spec = dataclasses.replace(SPEC, cell_m=2.0)
@@ -61,3 +81,12 @@ def test_credible_regions_hold_the_truth_at_their_nominal_rate():
     for t in TRUTHS:  # and no truth on its own is far off
         rr = [r for r in rows if r["truth"] == t]
         assert sum(bool(r["in95"]) for r in rr) >= k_min(len(rr), 0.9), summarise(rows)
+    # sharpness: the median log score at the truth. A region as wide as the site scores 0.
+    # Filament (smooth): >= 3 bits, the truth's square holding >= 8x a flat prior's mass,
+    # as a flat 450 m^2 region would (an eighth of the 80 m x 45 m site); intermittent
+    # (regions widened by design, its meander unrecorded): >= 0.5 bits. Measured on these
+    # seeds (2 m cell): filament median 5.0 (3.0-7.9), intermittent 1.4 (-1.0-1.9).
+    floor = {"filament": 3.0, "intermittent": 0.5}
+    for t in TRUTHS:
+        score = float(np.median([r["log_score_bits"] for r in rows if r["truth"] == t]))
+        assert score >= floor[t], (t, score)
