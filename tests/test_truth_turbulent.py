@@ -18,6 +18,22 @@ from sim_harness.truth.turbulent import TurbulentPlume
 from tests.fields import moments, rel_error
 
 
+def test_the_truth_imports_nothing_of_the_agents_model():
+    """A truth shares no code with the model it tests (a bug in a shared kernel would cancel
+    out): the turbulent truth's modules import no agent module at all."""
+    import ast
+    from pathlib import Path
+
+    import sim_harness.truth as pkg
+
+    for path in Path(pkg.__file__).parent.glob("turbulent*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            assert not any(n.split(".")[0] == "agent" for n in names), (path.name, names)
+    assert not any(c.__module__.startswith("agent") for c in TurbulentPlume.__mro__)
+
+
 def test_backends_agree_kernels():
     rng = np.random.default_rng(1)
     shape = (22, 27)

@@ -10,8 +10,9 @@ domain and the outside is clean air (zero ghost cells).
 `UniformWindPlume` is the agent's model: spatially uniform wind, exact transport by integer
 shifts plus a sub-cell frame offset, explicit separable diffusion (or Stam's implicit one).
 Shift invariant, so one run serves every candidate source (`sample_shifted`, the One-shot
-Grid Search read). Its base `Plume` (step, advance_to, sample, field, mass, set_field) is
-shared with the harness's ground truth, `sim_harness.truth.turbulent.TurbulentPlume`.
+Grid Search read). The harness's ground truth, `sim_harness.truth.turbulent.TurbulentPlume`,
+has the same interface (step, advance_to, sample, field, mass, set_field) and none of this
+code.
 
 Implicit diffusion uses Jacobi sweeps (the authors' solver, also vectorisable in numpy);
 the sweep count comes from a tolerance, see `diffusion_sweeps`. The uniform-wind model's
@@ -167,9 +168,8 @@ def kernel_module(backend: str, numba: ModuleType = fluid_kernels,
 
 
 class Plume:
-    """Shared state and interface of the agent's model and the harness's ground truth
-    (`sim_harness.truth.turbulent.TurbulentPlume`): grid, source, time keeping, padded
-    density field."""
+    """State and interface of the agent's model: grid, source, time keeping, padded density
+    field (the harness's ground truth has its own, `sim_harness.truth.turbulent`)."""
 
     def __init__(
         self, grid: Grid, source_east_m: float, source_north_m: float, release_rate: float,

@@ -1,24 +1,46 @@
 """`TurbulentPlume`: the harness's ground-truth plume (Stam's full stable-fluids step on a
 random perturbation of the wind), in the frame, units and interface of the agent's model
 `agent.science.fluid.UniformWindPlume` (east/north m; wind m/s toward; concentration in sensor
-units; see `agent.science.fluid`).
+units; see `agent.science.fluid`). It shares no code with that model: its grid geometry is
+read from the `Grid` it is given (the frame both use), and every kernel, the time keeping,
+the emission and the read are its own (`turbulent_kernels`, `turbulent_reference`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from types import ModuleType
 
 import numpy as np
-
-from agent.science.fluid import DIFFUSION_TOL, Grid, Plume, diffusion_sweeps, kernel_module
 
 from . import turbulent_kernels, turbulent_reference
 
 #: Density advection schemes of `TurbulentPlume`.
 DENSITY_ADVECTION = ("bfecc", "semi_lagrangian")
+#: Default max-norm tolerance of the implicit density and viscosity solves, relative (-).
+DIFFUSION_TOL = 1e-8
+MAX_SWEEPS = 2000
 
 
-class TurbulentPlume(Plume):
+def jacobi_sweeps(a: float, tol: float = DIFFUSION_TOL) -> int:
+    """Jacobi sweeps solving (1 + 4a) x - a (4 neighbours) = x0 to max error tol * max|x0|:
+    each sweep contracts the max-norm error by 4a / (1 + 4a), from within 2 max|x0|."""
+    if a <= 0:
+        return 0
+    n = math.ceil(math.log(tol / 2.0) / math.log(4.0 * a / (1.0 + 4.0 * a)))
+    return int(min(max(n, 1), MAX_SWEEPS))
+
+
+def _kernels(backend: str) -> ModuleType:
+    if backend == "numba":
+        return turbulent_kernels
+    if backend == "reference":
+        return turbulent_reference
+    raise ValueError(f"backend must be 'numba' or 'reference', not {backend!r}")
+
+
+class TurbulentPlume:
     """Ground-truth plume: Stam's full velocity step on a random perturbation of the wind.
 
     Velocity u = W(t) + u' (m/s): W the uniform wind passed to `step`, u' a perturbation with
@@ -70,22 +92,44 @@ class TurbulentPlume(Plume):
     """
 
     def __init__(
-        self, grid: Grid, source_east_m: float, source_north_m: float, release_rate: float,
+        self, grid, source_east_m: float, source_north_m: float, release_rate: float,
         diffusivity_m2ps: float, dt_s: float, t0_s: float = 0.0, backend: str = "numba",
         turbulence_mps: float = 0.3, turbulence_length_m: float = 8.0,
         turbulence_time_s: float = 5.0, viscosity_m2ps: float = 0.5, seed: int = 0,
         pressure_sweeps: int = 40, diffusion_tol: float = DIFFUSION_TOL,
         density_advection: str = "bfecc",
     ) -> None:
-        super().__init__(grid, source_east_m, source_north_m, release_rate, diffusivity_m2ps,
-                         dt_s, t0_s, backend, diffusion_tol)
+        """`grid`: n_east x n_north cells of cell_m (m), south-west corner (west_m,
+        south_m) (an `agent.science.fluid.Grid`; only these fields are read)."""
+        if not dt_s > 0:
+            raise ValueError("dt_s must be > 0")
+        if diffusivity_m2ps < 0:
+            raise ValueError("diffusivity_m2ps must be >= 0")
+        self.grid = grid
+        self.source_east_m = float(source_east_m)
+        self.source_north_m = float(source_north_m)
+        self.release_rate = float(release_rate)
+        self.diffusivity_m2ps = float(diffusivity_m2ps)
+        self.dt_s = float(dt_s)
+        self.t0_s = float(t0_s)
+        self.backend = backend
+        self.diffusion_tol = float(diffusion_tol)
+        self.n_steps = 0
+        self._k = _kernels(backend)
+        #: diffusion number a = D*dt/cell^2 (-) and the Jacobi sweeps it needs
+        self.diffusion_number = self.diffusivity_m2ps * self.dt_s / grid.cell_m**2
+        self.n_sweeps = jacobi_sweeps(self.diffusion_number, self.diffusion_tol)
+        padded = (grid.n_north + 2, grid.n_east + 2)
+        self._c = np.zeros(padded)  # density, ghost ring = 0
+        self._c0 = np.zeros(padded)
+        self._tmp = np.zeros(padded)
         if turbulence_mps < 0 or not turbulence_length_m > 0 or not turbulence_time_s > 0:
             raise ValueError("bad turbulence parameters")
         if density_advection not in DENSITY_ADVECTION:
             raise ValueError(f"density_advection must be one of {DENSITY_ADVECTION}, "
                              f"not {density_advection!r}")
         self.density_advection = density_advection
-        self._flow = kernel_module(backend, turbulent_kernels, turbulent_reference)
+        self._flow = self._k
         self.turbulence_mps = float(turbulence_mps)
         self.turbulence_length_m = float(turbulence_length_m)
         self.turbulence_time_s = float(turbulence_time_s)
@@ -94,8 +138,7 @@ class TurbulentPlume(Plume):
         self.pressure_sweeps = int(pressure_sweeps)
         h = grid.cell_m
         self.viscosity_number = self.viscosity_m2ps * self.dt_s / h**2
-        self.n_visc_sweeps = diffusion_sweeps(self.viscosity_number, 1e-4)
-        padded = (grid.n_north + 2, grid.n_east + 2)
+        self.n_visc_sweeps = jacobi_sweeps(self.viscosity_number, 1e-4)
         self._u = np.zeros(padded)  # perturbation u' east / north (m/s)
         self._v = np.zeros(padded)
         self._u0 = np.zeros(padded)
@@ -109,7 +152,7 @@ class TurbulentPlume(Plume):
         self._wind = (0.0, 0.0)
         self._active = self.turbulence_mps > 0
         self._rng = np.random.default_rng(self.seed)
-        self._xi = np.zeros(grid.shape)  # white noise behind g
+        self._xi = np.zeros((grid.n_north, grid.n_east))  # white noise behind g
         self._filter_u, self._filter_v = self._spectral_filters()
         if self._active:
             gu, gv = self._random_field()
@@ -123,7 +166,7 @@ class TurbulentPlume(Plume):
     def _spectral_filters(self) -> tuple[np.ndarray, np.ndarray]:
         """rfft2 multipliers taking white noise (unit variance per cell) to the two components
         of curl(psi), normalised to unit rms per component."""
-        n_n, n_e = self.grid.shape
+        n_n, n_e = self.grid.n_north, self.grid.n_east
         h = self.grid.cell_m
         ell = self.turbulence_length_m
         ky = 2 * np.pi * np.fft.fftfreq(n_n, d=h)[:, None]
@@ -138,7 +181,7 @@ class TurbulentPlume(Plume):
         """Fresh unit-rms divergence-free random field g (east, north), each (n_north, n_east)."""
         self._rng.standard_normal(out=self._xi)
         xi_hat = np.fft.rfft2(self._xi)
-        s = self.grid.shape
+        s = (self.grid.n_north, self.grid.n_east)
         return (np.fft.irfft2(self._filter_u * xi_hat, s=s),
                 np.fft.irfft2(self._filter_v * xi_hat, s=s))
 
@@ -191,9 +234,54 @@ class TurbulentPlume(Plume):
         self._diffuse_density()
         self.n_steps += 1
 
+    @property
+    def t_s(self) -> float:
+        """Current time (s)."""
+        return self.t0_s + self.n_steps * self.dt_s
+
+    def advance_to(self, t_end_s: float, wind: Callable[[float], tuple[float, float]]) -> int:
+        """Step while t + dt/2 <= t_end_s, with the wind (m/s) at each step's midpoint
+        time (s); returns the number of steps taken."""
+        n = 0
+        half = 0.5 * self.dt_s
+        while self.t_s + half <= t_end_s + 1e-9 * self.dt_s:
+            we, wn = wind(self.t_s + half)
+            self.step(float(we), float(wn))
+            n += 1
+        return n
+
+    def mass(self) -> float:
+        """Integral of c dA over the domain (sensor units * m^2)."""
+        return float(self._c[1:-1, 1:-1].sum()) * self.grid.cell_m**2
+
+    def _index(self, east_m, north_m) -> tuple[np.ndarray, np.ndarray]:
+        """(east, north) m -> fractional cell (i, j), cell (j, i)'s centre at (i, j)."""
+        g = self.grid
+        return ((np.asarray(east_m, dtype=float) - g.west_m) / g.cell_m - 0.5,
+                (np.asarray(north_m, dtype=float) - g.south_m) / g.cell_m - 0.5)
+
+    def _diffuse_density(self) -> None:
+        if self.n_sweeps > 0:
+            self._c, self._c0 = self._c0, self._c
+            self._k.diffuse(0, self._c, self._c0, self.diffusion_number, self._tmp,
+                            self.n_sweeps)
+
+    def _deposit(self, east_m: float, north_m: float) -> None:
+        """Add this step's emission q*dt at (east, north) (m)."""
+        if self.release_rate != 0.0:
+            fx, fy = self._index(east_m, north_m)
+            self._k.splat(self._c, float(fx), float(fy),
+                          self.release_rate * self.dt_s / self.grid.cell_m**2)
+
     def sample(self, east_m: np.ndarray, north_m: np.ndarray) -> np.ndarray:
         """Concentration at points (m), any (broadcastable) shape; bilinear, 0 outside."""
-        return self._read(east_m, north_m, 0.0, 0.0)
+        e, n = np.broadcast_arrays(np.asarray(east_m, dtype=float),
+                                   np.asarray(north_m, dtype=float))
+        fx, fy = self._index(e, n)
+        out = np.empty(e.size)
+        self._k.sample_points(self._c, np.ascontiguousarray(fx).ravel(),
+                              np.ascontiguousarray(fy).ravel(), out)
+        return out.reshape(e.shape)
 
     def field(self) -> np.ndarray:
         """Concentration at the cell centres, (n_north, n_east)."""

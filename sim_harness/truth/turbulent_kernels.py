@@ -1,18 +1,122 @@
-"""Numba kernels of the ground-truth velocity and density steps (Stam 2003): semi-Lagrangian
-advection, its BFECC correction and limiter, and the pressure projection.
+"""Numba kernels of the ground-truth velocity and density steps (Stam 2003): ghost rings,
+the Jacobi solve and implicit diffusion, the source's bilinear splat and the bilinear read,
+semi-Lagrangian advection, its BFECC correction and limiter, and the pressure projection.
 
-Same layout as `agent.science.fluid_kernels` (float64 fields of shape (n_north + 2,
-n_east + 2) with one ghost ring, boundary conditions by its `set_bnd`), whose shared kernels
-(ghost rings, Jacobi solve) these build on. `turbulent_reference` holds numpy versions with
-the same signatures and operation order.
+The truth's own code: it shares none with the agent's model (`agent.science.fluid_kernels`),
+so a bug in one cannot cancel in a test of the other. Layout: float64 fields of shape
+(n_north + 2, n_east + 2), one ghost ring, [j_north, i_east]. `turbulent_reference` holds
+numpy versions with the same signatures and operation order.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-from agent.science.fluid_kernels import bilinear_stencil, lin_solve, set_bnd
+from . import turbulent_reference
+
+#: `turbulent_reference.bilinear_stencil` compiled: the truth's one bilinear formula
+bilinear_stencil = njit(cache=True, inline="always")(turbulent_reference.bilinear_stencil)
+
+
+@njit(cache=True)
+def set_bnd(b: int, x: np.ndarray) -> None:
+    """Ghost ring of `x` (ny+2, nx+2): b=0 zero (clean air outside), b=1 the edge cell's
+    value (open: zero normal gradient), the corners the mean of their two neighbours."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    if b == 0:
+        for i in range(nx + 2):
+            x[0, i] = 0.0
+            x[ny + 1, i] = 0.0
+        for j in range(ny + 2):
+            x[j, 0] = 0.0
+            x[j, nx + 1] = 0.0
+        return
+    for i in range(1, nx + 1):
+        x[0, i] = x[1, i]
+        x[ny + 1, i] = x[ny, i]
+    for j in range(1, ny + 1):
+        x[j, 0] = x[j, 1]
+        x[j, nx + 1] = x[j, nx]
+    x[0, 0] = 0.5 * (x[1, 0] + x[0, 1])
+    x[0, nx + 1] = 0.5 * (x[1, nx + 1] + x[0, nx])
+    x[ny + 1, 0] = 0.5 * (x[ny, 0] + x[ny + 1, 1])
+    x[ny + 1, nx + 1] = 0.5 * (x[ny, nx + 1] + x[ny + 1, nx])
+
+
+@njit(cache=True)
+def lin_solve(
+    b: int, x: np.ndarray, x0: np.ndarray, a: float, c: float, tmp: np.ndarray, n_sweeps: int
+) -> None:
+    """`n_sweeps` Jacobi sweeps of c*x - a*(4 neighbours of x) = x0 from x as given; `tmp`
+    a work array of x's shape; the ghost ring set_bnd(b) after every sweep."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    src = x
+    dst = tmp
+    for _ in range(n_sweeps):
+        for j in range(1, ny + 1):
+            for i in range(1, nx + 1):
+                dst[j, i] = (
+                    x0[j, i] + a * (src[j - 1, i] + src[j + 1, i] + src[j, i - 1] + src[j, i + 1])
+                ) / c
+        set_bnd(b, dst)
+        src, dst = dst, src
+    if n_sweeps % 2 == 1:
+        x[:, :] = tmp
+
+
+@njit(cache=True)
+def diffuse(
+    b: int, x: np.ndarray, x0: np.ndarray, a: float, tmp: np.ndarray, n_sweeps: int
+) -> None:
+    """Backward-Euler diffusion x - a*Laplacian5(x) = x0 (a = D dt / cell^2) by Jacobi
+    sweeps from x = x0."""
+    x[:, :] = x0
+    lin_solve(b, x, x0, a, 1.0 + 4.0 * a, tmp, n_sweeps)
+
+
+@njit(cache=True)
+def splat(x: np.ndarray, fx: float, fy: float, amount: float) -> None:
+    """Add `amount` at the fractional cell position (fx, fy) (cell (j, i)'s centre at
+    (i, j)) over its 4 nearest cells, bilinear weights; what falls off the grid is lost."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    px = fx + 1.0
+    py = fy + 1.0
+    i0 = int(math.floor(px))
+    j0 = int(math.floor(py))
+    s1 = px - i0
+    t1 = py - j0
+    for dj in range(2):
+        wj = t1 if dj == 1 else 1.0 - t1
+        j = j0 + dj
+        for di in range(2):
+            wi = s1 if di == 1 else 1.0 - s1
+            i = i0 + di
+            if 1 <= j <= ny and 1 <= i <= nx:
+                x[j, i] += amount * wj * wi
+
+
+@njit(cache=True)
+def sample_points(x: np.ndarray, fx: np.ndarray, fy: np.ndarray, out: np.ndarray) -> None:
+    """out[k] := x read bilinearly at (fx[k], fy[k]) (cell units); 0 outside
+    [-0.5, n - 0.5] (between the last centre and the edge it reads toward the ghost ring)."""
+    ny = x.shape[0] - 2
+    nx = x.shape[1] - 2
+    for k in range(fx.shape[0]):
+        f, g = fx[k], fy[k]
+        if not (f >= -0.5 and f <= nx - 0.5 and g >= -0.5 and g <= ny - 0.5):
+            out[k] = 0.0
+            continue
+        px = f + 1.0
+        py = g + 1.0
+        i0 = int(px)  # px >= 0.5: int() is floor
+        j0 = int(py)
+        out[k] = bilinear_stencil(x, i0, j0, px - i0, py - j0)
 
 
 @njit(cache=True, inline="always")
