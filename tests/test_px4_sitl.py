@@ -99,6 +99,12 @@ def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
     # an answer from the readings: a source, or "no leak detected" with the most likely cell
     assert r["iterations"] >= 1 and r.get("most_likely_if_leak") is not None
     assert r.get("status") in ("leak_detected", "no_leak_detected")
+    # the estimate: the hidden source's cell inside the final 95% credible region, and that
+    # region smaller than the site (the readings ruled some of it out). Not the MAP's
+    # distance: 6 hovers of 8 s in SIH's zero wind (no plume direction to read) only bound
+    # the source (measured: area95 5418 of 6400 m^2, MAP 24.9 m off, p_leak 0.99); the
+    # 15-iteration missions of DESIGN.md erred 5-23 m.
+    _assert_truth_in_95(r)
     modes = [m for _, m in _modes(r, armed_only=True)]
     # take-off in PX4's own modes (a 1 Hz HEARTBEAT may miss the short AUTO.LOITER between
     # take-off and OFFBOARD), the search in OFFBOARD only, then the land end action
@@ -110,6 +116,20 @@ def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
     sent = [g for g in r["ground"] if g["kind"] == "agent_sent"
             and g["type"] in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")]
     assert len(sent) > 100
+
+
+def _assert_truth_in_95(r: dict) -> None:
+    import numpy as np
+
+    from agent.science.ogs import credible_mask
+
+    z = np.load(Path(r["run_dir"]) / "agent" / "posterior.npz")
+    src = yaml.safe_load(SCENARIO.read_text())["source"]
+    mask = credible_mask(z["posterior"], 0.95)
+    j = int(np.argmin(abs(z["north"] - src["north_m"])))
+    i = int(np.argmin(abs(z["east"] - src["east_m"])))
+    assert mask[j, i], (src, r.get("source"), r.get("credible_area_m2"))
+    assert mask.mean() < 1.0, r.get("credible_area_m2")
 
 
 def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:
