@@ -262,7 +262,10 @@ class Search:
         out = self._calibrate(t_now_s)
         out += self._rederive_history(t_now_s)
         for t_a, t_b, w in self._windows:
-            ap = [x for x in self._autopilot_wind if t_a <= x.t_s < t_b]
+            # an autopilot wind of exactly 0, 0 is an estimator not running (ArduCopter
+            # without drag fusion), not a calm: no estimate (as in the tilt-law fit)
+            ap = [x for x in self._autopilot_wind if t_a <= x.t_s < t_b
+                  and math.hypot(x.east_mps, x.north_mps) > 1e-3]
             ap_en = (float(np.mean([x.east_mps for x in ap])),
                      float(np.mean([x.north_mps for x in ap]))) if ap else None
             # a held window holds the last window's wind under the law in force (the

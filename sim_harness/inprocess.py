@@ -67,7 +67,8 @@ class InProcessVehicle:
                  attitude_rate_hz: float = 5.0, battery_per_s: float = 1.0 / 1800,
                  attitude_noise_deg: float = 0.2, roll_bias_deg: float = 0.15,
                  airframe: Airframe | None = None, in_air: bool = False, seed: int = 0,
-                 step_s: float = 0.1, lockstep_s: float | None = None):
+                 step_s: float = 0.1, lockstep_s: float | None = None,
+                 autopilot_wind: bool = False):
         if lockstep_s is not None and not lockstep_s >= step_s:
             raise ValueError(f"lockstep_s must be >= step_s ({step_s} s), not {lockstep_s}")
         self.env, self.origin = env, origin
@@ -107,6 +108,10 @@ class InProcessVehicle:
         self._att: list = []
         self._last_att: tuple = (None, None)  # the latest (attitude, velocity), kept on drains
         self._autopilot_wind: list[AutopilotWind] = []
+        # the autopilot's own wind estimate: none by default, as PX4 SIH (and ArduCopter
+        # without drag fusion, whose WIND is 0 and which the agent ignores); True: the exact
+        # truth, for tests of how the agent uses or checks such an estimate
+        self.autopilot_wind = autopilot_wind
         self.commands: list[str] = []
 
     @property
@@ -154,7 +159,7 @@ class InProcessVehicle:
             self._next_att += self.att_dt
             self._last_att = self._attitude()
             self._att.append(self._last_att)
-            if self.in_air:
+            if self.in_air and self.autopilot_wind:
                 we, wn = self.env.wind(self.t)
                 self._autopilot_wind.append(AutopilotWind(self.t, we, wn))
         if self.t >= self._next_gas:

@@ -399,7 +399,8 @@ def test_turbulent_truth_end_to_end(tmp_path) -> None:
 
 @pytest.mark.parametrize("mismatch", [False, True])
 def test_wind_far_from_the_autopilots_own_is_flagged(tmp_path, mismatch):
-    """The in-process autopilot reports the true wind. With the default airframe (whose drag
+    """The in-process autopilot, asked to (autopilot_wind=True), reports the true wind.
+    With the default airframe (whose drag
     the agent's default calibration fits within ~0.1 m/s at 4 m/s) nothing is flagged; with
     an airframe of 0.22x the drag (it tilts as if the calibration's k were 3x) our estimate
     falls well short of the autopilot's and each window is. The window spanning the climb
@@ -414,7 +415,7 @@ def test_wind_far_from_the_autopilots_own_is_flagged(tmp_path, mismatch):
                    # the law as configured: self-calibration would correct it from the
                    # autopilot's wind (tests/test_wind_calibration.py)
                    wind={"max_disagreement_mps": 1.0, "self_calibrate": False})
-    veh = make_vehicle(cfg, env=PlumeEnv(wind=(4.0, 0.0)))
+    veh = make_vehicle(cfg, env=PlumeEnv(wind=(4.0, 0.0)), autopilot_wind=True)
     if mismatch:
         veh.airframe = stiff
     _, records, _ = fly(cfg, veh, tmp_path / "run")

@@ -90,8 +90,10 @@ def test_ardupilot_flavour_flies_a_mission(tmp_path):
     records = [json.loads(x) for x in (tmp_path / "run" / "flight.jsonl").read_text()
                .splitlines()]
     winds = [x for x in records if x["type"] == "wind"]
-    # ArduPilot's own WIND estimate is recorded beside ours
-    assert any(w["autopilot"] is not None for w in winds)
+    # the scripted ArduCopter sends WIND 0, 0 as ArduCopter SITL does without drag fusion:
+    # not taken for an estimate (a calm the tilt contradicts), so nothing is flagged
+    assert winds and all(w["autopilot"] is None for w in winds)
+    assert not [x for x in records if x["type"] == "event" and x["kind"] == "wind_disagrees"]
 
 
 def test_runner_stops_every_process_and_frees_its_port(px4_runs):

@@ -147,12 +147,14 @@ async def fly_mission(vehicle: ScriptedVehicle, port: int, flavour: str) -> None
         yaw = statistics.mean(a.yaw_rad for a, _ in samples)
         assert abs(math.degrees(yaw) - 45.0) < 1.0
 
-        # ArduPilot's own wind estimate (WIND), converted to "toward" east/north.
+        # ArduPilot's own wind estimate (WIND), converted to "toward" east/north: the truth
+        # with drag fusion (cfg.wind_estimate), else 0, 0 as ArduCopter SITL; PX4: none.
         winds = link.drain_autopilot_wind()
         if flavour == "ardupilot":
             assert winds, "no WIND from ArduPilot"
-            assert abs(winds[-1].east_mps - WIND_EN[0]) < 0.05
-            assert abs(winds[-1].north_mps - WIND_EN[1]) < 0.05
+            want = WIND_EN if cfg.wind_estimate else (0.0, 0.0)
+            assert abs(winds[-1].east_mps - want[0]) < 0.05
+            assert abs(winds[-1].north_mps - want[1]) < 0.05
         else:
             assert winds == []
 
@@ -196,9 +198,12 @@ async def fly_mission(vehicle: ScriptedVehicle, port: int, flavour: str) -> None
 
 
 @pytest.mark.timeout(45)
-@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
-def test_mission_over_mavsdk(make_vehicle: VehicleFactory, flavour: str) -> None:
-    vehicle, port = make_vehicle(flavour=flavour, start_east_m=-5.0, start_north_m=3.0)
+@pytest.mark.parametrize("flavour,wind_estimate", [("px4", False), ("ardupilot", False),
+                                                   ("ardupilot", True)])
+def test_mission_over_mavsdk(make_vehicle: VehicleFactory, flavour: str,
+                             wind_estimate: bool) -> None:
+    vehicle, port = make_vehicle(flavour=flavour, start_east_m=-5.0, start_north_m=3.0,
+                                 wind_estimate=wind_estimate)
     asyncio.run(fly_mission(vehicle, port, flavour))
 
 

@@ -407,3 +407,31 @@ def test_a_trial_step_that_overflows_is_rejected_not_raised() -> None:
     x, _, _ = _lm(fun, np.array([0.0]))
     assert np.isfinite(x).all() and 600.0 < x[0] < 709.0
     assert float(fun(x) @ fun(x)) < float(fun(np.zeros(1)) @ fun(np.zeros(1)))
+
+
+def test_an_autopilot_wind_of_exactly_zero_is_no_estimate() -> None:
+    """ArduCopter without drag fusion sends WIND 0, 0 (an estimator not running): the
+    search neither records it as the autopilot's wind nor flags our 2.5 m/s against it;
+    a real estimate in the same windows is recorded."""
+    from agent.search import Search
+    from agent.vehicle.link import Attitude, AutopilotWind, Velocity
+    from tests.conftest import make_cfg
+
+    wind = (2.5, 0.0)
+    fl = fly([(35.0, 5.0), (35.0, 35.0)], wind=wind, airframe=TRUE, start=(5.0, 5.0),
+             att_noise_deg=0.1, seed=3)
+    out = {}
+    for ap in ((0.0, 0.0), wind):
+        search = Search(make_cfg(wind={"k": TRUE.K, "p": TRUE.P, "roll_bias_deg": 0.0}))
+        search.add_attitude([(Attitude(float(t), float(r), float(p), float(y)),
+                              Velocity(float(t), north_mps=float(vn), east_mps=float(ve),
+                                       down_mps=0.0))
+                             for t, r, p, y, ve, vn in zip(fl.t, fl.roll, fl.pitch, fl.yaw,
+                                                           fl.v_east, fl.v_north, strict=True)])
+        search.add_autopilot_wind([AutopilotWind(float(t), *ap) for t in fl.t[::10]])
+        out[ap] = [r for r in search.close_wind(float(fl.t[-1]) + 1.0)
+                   if r.type in ("wind", "event")]
+    zero, real = out[(0.0, 0.0)], out[wind]
+    assert zero and all(r.fields.get("autopilot") is None for r in zero if r.type == "wind")
+    assert not [r for r in zero if r.type == "event"]
+    assert any(r.fields.get("autopilot") is not None for r in real if r.type == "wind")

@@ -65,6 +65,10 @@ class VehicleConfig:
     auto_disarm_s: float = 2.0  # disarm this long after touchdown
     physics_dt_s: float = 0.02
     airframe: Airframe = field(default_factory=Airframe)
+    # ArduPilot's WIND message: the true wind only with `wind_estimate` (ArduCopter's EKF
+    # drag fusion configured, EK3_DRAG_BCOEF_*); else 0, 0 as ArduCopter SITL sends by
+    # default. PX4 sends no WIND either way (SIH has no wind estimate).
+    wind_estimate: bool = False
     # Attitude estimate: a fixed roll offset (trim / IMU misalignment) and seeded noise.
     roll_bias_deg: float = 0.15
     attitude_noise_deg: float = 0.05

@@ -214,8 +214,8 @@ class MessageBuilder:
             throttle = int(min(100, 50 * math.cos(q.tilt_rad()) ** -1.5)) if fc.armed else 0
             return tx.vfr_hud_encode(gs, gs, int(math.degrees(q.yaw) % 360), throttle,
                                      c.home_alt_amsl_m + q.u, q.vu)
-        if mid == MSG.MAVLINK_MSG_ID_WIND:
-            we, wn = fc.wind
+        if mid == MSG.MAVLINK_MSG_ID_WIND:  # no drag fusion: ArduCopter's estimate is 0
+            we, wn = fc.wind if c.wind_estimate else (0.0, 0.0)
             direction = math.degrees(math.atan2(-we, -wn)) % 360.0  # where it comes FROM
             return tx.wind_encode(direction, math.hypot(we, wn), 0.0)
         if mid == MSG.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
