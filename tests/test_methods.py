@@ -241,9 +241,14 @@ def test_ogs_adapter_is_agent_localize(flight):
         np.testing.assert_array_equal(post, want.posterior)
         np.testing.assert_array_equal(e, want.grid.east)
         assert m.source() == (want.map_east_m, want.map_north_m)
-    # a sanity bound on the estimate itself (measured 5.5 m with the robust likelihood,
-    # whose regions are honest rather than sharp; the adapter claim is the equalities above)
-    assert np.hypot(*(np.array(m.source()) - SOURCE)) < 7.0
+    # the estimate itself, a fixed target: only the hovers at (15, 15) and (5, 15) see the
+    # plume (wind toward west), so the flight places the source between (15, 15) and the
+    # clean (25, 15) upwind, within half the 10 m row spacing crosswind: east 15-25, north
+    # 10-20, and within the project's 5 m success radius (measured 3.5 m; it was 5.5 with
+    # the robust likelihood alone, and the bound was loosened to 7 then)
+    e, n = m.source()
+    assert 15.0 <= e <= 25.0 and 10.0 <= n <= 20.0, (e, n)
+    assert np.hypot(e - SOURCE[0], n - SOURCE[1]) < 5.0
 
 
 def test_bo_objective_is_ogs_likelihood_at_the_candidates(flight):
