@@ -102,6 +102,22 @@ def _summary(result: dict, cfg: Config, report=None) -> str:
     return "\n".join(lines)
 
 
+RESULT_FILES = ("result.json", "posterior.npz", "map.png")
+
+
+def _refuse_run_results(out: Path, force: bool) -> None:
+    """A flight's run directory (it holds flight.jsonl) keeps its own results: its
+    result.json has what only the flight knew (iterations, end reason, waypoints, the wind
+    calibration). UsageError unless `force`."""
+    there = [f for f in RESULT_FILES if (out / f).exists()]
+    if force or not there or not (out / "flight.jsonl").exists():
+        return
+    raise UsageError(f"--out {out}: a flight's run directory, whose {', '.join(there)} "
+                     f"would be overwritten (the flight's iterations, end reason, waypoints "
+                     f"and wind calibration lost); give another --out (e.g. {out / 'localize'})"
+                     f" or add --force to overwrite them")
+
+
 def cmd_localize(args) -> int:
     from agent.io.flightlog import measurements_from_log, read_flightlog
     from agent.io.geo import Origin
@@ -117,6 +133,7 @@ def cmd_localize(args) -> int:
     cfg = load_config(args.config) if args.config else None
     check_in_file(path, "--measurements", "a measurement CSV or a flight.jsonl")
     check_out_dir(args.out)  # before the computation, not after it
+    _refuse_run_results(Path(args.out), args.force)
     report, wind = None, None
     if is_log:
         records, torn = read_flightlog(path)
@@ -521,7 +538,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="measurement CSV (t_s,east_m,north_m,gas,wind_east_mps,wind_north_mps "
                    "or lat,lon / roll_rad,pitch_rad,yaw_rad) or an agent flight.jsonl")
     p.add_argument("--out", required=True, metavar="DIR",
-                   help="output directory (created; checked before computing)")
+                   help="output directory (created; checked before computing); a flight's "
+                   "run directory (with flight.jsonl) is refused if it holds results")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite the results of a flight's run directory given as --out")
     p.set_defaults(fn=cmd_localize)
     p = sub.add_parser("fly", help="fly a search mission over MAVLink",
                        description="Fly a search mission: hover, read, estimate, plan, until "
@@ -554,7 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("export", help="a run's readings and estimate for spreadsheets, GIS "
                        "and Google Earth",
                        description="Write readings.csv (+ site.yaml; `agent localize` reads "
-                       "them back), estimate.geojson (WGS84: source, 50%%/95%% credible "
+                       "them back), estimate.geojson (WGS84: source, 50%/95% credible "
                        "regions, flight path) and estimate.kml from a run directory.")
     p.add_argument("run_dir", metavar="RUN_DIR", help="the run directory of `agent fly`")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")

@@ -22,7 +22,6 @@ observed coverage per truth, the binomial band of a calibrated method shaded).
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import hashlib
@@ -227,16 +226,25 @@ def _seeds(text: str) -> list[int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sim-harness calibration",
-                                 description=__doc__.split("\n")[0])
+    from agent.io.args import ArgParser
+
+    ap = ArgParser(prog="sim-harness calibration", description=(
+        "How often the 50/80/95% credible regions hold the true source, on truth plumes the "
+        "model does not share: experiment 1's recorded flights (a 16-waypoint lawnmower, one "
+        "hidden source per seed) localized offline; writes trials.csv, summary.md, "
+        "summary.json and reliability.png."))
     ap.add_argument("--truth", default=",".join(PLUME_KINDS),
                     help=f"comma-separated plume kinds ({', '.join(PLUME_KINDS)})")
-    ap.add_argument("--seeds", default="0-9", help="e.g. 0-9 or 0,3,5")
-    ap.add_argument("--out", default=f"runs/calibration-{time.strftime('%Y%m%d-%H%M%S')}")
+    ap.add_argument("--seeds", default="0-9", help="flight seeds (hidden source, wind, "
+                    "noise): e.g. 0-9 or 0,3,5")
+    ap.add_argument("--out", default=f"runs/calibration-{time.strftime('%Y%m%d-%H%M%S')}",
+                    help="output directory (default: runs/calibration-<time>)")
     ap.add_argument("--cache", default="runs/flight-cache",
-                    help="directory of cached flights ('' = no cache)")
-    ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--cell", type=float, default=SPEC.cell_m, help="model cell, m")
+                    help="directory of cached flights, reused across runs ('' = no cache)")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="processes localizing in parallel (at most the cores)")
+    ap.add_argument("--cell", type=float, default=SPEC.cell_m,
+                    help="the model's simulation cell, m (2 is ~4x faster than 1)")
     args = ap.parse_args(argv)
     truths = [t for t in args.truth.split(",") if t]
     bad = [t for t in truths if t not in PLUME_KINDS]

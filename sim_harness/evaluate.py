@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.io.args import ArgParser, choice_list
+from agent.io.args import ArgParser, choice_list, doc_summary
 from agent.io.config import load_config
 from agent.io.geo import Origin
 from agent.mission import Mission
@@ -183,7 +183,7 @@ def _progress(total: int):
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = ArgParser(prog="sim-harness evaluate", description=__doc__.split("\n")[0])
+    ap = ArgParser(prog="sim-harness evaluate", description=doc_summary(__doc__))
     ap.add_argument("--seeds", default="0-9",
                     help="trial seeds (leak position, wind, noise): e.g. 0-49 or 1,4,7")
     ap.add_argument("--rules", default="info,map", type=choice_list(("info", "map"), "rules"),
@@ -196,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="the agent's site config")
     ap.add_argument("--out", default=f"runs/eval-{time.strftime('%Y%m%d-%H%M%S')}",
                     help="output directory: summary.json, summary.md, trials.csv, one run "
-                    "directory per trial")
+                    "directory per trial (default: runs/eval-<time>)")
     ap.add_argument("--workers", type=int, default=2, help="processes (1 = in this process)")
     ap.add_argument("--clock", default="lockstep", choices=("lockstep", "wall"),
                     help="vehicle clock: lockstep (0.1 s per agent call: reproducible, "

@@ -53,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.io.args import ArgParser, choice_list, progress
+from agent.io.args import ArgParser, choice_list, doc_summary, progress
 from agent.io.measurements import Measurements
 
 from .executors import process_pool
@@ -321,7 +321,7 @@ def load_best_settings(path: str | Path) -> dict[str, Settings]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = ArgParser(prog="sim-harness tune", description=__doc__.split("\n")[0])
+    ap = ArgParser(prog="sim-harness tune", description=doc_summary(__doc__))
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--quick", action="store_true",
                       help="4 training flights, small grids, 2 m cells (default)")

@@ -55,3 +55,46 @@ def test_progress_yields_everything_and_is_silent_off_a_terminal(monkeypatch) ->
     monkeypatch.setattr(sys, "stderr", tty)
     assert list(progress_iter(range(5), total=5, desc="trials")) == list(range(5))
     assert "trials:" in tty.getvalue() and "/5" in tty.getvalue()  # the bar was drawn
+
+
+def _help(main, argv, capsys) -> str:
+    import pytest
+
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--help"])
+    assert e.value.code == 0
+    return capsys.readouterr().out
+
+
+def _description(text: str) -> str:
+    """The paragraph between usage and the first option heading, on one line."""
+    paras = text.split("\n\n")
+    return " ".join(paras[1].split())
+
+
+def test_help_texts_read_whole(capsys) -> None:
+    """Every command's --help: a description in whole sentences (no doubled %%, no issue
+    numbers), every option described, and where the option has a default, shown."""
+    import re
+
+    from agent.cli import main as agent_main
+    from sim_harness.cli import _COMMANDS
+    from sim_harness.cli import main as harness_main
+
+    texts = {f"agent {c}": _help(agent_main, [c], capsys)
+             for c in ("localize", "fly", "plan", "export", "calibrate-wind", "config")}
+    texts |= {f"sim-harness {c}": _help(harness_main, [c], capsys)
+              for c in _COMMANDS if c not in ("vehicle", "sitl", "bench", "experiments",
+                                              "online")}
+    for name, text in texts.items():
+        d = _description(text)
+        assert "%%" not in text, name
+        assert d.endswith((".", ")", ":")), (name, d)  # not cut mid-sentence
+        assert not re.search(r"\bissue \d+", text), name
+    assert "50%/95%" in texts["agent export"]
+    cal = texts["sim-harness calibration"]
+    for opt in ("--out", "--workers", "--cell", "--cache", "--seeds"):
+        line = cal.split(opt, 2)[-1].split("\n  -")[0]  # the option's own help block
+        assert len(line.split()) > 3, (opt, line)
+    ev = texts["sim-harness evaluate"]
+    assert "(default: 0-9)" in ev and "(default: 2)" in ev and "(default: lockstep)" in ev

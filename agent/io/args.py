@@ -28,8 +28,33 @@ def version() -> str:
         return "unknown"
 
 
+def doc_summary(doc: str | None) -> str:
+    """A module docstring's first paragraph as one line (a --help description): whole
+    sentences, not its first physical line."""
+    para = (doc or "").strip().split("\n\n", 1)[0]
+    return " ".join(para.split())
+
+
+class DefaultsFormatter(argparse.HelpFormatter):
+    """Each option's help followed by "(default: X)", unless the help already says its
+    default or there is none to show (None, False, a flag)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        h = action.help or ""
+        d = action.default
+        if (not action.option_strings or d is None or d is False or d is argparse.SUPPRESS
+                or "default" in h or isinstance(action, argparse._HelpAction)):
+            return h
+        return f"{h} (default: %(default)s)" if h else "(default: %(default)s)"
+
+
 class ArgParser(argparse.ArgumentParser):
-    """argparse with a one-line error ('PROG: error: ...; see PROG --help'), exit 2."""
+    """argparse with a one-line error ('PROG: error: ...; see PROG --help'), exit 2, and
+    every option's default shown in --help (`DefaultsFormatter`)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", DefaultsFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message}; see `{self.prog} --help`\n")

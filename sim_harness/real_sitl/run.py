@@ -582,8 +582,9 @@ def leg_speeds(control: list[dict], positions: list[tuple], origin: Origin,
 
 # ---- command line ----------------------------------------------------------------------
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="sim-harness ardupilot-sitl",
-                                 description=__doc__.splitlines()[0])
+    from agent.io.args import ArgParser, doc_summary
+
+    ap = ArgParser(prog="sim-harness ardupilot-sitl", description=doc_summary(__doc__))
     ap.add_argument("--config", default=str(DEFAULT_CONFIG), help="site config for the agent")
     ap.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="the hidden truth")
     ap.add_argument("--seed", type=int, help="override the scenario's seed")
