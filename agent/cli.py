@@ -263,8 +263,10 @@ def cmd_fly(args) -> int:
     link = MavsdkLink(url, cfg.sensor.name)
     display = TerminalDisplay(enabled=not args.quiet)
     mission = Mission(cfg, link, run_dir, display=display, resume=bool(args.resume))
-    if not args.quiet:  # Mission.run warms the JIT first: seconds, once per install
-        print("loading the numerical kernels (the first run after install compiles them)",
+    from agent.localize import kernels_cached
+
+    if not args.quiet and not kernels_cached():  # Mission.run warms the JIT first
+        print("compiling the numerical kernels (once after an install: about a minute)",
               file=sys.stderr)
     on_signal = StopOnSignal(mission.request_stop, cfg.flight.signal_action,
                              run_dir / "flight.jsonl")

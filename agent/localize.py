@@ -93,6 +93,32 @@ def localize(meas: Measurements, cfg: Config, backend: str = "numba",
     return estimate(cfg, meas, wind, backend, progress=progress, refine=True)[1], wind
 
 
+def _warm_stamp() -> tuple[Path, str]:
+    """Where `warm_up` records that it compiled the kernels (numba's cache directory for
+    agent/science), and what it records: the kernel sources' sizes and mtimes, numba's and
+    Python's versions (any change means a recompile)."""
+    import sys
+
+    import numba
+
+    here = Path(__file__).resolve().parent / "science"
+    cache = Path(numba.config.CACHE_DIR) if numba.config.CACHE_DIR else here / "__pycache__"
+    srcs = sorted(here.glob("*_kernels.py"))
+    sig = ";".join(f"{p.name}:{p.stat().st_size}:{p.stat().st_mtime_ns}" for p in srcs)
+    return cache / "gasleak_warm_up.stamp", f"{numba.__version__};{sys.version_info[:2]};{sig}"
+
+
+def kernels_cached() -> bool:
+    """Whether `warm_up` already ran on these kernel sources (so numba's on-disk cache holds
+    them and warming up only loads them; else it compiles: the first run after an install
+    or an edit of a kernel)."""
+    try:
+        path, sig = _warm_stamp()
+        return path.read_text() == sig
+    except OSError:
+        return False
+
+
 def warm_up() -> float:
     """Load (or compile, on a fresh install) every numba kernel of the agent's path by a
     tiny localization and an 'info' plan with the same argument types as a flight's; call
@@ -121,6 +147,12 @@ def warm_up() -> float:
     big = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, exact_max_cells=1))
     ogs = OneShotGridSearch(big, 1.0)
     ogs.add_readings(t, e, e, 420.0 + t, wind)
+    try:  # compiled and cached now: the next run need not say it compiles
+        path, sig = _warm_stamp()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(sig)
+    except OSError:
+        pass
     return time.perf_counter() - t0
 
 

@@ -230,7 +230,8 @@ class Mission:
     async def _fly_to(self, target: tuple[float, float]) -> None:
         cockpit = self.cockpit
         cur = cockpit.here()
-        (e, n), clipped = safety.constrain_target(self.fence, cur, target)
+        (e, n), clipped = safety.constrain_target(self.fence, cur, target,
+                                                  same_m=self.cfg.flight.arrive_tol_m)
         if clipped:
             self.log.append("event", cockpit.now(), kind="clipped", asked=list(target), sent=[e, n])
         self._phase("fly")

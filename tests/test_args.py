@@ -98,3 +98,21 @@ def test_help_texts_read_whole(capsys) -> None:
         assert len(line.split()) > 3, (opt, line)
     ev = texts["sim-harness evaluate"]
     assert "(default: 0-9)" in ev and "(default: 2)" in ev and "(default: lockstep)" in ev
+
+
+def test_compile_notice_only_until_the_kernels_are_warmed(tmp_path, monkeypatch) -> None:
+    """`agent fly` says it compiles the kernels only when it will (`make sitl` said "the
+    first run after install compiles them" on every run): after a warm-up on the same
+    kernel sources and versions the stamp matches; a stale stamp does not."""
+    import numba
+
+    from agent import localize
+
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
+    assert not localize.kernels_cached()
+    localize.warm_up()
+    assert localize.kernels_cached()
+    path, sig = localize._warm_stamp()
+    assert path.parent == tmp_path
+    path.write_text(sig.replace(numba.__version__, "0.0"))  # another numba: recompiles
+    assert not localize.kernels_cached()

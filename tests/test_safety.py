@@ -65,6 +65,21 @@ def test_constrained_target_is_inside_and_within_a_leg(target, poly) -> None:
         assert safety.goto_violations(f, cur, t, c.flight.altitude_m) == []
 
 
+def test_a_leg_cut_by_centimetres_is_no_clip_to_report() -> None:
+    """`make sitl` printed "target clipped: asked (60.0, 60.0) m, flying to (60.0, 60.0)":
+    a 40 m leg planned from a waypoint, flown from 5 cm off it. Within flight.arrive_tol_m
+    the shortened target is still sent (the leg limit holds) but is not a clip; a real one
+    still is."""
+    c = cfg(flight={"max_leg_m": 40.0})
+    f = safety.fence_from_config(c)
+    cur = (40.0, -0.05)
+    t, changed = safety.constrain_target(f, cur, (40.0, 40.0), same_m=c.flight.arrive_tol_m)
+    assert not changed and math.hypot(t[0] - cur[0], t[1] - cur[1]) == pytest.approx(40.0)
+    assert safety.goto_violations(f, cur, t, c.flight.altitude_m) == []
+    assert safety.constrain_target(f, cur, (40.0, 40.0))[1]  # by default: any change
+    assert safety.constrain_target(f, cur, (40.0, 43.0), same_m=c.flight.arrive_tol_m)[1]
+
+
 def test_unsafe_gotos_are_refused_with_the_reason() -> None:
     f = safety.fence_from_config(cfg(flight={"max_leg_m": 12.0}))
     with pytest.raises(safety.UnsafeCommand, match="outside the fence"):

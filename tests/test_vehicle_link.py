@@ -201,10 +201,18 @@ async def fly_mission(vehicle: ScriptedVehicle, port: int, flavour: str) -> None
 @pytest.mark.parametrize("flavour,wind_estimate", [("px4", False), ("ardupilot", False),
                                                    ("ardupilot", True)])
 def test_mission_over_mavsdk(make_vehicle: VehicleFactory, flavour: str,
-                             wind_estimate: bool) -> None:
+                             wind_estimate: bool, caplog) -> None:
     vehicle, port = make_vehicle(flavour=flavour, start_east_m=-5.0, start_north_m=3.0,
                                  wind_estimate=wind_estimate)
-    asyncio.run(fly_mission(vehicle, port, flavour))
+    with caplog.at_level("INFO", logger="agent.vehicle.mavsdk_link"):
+        asyncio.run(fly_mission(vehicle, port, flavour))
+    # every stream the agent needs was accepted; PX4's missing WIND_COV is a note, not a
+    # warning (`make sitl` warned "message interval requests not accepted for ids [231]")
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"
+              and "not accepted" in r.getMessage()]
+    assert warned == []
+    if flavour == "px4":
+        assert any("no wind estimate" in r.getMessage() for r in caplog.records)
 
 
 @pytest.mark.timeout(15)

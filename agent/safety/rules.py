@@ -138,17 +138,21 @@ def nearest_inside(fence: Fence, p: Point, inset_m: float = 0.0) -> Point:
     return best
 
 
-def constrain_target(fence: Fence, cur: Point, target: Point) -> tuple[Point, bool]:
+def constrain_target(fence: Fence, cur: Point, target: Point, same_m: float = 1e-6
+                     ) -> tuple[Point, bool]:
     """The point to send for `target` from `cur`: inside the fence (the nearest fence point)
     and at most one leg from `cur` (shortened along the line). From inside the fence the
-    result and the whole leg are inside (convexity). Returns (point, changed)."""
+    result and the whole leg are inside (convexity). Returns (point, changed): changed when
+    the point moved by over `same_m` (a mission passes flight.arrive_tol_m: a 40 m leg
+    planned from a waypoint, flown from where the vehicle hovers a few cm off it, is cut by
+    those cm and still reaches the same waypoint; that is no clip to report)."""
     t = nearest_inside(fence, target)
     d = math.hypot(t[0] - cur[0], t[1] - cur[1])
     if d > fence.max_leg_m:
         f = fence.max_leg_m / d
         t = (cur[0] + f * (t[0] - cur[0]), cur[1] + f * (t[1] - cur[1]))
         t = nearest_inside(fence, t)  # only moves it when cur was outside
-    changed = math.hypot(t[0] - target[0], t[1] - target[1]) > 1e-6
+    changed = math.hypot(t[0] - target[0], t[1] - target[1]) > same_m
     return (float(t[0]), float(t[1])), changed
 
 

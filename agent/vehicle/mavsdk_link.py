@@ -298,10 +298,17 @@ class MavsdkLink:
         done, pending = await asyncio.wait(list(calls.values()), timeout=timeout_s)
         failed = [mid for mid, f in calls.items()
                   if f in pending or f.exception() is not None or f.result() != 0]
-        if failed:
-            log.warning("message interval requests not accepted for ids %s", failed)
-            if self.autopilot == "ARDUPILOT":
-                self._request_data_streams()
+        # the autopilot's own wind is optional (PX4 SIH has no WIND_COV; the scripted
+        # vehicle refuses it likewise): without it the agent uses the tilt alone
+        optional = {MSG_WIND, MSG_WIND_COV}
+        if set(failed) & optional:
+            log.info("the autopilot streams no wind estimate (ids %s): wind from the tilt only",
+                     sorted(set(failed) & optional))
+        needed = [mid for mid in failed if mid not in optional]
+        if needed:
+            log.warning("message interval requests not accepted for ids %s", needed)
+        if failed and self.autopilot == "ARDUPILOT":  # its data streams carry WIND too
+            self._request_data_streams()
         # HOME_POSITION: ask once, do not wait for it (ArduPilot sends it only on request).
         self._track(loop.run_in_executor(self._pool, self._request_message, MSG_HOME_POSITION))
 
