@@ -477,7 +477,9 @@ def test_readings_in_the_fence_margin_are_accepted_beyond_it_refused(tmp_path,
     with pytest.raises(InputError, match="outside the site"):
         read_measurements_csv(p, o, (0, 40), (0, 40))
     p.write_text(HEADER + "\n0,52.0,0,420,1,0\n")
-    with pytest.raises(InputError, match=r"outside the site.*10 m fence margin"):
+    # the message names the bounds it really accepts (it said [0, 40] and took -6)
+    with pytest.raises(InputError, match=r"outside the site: east must lie in \[-11, 51\] m "
+                       r"\(the site's \[0, 40\] m \+ 10 m fence margin \+ 1 m\)"):
         read_measurements_csv(p, o, (0, 40), (0, 40), margin_m=10.0)
 
 

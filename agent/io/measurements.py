@@ -387,13 +387,15 @@ def read_measurements_csv(
             east, north = a, b
             e_col, n_col = "east_m", "north_m"
         if not (e_lo - tol <= east <= e_hi + tol):
-            raise InputError(p, f"position east={east:.2f} m is outside the site; site east "
-                             f"bounds are [{e_lo:g}, {e_hi:g}] m ({bound}); check the "
+            raise InputError(p, f"position east={east:.2f} m is outside the site: east "
+                             f"must lie in [{e_lo - tol:g}, {e_hi + tol:g}] m (the site's "
+                             f"[{e_lo:g}, {e_hi:g}] m + {bound}); check the "
                              "position columns and the site origin/extent", line=line_no,
                              column=e_col)
         if not (n_lo - tol <= north <= n_hi + tol):
-            raise InputError(p, f"position north={north:.2f} m is outside the site; site north "
-                             f"bounds are [{n_lo:g}, {n_hi:g}] m ({bound}); check the "
+            raise InputError(p, f"position north={north:.2f} m is outside the site: north "
+                             f"must lie in [{n_lo - tol:g}, {n_hi + tol:g}] m (the site's "
+                             f"[{n_lo:g}, {n_hi:g}] m + {bound}); check the "
                              "position columns and the site origin/extent", line=line_no,
                              column=n_col)
 
