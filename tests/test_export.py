@@ -222,3 +222,23 @@ def test_plan_qgc_writes_a_qgroundcontrol_plan(tmp_path, capsys) -> None:
     assert "wrote" in capsys.readouterr().out
     cfg = config_from_dict(CONFIG)
     assert qgc_plan(cfg)["mission"]["firmwareType"] == 12  # PX4 by default
+
+
+def test_localize_into_a_flights_run_directory_needs_force(run_dir, tmp_path, capsys) -> None:
+    """`agent localize --measurements RUN/flight.jsonl --out RUN` would overwrite the
+    flight's result.json (iterations, end reason, waypoints, wind calibration) and map.png:
+    refused with exit 2 and the files untouched, unless --force."""
+    import shutil
+
+    d = tmp_path / "run"
+    shutil.copytree(run_dir, d)
+    before = (d / "result.json").read_bytes()
+    argv = ["localize", "--measurements", str(d / "flight.jsonl"), "--out", str(d)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "run directory" in err and "result.json" in err and "--force" in err
+    assert (d / "result.json").read_bytes() == before
+    assert main([*argv, "--force"]) == 0
+    other = tmp_path / "elsewhere"
+    assert main(["localize", "--measurements", str(d / "flight.jsonl"), "--out",
+                 str(other)]) == 0  # a fresh directory needs nothing
