@@ -14,7 +14,6 @@ from agent.io.measurements import Measurements
 from agent.science.cost import Cost, TimeCost, check_cost, check_time
 from agent.science.ogs import OneShotGridSearch, Posterior, window_ids
 from agent.science.wind import WindCalibration, WindSeries, hover_wind
-from agent.science.wind_calibration import summary_line
 
 
 def hover_groups(meas: Measurements, max_move_m: float = 3.0, max_gap_s: float = 5.0
@@ -262,6 +261,23 @@ def write_outputs(out_dir: str | Path, post: Posterior, wind: WindSeries, cfg: C
              credible95_mask=post.credible_mask(0.95) if post.detected else None,
              exclusion=post.exclusion,
              exclusion_label=f"{post.min_release_rate:.3g} {cfg.sensor.units}*m^2/s",
-             title=f"{title} [{post.status.replace('_', ' ')}, p_leak {post.p_leak:.2f}]"
-             + (f"\n{line}" if (line := summary_line(extra.get("wind_calibration"))) else ""))
+             detected=bool(post.detected), title=map_title(title, post.status, post.p_leak,
+                                                           extra.get("wind_calibration")))
     return result
+
+
+def map_title(what: str, status: str, p_leak: float, calibration: dict | None) -> str:
+    """The map's title in plain words: what ran, the answer and how sure, and how the
+    wind was read (`result.json`'s wind_calibration, None: not fitted in flight)."""
+    answer = {"leak_detected": "a leak was found",
+              "no_leak_detected": "no leak found"}.get(status, status.replace("_", " "))
+    head = f"{what}: {answer} (probability of a leak {p_leak:.0%})"
+    if not calibration:
+        return head
+    if calibration.get("applied"):
+        how = "with a tilt-to-speed law fitted in flight"
+    else:
+        how = "with the configured tilt-to-speed law (the in-flight fit was not sure enough)"
+    if calibration.get("mismatch"):
+        how += "; the flight says the configured law is off"
+    return f"{head}\nwind read from the vehicle's tilt {how}"

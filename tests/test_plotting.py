@@ -70,7 +70,8 @@ def test_all_options(tmp_path: Path) -> None:
                if len(ln.get_xydata()) == 1}
     assert markers["X"] == (118.0, 11.0) and markers["*"] == (120.0, 10.0)
     texts = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert "MAP (118.0, 11.0) m" in texts and "true source (120.0, 10.0) m" in texts
+    assert "most likely source (118.0, 11.0) m" in texts
+    assert "true source (120.0, 10.0) m" in texts
 
 
 def test_only_posterior(tmp_path: Path) -> None:
@@ -191,7 +192,7 @@ def test_legend_lists_only_what_is_drawn(tmp_path: Path) -> None:
 
     base = ["site", "95% credible", "flown path", "waypoints (numbered)", "readings"]
     got = labels(_flight_map(tmp_path, WPS))
-    assert got[:5] == base and got[5].startswith("MAP") and len(got) == 6
+    assert got[:5] == base and got[5].startswith("most likely source") and len(got) == 6
     assert not any("wind" in t for t in got)  # no arrows on the map: none in the legend
     fig = _flight_map(tmp_path, WPS, per_reading_wind=True)
     assert any(t.startswith("wind at the reading") for t in labels(fig))
@@ -227,3 +228,74 @@ def test_plan_png_has_title_home_start_and_a_legend_off_the_fence(tmp_path: Path
     r = fig.canvas.get_renderer()
     assert ax.get_legend().get_window_extent(r).y1 < ax.get_window_extent(r).y0
     assert [a.get_text() for a in ax.texts] == ["1", "2", "3"]
+
+
+# --- what a person reading the map needs (issue 24) -------------------------------------
+
+
+def test_everything_drawn_is_inside_the_axes(tmp_path: Path) -> None:
+    """Waypoints and readings in the fence margin (outside the 0-80 m site) are drawn and
+    inside the axes."""
+    wps = np.array([[-8.0, 20.0], [60.0, 88.0], [40.0, 40.0]])
+    fig = _flight_map(tmp_path, wps)
+    ax = fig.axes[0]
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    (readings,) = [c for c in ax.collections if c.get_label() == "_readings"]
+    for e, n in np.vstack([wps, readings.get_offsets()]):
+        assert x0 < e < x1 and y0 < n < y1, (e, n)
+
+
+def test_revisited_waypoints_share_one_label_and_readings_show_in_squares(tmp_path) -> None:
+    from agent.io.plotting import waypoint_labels
+
+    wps = np.array([[20.0, 20.0], [60.0, 20.0], [20.3, 19.8], [40.0, 40.0], [60.0, 20.0]])
+    assert waypoint_labels(wps) == [((20.0, 20.0), "1, 3"), ((60.0, 20.0), "2, 5"),
+                                    ((40.0, 40.0), "4")]
+    fig = _flight_map(tmp_path, wps)
+    ax = fig.axes[0]
+    labels = sorted(t.get_text() for t in ax.texts)
+    assert labels == ["1, 3", "2, 5", "4"]
+    (squares,) = [ln for ln in ax.lines if ln.get_label() == "_waypoints"]
+    assert squares.get_markerfacecolor() == "none"  # hollow: the reading dot shows
+
+
+def test_a_small_95_region_is_outlined_above_the_estimate(tmp_path: Path) -> None:
+    ee, ne, post = _site_grid()
+    mask = np.zeros(post.shape, dtype=bool)
+    mask[14:16, 19:21] = True  # 4 cells of 2 m: smaller than the marker
+    fig = plot_map(tmp_path / "m.png", east_edges=ee, north_edges=ne, posterior=post,
+                   site_east=(0, 80), site_north=(0, 80), map_en=(40.0, 30.0),
+                   credible95_mask=mask)
+    ax = fig.axes[0]
+    (outline,) = [c for c in ax.collections if type(c).__name__ == "LineCollection"]
+    (cross,) = [ln for ln in ax.lines if ln.get_label() == "_map"]
+    assert outline.get_zorder() > cross.get_zorder()
+
+
+def test_no_leak_map_has_no_estimate_cross_and_hatched_exclusion(tmp_path: Path) -> None:
+    ee, ne, post = _site_grid()
+    ex = np.clip(np.linspace(0, 1.2, post.shape[1])[None, :].repeat(post.shape[0], 0), 0, 1)
+    fig = plot_map(tmp_path / "m.png", east_edges=ee, north_edges=ne, posterior=post,
+                   site_east=(0, 80), site_north=(0, 80), map_en=(40.0, 30.0),
+                   exclusion=ex, exclusion_label="55 ppm*m^2/s", detected=False)
+    ax = fig.axes[0]
+    (cell,) = [ln for ln in ax.lines if ln.get_label() == "_map"]
+    assert cell.get_marker() == "o" and cell.get_markerfacecolor() == "none"
+    assert not [ln for ln in ax.lines if ln.get_marker() == "X"]
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any(t.startswith("most likely cell if there is a leak") for t in texts)
+    assert any(t.startswith("ruled out") for t in texts)
+    fills = [c for c in ax.collections if any(getattr(c, "hatches", None) or [])]
+    assert fills and all(np.allclose(c.get_facecolor()[..., 3], 0) for c in fills)
+
+
+def test_map_title_says_it_in_plain_words() -> None:
+    from agent.localize import map_title
+
+    t = map_title("gas-leak search", "leak_detected", 0.998,
+                  {"k": 8.39, "k_std": 4.1, "p": 0.73, "p_fixed": True, "applied": False})
+    assert t.startswith("gas-leak search: a leak was found (probability of a leak 100%)")
+    assert "configured tilt-to-speed law" in t
+    assert not any(w in t for w in ("p_leak", "+-", "k 8.39", "held"))
+    assert map_title("x", "no_leak_detected", 0.2, None) == \
+        "x: no leak found (probability of a leak 20%)"

@@ -37,6 +37,7 @@ def plot_map(
     exclusion: np.ndarray | None = None,
     exclusion_label: str = "",
     title: str = "",
+    detected: bool = True,
 ):
     """Render the source-location map to a PNG at ``path``; returns the matplotlib Figure.
 
@@ -50,8 +51,10 @@ def plot_map(
     ``credible95_mask``: (n_north, n_east) bool, outlined. ``exclusion``: (n_north, n_east)
     probability that a source of the stated size (``exclusion_label``) there would have been
     seen; contoured at 0.5 and 0.9 (drawn when no leak was detected, in place of the
-    posterior). Any optional input may be None.
-    The wind inset is the axes child with label "wind inset".
+    posterior). ``detected`` False ("no leak detected"): ``map_en`` is only the most likely
+    cell if there is a leak, drawn as a small hollow marker, not the estimate's cross.
+    Any optional input may be None. The axes hold everything drawn (waypoints and readings
+    in the fence margin too). The wind inset is the axes child with label "wind inset".
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.collections import LineCollection
@@ -75,8 +78,22 @@ def plot_map(
     n_cbar = 0
     pad_e = 0.03 * max(se1 - se0, 1.0)
     pad_n = 0.03 * max(sn1 - sn0, 1.0)
-    xlim = (min(se0, ee[0]) - pad_e, max(se1, ee[-1]) + pad_e)
-    ylim = (min(sn0, ne[0]) - pad_n, max(sn1, ne[-1]) + pad_n)
+    # everything drawn lies inside the axes: the site, the grid and the flight (waypoints,
+    # path and readings may be in the fence margin, outside the site)
+    drawn = [np.asarray(a, dtype=float).reshape(-1, 2) for a in (path_en, waypoints_en)
+             if a is not None]
+    if meas_east is not None and meas_north is not None:
+        drawn.append(np.column_stack([np.asarray(meas_east, dtype=float).ravel(),
+                                      np.asarray(meas_north, dtype=float).ravel()]))
+    pts = np.concatenate([d for d in drawn if d.size] or [np.zeros((0, 2))])
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    lo_e, hi_e = min(se0, ee[0]), max(se1, ee[-1])
+    lo_n, hi_n = min(sn0, ne[0]), max(sn1, ne[-1])
+    if pts.size:
+        lo_e, hi_e = min(lo_e, pts[:, 0].min()), max(hi_e, pts[:, 0].max())
+        lo_n, hi_n = min(lo_n, pts[:, 1].min()), max(hi_n, pts[:, 1].max())
+    xlim = (lo_e - pad_e, hi_e + pad_e)
+    ylim = (lo_n - pad_n, hi_n + pad_n)
     ax.set_xlim(*xlim)
     ax.set_ylim(*ylim)
     ax.set_aspect("equal", adjustable="box")  # keeps the limits: axes fraction is linear
@@ -116,8 +133,9 @@ def plot_map(
             segs += [((ee[j], ne[i]), (ee[j], ne[i + 1])) for i, j in zip(ii, jj, strict=True)]
             ii, jj = np.nonzero(pad[1:, 1:-1] != pad[:-1, 1:-1])  # horizontal edges at ne[i]
             segs += [((ee[j], ne[i]), (ee[j + 1], ne[i])) for i, j in zip(ii, jj, strict=True)]
+            # above the MAP marker (zorder 8): a region of a few cells shows round it
             ax.add_collection(LineCollection(segs, colors="tab:green", linewidths=1.8,
-                                             zorder=3))
+                                             zorder=8.5))
             handles.append(Line2D([], [], color="tab:green", lw=1.8, label="95% credible"))
 
     if exclusion is not None:
@@ -127,13 +145,17 @@ def plot_map(
         ec = 0.5 * (ee[1:] + ee[:-1])
         nc = 0.5 * (ne[1:] + ne[:-1])
         if np.nanmax(ex) > 0.5 and ex.shape[0] > 1 and ex.shape[1] > 1:
-            ax.contourf(ec, nc, ex, levels=[0.9, 1.01], colors=["tab:purple"], alpha=0.18,
-                        zorder=2)
-            ax.contour(ec, nc, ex, levels=[0.5, 0.9], colors="tab:purple",
-                       linewidths=[0.8, 1.6], linestyles=["--", "-"], zorder=2)
-        handles.append(Line2D([], [], color="tab:purple", lw=1.6, label=(
-            f"a leak of {exclusion_label} here would have been seen: p >= 0.9 (shaded), "
-            "0.5 (dashed)" if exclusion_label else "exclusion p >= 0.9 / 0.5")))
+            # hatched grey, no fill: ruled-out ground must not look like a plume
+            cs = ax.contourf(ec, nc, ex, levels=[0.9, 1.01], colors="none", hatches=["//"],
+                             zorder=2)
+            cs.set_edgecolor("0.65")  # the hatch lines: light, the data stays readable
+            cs.set_linewidth(0.0)
+            ax.contour(ec, nc, ex, levels=[0.5, 0.9], colors="0.35",
+                       linewidths=[0.8, 1.4], linestyles=["--", "-"], zorder=2)
+        handles.append(Line2D([], [], color="0.35", lw=1.4, label=(
+            f"ruled out: a leak of {exclusion_label} here would have been seen with p >= 0.9"
+            " (hatched), 0.5 (dashed)" if exclusion_label else
+            "ruled out: p >= 0.9 (hatched) / 0.5 (dashed)")))
 
     if path_en is not None:
         pe = np.asarray(path_en, dtype=float).reshape(-1, 2)
@@ -146,14 +168,22 @@ def plot_map(
         wp = np.asarray(waypoints_en, dtype=float).reshape(-1, 2)
         if wp.size:
             occupied.append(wp)
-            # under the readings (zorder 6 > 5): a hover's readings sit on its waypoint
-            ax.plot(wp[:, 0], wp[:, 1], ls="none", marker="s", ms=9, mfc="white", mec="k",
-                    zorder=5, label="_waypoints")
-            for i, (we, wn) in enumerate(wp, start=1):
-                ax.annotate(str(i), (we, wn), xytext=(5, 5), textcoords="offset points",
-                            fontsize=8, fontweight="bold", zorder=7,
+            # hollow, under the readings (zorder 6 > 5): a hover's readings show inside
+            # their waypoint's square
+            ax.plot(wp[:, 0], wp[:, 1], ls="none", marker="s", ms=11, mfc="none", mec="k",
+                    mew=1.1, zorder=5, label="_waypoints")
+            near = 0.1 * max(xlim[1] - xlim[0], ylim[1] - ylim[0])  # labels that would touch
+            placed: list[tuple[float, float, int]] = []
+            corners = ((6, 6, "left"), (-6, 6, "right"), (6, -13, "left"), (-6, -13, "right"))
+            for (we, wn), nums in waypoint_labels(wp):
+                taken = {k for e0, n0, k in placed if np.hypot(we - e0, wn - n0) < near}
+                k = next((i for i in range(len(corners)) if i not in taken), 0)
+                placed.append((we, wn, k))
+                dx, dy, ha = corners[k]
+                ax.annotate(nums, (we, wn), xytext=(dx, dy), textcoords="offset points",
+                            fontsize=8, fontweight="bold", zorder=7, ha=ha,
                             path_effects=[withStroke(linewidth=2.5, foreground="white")])
-            handles.append(Line2D([], [], ls="none", marker="s", ms=7, mfc="white", mec="k",
+            handles.append(Line2D([], [], ls="none", marker="s", ms=8, mfc="none", mec="k",
                                   label="waypoints (numbered)"))
 
     mx = my = None
@@ -230,11 +260,17 @@ def plot_map(
             ins.set_title(f"wind estimates (toward, m/s;\neast, north); mean "
                           f"({mean_e:.1f}, {mean_n:.1f})", fontsize=7)
 
-    if map_en is not None:
-        ax.plot([map_en[0]], [map_en[1]], ls="none", marker="X", ms=13, mfc="red", mec="white",
-                mew=1.2, zorder=8)
-        handles.append(Line2D([], [], ls="none", marker="X", ms=10, mfc="red", mec="white",
-                              label=f"MAP ({map_en[0]:.1f}, {map_en[1]:.1f}) m"))
+    if map_en is not None and detected:
+        ax.plot([map_en[0]], [map_en[1]], ls="none", marker="X", ms=10, mfc="red", mec="white",
+                mew=1.0, zorder=8, label="_map")
+        handles.append(Line2D([], [], ls="none", marker="X", ms=9, mfc="red", mec="white",
+                              label=f"most likely source ({map_en[0]:.1f}, {map_en[1]:.1f}) m"))
+    elif map_en is not None:  # no leak seen: where one would most likely be, no more
+        ax.plot([map_en[0]], [map_en[1]], ls="none", marker="o", ms=7, mfc="none",
+                mec="tab:red", mew=1.2, zorder=8, label="_map")
+        handles.append(Line2D([], [], ls="none", marker="o", ms=7, mfc="none", mec="tab:red",
+                              mew=1.2, label=f"most likely cell if there is a leak "
+                              f"({map_en[0]:.1f}, {map_en[1]:.1f}) m"))
     if truth_en is not None:
         ax.plot([truth_en[0]], [truth_en[1]], ls="none", marker="*", ms=16, mfc="gold",
                 mec="k", zorder=9)
@@ -251,6 +287,21 @@ def plot_map(
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, format="png", bbox_inches="tight")
     return fig
+
+
+def waypoint_labels(wp: np.ndarray, same_m: float = 1.0) -> list[tuple[tuple[float, float],
+                                                                          str]]:
+    """One label per visited place: the numbers (from 1) of the waypoints within `same_m`
+    of its first visit, "3, 9" at a point flown twice, so revisits do not overprint."""
+    out: list[tuple[tuple[float, float], list[int]]] = []
+    for i, (e, n) in enumerate(np.asarray(wp, dtype=float).reshape(-1, 2), start=1):
+        for (e0, n0), nums in out:
+            if np.hypot(e - e0, n - n0) <= same_m:
+                nums.append(i)
+                break
+        else:
+            out.append(((float(e), float(n)), [i]))
+    return [(pos, ", ".join(map(str, nums))) for pos, nums in out]
 
 
 def _legend_below(ax, handles: list) -> None:
