@@ -243,7 +243,8 @@ def test_empty_file_is_an_error_naming_the_fix(tmp_path: Path) -> None:
 
 def test_yaml_round_trip(tmp_path: Path) -> None:
     data = {
-        "site": {"origin": {"lat": 47.3977, "lon": 8.5456}, "east_m": [-20.0, 60.0],
+        "site": {"origin": {"lat": 47.3977, "lon": 8.5456, "alt_m": 350.0},
+                 "east_m": [-20.0, 60.0],
                  "north_m": [10.0, 50.0]},
         "sensor": {"name": "CH4", "units": "ppb", "ambient": 1900.0, "noise_floor": 3.5},
         "model": {"cell_m": 0.5, "candidate_spacing_m": 2.0, "dt_s": 0.25, "spinup_s": 120},

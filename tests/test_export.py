@@ -162,6 +162,12 @@ def test_kml_is_well_formed_with_the_same_features(exported) -> None:
     lon, lat = float(pt[0]), float(pt[1])
     (src,) = [f for f in gj["features"] if f["geometry"]["type"] == "Point"]
     assert [lon, lat] == pytest.approx(src["geometry"]["coordinates"])
+    # the 50% and 95% regions in distinct styles, each defined
+    style_of = {m.find("k:name", ns).text: m.find("k:styleUrl", ns).text for m in marks}
+    s50, s95 = (style_of[f"{lv} credible region of the source"] for lv in ("50%", "95%"))
+    assert s50 != s95
+    defined = {"#" + st.get("id") for st in root.findall(".//k:Style", ns)}
+    assert {s50, s95} <= defined
 
 
 def test_mask_polygons_holes_and_separate_parts() -> None:
@@ -209,9 +215,14 @@ def test_plan_qgc_writes_a_qgroundcontrol_plan(tmp_path, capsys) -> None:
     m = plan["mission"]
     assert m["firmwareType"] == 3 and m["plannedHomePosition"][:2] == list(ORIGIN)
     items = m["items"]
-    assert len(items) == 2
+    # take-off first, the start waypoints, then the end: flight.end_action land (default)
+    assert len(items) == 4 and [it["doJumpId"] for it in items] == [1, 2, 3, 4]
+    assert items[0]["command"] == 22 and items[0]["params"][6] == 4.0  # NAV_TAKEOFF to 4 m
+    assert items[-1]["command"] == 21  # NAV_LAND at the last waypoint
+    assert items[-1]["params"][4:6] == items[-2]["params"][4:6]
+    assert m["plannedHomePosition"][2] == 0.0  # site.origin.alt_m
     origin = Origin(*ORIGIN)
-    for item, (e, n) in zip(items, CONFIG["flight"]["start_waypoints"], strict=True):
+    for item, (e, n) in zip(items[1:-1], CONFIG["flight"]["start_waypoints"], strict=True):
         assert item["type"] == "SimpleItem" and item["command"] == 16  # MAV_CMD_NAV_WAYPOINT
         assert item["frame"] == 3  # MAV_FRAME_GLOBAL_RELATIVE_ALT: altitude above home
         lat, lon, alt = item["params"][4:7]
@@ -222,6 +233,12 @@ def test_plan_qgc_writes_a_qgroundcontrol_plan(tmp_path, capsys) -> None:
     assert "wrote" in capsys.readouterr().out
     cfg = config_from_dict(CONFIG)
     assert qgc_plan(cfg)["mission"]["firmwareType"] == 12  # PX4 by default
+    rtl = config_from_dict({**CONFIG, "site": {**CONFIG["site"], "origin": {
+        **CONFIG["site"]["origin"], "alt_m": 488.0}},
+        "flight": {**CONFIG["flight"], "end_action": "rtl"}})
+    m = qgc_plan(rtl)["mission"]
+    assert m["items"][-1]["command"] == 20  # RETURN_TO_LAUNCH
+    assert m["plannedHomePosition"][2] == 488.0  # the home altitude from the site
 
 
 def test_localize_into_a_flights_run_directory_needs_force(run_dir, tmp_path, capsys) -> None:

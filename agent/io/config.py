@@ -44,6 +44,9 @@ def _f(default, doc, **kw):
 class OriginCfg:
     lat: float = _f(55.9445, "WGS84 latitude of local (0, 0), degrees", lo=-90, hi=90)
     lon: float = _f(-3.1892, "WGS84 longitude of local (0, 0), degrees", lo=-180, hi=180)
+    alt_m: float = _f(0.0, "ground height of local (0, 0) above mean sea level, m (the "
+                      "planned home of `agent plan --qgc`; flight altitudes stay above home)",
+                      lo=-500.0, hi=9000.0)
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,9 @@ from agent.io.geo import Origin
 from agent.io.measurements import InputError, Measurements
 
 MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_NAV_TAKEOFF = 22
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 QGC_FIRMWARE = {"px4": 12, "ardupilot": 3}  # MAV_AUTOPILOT
 MAV_TYPE_QUADROTOR = 2
@@ -253,8 +256,14 @@ def estimate_kml(gj: dict) -> str:
         return (f"<Polygon><outerBoundaryIs><LinearRing><coordinates>{coords(rings[0])}"
                 f"</coordinates></LinearRing></outerBoundaryIs>{inner}</Polygon>")
 
-    styles = {"Point": "#source", "Polygon": "#region", "MultiPolygon": "#region",
-              "LineString": "#path"}
+    styles = {"Point": "#source", "LineString": "#path"}
+
+    def style(f: dict) -> str:  # the 50% core and the 95% region look different
+        level = f["properties"].get("credible_level")
+        if level is not None:
+            return "#region50" if level <= 0.5 else "#region95"
+        return styles[f["geometry"]["type"]]
+
     marks = []
     for f in gj["features"]:
         g, p = f["geometry"], f["properties"]
@@ -269,13 +278,17 @@ def estimate_kml(gj: dict) -> str:
                 "</MultiGeometry>"
         desc = "; ".join(f"{k}: {v}" for k, v in p.items() if k != "name" and v is not None)
         marks.append(f"<Placemark><name>{xml.escape(p['name'])}</name><description>"
-                     f"{xml.escape(desc)}</description><styleUrl>{styles[g['type']]}</styleUrl>"
+                     f"{xml.escape(desc)}</description><styleUrl>{style(f)}</styleUrl>"
                      f"{body}</Placemark>")
     return ('<?xml version="1.0" encoding="UTF-8"?>\n<kml xmlns="http://www.opengis.net/kml/2.2">'
             "<Document><name>gas-leak estimate</name>"
             '<Style id="source"><IconStyle><color>ff0000ff</color></IconStyle></Style>'
-            '<Style id="region"><LineStyle><color>ff00aa00</color><width>2</width></LineStyle>'
-            "<PolyStyle><color>4000aa00</color></PolyStyle></Style>"
+            # KML colours are aabbggrr: the 50% region solid orange, the 95% a thin green
+            # outline over a faint fill
+            '<Style id="region50"><LineStyle><color>ff0080ff</color><width>3</width>'
+            "</LineStyle><PolyStyle><color>800080ff</color></PolyStyle></Style>"
+            '<Style id="region95"><LineStyle><color>ff00aa00</color><width>1.5</width>'
+            "</LineStyle><PolyStyle><color>2000aa00</color></PolyStyle></Style>"
             '<Style id="path"><LineStyle><color>ff000000</color><width>1.5</width></LineStyle>'
             "</Style>" + "".join(marks) + "</Document></kml>\n")
 
@@ -301,19 +314,33 @@ def export_run(run_dir: str | Path, out_dir: str | Path) -> list[Path]:
 
 
 def qgc_plan(cfg: Config, firmware: str = "px4") -> dict:
-    """The start waypoints as a QGroundControl plan (fileType "Plan"): NAV_WAYPOINT items at
-    flight.altitude_m relative to home (MAV_FRAME_GLOBAL_RELATIVE_ALT), each holding
-    flight.hover_s; the planned home at the site origin (AMSL unknown: 0); the geofence as an
+    """The start waypoints as a QGroundControl plan (fileType "Plan"): a NAV_TAKEOFF to
+    flight.altitude_m first, NAV_WAYPOINT items at flight.altitude_m relative to home
+    (MAV_FRAME_GLOBAL_RELATIVE_ALT) each holding flight.hover_s, then the flight's end:
+    NAV_LAND at the last waypoint for flight.end_action land, else RETURN_TO_LAUNCH; the
+    planned home at the site origin at site.origin.alt_m (AMSL); the geofence as an
     inclusion polygon."""
     origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
     alt = float(cfg.flight.altitude_m)
-    items = []
-    for i, (e, n) in enumerate(cfg.flight.start_waypoints, start=1):
+
+    def item(cmd: int, params: list, altitude: float) -> dict:
+        return {"type": "SimpleItem", "autoContinue": True, "command": cmd,
+                "doJumpId": len(items) + 1, "frame": MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                "params": params, "Altitude": altitude, "AltitudeMode": 1,
+                "AMSLAltAboveTerrain": None}
+
+    items: list[dict] = []
+    items.append(item(MAV_CMD_NAV_TAKEOFF, [0, 0, 0, None, origin.lat_deg, origin.lon_deg,
+                                            alt], alt))
+    lat = lon = None
+    for e, n in cfg.flight.start_waypoints:
         lat, lon = origin.to_wgs84(float(e), float(n))
-        items.append({"type": "SimpleItem", "autoContinue": True, "command": MAV_CMD_NAV_WAYPOINT,
-                      "doJumpId": i, "frame": MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                      "params": [float(cfg.flight.hover_s), 0, 0, None, lat, lon, alt],
-                      "Altitude": alt, "AltitudeMode": 1, "AMSLAltAboveTerrain": None})
+        items.append(item(MAV_CMD_NAV_WAYPOINT,
+                          [float(cfg.flight.hover_s), 0, 0, None, lat, lon, alt], alt))
+    if cfg.flight.end_action == "land" and lat is not None:
+        items.append(item(MAV_CMD_NAV_LAND, [0, 0, 0, None, lat, lon, 0.0], 0.0))
+    else:  # rtl, or hold (a plan cannot hold for ever: home is the safe end)
+        items.append(item(MAV_CMD_NAV_RETURN_TO_LAUNCH, [0, 0, 0, 0, 0, 0, 0], 0.0))
     if cfg.fence.polygon:
         fence = [(float(p[0]), float(p[1])) for p in cfg.fence.polygon]
     else:
@@ -325,7 +352,8 @@ def qgc_plan(cfg: Config, firmware: str = "px4") -> dict:
                         "vehicleType": MAV_TYPE_QUADROTOR,
                         "cruiseSpeed": float(cfg.flight.speed_mps),
                         "hoverSpeed": float(cfg.flight.speed_mps),
-                        "plannedHomePosition": [origin.lat_deg, origin.lon_deg, 0],
+                        "plannedHomePosition": [origin.lat_deg, origin.lon_deg,
+                                                float(cfg.site.origin.alt_m)],
                         "items": items},
             "geoFence": {"version": 2, "circles": [],
                          "polygons": [{"version": 1, "inclusion": True, "polygon": fence_ll}]},
