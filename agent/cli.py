@@ -343,12 +343,17 @@ def cmd_plan(args) -> int:
         print(f"{i + 1:2d} {e:9.1f} {n:9.1f} {leg:7.1f}   {'; '.join(notes) or 'ok'}")
         total += leg
         prev = (e, n)
+    from agent.flight import plan_time
+
     n_hovers = len(wps) + f.max_iterations
-    t_est = total / f.speed_mps + len(wps) * f.hover_s
-    t_max = t_est + f.max_iterations * (f.max_leg_m / f.speed_mps + f.hover_s)
+    legs = [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(wps, wps[1:], strict=False)]
+    t_est = plan_time.pattern_s(legs, f.speed_mps, f.hover_s, len(wps))
+    t_max = plan_time.worst_case_s(legs, f.speed_mps, f.hover_s, len(wps), f.max_iterations,
+                                   f.max_leg_m)
     print(f"start pattern: {total:.0f} m, ~{t_est:.0f} s; worst case with "
           f"{f.max_iterations} more hovers ({n_hovers} in all): ~{t_max:.0f} s "
-          f"(budget {f.max_flight_s:.0f} s)")
+          f"(budget {f.max_flight_s:.0f} s; take-off, legs, hovers and updates as measured "
+          f"on SITL, agent/flight/plan_time.py)")
     use = f.battery_use_per_min / 60.0
     print(f"battery: ~{t_est * use:.0%} for the start pattern, ~{t_max * use:.0%} worst case "
           f"(at {f.battery_use_per_min:.0%}/min; the mission ends at {f.min_battery:.0%} left)")

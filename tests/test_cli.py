@@ -333,6 +333,13 @@ def test_plan_prints_waypoints_with_leg_lengths(tmp_path, capsys) -> None:
         assert row[3] == pytest.approx(leg, abs=0.05)
         prev = (e, n)
     assert f"start pattern: {total:.0f} m" in out
+    from agent.flight import plan_time  # the time printed is the measured-overheads model
+
+    legs = [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(PLAN_WPS, PLAN_WPS[1:],
+                                                               strict=False)]
+    f = config_from_dict({**CONFIG, "flight": {"start_waypoints": PLAN_WPS}}).flight
+    t = plan_time.pattern_s(legs, f.speed_mps, f.hover_s, len(PLAN_WPS))
+    assert f"start pattern: {total:.0f} m, ~{t:.0f} s" in out
 
 
 def test_plan_refuses_waypoint_outside_fence(tmp_path, capsys) -> None:
