@@ -14,7 +14,6 @@ from agent.io.measurements import Measurements
 from agent.science.cost import Cost, TimeCost, check_cost, check_time
 from agent.science.ogs import OneShotGridSearch, Posterior, window_ids
 from agent.science.wind import WindCalibration, WindSeries, hover_wind
-from agent.science.wind_calibration import summary_line
 
 
 def hover_groups(meas: Measurements, max_move_m: float = 3.0, max_gap_s: float = 5.0
@@ -93,6 +92,32 @@ def localize(meas: Measurements, cfg: Config, backend: str = "numba",
     return estimate(cfg, meas, wind, backend, progress=progress, refine=True)[1], wind
 
 
+def _warm_stamp() -> tuple[Path, str]:
+    """Where `warm_up` records that it compiled the kernels (numba's cache directory for
+    agent/science), and what it records: the kernel sources' sizes and mtimes, numba's and
+    Python's versions (any change means a recompile)."""
+    import sys
+
+    import numba
+
+    here = Path(__file__).resolve().parent / "science"
+    cache = Path(numba.config.CACHE_DIR) if numba.config.CACHE_DIR else here / "__pycache__"
+    srcs = sorted(here.glob("*_kernels.py"))
+    sig = ";".join(f"{p.name}:{p.stat().st_size}:{p.stat().st_mtime_ns}" for p in srcs)
+    return cache / "gasleak_warm_up.stamp", f"{numba.__version__};{sys.version_info[:2]};{sig}"
+
+
+def kernels_cached() -> bool:
+    """Whether `warm_up` already ran on these kernel sources (so numba's on-disk cache holds
+    them and warming up only loads them; else it compiles: the first run after an install
+    or an edit of a kernel)."""
+    try:
+        path, sig = _warm_stamp()
+        return path.read_text() == sig
+    except OSError:
+        return False
+
+
 def warm_up() -> float:
     """Load (or compile, on a fresh install) every numba kernel of the agent's path by a
     tiny localization and an 'info' plan with the same argument types as a flight's; call
@@ -121,6 +146,12 @@ def warm_up() -> float:
     big = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, exact_max_cells=1))
     ogs = OneShotGridSearch(big, 1.0)
     ogs.add_readings(t, e, e, 420.0 + t, wind)
+    try:  # compiled and cached now: the next run need not say it compiles
+        path, sig = _warm_stamp()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(sig)
+    except OSError:
+        pass
     return time.perf_counter() - t0
 
 
@@ -230,6 +261,23 @@ def write_outputs(out_dir: str | Path, post: Posterior, wind: WindSeries, cfg: C
              credible95_mask=post.credible_mask(0.95) if post.detected else None,
              exclusion=post.exclusion,
              exclusion_label=f"{post.min_release_rate:.3g} {cfg.sensor.units}*m^2/s",
-             title=f"{title} [{post.status.replace('_', ' ')}, p_leak {post.p_leak:.2f}]"
-             + (f"\n{line}" if (line := summary_line(extra.get("wind_calibration"))) else ""))
+             detected=bool(post.detected), title=map_title(title, post.status, post.p_leak,
+                                                           extra.get("wind_calibration")))
     return result
+
+
+def map_title(what: str, status: str, p_leak: float, calibration: dict | None) -> str:
+    """The map's title in plain words: what ran, the answer and how sure, and how the
+    wind was read (`result.json`'s wind_calibration, None: not fitted in flight)."""
+    answer = {"leak_detected": "a leak was found",
+              "no_leak_detected": "no leak found"}.get(status, status.replace("_", " "))
+    head = f"{what}: {answer} (probability of a leak {p_leak:.0%})"
+    if not calibration:
+        return head
+    if calibration.get("applied"):
+        how = "with a tilt-to-speed law fitted in flight"
+    else:
+        how = "with the configured tilt-to-speed law (the in-flight fit was not sure enough)"
+    if calibration.get("mismatch"):
+        how += "; the flight says the configured law is off"
+    return f"{head}\nwind read from the vehicle's tilt {how}"

@@ -22,7 +22,6 @@ observed coverage per truth, the binomial band of a calibrated method shaded).
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import hashlib
@@ -44,7 +43,7 @@ from .scenario import PLUME_KINDS
 LEVELS = (0.5, 0.8, 0.95)
 FIELDS = ("truth", "seed", "src_east_m", "src_north_m", "est_east_m", "est_north_m",
           "error_m", "in50", "in80", "in95", "area50_m2", "area95_m2", "p_leak", "detected",
-          "release_est", "n_readings", "fit_s")
+          "release_est", "n_readings", "fit_s", "log_score_bits")
 #: experiment 1's flights at the 1 m model cell of the full-mode tables
 SPEC = dataclasses.replace(FULL, experiments=(1,), methods=("ogs-map",))
 
@@ -94,7 +93,30 @@ def trial(spec: OfflineSpec, truth: str, seed: int, cache: Path | None = None) -
            "release_est": post.release_rate, "n_readings": len(meas), "fit_s": fit_s}
     for lv in LEVELS:
         row[f"in{round(lv * 100)}"] = bool(post.credible_mask(lv)[jn, ie])
+    row["log_score_bits"] = log_score_bits(post, src)
     return row
+
+
+def log_score_bits(post, src: tuple[float, float], side_m: float = 3.0) -> float:
+    """Sharpness at the truth: log2 of the posterior mass in the `side_m` x `side_m` square
+    centred on the true source `src` (east, north m) over a flat prior's mass there (the
+    square's area over the candidate grid's). The posterior is read as constant over each
+    candidate's cell (so the mass is the cells' overlaps with the square). 0 = no better than
+    no data; an arbitrarily wide region scores ~0 however well it covers.
+    (Written for issue 24's sharpness check; a canonical one may replace it.)"""
+    g = post.grid
+
+    def overlap(centres: np.ndarray, c: float) -> np.ndarray:  # (n,) m of each cell
+        step = float(centres[1] - centres[0])
+        lo = np.maximum(centres - step / 2, c - side_m / 2)
+        hi = np.minimum(centres + step / 2, c + side_m / 2)
+        return np.clip(hi - lo, 0.0, None) / step
+
+    w = np.outer(overlap(g.north, src[1]), overlap(g.east, src[0]))
+    p = np.asarray(post.posterior, dtype=float)
+    mass = float((p * w).sum() / p.sum())
+    flat = float(w.sum() / w.size)  # the flat prior over the same cells
+    return math.log2(max(mass, 1e-300) / flat)
 
 
 def binomial_interval(n: int, p: float, conf: float = 0.9) -> tuple[float, float]:
@@ -204,16 +226,25 @@ def _seeds(text: str) -> list[int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="sim-harness calibration",
-                                 description=__doc__.split("\n")[0])
+    from agent.io.args import ArgParser
+
+    ap = ArgParser(prog="sim-harness calibration", description=(
+        "How often the 50/80/95% credible regions hold the true source, on truth plumes the "
+        "model does not share: experiment 1's recorded flights (a 16-waypoint lawnmower, one "
+        "hidden source per seed) localized offline; writes trials.csv, summary.md, "
+        "summary.json and reliability.png."))
     ap.add_argument("--truth", default=",".join(PLUME_KINDS),
                     help=f"comma-separated plume kinds ({', '.join(PLUME_KINDS)})")
-    ap.add_argument("--seeds", default="0-9", help="e.g. 0-9 or 0,3,5")
-    ap.add_argument("--out", default=f"runs/calibration-{time.strftime('%Y%m%d-%H%M%S')}")
+    ap.add_argument("--seeds", default="0-9", help="flight seeds (hidden source, wind, "
+                    "noise): e.g. 0-9 or 0,3,5")
+    ap.add_argument("--out", default=f"runs/calibration-{time.strftime('%Y%m%d-%H%M%S')}",
+                    help="output directory (default: runs/calibration-<time>)")
     ap.add_argument("--cache", default="runs/flight-cache",
-                    help="directory of cached flights ('' = no cache)")
-    ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--cell", type=float, default=SPEC.cell_m, help="model cell, m")
+                    help="directory of cached flights, reused across runs ('' = no cache)")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="processes localizing in parallel (at most the cores)")
+    ap.add_argument("--cell", type=float, default=SPEC.cell_m,
+                    help="the model's simulation cell, m (2 is ~4x faster than 1)")
     args = ap.parse_args(argv)
     truths = [t for t in args.truth.split(",") if t]
     bad = [t for t in truths if t not in PLUME_KINDS]

@@ -180,9 +180,9 @@ def test_latlon_columns_give_same_estimate(flight, local_run, tmp_path, capsys) 
 
 
 def test_attitude_columns_give_estimate(flight, local_run, tmp_path, capsys) -> None:
-    """Wind from attitude (0.3 deg noise, default calibration) instead of wind columns:
-    the same BOUND_M about the truth, and within 3 m of the wind-column estimate (the
-    hover-averaged attitude wind is within ~0.1 m/s and a few degrees of the truth)."""
+    """Wind from attitude (0.3 deg noise; made by the harness's airframe drag balance,
+    read with the agent's default tilt law, a different function) instead of wind columns:
+    the same BOUND_M about the truth, and within 3 m of the wind-column estimate."""
     rc, _, _ = _localize(flight, flight["attitude"], tmp_path / "o", capsys)
     assert rc == 0
     e, n = _estimate(tmp_path / "o")
@@ -333,6 +333,13 @@ def test_plan_prints_waypoints_with_leg_lengths(tmp_path, capsys) -> None:
         assert row[3] == pytest.approx(leg, abs=0.05)
         prev = (e, n)
     assert f"start pattern: {total:.0f} m" in out
+    from agent.flight import plan_time  # the time printed is the measured-overheads model
+
+    legs = [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(PLAN_WPS, PLAN_WPS[1:],
+                                                               strict=False)]
+    f = config_from_dict({**CONFIG, "flight": {"start_waypoints": PLAN_WPS}}).flight
+    t = plan_time.pattern_s(legs, f.speed_mps, f.hover_s, len(PLAN_WPS))
+    assert f"start pattern: {total:.0f} m, ~{t:.0f} s" in out
 
 
 def test_plan_refuses_waypoint_outside_fence(tmp_path, capsys) -> None:

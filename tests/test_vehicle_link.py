@@ -147,12 +147,14 @@ async def fly_mission(vehicle: ScriptedVehicle, port: int, flavour: str) -> None
         yaw = statistics.mean(a.yaw_rad for a, _ in samples)
         assert abs(math.degrees(yaw) - 45.0) < 1.0
 
-        # ArduPilot's own wind estimate (WIND), converted to "toward" east/north.
+        # ArduPilot's own wind estimate (WIND), converted to "toward" east/north: the truth
+        # with drag fusion (cfg.wind_estimate), else 0, 0 as ArduCopter SITL; PX4: none.
         winds = link.drain_autopilot_wind()
         if flavour == "ardupilot":
             assert winds, "no WIND from ArduPilot"
-            assert abs(winds[-1].east_mps - WIND_EN[0]) < 0.05
-            assert abs(winds[-1].north_mps - WIND_EN[1]) < 0.05
+            want = WIND_EN if cfg.wind_estimate else (0.0, 0.0)
+            assert abs(winds[-1].east_mps - want[0]) < 0.05
+            assert abs(winds[-1].north_mps - want[1]) < 0.05
         else:
             assert winds == []
 
@@ -196,10 +198,21 @@ async def fly_mission(vehicle: ScriptedVehicle, port: int, flavour: str) -> None
 
 
 @pytest.mark.timeout(45)
-@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
-def test_mission_over_mavsdk(make_vehicle: VehicleFactory, flavour: str) -> None:
-    vehicle, port = make_vehicle(flavour=flavour, start_east_m=-5.0, start_north_m=3.0)
-    asyncio.run(fly_mission(vehicle, port, flavour))
+@pytest.mark.parametrize("flavour,wind_estimate", [("px4", False), ("ardupilot", False),
+                                                   ("ardupilot", True)])
+def test_mission_over_mavsdk(make_vehicle: VehicleFactory, flavour: str,
+                             wind_estimate: bool, caplog) -> None:
+    vehicle, port = make_vehicle(flavour=flavour, start_east_m=-5.0, start_north_m=3.0,
+                                 wind_estimate=wind_estimate)
+    with caplog.at_level("INFO", logger="agent.vehicle.mavsdk_link"):
+        asyncio.run(fly_mission(vehicle, port, flavour))
+    # every stream the agent needs was accepted; PX4's missing WIND_COV is a note, not a
+    # warning (`make sitl` warned "message interval requests not accepted for ids [231]")
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"
+              and "not accepted" in r.getMessage()]
+    assert warned == []
+    if flavour == "px4":
+        assert any("no wind estimate" in r.getMessage() for r in caplog.records)
 
 
 @pytest.mark.timeout(15)
