@@ -3,13 +3,17 @@
 `sim-harness evaluate --seeds 0-49 --rules info --truth turbulent --out runs/eval` flies one
 mission per (seed, rule) with a hidden source drawn uniformly inside the site (10 m from
 the edges), the paper's variable wind (2.5 m/s, toward west +- 90 deg) and the chosen truth
-plume (`turbulent`: BFECC turbulent Eulerian; `filament`: Farrell puffs with meander; or
-`semi_lagrangian`), and writes
+plume (`turbulent`: BFECC turbulent Eulerian; `filament`: Farrell puffs with meander;
+`intermittent`; `semi_lagrangian`; `pompy`: the public pompy package's puff model), and
+writes
   DIR/trials.csv    one row per mission (FIELDS);
   DIR/summary.json  {"<rule>": {"success_rate", "false_convergence_rate", "coverage95",
                     "median_error_m", "median_readings", "trials", "coverage50",
                     "coverage80", ...}};
   DIR/summary.md    the same as a table.
+The source is drawn from (seed, truth) (`source_for`): the rules of one seed and truth
+meet the same leak, and different truths meet different ones, so N seeds over two truths
+are 2N sources, not N (before issue 24 every truth reused the seed's source).
 Definitions: success = the mission reported a source (detected) within 5 m of the truth;
 false convergence = declared converged and >= 5 m off (rate over the declared
 convergences); coverage95 = the truth inside the final posterior's 95% credible region
@@ -30,6 +34,7 @@ import json
 import math
 import sys
 import time
+import zlib
 from concurrent.futures import as_completed
 from pathlib import Path
 
@@ -52,15 +57,24 @@ FIELDS = ("seed", "rule", "truth", "src_east_m", "src_north_m", "detected", "con
 SUCCESS_M = 5.0
 
 
+def source_for(seed: int, truth: str, east_range, north_range, edge_m: float = 10.0
+               ) -> tuple[float, float]:
+    """The hidden source (east, north) m of (seed, truth): uniform inside the site, edge_m
+    from its edges, from a generator seeded by (seed, crc32 of the truth's name)."""
+    rng = np.random.default_rng([seed, zlib.crc32(truth.encode())])
+    (e0, e1), (n0, n1) = east_range, north_range
+    return (float(rng.uniform(e0 + edge_m, e1 - edge_m)),
+            float(rng.uniform(n0 + edge_m, n1 - edge_m)))
+
+
 def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable",
               lockstep: bool = True, truth: str = "turbulent") -> dict:
     """One mission; returns its FIELDS row. Positions local east/north m."""
     cfg = load_config(config)
     cfg = dataclasses.replace(cfg, flight=dataclasses.replace(cfg.flight, planner=rule))
-    rng = np.random.default_rng(seed)
-    (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
-    src = SourceCfg(east_m=float(rng.uniform(e0 + 10, e1 - 10)),
-                    north_m=float(rng.uniform(n0 + 10, n1 - 10)), release_rate=500.0)
+    (e0, _), (n0, _) = cfg.east_range, cfg.north_range
+    se, sn = source_for(seed, truth, cfg.east_range, cfg.north_range)
+    src = SourceCfg(east_m=se, north_m=sn, release_rate=500.0)
     sc = Scenario(seed=seed, source=src, wind=WindSchedule(kind=wind, speed_mps=2.5),
                   plume=PlumeTruth(kind=truth))
     env = TruthEnvironment(sc, cfg.east_range, cfg.north_range)

@@ -13,6 +13,10 @@ plume (`plume.kind`) is never the agent's own uniform-wind model:
   intermittent         the same puff model, strongly intermittent: compact puffs let go at
                        random (Poisson) times, a strong meander with a large eddy scale
                        (150 m, 60 s): long zero stretches and spikes inside the plume.
+  pompy                `sim_harness.truth.pompy_plume.PompyPlume`: the public pompy package's
+                       Farrell et al. (2002) puff and wind models (code nobody here wrote):
+                       thin, meandering, intermittent; its own wind field differs from
+                       the mean wind the vehicle measures (`PompyParams`, `plume.pompy`).
 
 Wind directions here are where the air moves TOWARD, degrees clockwise from north
 (270 = toward west, i.e. the paper's "coming from the right").
@@ -32,6 +36,7 @@ from agent.io.config import _build
 from agent.science.fluid import Grid, choose_dt
 
 from .puff import FilamentPlume
+from .truth.pompy_plume import PompyParams, PompyPlume
 from .truth.turbulent import TurbulentPlume
 
 
@@ -60,7 +65,7 @@ class SensorTruth:
     rate_hz: float = 2.0
 
 
-PLUME_KINDS = ("turbulent", "semi_lagrangian", "filament", "intermittent")
+PLUME_KINDS = ("turbulent", "semi_lagrangian", "filament", "intermittent", "pompy")
 
 
 @dataclass(frozen=True)
@@ -96,6 +101,7 @@ class PlumeTruth:
     spinup_s: float = 240.0  # the leak starts this long before the vehicle's clock reads 0
     filament: FilamentTruth = field(default_factory=FilamentTruth)  # kind 'filament' only
     intermittent: FilamentTruth = INTERMITTENT  # kind 'intermittent' only
+    pompy: PompyParams = field(default_factory=PompyParams)  # kind 'pompy' only
 
 
 @dataclass(frozen=True)
@@ -177,7 +183,12 @@ class TruthEnvironment:
                     west_m=w0, south_m=s0)
         if p.kind not in PLUME_KINDS:
             raise ValueError(f"plume.kind must be one of {PLUME_KINDS}, not {p.kind!r}")
-        if p.kind in ("filament", "intermittent"):
+        if p.kind == "pompy":
+            self.plume = PompyPlume(east_range, north_range, sc.source.east_m,
+                                    sc.source.north_m, sc.source.release_rate,
+                                    t0_s=-p.spinup_s, params=p.pompy, seed=sc.seed,
+                                    cell_m=p.cell_m)
+        elif p.kind in ("filament", "intermittent"):
             f = p.filament if p.kind == "filament" else p.intermittent
             self.plume = FilamentPlume(
                 grid, sc.source.east_m, sc.source.north_m, sc.source.release_rate,
