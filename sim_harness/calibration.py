@@ -8,15 +8,18 @@ lawnmower over 80 m x 45 m, 32 s hovers at 2 Hz, the paper's variable wind, 10% 
 hidden source per seed, true release 500), one per (truth, seed); each is localized offline
 (`agent.localize.localize`, the default config with the spec's model cell). Per trial: the
 MAP error, whether the true source's cell lies in the nominal 50/80/95% credible regions,
-the 95% area, p_leak and the detection flag. Per truth: the observed coverage of each level
-(with its 90% binomial interval), the median 95% area (sharpness), median and p90 error.
+the 95% area, p_leak, the detection flag and the log score (bits over a flat prior of the
+joint mass p_leak x posterior in the truth's 3 m x 3 m square, `sim_harness.scoring`). Per
+truth: the observed coverage of each level (with its 90% binomial interval), the median 95%
+area (sharpness), median and p90 error, the log score's median, mean and worst.
 
 Flights are cached (`--cache`, one .npz per truth, seed and flight spec) so the likelihood
 can be iterated on without re-simulating the truths (the turbulent ones take ~20 s each).
 
 Outputs in --out: trials.csv, summary.md (the reliability table), summary.json
 ({truth: {"coverage50", "coverage80", "coverage95", "median_area95_m2", "median_error_m",
-"p90_error_m", "detected", "trials"}}, rates as fractions) and reliability.png (nominal vs
+"p90_error_m", "detected", "trials", "log_score_median", "log_score_mean",
+"log_score_worst"}}, rates as fractions, scores in bits) and reliability.png (nominal vs
 observed coverage per truth, the binomial band of a calibrated method shaded).
 """
 
@@ -40,11 +43,12 @@ from agent.io.measurements import Measurements
 from .executors import process_pool
 from .experiments import FULL, OfflineSpec, make_flight, model_config
 from .scenario import PLUME_KINDS
+from .scoring import posterior_log_score, score_stats
 
 LEVELS = (0.5, 0.8, 0.95)
 FIELDS = ("truth", "seed", "src_east_m", "src_north_m", "est_east_m", "est_north_m",
-          "error_m", "in50", "in80", "in95", "area50_m2", "area95_m2", "p_leak", "detected",
-          "release_est", "n_readings", "fit_s")
+          "error_m", "in50", "in80", "in95", "area50_m2", "area95_m2", "p_leak", "log_score",
+          "detected", "release_est", "n_readings", "fit_s")
 #: experiment 1's flights at the 1 m model cell of the full-mode tables
 SPEC = dataclasses.replace(FULL, experiments=(1,), methods=("ogs-map",))
 
@@ -91,7 +95,8 @@ def trial(spec: OfflineSpec, truth: str, seed: int, cache: Path | None = None) -
            "area50_m2": post.area50_m2, "area95_m2": post.area95_m2,
            "p_leak": getattr(post, "p_leak", math.nan),
            "detected": getattr(post, "detected", True),
-           "release_est": post.release_rate, "n_readings": len(meas), "fit_s": fit_s}
+           "release_est": post.release_rate, "n_readings": len(meas), "fit_s": fit_s,
+           "log_score": posterior_log_score(post, src[0], src[1])}
     for lv in LEVELS:
         row[f"in{round(lv * 100)}"] = bool(post.credible_mask(lv)[jn, ie])
     return row
@@ -121,19 +126,28 @@ def summarise(rows: Sequence[dict]) -> dict:
             median_error_m=float(np.median(err)), p90_error_m=float(np.percentile(err, 90)),
             success=float(np.mean(err < 5.0)),
             detected=float(np.mean([r["detected"] in (True, "True") for r in rr])),
-            trials=len(rr))
+            trials=len(rr),
+            **{f"log_score_{k}": v for k, v in
+               score_stats([r.get("log_score") for r in rr]).items()})
     return out
+
+
+def _bits(v) -> str:
+    return "-" if v is None else f"{v:+.1f}"
 
 
 def table(summary: dict) -> str:
     lines = ["| truth | trials | coverage 50% | coverage 80% | coverage 95% | median 95% area "
-             "| median error | p90 error | success (< 5 m) | detected |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| median error | p90 error | success (< 5 m) | detected "
+             "| log score median / mean / worst |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for t, s in summary.items():
         lines.append(f"| {t} | {s['trials']} | {s['coverage50']:.0%} | {s['coverage80']:.0%} "
                      f"| {s['coverage95']:.0%} | {s['median_area95_m2']:.0f} m^2 | "
                      f"{s['median_error_m']:.1f} m | {s['p90_error_m']:.1f} m | "
-                     f"{s['success']:.0%} | {s['detected']:.0%} |")
+                     f"{s['success']:.0%} | {s['detected']:.0%} | "
+                     f"{_bits(s.get('log_score_median'))} / {_bits(s.get('log_score_mean'))} / "
+                     f"{_bits(s.get('log_score_worst'))} |")
     return "\n".join(lines)
 
 

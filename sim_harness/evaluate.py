@@ -11,6 +11,8 @@ writes
                     "median_error_m", "median_readings", "trials", "coverage50",
                     "coverage80", ...}};
   DIR/summary.md    the same as a table.
+`--rules infotaxis` flies our infotaxis baseline on the same missions (`infotaxis_trial`):
+the anchor the agent's rules are compared with.
 The source is drawn from (seed, truth) (`source_for`): the rules of one seed and truth
 meet the same leak, and different truths meet different ones, so N seeds over two truths
 are 2N sources, not N (before issue 24 every truth reused the seed's source).
@@ -18,6 +20,10 @@ Definitions: success = the mission reported a source (detected) within 5 m of th
 false convergence = declared converged and >= 5 m off (rate over the declared
 convergences); coverage95 = the truth inside the final posterior's 95% credible region
 (every mission with a posterior; coverage50 and coverage80 the same for those levels);
+log score = bits gained over a flat prior on the site by the final posterior's joint mass
+(p_leak x location posterior) in the 3 m x 3 m square centred on the truth
+(`sim_harness.scoring`: a confident "no leak" on the real leak, or mass elsewhere, scores
+very negative), per mission in trials.csv, log_score_median/_mean/_worst in summary.json;
 median readings = readings used when converging (median over converged missions). Rates
 are fractions. Trials run in a process pool (`--workers`), with a progress bar on a
 terminal. The vehicle clock is lockstep by default (`--clock
@@ -49,10 +55,11 @@ from agent.science.convergence import detect
 from .executors import process_pool
 from .inprocess import InProcessVehicle
 from .scenario import PLUME_KINDS, PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
+from .scoring import log_score, posterior_log_score, score_stats
 
 FIELDS = ("seed", "rule", "truth", "src_east_m", "src_north_m", "detected", "converged",
           "est_east_m", "est_north_m", "error_m", "in50", "in80", "in95", "area95_m2",
-          "n_readings",
+          "p_leak", "log_score", "n_readings",
           "max_excess", "hits", "iterations", "distance_m", "flight_s", "end_reason", "wall_s")
 SUCCESS_M = 5.0
 
@@ -67,16 +74,88 @@ def source_for(seed: int, truth: str, east_range, north_range, edge_m: float = 1
             float(rng.uniform(n0 + edge_m, n1 - edge_m)))
 
 
+def _scenario(cfg, seed: int, wind: str, truth: str) -> Scenario:
+    se, sn = source_for(seed, truth, cfg.east_range, cfg.north_range)
+    return Scenario(seed=seed, source=SourceCfg(east_m=se, north_m=sn, release_rate=500.0),
+                    wind=WindSchedule(kind=wind, speed_mps=2.5), plume=PlumeTruth(kind=truth))
+
+
+def infotaxis_trial(seed: int, config: str, wind: str = "variable",
+                    truth: str = "turbulent") -> dict:
+    """Rule 'infotaxis', the anchor (issue 20): our infotaxis baseline
+    (`sim_harness.methods.infotaxis.Infotaxis`, default settings, hover_s the config's)
+    flown on the same mission as the agent: the same truth, source, wind, start point
+    (10 m inside the site's south-west corner), first look (`flight.start_waypoints`),
+    hover (`flight.hover_s`, readings at the sensor's rate) and speed, then one infotaxis
+    move per hover for `flight.max_iterations` hovers, fence = the site. It reads the
+    truth's mean wind (no attitude estimate) and reports its belief's peak always
+    (detected = True, never 'converged'); coverage and the log score from its belief
+    (p_leak = 1). Returns a FIELDS row."""
+    from agent.io.measurements import Measurements
+    from agent.science.ogs import credible_mask
+
+    from .methods.base import Site
+    from .methods.infotaxis import Infotaxis
+
+    cfg = load_config(config)
+    sc = _scenario(cfg, seed, wind, truth)
+    src = sc.source
+    env = TruthEnvironment(sc, cfg.east_range, cfg.north_range)
+    site = Site(tuple(cfg.east_range), tuple(cfg.north_range), cfg.model.candidate_spacing_m)
+    fl = cfg.flight
+    m = Infotaxis(hover_s=fl.hover_s, cfg=cfg)
+    t0 = time.monotonic()
+    pos = (cfg.east_range[0] + 10.0, cfg.north_range[0] + 10.0)
+    plan = [tuple(map(float, w)) for w in fl.start_waypoints]
+    cols: dict[str, list[float]] = {k: [] for k in ("t", "e", "n", "g", "we", "wn")}
+    t, flown, hovers = 0.0, 0.0, 0
+    dt = 1.0 / sc.sensor.rate_hz
+    while hovers < len(plan) + fl.max_iterations:
+        nxt = plan[hovers] if hovers < len(plan) else m.next_waypoint(
+            pos, site.box, fl.max_leg_m)
+        leg = math.hypot(nxt[0] - pos[0], nxt[1] - pos[1])
+        flown += leg
+        t += leg / fl.speed_mps
+        pos = (float(nxt[0]), float(nxt[1]))
+        for _ in range(int(round(fl.hover_s / dt))):
+            t += dt
+            we, wn = env.wind(t)
+            for key, v in zip(cols, (t, pos[0], pos[1], env.gas(t, *pos), we, wn),
+                              strict=True):
+                cols[key].append(float(v))
+        hovers += 1
+        m.fit(Measurements(t_s=cols["t"], east_m=cols["e"], north_m=cols["n"], gas=cols["g"],
+                           wind_east_mps=cols["we"], wind_north_mps=cols["wn"]), site)
+    est = m.source()
+    east, north, belief = m.map()
+    h = 0.5 * (east[1] - east[0]), 0.5 * (north[1] - north[0])
+    ee = np.concatenate([east - h[0], [east[-1] + h[0]]])
+    ne = np.concatenate([north - h[1], [north[-1] + h[1]]])
+    ie, jn = int(np.argmin(abs(east - src.east_m))), int(np.argmin(abs(north - src.north_m)))
+    inside = {f"in{round(100 * lv)}": bool(credible_mask(belief, lv)[jn, ie])
+              for lv in (0.5, 0.8, 0.95)}
+    d = detect(np.asarray(cols["g"]), sc.sensor.ambient, cfg.sensor.noise_floor)
+    return {"seed": seed, "rule": "infotaxis", "truth": truth, "src_east_m": src.east_m,
+            "src_north_m": src.north_m, "detected": True, "converged": False,
+            "est_east_m": est[0], "est_north_m": est[1],
+            "error_m": math.hypot(est[0] - src.east_m, est[1] - src.north_m), **inside,
+            "area95_m2": float(credible_mask(belief, 0.95).sum() * 4 * h[0] * h[1]),
+            "p_leak": 1.0, "log_score": log_score(belief, ee, ne, src.east_m, src.north_m),
+            "n_readings": len(cols["t"]), "max_excess": d.max_excess, "hits": int(m.hits.sum()),
+            "iterations": hovers, "distance_m": flown, "flight_s": t,
+            "end_reason": "budget", "wall_s": time.monotonic() - t0}
+
+
 def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable",
               lockstep: bool = True, truth: str = "turbulent") -> dict:
     """One mission; returns its FIELDS row. Positions local east/north m."""
+    if rule == "infotaxis":
+        return infotaxis_trial(seed, config, wind, truth)
     cfg = load_config(config)
     cfg = dataclasses.replace(cfg, flight=dataclasses.replace(cfg.flight, planner=rule))
     (e0, _), (n0, _) = cfg.east_range, cfg.north_range
-    se, sn = source_for(seed, truth, cfg.east_range, cfg.north_range)
-    src = SourceCfg(east_m=se, north_m=sn, release_rate=500.0)
-    sc = Scenario(seed=seed, source=src, wind=WindSchedule(kind=wind, speed_mps=2.5),
-                  plume=PlumeTruth(kind=truth))
+    sc = _scenario(cfg, seed, wind, truth)
+    src = sc.source
     env = TruthEnvironment(sc, cfg.east_range, cfg.north_range)
     veh = InProcessVehicle(env, Origin(cfg.site.origin.lat, cfg.site.origin.lon),
                            (e0 + 10, n0 + 10), speedup=20, seed=seed,
@@ -86,8 +165,10 @@ def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable
     res = asyncio.run(mission.run())
     post = mission.progress.post
     inside = dict.fromkeys(("in50", "in80", "in95"), False)
-    max_excess, hits = math.nan, 0
+    max_excess, hits, score, p_leak = math.nan, 0, math.nan, math.nan
     if post is not None:
+        score = posterior_log_score(post, src.east_m, src.north_m)
+        p_leak = float(getattr(post, "p_leak", 1.0))
         g = post.grid
         ie = int(np.clip(np.searchsorted(g.east - g.spacing_m / 2, src.east_m) - 1, 0,
                          len(g.east) - 1))
@@ -107,6 +188,7 @@ def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable
             "converged": bool(res.get("converged", False)),
             "est_east_m": s["east_m"], "est_north_m": s["north_m"], "error_m": err,
             **inside, "area95_m2": (res.get("credible_area_m2") or {}).get("95", math.nan),
+            "p_leak": p_leak, "log_score": score,
             "n_readings": 0 if post is None else post.n_readings, "max_excess": max_excess,
             "hits": hits,
             "iterations": res["iterations"], "distance_m": res["distance_flown_m"],
@@ -147,6 +229,8 @@ def score_rows(rows: list[dict]) -> dict:
                             if len(err) else None),
             "median_iterations": _median([r["iterations"] for r in rr]),
             "median_flight_s": _median([r["flight_s"] for r in rr]),
+            **{f"log_score_{k}": v for k, v in
+               score_stats([r.get("log_score") for r in rr]).items()},
         }
     return out
 
@@ -158,7 +242,8 @@ def summarise(scores: dict) -> str:
 
     lines = ["| rule | trials | success (<5 m) | false convergences | coverage 50 / 80 / 95 "
              "| median error (m) | p90 error (m) | median readings to converge | detected | "
-             "median iterations | median flight (s) |", "|---|" + "---|" * 10]
+             "median iterations | median flight (s) | log score median / mean / worst (bits) |",
+             "|---|" + "---|" * 11]
     for rule, s in scores.items():
         lines.append(
             f"| {rule} | {s['trials']} | {s['success_rate']:.0%} | "
@@ -167,7 +252,9 @@ def summarise(scores: dict) -> str:
             f"{f(s['coverage95'], '%.2f')} | "
             f"{f(s['median_error_m'], '%.1f')} | {f(s['p90_error_m'], '%.1f')} | "
             f"{f(s['median_readings'], '%.0f')} | {s['detected']} | "
-            f"{f(s['median_iterations'], '%.0f')} | {f(s['median_flight_s'], '%.0f')} |")
+            f"{f(s['median_iterations'], '%.0f')} | {f(s['median_flight_s'], '%.0f')} | "
+            f"{f(s.get('log_score_median'), '%+.1f')} / {f(s.get('log_score_mean'), '%+.1f')} "
+            f"/ {f(s.get('log_score_worst'), '%+.1f')} |")
     return "\n".join(lines)
 
 
@@ -200,8 +287,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = ArgParser(prog="sim-harness evaluate", description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", default="0-9",
                     help="trial seeds (leak position, wind, noise): e.g. 0-49 or 1,4,7")
-    ap.add_argument("--rules", default="info,map", type=choice_list(("info", "map"), "rules"),
-                    help="waypoint rules to score, comma separated (info, map)")
+    ap.add_argument("--rules", default="info,map",
+                    type=choice_list(("info", "map", "infotaxis"), "rules"),
+                    help="waypoint rules to score, comma separated (info, map; infotaxis: "
+                    "the infotaxis baseline flown on the same missions, the anchor)")
     ap.add_argument("--truth", default="turbulent", choices=PLUME_KINDS,
                     help="the in-process vehicle's ground-truth plume")
     ap.add_argument("--wind", default="variable", choices=("none", "constant", "variable"),

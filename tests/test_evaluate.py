@@ -7,6 +7,7 @@ import csv
 import json
 import math
 
+import numpy as np
 import pytest
 import yaml
 
@@ -64,9 +65,41 @@ def test_one_small_mission_writes_the_scoreboard(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     s = summary["map"]
     assert set(s) >= {"success_rate", "false_convergence_rate", "coverage95",
-                      "median_error_m", "median_readings", "trials"}
+                      "median_error_m", "median_readings", "trials", "log_score_median",
+                      "log_score_mean", "log_score_worst"}
     assert s["trials"] == 1 and 0.0 <= s["success_rate"] <= 1.0
     rows = list(csv.DictReader((out / "trials.csv").open()))
     assert len(rows) == 1 and rows[0]["truth"] == "filament"
     assert 10.0 <= float(rows[0]["src_east_m"]) <= 20.0
     assert int(rows[0]["n_readings"]) > 0 and rows[0]["end_reason"]
+    assert s["log_score_worst"] == pytest.approx(float(rows[0]["log_score"]))  # one mission
+    assert 0.0 <= float(rows[0]["p_leak"]) <= 1.0
+
+
+def test_infotaxis_anchor_flies_the_same_mission(tmp_path):
+    from sim_harness.evaluate import one_trial, source_for
+
+    cfg = {"site": {"east_m": [0, 30], "north_m": [0, 30]},
+           "model": {"cell_m": 2.0, "candidate_spacing_m": 2.0},
+           "flight": {"start_waypoints": [[10, 10], [20, 20]], "hover_s": 5.0,
+                      "max_iterations": 2, "max_leg_m": 20.0},
+           "fence": {"margin_m": 5.0}}
+    path = tmp_path / "site.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    r = one_trial(3, "infotaxis", str(path), str(tmp_path), truth="filament")
+    assert (r["src_east_m"], r["src_north_m"]) == source_for(3, "filament", (0, 30), (0, 30))
+    assert r["rule"] == "infotaxis" and r["iterations"] == 2 + 2
+    assert r["n_readings"] == 4 * 5 * 2  # hovers x hover_s x 2 Hz
+    assert r["p_leak"] == 1.0 and math.isfinite(r["log_score"])
+    assert 0 <= r["est_east_m"] <= 30 and 0 <= r["est_north_m"] <= 30
+
+
+def test_sources_differ_between_truths_and_repeat_per_seed():
+    from sim_harness.evaluate import source_for
+
+    a = source_for(5, "pompy", (0, 80), (0, 80))
+    assert a == source_for(5, "pompy", (0, 80), (0, 80))
+    assert a != source_for(5, "filament", (0, 80), (0, 80))
+    pts = np.array([source_for(s, t, (0, 80), (0, 80)) for s in range(50)
+                    for t in ("pompy", "filament")])
+    assert pts.min() >= 10 and pts.max() <= 70 and len({tuple(p) for p in pts}) == 100
