@@ -2,6 +2,7 @@
 
     sim-harness calibration --truth turbulent,semi_lagrangian,filament,intermittent \\
         --seeds 0-9 --out runs/calibration [--workers 2] [--cache runs/flight-cache]
+    sim-harness calibration --truth pompy --pompy centre_rel_diff_scale=0.5 ...
 
 The flights are experiment 1's (`sim_harness.experiments.make_flight`: a 16-waypoint
 lawnmower over 80 m x 45 m, 32 s hovers at 2 Hz, the paper's variable wind, 10% noise, a
@@ -12,6 +13,9 @@ the 95% area, p_leak, the detection flag and the log score (bits over a flat pri
 joint mass p_leak x posterior in the truth's 3 m x 3 m square, `sim_harness.scoring`). Per
 truth: the observed coverage of each level (with its 90% binomial interval), the median 95%
 area (sharpness), median and p90 error, the log score's median, mean and worst.
+
+`--pompy KEY=VALUE,...` sets the pompy truth's parameters (`PompyParams`: e.g.
+centre_rel_diff_scale, puff_spread_rate, noise_gain) to span them.
 
 Flights are cached (`--cache`, one .npz per truth, seed and flight spec) so the likelihood
 can be iterated on without re-simulating the truths (the turbulent ones take ~20 s each).
@@ -44,6 +48,7 @@ from .executors import process_pool
 from .experiments import FULL, OfflineSpec, make_flight, model_config
 from .scenario import PLUME_KINDS
 from .scoring import posterior_log_score, score_stats
+from .truth.pompy_plume import params_from_text
 
 LEVELS = (0.5, 0.8, 0.95)
 FIELDS = ("truth", "seed", "src_east_m", "src_north_m", "est_east_m", "est_north_m",
@@ -207,7 +212,9 @@ def run(truths: Sequence[str], seeds: Sequence[int], out: Path | None,
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
         (out / "summary.md").write_text(
             f"# Reliability of the credible regions\n\nSeeds {list(seeds)}, experiment 1's "
-            f"flights, model cell {spec.cell_m:g} m.\n\n{table(summary)}\n")
+            f"flights, model cell {spec.cell_m:g} m."
+            + (f" pompy truth: {spec.plume.pompy}." if "pompy" in truths else "")
+            + f"\n\n{table(summary)}\n")
         plot(summary, out / "reliability.png")
     return rows, summary
 
@@ -228,7 +235,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="directory of cached flights ('' = no cache)")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--cell", type=float, default=SPEC.cell_m, help="model cell, m")
+    ap.add_argument("--pompy", default="",
+                    help="the pompy truth's parameters (PompyParams), e.g. "
+                    "centre_rel_diff_scale=0.5,noise_gain=1 (default: its defaults)")
     args = ap.parse_args(argv)
+    try:
+        pompy = params_from_text(args.pompy)
+    except ValueError as e:
+        ap.error(str(e))
     truths = [t for t in args.truth.split(",") if t]
     bad = [t for t in truths if t not in PLUME_KINDS]
     if bad:
@@ -237,7 +251,8 @@ def main(argv: list[str] | None = None) -> int:
         seeds = _seeds(args.seeds)
     except ValueError:
         ap.error(f"--seeds: got {args.seeds!r}; expected e.g. 0-9 or 0,3,5")
-    spec = dataclasses.replace(SPEC, cell_m=args.cell)
+    spec = dataclasses.replace(SPEC, cell_m=args.cell,
+                               plume=dataclasses.replace(SPEC.plume, pompy=pompy))
     run(truths, seeds, Path(args.out), Path(args.cache) if args.cache else None,
         workers=max(1, min(args.workers, os.cpu_count() or 1)), spec=spec)
     print(f"wrote {Path(args.out) / 'summary.md'}, reliability.png")

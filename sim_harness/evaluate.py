@@ -56,6 +56,7 @@ from .executors import process_pool
 from .inprocess import InProcessVehicle
 from .scenario import PLUME_KINDS, PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
 from .scoring import log_score, posterior_log_score, score_stats
+from .truth.pompy_plume import params_from_text
 
 FIELDS = ("seed", "rule", "truth", "src_east_m", "src_north_m", "detected", "converged",
           "est_east_m", "est_north_m", "error_m", "in50", "in80", "in95", "area95_m2",
@@ -74,14 +75,15 @@ def source_for(seed: int, truth: str, east_range, north_range, edge_m: float = 1
             float(rng.uniform(n0 + edge_m, n1 - edge_m)))
 
 
-def _scenario(cfg, seed: int, wind: str, truth: str) -> Scenario:
+def _scenario(cfg, seed: int, wind: str, truth: str, pompy: str = "") -> Scenario:
     se, sn = source_for(seed, truth, cfg.east_range, cfg.north_range)
     return Scenario(seed=seed, source=SourceCfg(east_m=se, north_m=sn, release_rate=500.0),
-                    wind=WindSchedule(kind=wind, speed_mps=2.5), plume=PlumeTruth(kind=truth))
+                    wind=WindSchedule(kind=wind, speed_mps=2.5),
+                    plume=PlumeTruth(kind=truth, pompy=params_from_text(pompy)))
 
 
 def infotaxis_trial(seed: int, config: str, wind: str = "variable",
-                    truth: str = "turbulent") -> dict:
+                    truth: str = "turbulent", pompy: str = "") -> dict:
     """Rule 'infotaxis', the anchor (issue 20): our infotaxis baseline
     (`sim_harness.methods.infotaxis.Infotaxis`, default settings, hover_s the config's)
     flown on the same mission as the agent: the same truth, source, wind, start point
@@ -98,7 +100,7 @@ def infotaxis_trial(seed: int, config: str, wind: str = "variable",
     from .methods.infotaxis import Infotaxis
 
     cfg = load_config(config)
-    sc = _scenario(cfg, seed, wind, truth)
+    sc = _scenario(cfg, seed, wind, truth, pompy)
     src = sc.source
     env = TruthEnvironment(sc, cfg.east_range, cfg.north_range)
     site = Site(tuple(cfg.east_range), tuple(cfg.north_range), cfg.model.candidate_spacing_m)
@@ -147,14 +149,15 @@ def infotaxis_trial(seed: int, config: str, wind: str = "variable",
 
 
 def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable",
-              lockstep: bool = True, truth: str = "turbulent") -> dict:
-    """One mission; returns its FIELDS row. Positions local east/north m."""
+              lockstep: bool = True, truth: str = "turbulent", pompy: str = "") -> dict:
+    """One mission; returns its FIELDS row. Positions local east/north m. pompy: the
+    pompy truth's parameters as `--pompy` text (`params_from_text`)."""
     if rule == "infotaxis":
-        return infotaxis_trial(seed, config, wind, truth)
+        return infotaxis_trial(seed, config, wind, truth, pompy)
     cfg = load_config(config)
     cfg = dataclasses.replace(cfg, flight=dataclasses.replace(cfg.flight, planner=rule))
     (e0, _), (n0, _) = cfg.east_range, cfg.north_range
-    sc = _scenario(cfg, seed, wind, truth)
+    sc = _scenario(cfg, seed, wind, truth, pompy)
     src = sc.source
     env = TruthEnvironment(sc, cfg.east_range, cfg.north_range)
     veh = InProcessVehicle(env, Origin(cfg.site.origin.lat, cfg.site.origin.lon),
@@ -293,6 +296,9 @@ def main(argv: list[str] | None = None) -> int:
                     "the infotaxis baseline flown on the same missions, the anchor)")
     ap.add_argument("--truth", default="turbulent", choices=PLUME_KINDS,
                     help="the in-process vehicle's ground-truth plume")
+    ap.add_argument("--pompy", default="",
+                    help="the pompy truth's parameters (PompyParams), e.g. "
+                    "centre_rel_diff_scale=0.5,noise_gain=1 (default: its defaults)")
     ap.add_argument("--wind", default="variable", choices=("none", "constant", "variable"),
                     help="the truth's wind schedule (variable: the paper's, redrawn every 30 s)")
     ap.add_argument("--config", default="configs/site_default.yaml",
@@ -309,6 +315,10 @@ def main(argv: list[str] | None = None) -> int:
         seeds = parse_seeds(args.seeds)
     except ValueError as e:
         ap.error(str(e))
+    try:
+        params_from_text(args.pompy)
+    except ValueError as e:
+        ap.error(str(e))
     rules = list(args.rules)
     if args.workers < 1:
         ap.error(f"--workers {args.workers}: use 1 or more")
@@ -320,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     jobs = [(s, r) for s in seeds for r in rules]
     kw = dict(config=args.config, out=str(out), wind=args.wind,
-              lockstep=args.clock == "lockstep", truth=args.truth)
+              lockstep=args.clock == "lockstep", truth=args.truth, pompy=args.pompy)
     rows = []
     with _progress(len(jobs)) as bar:
         if args.workers == 1:

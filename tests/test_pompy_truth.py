@@ -9,6 +9,7 @@ the scale rule of issue 20, determinism per seed.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -152,3 +153,24 @@ def test_bad_parameters_are_refused():
     sc = Scenario(source=SourceCfg(20.0, 20.0, 1.0), wind=WindSchedule(kind="none"),
                   plume=PlumeTruth(kind="pompy", spinup_s=5.0))
     assert TruthEnvironment(sc, *SITE).concentration(1.0, [20.5], [20.0])[0] >= 0.0
+
+
+def test_the_pompy_scenario_file_is_the_default_pompy_truth():
+    sc = load_scenario(Path(__file__).parents[1] / "configs" / "scenario_pompy.yaml")
+    assert sc.plume.kind == "pompy" and sc.plume.pompy == PompyParams()
+
+
+def test_parameters_from_the_command_line(capsys):
+    from sim_harness.evaluate import main as evaluate
+    from sim_harness.truth.pompy_plume import params_from_text
+
+    p = params_from_text("centre_rel_diff_scale=0.5, puff_spread_rate=0.05,model_z_disp=false")
+    assert p == PompyParams(centre_rel_diff_scale=0.5, puff_spread_rate=0.05,
+                            model_z_disp=False)
+    assert params_from_text("") == PompyParams()
+    for bad in ("spread=1", "noise_gain", "n_grid=x"):
+        with pytest.raises(ValueError, match="--pompy"):
+            params_from_text(bad)
+    with pytest.raises(SystemExit) as e:
+        evaluate(["--truth", "pompy", "--pompy", "spread=1"])
+    assert e.value.code == 2 and "centre_rel_diff_scale" in capsys.readouterr().err

@@ -359,3 +359,25 @@ def derive_scale(seeds: Sequence[int] = (0, 1), params: PompyParams | None = Non
     the defaults (seeds 0, 1; PompyParams())."""
     p = dataclasses.replace(params or PompyParams(), scale=1.0)
     return near_source_p99("filament", seeds) / near_source_p99("pompy", seeds, params=p)
+
+
+def params_from_text(text: str, base: PompyParams | None = None) -> PompyParams:
+    """'centre_rel_diff_scale=0.5,noise_gain=1' -> PompyParams (the others from `base`,
+    default PompyParams()); ValueError naming the bad key or value and the choices."""
+    base = base or PompyParams()
+    kinds = {f.name: type(getattr(base, f.name)) for f in dataclasses.fields(base)}
+    kinds["scale"] = float
+    kw: dict = {}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        key, eq, val = part.partition("=")
+        key = key.strip()
+        if not eq or key not in kinds:
+            raise ValueError(f"--pompy {part!r}: expected KEY=VALUE with KEY one of "
+                             f"{', '.join(kinds)}")
+        try:
+            kw[key] = (val.strip().lower() in ("1", "true", "yes") if kinds[key] is bool
+                       else kinds[key](val))
+        except ValueError:
+            raise ValueError(f"--pompy {part!r}: {val!r} is not a {kinds[key].__name__}"
+                             ) from None
+    return dataclasses.replace(base, **kw)
