@@ -9,8 +9,10 @@ lawnmower over 80 m x 45 m, 32 s hovers at 2 Hz, the paper's variable wind, 10% 
 hidden source per seed, true release 500), one per (truth, seed); each is localized offline
 (`agent.localize.localize`, the default config with the spec's model cell). Per trial: the
 MAP error, whether the true source's cell lies in the nominal 50/80/95% credible regions,
-the 95% area, p_leak, the detection flag and the log score (bits over a flat prior of the
-joint mass p_leak x posterior in the truth's 3 m x 3 m square, `sim_harness.scoring`). Per
+the 95% area, p_leak, the detection flag, the plume encounters (`hits`: readings over
+ambient + 4 noise sigma, `agent.science.convergence.detect`) and the log score (bits over
+a flat prior of the joint mass p_leak x posterior in the truth's 3 m x 3 m square,
+`sim_harness.scoring`). Per
 truth: the observed coverage of each level (with its 90% binomial interval), the median 95%
 area (sharpness), median and p90 error, the log score's median, mean and worst.
 
@@ -43,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.io.measurements import Measurements
+from agent.science.convergence import detect
 
 from .executors import process_pool
 from .experiments import FULL, OfflineSpec, make_flight, model_config
@@ -53,7 +56,7 @@ from .truth.pompy_plume import params_from_text
 LEVELS = (0.5, 0.8, 0.95)
 FIELDS = ("truth", "seed", "src_east_m", "src_north_m", "est_east_m", "est_north_m",
           "error_m", "in50", "in80", "in95", "area50_m2", "area95_m2", "p_leak", "log_score",
-          "detected", "release_est", "n_readings", "fit_s")
+          "detected", "release_est", "n_readings", "hits", "max_excess", "fit_s")
 #: experiment 1's flights at the 1 m model cell of the full-mode tables
 SPEC = dataclasses.replace(FULL, experiments=(1,), methods=("ogs-map",))
 
@@ -102,6 +105,8 @@ def trial(spec: OfflineSpec, truth: str, seed: int, cache: Path | None = None) -
            "detected": getattr(post, "detected", True),
            "release_est": post.release_rate, "n_readings": len(meas), "fit_s": fit_s,
            "log_score": posterior_log_score(post, src[0], src[1])}
+    d = detect(np.asarray(meas.gas, float), post.ambient, cfg.sensor.noise_floor)
+    row.update(hits=d.n_hits, max_excess=d.max_excess)  # readings > ambient + 4 sigma
     for lv in LEVELS:
         row[f"in{round(lv * 100)}"] = bool(post.credible_mask(lv)[jn, ie])
     return row

@@ -102,7 +102,8 @@ class _VectorPlumeModel(models.PlumeModel):
     """pompy's PlumeModel with its `update` vectorised over the puffs: the same arithmetic
     and the same random draws in the same order (one Poisson draw of the release, then one
     normal(size=vel_dim) per puff, old puffs first), the puffs held as an (n, 4) array
-    (x, y, z, r^2) instead of a list of Puff objects. ~50x faster; tests/test_pompy_truth.py
+    (x, y, z, r^2) instead of a list of Puff objects. ~8x faster (0.025 against 0.21 s wall
+    per simulated second with ~400 puffs); tests/test_pompy_truth.py
     checks it against pompy's own update, step by step, to rounding."""
 
     def __init__(self, *args, **kw) -> None:
