@@ -2,21 +2,30 @@
 
     sim-harness calibration --truth turbulent,semi_lagrangian,filament,intermittent \\
         --seeds 0-9 --out runs/calibration [--workers 2] [--cache runs/flight-cache]
+    sim-harness calibration --truth pompy --pompy centre_rel_diff_scale=0.5 ...
 
 The flights are experiment 1's (`sim_harness.experiments.make_flight`: a 16-waypoint
 lawnmower over 80 m x 45 m, 32 s hovers at 2 Hz, the paper's variable wind, 10% noise, a
 hidden source per seed, true release 500), one per (truth, seed); each is localized offline
 (`agent.localize.localize`, the default config with the spec's model cell). Per trial: the
 MAP error, whether the true source's cell lies in the nominal 50/80/95% credible regions,
-the 95% area, p_leak and the detection flag. Per truth: the observed coverage of each level
-(with its 90% binomial interval), the median 95% area (sharpness), median and p90 error.
+the 95% area, p_leak, the detection flag, the plume encounters (`hits`: readings over
+ambient + 4 noise sigma, `agent.science.convergence.detect`) and the log score (bits over
+a flat prior of the joint mass p_leak x posterior in the truth's 3 m x 3 m square,
+`sim_harness.scoring`). Per
+truth: the observed coverage of each level (with its 90% binomial interval), the median 95%
+area (sharpness), median and p90 error, the log score's median, mean and worst.
+
+`--pompy KEY=VALUE,...` sets the pompy truth's parameters (`PompyParams`: e.g.
+centre_rel_diff_scale, puff_spread_rate, noise_gain) to span them.
 
 Flights are cached (`--cache`, one .npz per truth, seed and flight spec) so the likelihood
 can be iterated on without re-simulating the truths (the turbulent ones take ~20 s each).
 
 Outputs in --out: trials.csv, summary.md (the reliability table), summary.json
 ({truth: {"coverage50", "coverage80", "coverage95", "median_area95_m2", "median_error_m",
-"p90_error_m", "detected", "trials"}}, rates as fractions) and reliability.png (nominal vs
+"p90_error_m", "detected", "trials", "log_score_median", "log_score_mean",
+"log_score_worst"}}, rates as fractions, scores in bits) and reliability.png (nominal vs
 observed coverage per truth, the binomial band of a calibrated method shaded).
 """
 
@@ -35,15 +44,18 @@ from pathlib import Path
 import numpy as np
 
 from agent.io.measurements import Measurements
+from agent.science.convergence import detect
 
 from .executors import process_pool
 from .experiments import FULL, OfflineSpec, make_flight, model_config
 from .scenario import PLUME_KINDS
+from .scoring import posterior_log_score, score_stats
+from .truth.pompy_plume import params_from_text
 
 LEVELS = (0.5, 0.8, 0.95)
 FIELDS = ("truth", "seed", "src_east_m", "src_north_m", "est_east_m", "est_north_m",
-          "error_m", "in50", "in80", "in95", "area50_m2", "area95_m2", "p_leak", "detected",
-          "release_est", "n_readings", "fit_s", "log_score_bits")
+          "error_m", "in50", "in80", "in95", "area50_m2", "area95_m2", "p_leak", "log_score",
+          "detected", "release_est", "n_readings", "hits", "max_excess", "fit_s")
 #: experiment 1's flights at the 1 m model cell of the full-mode tables
 SPEC = dataclasses.replace(FULL, experiments=(1,), methods=("ogs-map",))
 
@@ -90,33 +102,13 @@ def trial(spec: OfflineSpec, truth: str, seed: int, cache: Path | None = None) -
            "area50_m2": post.area50_m2, "area95_m2": post.area95_m2,
            "p_leak": getattr(post, "p_leak", math.nan),
            "detected": getattr(post, "detected", True),
-           "release_est": post.release_rate, "n_readings": len(meas), "fit_s": fit_s}
+           "release_est": post.release_rate, "n_readings": len(meas), "fit_s": fit_s,
+           "log_score": posterior_log_score(post, src[0], src[1])}
+    d = detect(np.asarray(meas.gas, float), post.ambient, cfg.sensor.noise_floor)
+    row.update(hits=d.n_hits, max_excess=d.max_excess)  # readings > ambient + 4 sigma
     for lv in LEVELS:
         row[f"in{round(lv * 100)}"] = bool(post.credible_mask(lv)[jn, ie])
-    row["log_score_bits"] = log_score_bits(post, src)
     return row
-
-
-def log_score_bits(post, src: tuple[float, float], side_m: float = 3.0) -> float:
-    """Sharpness at the truth: log2 of the posterior mass in the `side_m` x `side_m` square
-    centred on the true source `src` (east, north m) over a flat prior's mass there (the
-    square's area over the candidate grid's). The posterior is read as constant over each
-    candidate's cell (so the mass is the cells' overlaps with the square). 0 = no better than
-    no data; an arbitrarily wide region scores ~0 however well it covers.
-    (Written for issue 24's sharpness check; a canonical one may replace it.)"""
-    g = post.grid
-
-    def overlap(centres: np.ndarray, c: float) -> np.ndarray:  # (n,) m of each cell
-        step = float(centres[1] - centres[0])
-        lo = np.maximum(centres - step / 2, c - side_m / 2)
-        hi = np.minimum(centres + step / 2, c + side_m / 2)
-        return np.clip(hi - lo, 0.0, None) / step
-
-    w = np.outer(overlap(g.north, src[1]), overlap(g.east, src[0]))
-    p = np.asarray(post.posterior, dtype=float)
-    mass = float((p * w).sum() / p.sum())
-    flat = float(w.sum() / w.size)  # the flat prior over the same cells
-    return math.log2(max(mass, 1e-300) / flat)
 
 
 def binomial_interval(n: int, p: float, conf: float = 0.9) -> tuple[float, float]:
@@ -143,19 +135,28 @@ def summarise(rows: Sequence[dict]) -> dict:
             median_error_m=float(np.median(err)), p90_error_m=float(np.percentile(err, 90)),
             success=float(np.mean(err < 5.0)),
             detected=float(np.mean([r["detected"] in (True, "True") for r in rr])),
-            trials=len(rr))
+            trials=len(rr),
+            **{f"log_score_{k}": v for k, v in
+               score_stats([r.get("log_score") for r in rr]).items()})
     return out
+
+
+def _bits(v) -> str:
+    return "-" if v is None else f"{v:+.1f}"
 
 
 def table(summary: dict) -> str:
     lines = ["| truth | trials | coverage 50% | coverage 80% | coverage 95% | median 95% area "
-             "| median error | p90 error | success (< 5 m) | detected |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| median error | p90 error | success (< 5 m) | detected "
+             "| log score median / mean / worst |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for t, s in summary.items():
         lines.append(f"| {t} | {s['trials']} | {s['coverage50']:.0%} | {s['coverage80']:.0%} "
                      f"| {s['coverage95']:.0%} | {s['median_area95_m2']:.0f} m^2 | "
                      f"{s['median_error_m']:.1f} m | {s['p90_error_m']:.1f} m | "
-                     f"{s['success']:.0%} | {s['detected']:.0%} |")
+                     f"{s['success']:.0%} | {s['detected']:.0%} | "
+                     f"{_bits(s.get('log_score_median'))} / {_bits(s.get('log_score_mean'))} / "
+                     f"{_bits(s.get('log_score_worst'))} |")
     return "\n".join(lines)
 
 
@@ -215,7 +216,9 @@ def run(truths: Sequence[str], seeds: Sequence[int], out: Path | None,
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
         (out / "summary.md").write_text(
             f"# Reliability of the credible regions\n\nSeeds {list(seeds)}, experiment 1's "
-            f"flights, model cell {spec.cell_m:g} m.\n\n{table(summary)}\n")
+            f"flights, model cell {spec.cell_m:g} m."
+            + (f" pompy truth: {spec.plume.pompy}." if "pompy" in truths else "")
+            + f"\n\n{table(summary)}\n")
         plot(summary, out / "reliability.png")
     return rows, summary
 
@@ -245,7 +248,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="processes localizing in parallel (at most the cores)")
     ap.add_argument("--cell", type=float, default=SPEC.cell_m,
                     help="the model's simulation cell, m (2 is ~4x faster than 1)")
+    ap.add_argument("--pompy", default="",
+                    help="the pompy truth's parameters (PompyParams), e.g. "
+                    "centre_rel_diff_scale=0.5,noise_gain=1 (default: its defaults)")
     args = ap.parse_args(argv)
+    try:
+        pompy = params_from_text(args.pompy)
+    except ValueError as e:
+        ap.error(str(e))
     truths = [t for t in args.truth.split(",") if t]
     bad = [t for t in truths if t not in PLUME_KINDS]
     if bad:
@@ -254,7 +264,8 @@ def main(argv: list[str] | None = None) -> int:
         seeds = _seeds(args.seeds)
     except ValueError:
         ap.error(f"--seeds: got {args.seeds!r}; expected e.g. 0-9 or 0,3,5")
-    spec = dataclasses.replace(SPEC, cell_m=args.cell)
+    spec = dataclasses.replace(SPEC, cell_m=args.cell,
+                               plume=dataclasses.replace(SPEC.plume, pompy=pompy))
     run(truths, seeds, Path(args.out), Path(args.cache) if args.cache else None,
         workers=max(1, min(args.workers, os.cpu_count() or 1)), spec=spec)
     print(f"wrote {Path(args.out) / 'summary.md'}, reliability.png")

@@ -9,7 +9,8 @@ If the 95% region held the truth with probability >= 0.9 (the issue's target), s
 than k_min of n covered would happen with probability under 1%; likewise the 50% region
 against a rate of 0.5 (not overconfident at the core either). Coverage alone passes an
 arbitrarily wide region, so the same trials are also held to a sharpness floor: the log
-score at the truth (`log_score_bits`, bits over a flat prior in the 3 m x 3 m square there).
+score at the truth (`sim_harness.scoring`, bits over a flat prior in the 3 m x 3 m square
+there, p_leak included).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from math import comb
 import numpy as np
 import pytest
 
-from sim_harness.calibration import SPEC, binomial_interval, log_score_bits, summarise, trial
+from sim_harness.calibration import SPEC, binomial_interval, summarise, trial
 
 SEEDS = range(200, 210)
 TRUTHS = ("filament", "intermittent")
@@ -43,23 +44,6 @@ def test_k_min_and_interval_are_binomial_quantiles():
     assert k_min(20, 0.9, 0.002) == 13
     lo, hi = binomial_interval(100, 0.5)
     assert lo == pytest.approx(0.42) and hi == pytest.approx(0.58)
-
-
-def test_log_score_is_bits_over_a_flat_prior_in_the_square_at_the_truth():
-    from agent.science.ogs import SearchGrid
-
-    class Post:  # only what the score reads
-        def __init__(self, p):
-            self.grid, self.posterior = g, p
-
-    g = SearchGrid.over((0.0, 40.0), (0.0, 30.0), 1.0)  # 1200 cells of 1 m^2
-    assert log_score_bits(Post(np.ones(g.shape)), (20.5, 10.5)) == pytest.approx(0.0)
-    one = np.zeros(g.shape)
-    one[10, 20] = 1.0  # all the mass in the truth's own cell, inside the 3 x 3 m square
-    assert log_score_bits(Post(one), (20.5, 10.5)) == pytest.approx(np.log2(1200 / 9))
-    # half the square's cells overlap the square by half: mass 1/2 there
-    assert log_score_bits(Post(one), (22.0, 10.5)) == pytest.approx(np.log2(600 / 9))
-    assert log_score_bits(Post(one), (30.5, 20.5)) < -100  # the mass elsewhere
 
 
 def _one(args):
@@ -88,5 +72,5 @@ def test_credible_regions_hold_the_truth_at_their_nominal_rate():
     # seeds (2 m cell): filament median 5.0 (3.0-7.9), intermittent 1.4 (-1.0-1.9).
     floor = {"filament": 3.0, "intermittent": 0.5}
     for t in TRUTHS:
-        score = float(np.median([r["log_score_bits"] for r in rows if r["truth"] == t]))
+        score = float(np.median([r["log_score"] for r in rows if r["truth"] == t]))
         assert score >= floor[t], (t, score)
