@@ -40,6 +40,7 @@ import numpy as np
 from agent.flight import ending, faults, resume, startup
 from agent.flight.calibration import fly_calibration_pattern
 from agent.flight.cockpit import Cockpit
+from agent.flight.groundstation import GroundStatus
 from agent.flight.interrupts import Disturbance, MissionEnd
 from agent.io.config import Config
 from agent.io.flightlog import FlightLog, read_flightlog
@@ -109,6 +110,7 @@ class Mission:
         self.cockpit = Cockpit(cfg, link, self.log, self.origin, poll_s, self._feed_wind,
                                self._show)
         self.fence = self.cockpit.fence
+        self.ground = GroundStatus(link, self.log)  # the search's lines on the ground station
         # the start waypoints still to fly; the target being flown and whether it was planned
         self.queue: list[tuple[float, float]] = [tuple(map(float, wp))
                                                  for wp in cfg.flight.start_waypoints]
@@ -157,6 +159,7 @@ class Mission:
                              command_end=cockpit.in_charge)
         self.log.append("event", cockpit.now(), kind="end", reason=end.reason, message=str(end),
                         sensor=cockpit.sensor.counts())
+        self.ground.end(end.reason, self.progress.post, cockpit.now())
         if end.command_end:
             await ending.end_action(cockpit, end.action or cfg.flight.end_action, self._phase)
         await ending.disarm_if_grounded(cockpit)
@@ -318,6 +321,7 @@ class Mission:
         self.progress.post = post
         self.log.append("posterior", self.cockpit.now(), iteration=self.progress.iteration,
                         **post.summary())
+        self.ground.update(post, self.cockpit.now())
         self._show()
         return post
 

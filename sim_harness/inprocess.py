@@ -26,7 +26,8 @@ link lost, True = back), `battery` (set the remaining fraction; None: no battery
 DO_CHANGE_SPEED), `gps_offset` (east, north m added to the reported position; like an
 autopilot trusting a bad GPS, the controller then steers the *reported* position to the
 target, so the vehicle itself moves by minus the offset), `airframe` (the vehicle's drag:
-e.g. a stiffer one than the agent's calibration assumes).
+e.g. a stiffer one than the agent's calibration assumes), `text_fault` ("refuse" / "raise":
+the STATUSTEXT send fails); `status_texts` records the lines the agent sent.
 """
 
 from __future__ import annotations
@@ -108,6 +109,10 @@ class InProcessVehicle:
         self._last_att: tuple = (None, None)  # the latest (attitude, velocity), kept on drains
         self._autopilot_wind: list[AutopilotWind] = []
         self.commands: list[str] = []
+        # STATUSTEXT the agent sent, (vehicle t_s, severity, text); `text_fault`: None,
+        # "refuse" (send_status_text returns False) or "raise" (it raises: a broken link)
+        self.status_texts: list[tuple[float, int, str]] = []
+        self.text_fault: str | None = None
 
     @property
     def airframe(self) -> Airframe:
@@ -296,6 +301,14 @@ class InProcessVehicle:
         self.mode = "RETURN_TO_LAUNCH"
         self.speed = self.vmax
         self.target = np.array([*self.home_en, self.quad.u])
+
+    def send_status_text(self, text: str, severity: int) -> bool:
+        if self.text_fault == "raise":
+            raise LinkError("status text: link broken (test fault)")
+        if self.text_fault == "refuse" or not self.link_up:
+            return False
+        self.status_texts.append((self.t, int(severity), str(text)))
+        return True
 
     async def close(self) -> None:
         pass

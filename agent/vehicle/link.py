@@ -121,4 +121,10 @@ class VehicleLink(Protocol):
 
     async def return_to_launch(self) -> None: ...
 
+    def send_status_text(self, text: str, severity: int) -> bool:
+        """Queue a STATUSTEXT (`text` ASCII, <= 50 characters; `severity` MAV_SEVERITY) for
+        the ground station and return at once: True if queued, False if it could not be
+        (link down, queue full). Never raises, never waits for the vehicle."""
+        ...
+
     async def close(self) -> None: ...

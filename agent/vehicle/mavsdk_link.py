@@ -46,6 +46,7 @@ from mavsdk.plugins.offboard import (
     PositionNedYaw,
     VelocityNedYaw,
 )
+from mavsdk.plugins.server_utility import ServerUtility, StatusTextType
 from mavsdk.plugins.telemetry import Telemetry
 
 from agent.vehicle import modes
@@ -138,6 +139,12 @@ class MavsdkLink:
             install_mavsdk_log_bridge()
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(max_workers=8, thread_name_prefix="mavsdk-call")
+        # STATUSTEXT for the ground station: its own thread, a few lines queued at most
+        self._status_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavsdk-text")
+        self._status_pending = 0
+        self.status_texts_sent = 0
+        self.status_texts_failed = 0
+        self._utility: ServerUtility | None = None
         self._inflight: set[asyncio.Future[Any]] = set()
         self._mavsdk: Mavsdk | None = None
         self._system: Any = None
@@ -227,6 +234,7 @@ class MavsdkLink:
         self._telemetry = Telemetry(system)
         self._action = Action(system)
         self._direct = MavlinkDirect(system)
+        self._utility = ServerUtility(system)
         tel = self._telemetry
         system.subscribe_is_connected(self._on_connected)
         tel.subscribe_flight_mode(lambda m, _ud: self._set(_flight_mode=m.name))
@@ -272,17 +280,18 @@ class MavsdkLink:
             await asyncio.wait(list(self._inflight), timeout=5.0)
         self._connected = False
         self._halt_offboard()
-        for plugin in (self._direct, self._action, self._telemetry):
+        for plugin in (self._utility, self._direct, self._action, self._telemetry):
             if plugin is not None:
                 try:
                     plugin.destroy()
                 except Exception:
                     log.debug("plugin destroy failed", exc_info=True)
-        self._direct = self._action = self._telemetry = None
+        self._utility = self._direct = self._action = self._telemetry = None
         if self._mavsdk is not None:
             self._mavsdk.destroy()
         self._system = None
         self._pool.shutdown(wait=False, cancel_futures=True)
+        self._status_pool.shutdown(wait=False, cancel_futures=True)
 
     # ------------------------------------------------------------------ rates
     async def _request_rates(self, timeout_s: float) -> None:
@@ -614,6 +623,47 @@ class MavsdkLink:
         self._stop_offboard()
         action = self._action
         await self._call("return to launch", lambda: action.return_to_launch())
+
+    # ------------------------------------------------------------------ ground station
+    MAX_PENDING_TEXTS = 4
+
+    def send_status_text(self, text: str, severity: int) -> bool:
+        """Queue a STATUSTEXT from the agent (MAVSDK ServerUtility: broadcast, from the
+        agent's own system and component) on the link's text thread; True if queued. A
+        full queue (a stalled link) or a closed link drops the line (False); a send that
+        fails later is counted in `status_texts_failed`. Never raises, never blocks."""
+        utility = self._utility
+        if utility is None or self._closed or not self._connected \
+                or self._status_pending >= self.MAX_PENDING_TEXTS:
+            return False
+        kind = StatusTextType(7 - min(max(int(severity), 0), 7))  # MAV_SEVERITY 0 = EMERGENCY
+        data = str(text).encode("ascii", "replace")[:50].decode("ascii")
+
+        def send() -> None:
+            try:
+                utility.send_status_text(kind, data)
+                self.status_texts_sent += 1
+            except Exception as e:  # noqa: BLE001 - counted, never raised into the mission
+                self.status_texts_failed += 1
+                log.warning("STATUSTEXT %r not sent: %s", data, e)
+            finally:
+                with self._lock:
+                    self._status_pending -= 1
+
+        with self._lock:
+            self._status_pending += 1
+        try:
+            try:
+                loop = asyncio.get_running_loop()
+            except RuntimeError:
+                self._status_pool.submit(send)
+            else:  # tracked: close() lets a queued line go out before it destroys MAVSDK
+                self._track(loop.run_in_executor(self._status_pool, send))
+        except RuntimeError:  # the pool is shut down
+            with self._lock:
+                self._status_pending -= 1
+            return False
+        return True
 
     # ------------------------------------------------------------------ PX4 offboard
     def offboard_preempted_by(self) -> str | None:
