@@ -93,13 +93,16 @@ def run_vehicle(args) -> int:
 
 
 def write_vehicle_state(vehicle, path) -> None:
-    """The vehicle's final truth (site frame) and its command log, for tests: written by the
-    vehicle process when it stops, never read by the agent."""
+    """The vehicle's final truth (site frame), its command log and the STATUSTEXT it
+    received, for tests: written by the vehicle process when it stops, never read by the
+    agent."""
     import dataclasses
 
     state = dataclasses.asdict(vehicle.truth_state())
     state["commands"] = [{"t_s": t, "command": d, "result": r}
                          for t, d, r in vehicle.command_log]
+    state["statustext"] = [{"t_s": t, "severity": sev, "text": text, "sysid": sy, "compid": co}
+                           for t, sev, text, sy, co in vehicle.statustext_log]
     Path(path).write_text(json.dumps(state, indent=2))
 
 

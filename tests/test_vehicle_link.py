@@ -216,6 +216,39 @@ def test_connect_times_out_without_vehicle() -> None:
     asyncio.run(run())
 
 
+@pytest.mark.timeout(60)
+def test_status_text_reaches_the_vehicle_and_never_raises(make_vehicle: VehicleFactory) -> None:
+    """STATUSTEXT through MAVSDK's ServerUtility: text and MAV_SEVERITY as given, from the
+    agent's own system; refused (False, no exception) before connect and after close; a
+    burst of lines either queued (and then received, in order) or refused at once."""
+    vehicle, port = make_vehicle()
+
+    async def run() -> list[str]:
+        link = MavsdkLink(f"udpin://127.0.0.1:{port}", GAS)
+        assert link.send_status_text("before connect", 6) is False
+        try:
+            await link.connect(timeout_s=10.0)
+            assert link.send_status_text("#1 leak 23.5E 41.0N +-3.2 m p0.97", 5) is True
+            assert link.send_status_text("end link lost: no estimate yet", 4) is True
+            burst = [f"burst {i}" for i in range(30)]
+            queued = [t for t in burst if link.send_status_text(t, 6)]
+            deadline = time.monotonic() + 20.0
+            while len(vehicle.statustext_log) < 2 + len(queued) \
+                    and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)
+        finally:
+            await link.close()
+        assert link.send_status_text("after close", 6) is False
+        return queued
+
+    queued = asyncio.run(run())
+    got = [(sev, text) for _, sev, text, _, _ in vehicle.statustext_log]
+    assert got[:2] == [(5, "#1 leak 23.5E 41.0N +-3.2 m p0.97"),
+                       (4, "end link lost: no estimate yet")]
+    assert [t for _, t in got[2:]] == queued and len(queued) >= 1
+    assert {sy for *_, sy, _ in vehicle.statustext_log} != {vehicle.cfg.system_id}
+
+
 @pytest.mark.timeout(30)
 def test_ignored_command_times_out(make_vehicle: VehicleFactory) -> None:
     arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM

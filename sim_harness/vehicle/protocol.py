@@ -85,6 +85,9 @@ class ScriptedVehicle:
         self._pending_once: set[int] = set()
         self._last_cmd: tuple[tuple, float, int] | None = None
         self.command_log: list[tuple[float, str, int]] = []  # (vehicle t, description, result)
+        # STATUSTEXT received (a ground station's view): (vehicle t, severity, text, sysid,
+        # compid of the sender)
+        self.statustext_log: list[tuple[float, int, str, int, int]] = []
 
     @property
     def gas_dropped(self) -> int:
@@ -246,6 +249,12 @@ class ScriptedVehicle:
     def _handle(self, m: Any) -> None:
         mtype = m.get_type()
         if mtype in ("BAD_DATA", "HEARTBEAT"):
+            return
+        if mtype == "STATUSTEXT":  # a broadcast: recorded, it commands nothing
+            text = m.text if isinstance(m.text, str) else bytes(m.text).decode("ascii", "replace")
+            self.statustext_log.append((self.vehicle_time(), int(m.severity),
+                                        text.rstrip("\x00"), m.get_srcSystem(),
+                                        m.get_srcComponent()))
             return
         tsys = getattr(m, "target_system", 0)
         tcomp = getattr(m, "target_component", 0)
