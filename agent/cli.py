@@ -1,4 +1,4 @@
-"""`agent` command line: localize, fly, plan, export, calibrate-wind, config.
+"""`agent` command line: localize, fly, preflight, plan, export, calibrate-wind, config.
 
 Exit codes: 0 done; 1 mission ended without a usable estimate or on a fault; 2 bad input
 (config, measurement file, arguments) — one line naming the file, line, key or column and
@@ -289,6 +289,24 @@ def cmd_fly(args) -> int:
         "converged", "max_iterations", "flight_time") else 1
 
 
+def cmd_preflight(args) -> int:
+    """Read the autopilot's parameters and the gas sensor: 0 ready, 2 not ready."""
+    from agent.flight.readiness import check
+    from agent.vehicle.mavsdk_link import MavsdkLink
+
+    cfg = load_config(args.config)
+    url = cfg.link.url if args.url is None else args.url
+    problem = _url_problem(url)
+    if problem is not None:
+        print(f"agent preflight: --url / link.url {url!r}: {problem}", file=sys.stderr)
+        return 2
+    if not args.listen > 0:
+        raise UsageError(f"--listen {args.listen}: give the seconds to listen, e.g. 10")
+    report = asyncio.run(check(cfg, MavsdkLink(url, cfg.sensor.name), url, args.listen))
+    print(report.text())
+    return 0 if report.ready else 2
+
+
 def cmd_plan(args) -> int:
     # every input and output checked before anything is printed or computed
     plot = check_out_file(args.plot, "--plot", PLOT_SUFFIXES) if args.plot else None
@@ -537,6 +555,18 @@ def build_parser() -> argparse.ArgumentParser:
                    "an agent restart (vehicle airborne, in the agent's mode)")
     p.add_argument("--quiet", action="store_true", help="no live terminal display")
     p.set_defaults(fn=cmd_fly)
+    p = sub.add_parser("preflight", help="is the autopilot set up to catch what the agent "
+                       "leaves to it? (reads only)",
+                       description="Read the autopilot's parameters (failsafes for link, "
+                       "radio, offboard loss, battery; its fence against site.yaml's; RTL "
+                       "altitude) and listen to the gas sensor; print what would let the crew "
+                       "down, each with the parameter, its value and the safe value. Arms and "
+                       "commands nothing. Exit 0 ready, 2 not ready.")
+    p.add_argument("--config", required=True, metavar="SITE.yaml", help="the site config")
+    p.add_argument("--url", help="MAVLink URL, overrides link.url (as for `agent fly`)")
+    p.add_argument("--listen", type=float, default=10.0, metavar="S", help="seconds "
+                   "(vehicle clock) to listen to the gas sensor (default 10)")
+    p.set_defaults(fn=cmd_preflight)
     p = sub.add_parser("plan", help="dry run: check and show the start waypoints",
                        description="Check the start waypoints against the fence, leg limit, "
                        "time and battery budget; optionally draw them, export them to "

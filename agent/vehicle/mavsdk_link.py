@@ -46,6 +46,7 @@ from mavsdk.plugins.offboard import (
     PositionNedYaw,
     VelocityNedYaw,
 )
+from mavsdk.plugins.param import Param
 from mavsdk.plugins.server_utility import ServerUtility, StatusTextType
 from mavsdk.plugins.telemetry import Telemetry
 
@@ -173,6 +174,7 @@ class MavsdkLink:
         self._heartbeats = 0
         self._local_ned: tuple[float, float, float, float, float, float, float] | None = None
         self._gas: deque[GasReading] = deque(maxlen=buffer_len)
+        self.named_values_seen: dict[str, int] = {}  # every NAMED_VALUE_FLOAT name: count
         self._att: deque[Attitude] = deque(maxlen=buffer_len)
         self._wind: deque[AutopilotWind] = deque(maxlen=buffer_len)
         self._first_position = threading.Event()
@@ -444,6 +446,8 @@ class MavsdkLink:
 
     def _on_named_value(self, f: dict[str, Any]) -> None:
         name = str(f.get("name", "")).rstrip("\x00").strip()
+        with self._lock:
+            self.named_values_seen[name] = self.named_values_seen.get(name, 0) + 1
         if name != self.gas_name:
             return
         raw = f.get("value")
@@ -623,6 +627,33 @@ class MavsdkLink:
         self._stop_offboard()
         action = self._action
         await self._call("return to launch", lambda: action.return_to_launch())
+
+    # ------------------------------------------------------------------ parameters
+    async def read_params(self, timeout_s: float = 60.0) -> dict[str, float]:
+        """Every parameter of the autopilot (MAVSDK Param.get_all_params: PARAM_REQUEST_LIST,
+        missing ones re-requested), name -> value. Reads only; raises LinkError on failure."""
+        system = self._system
+        if system is None or self._closed:
+            raise LinkError("read parameters: not connected")
+
+        def read() -> dict[str, float]:
+            plugin = Param(system)
+            try:
+                got = plugin.get_all_params()
+            finally:
+                plugin.destroy()
+            out = {q.name: float(q.value) for q in got.int_params}
+            out.update({q.name: float(q.value) for q in got.float_params})
+            return out
+
+        loop = asyncio.get_running_loop()
+        fut = self._track(loop.run_in_executor(self._pool, read))
+        try:
+            return await asyncio.wait_for(asyncio.shield(fut), timeout_s)
+        except TimeoutError:
+            raise LinkError(f"read parameters: not all within {timeout_s:.0f} s") from None
+        except MavsdkError as e:
+            raise LinkError(f"read parameters failed: {e}") from e
 
     # ------------------------------------------------------------------ ground station
     MAX_PENDING_TEXTS = 4
