@@ -10,8 +10,10 @@ injector and the pilot all run on the vehicle clock.
 
 from __future__ import annotations
 
+import json
 import os
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import pytest
 
@@ -22,6 +24,17 @@ pytestmark = [pytest.mark.sitl, pytest.mark.timeout(1800)]
 PILOT_MODES = ("LOITER", "POSHOLD", "ALT_HOLD", "BRAKE", "LAND", "RTL")
 SPEEDUP = 5.0
 HOME_OUTSIDE = (10.0, -25.0)  # the fence is the 80 m x 80 m area grown by 10 m: 15 m out
+# `agent preflight` in the fence mission (it never flies): FS_GCS_ENABLE 0 (copter.parm's
+# default), then what copter.parm lacks by the preflight rules (docs/SAFETY.md): the fence
+# on, GCS failsafe RTL, battery failsafes RTL at low (BATT_LOW_VOLT 10.5) and land at
+# critical (800 of 10000 mAh); FENCE_RADIUS 150 encloses the agent's fence from this home.
+PREFLIGHT = [{"FS_GCS_ENABLE": 0},
+             {"FENCE_ENABLE": 1, "FS_GCS_ENABLE": 1, "BATT_FS_LOW_ACT": 2,
+              "BATT_FS_CRT_ACT": 1, "BATT_CRT_MAH": 800}]
+# What would change the vehicle's fence, rally points, mission or parameters.
+CHANGES = {"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_CLEAR_ALL",
+           "MISSION_WRITE_PARTIAL_LIST", "MISSION_SET_CURRENT", "FENCE_POINT", "RALLY_POINT",
+           "PARAM_SET", "PARAM_EXT_SET", "SET_HOME_POSITION"}
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +49,7 @@ def missions(tmp_path_factory):
     jobs = {"full": pool.submit(run_mission, base / "full", seed=1, speedup=SPEEDUP,
                                 timeout_s=900)}
     jobs["fence"] = pool.submit(run_mission, base / "fence", home_en=HOME_OUTSIDE,
-                                speedup=SPEEDUP, timeout_s=300)
+                                speedup=SPEEDUP, timeout_s=300, preflight=PREFLIGHT)
     for mode in PILOT_MODES:
         jobs[mode] = pool.submit(run_mission, base / mode.lower(), seed=1, pilot=mode,
                                  pilot_leg=2, speedup=SPEEDUP, timeout_s=600)
@@ -114,3 +127,41 @@ def test_home_outside_the_fence_is_refused_before_arming(missions):
     assert r["end_reason"] == "preflight", r["end_reason"]
     assert r["arm_commands"] == []
     assert not r["ever_armed"]
+
+
+def test_preflight_names_the_unsafe_parameter_then_passes(missions):
+    """`agent preflight` through the agent's port, before `agent fly`: with FS_GCS_ENABLE 0
+    exit 2 naming it, its value and the safe value; once the ground station set the safe
+    values, exit 0. It reads only (no PARAM_SET or command through the agent's port)."""
+    r = _report(missions, "fence")
+    first, second = r["preflight"]
+    assert first["exit"] == 2, first
+    assert "NOT READY  FS_GCS_ENABLE: 0 (disabled)" in first["stdout"]
+    assert "set FS_GCS_ENABLE 1 (RTL)" in first["stdout"]
+    assert "parameters read" in first["stdout"]
+    assert second["exit"] == 0, second["stdout"] + second["stderr"]
+    assert second["stdout"].rstrip().splitlines()[-1] == "READY"
+    assert "ok         gas: 'CO2'" in second["stdout"]
+    assert not CHANGES & set(r["agent_msg_types"]), r["agent_msg_types"]
+    assert r["arm_commands"] == [] and not r["ever_armed"]
+
+
+def test_ground_station_sees_the_search(missions):
+    """The ground station (the pilot's MAVLink connection, as QGC / Mission Planner) gets
+    one STATUSTEXT per estimate update and one at the end, as the agent logged them, each
+    <= 50 characters, INFO/NOTICE for a normal end; nothing the agent sent changes the
+    fence, rally points, mission or parameters."""
+    r = _report(missions, "full")
+    records = [json.loads(x) for x in (Path(r["run_dir"]) / "flight.jsonl").read_text()
+               .splitlines() if x.strip()]
+    logged = [(x["severity"], x["text"]) for x in records if x["type"] == "statustext"]
+    posts = [x for x in records if x["type"] == "posterior"]
+    seen = [(sev, text) for _, sev, text, sysid, compid in r["statustext"]
+            if (sysid, compid) not in ((1, 1), (1, 158))]  # not the autopilot's own
+    assert len(posts) >= 1 and len(seen) == len(posts) + 1, (seen, len(posts))
+    assert seen == logged
+    assert all(len(text) <= 50 and sev in (5, 6) for sev, text in seen), seen
+    words = r["end_reason"].replace("_", " ")
+    assert seen[-1][1].startswith((f"end {words}: ", f"{words}: ")), seen[-1]
+    assert all(text.startswith(f"#{i} ") for i, (_, text) in enumerate(seen[:-1], 1))
+    assert not CHANGES & set(r["agent_msg_types"]), r["agent_msg_types"]

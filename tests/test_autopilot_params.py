@@ -72,10 +72,11 @@ def test_ardupilot_fence_must_enclose_the_agents() -> None:
         "FENCE_TYPE"]
     # loose fences and a polygon are advice, not blocking
     loose = ap.ap_fence({**AP_SAFE, "FENCE_RADIUS": 1000, "FENCE_ALT_MAX": 120,
-                         "FENCE_TYPE": 7}, LIM)
+                         "FENCE_TYPE": 7, "FENCE_TOTAL": 5}, LIM)
     assert blocking(loose) == {} and {f.check for f in loose} == {"FENCE_RADIUS",
                                                                     "FENCE_ALT_MAX",
                                                                     "FENCE_TYPE"}
+    assert ap.ap_fence({**AP_SAFE, "FENCE_TYPE": 7, "FENCE_TOTAL": 0}, LIM) == []  # none loaded
 
 
 def test_rtl_altitude_against_the_ceilings() -> None:

@@ -37,6 +37,16 @@ DETECT_S = 1.5
 AFTER_S = 0.2
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(1500)]
+# `agent preflight` before the full mission: COM_OBL_RC_ACT 7 (Disarm on offboard loss),
+# then the PX4 defaults restored and what they lack by the preflight rules (docs/SAFETY.md):
+# NAV_DLL_ACT Return, a geofence about home enclosing the agent's fence (128 m from the
+# SIH origin at its farthest) with the site's ceiling.
+PREFLIGHT = [{"COM_OBL_RC_ACT": 7},
+             {"COM_OBL_RC_ACT": 0, "NAV_DLL_ACT": 2, "GF_MAX_HOR_DIST": 160,
+              "GF_MAX_VER_DIST": 35}]
+CHANGES = {"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_CLEAR_ALL",
+           "MISSION_WRITE_PARTIAL_LIST", "MISSION_SET_CURRENT", "FENCE_POINT", "RALLY_POINT",
+           "PARAM_SET", "PARAM_EXT_SET", "SET_HOME_POSITION"}
 
 
 def _site(tmp: Path, **flight) -> Path:
@@ -64,7 +74,8 @@ def runs(tmp_path_factory) -> dict[str, dict]:
         i, name = i_name
         return px4.run_mission(px4_dir, base / name, i, str(SCENARIO), site,
                                pilot_mode=jobs[name], pilot_after_s=15.0, timeout_s=900.0,
-                               takeoff_gate=gate)
+                               takeoff_gate=gate,
+                               preflight=PREFLIGHT if name == "mission" else None)
 
     with ThreadPoolExecutor(len(jobs)) as pool:
         results = list(pool.map(run, enumerate(jobs)))
@@ -194,3 +205,37 @@ def test_pilot_switch_ends_the_agents_control(runs, mode: str) -> None:
     assert late == []
     after = [m for t, m in _modes(r, armed_only=True) if t is not None and t >= t_sw]
     assert after and set(after) == {mode}, after  # kept while flying, the agent long gone
+
+
+def test_preflight_names_the_unsafe_parameter_then_passes(runs) -> None:
+    """`agent preflight` on the agent's port before the mission: COM_OBL_RC_ACT 7 (this
+    build's name for the offboard-loss action; COM_OBL_ACT is gone) is named with its safe
+    value, exit 2; with the safe values set, exit 0. It commanded nothing: the mission
+    after it took off from the ground as ever (test_full_mission_flies_in_offboard...)."""
+    first, second = runs["mission"]["preflight"]
+    assert first["set_exit"] == 0 and second["set_exit"] == 0, (first, second)
+    assert first["exit"] == 2, first["stdout"]
+    assert "NOT READY  COM_OBL_RC_ACT: 7 (Disarm)" in first["stdout"]
+    assert "set COM_OBL_RC_ACT 3 (Return)" in first["stdout"]
+    assert second["exit"] == 0, second["stdout"]
+    assert "\nREADY" in second["stdout"] and "ok         gas: 'CO2'" in second["stdout"]
+
+
+def test_ground_station_sees_the_search(runs) -> None:
+    """The ground process on PX4's GCS link (as QGC) gets the agent's STATUSTEXT, forwarded
+    by PX4: one per estimate update and one at the end, as logged, each <= 50 characters,
+    INFO/NOTICE; nothing the agent sent changes the fence, rally points, mission or
+    parameters (the preflight's parameter settings came before the agent started)."""
+    r = runs["mission"]
+    log = _flight(r)
+    logged = [(e["severity"], e["text"]) for e in log if e["type"] == "statustext"]
+    posts = [e for e in log if e["type"] == "posterior"]
+    sysid = {g["src_system"] for g in r["ground"] if g["kind"] == "statustext"}
+    seen = [(g["severity"], g["text"]) for g in r["ground"] if g["kind"] == "statustext"
+            and g["src_component"] != 1]
+    assert len(posts) >= 1 and len(seen) == len(posts) + 1, (seen, len(posts), sysid)
+    assert seen == logged
+    assert all(len(text) <= 50 and sev in (5, 6) for sev, text in seen), seen
+    t_agent = log[0]["wall"]  # the agent's first record: it started then
+    sent = {g["type"] for g in r["ground"] if g["kind"] == "agent_sent" and g["wall"] >= t_agent}
+    assert "STATUSTEXT" in sent and not CHANGES & sent, sent

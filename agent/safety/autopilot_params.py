@@ -151,10 +151,11 @@ def ap_fence(p: Params, lim: SiteLimits) -> list[Finding]:
                                f"{radius - lim.reach_m:.0f} m beyond the agent's fence: a "
                                "runaway goes that far before the autopilot acts; "
                                f"FENCE_RADIUS {math.ceil(lim.reach_m + margin + 10):d} is closer"))
-    if kinds & AP_FENCE_POLYGON:
-        out.append(Finding("FENCE_TYPE", False, "a polygon fence is enabled: if one is "
-                           "loaded, check in the ground station that it encloses the agent's "
-                           "fence (`agent plan --qgc` shows it); it is not read here"))
+    if kinds & AP_FENCE_POLYGON and float(p.get("FENCE_TOTAL", 0.0)) > 0:
+        out.append(Finding("FENCE_TYPE", False, f"a polygon fence of "
+                           f"{_fmt(p['FENCE_TOTAL'])} points is loaded: check in the ground "
+                           "station that it encloses the agent's fence (`agent plan --qgc` "
+                           "shows it); it is not read here"))
     return out
 
 
@@ -206,12 +207,12 @@ def ap_battery(p: Params, lim: SiteLimits) -> list[Finding]:
     out = _action(p, "BATT_FS_LOW_ACT", AP_BATT_FS, safe, "a low battery", 2)
     out += _action(p, "BATT_FS_CRT_ACT", AP_BATT_FS, safe, "a critical battery", 1)
     cap = float(p.get("BATT_CAPACITY", 0.0))
-    for level in ("LOW", "CRT"):
+    for level, word in (("LOW", "low"), ("CRT", "critical")):
         volt, mah = float(p.get(f"BATT_{level}_VOLT", 0.0)), float(p.get(f"BATT_{level}_MAH", 0.0))
         if volt <= 0 and mah <= 0:
             frac = 0.15 if level == "LOW" else 0.08
             hint = f"BATT_{level}_MAH {int(frac * cap)}" if cap > 0 else f"BATT_{level}_VOLT"
-            out.append(Finding(f"BATT_{level}_VOLT/MAH", True, f"both 0: the {level.lower()} "
+            out.append(Finding(f"BATT_{level}_VOLT/MAH", True, f"both 0: the {word} "
                                f"battery failsafe never fires; set {hint} "
                                f"({frac:.0%} of BATT_CAPACITY {_fmt(cap)} mAh)"))
     low = float(p.get("BATT_LOW_MAH", 0.0))

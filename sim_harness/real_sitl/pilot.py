@@ -111,7 +111,8 @@ class Pilot:
         self.view = View()
         self.heartbeats: list[dict] = []  # every autopilot HEARTBEAT
         self.positions: list[tuple] = []  # (t_s, lat_deg, lon_deg, rel_alt_m, vn, ve) m/s
-        self.statustext: list[tuple] = []  # (t_s, severity, text)
+        self.statustext: list[tuple] = []  # (t_s, severity, text, src sysid, src compid)
+        self.param_values: dict[str, float] = {}  # the latest PARAM_VALUE of each name
         self.ready = threading.Event()  # EKF absolute position and pre-arm checks good
         self._origin: tuple[float, float] | None = None
         self._moving = False
@@ -149,6 +150,23 @@ class Pilot:
     def set_param(self, name: str, value: float) -> None:
         """PARAM_SET from the pilot's connection (thread-safe; e.g. SIM_WIND_DIR)."""
         self._params.put((name, float(value)))
+
+    def set_params(self, params: dict[str, float], timeout_s: float = 30.0) -> None:
+        """PARAM_SET each, as a ground station's operator would, until the autopilot echoes
+        the value (PARAM_VALUE); TimeoutError naming the ones it did not (wall clock)."""
+        t_end = time.monotonic() + timeout_s
+        while True:
+            with self.lock:
+                left = {k: v for k, v in params.items()
+                        if not math.isclose(self.param_values.get(k, math.nan), v,
+                                            rel_tol=1e-6, abs_tol=1e-6)}
+            if not left:
+                return
+            if time.monotonic() > t_end:
+                raise TimeoutError(f"parameters not echoed by the autopilot: {left}")
+            for k, v in left.items():
+                self.set_param(k, v)
+            time.sleep(1.0)
 
     @property
     def switched(self) -> bool:
@@ -200,9 +218,14 @@ class Pilot:
                                                  *([RC_IGNORE] * 4))
 
     def _on_message(self, m) -> None:
+        kind = m.get_type()
+        if kind == "STATUSTEXT":  # from any component: the agent's lines too, as a GCS sees
+            with self.lock:
+                self.statustext.append((self.view.t_s, int(m.severity), m.text,
+                                        m.get_srcSystem(), m.get_srcComponent()))
+            return
         if m.get_srcSystem() != self.vehicle_sysid or m.get_srcComponent() != 1:
             return
-        kind = m.get_type()
         v = self.view
         if kind == "GLOBAL_POSITION_INT":
             self._on_position(m)
@@ -223,8 +246,9 @@ class Pilot:
                 sw.seen_index = len(self.heartbeats) - 1
         elif kind == "COMMAND_ACK" and m.command == CMD_DO_SET_MODE and self.switch:
             self.switch.acks.append(int(m.result))
-        elif kind == "STATUSTEXT":
-            self.statustext.append((v.t_s, int(m.severity), m.text))
+        elif kind == "PARAM_VALUE":
+            with self.lock:
+                self.param_values[m.param_id.rstrip("\x00")] = float(m.param_value)
         elif kind == "EKF_STATUS_REPORT":
             need = EKF_ATTITUDE | EKF_VELOCITY_HORIZ | EKF_POS_HORIZ_ABS
             self._ekf_ok = (m.flags & need) == need

@@ -316,9 +316,13 @@ def ground_main(argv: list[str]) -> int:
         got = False
         while (m := gcs.recv_match(blocking=False)) is not None:
             got = True
+            typ = m.get_type()
+            if typ == "STATUSTEXT":  # what a GCS shows, PX4's own and forwarded ones (agent)
+                rec("statustext", severity=int(m.severity), text=m.text,
+                    src_system=m.get_srcSystem(), src_component=m.get_srcComponent())
+                continue
             if m.get_srcSystem() != sysid or m.get_srcComponent() != 1:
                 continue
-            typ = m.get_type()
             if typ == "GLOBAL_POSITION_INT":
                 t_boot = m.time_boot_ms / 1000.0
                 e, n = origin.to_local(m.lat / 1e7, m.lon / 1e7)
@@ -403,7 +407,8 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
                 seed: int | None = None, pilot_mode: str | None = None,
                 pilot_after_s: float = 20.0, speed_factor: float = 1.0,
                 timeout_s: float = 900.0, after_s: float = 5.0,
-                takeoff_gate: threading.Semaphore | None = None) -> dict:
+                takeoff_gate: threading.Semaphore | None = None,
+                preflight: list[dict[str, float]] | None = None) -> dict:
     """One `agent fly` mission on PX4 SITL instance `instance`, gas from the scenario's
     truth plume; returns result.json (or {}) plus `agent_exit_code`, `ground` (the ground
     process's records), `truth`, `error_m`, `wall_s` and `run_dir` (the agent's run is in
@@ -411,7 +416,10 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
     `after_s`: wall seconds the ground process keeps recording after the agent exits.
     `takeoff_gate`: shared by missions run side by side, so that one at a time starts its
     agent (imports, numba warm-up) and takes off, until its vehicle is in OFFBOARD: with
-    six at once on a loaded 2-core machine a starved PX4 lost its sensors at take-off."""
+    six at once on a loaded 2-core machine a starved PX4 lost its sensors at take-off.
+    `preflight`: before the agent flies, for each dict those parameters are set
+    (`sim_harness.real_sitl.params` on the agent's port) and `agent preflight` runs there;
+    exit codes and outputs in the result's `preflight`."""
     from agent.io.config import load_config
     from sim_harness.scenario import load_scenario
 
@@ -435,6 +443,8 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
         _wait_for_line(gproc, run_dir / "ground.log", GROUND_READY, 300.0)
         sitl.start_px4()
         sitl.wait_ready()
+        checks = [_preflight(sitl, config, params, child_env, run_dir / f"preflight{i}.txt")
+                  for i, params in enumerate(preflight or [])]
         if takeoff_gate is not None:
             takeoff_gate.acquire()
         try:
@@ -463,7 +473,8 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
     result = json.loads(res_path.read_text()) if res_path.exists() else {}
     truth = sc.truth()
     result.update(agent_exit_code=rc, ground=read_ground(run_dir / "ground.jsonl"),
-                  truth=truth, wall_s=time.monotonic() - t0, run_dir=str(run_dir))
+                  truth=truth, wall_s=time.monotonic() - t0, run_dir=str(run_dir),
+                  preflight=checks)
     src = result.get("source") or result.get("most_likely_if_leak")
     if src:
         result["error_m"] = math.hypot(src["east_m"] - truth["source_east_m"],
@@ -474,6 +485,28 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
     result["in95"] = truth_in_region(run_dir / "agent" / "posterior.npz",
                                      truth["source_east_m"], truth["source_north_m"])
     return result
+
+
+def _preflight(sitl: Px4Sitl, config: str, params: dict[str, float], env: dict,
+               out: Path) -> dict:
+    """Set `params` on the agent's port (the crew's ground station would), then `agent
+    preflight` there: its exit code and output."""
+    url = f"udpin://127.0.0.1:{sitl.agent_port}"
+    t0 = time.monotonic()
+    set_rc = None
+    if params:
+        setter = sitl.popen([sys.executable, "-m", "sim_harness.real_sitl.params", "--url", url,
+                             *(f"{k}={v}" for k, v in params.items())], env=env, cwd=ROOT,
+                            stdout=open(out.with_suffix(".set.txt"), "w"),
+                            stderr=subprocess.STDOUT)
+        set_rc = setter.wait(120)
+    with open(out, "w") as f:
+        proc = sitl.popen([sys.executable, "-m", "agent.cli", "preflight", "--url", url,
+                           "--config", config, "--listen", "10"], nice=COMPANION_NICE,
+                          env=env, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
+        rc = proc.wait(300)
+    return {"set": params, "set_exit": set_rc, "exit": rc, "stdout": _text(out),
+            "wall_s": time.monotonic() - t0}
 
 
 def truth_in_region(path: Path, east_m: float, north_m: float, level: float = 0.95

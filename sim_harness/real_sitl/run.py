@@ -208,9 +208,13 @@ def run_mission(run_dir: str | Path, *, config: str | Path = DEFAULT_CONFIG,
                 scenario: str | Path = DEFAULT_SCENARIO, seed: int | None = None,
                 pilot: str | None = None, pilot_leg: int = 2, speedup: float = 5.0,
                 home_en: tuple[float, float] | None = None, after_switch_s: float = 30.0,
-                hold_s: float = 15.0, timeout_s: float = 900.0) -> dict:
+                hold_s: float = 15.0, timeout_s: float = 900.0,
+                preflight: list[dict[str, float]] | None = None) -> dict:
     """Run one mission in its own network namespace (a child process); return the report.
-    Every process it starts is stopped before it returns (also on a timeout)."""
+    Every process it starts is stopped before it returns (also on a timeout).
+    `preflight`: before `agent fly`, for each dict the ground station (the pilot's
+    connection) sets those parameters, then `agent preflight` runs through the tap; each
+    run's exit code and output are in the report's `preflight`."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     args = ["--inside", "--run-dir", str(run_dir), "--config", str(config), "--scenario",
@@ -220,6 +224,7 @@ def run_mission(run_dir: str | Path, *, config: str | Path = DEFAULT_CONFIG,
     args += ["--seed", str(seed)] if seed is not None else []
     args += ["--pilot", pilot] if pilot else []
     args += ["--home-en", f"{home_en[0]},{home_en[1]}"] if home_en is not None else []
+    args += ["--preflight", json.dumps(preflight)] if preflight else []
     cmd = [*namespace_prefix(), sys.executable, "-m", "sim_harness.real_sitl.run", *args]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     t0 = time.monotonic()
@@ -335,6 +340,7 @@ def run_inside(a) -> dict:
     tap = MavlinkTap(AGENT_PORT, sitl.serial0)
     agent: subprocess.Popen | None = None
     wall: dict[str, float] = {}
+    preflights: list[dict] = []
     notes: list[str] = []
     rc: int | None = None
     stopped_by_runner = False
@@ -357,6 +363,9 @@ def run_inside(a) -> dict:
         _wait_line(run_dir / "injector.log", "gas injector connected", injector, 60.0)
         wall["sitl_ready"] = time.monotonic() - t0
         tap.start()
+        for params in json.loads(a.preflight) if a.preflight else []:
+            preflights.append(_preflight(a, pilot, params))
+        wall["preflight"] = time.monotonic() - t0
         cmd = [sys.executable, "-m", "agent.cli", "fly", "--config", str(a.config), "--url",
                f"tcpout://127.0.0.1:{AGENT_PORT}", "--run-dir", str(run_dir), "--quiet"]
         with open(run_dir / "agent.log", "w") as alog:
@@ -416,11 +425,25 @@ def run_inside(a) -> dict:
         sitl.stop()
     wall["total"] = time.monotonic() - t0
     return build_report(a, cfg, sc, origin, home_en, pilot, tap, injector, rc,
-                        runner_stop, t_exit_s, wall, notes)
+                        runner_stop, t_exit_s, wall, notes, preflights)
+
+
+def _preflight(a, pilot, params: dict[str, float]) -> dict:
+    """The ground station sets `params` (echo awaited), then `agent preflight` through the
+    tap, as the agent connects; its exit code and output."""
+    pilot.set_params(params)
+    t = time.monotonic()
+    cmd = [sys.executable, "-m", "agent.cli", "preflight", "--config", str(a.config), "--url",
+           f"tcpout://127.0.0.1:{AGENT_PORT}", "--listen", "10"]
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300,
+                       env=dict(os.environ, PYTHONUNBUFFERED="1"), preexec_fn=die_with_parent)
+    return {"set": params, "exit": r.returncode, "stdout": r.stdout, "stderr": r.stderr[-3000:],
+            "wall_s": time.monotonic() - t}
 
 
 def build_report(a, cfg, sc, origin: Origin, home_en, pilot, tap: MavlinkTap, injector, rc,
-                 runner_stop: float | None, t_exit_s, wall: dict, notes: list) -> dict:
+                 runner_stop: float | None, t_exit_s, wall: dict, notes: list,
+                 preflights: list | None = None) -> dict:
     run_dir = Path(a.run_dir)
     res_path = run_dir / "result.json"
     result = json.loads(res_path.read_text()) if res_path.exists() else None
@@ -438,7 +461,8 @@ def build_report(a, cfg, sc, origin: Origin, home_en, pilot, tap: MavlinkTap, in
         if not modes or modes[-1]["mode"] != hb["mode"] or modes[-1]["armed"] != hb["armed"]:
             modes.append({"t_s": hb["t_s"], "mode": hb["mode"], "armed": hb["armed"]})
     report = {
-        "seed": sc.seed, "scenario": str(a.scenario), "config": str(a.config),
+        "run_dir": str(run_dir), "seed": sc.seed, "scenario": str(a.scenario),
+        "config": str(a.config),
         "speedup": a.speedup, "home_en": list(home_en), "agent_exit_code": rc,
         "stopped_by_runner": runner_stop is not None, "notes": notes, "wall_s": wall,
         "result": result, "truth": truth, "error_m": error_m,
@@ -451,6 +475,8 @@ def build_report(a, cfg, sc, origin: Origin, home_en, pilot, tap: MavlinkTap, in
                          and m.get("param1") == 1.0],
         "injector": _read_json(run_dir / "injector.json"),
         "statustext": [list(s) for s in pilot.statustext],
+        "agent_msg_types": sorted({m["type"] for m in tap.agent_msgs}),
+        "preflight": preflights or [],
         "legs": leg_speeds(control, pilot.positions, origin),
         "commanded_speed_mps": cfg.flight.speed_mps,
         "max_speed_mps": cfg.fence.max_speed_mps,
@@ -598,6 +624,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--hold", type=float, default=15.0, help="vehicle seconds watched after "
                     "the agent exited")
     ap.add_argument("--timeout", type=float, default=900.0, help="wall seconds")
+    ap.add_argument("--preflight", help="JSON list of parameter sets: before the mission, "
+                    "set each from the ground station and run `agent preflight`")
     ap.add_argument("--run-dir", help="default: runs/ardupilot-<time>")
     ap.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
     return ap
