@@ -116,6 +116,7 @@ def warm_up() -> float:
     ogs.add_readings(t[:4], e[:4], e[:4], 420.0 + t[:4], wind)
     ogs.add_readings(t[4:], e[4:], e[4:], 420.0 + t[4:], wind)
     post = ogs.posterior()
+    post.excluded_fraction(0.9)  # the exclusion map: the ground station's "cleared" share
     choose_next("info", ogs, post, (6.0, 6.0), fence_box(cfg), 10.0)
     # and the large-site path: the footprint simulation and the grid reads
     big = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, exact_max_cells=1))

@@ -24,6 +24,9 @@ docs/SAFETY.md):
 - bad gas readings are rejected, counted and logged; a dead sensor ends the mission;
 - the battery reserve (from the distance home) and the flight-time budget end the mission
   with `flight.reserve_action`; a stop request (SIGINT/SIGTERM) with `flight.signal_action`.
+
+Each estimate update and the end go to the ground station as a STATUSTEXT line
+(`agent.flight.groundstation`); a line that cannot be sent is logged, never waited on.
 """
 
 from __future__ import annotations

@@ -134,3 +134,42 @@ def test_a_failed_send_changes_nothing_of_the_mission(runs, fault) -> None:
     logged = of_type(bad["records"], "statustext")
     assert len(logged) == len(ok["vehicle"].status_texts)
     assert not any(x["queued"] for x in logged)
+
+
+class _BrokenPost:
+    """A posterior whose exclusion map fails (a bug in the science): the line is lost, not
+    the mission."""
+
+    status = "no_leak_detected"
+    map_east_m = map_north_m = 0.0
+    area95_m2 = p_leak = 0.1
+    n_readings = 10
+
+    def excluded_fraction(self, p: float) -> float:
+        raise FloatingPointError("exclusion map failed")
+
+
+class _Link:
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, int]] = []
+
+    def send_status_text(self, text: str, severity: int) -> bool:
+        self.sent.append((text, severity))
+        return True
+
+
+def test_a_line_that_cannot_be_built_is_logged_and_skipped(tmp_path) -> None:
+    from agent.flight.groundstation import GroundStatus
+    from agent.io.flightlog import FlightLog, read_flightlog
+
+    link, log = _Link(), FlightLog(tmp_path / "flight.jsonl")
+    g = GroundStatus(link, log)
+    assert g.update(_BrokenPost(), 1.0) is None  # no exception
+    assert g.end("converged", _BrokenPost(), 2.0) is None
+    assert g.end("converged", None, 3.0).text == "end converged: no estimate yet"
+    log.close()
+    recs = [r for r in read_flightlog(tmp_path / "flight.jsonl")[0] if r["type"] == "statustext"]
+    assert [r["queued"] for r in recs] == [False, False, True]
+    assert "FloatingPointError" in recs[0]["error"]
+    assert link.sent == [("end converged: no estimate yet", st.NOTICE)]
+    assert (g.sent, g.failed) == (1, 2)

@@ -27,21 +27,28 @@ class GroundStatus:
         self.sent = 0
         self.failed = 0
 
-    def update(self, post, t_s: float | None) -> statustext.StatusLine:
+    def update(self, post, t_s: float | None) -> statustext.StatusLine | None:
         """After estimate update (posterior `post`): '#n leak ...' / '#n no leak seen ...'."""
         self.updates += 1
-        line = statustext.update_line(self.updates, statustext.estimate_of(post))
-        self._send(line, t_s)
-        return line
+        n = self.updates
+        return self._say(lambda: statustext.update_line(n, statustext.estimate_of(post)), t_s)
 
-    def end(self, reason: str, post, t_s: float | None) -> statustext.StatusLine:
+    def end(self, reason: str, post, t_s: float | None) -> statustext.StatusLine | None:
         """At the end (reason as in result.json; post None without an estimate)."""
-        est = None if post is None else statustext.estimate_of(post)
-        line = statustext.end_line(reason, est)
-        self._send(line, t_s)
-        return line
+        return self._say(lambda: statustext.end_line(
+            reason, None if post is None else statustext.estimate_of(post)), t_s)
 
-    def _send(self, line: statustext.StatusLine, t_s: float | None) -> None:
+    def _say(self, build, t_s: float | None) -> statustext.StatusLine | None:
+        """Build the line and queue it; whatever fails (a bug included) is logged and the
+        mission goes on: the end action must never wait on, or be lost to, a text."""
+        try:
+            line = build()
+        except Exception as e:  # noqa: BLE001 - see above
+            log.warning("status text not built: %s", e)
+            self.failed += 1
+            self.log.append("statustext", t_s, text=None, severity=None, queued=False,
+                            error=f"{type(e).__name__}: {e}")
+            return None
         try:
             queued = bool(self.link.send_status_text(line.text, line.severity))
         except Exception as e:  # noqa: BLE001 - a text for the crew never stops the mission
@@ -53,3 +60,4 @@ class GroundStatus:
             self.failed += 1
         self.log.append("statustext", t_s, text=line.text, severity=line.severity,
                         queued=queued)
+        return line
