@@ -37,16 +37,20 @@ DETECT_S = 1.5
 AFTER_S = 0.2
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(1500)]
-# `agent preflight` before the full mission: COM_OBL_RC_ACT 7 (Disarm on offboard loss),
+# `agent preflight` before one pilot mission takes off (not the full mission: its wait for
+# the take-off gate would lengthen the tier): COM_OBL_RC_ACT 7 (Disarm on offboard loss),
 # then the PX4 defaults restored and what they lack by the preflight rules (docs/SAFETY.md):
 # NAV_DLL_ACT Return, a geofence about home enclosing the agent's fence (128 m from the
 # SIH origin at its farthest) with the site's ceiling.
+PREFLIGHT_RUN = "AUTO.LAND"
 PREFLIGHT = [{"COM_OBL_RC_ACT": 7},
              {"COM_OBL_RC_ACT": 0, "NAV_DLL_ACT": 2, "GF_MAX_HOR_DIST": 160,
               "GF_MAX_VER_DIST": 35}]
+# What would change the vehicle's fence, rally points or mission. (PARAM_SET: the agent's
+# only one is MIS_TAKEOFF_ALT, MAVSDK's take-off altitude, checked apart.)
 CHANGES = {"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_CLEAR_ALL",
            "MISSION_WRITE_PARTIAL_LIST", "MISSION_SET_CURRENT", "FENCE_POINT", "RALLY_POINT",
-           "PARAM_SET", "PARAM_EXT_SET", "SET_HOME_POSITION"}
+           "PARAM_EXT_SET", "SET_HOME_POSITION"}
 
 
 def _site(tmp: Path, **flight) -> Path:
@@ -75,7 +79,7 @@ def runs(tmp_path_factory) -> dict[str, dict]:
         return px4.run_mission(px4_dir, base / name, i, str(SCENARIO), site,
                                pilot_mode=jobs[name], pilot_after_s=15.0, timeout_s=900.0,
                                takeoff_gate=gate,
-                               preflight=PREFLIGHT if name == "mission" else None)
+                               preflight=PREFLIGHT if name == PREFLIGHT_RUN else None)
 
     with ThreadPoolExecutor(len(jobs)) as pool:
         results = list(pool.map(run, enumerate(jobs)))
@@ -208,24 +212,29 @@ def test_pilot_switch_ends_the_agents_control(runs, mode: str) -> None:
 
 
 def test_preflight_names_the_unsafe_parameter_then_passes(runs) -> None:
-    """`agent preflight` on the agent's port before the mission: COM_OBL_RC_ACT 7 (this
+    """`agent preflight` on the agent's port before a mission: COM_OBL_RC_ACT 7 (this
     build's name for the offboard-loss action; COM_OBL_ACT is gone) is named with its safe
-    value, exit 2; with the safe values set, exit 0. It commanded nothing: the mission
-    after it took off from the ground as ever (test_full_mission_flies_in_offboard...)."""
-    first, second = runs["mission"]["preflight"]
+    value, exit 2; with the safe values set, exit 0. It commanded nothing: the vehicle was
+    still disarmed on the ground when the agent started (the mission's first mode change
+    is the agent's take-off)."""
+    r = runs[PREFLIGHT_RUN]
+    first, second = r["preflight"]
     assert first["set_exit"] == 0 and second["set_exit"] == 0, (first, second)
     assert first["exit"] == 2, first["stdout"]
     assert "NOT READY  COM_OBL_RC_ACT: 7 (Disarm)" in first["stdout"]
     assert "set COM_OBL_RC_ACT 3 (Return)" in first["stdout"]
     assert second["exit"] == 0, second["stdout"]
     assert "\nREADY" in second["stdout"] and "ok         gas: 'CO2'" in second["stdout"]
+    t_agent = _flight(r)[0]["wall"]
+    assert not any(g["armed"] for g in r["ground"] if g["kind"] == "mode"
+                   and g["wall"] < t_agent)
 
 
 def test_ground_station_sees_the_search(runs) -> None:
     """The ground process on PX4's GCS link (as QGC) gets the agent's STATUSTEXT, forwarded
     by PX4: one per estimate update and one at the end, as logged, each <= 50 characters,
-    INFO/NOTICE; nothing the agent sent changes the fence, rally points, mission or
-    parameters (the preflight's parameter settings came before the agent started)."""
+    INFO/NOTICE; nothing the agent sent changes the fence, rally points or mission, and
+    the one parameter it sets is MAVSDK's take-off altitude (MIS_TAKEOFF_ALT)."""
     r = runs["mission"]
     log = _flight(r)
     logged = [(e["severity"], e["text"]) for e in log if e["type"] == "statustext"]
@@ -237,5 +246,7 @@ def test_ground_station_sees_the_search(runs) -> None:
     assert seen == logged
     assert all(len(text) <= 50 and sev in (5, 6) for sev, text in seen), seen
     t_agent = log[0]["wall"]  # the agent's first record: it started then
-    sent = {g["type"] for g in r["ground"] if g["kind"] == "agent_sent" and g["wall"] >= t_agent}
+    after = [g for g in r["ground"] if g["kind"] == "agent_sent" and g["wall"] >= t_agent]
+    sent = {g["type"] for g in after}
     assert "STATUSTEXT" in sent and not CHANGES & sent, sent
+    assert {g["param_id"] for g in after if g["type"] == "PARAM_SET"} <= {"MIS_TAKEOFF_ALT"}

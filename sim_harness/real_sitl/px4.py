@@ -352,6 +352,9 @@ def ground_main(argv: list[str]) -> int:
             if typ == "SET_POSITION_TARGET_LOCAL_NED":  # the carrot, PX4's local NED
                 rec("agent_sent", type=typ, command=None, north_m=m.x, east_m=m.y,
                     v_north_mps=m.vx, v_east_mps=m.vy)
+            elif typ == "PARAM_SET":  # which parameter (MAVSDK's take-off sets MIS_TAKEOFF_ALT)
+                rec("agent_sent", type=typ, command=None, param_id=m.param_id,
+                    value=float(m.param_value))
             elif typ not in ("HEARTBEAT", "BAD_DATA"):
                 rec("agent_sent", type=typ, command=getattr(m, "command", None))
         if t_boot is not None and pos is not None:
