@@ -149,8 +149,8 @@ def test_preflight_names_the_unsafe_parameter_then_passes(missions):
 def test_ground_station_sees_the_search(missions):
     """The ground station (the pilot's MAVLink connection, as QGC / Mission Planner) gets
     one STATUSTEXT per estimate update and one at the end, as the agent logged them, each
-    <= 50 characters, INFO/NOTICE for a normal end; nothing the agent sent changes the
-    fence, rally points, mission or parameters."""
+    <= 49 characters (one message each), INFO/NOTICE for a normal end; nothing the agent
+    sent changes the fence, rally points, mission or parameters."""
     r = _report(missions, "full")
     records = [json.loads(x) for x in (Path(r["run_dir"]) / "flight.jsonl").read_text()
                .splitlines() if x.strip()]
@@ -160,7 +160,7 @@ def test_ground_station_sees_the_search(missions):
             if (sysid, compid) not in ((1, 1), (1, 158))]  # not the autopilot's own
     assert len(posts) >= 1 and len(seen) == len(posts) + 1, (seen, len(posts))
     assert seen == logged
-    assert all(len(text) <= 50 and sev in (5, 6) for sev, text in seen), seen
+    assert all(len(text) <= 49 and sev in (5, 6) for sev, text in seen), seen
     words = r["end_reason"].replace("_", " ")
     assert seen[-1][1].startswith((f"end {words}: ", f"{words}: ")), seen[-1]
     assert all(text.startswith(f"#{i} ") for i, (_, text) in enumerate(seen[:-1], 1))

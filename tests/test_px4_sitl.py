@@ -232,7 +232,7 @@ def test_preflight_names_the_unsafe_parameter_then_passes(runs) -> None:
 
 def test_ground_station_sees_the_search(runs) -> None:
     """The ground process on PX4's GCS link (as QGC) gets the agent's STATUSTEXT, forwarded
-    by PX4: one per estimate update and one at the end, as logged, each <= 50 characters,
+    by PX4: one per estimate update and one at the end, as logged, each <= 49 characters,
     INFO/NOTICE; nothing the agent sent changes the fence, rally points or mission, and
     the one parameter it sets is MAVSDK's take-off altitude (MIS_TAKEOFF_ALT)."""
     r = runs["mission"]
@@ -244,7 +244,7 @@ def test_ground_station_sees_the_search(runs) -> None:
             and g["src_component"] != 1]
     assert len(posts) >= 1 and len(seen) == len(posts) + 1, (seen, len(posts), sysid)
     assert seen == logged
-    assert all(len(text) <= 50 and sev in (5, 6) for sev, text in seen), seen
+    assert all(len(text) <= 49 and sev in (5, 6) for sev, text in seen), seen
     t_agent = log[0]["wall"]  # the agent's first record: it started then
     after = [g for g in r["ground"] if g["kind"] == "agent_sent" and g["wall"] >= t_agent]
     sent = {g["type"] for g in after}

@@ -70,12 +70,12 @@ def test_run_directory_is_complete_and_localize_reproduces_the_estimate(px4_runs
     kinds = {x["type"] for x in records}
     assert {"config", "reading", "wind", "posterior", "command", "event", "result"} <= kinds
     # the ground station's view (the vehicle's): one STATUSTEXT per estimate update and one
-    # at the end, as the agent logged them, each <= 50 characters, none alarming
+    # at the end, as the agent logged them, each <= 49 characters, none alarming
     got = [(x["severity"], x["text"]) for x in r["vehicle_state"]["statustext"]]
     sent = [(x["severity"], x["text"]) for x in records if x["type"] == "statustext"]
     posts = [x for x in records if x["type"] == "posterior"]
     assert len(got) == len(posts) + 1 and got == sent, (got, sent)
-    assert all(len(t) <= 50 and sev >= 5 for sev, t in got)  # INFO (6) / NOTICE (5)
+    assert all(len(t) <= 49 and sev >= 5 for sev, t in got)  # INFO (6) / NOTICE (5)
     assert got[-1][1].startswith(("end ", r["end_reason"].replace("_", " ")))
     # the agent never saw the truth: it is not in the log
     assert not any("source_east_m" in json.dumps(x) for x in records)

@@ -27,8 +27,10 @@ def test_lines_say_the_estimate_in_plain_words() -> None:
     # the word "end" gives way to the answer when both do not fit
     assert end_line("max_iterations", NO_LEAK).text == \
         "max iterations: no leak seen, 62% of area cleared"
+    # 50 characters would fill STATUSTEXT's field (and MAVLink would add an empty chunk)
     assert end_line("flight_time", NO_LEAK).text == \
-        "end flight time: no leak seen, 62% of area cleared"  # 50 characters
+        "flight time: no leak seen, 62% of area cleared"
+    assert end_line("signal", NO_LEAK).text == "end signal: no leak seen, 62% of area cleared"
     assert end_line("pilot_override", None).text == "end pilot override: no estimate yet"
 
 
@@ -68,14 +70,14 @@ EXTREMES = [
 
 
 @pytest.mark.parametrize("est", EXTREMES)
-def test_every_line_fits_the_50_characters_of_statustext(est) -> None:
+def test_every_line_fits_one_statustext(est) -> None:
     reasons = ["converged", "position_unreliable", "takeoff_timeout", "internal_error",
                "x" * 80, "réserve_épuisée"]
     lines = [end_line(r, est) for r in reasons]
     if est is not None:
         lines += [update_line(n, est) for n in (1, 99, 123456)]
     for line in lines:
-        assert len(line.text) <= st.MAX_CHARS, line
+        assert len(line.text) <= st.MAX_CHARS == 49, line
         assert line.text.isascii() and line.text == line.text.strip(), line
     if est is not None and est.status == "leak_detected" and math.isfinite(est.east_m):
         # the coordinates survive the shortening, to the metre at least

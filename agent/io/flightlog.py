@@ -20,7 +20,7 @@ Record types written by the agent (units in the field names; null = unknown):
 ``command``  a command sent to the vehicle: ``t_s, kind`` plus target fields
              (e.g. ``east_m, north_m, alt_m``).
 ``event``    something notable: ``t_s, kind, message``.
-``statustext`` a line for the ground station (STATUSTEXT): ``text`` (<= 50 characters),
+``statustext`` a line for the ground station (STATUSTEXT): ``text`` (<= 49 characters),
              ``severity`` (MAV_SEVERITY), ``queued`` (false: the link could not take it).
 ``config``   the site configuration dict (``config`` field).
 ``result``   the final result dict (``result`` field).

@@ -1,6 +1,6 @@
 """The lines the ground station shows of the search (MAVLink STATUSTEXT): one at each
-estimate update and one at the end, each at most 50 characters (STATUSTEXT's `text` field;
-QGroundControl's and Mission Planner's message panes show it as one line).
+estimate update and one at the end, each at most 49 characters (STATUSTEXT's `text` field
+holds 50; QGroundControl's and Mission Planner's message panes show it as one line).
 
 Pure functions: the estimate (local east/north metres about site.origin, written "23.5E
 41.0N", negative as W/S), its 95% credible radius (sqrt(area95 / pi), m), `p_leak`, and for
@@ -14,7 +14,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-MAX_CHARS = 50  # STATUSTEXT.text is char[50]; longer text would be split or cut by a GCS
+# STATUSTEXT.text is char[50]. A text of exactly 50 has no NUL terminator, so MAVLink's
+# chunking (MAVSDK) sends an empty closing chunk after it, a blank second line on the ground
+# (measured on PX4 SITL); 49 keeps one line one message.
+MAX_CHARS = 49
 
 # MAV_SEVERITY
 EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO, DEBUG = range(8)
