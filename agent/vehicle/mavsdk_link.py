@@ -46,6 +46,8 @@ from mavsdk.plugins.offboard import (
     PositionNedYaw,
     VelocityNedYaw,
 )
+from mavsdk.plugins.param import Param
+from mavsdk.plugins.server_utility import ServerUtility, StatusTextType
 from mavsdk.plugins.telemetry import Telemetry
 
 from agent.vehicle import modes
@@ -138,6 +140,12 @@ class MavsdkLink:
             install_mavsdk_log_bridge()
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(max_workers=8, thread_name_prefix="mavsdk-call")
+        # STATUSTEXT for the ground station: its own thread, a few lines queued at most
+        self._status_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavsdk-text")
+        self._status_pending = 0
+        self.status_texts_sent = 0
+        self.status_texts_failed = 0
+        self._utility: ServerUtility | None = None
         self._inflight: set[asyncio.Future[Any]] = set()
         self._mavsdk: Mavsdk | None = None
         self._system: Any = None
@@ -166,6 +174,7 @@ class MavsdkLink:
         self._heartbeats = 0
         self._local_ned: tuple[float, float, float, float, float, float, float] | None = None
         self._gas: deque[GasReading] = deque(maxlen=buffer_len)
+        self.named_values_seen: dict[str, int] = {}  # every NAMED_VALUE_FLOAT name: count
         self._att: deque[Attitude] = deque(maxlen=buffer_len)
         self._wind: deque[AutopilotWind] = deque(maxlen=buffer_len)
         self._first_position = threading.Event()
@@ -227,6 +236,7 @@ class MavsdkLink:
         self._telemetry = Telemetry(system)
         self._action = Action(system)
         self._direct = MavlinkDirect(system)
+        self._utility = ServerUtility(system)
         tel = self._telemetry
         system.subscribe_is_connected(self._on_connected)
         tel.subscribe_flight_mode(lambda m, _ud: self._set(_flight_mode=m.name))
@@ -272,17 +282,18 @@ class MavsdkLink:
             await asyncio.wait(list(self._inflight), timeout=5.0)
         self._connected = False
         self._halt_offboard()
-        for plugin in (self._direct, self._action, self._telemetry):
+        for plugin in (self._utility, self._direct, self._action, self._telemetry):
             if plugin is not None:
                 try:
                     plugin.destroy()
                 except Exception:
                     log.debug("plugin destroy failed", exc_info=True)
-        self._direct = self._action = self._telemetry = None
+        self._utility = self._direct = self._action = self._telemetry = None
         if self._mavsdk is not None:
             self._mavsdk.destroy()
         self._system = None
         self._pool.shutdown(wait=False, cancel_futures=True)
+        self._status_pool.shutdown(wait=False, cancel_futures=True)
 
     # ------------------------------------------------------------------ rates
     async def _request_rates(self, timeout_s: float) -> None:
@@ -442,6 +453,8 @@ class MavsdkLink:
 
     def _on_named_value(self, f: dict[str, Any]) -> None:
         name = str(f.get("name", "")).rstrip("\x00").strip()
+        with self._lock:
+            self.named_values_seen[name] = self.named_values_seen.get(name, 0) + 1
         if name != self.gas_name:
             return
         raw = f.get("value")
@@ -621,6 +634,74 @@ class MavsdkLink:
         self._stop_offboard()
         action = self._action
         await self._call("return to launch", lambda: action.return_to_launch())
+
+    # ------------------------------------------------------------------ parameters
+    async def read_params(self, timeout_s: float = 60.0) -> dict[str, float]:
+        """Every parameter of the autopilot (MAVSDK Param.get_all_params: PARAM_REQUEST_LIST,
+        missing ones re-requested), name -> value. Reads only; raises LinkError on failure."""
+        system = self._system
+        if system is None or self._closed:
+            raise LinkError("read parameters: not connected")
+
+        def read() -> dict[str, float]:
+            plugin = Param(system)
+            try:
+                got = plugin.get_all_params()
+            finally:
+                plugin.destroy()
+            out = {q.name: float(q.value) for q in got.int_params}
+            out.update({q.name: float(q.value) for q in got.float_params})
+            return out
+
+        loop = asyncio.get_running_loop()
+        fut = self._track(loop.run_in_executor(self._pool, read))
+        try:
+            return await asyncio.wait_for(asyncio.shield(fut), timeout_s)
+        except TimeoutError:
+            raise LinkError(f"read parameters: not all within {timeout_s:.0f} s") from None
+        except MavsdkError as e:
+            raise LinkError(f"read parameters failed: {e}") from e
+
+    # ------------------------------------------------------------------ ground station
+    MAX_PENDING_TEXTS = 4
+
+    def send_status_text(self, text: str, severity: int) -> bool:
+        """Queue a STATUSTEXT from the agent (MAVSDK ServerUtility: broadcast, from the
+        agent's own system and component) on the link's text thread; True if queued. A
+        full queue (a stalled link) or a closed link drops the line (False); a send that
+        fails later is counted in `status_texts_failed`. Never raises, never blocks."""
+        utility = self._utility
+        if utility is None or self._closed or not self._connected \
+                or self._status_pending >= self.MAX_PENDING_TEXTS:
+            return False
+        kind = StatusTextType(7 - min(max(int(severity), 0), 7))  # MAV_SEVERITY 0 = EMERGENCY
+        data = str(text).encode("ascii", "replace")[:50].decode("ascii")
+
+        def send() -> None:
+            try:
+                utility.send_status_text(kind, data)
+                self.status_texts_sent += 1
+            except Exception as e:  # noqa: BLE001 - counted, never raised into the mission
+                self.status_texts_failed += 1
+                log.warning("STATUSTEXT %r not sent: %s", data, e)
+            finally:
+                with self._lock:
+                    self._status_pending -= 1
+
+        with self._lock:
+            self._status_pending += 1
+        try:
+            try:
+                loop = asyncio.get_running_loop()
+            except RuntimeError:
+                self._status_pool.submit(send)
+            else:  # tracked: close() lets a queued line go out before it destroys MAVSDK
+                self._track(loop.run_in_executor(self._status_pool, send))
+        except RuntimeError:  # the pool is shut down
+            with self._lock:
+                self._status_pending -= 1
+            return False
+        return True
 
     # ------------------------------------------------------------------ PX4 offboard
     def offboard_preempted_by(self) -> str | None:
