@@ -48,6 +48,7 @@ class GasReading:
     t_s: float
     name: str
     value: float  # sensor units, raw (ambient included)
+    source: str = ""  # the sender: "SYSID/COMPID" (NAMED_VALUE_FLOAT), "serial:/dev/..."
 
 
 @dataclass(frozen=True)
