@@ -197,6 +197,13 @@ def _url_problem(url: str) -> str | None:
     return None
 
 
+def _serial_sensor(cfg: Config) -> tuple[str, int] | None:
+    """(device, baud) of a serial gas sensor on this computer (sensor.source), else None."""
+    from agent.vehicle.serial_sensor import parse_source
+
+    return parse_source(cfg.sensor.source)
+
+
 def _ended(log_path: Path) -> str | None:
     """How the mission in `log_path` ended ("end reason X"), or None if it did not."""
     from agent.io.flightlog import read_flightlog
@@ -244,6 +251,15 @@ def cmd_fly(args) -> int:
     else:
         run_dir = Path(args.run_dir or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
     link = MavsdkLink(url, cfg.sensor.name)
+    serial_dev = _serial_sensor(cfg)
+    if serial_dev is not None:
+        from agent.vehicle.serial_sensor import SerialGasLink
+
+        if not Path(serial_dev[0]).exists():
+            print(f"agent fly: sensor.source {cfg.sensor.source}: {serial_dev[0]} not found; "
+                  "plug the sensor in or fix sensor.source", file=sys.stderr)
+            return 2
+        link = SerialGasLink(link, *serial_dev, cfg.sensor.name)
     display = TerminalDisplay(enabled=not args.quiet)
     mission = Mission(cfg, link, run_dir, display=display, resume=bool(args.resume))
     if not args.quiet:  # Mission.run warms the JIT first: seconds, once per install

@@ -258,7 +258,7 @@ class Mission:
                 await asyncio.sleep(cockpit.poll_s)
                 await cockpit.guard()
                 for r in cockpit.sense():
-                    why = cockpit.sensor.check(r.t_s, r.name, r.value)
+                    why = cockpit.sensor.check(r.t_s, r.name, r.value, r.source)
                     if why is None:
                         ts.append(r.t_s)
                         gs.append(r.value)

@@ -121,12 +121,28 @@ class Cockpit:
         if not self.link.state().in_air:
             samples = []  # on the ground the tilt says nothing about the wind
         self.feed_wind(samples, self.link.drain_autopilot_wind())
-        return self.link.drain_gas()
+        return self.drain_gas()
+
+    def drain_gas(self) -> list:
+        """The new gas readings, each recorded as it came (a `gas` record: hover or not,
+        valid or not); a second sender of the sensor's name is reported once (an
+        `gas_sender_ignored` event; its readings are refused by the sensor check)."""
+        readings = self.link.drain_gas()
+        for r in readings:
+            source = getattr(r, "source", "")
+            self.log.append("gas", r.t_s, name=r.name, value=r.value, source=source)
+            if self.sensor.note_source(r.name, source):
+                self.log.append("event", r.t_s, kind="gas_sender_ignored", source=source,
+                                used=self.sensor.source, message=(
+                                    f"a second sender ({source}) of {r.name!r} readings: "
+                                    f"ignored; the first one seen ({self.sensor.source}) is "
+                                    "the sensor"))
+        return readings
 
     def skip_readings(self) -> None:
         """Sense, keeping no gas reading: they only tell the sensor check it is alive."""
         for r in self.sense():
-            self.sensor.seen(r.t_s, r.name)
+            self.sensor.seen(r.t_s, r.name, getattr(r, "source", ""))
 
     # ---- checks ------------------------------------------------------------------------
     def request_stop(self, why: str) -> None:

@@ -66,12 +66,15 @@ async def preflight(cockpit: Cockpit) -> None:
         raise refuse(*problem)
     t_end = cockpit.now() + cfg.sensor.dead_timeout_s
     while True:
-        readings = cockpit.link.drain_gas()
-        if any(cockpit.sensor.check(r.t_s, r.name, r.value) is None for r in readings):
+        readings = cockpit.drain_gas()
+        if any(cockpit.sensor.check(r.t_s, r.name, r.value, r.source) is None
+               for r in readings):
             break
         if cockpit.now() > t_end:
-            raise refuse("sensor", f"no valid {cfg.sensor.name!r} reading (MAVLink "
-                         f"NAMED_VALUE_FLOAT) within sensor.dead_timeout_s "
+            how = ("MAVLink NAMED_VALUE_FLOAT" if cfg.sensor.source == "mavlink"
+                   else f"sensor.source {cfg.sensor.source}")
+            raise refuse("sensor", f"no valid {cfg.sensor.name!r} reading ({how}) "
+                         f"within sensor.dead_timeout_s "
                          f"{cfg.sensor.dead_timeout_s:g} s; check the sensor and "
                          "sensor.name")
         if cockpit.stop_request is not None:

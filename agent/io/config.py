@@ -56,6 +56,10 @@ class SiteCfg:
 @dataclass(frozen=True)
 class SensorCfg:
     name: str = _f("CO2", "NAMED_VALUE_FLOAT name of the gas reading")
+    source: str = _f("mavlink", "where readings come from: mavlink (NAMED_VALUE_FLOAT "
+                     "`name` from the vehicle: the autopilot, e.g. contrib/ardupilot/"
+                     "gas_sensor.lua, or any of its components) or a serial sensor on this "
+                     "computer, serial:///dev/ttyUSB0:9600 (one ASCII number per line)")
     units: str = _f("ppm", "sensor units (display only)")
     ambient: Any = _f("auto", "ambient background in sensor units, or 'auto' (low quantile)")
     ambient_quantile: float = _f(0.1, "quantile of the readings used as ambient when 'auto'",
@@ -461,6 +465,12 @@ def validate(cfg: Config) -> Config:
     amb = cfg.sensor.ambient
     if amb != "auto" and (isinstance(amb, bool) or not isinstance(amb, int | float)):
         raise ConfigError(f"sensor.ambient: got {amb!r}; expected 'auto' or a number")
+    from agent.vehicle.serial_sensor import parse_source
+
+    try:
+        parse_source(cfg.sensor.source)
+    except ValueError as e:
+        raise ConfigError(f"sensor.source: {e}") from None
     if cfg.sensor.max_value <= cfg.sensor.min_value:
         raise ConfigError(f"sensor.max_value: got {cfg.sensor.max_value!r}; must be greater than "
                           f"sensor.min_value ({cfg.sensor.min_value!r})")

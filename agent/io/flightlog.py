@@ -13,6 +13,9 @@ Record types written by the agent (units in the field names; null = unknown):
              ``wind_east_mps, wind_north_mps`` (the wind estimate attributed to this reading,
              air moving toward, m/s; may be null), ``roll_rad, pitch_rad, yaw_rad`` (may be
              null). Local east/north metres about the site origin.
+``gas``      every gas reading received, as it came (hover or transit, valid or not):
+             ``t_s, name, value`` (raw sensor units, null if not a number), ``source``
+             (its sender: ``"SYSID/COMPID"`` or ``"serial:/dev/..."``).
 ``wind``     a wind estimate: ``t_s, east_mps, north_mps`` (toward), ``source``
              (``"attitude"`` | ``"autopilot"``), ``n_samples``.
 ``posterior`` after an estimator update: ``t_s, iteration, map_east_m, map_north_m,

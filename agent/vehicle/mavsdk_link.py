@@ -76,6 +76,7 @@ MSG_EXTENDED_SYS_STATE = 245
 CMD_DO_CHANGE_SPEED = 178
 CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
+FOREIGN_CLOCK_S = 2.0  # a component's time_boot_ms this far off the vehicle's is its own
 
 _LOG_LEVELS = {
     LogLevel.DEBUG: logging.DEBUG,
@@ -249,14 +250,18 @@ class MavsdkLink:
             self._direct.subscribe_message(name, self._direct_cb(
                 handler, any_component=name == "NAMED_VALUE_FLOAT"))
 
-    def _direct_cb(self, handler: Callable[[dict[str, Any]], None], any_component: bool = False):
+    def _direct_cb(self, handler: Callable[..., None], any_component: bool = False):
         sysid = self._system.get_system_id()
 
         def cb(msg: MavlinkMessage, _ud: Any) -> None:
             if msg.system_id != sysid or not (any_component or msg.component_id in (0, 1)):
                 return  # only the vehicle's system; else only the autopilot component
             try:
-                handler(json.loads(msg.fields_json))
+                fields = json.loads(msg.fields_json)
+                if any_component:
+                    handler(fields, msg.component_id)
+                else:
+                    handler(fields)
             except Exception:
                 log.exception("bad %s message", msg.message_name)
 
@@ -433,7 +438,12 @@ class MavsdkLink:
             self._home = Position(t, f["latitude"] / 1e7, f["longitude"] / 1e7,
                                   f["altitude"] / 1000.0, 0.0)
 
-    def _on_named_value(self, f: dict[str, Any]) -> None:
+    def _on_named_value(self, f: dict[str, Any], compid: int = 1) -> None:
+        """A NAMED_VALUE_FLOAT of the vehicle's system, any component. From the autopilot
+        (component 0/1) time_boot_ms is the vehicle clock; from another component it is
+        that component's own clock unless within `FOREIGN_CLOCK_S` of the vehicle's (a
+        sensor that copies the autopilot's time): else the reading is stamped on arrival
+        with the latest vehicle time seen, and it never moves the vehicle clock."""
         name = str(f.get("name", "")).rstrip("\x00").strip()
         if name != self.gas_name:
             return
@@ -442,10 +452,17 @@ class MavsdkLink:
             value = float(raw)  # mission counts it as a bad reading, not a missing one
         except (TypeError, ValueError):
             value = math.nan
-        g = GasReading(f["time_boot_ms"] / 1000.0, name, value)
+        t = f["time_boot_ms"] / 1000.0
+        sysid = self._system.get_system_id() if self._system is not None else 1
         with self._lock:
+            autopilot = compid in (0, 1)
+            if not autopilot and self._time_s is not None \
+                    and abs(t - self._time_s) > FOREIGN_CLOCK_S:
+                t = self._time_s
+            g = GasReading(t, name, value, f"{sysid}/{compid}")
             self._gas.append(g)
-            self._stamp(g.t_s)
+            if autopilot:
+                self._stamp(g.t_s)
 
     def _on_wind(self, f: dict[str, Any]) -> None:
         # ArduPilot WIND: direction the wind comes FROM (deg), speed m/s. Ours: toward.

@@ -177,9 +177,12 @@ class SerialGasSensor:
     def wait_lines(self, n: int, timeout_s: float) -> bool:
         """Block until `n` lines in all have been read (or the port failed); for a caller
         that paces the sensor itself (tests, lockstep simulations). True if reached."""
+        return self.wait(lambda st: st.lines >= n or self._port is None, timeout_s)
+
+    def wait(self, pred: Callable[[SerialStats], bool], timeout_s: float) -> bool:
+        """Block until pred(stats) holds (checked at every line and failure)."""
         with self._cond:
-            return self._cond.wait_for(
-                lambda: self.stats.lines >= n or self._port is None, timeout_s)
+            return self._cond.wait_for(lambda: pred(self.stats), timeout_s)
 
     def _run(self) -> None:
         split = LineSplitter()
