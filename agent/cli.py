@@ -111,11 +111,14 @@ def cmd_localize(args) -> int:
 
     path = Path(args.measurements)
     is_log = path.suffix in (".jsonl", ".json")
+    is_autopilot = path.suffix.lower() in (".bin", ".ulg")
     if args.config is None and not is_log:
-        raise UsageError("--config is required for a measurement CSV (it sets the site's "
-                         "origin and bounds); only a flight.jsonl carries its own config")
+        what = "an autopilot log" if is_autopilot else "a measurement CSV"
+        raise UsageError(f"--config is required for {what} (it sets the site's origin and "
+                         "bounds); only a flight.jsonl carries its own config")
     cfg = load_config(args.config) if args.config else None
-    check_in_file(path, "--measurements", "a measurement CSV or a flight.jsonl")
+    check_in_file(path, "--measurements", "a measurement CSV, a flight.jsonl or an "
+                  "autopilot log (.bin, .ulg)")
     check_out_dir(args.out)  # before the computation, not after it
     report, wind = None, None
     if is_log:
@@ -134,6 +137,11 @@ def cmd_localize(args) -> int:
         wind = wind_from_log(records)
         if torn:
             print(f"note: {torn} torn/corrupt line(s) in {path} skipped", file=sys.stderr)
+    elif is_autopilot:
+        from agent.io.autopilot_log import measurements_from_autopilot_log
+
+        assert cfg is not None
+        meas, wind = measurements_from_autopilot_log(path, cfg)
     else:
         assert cfg is not None
         # readings in the fence margin are the agent's own (an exported flight reads back)
@@ -535,7 +543,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "for a flight.jsonl, default: the config it recorded)")
     p.add_argument("--measurements", required=True, metavar="FILE",
                    help="measurement CSV (t_s,east_m,north_m,gas,wind_east_mps,wind_north_mps "
-                   "or lat,lon / roll_rad,pitch_rad,yaw_rad) or an agent flight.jsonl")
+                   "or lat,lon / roll_rad,pitch_rad,yaw_rad), an agent flight.jsonl, or the "
+                   "autopilot's own log: ArduPilot DataFlash FLIGHT.bin (GAS messages of "
+                   "contrib/ardupilot/gas_sensor.lua) or PX4 ULog FLIGHT.ulg")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output directory (created; checked before computing)")
     p.set_defaults(fn=cmd_localize)

@@ -18,7 +18,9 @@ from pathlib import Path
 from sim_harness.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[2]
-SITL_DIR = ROOT.parent / "shared" / "sitl" / "ardupilot"
+# (GASLEAK_ARDUPILOT_SITL: another directory, e.g. for a checkout that is not beside shared/)
+SITL_DIR = Path(os.environ.get("GASLEAK_ARDUPILOT_SITL")
+                or ROOT.parent / "shared" / "sitl" / "ardupilot")
 BINARY = SITL_DIR / "arducopter"
 DEFAULTS = SITL_DIR / "copter.parm"
 
@@ -103,7 +105,7 @@ class ArduCopterSITL:
 
     def __init__(self, workdir: str | Path, home: tuple[float, float, float, float],
                  params: Mapping[str, float], *, speedup: float = 5.0, instance: int = 1,
-                 model: str = "+") -> None:
+                 model: str = "+", scripts: Mapping[str, str] | None = None) -> None:
         why = missing_reason()
         if why:
             raise FileNotFoundError(why)
@@ -115,18 +117,29 @@ class ArduCopterSITL:
         self.model = model
         self.proc: subprocess.Popen | None = None
         self.serial0, self.serial1, self.serial2 = ports(self.instance)
+        # Lua scripts (file name -> text) for scripts/ in the working directory; with any,
+        # SERIAL5 is the scripting serial port (SERIAL5_PROTOCOL 28) on TCP `serial5`
+        self.scripts = dict(scripts or {})
+        self.serial5 = 5765 + 10 * self.instance
 
     def command(self) -> list[str]:
         lat, lon, alt, hdg = self.home
         return [str(BINARY), "--model", self.model, "--speedup", f"{self.speedup:g}",
                 "--defaults", f"{DEFAULTS},{self.workdir / 'extra.parm'}",
                 f"-I{self.instance}", "-w", "--home", f"{lat:.8f},{lon:.8f},{alt:.2f},{hdg:g}",
-                "--serial0", "tcp:0", "--serial1", "tcp:1", "--serial2", "tcp:2"]
+                "--serial0", "tcp:0", "--serial1", "tcp:1", "--serial2", "tcp:2",
+                *(["--serial5", "tcp:5"] if self.scripts else [])]
 
     def start(self) -> None:
         self.workdir.mkdir(parents=True, exist_ok=True)
+        params = dict(self.params)
+        if self.scripts:  # read at boot from the defaults: no reboot needed
+            params.update(SCR_ENABLE=1.0, SERIAL5_PROTOCOL=28.0)
+            (self.workdir / "scripts").mkdir(exist_ok=True)
+            for name, text in self.scripts.items():
+                (self.workdir / "scripts" / name).write_text(text)
         (self.workdir / "extra.parm").write_text(
-            "".join(f"{k} {v:g}\n" for k, v in self.params.items()))
+            "".join(f"{k} {v:g}\n" for k, v in params.items()))
         log = open(self.workdir / "sitl.log", "w")  # closed in stop()
         self._log = log
         self.proc = subprocess.Popen(self.command(), cwd=self.workdir, stdout=log,
@@ -135,6 +148,10 @@ class ArduCopterSITL:
 
     def running(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
+
+    def dataflash_logs(self) -> list[Path]:
+        """The DataFlash logs SITL wrote (logs/*.BIN in its working directory), in order."""
+        return sorted((self.workdir / "logs").glob("*.BIN"))
 
     def stop(self, grace_s: float = 5.0) -> int | None:
         """SIGTERM, then SIGKILL after grace_s. Idempotent; returns the exit code."""

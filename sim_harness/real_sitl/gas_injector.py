@@ -23,6 +23,7 @@ import json
 import math
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -196,12 +197,56 @@ class GasInjector:
             self.stats.errors += 1
             self.stats.last_error = repr(e)
             return
-        self._conn.mav.named_value_float_send(m.time_boot_ms, self.name.encode(), value)
+        try:
+            self._emit(m.time_boot_ms, value)
+        except OSError as e:  # the sensor's line is down: counted, the next one retries
+            self.stats.errors += 1
+            self.stats.last_error = repr(e)
+            return
         s = self.stats
         s.sent += 1
         s.first_t_s = t if s.first_t_s is None else s.first_t_s
         s.last_t_s = t
         s.max_value = value if s.max_value is None else max(s.max_value, value)
+
+
+    def _emit(self, time_boot_ms: int, value: float) -> None:
+        self._conn.mav.named_value_float_send(time_boot_ms, self.name.encode(), value)
+
+
+class SerialLineSensor(GasInjector):
+    """The same readings written as the line protocol of contrib/ardupilot/gas_sensor.lua
+    ("<value>\\r\\n") to a TCP port that plays the sensor's serial line (SITL's
+    ``--serialN tcp:M``); every `garbage_every`-th line is preceded by a garbage line the
+    script must refuse. Positions still come over MAVLink (`url`)."""
+
+    def __init__(self, url: str, env, origin: Origin, name: str, line_port: int, *,
+                 garbage_every: int = 20, **kw) -> None:
+        super().__init__(url, env, origin, name, **kw)
+        self.line_port = int(line_port)
+        self.garbage_every = int(garbage_every)
+        self.garbage = 0
+        self._sock: socket.socket | None = None
+
+    def _emit(self, time_boot_ms: int, value: float) -> None:
+        if self._sock is None:
+            self._sock = socket.create_connection(("127.0.0.1", self.line_port), timeout=5.0)
+        data = f"{value:.3f}\r\n".encode()
+        if self.garbage_every and (self.stats.sent + 1) % self.garbage_every == 0:
+            data = b"\x00\xffE#!?\r\n" + data
+            self.garbage += 1
+        try:
+            self._sock.sendall(data)
+        except OSError:
+            self._sock.close()
+            self._sock = None
+            raise
+
+    def stop(self) -> None:
+        super().stop()
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -214,6 +259,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sysid", type=int, default=1)
     ap.add_argument("--compid", type=int, default=158)
     ap.add_argument("--stats-out", help="write the injector's figures here on exit (JSON)")
+    ap.add_argument("--line-port", type=int, help="be a serial sensor instead: write the "
+                    "readings as text lines to this TCP port on 127.0.0.1 (SITL's serial "
+                    "port read by contrib/ardupilot/gas_sensor.lua)")
     a = ap.parse_args(argv)
     cfg = load_config(a.config)
     sc = load_scenario(a.scenario)
@@ -223,9 +271,14 @@ def main(argv: list[str] | None = None) -> int:
     env.concentration(0.0, [0.0], [0.0])  # spin the truth plume up to the vehicle's boot
     print("gas injector: truth plume ready", flush=True)
     truth = BackgroundTruth(env)
-    inj = GasInjector(a.url, truth, Origin(cfg.site.origin.lat, cfg.site.origin.lon),
-                      cfg.sensor.name, rate_hz=sc.sensor.rate_hz, sysid=a.sysid,
-                      compid=a.compid)
+    origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
+    if a.line_port:
+        inj: GasInjector = SerialLineSensor(a.url, truth, origin, cfg.sensor.name,
+                                            a.line_port, rate_hz=sc.sensor.rate_hz,
+                                            sysid=a.sysid, compid=a.compid)
+    else:
+        inj = GasInjector(a.url, truth, origin, cfg.sensor.name, rate_hz=sc.sensor.rate_hz,
+                          sysid=a.sysid, compid=a.compid)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -239,6 +292,7 @@ def main(argv: list[str] | None = None) -> int:
         truth.close()
         if a.stats_out:
             st = vars(inj.stats).copy()
+            st["garbage_lines"] = getattr(inj, "garbage", 0)
             lags = np.asarray(truth.lags) if truth.lags else np.zeros(1)
             st.update(truth_lag_max_s=float(lags.max()),
                       truth_lag_p90_s=float(np.percentile(lags, 90)),

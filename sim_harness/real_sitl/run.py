@@ -183,6 +183,18 @@ def _plain(v):
     return v
 
 
+LUA_SCRIPT = ROOT / "contrib" / "ardupilot" / "gas_sensor.lua"
+
+
+def lua_script(name: str) -> str:
+    """contrib/ardupilot/gas_sensor.lua with GAS_NAME set to `name` (the site's sensor)."""
+    text = LUA_SCRIPT.read_text()
+    old = 'local GAS_NAME = "CO2"'
+    if old not in text:
+        raise ValueError(f"{LUA_SCRIPT}: no line {old!r} to set the name in")
+    return text.replace(old, f"local GAS_NAME = {json.dumps(name)}", 1)
+
+
 # ---- the namespace ---------------------------------------------------------------------
 def namespace_prefix() -> list[str]:
     """argv prefix that runs a command in a fresh network namespace with loopback up."""
@@ -208,7 +220,8 @@ def run_mission(run_dir: str | Path, *, config: str | Path = DEFAULT_CONFIG,
                 scenario: str | Path = DEFAULT_SCENARIO, seed: int | None = None,
                 pilot: str | None = None, pilot_leg: int = 2, speedup: float = 5.0,
                 home_en: tuple[float, float] | None = None, after_switch_s: float = 30.0,
-                hold_s: float = 15.0, timeout_s: float = 900.0) -> dict:
+                hold_s: float = 15.0, timeout_s: float = 900.0, gas: str = "component"
+                ) -> dict:
     """Run one mission in its own network namespace (a child process); return the report.
     Every process it starts is stopped before it returns (also on a timeout)."""
     run_dir = Path(run_dir)
@@ -218,6 +231,7 @@ def run_mission(run_dir: str | Path, *, config: str | Path = DEFAULT_CONFIG,
             "--after-switch", str(after_switch_s), "--hold", str(hold_s),
             "--timeout", str(timeout_s)]
     args += ["--seed", str(seed)] if seed is not None else []
+    args += ["--gas", gas]
     args += ["--pilot", pilot] if pilot else []
     args += ["--home-en", f"{home_en[0]},{home_en[1]}"] if home_en is not None else []
     cmd = [*namespace_prefix(), sys.executable, "-m", "sim_harness.real_sitl.run", *args]
@@ -321,16 +335,20 @@ def run_inside(a) -> dict:
     lat, lon = origin.to_wgs84(*home_en)
     wind_truth = WindTruth(sc.wind, sc.seed, t0_s=-sc.plume.spinup_s)
     we0, wn0 = wind_truth(0.0)  # SITL boots with the truth's wind at clock 0
-    params = sitl_params(sc, extra={"SIM_WIND_DIR": (math.degrees(math.atan2(we0, wn0))
-                                                     + 180.0) % 360.0})
+    lua = a.gas == "lua"  # gas through contrib/ardupilot/gas_sensor.lua on SITL's serial
+    params = sitl_params(sc, logging=lua, extra={
+        "SIM_WIND_DIR": (math.degrees(math.atan2(we0, wn0)) + 180.0) % 360.0})
     sitl = ArduCopterSITL(run_dir / "sitl", (lat, lon, sc.vehicle.home_alt_amsl_m, 0.0),
-                          params, speedup=a.speedup, instance=INSTANCE)
+                          params, speedup=a.speedup, instance=INSTANCE,
+                          scripts={"gas_sensor.lua": lua_script(cfg.sensor.name)} if lua
+                          else None)
     pilot = Pilot(f"tcp:127.0.0.1:{sitl.serial2}", a.pilot,
                   mid_leg(a.pilot_leg) if a.pilot else None)
     inj_cmd = [sys.executable, "-m", "sim_harness.real_sitl.gas_injector", "--url",
                f"tcp:127.0.0.1:{sitl.serial1}", "--scenario", str(a.scenario), "--config",
                str(a.config), "--stats-out", str(run_dir / "injector.json")]
     inj_cmd += ["--seed", str(a.seed)] if a.seed is not None else []
+    inj_cmd += ["--line-port", str(sitl.serial5)] if lua else []
     injector: subprocess.Popen | None = None
     tap = MavlinkTap(AGENT_PORT, sitl.serial0)
     agent: subprocess.Popen | None = None
@@ -414,6 +432,9 @@ def run_inside(a) -> dict:
         _stop_proc(injector)
         pilot.stop()
         sitl.stop()
+    bins = sitl.dataflash_logs()
+    if lua and bins:  # the autopilot's own log of the mission (the last one: the flight)
+        shutil.copyfile(bins[-1], run_dir / "flight.bin")
     wall["total"] = time.monotonic() - t0
     return build_report(a, cfg, sc, origin, home_en, pilot, tap, injector, rc,
                         runner_stop, t_exit_s, wall, notes)
@@ -438,7 +459,7 @@ def build_report(a, cfg, sc, origin: Origin, home_en, pilot, tap: MavlinkTap, in
         if not modes or modes[-1]["mode"] != hb["mode"] or modes[-1]["armed"] != hb["armed"]:
             modes.append({"t_s": hb["t_s"], "mode": hb["mode"], "armed": hb["armed"]})
     report = {
-        "seed": sc.seed, "scenario": str(a.scenario), "config": str(a.config),
+        "seed": sc.seed, "scenario": str(a.scenario), "config": str(a.config), "gas": a.gas,
         "speedup": a.speedup, "home_en": list(home_en), "agent_exit_code": rc,
         "stopped_by_runner": runner_stop is not None, "notes": notes, "wall_s": wall,
         "result": result, "truth": truth, "error_m": error_m,
@@ -587,6 +608,11 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--config", default=str(DEFAULT_CONFIG), help="site config for the agent")
     ap.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="the hidden truth")
     ap.add_argument("--seed", type=int, help="override the scenario's seed")
+    ap.add_argument("--gas", choices=("component", "lua"), default="component",
+                    help="gas readings as NAMED_VALUE_FLOAT from a component of the vehicle "
+                    "(component 158), or as text lines on SITL's SERIAL5 read by "
+                    "contrib/ardupilot/gas_sensor.lua (the DataFlash log is kept as "
+                    "RUN_DIR/flight.bin)")
     ap.add_argument("--pilot", help="ArduCopter mode the pilot switches to mid-mission "
                     "(e.g. LOITER, POSHOLD, ALT_HOLD, BRAKE, LAND, RTL)")
     ap.add_argument("--pilot-leg", type=int, default=2, help="switch during this leg")
@@ -642,7 +668,8 @@ def main(argv: list[str] | None = None) -> int:
     r = run_mission(run_dir, config=Path(a.config).resolve(),
                     scenario=Path(a.scenario).resolve(), seed=a.seed, pilot=a.pilot,
                     pilot_leg=a.pilot_leg, speedup=a.speedup, home_en=a.home_en,
-                    after_switch_s=a.after_switch, hold_s=a.hold, timeout_s=a.timeout)
+                    after_switch_s=a.after_switch, hold_s=a.hold, timeout_s=a.timeout,
+                    gas=a.gas)
     print(summary(r))
     print(f"report     {run_dir / 'sitl_report.json'}")
     return 0 if "error" not in r else 1

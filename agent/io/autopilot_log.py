@@ -1,0 +1,291 @@
+"""The autopilot's own flight log as measurements: ArduPilot DataFlash (``.bin``, pymavlink's
+DFReader) and PX4 ULog (``.ulg``, pyulog), for ``agent localize --measurements FLIGHT.bin``.
+
+What is read (times: the autopilot's boot clock, s, the same as the MAVLink time_boot_ms the
+agent stamps readings with in flight):
+
+=============  ===========================================  ===============================
+               DataFlash                                    ULog
+=============  ===========================================  ===============================
+attitude       ATT Roll, Pitch, Yaw (deg)                   vehicle_attitude q (w, x, y, z)
+position       POS Lat, Lng (WGS84 deg), RelHomeAlt (m)     vehicle_global_position lat,
+                                                            lon; vehicle_local_position z
+velocity       XKF1 (core 0) VN, VE, VD (m/s)               vehicle_local_position vx,vy,vz
+gas            GAS Val (contrib/ardupilot/gas_sensor.lua)   debug_key_value key == name
+                                                            (a NAMED_VALUE_FLOAT PX4 got)
+=============  ===========================================  ===============================
+
+The readings used are those taken hovering, as in flight: in the air (over half the log's
+top height above home), moving under `HOVER_SPEED_MPS`, in runs of `MIN_HOVER_S` or more.
+Positions become local east/north metres about the site origin (`agent.io.geo.Origin`); the
+wind is estimated from the tilt by the flight's own estimator (`agent.search.Search`: every
+attitude sample in the air with the ground velocity nearest in time, a window history closed
+at the end of each hover), and each reading carries its roll/pitch/yaw and that wind.
+A log that lacks any of these is an `InputError` naming what is missing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agent.io.config import Config
+from agent.io.geo import Origin
+from agent.io.measurements import InputError, Measurements
+from agent.science.wind import WindSeries
+
+HOVER_SPEED_MPS = 0.5  # a reading counts as hovering under this ground speed (3-D), m/s
+MIN_HOVER_S = 5.0  # the shortest hover, s
+MAX_GAP_S = 2.0  # a gap in the readings this long splits a hover, s
+SUFFIXES = (".bin", ".ulg")
+
+
+@dataclass(frozen=True, eq=False)
+class AutopilotLog:
+    """The streams of one log, each sorted by time (s, autopilot boot clock). Angles rad
+    (yaw clockwise from north), lat/lon WGS84 deg, rel_alt m above home, velocity NED m/s,
+    gas raw sensor units."""
+
+    path: str
+    kind: str  # "dataflash" | "ulog"
+    t_att: np.ndarray
+    roll: np.ndarray
+    pitch: np.ndarray
+    yaw: np.ndarray
+    t_pos: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    rel_alt: np.ndarray
+    t_vel: np.ndarray
+    vn: np.ndarray
+    ve: np.ndarray
+    vd: np.ndarray
+    t_gas: np.ndarray
+    gas: np.ndarray
+    gas_from: str  # what the gas values came from, e.g. "GAS.Val"
+
+
+def _sorted(t, *cols):
+    t = np.asarray(t, float)
+    order = np.argsort(t, kind="stable")
+    return (t[order], *(np.asarray(c, float)[order] for c in cols))
+
+
+def _require(path, what: str, n: int, fix: str) -> None:
+    if n == 0:
+        raise InputError(path, f"the log holds no {what}; {fix}")
+
+
+def read_dataflash(path: str | Path, gas_name: str) -> AutopilotLog:
+    """An ArduPilot DataFlash log (.bin). `gas_name` is the sensor's name (only reported:
+    the Lua script's GAS message carries one sensor)."""
+    from pymavlink import DFReader
+
+    path = Path(path)
+    try:
+        if path.stat().st_size == 0:
+            raise InputError(path, "the file is empty; give the autopilot's DataFlash log "
+                             "(logs/NNNNNNNN.BIN)")
+        reader = DFReader.DFReader_binary(str(path), zero_time_base=True)
+    except InputError:
+        raise
+    except Exception as e:  # noqa: BLE001 - DFReader raises anything on a foreign file
+        raise InputError(path, f"not a readable DataFlash log ({type(e).__name__}: {e})") \
+            from None
+    att: list[tuple] = []
+    pos: list[tuple] = []
+    vel: list[tuple] = []
+    gas: list[tuple] = []
+    types = ["ATT", "POS", "XKF1", "GAS"]
+    try:
+        while True:
+            m = reader.recv_match(type=types)
+            if m is None:
+                break
+            k = m.get_type()
+            t = m.TimeUS / 1e6
+            if k == "ATT":
+                att.append((t, math.radians(m.Roll), math.radians(m.Pitch),
+                            math.radians(m.Yaw)))
+            elif k == "POS":
+                pos.append((t, m.Lat, m.Lng, m.RelHomeAlt))
+            elif k == "XKF1" and getattr(m, "C", 0) == 0:
+                vel.append((t, m.VN, m.VE, m.VD))
+            elif k == "GAS":
+                gas.append((t, m.Val))
+    except Exception as e:  # noqa: BLE001 - a torn log: keep what was read
+        if not (att or pos or gas):
+            raise InputError(path, f"not a readable DataFlash log ({type(e).__name__}: "
+                             f"{e})") from None
+    _require(path, "gas readings (no GAS message)", len(gas),
+             f"fly with contrib/ardupilot/gas_sensor.lua (GAS_NAME {gas_name!r}), which logs "
+             "each reading as GAS")
+    _require(path, "attitude (no ATT message)", len(att), "log attitude (LOG_BITMASK bit "
+             "ATTITUDE_MED or _FAST): the wind comes from the tilt")
+    _require(path, "position (no POS message)", len(pos), "log the position (LOG_BITMASK "
+             "GPS/POS) with a GPS fix")
+    return _assemble(path, "dataflash", att, pos, vel, gas, "GAS.Val")
+
+
+def read_ulog(path: str | Path, gas_name: str) -> AutopilotLog:
+    """A PX4 ULog (.ulg); gas from debug_key_value records whose key is `gas_name` (PX4
+    publishes each NAMED_VALUE_FLOAT it receives there; log it with SDLOG_PROFILE's debug
+    topics)."""
+    from pyulog import ULog
+
+    path = Path(path)
+    try:
+        ulog = ULog(str(path), ["vehicle_attitude", "vehicle_global_position",
+                                "vehicle_local_position", "debug_key_value"])
+    except Exception as e:  # noqa: BLE001 - pyulog raises anything on a foreign file
+        raise InputError(path, f"not a readable ULog ({type(e).__name__}: {e}); give the "
+                         "PX4 log (log/YYYY-MM-DD/HH_MM_SS.ulg)") from None
+    topics = {d.name: d.data for d in ulog.data_list if d.multi_id == 0}
+
+    def need(name: str, fix: str) -> dict:
+        data = topics.get(name)
+        _require(path, f"{name} records", 0 if data is None else len(data["timestamp"]), fix)
+        return data
+
+    dkv = topics.get("debug_key_value")
+    gas: list[tuple] = []
+    if dkv is not None:
+        keys = [k for k in dkv if k.startswith("key[")]
+        keys.sort(key=lambda k: int(k[4:-1]))
+        chars = np.stack([np.asarray(dkv[k], dtype=np.uint8) for k in keys], axis=1) \
+            if keys else np.zeros((len(dkv["timestamp"]), 0), np.uint8)
+        names = [bytes(row).split(b"\x00", 1)[0].decode(errors="replace") for row in chars]
+        gas = [(t / 1e6, v) for t, v, n in zip(dkv["timestamp"], dkv["value"], names,
+                                               strict=True) if n == gas_name]
+    _require(path, f"gas readings (no debug_key_value with key {gas_name!r})", len(gas),
+             "PX4 logs the NAMED_VALUE_FLOATs it receives as debug_key_value with "
+             "SDLOG_PROFILE's debug bit set; check sensor.name")
+    a = need("vehicle_attitude", "the wind comes from the tilt")
+    w, x, y, z = (np.asarray(a[f"q[{i}]"], float) for i in range(4))
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1, 1))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    att = list(zip(np.asarray(a["timestamp"]) / 1e6, roll, pitch, yaw, strict=True))
+    g = need("vehicle_global_position", "log the position with a GPS fix")
+    lp = need("vehicle_local_position", "log the local position (velocity)")
+    t_lp = np.asarray(lp["timestamp"]) / 1e6
+    t_g = np.asarray(g["timestamp"]) / 1e6
+    rel = np.interp(t_g, t_lp, -np.asarray(lp["z"], float))  # above the EKF origin ~ home
+    pos = list(zip(t_g, g["lat"], g["lon"], rel, strict=True))
+    vel = list(zip(t_lp, lp["vx"], lp["vy"], lp["vz"], strict=True))
+    return _assemble(path, "ulog", att, pos, vel, gas, f"debug_key_value[{gas_name}]")
+
+
+def _assemble(path, kind, att, pos, vel, gas, gas_from) -> AutopilotLog:
+    ta, r, p, y = _sorted(*zip(*att, strict=True))
+    tp, lat, lon, alt = _sorted(*zip(*pos, strict=True))
+    if vel:
+        tv, vn, ve, vd = _sorted(*zip(*vel, strict=True))
+    else:  # no EKF velocity: differentiate the position
+        e, n = Origin(float(lat[0]), float(lon[0])).to_local(lat, lon)
+        dt = np.gradient(tp) if len(tp) > 1 else np.ones(1)
+        tv, vn, ve = tp, np.gradient(n) / dt, np.gradient(e) / dt
+        vd = -np.gradient(alt) / dt
+    tg, gv = _sorted(*zip(*gas, strict=True))
+    return AutopilotLog(str(path), kind, ta, r, p, y, tp, lat, lon, alt, tv, vn, ve, vd, tg,
+                        gv, gas_from)
+
+
+def read_autopilot_log(path: str | Path, gas_name: str) -> AutopilotLog:
+    """By suffix: .bin DataFlash, .ulg ULog."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".bin":
+        return read_dataflash(path, gas_name)
+    if suffix == ".ulg":
+        return read_ulog(path, gas_name)
+    raise InputError(path, f"not an autopilot log name ({', '.join(SUFFIXES)})")
+
+
+def hovers(log: AutopilotLog, *, speed_mps: float = HOVER_SPEED_MPS,
+           min_s: float = MIN_HOVER_S, gap_s: float = MAX_GAP_S) -> list[np.ndarray]:
+    """Index arrays (into the gas readings) of each hover: in the air (over half the log's
+    top height above home), moving under `speed_mps`, runs of `min_s` or more, split at
+    gaps of `gap_s`."""
+    t = log.t_gas
+    alt = np.interp(t, log.t_pos, log.rel_alt)
+    speed = np.sqrt(sum(np.interp(t, log.t_vel, v) ** 2 for v in (log.vn, log.ve, log.vd)))
+    top = float(np.max(log.rel_alt)) if len(log.rel_alt) else 0.0
+    ok = (alt > 0.5 * top) & (top > 0.5) & (speed < speed_mps)
+    out, run = [], []
+    for i in np.flatnonzero(ok):
+        if run and (i != run[-1] + 1 or t[i] - t[run[-1]] > gap_s):
+            out.append(run)
+            run = []
+        run.append(i)
+    if run:
+        out.append(run)
+    return [np.asarray(r) for r in out if t[r[-1]] - t[r[0]] >= min_s]
+
+
+def _nearest(t_from: np.ndarray, t_to: np.ndarray) -> np.ndarray:
+    """For each time in t_to the index of the nearest time in t_from (sorted)."""
+    i = np.clip(np.searchsorted(t_from, t_to), 1, len(t_from) - 1)
+    left = t_to - t_from[i - 1] <= t_from[i] - t_to
+    return np.where(left, i - 1, i)
+
+
+def flight_wind(log: AutopilotLog, cfg: Config, groups: list[np.ndarray]) -> WindSeries:
+    """The wind history as the flight would have made it (`agent.search.Search`): every
+    attitude sample in the air with the nearest ground velocity, windows closed at each
+    hover's end and at the log's end."""
+    from agent.search import Search
+    from agent.vehicle.link import Attitude, Velocity
+
+    search = Search(cfg)
+    top = float(np.max(log.rel_alt))
+    air = np.interp(log.t_att, log.t_pos, log.rel_alt) > min(0.5, 0.25 * top)
+    j = _nearest(log.t_vel, log.t_att)
+    ends = sorted(float(log.t_gas[g[-1]]) for g in groups) + [float(log.t_att[-1])]
+    k = 0
+    batch: list = []
+    for i in np.flatnonzero(air):
+        t = float(log.t_att[i])
+        while k < len(ends) and t > ends[k]:
+            search.add_attitude(batch)
+            batch = []
+            search.close_wind(ends[k])
+            k += 1
+        batch.append((Attitude(t, float(log.roll[i]), float(log.pitch[i]), float(log.yaw[i])),
+                      Velocity(float(log.t_vel[j[i]]), float(log.vn[j[i]]),
+                               float(log.ve[j[i]]), float(log.vd[j[i]]))))
+    search.add_attitude(batch)
+    for t_end in ends[k:]:
+        search.close_wind(t_end)
+    return search.wind
+
+
+def measurements_from_autopilot_log(path: str | Path, cfg: Config
+                                    ) -> tuple[Measurements, WindSeries]:
+    """The hover readings of an autopilot log as `Measurements` (local east/north m about
+    cfg's site origin, attitude and the flight's wind per reading) and the wind history."""
+    log = read_autopilot_log(path, cfg.sensor.name)
+    groups = hovers(log)
+    if not groups:
+        raise InputError(path, f"{len(log.t_gas)} gas readings ({log.gas_from}) but none "
+                         f"taken hovering (in the air, under {HOVER_SPEED_MPS} m/s for "
+                         f"{MIN_HOVER_S:g} s or more)")
+    idx = np.concatenate(groups)
+    t = log.t_gas[idx]
+    origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
+    east, north = origin.to_local(np.interp(t, log.t_pos, log.lat),
+                                  np.interp(t, log.t_pos, log.lon))
+    # each hover's readings at its mean position, as in flight (one point per hover)
+    for g0, g in zip(np.cumsum([0] + [len(g) for g in groups[:-1]]), groups, strict=True):
+        sl = slice(int(g0), int(g0) + len(g))
+        east[sl], north[sl] = east[sl].mean(), north[sl].mean()
+    j = _nearest(log.t_att, t)
+    wind = flight_wind(log, cfg, groups)
+    we, wn = (np.array([wind(float(x))[c] for x in t]) for c in (0, 1))
+    meas = Measurements(t_s=t, east_m=east, north_m=north, gas=log.gas[idx],
+                        wind_east_mps=we, wind_north_mps=wn, roll_rad=log.roll[j],
+                        pitch_rad=log.pitch[j], yaw_rad=log.yaw[j])
+    return meas, wind
