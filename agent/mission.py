@@ -155,12 +155,21 @@ class Mission:
                             traceback=traceback.format_exc(limit=20))
             end = MissionEnd("internal_error", f"{type(e).__name__}: {e}",
                              command_end=cockpit.in_charge)
+        self._record_gas()  # readings that came while the last update ran: kept too
         self.log.append("event", cockpit.now(), kind="end", reason=end.reason, message=str(end),
                         sensor=cockpit.sensor.counts())
         if end.command_end:
             await ending.end_action(cockpit, end.action or cfg.flight.end_action, self._phase)
         await ending.disarm_if_grounded(cockpit)
+        self._record_gas()
         return self._finish(end)
+
+    def _record_gas(self) -> None:
+        """Every gas reading still waiting in the link into the log (`gas` records)."""
+        try:
+            self.cockpit.drain_gas()
+        except Exception:  # noqa: BLE001 - a broken link must not stop the ending
+            pass
 
     async def _search(self) -> None:
         f = self.cfg.flight

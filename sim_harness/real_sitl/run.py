@@ -460,6 +460,7 @@ def build_report(a, cfg, sc, origin: Origin, home_en, pilot, tap: MavlinkTap, in
             modes.append({"t_s": hb["t_s"], "mode": hb["mode"], "armed": hb["armed"]})
     report = {
         "seed": sc.seed, "scenario": str(a.scenario), "config": str(a.config), "gas": a.gas,
+        "run_dir": str(run_dir),
         "speedup": a.speedup, "home_en": list(home_en), "agent_exit_code": rc,
         "stopped_by_runner": runner_stop is not None, "notes": notes, "wall_s": wall,
         "result": result, "truth": truth, "error_m": error_m,
