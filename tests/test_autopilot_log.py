@@ -58,15 +58,13 @@ HOVERS = [((30.0, 20.0), 30.0, 45.0), ((50.0, 40.0), 60.0, 75.0)]  # (e, n), t0,
 WIND = (-2.0, 1.0)  # toward west-north-west, m/s
 
 
-def flight_log(kinds=tuple(FORMATS)) -> DataFlash:
-    """A flight: take-off at (10, 10), two 15 s hovers at 4 m in a steady wind (the tilt the
-    configured law gives for it), legs between, a descent after; gas at 2 Hz all along (a
-    value that encodes where it was taken), attitude and EKF velocity at 10 Hz."""
+def flight_samples():
+    """A flight at 10 Hz: take-off at (10, 10), two 15 s hovers at 4 m in a steady wind (the
+    tilt the configured law gives for it), legs between, a descent after. Yields
+    (t_s, east, north, rel_alt, vn, ve, vd, roll, pitch, gas or None): gas at 2 Hz all along,
+    a value that encodes where it was taken."""
     cal = WindCalibration.from_config(config_from_dict(SITE).wind)
-    origin = Origin(*ORIGIN)
-    df = DataFlash(kinds)
     way = [(0.0, (10.0, 10.0))] + [p for (en, t0, t1) in HOVERS for p in ((t0, en), (t1, en))]
-    n = 0
     for i in range(0, 790):
         t = 0.1 * i
         k = max(j for j, (tj, _) in enumerate(way) if tj <= t)
@@ -80,6 +78,33 @@ def flight_log(kinds=tuple(FORMATS)) -> DataFlash:
         vd = -1.0 if t < 4.0 else 1.0 if t > 75.0 else 0.0
         air = (WIND[0] - ve, WIND[1] - vn)  # the wind relative to the moving vehicle
         roll, pitch = attitude_for_wind(air[0], air[1], 0.0, cal) if alt > 1 else (0, 0)
+        gas = 400.0 + e + 0.01 * nn if i % 5 == 0 else None
+        yield t, e, nn, alt, vn, ve, vd, float(roll), float(pitch), gas
+
+
+def arrivals(tol_m: float) -> list[float]:
+    """When the vehicle came within tol_m of each hover point (s): the legs are straight
+    at constant speed."""
+    out, prev = [], ((10.0, 10.0), 0.0)
+    for (en, t0, t1) in HOVERS:
+        (a, ta) = prev
+        v = math.hypot(en[0] - a[0], en[1] - a[1]) / (t0 - ta)
+        out.append(t0 - tol_m / v)
+        prev = (en, t1)
+    return out
+
+
+def expected_readings(t_from: float, t_to: float) -> int:
+    """Gas readings of `flight_samples` (every 0.5 s from 0) in [t_from, t_to]."""
+    return sum(1 for i in range(0, 790, 5) if t_from - 0.01 <= 0.1 * i <= t_to + 0.01)
+
+
+def flight_log(kinds=tuple(FORMATS)) -> DataFlash:
+    """`flight_samples` as ArduPilot logs them (XKF1 of core 1 too, which is not read)."""
+    origin = Origin(*ORIGIN)
+    df = DataFlash(kinds)
+    n = 0
+    for t, e, nn, alt, vn, ve, vd, roll, pitch, gas in flight_samples():
         us = int(t * 1e6) + 1
         lat, lon = origin.to_wgs84(e, nn)
         if "ATT" in kinds:
@@ -88,10 +113,47 @@ def flight_log(kinds=tuple(FORMATS)) -> DataFlash:
             df.add("POS", us, lat, lon, alt)
         df.add("XKF1", us, 0, vn, ve, vd)
         df.add("XKF1", us, 1, 99.0, 99.0, 99.0)  # core 1: not read
-        if i % 5 == 0 and "GAS" in kinds:
+        if gas is not None and "GAS" in kinds:
             n += 1
-            df.add("GAS", us + 5, 400.0 + e + 0.01 * nn, n)
+            df.add("GAS", us + 5, gas, n)
     return df
+
+
+ULOG_TOPICS = {"vehicle_attitude": "uint64_t timestamp;float[4] q;",
+               "vehicle_global_position": "uint64_t timestamp;double lat;double lon;float alt;",
+               "vehicle_local_position": "uint64_t timestamp;float z;float vx;float vy;float vz;",
+               "debug_key_value": "uint64_t timestamp;char[10] key;float value;"}
+
+
+def ulog(gas_key: bytes = b"CO2", topics=tuple(ULOG_TOPICS)) -> bytes:
+    """`flight_samples` as a PX4 ULog (header, formats, subscriptions, data messages)."""
+    origin = Origin(*ORIGIN)
+    out = bytearray(b"ULog\x01\x12\x35\x01" + struct.pack("<Q", 0))
+
+    def msg(kind: bytes, body: bytes) -> None:
+        out.extend(struct.pack("<HB", len(body), kind[0]) + body)
+
+    msg(b"B", bytes(8) + bytes(8) + bytes(24))  # flag bits: none
+    for name in topics:
+        msg(b"F", f"{name}:{ULOG_TOPICS[name]}".encode())
+    ids = {name: i for i, name in enumerate(topics)}
+    for name, i in ids.items():
+        msg(b"A", struct.pack("<BH", 0, i) + name.encode())
+    for t, e, nn, alt, vn, ve, vd, roll, pitch, gas in flight_samples():
+        us = int(t * 1e6) + 1
+        lat, lon = origin.to_wgs84(e, nn)
+        cr, sr, cp, sp = (math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2),
+                          math.sin(pitch / 2))
+        rows = {"vehicle_attitude": struct.pack("<Q4f", us, cr * cp, sr * cp, cr * sp,
+                                                -sr * sp),
+                "vehicle_global_position": struct.pack("<Qddf", us, lat, lon, 50.0 + alt),
+                "vehicle_local_position": struct.pack("<Q4f", us, -alt, vn, ve, vd)}
+        if gas is not None:
+            rows["debug_key_value"] = struct.pack("<Q10sf", us + 5, gas_key, gas)
+        for name, body in rows.items():
+            if name in ids:
+                msg(b"D", struct.pack("<H", ids[name]) + body)
+    return bytes(out)
 
 
 def test_dataflash_hovers_become_measurements(tmp_path) -> None:
@@ -101,16 +163,18 @@ def test_dataflash_hovers_become_measurements(tmp_path) -> None:
     assert log.kind == "dataflash" and log.gas_from == "GAS.Val" and len(log.t_gas) == 158
     assert np.all(log.vn < 50)  # core 0 only
     meas, wind = measurements_from_autopilot_log(path, cfg)
-    # only hover readings (not the take-off, not the legs), at the hover's own place
-    for (e, n), t0, t1 in HOVERS:
-        sel = (meas.t_s >= t0) & (meas.t_s <= t1)
-        assert sel.sum() >= 2 * (t1 - t0 - 2)
+    # only hover readings (not the take-off, not the legs), from the arrival within
+    # flight.arrive_tol_m, at the hover's own place
+    windows = arrivals(cfg.flight.arrive_tol_m)
+    inside = np.zeros(len(meas), bool)
+    for ((e, n), t0, t1), ta in zip(HOVERS, windows, strict=True):
+        sel = (meas.t_s >= ta - 0.01) & (meas.t_s <= t1 + 0.01)
+        inside |= sel
+        assert sel.sum() == expected_readings(ta, t1)
         assert np.allclose(meas.east_m[sel], e, atol=0.05)
         assert np.allclose(meas.north_m[sel], n, atol=0.05)
-        assert np.allclose(meas.gas[sel], 400.0 + e + 0.01 * n, atol=0.01)  # its own reading
-    inside = np.zeros(len(meas), bool)
-    for _, t0, t1 in HOVERS:
-        inside |= (meas.t_s >= t0) & (meas.t_s <= t1 + 0.1)
+        still = sel & (meas.t_s >= t0)
+        assert np.allclose(meas.gas[still], 400.0 + e + 0.01 * n, atol=0.01)  # its own
     assert inside.all()
     # the wind from the tilt, by the flight's estimator: the hidden wind, in every hover
     assert np.allclose(meas.wind_east_mps, WIND[0], atol=0.25)
@@ -127,7 +191,9 @@ def test_localize_reads_a_dataflash_log(tmp_path, capsys) -> None:
     rc = main(["localize", "--config", str(site), "--measurements", str(path), "--out",
                str(tmp_path / "out")])
     assert rc == 0, capsys.readouterr().err
-    assert "readings used: 62" in capsys.readouterr().out  # 2 hovers x 15 s x 2 Hz + 1
+    n = sum(expected_readings(ta, t1) for ta, (_, _, t1) in zip(arrivals(1.5), HOVERS,
+                                                                 strict=True))
+    assert f"readings used: {n}" in capsys.readouterr().out
     assert (tmp_path / "out" / "result.json").exists()
 
 
@@ -159,3 +225,42 @@ def test_broken_logs_exit_2_naming_the_file(tmp_path, capsys) -> None:
     rc = main(["localize", "--measurements", str(tmp_path / "torn.bin"), "--out",
                str(tmp_path / "out")])
     assert rc == 2 and "--config is required for an autopilot log" in capsys.readouterr().err
+
+
+def test_ulog_hovers_become_the_same_measurements(tmp_path) -> None:
+    """The same flight logged by PX4 (attitude as a quaternion, the NAMED_VALUE_FLOAT PX4
+    received as debug_key_value) gives the DataFlash log's measurements."""
+    cfg = config_from_dict(SITE)
+    (tmp_path / "f.ulg").write_bytes(ulog())
+    log = read_autopilot_log(tmp_path / "f.ulg", "CO2")
+    assert log.kind == "ulog" and len(log.t_gas) == 158
+    u, _ = measurements_from_autopilot_log(tmp_path / "f.ulg", cfg)
+    d, _ = measurements_from_autopilot_log(flight_log().write(tmp_path / "f.bin"), cfg)
+    assert len(u) == len(d)
+    for col, tol in (("east_m", 0.02), ("north_m", 0.02), ("gas", 1e-3), ("roll_rad", 1e-4),
+                     ("pitch_rad", 1e-4), ("wind_east_mps", 1e-2), ("wind_north_mps", 1e-2)):
+        assert np.allclose(getattr(u, col), getattr(d, col), atol=tol), col  # DataFlash:
+    # lat/lon in 1e-7 degrees (1 cm), ULog doubles
+
+
+@pytest.mark.parametrize("case,lacks", [("other_key", "no debug_key_value with key 'CO2'"),
+                                        ("no_attitude", "no vehicle_attitude records"),
+                                        ("no_position", "no vehicle_global_position")])
+def test_ulog_lacking_a_stream_names_it(tmp_path, case, lacks) -> None:
+    topics = [t for t in ULOG_TOPICS if not (
+        (case == "no_attitude" and t == "vehicle_attitude")
+        or (case == "no_position" and t == "vehicle_global_position"))]
+    data = ulog(gas_key=b"TVOC" if case == "other_key" else b"CO2", topics=topics)
+    (tmp_path / "f.ulg").write_bytes(data)
+    with pytest.raises(InputError, match=lacks):
+        read_autopilot_log(tmp_path / "f.ulg", "CO2")
+
+
+def test_a_hover_is_read_for_flight_hover_s_from_the_arrival(tmp_path) -> None:
+    """As in flight: flight.hover_s from the arrival within flight.arrive_tol_m; the time the
+    vehicle stays on (the agent computing) gives no hover readings."""
+    cfg = config_from_dict({**SITE, "flight": {"hover_s": 6.0, "arrive_tol_m": 1.0}})
+    meas, _ = measurements_from_autopilot_log(flight_log().write(tmp_path / "f.bin"), cfg)
+    got = [int(((meas.t_s >= ta - 0.01) & (meas.t_s <= ta + 6.01)).sum()) for ta in arrivals(1.0)]
+    assert got == [expected_readings(ta, ta + 6.0) for ta in arrivals(1.0)]
+    assert sum(got) == len(meas)

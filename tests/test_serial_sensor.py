@@ -192,3 +192,16 @@ def test_serial_sensor_fault_is_the_dead_sensor(tmp_path, pty_pair, mode) -> Non
     if mode == "unplugged":
         assert link.sensor.stats.errors >= 1
     assert of_type(records, "command")[-1]["kind"] == "land"
+
+
+def test_fly_refuses_a_missing_serial_sensor_before_connecting(tmp_path, capsys) -> None:
+    from agent.cli import main
+
+    site = tmp_path / "site.yaml"
+    site.write_text(f"sensor: {{source: 'serial://{tmp_path}/ttyUSB7:9600'}}\n")
+    rc = main(["fly", "--config", str(site), "--url", "tcpout://127.0.0.1:9", "--run-dir",
+               str(tmp_path / "run"), "--quiet"])
+    assert rc == 2
+    assert f"sensor.source serial://{tmp_path}/ttyUSB7:9600: {tmp_path}/ttyUSB7 not found" \
+        in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()  # nothing started

@@ -15,8 +15,10 @@ gas            GAS Val (contrib/ardupilot/gas_sensor.lua)   debug_key_value key 
                                                             (a NAMED_VALUE_FLOAT PX4 got)
 =============  ===========================================  ===============================
 
-The readings used are those taken hovering, as in flight: in the air (over half the log's
-top height above home), moving under `HOVER_SPEED_MPS`, in runs of `MIN_HOVER_S` or more.
+The readings used are those of each hover as the agent reads one in flight: the vehicle
+still (in the air, over half the log's top height above home, under `HOVER_SPEED_MPS`, for
+`MIN_HOVER_S` or more), from its arrival (within `flight.arrive_tol_m` of where it stayed)
+for `flight.hover_s`.
 Positions become local east/north metres about the site origin (`agent.io.geo.Origin`); the
 wind is estimated from the tilt by the flight's own estimator (`agent.search.Search`: every
 attitude sample in the air with the ground velocity nearest in time, a window history closed
@@ -205,25 +207,57 @@ def read_autopilot_log(path: str | Path, gas_name: str) -> AutopilotLog:
     raise InputError(path, f"not an autopilot log name ({', '.join(SUFFIXES)})")
 
 
-def hovers(log: AutopilotLog, *, speed_mps: float = HOVER_SPEED_MPS,
-           min_s: float = MIN_HOVER_S, gap_s: float = MAX_GAP_S) -> list[np.ndarray]:
-    """Index arrays (into the gas readings) of each hover: in the air (over half the log's
-    top height above home), moving under `speed_mps`, runs of `min_s` or more, split at
-    gaps of `gap_s`."""
+@dataclass(frozen=True, eq=False)
+class Hover:
+    """One hover: `idx` its readings (indices into the log's gas readings), `t_still_s` and
+    `t_end_s` the span (s) the vehicle was still (its position: the mean over it)."""
+
+    idx: np.ndarray
+    t_still_s: float
+    t_end_s: float
+
+
+def hovers(log: AutopilotLog, *, hover_s: float = math.inf, arrive_tol_m: float = 1.5,
+           speed_mps: float = HOVER_SPEED_MPS, min_s: float = MIN_HOVER_S,
+           gap_s: float = MAX_GAP_S) -> list[Hover]:
+    """Each hover's readings (indices into the gas readings), read as the agent reads one: the
+    vehicle still (in the air, over half the log's top height above home, under
+    `speed_mps`, for `min_s` or more, gaps under `gap_s`), the hover starting where it
+    arrived (came within `arrive_tol_m` of where it then stayed) and lasting `hover_s`
+    (flight.hover_s; the time the vehicle stays on, e.g. while the agent computes, is not a
+    hover reading in flight either)."""
     t = log.t_gas
     alt = np.interp(t, log.t_pos, log.rel_alt)
     speed = np.sqrt(sum(np.interp(t, log.t_vel, v) ** 2 for v in (log.vn, log.ve, log.vd)))
     top = float(np.max(log.rel_alt)) if len(log.rel_alt) else 0.0
     ok = (alt > 0.5 * top) & (top > 0.5) & (speed < speed_mps)
-    out, run = [], []
+    runs, run = [], []
     for i in np.flatnonzero(ok):
         if run and (i != run[-1] + 1 or t[i] - t[run[-1]] > gap_s):
-            out.append(run)
+            runs.append(run)
             run = []
         run.append(i)
     if run:
-        out.append(run)
-    return [np.asarray(r) for r in out if t[r[-1]] - t[r[0]] >= min_s]
+        runs.append(run)
+    o = Origin(float(log.lat[0]), float(log.lon[0]))
+    pe, pn = o.to_local(log.lat, log.lon)
+    out = []
+    for r in runs:
+        t0, t1 = float(t[r[0]]), float(t[r[-1]])
+        if t1 - t0 < min_s:
+            continue
+        inside = (log.t_pos >= t0) & (log.t_pos <= t1)
+        ae, an = (float(np.mean(x[inside])) if inside.any() else
+                  float(np.interp(t0, log.t_pos, x)) for x in (pe, pn))
+        k = int(np.searchsorted(log.t_pos, t0))  # back to where it came within reach
+        while k > 0 and math.hypot(pe[k - 1] - ae, pn[k - 1] - an) <= arrive_tol_m \
+                and log.t_pos[k - 1] > t0 - 60.0:
+            k -= 1
+        start = min(t0, float(log.t_pos[min(k, len(log.t_pos) - 1)]))
+        sel = np.flatnonzero((t >= start) & (t <= min(t1, start + hover_s)))
+        if len(sel):
+            out.append(Hover(sel, t0, t1))
+    return out
 
 
 def _nearest(t_from: np.ndarray, t_to: np.ndarray) -> np.ndarray:
@@ -268,24 +302,26 @@ def measurements_from_autopilot_log(path: str | Path, cfg: Config
     """The hover readings of an autopilot log as `Measurements` (local east/north m about
     cfg's site origin, attitude and the flight's wind per reading) and the wind history."""
     log = read_autopilot_log(path, cfg.sensor.name)
-    groups = hovers(log)
+    groups = hovers(log, hover_s=cfg.flight.hover_s, arrive_tol_m=cfg.flight.arrive_tol_m)
     if not groups:
         raise InputError(path, f"{len(log.t_gas)} gas readings ({log.gas_from}) but none "
                          f"taken hovering (in the air, under {HOVER_SPEED_MPS} m/s for "
                          f"{MIN_HOVER_S:g} s or more)")
-    idx = np.concatenate(groups)
+    idx = np.concatenate([h.idx for h in groups])
     t = log.t_gas[idx]
     origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
-    east, north = origin.to_local(np.interp(t, log.t_pos, log.lat),
-                                  np.interp(t, log.t_pos, log.lon))
-    # each hover's readings at its mean position, as in flight (one point per hover)
-    for g0, g in zip(np.cumsum([0] + [len(g) for g in groups[:-1]]), groups, strict=True):
-        sl = slice(int(g0), int(g0) + len(g))
-        east[sl], north[sl] = east[sl].mean(), north[sl].mean()
+    pe, pn = origin.to_local(log.lat, log.lon)
+    # each hover's readings at the place it hovered, as in flight (one point per hover)
+    east, north = [], []
+    for h in groups:
+        still = (log.t_pos >= h.t_still_s) & (log.t_pos <= h.t_end_s)
+        east += [float(np.mean(pe[still]))] * len(h.idx)
+        north += [float(np.mean(pn[still]))] * len(h.idx)
     j = _nearest(log.t_att, t)
-    wind = flight_wind(log, cfg, groups)
+    wind = flight_wind(log, cfg, [h.idx for h in groups])
     we, wn = (np.array([wind(float(x))[c] for x in t]) for c in (0, 1))
-    meas = Measurements(t_s=t, east_m=east, north_m=north, gas=log.gas[idx],
+    meas = Measurements(t_s=t, east_m=np.asarray(east), north_m=np.asarray(north),
+                        gas=log.gas[idx],
                         wind_east_mps=we, wind_north_mps=wn, roll_rad=log.roll[j],
                         pitch_rad=log.pitch[j], yaw_rad=log.yaw[j])
     return meas, wind
