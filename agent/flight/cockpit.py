@@ -130,7 +130,10 @@ class Cockpit:
         readings = self.link.drain_gas()
         for r in readings:
             source = getattr(r, "source", "")
-            self.log.append("gas", r.t_s, name=r.name, value=r.value, source=source)
+            # written at once, fsynced with the next synced record (2-10 Hz: an fsync
+            # each would hold the loop up on a slow disk)
+            self.log.append("gas", r.t_s, sync=False, name=r.name, value=r.value,
+                            source=source)
             if self.sensor.note_source(r.name, source):
                 self.log.append("event", r.t_s, kind="gas_sender_ignored", source=source,
                                 used=self.sensor.source, message=(

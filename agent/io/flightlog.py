@@ -115,17 +115,20 @@ class FlightLog:
         finally:
             os.close(dfd)
 
-    def _write(self, data: bytes) -> None:
+    def _write(self, data: bytes, sync: bool = True) -> None:
         assert self._fd is not None
         view = memoryview(data)
         while view:
             n = os.write(self._fd, view)
             view = view[n:]
-        if self.fsync:
+        if self.fsync and sync:
             os.fsync(self._fd)
 
-    def append(self, type: str, t_s: float | None = None, **fields: Any) -> None:
-        """Append one record (``type``, vehicle time ``t_s`` in s or None, extra fields)."""
+    def append(self, type: str, t_s: float | None = None, *, sync: bool = True,
+               **fields: Any) -> None:
+        """Append one record (``type``, vehicle time ``t_s`` in s or None, extra fields).
+        ``sync=False``: written (it survives a killed process) but not fsynced on its own;
+        the next synced record makes it durable too (for high-rate records)."""
         bad = [k for k in fields if k in RESERVED_FIELDS]
         if bad:
             raise ValueError(f"field name(s) reserved by the log: {', '.join(bad)}")
@@ -136,7 +139,7 @@ class FlightLog:
         with self._lock:
             if self._fd is None:
                 raise ValueError(f"flight log {self.path} is closed")
-            self._write(data)
+            self._write(data, sync)
 
     @property
     def closed(self) -> bool:
