@@ -14,7 +14,11 @@ import numpy as np
 import pytest
 
 from agent.cli import main
-from agent.io.autopilot_log import measurements_from_autopilot_log, read_autopilot_log
+from agent.io.autopilot_log import (
+    SMOOTH_S,
+    measurements_from_autopilot_log,
+    read_autopilot_log,
+)
 from agent.io.config import config_from_dict
 from agent.io.geo import Origin
 from agent.io.measurements import InputError
@@ -54,7 +58,9 @@ class DataFlash:
         return path
 
 
-HOVERS = [((30.0, 20.0), 30.0, 45.0), ((50.0, 40.0), 60.0, 75.0)]  # (e, n), t0, t1 (s)
+HOVERS = [((30.0, 20.0), 10.0, 25.0), ((50.0, 40.0), 35.0, 50.0)]  # (e, n), t0, t1 (s)
+DESCENT_S, END_S = 50.0, 51.3  # the descent (3 m/s) after the last hover, the log's end
+N_SAMPLES = int(round(END_S * 10))
 WIND = (-2.0, 1.0)  # toward west-north-west, m/s
 
 
@@ -65,7 +71,7 @@ def flight_samples():
     a value that encodes where it was taken."""
     cal = WindCalibration.from_config(config_from_dict(SITE).wind)
     way = [(0.0, (10.0, 10.0))] + [p for (en, t0, t1) in HOVERS for p in ((t0, en), (t1, en))]
-    for i in range(0, 790):
+    for i in range(0, N_SAMPLES):
         t = 0.1 * i
         k = max(j for j, (tj, _) in enumerate(way) if tj <= t)
         (ta, a), (tb, b) = way[k], way[min(k + 1, len(way) - 1)]
@@ -74,8 +80,8 @@ def flight_samples():
         moving = 0.0 < f < 1.0 and a != b
         ve = (b[0] - a[0]) / (tb - ta) if moving else 0.0
         vn = (b[1] - a[1]) / (tb - ta) if moving else 0.0
-        alt = min(4.0, t, 4.0 - (t - 75.0))  # climbs to 4 m, descends from 75 s
-        vd = -1.0 if t < 4.0 else 1.0 if t > 75.0 else 0.0
+        alt = min(4.0, t, 4.0 - 3.0 * (t - DESCENT_S))  # climbs to 4 m, descends at the end
+        vd = -1.0 if t < 4.0 else 3.0 if t > DESCENT_S else 0.0
         air = (WIND[0] - ve, WIND[1] - vn)  # the wind relative to the moving vehicle
         roll, pitch = attitude_for_wind(air[0], air[1], 0.0, cal) if alt > 1 else (0, 0)
         gas = 400.0 + e + 0.01 * nn if i % 5 == 0 else None
@@ -96,7 +102,7 @@ def arrivals(tol_m: float) -> list[float]:
 
 def expected_readings(t_from: float, t_to: float) -> int:
     """Gas readings of `flight_samples` (every 0.5 s from 0) in [t_from, t_to]."""
-    return sum(1 for i in range(0, 790, 5) if t_from - 0.01 <= 0.1 * i <= t_to + 0.01)
+    return sum(1 for i in range(0, N_SAMPLES, 5) if t_from - 0.01 <= 0.1 * i <= t_to + 0.01)
 
 
 def flight_log(kinds=tuple(FORMATS)) -> DataFlash:
@@ -160,7 +166,8 @@ def test_dataflash_hovers_become_measurements(tmp_path) -> None:
     cfg = config_from_dict(SITE)
     path = flight_log().write(tmp_path / "flight.bin")
     log = read_autopilot_log(path, "CO2")
-    assert log.kind == "dataflash" and log.gas_from == "GAS.Val" and len(log.t_gas) == 158
+    assert log.kind == "dataflash" and log.gas_from == "GAS.Val"
+    assert len(log.t_gas) == len(range(0, N_SAMPLES, 5))
     assert np.all(log.vn < 50)  # core 0 only
     meas, wind = measurements_from_autopilot_log(path, cfg)
     # only hover readings (not the take-off, not the legs), from the arrival within
@@ -170,7 +177,8 @@ def test_dataflash_hovers_become_measurements(tmp_path) -> None:
     for ((e, n), t0, t1), ta in zip(HOVERS, windows, strict=True):
         sel = (meas.t_s >= ta - 0.01) & (meas.t_s <= t1 + 0.01)
         inside |= sel
-        assert sel.sum() == expected_readings(ta, t1)
+        # to the last reading before it leaves (its mean speed over +-SMOOTH_S still low)
+        assert sel.sum() == expected_readings(ta, t1 - SMOOTH_S)
         assert np.allclose(meas.east_m[sel], e, atol=0.05)
         assert np.allclose(meas.north_m[sel], n, atol=0.05)
         still = sel & (meas.t_s >= t0)
@@ -191,8 +199,8 @@ def test_localize_reads_a_dataflash_log(tmp_path, capsys) -> None:
     rc = main(["localize", "--config", str(site), "--measurements", str(path), "--out",
                str(tmp_path / "out")])
     assert rc == 0, capsys.readouterr().err
-    n = sum(expected_readings(ta, t1) for ta, (_, _, t1) in zip(arrivals(1.5), HOVERS,
-                                                                 strict=True))
+    n = sum(expected_readings(ta, t1 - SMOOTH_S)
+            for ta, (_, _, t1) in zip(arrivals(1.5), HOVERS, strict=True))
     assert f"readings used: {n}" in capsys.readouterr().out
     assert (tmp_path / "out" / "result.json").exists()
 
@@ -233,7 +241,7 @@ def test_ulog_hovers_become_the_same_measurements(tmp_path) -> None:
     cfg = config_from_dict(SITE)
     (tmp_path / "f.ulg").write_bytes(ulog())
     log = read_autopilot_log(tmp_path / "f.ulg", "CO2")
-    assert log.kind == "ulog" and len(log.t_gas) == 158
+    assert log.kind == "ulog" and len(log.t_gas) == len(range(0, N_SAMPLES, 5))
     u, _ = measurements_from_autopilot_log(tmp_path / "f.ulg", cfg)
     d, _ = measurements_from_autopilot_log(flight_log().write(tmp_path / "f.bin"), cfg)
     assert len(u) == len(d)

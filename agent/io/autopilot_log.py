@@ -16,9 +16,9 @@ gas            GAS Val (contrib/ardupilot/gas_sensor.lua)   debug_key_value key 
 =============  ===========================================  ===============================
 
 The readings used are those of each hover as the agent reads one in flight: the vehicle
-still (in the air, over half the log's top height above home, under `HOVER_SPEED_MPS`, for
-`MIN_HOVER_S` or more), from its arrival (within `flight.arrive_tol_m` of where it stayed)
-for `flight.hover_s`.
+still (in the air, over half the log's top height above home, the mean velocity over
++-`SMOOTH_S` under `HOVER_SPEED_MPS`, for `MIN_HOVER_S` or more), from its arrival (within
+`flight.arrive_tol_m` of where it stayed) for `flight.hover_s`.
 Positions become local east/north metres about the site origin (`agent.io.geo.Origin`); the
 wind is estimated from the tilt by the flight's own estimator (`agent.search.Search`: every
 attitude sample in the air with the ground velocity nearest in time, a window history closed
@@ -39,9 +39,10 @@ from agent.io.geo import Origin
 from agent.io.measurements import InputError, Measurements
 from agent.science.wind import WindSeries
 
-HOVER_SPEED_MPS = 0.5  # a reading counts as hovering under this ground speed (3-D), m/s
+HOVER_SPEED_MPS = 1.0  # a reading counts as hovering under this ground speed (3-D), m/s
 MIN_HOVER_S = 5.0  # the shortest hover, s
 MAX_GAP_S = 2.0  # a gap in the readings this long splits a hover, s
+SMOOTH_S = 0.5  # the speed is that of the mean velocity over +-this, s
 SUFFIXES = (".bin", ".ulg")
 
 
@@ -228,7 +229,7 @@ def hovers(log: AutopilotLog, *, hover_s: float = math.inf, arrive_tol_m: float 
     hover reading in flight either)."""
     t = log.t_gas
     alt = np.interp(t, log.t_pos, log.rel_alt)
-    speed = np.sqrt(sum(np.interp(t, log.t_vel, v) ** 2 for v in (log.vn, log.ve, log.vd)))
+    speed = _mean_speed(log, t, SMOOTH_S)
     top = float(np.max(log.rel_alt)) if len(log.rel_alt) else 0.0
     ok = (alt > 0.5 * top) & (top > 0.5) & (speed < speed_mps)
     runs, run = [], []
@@ -258,6 +259,21 @@ def hovers(log: AutopilotLog, *, hover_s: float = math.inf, arrive_tol_m: float 
         if len(sel):
             out.append(Hover(sel, t0, t1))
     return out
+
+
+def _mean_speed(log: AutopilotLog, t: np.ndarray, half_s: float) -> np.ndarray:
+    """|mean velocity| (3-D, m/s) over [t - half_s, t + half_s] at each time: a hover's
+    wobble (PX4 SIH: 0.1-0.5 m/s) averages out, a leg (flight.speed_mps) does not."""
+    tv = log.t_vel
+    lo = np.searchsorted(tv, t - half_s)
+    hi = np.maximum(np.searchsorted(tv, t + half_s, side="right"), lo + 1)
+    hi = np.minimum(hi, len(tv))
+    lo = np.minimum(lo, hi - 1)
+    total = 0.0
+    for v in (log.vn, log.ve, log.vd):
+        c = np.concatenate([[0.0], np.cumsum(v)])
+        total = total + ((c[hi] - c[lo]) / (hi - lo)) ** 2
+    return np.sqrt(total)
 
 
 def _nearest(t_from: np.ndarray, t_to: np.ndarray) -> np.ndarray:
