@@ -128,11 +128,14 @@ def cmd_localize(args) -> int:
 
     path = Path(args.measurements)
     is_log = path.suffix in (".jsonl", ".json")
+    is_autopilot = path.suffix.lower() in (".bin", ".ulg")
     if args.config is None and not is_log:
-        raise UsageError("--config is required for a measurement CSV (it sets the site's "
-                         "origin and bounds); only a flight.jsonl carries its own config")
+        what = "an autopilot log" if is_autopilot else "a measurement CSV"
+        raise UsageError(f"--config is required for {what} (it sets the site's origin and "
+                         "bounds); only a flight.jsonl carries its own config")
     cfg = load_config(args.config) if args.config else None
-    check_in_file(path, "--measurements", "a measurement CSV or a flight.jsonl")
+    check_in_file(path, "--measurements", "a measurement CSV, a flight.jsonl or an "
+                  "autopilot log (.bin, .ulg)")
     check_out_dir(args.out)  # before the computation, not after it
     _refuse_run_results(Path(args.out), args.force)
     report, wind = None, None
@@ -152,6 +155,11 @@ def cmd_localize(args) -> int:
         wind = wind_from_log(records)
         if torn:
             print(f"note: {torn} torn/corrupt line(s) in {path} skipped", file=sys.stderr)
+    elif is_autopilot:
+        from agent.io.autopilot_log import measurements_from_autopilot_log
+
+        assert cfg is not None
+        meas, wind = measurements_from_autopilot_log(path, cfg)
     else:
         assert cfg is not None
         # readings in the fence margin are the agent's own (an exported flight reads back)
@@ -215,6 +223,13 @@ def _url_problem(url: str) -> str | None:
     return None
 
 
+def _serial_sensor(cfg: Config) -> tuple[str, int] | None:
+    """(device, baud) of a serial gas sensor on this computer (sensor.source), else None."""
+    from agent.vehicle.serial_sensor import parse_source
+
+    return parse_source(cfg.sensor.source)
+
+
 def _ended(log_path: Path) -> str | None:
     """How the mission in `log_path` ended ("end reason X"), or None if it did not."""
     from agent.io.flightlog import read_flightlog
@@ -262,6 +277,15 @@ def cmd_fly(args) -> int:
     else:
         run_dir = Path(args.run_dir or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
     link = MavsdkLink(url, cfg.sensor.name)
+    serial_dev = _serial_sensor(cfg)
+    if serial_dev is not None:
+        from agent.vehicle.serial_sensor import SerialGasLink
+
+        if not Path(serial_dev[0]).exists():
+            print(f"agent fly: sensor.source {cfg.sensor.source}: {serial_dev[0]} not found; "
+                  "plug the sensor in or fix sensor.source", file=sys.stderr)
+            return 2
+        link = SerialGasLink(link, *serial_dev, cfg.sensor.name)
     display = TerminalDisplay(enabled=not args.quiet)
     live = _start_live(args, cfg)  # the live map (--live), bound before anything is logged
     try:
@@ -629,7 +653,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "for a flight.jsonl, default: the config it recorded)")
     p.add_argument("--measurements", required=True, metavar="FILE",
                    help="measurement CSV (t_s,east_m,north_m,gas,wind_east_mps,wind_north_mps "
-                   "or lat,lon / roll_rad,pitch_rad,yaw_rad) or an agent flight.jsonl")
+                   "or lat,lon / roll_rad,pitch_rad,yaw_rad), an agent flight.jsonl, or the "
+                   "autopilot's own log: ArduPilot DataFlash FLIGHT.bin (GAS messages of "
+                   "contrib/ardupilot/gas_sensor.lua) or PX4 ULog FLIGHT.ulg")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output directory (created; checked before computing); a flight's "
                    "run directory (with flight.jsonl) is refused if it holds results")

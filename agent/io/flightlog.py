@@ -13,6 +13,9 @@ Record types written by the agent (units in the field names; null = unknown):
              ``wind_east_mps, wind_north_mps`` (the wind estimate attributed to this reading,
              air moving toward, m/s; may be null), ``roll_rad, pitch_rad, yaw_rad`` (may be
              null). Local east/north metres about the site origin.
+``gas``      every gas reading received, as it came (hover or transit, valid or not):
+             ``t_s, name, value`` (raw sensor units, null if not a number), ``source``
+             (its sender: ``"SYSID/COMPID"`` or ``"serial:/dev/..."``).
 ``wind``     a wind estimate: ``t_s, east_mps, north_mps`` (toward), ``source``
              (``"attitude"`` | ``"autopilot"``), ``n_samples``.
 ``posterior`` after an estimator update: ``t_s, iteration, map_east_m, map_north_m,
@@ -114,17 +117,20 @@ class FlightLog:
         finally:
             os.close(dfd)
 
-    def _write(self, data: bytes) -> None:
+    def _write(self, data: bytes, sync: bool = True) -> None:
         assert self._fd is not None
         view = memoryview(data)
         while view:
             n = os.write(self._fd, view)
             view = view[n:]
-        if self.fsync:
+        if self.fsync and sync:
             os.fsync(self._fd)
 
-    def append(self, type: str, t_s: float | None = None, **fields: Any) -> None:
-        """Append one record (``type``, vehicle time ``t_s`` in s or None, extra fields)."""
+    def append(self, type: str, t_s: float | None = None, *, sync: bool = True,
+               **fields: Any) -> None:
+        """Append one record (``type``, vehicle time ``t_s`` in s or None, extra fields).
+        ``sync=False``: written (it survives a killed process) but not fsynced on its own;
+        the next synced record makes it durable too (for high-rate records)."""
         bad = [k for k in fields if k in RESERVED_FIELDS]
         if bad:
             raise ValueError(f"field name(s) reserved by the log: {', '.join(bad)}")
@@ -135,7 +141,7 @@ class FlightLog:
         with self._lock:
             if self._fd is None:
                 raise ValueError(f"flight log {self.path} is closed")
-            self._write(data)
+            self._write(data, sync)
 
     @property
     def closed(self) -> bool:
