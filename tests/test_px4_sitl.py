@@ -64,7 +64,7 @@ def runs(tmp_path_factory) -> dict[str, dict]:
         i, name = i_name
         return px4.run_mission(px4_dir, base / name, i, str(SCENARIO), site,
                                pilot_mode=jobs[name], pilot_after_s=15.0, timeout_s=900.0,
-                               takeoff_gate=gate, ulog=name == "mission")
+                               takeoff_gate=gate)
 
     with ThreadPoolExecutor(len(jobs)) as pool:
         results = list(pool.map(run, enumerate(jobs)))
@@ -110,29 +110,6 @@ def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
     sent = [g for g in r["ground"] if g["kind"] == "agent_sent"
             and g["type"] in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT")]
     assert len(sent) > 100
-
-
-def test_localize_from_px4s_own_ulog_is_the_flights_estimate(runs, tmp_path) -> None:
-    """PX4's own log of the full mission (its ULog, with the gas readings it received as
-    debug_key_value) gives `agent localize` the estimate of the mission's flight.jsonl
-    within 2 m (two candidate cells; on the DataFlash log of ArduCopter the bound is 1 m):
-    PX4's own wind estimate, which the flight's tilt-law fit also uses, is not in the ULog,
-    and SIH's fit is what the wind rests on. Measured: 1.0 m (the same readings, 92 of 95
-    matched; the wind 0.03 m/s apart in the median)."""
-    from agent.cli import main
-
-    r = runs["mission"]
-    run = Path(r["run_dir"])
-    assert (run / "flight.ulg").exists(), "PX4 wrote no ULog"
-    est = {}
-    for name, path in (("jsonl", run / "agent" / "flight.jsonl"), ("ulg", run / "flight.ulg")):
-        assert main(["localize", "--config", str(run.parent / "site.yaml"), "--measurements",
-                     str(path), "--out", str(tmp_path / name)]) == 0
-        res = json.loads((tmp_path / name / "result.json").read_text())
-        est[name] = res.get("source") or res["most_likely_if_leak"]
-    d = math.hypot(est["ulg"]["east_m"] - est["jsonl"]["east_m"],
-                   est["ulg"]["north_m"] - est["jsonl"]["north_m"])
-    assert d <= 2.0, est
 
 
 def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:

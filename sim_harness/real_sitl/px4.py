@@ -358,10 +358,6 @@ def ground_main(argv: list[str]) -> int:
                 value = float(env.gas(t_boot, pos[0], pos[1]))
                 sensor.mav.named_value_float_send(int(t_boot * 1000), cfg.sensor.name.encode(),
                                                   value)
-                # a copy to PX4 itself, which logs what it receives (ULog debug_key_value;
-                # its forward of this one to the agent comes from system 255: ignored)
-                gcs.mav.named_value_float_send(int(t_boot * 1000), cfg.sensor.name.encode(),
-                                               value)
             pilot_due = (a.pilot_mode and t_offboard is not None and not switched
                          and t_boot - t_offboard >= a.pilot_after_s)
             if pilot_due and manual_from is None:
@@ -407,7 +403,7 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
                 seed: int | None = None, pilot_mode: str | None = None,
                 pilot_after_s: float = 20.0, speed_factor: float = 1.0,
                 timeout_s: float = 900.0, after_s: float = 5.0,
-                takeoff_gate: threading.Semaphore | None = None, ulog: bool = False) -> dict:
+                takeoff_gate: threading.Semaphore | None = None) -> dict:
     """One `agent fly` mission on PX4 SITL instance `instance`, gas from the scenario's
     truth plume; returns result.json (or {}) plus `agent_exit_code`, `ground` (the ground
     process's records), `truth`, `error_m`, `wall_s` and `run_dir` (the agent's run is in
@@ -415,9 +411,7 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
     `after_s`: wall seconds the ground process keeps recording after the agent exits.
     `takeoff_gate`: shared by missions run side by side, so that one at a time starts its
     agent (imports, numba warm-up) and takes off, until its vehicle is in OFFBOARD: with
-    six at once on a loaded 2-core machine a starved PX4 lost its sensors at take-off.
-    `ulog`: PX4 logs its debug topics too (SDLOG_PROFILE 33: the gas readings it received,
-    debug_key_value) and its last ULog is kept as run_dir/flight.ulg."""
+    six at once on a loaded 2-core machine a starved PX4 lost its sensors at take-off."""
     from agent.io.config import load_config
     from sim_harness.scenario import load_scenario
 
@@ -429,8 +423,7 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
     t0 = time.monotonic()
     child_env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(ROOT))
     with Px4Sitl(px4_dir, run_dir / "px4", instance, cfg.site.origin.lat,
-                 cfg.site.origin.lon, speed_factor=speed_factor,
-                 params={"SDLOG_PROFILE": 33} if ulog else {}) as sitl:
+                 cfg.site.origin.lon, speed_factor=speed_factor) as sitl:
         ground = [sys.executable, "-m", "sim_harness.real_sitl.px4", "ground", "--instance",
                   str(instance), "--scenario", scenario, "--config", config, "--out",
                   str(run_dir / "ground.jsonl"), "--pilot-after-s", str(pilot_after_s)]
@@ -466,9 +459,6 @@ def run_mission(px4_dir: Path, run_dir: Path, instance: int, scenario: str, conf
         time.sleep(after_s)  # the vehicle's mode after the agent left, for "mode kept"
         stop_process(gproc)
         glog.close()
-    ulgs = sorted((run_dir / "px4" / "log").rglob("*.ulg"), key=lambda q: q.stat().st_mtime)
-    if ulog and ulgs:
-        shutil.copyfile(ulgs[-1], run_dir / "flight.ulg")
     res_path = run_dir / "agent" / "result.json"
     result = json.loads(res_path.read_text()) if res_path.exists() else {}
     truth = sc.truth()
