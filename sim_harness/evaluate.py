@@ -286,8 +286,43 @@ def _progress(total: int):
     return tqdm(total=total, unit="mission", disable=not sys.stderr.isatty(), file=sys.stderr)
 
 
+def read_trials(path: str | Path) -> list[dict]:
+    """Rows of a trials.csv with their types back (booleans, numbers), for score_rows."""
+    rows = []
+    for r in csv.DictReader(open(path, newline="")):
+        row: dict = {}
+        for k, v in r.items():
+            if v in ("True", "False"):
+                row[k] = v == "True"
+            elif k in ("seed", "hits", "iterations", "n_readings"):
+                row[k] = int(float(v))
+            elif k not in ("rule", "truth", "end_reason"):
+                row[k] = float(v)
+            else:
+                row[k] = v
+        rows.append(row)
+    return rows
+
+
+def write_outputs(rows: list[dict], out: Path, title: str) -> str:
+    """trials.csv, summary.json and summary.md of the rows into `out`; returns the table."""
+    rows = sorted(rows, key=lambda r: (r["rule"], r["seed"]))
+    with open(out / "trials.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+    scores = score_rows(rows)
+    (out / "summary.json").write_text(json.dumps(scores, indent=2))
+    table = summarise(scores)
+    (out / "summary.md").write_text(f"# {title}\n\n{table}\n")
+    return table
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = ArgParser(prog="sim-harness evaluate", description=__doc__.split("\n")[0])
+    ap.add_argument("--from-trials", default="",
+                    help="comma-separated trials.csv files of earlier runs: fly nothing, "
+                    "write their rows merged and scored into --out (chunked runs)")
     ap.add_argument("--seeds", default="0-9",
                     help="trial seeds (leak position, wind, noise): e.g. 0-49 or 1,4,7")
     ap.add_argument("--rules", default="info,map",
@@ -328,6 +363,14 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--config: {e}")
     ap.out_dir(args.out)
     out = Path(args.out)
+    if args.from_trials:
+        try:
+            rows = [r for p in args.from_trials.split(",") if p for r in read_trials(p)]
+        except (OSError, ValueError, KeyError) as e:
+            ap.error(f"--from-trials: {e}")
+        table = write_outputs(rows, out, f"Online evaluation (merged from {args.from_trials})")
+        print(table)
+        return 0
     jobs = [(s, r) for s in seeds for r in rules]
     kw = dict(config=args.config, out=str(out), wind=args.wind,
               lockstep=args.clock == "lockstep", truth=args.truth, pompy=args.pompy)
@@ -343,16 +386,8 @@ def main(argv: list[str] | None = None) -> int:
                 for fut in as_completed(futs):
                     rows.append(fut.result())
                     bar.update()
-    rows.sort(key=lambda r: (r["rule"], r["seed"]))
-    with open(out / "trials.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=FIELDS)
-        w.writeheader()
-        w.writerows(rows)
-    scores = score_rows(rows)
-    (out / "summary.json").write_text(json.dumps(scores, indent=2))
-    table = summarise(scores)
-    (out / "summary.md").write_text(f"# Online evaluation ({args.truth} truth, {args.wind} "
-                                    f"wind, seeds {args.seeds})\n\n{table}\n")
+    table = write_outputs(rows, out, f"Online evaluation ({args.truth} truth, {args.wind} "
+                                     f"wind, seeds {args.seeds})")
     print(table)
     print(f"wrote {out / 'trials.csv'}, {out / 'summary.json'}, {out / 'summary.md'}")
     return 0

@@ -103,3 +103,26 @@ def test_sources_differ_between_truths_and_repeat_per_seed():
     pts = np.array([source_for(s, t, (0, 80), (0, 80)) for s in range(50)
                     for t in ("pompy", "filament")])
     assert pts.min() >= 10 and pts.max() <= 70 and len({tuple(p) for p in pts}) == 100
+
+
+def test_chunked_runs_merge_to_the_scores_of_one_run(tmp_path):
+    from sim_harness.evaluate import FIELDS, write_outputs
+
+    def row(seed, err, conv, score):
+        r = dict.fromkeys(FIELDS, 0.0)
+        r.update(seed=seed, rule="info", truth="pompy", error_m=err, converged=conv,
+                 detected=err == err, in50=False, in80=True, in95=True, log_score=score,
+                 n_readings=100, iterations=5, hits=3, end_reason="converged")
+        return r
+
+    rows = [row(0, 1.0, True, 5.0), row(1, math.nan, False, -9.0), row(2, 7.0, True, -1.0)]
+    for name, rr in (("a", rows[:2]), ("b", rows[2:])):
+        (tmp_path / name).mkdir()
+        write_outputs(rr, tmp_path / name, name)
+    out = tmp_path / "ab"
+    files = f"{tmp_path / 'a' / 'trials.csv'},{tmp_path / 'b' / 'trials.csv'}"
+    assert main(["--from-trials", files, "--out", str(out)]) == 0
+    got = json.loads((out / "summary.json").read_text())
+    assert got == json.loads(json.dumps(score_rows(rows)))
+    assert got["info"]["trials"] == 3 and got["info"]["log_score_worst"] == -9.0
+    assert got["info"]["false_convergences"] == 1
