@@ -54,6 +54,16 @@ class SiteCfg:
 
 
 @dataclass(frozen=True)
+class ResponseCfg:
+    """The sensor's own first-order response (agent.science.sensor_response)."""
+
+    rise_s: float = _f(0.0, "time constant of the reading rising toward more gas, s (MOX "
+                       "TGS2620 ~3; 0 = instant)", lo=0.0, hi=600.0)
+    decay_s: float = _f(0.0, "time constant of the reading decaying toward less gas, s "
+                        "(MOX TGS2620 ~16; 0 = instant)", lo=0.0, hi=600.0)
+
+
+@dataclass(frozen=True)
 class SensorCfg:
     name: str = _f("CO2", "NAMED_VALUE_FLOAT name of the gas reading")
     units: str = _f("ppm", "sensor units (display only)")
@@ -73,6 +83,9 @@ class SensorCfg:
                                "s (vehicle clock)", lo=0.0, lo_open=True)
     stuck_count: int = _f(10, "the same value this many times in a row = stuck; those "
                           "readings are rejected", lo=2)
+    response: ResponseCfg = field(default_factory=ResponseCfg, metadata=_spec(
+        "the sensor's lag: the model passes its prediction along the path flown through "
+        "it (both 0 = an ideal sensor)"))
 
 
 @dataclass(frozen=True)
