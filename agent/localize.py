@@ -78,19 +78,20 @@ def check_duration(meas: Measurements, cfg: Config, wind: WindSeries) -> TimeCos
 def localize(meas: Measurements, cfg: Config, backend: str = "numba",
              wind: WindSeries | None = None,
              progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None,
-             ) -> tuple[Posterior, WindSeries]:
+             path=None) -> tuple[Posterior, WindSeries]:
     """One offline OGS run over all readings (sorted by time); above
     model.coarse_to_fine_candidates candidates coarse-to-fine (`agent.search.coarse_to_fine`).
     `wind` defaults to the one derived from the readings (`wind_series`). `progress` wraps
     the chunks of reading indices the simulation advances through (a progress bar, once per
     pass); the result does not depend on the chunking, since the simulation only moves
-    forward."""
+    forward. `path` (`sensor_response.FlightPath`): the legs flown, for sensor.response."""
     from agent.search import estimate
 
     check_size(meas, cfg)
     wind = wind if wind is not None else wind_series(meas, cfg)
     check_duration(meas, cfg, wind)
-    return estimate(cfg, meas, wind, backend, progress=progress, refine=True)[1], wind
+    return estimate(cfg, meas, wind, backend, progress=progress, refine=True,
+                    path=path)[1], wind
 
 
 def warm_up() -> float:

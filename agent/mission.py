@@ -69,6 +69,26 @@ class Hover:
 
 
 @dataclass
+class PathTrack:
+    """The positions of one leg (vehicle clock s, local m), one every PATH_STEP_S."""
+
+    t: list = field(default_factory=list)
+    e: list = field(default_factory=list)
+    n: list = field(default_factory=list)
+
+    def see(self, snap) -> None:
+        if snap.here is None or (self.t and snap.t_s < self.t[-1] + PATH_STEP_S):
+            return
+        self.t.append(snap.t_s)
+        self.e.append(snap.here[0])
+        self.n.append(snap.here[1])
+
+
+#: Spacing of the leg positions logged with sensor.response set (s): 0.2 s = 0.6 m at 3 m/s
+PATH_STEP_S = 0.2
+
+
+@dataclass
 class MissionProgress:
     """What the mission has done so far (shown by the display, written to the result)."""
 
@@ -236,7 +256,13 @@ class Mission:
         self._phase("fly")
         self.progress.waypoints.append((e, n))
         await cockpit.send_goto((e, n), cur)
-        await cockpit.arrive((e, n), "leg_timeout", f"waypoint ({e:.1f}, {n:.1f}) not reached")
+        track = None if self.search.ogs_response_ideal else PathTrack()
+        await cockpit.arrive((e, n), "leg_timeout", f"waypoint ({e:.1f}, {n:.1f}) not reached",
+                             None if track is None else track.see)
+        if track is not None and track.t:  # the leg, for the model of the sensor's lag
+            self.log.append("path", cockpit.now(), samples_t_s=track.t, east_m=track.e,
+                            north_m=track.n)
+            self.search.add_path(track.t, track.e, track.n)
         here = cockpit.here()
         self.progress.distance_m += math.hypot(here[0] - cur[0], here[1] - cur[1])
         self.progress.path.append(here)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent.io.config import Config
-from agent.io.flightlog import measurements_from_log
+from agent.io.flightlog import measurements_from_log, path_from_log
 from agent.io.measurements import Measurements
 from agent.science import convergence
 from agent.science.coarse_to_fine import (
@@ -38,6 +38,7 @@ from agent.science.ogs import (
     plume_summary,
 )
 from agent.science.planner import Choice, choose_next
+from agent.science.sensor_response import FlightPath
 from agent.science.wind import (
     WindCalibration,
     WindSegment,
@@ -82,7 +83,8 @@ def start_ogs(cfg: Config, t_first_s: float, wind: WindSeries,
 
 def estimate(cfg: Config, meas: Measurements, wind: WindSeries, backend: str = "numba",
              progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None,
-             refine: bool = False) -> tuple[OneShotGridSearch, Posterior]:
+             refine: bool = False, path: FlightPath | None = None
+             ) -> tuple[OneShotGridSearch, Posterior]:
     """One OGS run over every reading of `meas` (time-sorted) in the wind history `wind`.
     `progress` wraps the chunks of reading indices the simulation advances through (a
     progress bar, once per pass); the result does not depend on the chunking, since the
@@ -90,31 +92,63 @@ def estimate(cfg: Config, meas: Measurements, wind: WindSeries, backend: str = "
     candidates, two passes (`coarse_to_fine`); the OGS returned is then the fine pass's,
     over the refined candidates only (its posterior() refuses). Without `refine` (what a
     flight computed: replay, plan --log, the harness) the candidates are the flight's,
-    `online_config`."""
+    `online_config`. `path`: where the vehicle was between readings (the legs), carried
+    by the lagged model when sensor.response is set (else unused)."""
     if len(meas) == 0:
         raise ValueError("no readings to localize from")
     f = refine_factor(cfg) if refine else 0
     if f:
-        return coarse_to_fine(cfg, meas, wind, f, backend, progress)
+        return coarse_to_fine(cfg, meas, wind, f, backend, progress, path)
     ogs = start_ogs(cfg if refine else online_config(cfg), float(meas.t_s[0]), wind, backend)
-    _feed(ogs, meas, wind, progress)
+    _feed(ogs, meas, wind, progress, path)
     return ogs, ogs.posterior()
 
 
 def _feed(ogs: OneShotGridSearch, meas: Measurements, wind: WindSeries,
-          progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None) -> None:
+          progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None,
+          path: FlightPath | None = None) -> None:
     if progress is None:
-        ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
+        feed(ogs, meas.t_s, meas.east_m, meas.north_m, meas.gas, wind, path)
         return
-    for idx in progress(np.array_split(np.arange(len(meas)), min(len(meas), 40))):
-        ogs.add_readings(meas.t_s[idx], meas.east_m[idx], meas.north_m[idx],
-                         meas.gas[idx], wind)
+    chunks = np.array_split(np.arange(len(meas)), min(len(meas), 40))
+    bounds = [meas.t_s[c[0]] for c in chunks[1:]] + [math.inf]
+    for idx, t_next in zip(progress(chunks), bounds, strict=True):
+        # the path samples before this chunk's last reading (or the next chunk's first)
+        part = None
+        if path is not None and len(path):
+            lo = 0 if idx[0] == 0 else np.searchsorted(path.t_s, meas.t_s[idx[0]], "left")
+            hi = np.searchsorted(path.t_s, t_next, "left")
+            part = FlightPath(path.t_s[lo:hi], path.east_m[lo:hi], path.north_m[lo:hi])
+        feed(ogs, meas.t_s[idx], meas.east_m[idx], meas.north_m[idx], meas.gas[idx], wind,
+             part)
+
+
+def feed(ogs: OneShotGridSearch, t_s, east_m, north_m, gas, wind,
+         path: FlightPath | None = None) -> None:
+    """Readings (sorted) and the path samples among them into `ogs`, in time order (a path
+    sample at a reading's time goes first). Without sensor.response the path is unused."""
+    t_s, east_m, north_m, gas = (np.atleast_1d(np.asarray(a, float))
+                                 for a in (t_s, east_m, north_m, gas))
+    if path is None or not len(path) or ogs.response.ideal:
+        ogs.add_readings(t_s, east_m, north_m, gas, wind)
+        return
+    at = np.searchsorted(t_s, path.t_s, side="left")  # path sample i goes before reading at[i]
+    start = 0
+    for k in np.unique(at):
+        if k > start:
+            ogs.add_readings(t_s[start:k], east_m[start:k], north_m[start:k], gas[start:k],
+                             wind)
+            start = int(k)
+        sel = at == k
+        ogs.add_path(path.t_s[sel], path.east_m[sel], path.north_m[sel], wind)
+    if start < len(t_s):
+        ogs.add_readings(t_s[start:], east_m[start:], north_m[start:], gas[start:], wind)
 
 
 def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: int,
                    backend: str = "numba",
-                   progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None
-                   ) -> tuple[OneShotGridSearch, Posterior]:
+                   progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None,
+                   path: FlightPath | None = None) -> tuple[OneShotGridSearch, Posterior]:
     """Two OGS passes over the same readings: pass 1 scores the centroids of `factor` x
     `factor` blocks of the fine candidates on a coarser simulation (`coarse_config`);
     pass 2, the full simulation, the fine candidates of the blocks holding REFINE_MASS of
@@ -127,7 +161,7 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     t0 = float(meas.t_s[0])
     coarse = start_ogs(coarse_config(cfg, factor), t0, wind, backend,
                        points=(blocks.east, blocks.north))
-    _feed(coarse, meas, wind, progress)
+    _feed(coarse, meas, wind, progress, path)
     ambient = coarse.ambient()
     obs = coarse.observations(ambient)  # the readings' windows: the same in both passes
     m_coarse = coarse.matrix()
@@ -144,7 +178,7 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     ee, nn = grid.points()
     fine = start_ogs(cfg, t0, wind, backend, points=(ee[refined], nn[refined]))
     del ee, nn
-    _feed(fine, meas, wind, progress)
+    _feed(fine, meas, wind, progress, path)
     m_fine = fine.matrix()
     ll_fine = fine._score(m_fine, obs)
     evidence = (fine._score(m_fine, obs, weigh=False), ev_coarse) if intermittent else None
@@ -239,6 +273,9 @@ class Search:
         self._rerun = False  # the wind history changed under the estimate: re-run it
         self._before: tuple[Posterior | None, int, int] = (None, 0, 0)  # before the hover
         self.tests: list[convergence.PredictiveCheck] = []  # out-of-sample hover checks
+        # where the vehicle was between hovers (sensor.response set: the lagged model's path)
+        self.path: list[tuple[float, float, float]] = []
+        self._path_fed = 0  # path samples already in self.ogs
 
     # ---- read -------------------------------------------------------------------------
     def add_attitude(self, samples: list[tuple[Attitude, Velocity | None]]) -> None:
@@ -382,20 +419,43 @@ class Search:
         return out
 
     # ---- simulate and score -----------------------------------------------------------
+    @property
+    def ogs_response_ideal(self) -> bool:
+        """No sensor.response: the model needs no path between hovers."""
+        r = self.cfg.sensor.response
+        return r.rise_s == 0.0 and r.decay_s == 0.0
+
+    def add_path(self, t_s, east_m, north_m) -> None:
+        """Positions flown between hovers (s, local m; time-sorted, after the last hover's
+        readings): the lagged model carries its prediction along them."""
+        self.path.extend(zip(map(float, t_s), map(float, east_m), map(float, north_m),
+                             strict=True))
+
+    def _path_since(self, k: int, t_after: float | None) -> FlightPath:
+        """The path samples from the k-th on, those before t_after dropped (s)."""
+        p = np.asarray(self.path[k:], float).reshape(-1, 3)
+        if t_after is not None:
+            p = p[p[:, 0] >= t_after]
+        return FlightPath(p[:, 0], p[:, 1], p[:, 2])
+
     def update(self, t_s: np.ndarray, east_m: np.ndarray, north_m: np.ndarray,
                gas: np.ndarray) -> Posterior:
         """Advance the simulation to the latest reading and score every candidate."""
         if self._rerun and self.ogs is not None:  # the same readings in the new history
             old = self.ogs
             self.ogs = start_ogs(self.cfg, float(old.t[0]), self.wind, self.backend)
-            self.ogs.add_readings(old.t, old.east, old.north, old.gas, self.wind)
+            feed(self.ogs, old.t, old.east, old.north, old.gas, self.wind,
+                 self._path_since(0, None).select_before(float(old.t[-1])))
         self._rerun = False
         if self.ogs is None:
             self.ogs = start_ogs(online_config(self.cfg), float(t_s[0]), self.wind,
                                  self.backend)
         # the estimate this hover tests, and where its readings and windows start
         self._before = (self.post, self.ogs.n, self.ogs.n_observations)
-        self.ogs.add_readings(t_s, east_m, north_m, gas, self.wind)
+        last = float(self.ogs.t[-1]) if self.ogs.n else None
+        path = self._path_since(self._path_fed, last).select_before(float(t_s[0]))
+        self._path_fed = len(self.path)
+        feed(self.ogs, t_s, east_m, north_m, gas, self.wind, path)
         self.post = self.ogs.posterior()
         self.map_history.append((self.post.map_east_m, self.post.map_north_m))
         self._test_last_hover()
@@ -491,8 +551,11 @@ class Search:
         s.calib.add(*observations_from_log(records))  # the tilt law fitted so far
         s.calib.refit()
         s.tracker.cal = s.calib.calibration()
+        s.path = [(float(t), float(e), float(n)) for t, e, n in path_from_log(records)]
+        s._path_fed = len(s.path)
         if len(meas):
-            s.ogs, s.post = estimate(cfg, meas, s.wind, backend)
+            s.ogs, s.post = estimate(cfg, meas, s.wind, backend,
+                                     path=s._path_since(0, None))
             s.map_history = [(float(r["map_east_m"]), float(r["map_north_m"]))
                              for r in records if r.get("type") == "posterior"
                              and "map_east_m" in r]

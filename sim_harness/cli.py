@@ -11,6 +11,7 @@ usage: sim-harness CMD [options]     (`sim-harness CMD --help` for each command'
   tune         settings grid search of the baselines (Kernel DM+V, TD Kernel DM+V/W, GP)
   evaluate     online missions of the flying agent (in-process vehicle), per waypoint rule
   calibration  reliability of the credible regions per truth plume (offline flights)
+  exp-lag      the sensor's lag offline: ignored vs modelled (sensor.response)
 
   -h, --help   this text;  --version   the installed version
 Exit codes: 0 done, 1 a run failed, 2 bad input (one line naming it and the fix).
@@ -24,7 +25,7 @@ import sys
 _COMMANDS = {"sitl": "sitl", "vehicle": "sitl", "bench": "bench",
              "experiments": "experiments", "online": "exp_online", "tune": "exp_tuning",
              "evaluate": "evaluate", "ardupilot-sitl": "real_sitl.run",
-             "calibration": "calibration"}
+             "calibration": "calibration", "exp-lag": "exp_lag"}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -49,6 +49,7 @@ from agent.vehicle.link import (
 )
 
 from .vehicle.dynamics import Airframe, Limits, PointMassQuad
+from .vehicle.gas import SensorLag, lagged_reading
 
 PHYSICS_DT_S = 0.02
 # MAVSDK flight-mode names -> PX4 (main, sub) modes, for the HEARTBEAT-level `mode`
@@ -67,7 +68,9 @@ class InProcessVehicle:
                  attitude_rate_hz: float = 5.0, battery_per_s: float = 1.0 / 1800,
                  attitude_noise_deg: float = 0.2, roll_bias_deg: float = 0.15,
                  airframe: Airframe | None = None, in_air: bool = False, seed: int = 0,
-                 step_s: float = 0.1, lockstep_s: float | None = None):
+                 step_s: float = 0.1, lockstep_s: float | None = None,
+                 gas_rise_s: float = 0.0, gas_decay_s: float = 0.0,
+                 gas_lag_rate_hz: float = 10.0):
         if lockstep_s is not None and not lockstep_s >= step_s:
             raise ValueError(f"lockstep_s must be >= step_s ({step_s} s), not {lockstep_s}")
         self.env, self.origin = env, origin
@@ -76,6 +79,9 @@ class InProcessVehicle:
         self.speedup = speedup
         self.vmax = max_speed_mps  # the fastest it flies (and its speed when it ignores ours)
         self.gas_name, self.gas_dt = gas_name, 1.0 / gas_rate_hz
+        # a lagged sensor (vehicle.gas.SensorLag): fed env.concentration along the path
+        self.gas_lag = (SensorLag(gas_rise_s, gas_decay_s, gas_lag_rate_hz)
+                        if gas_rise_s > 0 or gas_decay_s > 0 else None)
         self.att_dt = 1.0 / attitude_rate_hz
         self.drain = battery_per_s
         self.att_noise = math.radians(attitude_noise_deg)
@@ -157,9 +163,13 @@ class InProcessVehicle:
             if self.in_air:
                 we, wn = self.env.wind(self.t)
                 self._autopilot_wind.append(AutopilotWind(self.t, we, wn))
+        lag, e, n = self.gas_lag, float(self.quad.e), float(self.quad.n)
+        if lag is not None and lag.due(self.t):
+            lag.track(self.t, float(self.env.concentration(self.t, [e], [n])[0]))
         if self.t >= self._next_gas:
             self._next_gas += self.gas_dt
-            g = self.env.gas(self.t, float(self.quad.e), float(self.quad.n))
+            g = (self.env.gas(self.t, e, n) if lag is None else
+                 lagged_reading(self.env, lag, self.t, e, n))
             self._gas.append(GasReading(self.t, self.gas_name, float(g)))
 
     def _physics(self, dt: float) -> None:

@@ -12,7 +12,9 @@ plume (`plume.kind`) is never the agent's own uniform-wind model:
                        meandering, spatially varying wind (no grid, no shared code);
   intermittent         the same puff model, strongly intermittent: compact puffs let go at
                        random (Poisson) times, a strong meander with a large eddy scale
-                       (150 m, 60 s): long zero stretches and spikes inside the plume.
+                       (150 m, 60 s): long zero stretches and spikes inside the plume;
+  exact                (by name only, not in PLUME_KINDS) the agent's own physics, exactly:
+                       Gaussian puffs in the scenario's wind, the model's diffusivity.
 
 Wind directions here are where the air moves TOWARD, degrees clockwise from north
 (270 = toward west, i.e. the paper's "coming from the right").
@@ -58,9 +60,17 @@ class SensorTruth:
     noise_fraction: float = 0.1
     noise_floor: float = 2.0
     rate_hz: float = 2.0
+    # the sensor's own lag (sim_harness.vehicle.gas.SensorLag), s; 0 = ideal: the element
+    # relaxes toward the gas met along the path (legs included), sampled at response_rate_hz
+    response_rise_s: float = 0.0
+    response_decay_s: float = 0.0
+    response_rate_hz: float = 10.0
 
 
 PLUME_KINDS = ("turbulent", "semi_lagrangian", "filament", "intermittent")
+#: every kind, with those only asked for by name: 'exact', the model's own physics
+#: (Gaussian puffs carried by the wind, growing with the agent's default diffusivity)
+ALL_KINDS = PLUME_KINDS + ("exact",)
 
 
 @dataclass(frozen=True)
@@ -84,6 +94,13 @@ INTERMITTENT = FilamentTruth(sigma0_m=0.3, walk_m2ps=0.5, meander_mps=0.8,
                              release_interval_s=2.0, growth_m2ps=0.3)
 
 
+#: plume kind 'exact': the exact solution of the agent's model (2-D advection-diffusion in a
+#: spatially uniform wind, diffusivity 1.5 m^2/s = ModelCfg's default) for a point source:
+#: superposed Gaussian puffs (10 per s) carried by the scenario's wind, no meander, no walk
+EXACT = FilamentTruth(puff_rate_hz=10.0, sigma0_m=0.3, walk_m2ps=0.0, meander_mps=0.0,
+                      growth_m2ps=1.5)
+
+
 @dataclass(frozen=True)
 class PlumeTruth:
     kind: str = "turbulent"  # one of PLUME_KINDS
@@ -96,6 +113,7 @@ class PlumeTruth:
     spinup_s: float = 240.0  # the leak starts this long before the vehicle's clock reads 0
     filament: FilamentTruth = field(default_factory=FilamentTruth)  # kind 'filament' only
     intermittent: FilamentTruth = INTERMITTENT  # kind 'intermittent' only
+    exact: FilamentTruth = EXACT  # kind 'exact' only
 
 
 @dataclass(frozen=True)
@@ -175,10 +193,11 @@ class TruthEnvironment:
         grid = Grid(n_east=int(math.ceil((e1 - w0) / p.cell_m)),
                     n_north=int(math.ceil((n1 - s0) / p.cell_m)), cell_m=p.cell_m,
                     west_m=w0, south_m=s0)
-        if p.kind not in PLUME_KINDS:
-            raise ValueError(f"plume.kind must be one of {PLUME_KINDS}, not {p.kind!r}")
-        if p.kind in ("filament", "intermittent"):
-            f = p.filament if p.kind == "filament" else p.intermittent
+        if p.kind not in ALL_KINDS:
+            raise ValueError(f"plume.kind must be one of {ALL_KINDS}, not {p.kind!r}")
+        if p.kind in ("filament", "intermittent", "exact"):
+            f = {"filament": p.filament, "intermittent": p.intermittent,
+                 "exact": p.exact}[p.kind]
             self.plume = FilamentPlume(
                 grid, sc.source.east_m, sc.source.north_m, sc.source.release_rate,
                 t0_s=-p.spinup_s, puff_rate_hz=f.puff_rate_hz, sigma0_m=f.sigma0_m,
@@ -204,7 +223,13 @@ class TruthEnvironment:
         return self.plume.sample(np.asarray(east_m, float), np.asarray(north_m, float))
 
     def gas(self, t_s: float, east_m: float, north_m: float) -> float:
+        """An ideal sensor's raw reading at the point: `noisy` of the concentration."""
         c = float(self.concentration(t_s, np.array([east_m]), np.array([north_m]))[0])
+        return self.noisy(c)
+
+    def noisy(self, c: float) -> float:
+        """The raw reading of a sensor element at concentration c: ambient, multiplicative
+        and floor noise (seeded)."""
         s = self.sc.sensor
         noisy = c * (1.0 + s.noise_fraction * self.rng.standard_normal())
         return s.ambient + noisy + s.noise_floor * self.rng.standard_normal()

@@ -63,7 +63,9 @@ def vehicle_config(sc: Scenario, cfg, port: int):
                          origin_lat_deg=cfg.site.origin.lat, origin_lon_deg=cfg.site.origin.lon,
                          start_east_m=sc.vehicle.east_m, start_north_m=sc.vehicle.north_m,
                          home_alt_amsl_m=sc.vehicle.home_alt_amsl_m, gas_name=cfg.sensor.name,
-                         gas_rate_hz=sc.sensor.rate_hz, seed=sc.seed, faults=faults,
+                         gas_rate_hz=sc.sensor.rate_hz, gas_rise_s=sc.sensor.response_rise_s,
+                         gas_decay_s=sc.sensor.response_decay_s,
+                         gas_lag_rate_hz=sc.sensor.response_rate_hz, seed=sc.seed, faults=faults,
                          battery=BatterySpec(capacity_mah=sc.vehicle.battery_mah))
 
 

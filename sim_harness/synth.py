@@ -7,9 +7,11 @@ from __future__ import annotations
 import numpy as np
 
 from agent.io.measurements import Measurements
+from agent.science.sensor_response import FlightPath
 from agent.science.wind import WindCalibration, attitude_for_wind
 
 from .scenario import Scenario, TruthEnvironment
+from .vehicle.gas import SensorLag
 
 
 def lawnmower(east_range, north_range, n_east: int = 4, n_north: int = 4,
@@ -66,3 +68,59 @@ def synth_flight(sc: Scenario, east_range, north_range, waypoints: np.ndarray, *
                         pitch_rad=a[:, 7] if with_attitude else nan,
                         yaw_rad=a[:, 8] if with_attitude else nan)
     return meas, env
+
+
+def synth_flight_lagged(sc: Scenario, east_range, north_range, waypoints: np.ndarray, *,
+                        hover_s: float = 15.0, speed_mps: float = 3.0, t_start_s: float = 0.0,
+                        rise_s: float = 3.0, decay_s: float = 16.0, track_hz: float = 10.0,
+                        path_hz: float = 5.0, attitude_noise_deg: float = 0.3,
+                        env: TruthEnvironment | None = None
+                        ) -> tuple[Measurements, FlightPath, TruthEnvironment]:
+    """`synth_flight`'s pattern flown through a lagged sensor (`vehicle.gas.SensorLag`,
+    rise_s / decay_s s) whose element meets the true concentration along the whole path at
+    track_hz: the straight legs at speed_mps too, not only the hovers. Readings (the
+    element's value plus the scenario's noise and ambient) at sensor.rate_hz while
+    hovering, as `synth_flight`; the legs' positions at path_hz are returned as the
+    FlightPath a flight log holds. The wind columns are the true wind."""
+    env = env or TruthEnvironment(sc, east_range, north_range)
+    rng = np.random.default_rng(sc.seed + 31337)
+    cal = WindCalibration()
+    lag = SensorLag(rise_s, decay_s, track_hz)
+    dt_read, dt_track = 1.0 / sc.sensor.rate_hz, 1.0 / track_hz
+    t = t_start_s
+    pos = np.asarray(waypoints[0], dtype=float)
+    rows, path = [], []
+    next_path = -np.inf
+
+    def meet(t_s: float, p: np.ndarray) -> None:
+        lag.track(t_s, float(env.concentration(t_s, p[:1], p[1:])[0]))
+
+    meet(t, pos)
+    for wp in np.asarray(waypoints, dtype=float):
+        leg_s = float(np.hypot(*(wp - pos))) / speed_mps
+        for k in range(1, int(np.ceil(leg_s / dt_track - 1e-9)) + 1):
+            f = min(k * dt_track / leg_s, 1.0)
+            p = pos + f * (wp - pos)
+            meet(t + f * leg_s, p)
+            if t + f * leg_s >= next_path:
+                path.append((t + f * leg_s, p[0], p[1]))
+                next_path = t + f * leg_s + 1.0 / path_hz
+        t += leg_s
+        pos = wp
+        n_track = int(round(dt_read / dt_track))
+        for _ in range(int(round(hover_s * sc.sensor.rate_hz))):
+            for _ in range(n_track):
+                t += dt_track
+                meet(t, pos)
+            we, wn = env.wind(t)
+            g = env.noisy(lag.at(t))
+            r, p_ = attitude_for_wind(we, wn, 0.0, cal)
+            r += np.radians(attitude_noise_deg) * rng.standard_normal()
+            p_ += np.radians(attitude_noise_deg) * rng.standard_normal()
+            rows.append((t, pos[0], pos[1], g, we, wn, float(r), float(p_), 0.0))
+    a = np.array(rows)
+    meas = Measurements(t_s=a[:, 0], east_m=a[:, 1], north_m=a[:, 2], gas=a[:, 3],
+                        wind_east_mps=a[:, 4], wind_north_mps=a[:, 5], roll_rad=a[:, 6],
+                        pitch_rad=a[:, 7], yaw_rad=a[:, 8])
+    pa = np.array(path).reshape(-1, 3)
+    return meas, FlightPath(pa[:, 0], pa[:, 1], pa[:, 2]), env

@@ -215,10 +215,11 @@ class Cockpit:
                          f"(last: {err}); the mission ends")
 
     async def wait(self, cond: Callable[[Snapshot], bool], timeout_s: float, reason: str,
-                   message: str) -> None:
-        """Wait on the vehicle clock for cond(snapshot), checking safety meanwhile."""
+                   message: str, watch: Callable[[Snapshot], None] | None = None) -> None:
+        """Wait on the vehicle clock for cond(snapshot), checking safety meanwhile;
+        `watch` sees every snapshot taken."""
         t_end = self.now() + timeout_s
-        while not cond(self.snapshot()):
+        while not self._met(cond, watch):
             if self.now() > t_end:
                 raise MissionEnd(reason, f"{message} within {timeout_s:.0f} s")
             await asyncio.sleep(self.poll_s)
@@ -226,12 +227,21 @@ class Cockpit:
             await self.guard()
             self.show()
 
-    async def arrive(self, target: tuple[float, float], reason: str, message: str) -> None:
-        """Wait until within flight.arrive_tol_m of `target` (flight.leg_timeout_s)."""
+    def _met(self, cond: Callable[[Snapshot], bool],
+             watch: Callable[[Snapshot], None] | None) -> bool:
+        snap = self.snapshot()
+        if watch is not None:
+            watch(snap)
+        return cond(snap)
+
+    async def arrive(self, target: tuple[float, float], reason: str, message: str,
+                     watch: Callable[[Snapshot], None] | None = None) -> None:
+        """Wait until within flight.arrive_tol_m of `target` (flight.leg_timeout_s);
+        `watch` sees every snapshot of the leg."""
         f = self.cfg.flight
         e, n = target
         await self.wait(lambda snap: self.dist_to(snap, e, n) <= f.arrive_tol_m,
-                        f.leg_timeout_s, reason, message)
+                        f.leg_timeout_s, reason, message, watch)
 
     async def send_goto(self, target: tuple[float, float], cur: tuple[float, float],
                         returning: bool = False) -> None:

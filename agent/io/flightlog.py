@@ -19,6 +19,9 @@ Record types written by the agent (units in the field names; null = unknown):
              area50_m2, area95_m2`` (credible-region areas), ``release_rate``.
 ``command``  a command sent to the vehicle: ``t_s, kind`` plus target fields
              (e.g. ``east_m, north_m, alt_m``).
+``path``     where the vehicle flew on one leg (written with sensor.response set):
+             ``t_s`` (the leg's end), ``samples_t_s, east_m, north_m`` (lists: vehicle
+             clock s, local m), for the model of the sensor's lag.
 ``event``    something notable: ``t_s, kind, message``.
 ``config``   the site configuration dict (``config`` field).
 ``result``   the final result dict (``result`` field).
@@ -219,4 +222,21 @@ def measurements_from_log(records: Iterable[Mapping]) -> Measurements:
     return Measurements(**{k: a[order] for k, a in arrays.items()})
 
 
-__all__ = ["FlightLog", "read_flightlog", "measurements_from_log", "to_jsonable"]
+def path_from_log(records: Iterable[Mapping]) -> list[tuple[float, float, float]]:
+    """The ``"path"`` records' samples [(t_s, east_m, north_m)] (vehicle clock s, local m),
+    time-sorted; samples with a null or non-finite value dropped."""
+    out = []
+    for rec in records:
+        if rec.get("type") != "path":
+            continue
+        cols = [rec.get(k) or [] for k in ("samples_t_s", "east_m", "north_m")]
+        for t, e, n in zip(*cols, strict=False):
+            v = (_num(t), _num(e), _num(n))
+            if all(math.isfinite(x) for x in v):
+                out.append(v)
+    out.sort(key=lambda x: x[0])
+    return out
+
+
+__all__ = ["FlightLog", "read_flightlog", "measurements_from_log", "path_from_log",
+           "to_jsonable"]

@@ -30,6 +30,11 @@ wrong in the small (intermittent, meandering plumes, a biased wind):
   no source     H0 (mu = 0 everywhere) is scored by the same model; p_leak = P(a source
                 >= min_release_rate in the area | readings) with prior `model.prior_leak`
                 and a uniform prior over the candidates.
+  sensor lag    with `sensor.response` set (`agent.science.sensor_response`), M_oj holds
+                the mean of the readings' *lagged* predictions: every candidate's
+                prediction along the path flown (`add_path`: the legs; straight lines at
+                constant speed between known points), read every <= 0.25 s and passed
+                through the sensor's rise/decay response, then read at the reading times;
 log L_j = log mean_a exp(sum_o w_o log t(z_o; asinh(a M_oj / c), s)). The posterior over
 locations is conditional on a leak; summed in likelihood space it never needs a second
 simulation (one-shot).
@@ -48,6 +53,7 @@ import numpy as np
 from agent.io.config import Config
 from agent.science import ogs_kernels, ogs_reference
 from agent.science.fluid import Grid, UniformWindPlume, choose_dt
+from agent.science.sensor_response import ResponseFilter, SensorResponse, fill_path
 
 
 @dataclass(frozen=True)
@@ -666,6 +672,12 @@ class OneShotGridSearch:
         self._wstate: tuple | None = None
         self._cols = {k: _Column() for k in ("t", "east", "north", "gas")}
         self._win = _Column(np.int64)  # window id of each reading
+        # sensor.response set: every candidate's prediction passed through the sensor's lag
+        # along the path flown (`add_path`, readings, straight lines between)
+        self.response = SensorResponse.from_config(cfg.sensor)
+        self._lag = (None if self.response.ideal else
+                     ResponseFilter(self.response, self.cand_east.size, backend))
+        self._last_point: tuple[float, float, float] | None = None  # (t, east, north)
 
     @property
     def n(self) -> int:
@@ -703,6 +715,9 @@ class OneShotGridSearch:
             raise ValueError(f"reading at t={t_s[0]} s is before the last one ({self.t[-1]} s)")
         ids, self._wstate = window_ids(t_s, east_m, north_m, self.cfg.model.window_s,
                                        start=self._wstate)
+        if self._lag is not None:
+            self._add_lagged(t_s, east_m, north_m, gas, ids, wind)
+            return
         need = int(ids[-1]) + 1 if len(ids) else 0
         if need > len(self._M):  # amortised growth: no copy per update
             rows = max(2 * len(self._M), need, 16)
@@ -744,6 +759,72 @@ class OneShotGridSearch:
                         self._M[ids[runs[r]]] += pred[r]
                     else:
                         self._M[ids[runs[r]]] += c * pred[r]
+        self._win.extend(ids)
+        for k, v in (("t", t_s), ("east", east_m), ("north", north_m), ("gas", gas)):
+            self._cols[k].extend(v)
+
+    def _grow(self, ids: np.ndarray) -> None:
+        need = int(ids[-1]) + 1 if len(ids) else 0
+        if need > len(self._M):  # amortised growth: no copy per update
+            rows = max(2 * len(self._M), need, 16)
+            grown = np.zeros((rows, self.cand_east.size))
+            grown[:len(self._M)] = self._M
+            self._M = grown
+            self._cnt = np.concatenate([self._cnt, np.zeros(rows - len(self._cnt))])
+
+    def add_path(self, t_s, east_m, north_m, wind: Callable[[float], tuple]) -> None:
+        """Positions of the vehicle without a reading (s, local m; the legs), sorted, not
+        before the last reading or path sample: the lagged prediction is carried along
+        them. Without sensor.response (an ideal sensor) they change nothing."""
+        if self._lag is None:
+            return
+        t, e, n = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (t_s, east_m, north_m))
+        keep = t >= self.sim.t0_s  # before the model's leak starts: nothing to carry
+        if keep.any():
+            self._lagged(t[keep], e[keep], n[keep], wind)
+
+    def _lagged(self, t: np.ndarray, e: np.ndarray, n: np.ndarray,
+                wind: Callable[[float], tuple]) -> np.ndarray:
+        """Every candidate's lagged prediction (p, m) at the points (p,) (time-sorted, after
+        the last one): the prediction read at those points and at fill points every
+        sensor_response.MAX_STEP_S on straight lines between, each read after the
+        simulation has advanced to its time, through the sensor's response."""
+        last = self._last_point
+        if last is not None and len(t) and t[0] < last[0]:
+            raise ValueError(f"path sample at t={t[0]} s is before the last point "
+                             f"({last[0]} s)")
+        tt, ee, nn, idx = (fill_path(t, e, n) if last is None else
+                           fill_path(t, e, n, t_last=last[0], e_last=last[1],
+                                     n_last=last[2]))
+        out = np.empty((len(t), self.cand_east.size))
+        if not len(tt):
+            return out
+        sim = self.sim
+        steps = step_index(sim.t0_s, sim.dt_s, sim.n_steps, tt)
+        bounds = np.append(np.flatnonzero(np.diff(steps, prepend=-1)), len(tt))
+        pos = np.full(len(tt), -1)
+        pos[idx] = np.arange(len(t))
+        for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+            sim.advance_to(float(tt[lo]), wind)
+            if hi - lo > len(self._tmp):
+                self._tmp = np.zeros((hi - lo, self.cand_east.size))
+            u = self.read(ee[lo:hi], nn[lo:hi], out=self._tmp[:hi - lo])
+            y = self._lag.step(tt[lo:hi], u, out=u)
+            mine = pos[lo:hi] >= 0
+            out[pos[lo:hi][mine]] = y[mine]
+        self._last_point = (float(tt[-1]), float(ee[-1]), float(nn[-1]))
+        return out
+
+    def _add_lagged(self, t_s, east_m, north_m, gas, ids, wind) -> None:
+        """`add_readings` with sensor.response: each reading's row of M gets the lagged
+        prediction at its time (readings in chunks, bounding the (p, m) work array)."""
+        self._grow(ids)
+        np.add.at(self._cnt, ids, 1.0)
+        for lo in range(0, len(t_s), 64):
+            hi = min(lo + 64, len(t_s))
+            y = self._lagged(t_s[lo:hi], east_m[lo:hi], north_m[lo:hi], wind)
+            for r in range(hi - lo):
+                self._M[ids[lo + r]] += y[r]
         self._win.extend(ids)
         for k, v in (("t", t_s), ("east", east_m), ("north", north_m), ("gas", gas)):
             self._cols[k].extend(v)

@@ -61,6 +61,36 @@ class SensorResponse:
         return cls(float(r.rise_s), float(r.decay_s))
 
 
+@dataclass(frozen=True, eq=False)
+class FlightPath:
+    """Where the vehicle was between readings: times t_s (p,) (s, vehicle clock, sorted)
+    and positions east_m, north_m (p,) (local m). The legs, for the lagged model."""
+
+    t_s: np.ndarray
+    east_m: np.ndarray
+    north_m: np.ndarray
+
+    def __post_init__(self) -> None:
+        for k in ("t_s", "east_m", "north_m"):
+            object.__setattr__(self, k, np.atleast_1d(np.asarray(getattr(self, k), float)))
+        if not (len(self.t_s) == len(self.east_m) == len(self.north_m)):
+            raise ValueError("FlightPath: t_s, east_m and north_m must have one length")
+        if np.any(np.diff(self.t_s) < 0):
+            raise ValueError("FlightPath.t_s must be non-decreasing")
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    @classmethod
+    def empty(cls) -> FlightPath:
+        return cls(np.zeros(0), np.zeros(0), np.zeros(0))
+
+    def select_before(self, t_s: float) -> FlightPath:
+        """The samples at or before t_s (s)."""
+        k = int(np.searchsorted(self.t_s, t_s, side="right"))
+        return FlightPath(self.t_s[:k], self.east_m[:k], self.north_m[:k])
+
+
 def _kernels(backend: str):
     return sensor_response_kernels if backend == "numba" else sensor_response_reference
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 
 @njit(cache=True, inline="always")
@@ -40,12 +40,13 @@ def advance(y0: float, u0: float, u1: float, h: float, rise: float, decay: float
     return _regime(u_x, u_x, s, h - t_x, other, u1)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def respond_rows(t: np.ndarray, u: np.ndarray, y: np.ndarray, u_prev: np.ndarray,
                  t_prev: float, rise: float, decay: float, out: np.ndarray) -> float:
-    """`sensor_response_reference.respond_rows`: parallel over the m inputs."""
+    """`sensor_response_reference.respond_rows`: the m inputs one after another (a
+    thread pool costs more than it gains at these sizes on a loaded machine)."""
     p, m = u.shape
-    for j in prange(m):
+    for j in range(m):
         yj, uj, tp = y[j], u_prev[j], t_prev
         for i in range(p):
             yj = advance(yj, uj, u[i, j], t[i] - tp, rise, decay)

@@ -82,6 +82,11 @@ class VehicleConfig:
     # Gas sensor (NAMED_VALUE_FLOAT, sent regardless of stream requests).
     gas_name: str = "CO2"
     gas_rate_hz: float = 2.0
+    # the sensor's own lag (gas.SensorLag; both 0 = ideal), fed the environment's
+    # concentration() along the path at gas_lag_rate_hz (vehicle time)
+    gas_rise_s: float = 0.0
+    gas_decay_s: float = 0.0
+    gas_lag_rate_hz: float = 10.0
     gas_component_id: int | None = None  # None: the autopilot's; e.g. 158 for a companion
     # Link.
     heartbeat_hz: float = 4.0  # wall clock

@@ -29,7 +29,7 @@ from .autopilot import DENIED, FlightController
 from .commands import CommandTarget, execute, on_setpoint
 from .config import Environment, TruthState, VehicleConfig
 from .faults import Fault, FaultSchedule
-from .gas import GasSensor
+from .gas import GasSensor, SensorLag, lagged_reading
 from .params import Params
 from .telemetry import MSG, MessageBuilder, Streams, tb_ms
 
@@ -68,7 +68,9 @@ class ScriptedVehicle:
         self.fc = FlightController(config, self.faults, BOOT_S)
         self.params = Params(self.fc)
         self.streams = Streams(self.fc.px4, config.speedup, config.max_stream_wall_hz)
-        self.gas = GasSensor(config.gas_rate_hz, BOOT_S)
+        lag = (SensorLag(config.gas_rise_s, config.gas_decay_s, config.gas_lag_rate_hz)
+               if config.gas_rise_s > 0 or config.gas_decay_s > 0 else None)
+        self.gas = GasSensor(config.gas_rate_hz, BOOT_S, lag=lag)
         self._lock = threading.RLock()
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
@@ -416,6 +418,21 @@ class ScriptedVehicle:
             fc.step(gap / n)
         return skipped
 
+    def _track_gas(self, t: float) -> None:
+        """A lagged sensor's element meets the gas along the path (legs included), at its
+        scheduled sample times up to vehicle time t (where the vehicle is now)."""
+        lag = self.gas.lag
+        if lag is None or not lag.due(t):
+            return
+        with self._lock:
+            e, n = self.fc.quad.e, self.fc.quad.n
+        try:
+            for ts in lag.due_times(t):
+                lag.track(ts, float(self.env.concentration(ts, [e], [n])[0]))
+        except Exception:
+            log.warning("environment concentration() failed; lag sample skipped",
+                        exc_info=True)
+
     def _sample_gas(self, t: float) -> None:
         """Send the samples due (late ones after a stall too, unless the environment itself
         is slow: then the physics must not wait for it, and they are dropped)."""
@@ -425,12 +442,17 @@ class ScriptedVehicle:
             if i > 0 and time.monotonic() - w0 > 0.01:
                 self.gas.dropped += len(due) - i
                 break
+            self._track_gas(ts)  # a lagged element up to the reading's time
             with self._lock:
                 e, n = self.fc.quad.e, self.fc.quad.n
-            value = self.gas.read(ts, e, n, self.env.gas, self.faults)
+            lag = self.gas.lag
+            gas = self.env.gas if lag is None else (
+                lambda t_, e_, n_, lag=lag: lagged_reading(self.env, lag, t_, e_, n_))
+            value = self.gas.read(ts, e, n, gas, self.faults)
             if value is None or not self._link_up.is_set():
                 continue
             name = self.cfg.gas_name.encode()[:10]
             self._send(self._tx_gas.named_value_float_encode(tb_ms(ts), name, value),
                        self._tx_gas)
             self.gas.sent += 1
+        self._track_gas(t)

@@ -1,0 +1,147 @@
+"""The simulated vehicles' lagged gas sensor (sim_harness.vehicle.gas.SensorLag): the truth's
+own code, sampled along the path (legs included), against the analytic first-order
+response."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from agent.io.geo import Origin
+from sim_harness.inprocess import InProcessVehicle
+from sim_harness.vehicle import ScriptedVehicle, VehicleConfig
+from sim_harness.vehicle.gas import SensorLag
+
+
+def test_sensor_lag_step_rise_and_decay_are_the_exponentials():
+    lag = SensorLag(3.0, 16.0, rate_hz=10.0)
+    lag.track(0.0, 0.0)  # settled in clean air
+    t = np.arange(0.0, 15.0, 0.1)
+    ys = [lag.track(float(x), 100.0) for x in t[1:]]  # gas from t = 0 on (held)
+    np.testing.assert_allclose(ys, 100 * (1 - np.exp(-(t[1:] - 0.1) / 3.0)), atol=1e-9)
+    top = lag.value
+    t_off = float(t[-1])
+    lag.track(t_off + 0.1, 0.0)  # the gas ends at t_off + 0.1
+    down = [lag.track(t_off + 0.1 + k * 0.1, 0.0) for k in range(1, 100)]
+    # the first interval still held the gas (rose); from t_off + 0.1 on it decays
+    y1 = 100 + (top - 100) * math.exp(-0.1 / 3.0)
+    np.testing.assert_allclose(down, y1 * np.exp(-np.arange(1, 100) * 0.1 / 16.0), rtol=1e-9)
+    ideal = SensorLag(0.0, 0.0)
+    assert ideal.track(0.0, 5.0) == 5.0 and ideal.track(0.1, 7.0) == 5.0  # the held sample
+    assert ideal.track(0.2, 1.0) == 7.0 and ideal.at(0.3) == 1.0
+
+
+class _Strip:
+    """Gas 100 west of east = 10 m, none east of it; no noise, no ambient, no wind."""
+
+    def wind(self, t_s):
+        return (0.0, 0.0)
+
+    def concentration(self, t_s, east_m, north_m):
+        return np.where(np.asarray(east_m, float) < 10.0, 100.0, 0.0)
+
+    def noisy(self, c):
+        return float(c)
+
+    def gas(self, t_s, e, n):
+        return self.noisy(float(self.concentration(t_s, [e], [n])[0]))
+
+
+def _fly_out(rise, decay):
+    """Hover 20 s in the gas at east 0, fly to east 40 and hover: (t, east, reading) of
+    every reading, and the time the vehicle left the gas (crossed east 10)."""
+    origin = Origin(47.0, 8.0)
+    veh = InProcessVehicle(_Strip(), origin, lockstep_s=0.1, gas_rise_s=rise,
+                           gas_decay_s=decay)
+    rows, t_exit = [], None
+
+    async def go():
+        nonlocal t_exit
+        await veh.connect(1.0)
+        await veh.arm()
+        await veh.takeoff(4.0)
+        for _ in range(200):
+            rows.extend((r.t_s, veh.quad.e, r.value) for r in veh.drain_gas())
+        lat, lon = origin.to_wgs84(40.0, 0.0)
+        await veh.goto(lat, lon, 54.0, 3.0)
+        for _ in range(500):
+            rows.extend((r.t_s, veh.quad.e, r.value) for r in veh.drain_gas())
+            if t_exit is None and veh.quad.e >= 10.0:
+                t_exit = veh.t
+
+    asyncio.run(go())
+    return np.array(rows), t_exit
+
+
+def test_inprocess_lagged_sensor_carries_the_leg_into_the_hover():
+    """After leaving the gas on the leg, the lagged sensor decays as exp(-(t - t_exit) /
+    decay) (to the 0.1 s of the path sampling), still reading at the hover 40 m away; the
+    ideal one reads 0 from the moment it left."""
+    lagged, t_exit = _fly_out(3.0, 16.0)
+    ideal, _ = _fly_out(0.0, 0.0)
+    t, e, g = lagged.T
+    assert g[t < 15].max() == pytest.approx(100.0)  # settled in the gas
+    after = t > t_exit + 0.3
+    expect = 100 * np.exp(-(t[after] - t_exit) / 16.0)
+    np.testing.assert_allclose(g[after], expect, rtol=0.02)
+    at_hover = after & (e > 39.0)
+    assert at_hover.sum() > 10 and g[at_hover].max() > 40.0  # on arrival, 30 m from the gas
+    ti, ei, gi = ideal.T
+    assert np.all(gi[ei > 10.5] == 0.0) and np.all(gi[ei < 9.5] == 100.0)
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _Puff(_Strip):
+    """Gas 100 everywhere until vehicle time 4 s, none after."""
+
+    def concentration(self, t_s, east_m, north_m):
+        return np.full(np.shape(east_m), 100.0 if t_s < 4.0 else 0.0)
+
+
+@pytest.mark.timeout(60)
+def test_scripted_vehicle_lagged_sensor_decays_with_its_time_constant():
+    """Each NAMED_VALUE_FLOAT, at its own vehicle timestamp, is the decay from the moment
+    the gas stopped (the lag sampled on a 20 Hz schedule of vehicle time, whatever the
+    wall clock does)."""
+    port = _free_port()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", port))
+    sock.settimeout(0.1)
+    v = ScriptedVehicle(VehicleConfig(port=port, speedup=5.0, gas_rate_hz=5.0,
+                                      gas_rise_s=1.0, gas_decay_s=4.0, gas_lag_rate_hz=20.0),
+                        _Puff())
+    rx = mavlink.MAVLink(None)
+    rx.robust_parsing = True
+    got = []
+    try:
+        v.start()
+        end = time.monotonic() + 30.0
+        while time.monotonic() < end and (not got or got[-1][0] < 10.0):
+            try:
+                data, _ = sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            got += [(m.time_boot_ms / 1000.0, m.value) for m in rx.parse_buffer(data) or []
+                    if m.get_type() == "NAMED_VALUE_FLOAT"]
+    finally:
+        v.stop()
+        sock.close()
+    t, g = np.array(got).T
+    late = t > 4.2
+    assert late.sum() >= 10
+    # the element held 100 up to its last sample before t = 4 (within 1/20 s)
+    lo = 100 * np.exp(-(t[late] - 4.0) / 4.0)
+    hi = 100 * np.exp(-(t[late] - 4.0 - 0.05) / 4.0)
+    assert np.all(g[late] >= lo * 0.99) and np.all(g[late] <= hi * 1.01)
+    assert np.all(g[(t > 1.5) & (t < 3.9)] > 99.0)
