@@ -14,7 +14,10 @@ Definitions: success = the mission reported a source (detected) within 5 m of th
 false convergence = declared converged and >= 5 m off (rate over the declared
 convergences); coverage95 = the truth inside the final posterior's 95% credible region
 (every mission with a posterior; coverage50 and coverage80 the same for those levels);
-median readings = readings used when converging (median over converged missions). Rates
+median readings = readings used when converging (median over converged missions); the
+along-wind error is the reported source's error projected on the mean true wind of the
+flight (+ = downwind of the truth). `--sensor-lag 3,16` gives the vehicle a MOX-like
+lagged sensor, `--response 3,16` the agent's model that lag (sensor.response). Rates
 are fractions. Trials run in a process pool (`--workers`), with a progress bar on a
 terminal. The vehicle clock is lockstep by default (`--clock
 lockstep`: 0.1 s per call of the agent, so a rerun gives the same table on any machine and
@@ -48,15 +51,25 @@ from .scenario import PLUME_KINDS, PlumeTruth, Scenario, SourceCfg, TruthEnviron
 FIELDS = ("seed", "rule", "truth", "src_east_m", "src_north_m", "detected", "converged",
           "est_east_m", "est_north_m", "error_m", "in50", "in80", "in95", "area95_m2",
           "n_readings",
-          "max_excess", "hits", "iterations", "distance_m", "flight_s", "end_reason", "wall_s")
+          "max_excess", "hits", "iterations", "distance_m", "flight_s", "end_reason", "wall_s",
+          "along_wind_m")
 SUCCESS_M = 5.0
 
 
 def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable",
-              lockstep: bool = True, truth: str = "turbulent") -> dict:
-    """One mission; returns its FIELDS row. Positions local east/north m."""
+              lockstep: bool = True, truth: str = "turbulent",
+              sensor_lag: tuple[float, float] = (0.0, 0.0),
+              response: tuple[float, float] | None = None) -> dict:
+    """One mission; returns its FIELDS row. Positions local east/north m. `sensor_lag`:
+    the in-process vehicle's sensor rise and decay (s; 0, 0 = ideal); `response`: the
+    agent's sensor.response (rise, decay s) instead of the config's."""
     cfg = load_config(config)
     cfg = dataclasses.replace(cfg, flight=dataclasses.replace(cfg.flight, planner=rule))
+    if response is not None:
+        cfg = dataclasses.replace(cfg, sensor=dataclasses.replace(
+            cfg.sensor, response=dataclasses.replace(cfg.sensor.response,
+                                                     rise_s=float(response[0]),
+                                                     decay_s=float(response[1]))))
     rng = np.random.default_rng(seed)
     (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
     src = SourceCfg(east_m=float(rng.uniform(e0 + 10, e1 - 10)),
@@ -66,7 +79,8 @@ def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable
     env = TruthEnvironment(sc, cfg.east_range, cfg.north_range)
     veh = InProcessVehicle(env, Origin(cfg.site.origin.lat, cfg.site.origin.lon),
                            (e0 + 10, n0 + 10), speedup=20, seed=seed,
-                           lockstep_s=0.1 if lockstep else None)
+                           lockstep_s=0.1 if lockstep else None,
+                           gas_rise_s=sensor_lag[0], gas_decay_s=sensor_lag[1])
     t0 = time.monotonic()
     mission = Mission(cfg, veh, Path(out) / f"{truth}-{rule}-{seed}", poll_s=0.005)
     res = asyncio.run(mission.run())
@@ -88,6 +102,11 @@ def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable
     s = res.get("source") if detected else None
     s = s or {"east_m": math.nan, "north_m": math.nan}
     err = math.hypot(s["east_m"] - src.east_m, s["north_m"] - src.north_m)
+    # signed along-wind error: on the mean true wind of the flight, + = estimate downwind
+    ws = np.array([env.wind(float(x)) for x in np.arange(0.0, max(veh.t, 1.0), 1.0)])
+    we, wn = ws.mean(axis=0)
+    along = ((s["east_m"] - src.east_m) * we + (s["north_m"] - src.north_m) * wn) / (
+        math.hypot(we, wn) or 1.0)
     return {"seed": seed, "rule": rule, "truth": truth, "src_east_m": src.east_m,
             "src_north_m": src.north_m, "detected": detected,
             "converged": bool(res.get("converged", False)),
@@ -97,7 +116,7 @@ def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable
             "hits": hits,
             "iterations": res["iterations"], "distance_m": res["distance_flown_m"],
             "flight_s": res["flight_time_s"], "end_reason": res["end_reason"],
-            "wall_s": time.monotonic() - t0}
+            "wall_s": time.monotonic() - t0, "along_wind_m": along}
 
 
 def _median(x) -> float | None:
@@ -133,6 +152,8 @@ def score_rows(rows: list[dict]) -> dict:
                             if len(err) else None),
             "median_iterations": _median([r["iterations"] for r in rr]),
             "median_flight_s": _median([r["flight_s"] for r in rr]),
+            "median_along_wind_m": _median([float(r.get("along_wind_m", math.nan))
+                                            for r in rr]),
         }
     return out
 
@@ -144,7 +165,8 @@ def summarise(scores: dict) -> str:
 
     lines = ["| rule | trials | success (<5 m) | false convergences | coverage 50 / 80 / 95 "
              "| median error (m) | p90 error (m) | median readings to converge | detected | "
-             "median iterations | median flight (s) |", "|---|" + "---|" * 10]
+             "median iterations | median flight (s) | median along-wind error (m) |",
+             "|---|" + "---|" * 11]
     for rule, s in scores.items():
         lines.append(
             f"| {rule} | {s['trials']} | {s['success_rate']:.0%} | "
@@ -153,7 +175,8 @@ def summarise(scores: dict) -> str:
             f"{f(s['coverage95'], '%.2f')} | "
             f"{f(s['median_error_m'], '%.1f')} | {f(s['p90_error_m'], '%.1f')} | "
             f"{f(s['median_readings'], '%.0f')} | {s['detected']} | "
-            f"{f(s['median_iterations'], '%.0f')} | {f(s['median_flight_s'], '%.0f')} |")
+            f"{f(s['median_iterations'], '%.0f')} | {f(s['median_flight_s'], '%.0f')} | "
+            f"{f(s.get('median_along_wind_m'), '%+.2f')} |")
     return "\n".join(lines)
 
 
@@ -198,6 +221,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="output directory: summary.json, summary.md, trials.csv, one run "
                     "directory per trial")
     ap.add_argument("--workers", type=int, default=2, help="processes (1 = in this process)")
+    ap.add_argument("--sensor-lag", default="0,0", metavar="RISE,DECAY",
+                    help="the vehicle's sensor lag: rise and decay time constants, s (e.g. "
+                         "3,16 for a MOX sensor; 0,0 = ideal)")
+    ap.add_argument("--response", default="config", metavar="RISE,DECAY",
+                    help="the agent's sensor.response (rise,decay s), or 'config' (the "
+                         "config's)")
     ap.add_argument("--clock", default="lockstep", choices=("lockstep", "wall"),
                     help="vehicle clock: lockstep (0.1 s per agent call: reproducible, "
                          "compute is free) or wall (20x wall time: compute costs time)")
@@ -207,6 +236,18 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         ap.error(str(e))
     rules = list(args.rules)
+
+    def pair(text: str, opt: str) -> tuple[float, float]:
+        try:
+            a, b = (float(x) for x in text.split(","))
+        except ValueError:
+            ap.error(f"{opt} {text!r}: expected RISE,DECAY in seconds, e.g. 3,16")
+        if not (a >= 0 and b >= 0 and math.isfinite(a + b)):
+            ap.error(f"{opt} {text!r}: the time constants must be >= 0 s")
+        return a, b
+
+    lag = pair(args.sensor_lag, "--sensor-lag")
+    response = None if args.response == "config" else pair(args.response, "--response")
     if args.workers < 1:
         ap.error(f"--workers {args.workers}: use 1 or more")
     try:
@@ -217,7 +258,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     jobs = [(s, r) for s in seeds for r in rules]
     kw = dict(config=args.config, out=str(out), wind=args.wind,
-              lockstep=args.clock == "lockstep", truth=args.truth)
+              lockstep=args.clock == "lockstep", truth=args.truth, sensor_lag=lag,
+              response=response)
     rows = []
     with _progress(len(jobs)) as bar:
         if args.workers == 1:
@@ -239,7 +281,9 @@ def main(argv: list[str] | None = None) -> int:
     (out / "summary.json").write_text(json.dumps(scores, indent=2))
     table = summarise(scores)
     (out / "summary.md").write_text(f"# Online evaluation ({args.truth} truth, {args.wind} "
-                                    f"wind, seeds {args.seeds})\n\n{table}\n")
+                                    f"wind, seeds {args.seeds}, sensor lag "
+                                    f"{args.sensor_lag} s, response {args.response})"
+                                    f"\n\n{table}\n")
     print(table)
     print(f"wrote {out / 'trials.csv'}, {out / 'summary.json'}, {out / 'summary.md'}")
     return 0
