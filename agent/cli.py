@@ -102,6 +102,15 @@ def _summary(result: dict, cfg: Config, report=None) -> str:
     return "\n".join(lines)
 
 
+def _path_of(records: list[dict]):
+    """The legs a flight log holds (`path` records, sensor.response), or None."""
+    from agent.io.flightlog import path_from_log
+    from agent.science.sensor_response import FlightPath
+
+    p = np.asarray(path_from_log(records), float).reshape(-1, 3)
+    return FlightPath(p[:, 0], p[:, 1], p[:, 2]) if len(p) else None
+
+
 def cmd_localize(args) -> int:
     from agent.io.flightlog import measurements_from_log, read_flightlog
     from agent.io.geo import Origin
@@ -117,7 +126,7 @@ def cmd_localize(args) -> int:
     cfg = load_config(args.config) if args.config else None
     check_in_file(path, "--measurements", "a measurement CSV or a flight.jsonl")
     check_out_dir(args.out)  # before the computation, not after it
-    report, wind = None, None
+    report, wind, fpath = None, None, None
     if is_log:
         records, torn = read_flightlog(path)
         if not records:
@@ -132,6 +141,7 @@ def cmd_localize(args) -> int:
         if len(meas) == 0:
             raise InputError(path, "no 'reading' records in the flight log")
         wind = wind_from_log(records)
+        fpath = _path_of(records)
         if torn:
             print(f"note: {torn} torn/corrupt line(s) in {path} skipped", file=sys.stderr)
     else:
@@ -144,7 +154,7 @@ def cmd_localize(args) -> int:
     t0 = time.perf_counter()
     post, wind = localize(meas, cfg, wind=wind,
                           progress=lambda chunks: progress(chunks, desc="localize",
-                                                           unit="chunk"))
+                                                           unit="chunk"), path=fpath)
     elapsed = time.perf_counter() - t0
     result = write_outputs(args.out, post, wind, cfg, meas, title=f"localize {path.name}",
                            compute_s=elapsed, input=str(path))

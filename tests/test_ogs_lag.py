@@ -123,3 +123,24 @@ def test_without_a_response_path_samples_change_nothing():
     b, ob = _fit(cfg, WIND, t, e, n, c, hov, path=False)
     np.testing.assert_array_equal(oa.matrix(), ob.matrix())
     np.testing.assert_array_equal(a.posterior, b.posterior)
+
+
+def test_estimate_with_a_path_does_not_depend_on_the_chunking():
+    """`agent.search.estimate` feeds readings and path samples in time order, whole or in
+    the 40 chunks of a progress bar: the same matrix."""
+    from agent.io.measurements import Measurements
+    from agent.science.sensor_response import FlightPath
+    from agent.search import estimate
+
+    cfg = config_from_dict({**SITE, "sensor": {**SITE["sensor"], "response": MOX}})
+    t, e, n, hov = _flight(HOVERS[:5], hover_s=8.0)
+    _, g = _lagged_truth(cfg, SRC, WIND, t, e, n, 3.0, 16.0)
+    idx = np.arange(len(t))
+    read, leg = hov & (idx % 10 == 0), ~hov & (idx % 4 == 0)
+    meas = Measurements(t_s=t[read], east_m=e[read], north_m=n[read], gas=g[read])
+    path = FlightPath(t[leg], e[leg], n[leg])
+    a, _ = estimate(cfg, meas, WIND, path=path)
+    b, _ = estimate(cfg, meas, WIND, path=path, progress=lambda chunks: chunks)
+    np.testing.assert_allclose(a.matrix(), b.matrix(), rtol=1e-12, atol=1e-15)
+    c, _ = estimate(cfg, meas, WIND)  # without the legs: straight lines between hovers
+    assert not np.allclose(a.matrix(), c.matrix(), rtol=1e-6, atol=1e-12)
