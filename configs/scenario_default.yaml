@@ -12,6 +12,9 @@ wind:
   spread_deg: 90.0
   redraw_s: 30.0
 sensor: {ambient: 420.0, noise_fraction: 0.1, noise_floor: 2.0, rate_hz: 2.0}
+# a lagged (MOX-like) sensor: add response_rise_s: 3.0, response_decay_s: 16.0 to sensor
+# (s; sampled along the path at response_rate_hz, 10), and tell the agent with its
+# site.yaml's sensor: {response: {rise_s: 3.0, decay_s: 16.0}}
 plume:                    # the truth: full velocity step with small-scale turbulence
   cell_m: 1.0
   diffusivity_m2ps: 1.0

@@ -145,3 +145,17 @@ def test_scripted_vehicle_lagged_sensor_decays_with_its_time_constant():
     hi = 100 * np.exp(-(t[late] - 4.0 - 0.05) / 4.0)
     assert np.all(g[late] >= lo * 0.99) and np.all(g[late] <= hi * 1.01)
     assert np.all(g[(t > 1.5) & (t < 3.9)] > 99.0)
+
+
+def test_a_scenario_gives_the_scripted_vehicle_its_sensor_lag():
+    from agent.io.config import Config
+    from sim_harness.scenario import Scenario, SensorTruth
+    from sim_harness.sitl import vehicle_config
+    from sim_harness.vehicle.protocol import ScriptedVehicle as Vehicle
+
+    sc = Scenario(sensor=SensorTruth(response_rise_s=3.0, response_decay_s=16.0))
+    vc = vehicle_config(sc, Config(), 14540)
+    assert (vc.gas_rise_s, vc.gas_decay_s, vc.gas_lag_rate_hz) == (3.0, 16.0, 10.0)
+    proto = Vehicle(vc, _Strip())
+    assert proto.gas.lag is not None and proto.gas.lag.decay_s == 16.0
+    assert Vehicle(vehicle_config(Scenario(), Config(), 14540), _Strip()).gas.lag is None
