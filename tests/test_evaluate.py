@@ -41,12 +41,20 @@ def test_seed_lists_and_bad_input_exit_2(capsys):
     with pytest.raises(ValueError, match="--seeds"):
         parse_seeds("a-b")
     for argv in (["--seeds", "x"], ["--truth", "smoke"], ["--rules", "greedy"],
-                 ["--workers", "0"], ["--config", "/nonexistent.yaml"]):
+                 ["--workers", "0"], ["--config", "/nonexistent.yaml"],
+                 ["--sensor-lag", "3"], ["--response", "3,-1"]):
         with pytest.raises(SystemExit) as e:
             main(argv)
         assert e.value.code == 2
     err = capsys.readouterr().err
     assert "--seeds 'x'" in err and "--truth" in err and "--rules" in err
+    assert "--sensor-lag '3'" in err and "--response '3,-1'" in err
+
+
+def test_the_along_wind_median_is_over_the_reported_sources():
+    rows = [dict(_row(i, 1.0, True), along_wind_m=a) for i, a in
+            enumerate((-1.0, 2.0, 3.0, math.nan))]
+    assert score_rows(rows)["info"]["median_along_wind_m"] == pytest.approx(2.0)
 
 
 @pytest.mark.timeout(300)
