@@ -19,6 +19,11 @@ MAVSDK's names (READY, TAKEOFF, HOLD, OFFBOARD, LAND, RETURN_TO_LAUNCH, POSCTL, 
 it; ALTCTL, STABILIZED, MANUAL, ACRO hold the altitude at level attitude, so the wind
 carries the vehicle; LAND descends where it stopped; RETURN_TO_LAUNCH flies home and lands.
 
+Gas: the environment's reading at the vehicle's position every 1/gas_rate_hz; with
+`gas_rise_s` / `gas_decay_s` a lagged sensor (`vehicle.gas.SensorLag`, the truth's own
+code): its element meets `env.concentration` along the path at gas_lag_rate_hz (legs
+included) and a reading is `env.noisy` of the element's value.
+
 Test hooks: `pilot_mode(mode)` (a pilot's mode switch, MAVSDK name), `link_up` (False =
 link lost, True = back), `battery` (set the remaining fraction; None: no battery reported),
 `deny` / `ignore` (command kinds to deny / leave unanswered), `ignore_speed` (fly at
