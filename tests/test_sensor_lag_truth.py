@@ -159,3 +159,23 @@ def test_a_scenario_gives_the_scripted_vehicle_its_sensor_lag():
     proto = Vehicle(vc, _Strip())
     assert proto.gas.lag is not None and proto.gas.lag.decay_s == 16.0
     assert Vehicle(vehicle_config(Scenario(), Config(), 14540), _Strip()).gas.lag is None
+
+
+def test_the_exact_truth_is_the_models_own_plume():
+    """Plume kind 'exact' (Gaussian puffs in the wind, the model's diffusivity) against the
+    agent's UniformWindPlume at 0.5 m cells, a steady wind: equal to 1% from 5 to 40 m
+    downwind and across."""
+    from agent.science.fluid import Grid, UniformWindPlume, choose_dt
+    from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
+
+    sc = Scenario(seed=1, source=SourceCfg(20.0, 40.0, 100.0),
+                  wind=WindSchedule(kind="constant", speed_mps=2.0, toward_deg=90.0),
+                  plume=PlumeTruth(kind="exact", spinup_s=60.0, margin_m=10.0))
+    env = TruthEnvironment(sc, (0, 80), (0, 80))
+    e = np.array([25.0, 30.0, 40.0, 50.0, 60.0, 40.0, 40.0])
+    n = np.array([40.0, 40.0, 40.0, 40.0, 40.0, 43.0, 37.0])
+    exact = env.concentration(0.0, e, n)
+    sim = UniformWindPlume(Grid(n_east=200, n_north=160, cell_m=0.5, west_m=-20, south_m=0),
+                           20.0, 40.0, 100.0, 1.5, choose_dt(0.5, 1.5, 2.5), t0_s=-60.0)
+    sim.advance_to(0.0, lambda t: (2.0, 0.0))
+    np.testing.assert_allclose(sim.sample(e, n), exact, rtol=0.01)
