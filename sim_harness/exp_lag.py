@@ -26,6 +26,7 @@ Outputs in --out: trials.csv, summary.md, summary.json.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import dataclasses
 import json
@@ -148,6 +149,34 @@ def table(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def read_trials(paths) -> list[dict]:
+    """Rows of trials.csv files, typed."""
+    rows = []
+    for p in paths:
+        with open(p, newline="") as fh:
+            for r in csv.DictReader(fh):
+                rows.append({**r, **{k: float(r[k]) for k in (
+                    "error_m", "along_wind_m", "area95_m2", "log_score_bits")},
+                    "seed": int(r["seed"]), "in95": r["in95"] == "True"})
+    return rows
+
+
+def write_summary(paths, out: Path) -> int:
+    """summary.md and summary.json of the merged trials."""
+    rows = read_trials(paths)
+    summary = summarise(rows)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    seeds = sorted({r["seed"] for r in rows})
+    (out / "summary.md").write_text(
+        f"# The sensor's lag offline\n\nSeeds {seeds[0]}-{seeds[-1]} (per truth: "
+        + ", ".join(f"{t} {len({r['seed'] for r in rows if r['truth'] == t})}"
+                    for t in summary) + f"); merged from {', '.join(map(str, paths))}."
+        f"\n\n{table(summary)}\n")
+    print(table(summary))
+    return 0
+
+
 def _seeds(text: str) -> list[int]:
     out: list[int] = []
     for part in text.split(","):
@@ -164,7 +193,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="1000-1009", help="e.g. 1000-1009 or 3,5")
     ap.add_argument("--out", default=f"runs/exp-lag-{time.strftime('%Y%m%d-%H%M%S')}")
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--summarise", nargs="+", metavar="TRIALS_CSV",
+                    help="only merge these trials.csv files into --out's summary")
     args = ap.parse_args(argv)
+    if args.summarise:
+        return write_summary(args.summarise, Path(args.out))
     truths = [t for t in args.truth.split(",") if t]
     bad = [t for t in truths if t not in ALL_KINDS]
     if bad:
@@ -176,23 +209,23 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [(t, s) for t in truths for s in seeds]
     t0 = time.perf_counter()
     rows: list[dict] = []
-    if args.workers > 1:
-        with process_pool(args.workers) as ex:
-            for rr in ex.map(trial, *zip(*jobs, strict=True)):
-                rows += rr
-    else:
-        for i, (t, s) in enumerate(jobs):
-            rows += trial(t, s)
-            print(f"[{i + 1}/{len(jobs)}] {t} seed {s}: " + ", ".join(
-                f"{r['condition']} {r['error_m']:.1f} m {r['log_score_bits']:+.1f} b"
-                for r in rows[-3:]), flush=True)
-    summary = summarise(rows)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "trials.csv", "w", newline="") as fh:
+    with contextlib.ExitStack() as stack:
+        fh = stack.enter_context(open(out / "trials.csv", "w", newline=""))  # as they end
         w = csv.DictWriter(fh, fieldnames=FIELDS)
         w.writeheader()
-        w.writerows(rows)
+        results = (stack.enter_context(process_pool(args.workers)).map(
+            trial, *zip(*jobs, strict=True)) if args.workers > 1 else
+            (trial(t, s) for t, s in jobs))
+        for i, ((t, s), rr) in enumerate(zip(jobs, results, strict=True)):
+            rows += rr
+            w.writerows(rr)
+            fh.flush()
+            print(f"[{i + 1}/{len(jobs)}] {t} seed {s}: " + ", ".join(
+                f"{r['condition']} {r['error_m']:.1f} m {r['log_score_bits']:+.1f} b"
+                for r in rr), flush=True)
+    summary = summarise(rows)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     tab = table(summary)
     (out / "summary.md").write_text(

@@ -179,3 +179,17 @@ def test_the_exact_truth_is_the_models_own_plume():
                            20.0, 40.0, 100.0, 1.5, choose_dt(0.5, 1.5, 2.5), t0_s=-60.0)
     sim.advance_to(0.0, lambda t: (2.0, 0.0))
     np.testing.assert_allclose(sim.sample(e, n), exact, rtol=0.01)
+
+
+def test_the_offline_log_score_is_bits_over_a_flat_prior():
+    from agent.science.ogs import SearchGrid, posterior_from_scores
+    from sim_harness.exp_lag import log_score
+
+    g = SearchGrid.over((0, 30), (0, 20), 1.0)  # 600 cells
+    flat = posterior_from_scores(g, np.zeros((600, 1)), np.array([1.0]), 0.0, 10)
+    assert log_score(flat, (10.5, 10.5)) == pytest.approx(0.0, abs=1e-12)
+    ll = np.full((20, 30), -1e3)
+    ll[9:12, 9:12] = 0.0  # all the mass on the 3 x 3 cells about (10.5, 10.5)
+    sharp = posterior_from_scores(g, ll.reshape(-1, 1), np.array([1.0]), 0.0, 10)
+    assert log_score(sharp, (10.5, 10.5)) == pytest.approx(math.log2(600 / 9), abs=1e-9)
+    assert log_score(sharp, (25.5, 5.5)) < -100  # an over-confident miss
