@@ -119,6 +119,15 @@ def _refuse_run_results(out: Path, force: bool) -> None:
                      f" or add --force to overwrite them")
 
 
+def _path_of(records: list[dict]):
+    """The legs a flight log holds (`path` records, sensor.response), or None."""
+    from agent.io.flightlog import path_from_log
+    from agent.science.sensor_response import FlightPath
+
+    p = np.asarray(path_from_log(records), float).reshape(-1, 3)
+    return FlightPath(p[:, 0], p[:, 1], p[:, 2]) if len(p) else None
+
+
 def cmd_localize(args) -> int:
     from agent.io.flightlog import measurements_from_log, read_flightlog
     from agent.io.geo import Origin
@@ -138,7 +147,7 @@ def cmd_localize(args) -> int:
                   "autopilot log (.bin, .ulg)")
     check_out_dir(args.out)  # before the computation, not after it
     _refuse_run_results(Path(args.out), args.force)
-    report, wind = None, None
+    report, wind, fpath = None, None, None
     if is_log:
         records, torn = read_flightlog(path)
         if not records:
@@ -153,6 +162,7 @@ def cmd_localize(args) -> int:
         if len(meas) == 0:
             raise InputError(path, "no 'reading' records in the flight log")
         wind = wind_from_log(records)
+        fpath = _path_of(records)
         if torn:
             print(f"note: {torn} torn/corrupt line(s) in {path} skipped", file=sys.stderr)
     elif is_autopilot:
@@ -170,7 +180,7 @@ def cmd_localize(args) -> int:
     t0 = time.perf_counter()
     post, wind = localize(meas, cfg, wind=wind,
                           progress=lambda chunks: progress(chunks, desc="localize",
-                                                           unit="chunk"))
+                                                           unit="chunk"), path=fpath)
     elapsed = time.perf_counter() - t0
     result = write_outputs(args.out, post, wind, cfg, meas, title=f"localize {path.name}",
                            compute_s=elapsed, input=str(path))

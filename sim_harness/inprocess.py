@@ -19,6 +19,11 @@ MAVSDK's names (READY, TAKEOFF, HOLD, OFFBOARD, LAND, RETURN_TO_LAUNCH, POSCTL, 
 it; ALTCTL, STABILIZED, MANUAL, ACRO hold the altitude at level attitude, so the wind
 carries the vehicle; LAND descends where it stopped; RETURN_TO_LAUNCH flies home and lands.
 
+Gas: the environment's reading at the vehicle's position every 1/gas_rate_hz; with
+`gas_rise_s` / `gas_decay_s` a lagged sensor (`vehicle.gas.SensorLag`, the truth's own
+code): its element meets `env.concentration` along the path at gas_lag_rate_hz (legs
+included) and a reading is `env.noisy` of the element's value.
+
 Test hooks: `pilot_mode(mode)` (a pilot's mode switch, MAVSDK name), `link_up` (False =
 link lost, True = back), `battery` (set the remaining fraction; None: no battery reported),
 `deny` / `ignore` (command kinds to deny / leave unanswered), `ignore_speed` (fly at
@@ -50,6 +55,7 @@ from agent.vehicle.link import (
 )
 
 from .vehicle.dynamics import Airframe, Limits, PointMassQuad
+from .vehicle.gas import SensorLag, lagged_reading
 
 PHYSICS_DT_S = 0.02
 # MAVSDK flight-mode names -> PX4 (main, sub) modes, for the HEARTBEAT-level `mode`
@@ -69,7 +75,8 @@ class InProcessVehicle:
                  attitude_noise_deg: float = 0.2, roll_bias_deg: float = 0.15,
                  airframe: Airframe | None = None, in_air: bool = False, seed: int = 0,
                  step_s: float = 0.1, lockstep_s: float | None = None,
-                 autopilot_wind: bool = False):
+                 autopilot_wind: bool = False, gas_rise_s: float = 0.0,
+                 gas_decay_s: float = 0.0, gas_lag_rate_hz: float = 10.0):
         if lockstep_s is not None and not lockstep_s >= step_s:
             raise ValueError(f"lockstep_s must be >= step_s ({step_s} s), not {lockstep_s}")
         self.env, self.origin = env, origin
@@ -78,6 +85,9 @@ class InProcessVehicle:
         self.speedup = speedup
         self.vmax = max_speed_mps  # the fastest it flies (and its speed when it ignores ours)
         self.gas_name, self.gas_dt = gas_name, 1.0 / gas_rate_hz
+        # a lagged sensor (vehicle.gas.SensorLag): fed env.concentration along the path
+        self.gas_lag = (SensorLag(gas_rise_s, gas_decay_s, gas_lag_rate_hz)
+                        if gas_rise_s > 0 or gas_decay_s > 0 else None)
         self.att_dt = 1.0 / attitude_rate_hz
         self.drain = battery_per_s
         self.att_noise = math.radians(attitude_noise_deg)
@@ -167,9 +177,13 @@ class InProcessVehicle:
             if self.in_air and self.autopilot_wind:
                 we, wn = self.env.wind(self.t)
                 self._autopilot_wind.append(AutopilotWind(self.t, we, wn))
+        lag, e, n = self.gas_lag, float(self.quad.e), float(self.quad.n)
+        if lag is not None and lag.due(self.t):
+            lag.track(self.t, float(self.env.concentration(self.t, [e], [n])[0]))
         if self.t >= self._next_gas:
             self._next_gas += self.gas_dt
-            g = self.env.gas(self.t, float(self.quad.e), float(self.quad.n))
+            g = (self.env.gas(self.t, e, n) if lag is None else
+                 lagged_reading(self.env, lag, self.t, e, n))
             self._gas.append(GasReading(self.t, self.gas_name, float(g)))
 
     def _physics(self, dt: float) -> None:
