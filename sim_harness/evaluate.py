@@ -320,7 +320,7 @@ def read_trials(path: str | Path) -> list[dict]:
             elif k in ("seed", "hits", "iterations", "n_readings"):
                 row[k] = int(float(v))
             elif k not in ("rule", "truth", "end_reason"):
-                row[k] = float(v)
+                row[k] = float(v) if v != "" else math.nan  # a column a rule does not fill
             else:
                 row[k] = v
         rows.append(row)
