@@ -37,6 +37,7 @@ from agent.science.ogs import (
     log_marginal,
     plume_summary,
 )
+from agent.science.physics import PhysicsEnsemble, is_ensemble
 from agent.science.planner import Choice, choose_next
 from agent.science.wind import (
     WindCalibration,
@@ -76,6 +77,9 @@ def start_ogs(cfg: Config, t_first_s: float, wind: WindSeries,
     """The one OGS bootstrap: the simulation starts at the first reading's time with the wind
     of that moment (its speed sets the spin-up). `points`: custom candidates (east, north)."""
     first = wind(float(t_first_s))
+    if points is None and is_ensemble(cfg):
+        return PhysicsEnsemble(cfg, float(t_first_s), first_wind_mps=math.hypot(*first),
+                               backend=backend)
     return OneShotGridSearch(cfg, float(t_first_s), first_wind_mps=math.hypot(*first),
                              backend=backend, points=points)
 
@@ -472,7 +476,8 @@ class Search:
         visit = f.converge_visit_m if f.converge_visit_m > 0 else 4.0
         return choose_next(rule, self.ogs, self.post, here, fence_box, f.max_leg_m,
                            hover_readings=max(f.hover_s / 5.0, 1.0), seed=iteration,
-                           confirm_radius_m=min(4.0, 0.8 * visit))
+                           confirm_radius_m=min(4.0, 0.8 * visit),
+                           acquire_miss=f.acquire_miss, cast_spacing_m=f.cast_spacing_m)
 
     # ---- from a log -------------------------------------------------------------------
     @classmethod

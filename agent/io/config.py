@@ -129,6 +129,11 @@ class ModelCfg:
                                  "wind's (meander, wind error), degrees: each prediction is "
                                  "the mean over the field rotated about the source (0: off)",
                                  lo=0.0, hi=60.0)
+    physics_members: list = _f([[1.0, 0.0]], "plume physics marginalised over: [diffusivity "
+                               "factor, direction spread deg] pairs, one simulation each "
+                               "(agent.science.physics); the first is the configured "
+                               "physics, more average the likelihood over a meander-widened "
+                               "or direction-spread plume")
     direction_nodes: int = _f(7, "rotations averaged for direction_sd_deg, evenly spaced "
                               "over +-2.25 sd", lo=1, hi=31)
     background_error: float = _f(0.25, "model error where the model predicts no gas, on the "
@@ -138,6 +143,10 @@ class ModelCfg:
     miss_probability: float = _f(0.3, "chance that an observation inside the modelled plume "
                                  "sees none of it (intermittency); such a miss costs a "
                                  "candidate at most -log of this", lo=0.0, hi=0.95)
+    exclusion_miss: float = _f(0.3, "the exclusion map's chance that a silent hover inside "
+                               "a source's modelled plume missed it (at least "
+                               "miss_probability): how cautious 'a leak here would have been "
+                               "seen' is on thin, meandering plumes", lo=0.0, hi=0.95)
     window_s: float = _f(32.0, "readings of one hover are pooled into observations of at "
                          "most this long, s (a hover at one place is one look at the "
                          "plume there: its readings share the model's error)", lo=0.1)
@@ -247,6 +256,13 @@ class FlightCfg:
     planner: str = _f("info", "next-waypoint rule: info (entropy) or map (most likely source)",
                       choices=("info", "map"))
     max_leg_m: float = _f(40.0, "longest single leg, m", lo=0.0, lo_open=True)
+    acquire_miss: float = _f(0.05, "before the plume is met: the chance a hover inside a "
+                             "candidate's modelled plume misses it (thin, meandering "
+                             "plumes), so a silent hover rules a candidate out by at most "
+                             "-log of this", lo=1e-6, hi=0.99)
+    cast_spacing_m: float = _f(0.0, "before the plume is met: points within about this of "
+                               "an earlier hover are discounted, so the search casts "
+                               "across the plume's likely path, m (0: off)", lo=0.0)
     takeoff: bool = _f(True, "take off if on the ground (else the vehicle must be airborne)")
     end_action: str = _f("land", "after the mission (and after a fault): land, rtl or hold",
                          choices=("land", "rtl", "hold"))
@@ -465,6 +481,15 @@ def validate(cfg: Config) -> Config:
         raise ConfigError(f"sensor.max_value: got {cfg.sensor.max_value!r}; must be greater than "
                           f"sensor.min_value ({cfg.sensor.min_value!r})")
     _auto_or_number(cfg.model.dt_s, "model.dt_s")
+    mem = cfg.model.physics_members
+    if not isinstance(mem, list) or not mem:
+        raise ConfigError(f"model.physics_members: got {mem!r}; expected a non-empty list of "
+                          "[diffusivity factor, direction spread deg], e.g. [[1, 0], [4, 0]]")
+    for i, pair in enumerate(mem):
+        f, sd = _number_list(pair, f"model.physics_members[{i}]", 2)
+        if not (0.05 <= f <= 50.0 and 0.0 <= sd <= 60.0):
+            raise ConfigError(f"model.physics_members[{i}]: got {pair!r}; the factor must be "
+                              "0.05-50 and the spread 0-60 degrees")
     if cfg.model.spinup_s != "auto":
         _auto_or_number(cfg.model.spinup_s, "model.spinup_s", -1e-9)
     if cfg.model.min_release_rate != "auto":

@@ -418,14 +418,25 @@ def detect_probability(M: np.ndarray, obs: Observations, rate: float, *, floor: 
 
 
 def exclusion_probability(M: np.ndarray, obs: Observations, rate: float, cfg: Config,
-                          backend: str = "numba") -> np.ndarray:
+                          backend: str = "numba", k_sigma: float = 3.0) -> np.ndarray:
     """The exclusion map, (m,): P(a source of `rate` at each candidate would have been
-    seen) under the configured noise model. The background error b excuses gas where the
-    model predicts none; in "would this source have been seen" it would only add false
-    alarms (1.4% a window with b 0.25, seen even where the source's plume never reached),
-    so it is left out."""
-    return detect_probability(M, obs, rate, backend=backend,
-                              **dict(noise_model(cfg), b2=0.0))
+    seen by an observation that saw nothing) under the configured noise model. Only the
+    silent observations (mean excess under k_sigma standard errors of the floor) count:
+    one that saw gas cannot say a source was absent. Each may miss the plume with
+    probability max(model.miss_probability, model.exclusion_miss): a thin, meandering
+    plume is missed by a hover inside its mean footprint far more often than a smooth
+    plume is. The background error b excuses gas where the model predicts none; in
+    "would this source have been seen" it would only add false alarms (1.4% a window
+    with b 0.25, seen even where the source's plume never reached), so it is left out."""
+    g, n = np.asarray(obs.g, float), np.asarray(obs.n, float)
+    silent = g < k_sigma * cfg.sensor.noise_floor / np.sqrt(np.maximum(n, 1.0))
+    if not silent.any():
+        return np.zeros(M.shape[1])
+    sub = replace(obs, g=g[silent], n=n[silent], w=np.asarray(obs.w, float)[silent])
+    nm = noise_model(cfg)
+    nm["miss"] = max(nm["miss"], float(cfg.model.exclusion_miss))
+    return detect_probability(np.ascontiguousarray(M[silent]), sub, rate, backend=backend,
+                              k_sigma=k_sigma, **dict(nm, b2=0.0))
 
 
 def auto_min_release(cfg: Config, wind_speed_mps: float) -> float:

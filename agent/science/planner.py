@@ -21,6 +21,7 @@ Positions are local east/north metres.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,11 +123,16 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
                 fence_box, max_leg_m: float, *, hover_readings: float = 3.0,
                 lattice_m: float | None = None, top_mass: float = 0.999,
                 max_hypotheses: int = 600, seed: int = 0, acquire_release: float = 100.0,
-                detection_level: float | None = None, confirm_radius_m: float = 4.0
+                detection_level: float | None = None, confirm_radius_m: float = 4.0,
+                acquire_miss: float = 0.05, cast_spacing_m: float = 0.0
                 ) -> Choice:
     """The next waypoint under `rule` ('map', 'info', 'acquire' or 'confirm'), constrained
     to fence and leg. `detection_level` (sensor units above ambient) for 'acquire': default 4 noise
-    floors."""
+    floors. `acquire_miss`: the chance a hover inside a candidate's modelled plume misses
+    it (a thin, meandering plume), so a silent hover costs a candidate at most -log of it;
+    `cast_spacing_m` > 0: a point within about this of an earlier hover is discounted by
+    1 - exp(-(d / spacing)^2), so silent looks spread across the plume's likely path (a
+    cast) instead of repeating one spot."""
     map_pt = (post.map_east_m, post.map_north_m)
     if rule == "confirm":
         ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
@@ -145,9 +151,13 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
             pts = np.array([cur], dtype=float)
         thr = detection_level or 4.0 * ogs.cfg.sensor.noise_floor
         obs = ogs.observations()  # M has one row per observation window, at these points
-        w = no_detection_weights(ogs.matrix(), obs.east, obs.north, acquire_release, thr)
-        cols = ogs.sim.sample_shifted(pts[:, 0], pts[:, 1], ogs.cand_east, ogs.cand_north)
+        w = no_detection_weights(ogs.matrix(), obs.east, obs.north, acquire_release, thr,
+                                 max_penalty=-math.log(max(acquire_miss, 1e-12)))
+        cols = ogs.read(pts[:, 0], pts[:, 1])
         p_see = detection_probability(cols, acquire_release, thr) @ w / max(w.sum(), 1e-300)
+        if cast_spacing_m > 0 and len(obs.east):
+            d = np.hypot(pts[:, None, 0] - obs.east[None, :], pts[:, None, 1] - obs.north[None, :])
+            p_see = p_see * (1.0 - np.exp(-(d.min(axis=1) / cast_spacing_m) ** 2))
         # a point hovered at already has told its story under this wind: the plume there
         # now is what the weights say, so no extra rule; prefer nearer among equals
         dist = np.hypot(pts[:, 0] - cur[0], pts[:, 1] - cur[1])
