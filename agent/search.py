@@ -29,6 +29,7 @@ from agent.science.coarse_to_fine import (
     posterior_refined,
     refine_factor,
 )
+from agent.science.meander import MeanderOGS
 from agent.science.ogs import (
     OneShotGridSearch,
     Posterior,
@@ -77,6 +78,9 @@ def start_ogs(cfg: Config, t_first_s: float, wind: WindSeries,
     """The one OGS bootstrap: the simulation starts at the first reading's time with the wind
     of that moment (its speed sets the spin-up). `points`: custom candidates (east, north)."""
     first = wind(float(t_first_s))
+    if points is None and cfg.model.meander_sd_deg > 0 and not is_ensemble(cfg):
+        return MeanderOGS(cfg, float(t_first_s), first_wind_mps=math.hypot(*first),
+                          backend=backend)
     if points is None and is_ensemble(cfg):
         return PhysicsEnsemble(cfg, float(t_first_s), first_wind_mps=math.hypot(*first),
                                backend=backend)

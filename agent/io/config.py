@@ -134,6 +134,11 @@ class ModelCfg:
                                "(agent.science.physics); the first is the configured "
                                "physics, more average the likelihood over a meander-widened "
                                "or direction-spread plume")
+    meander_sd_deg: float = _f(0.0, "direction bias of a meandering plume, marginalised "
+                               "per observation window (agent.science.meander): its normal "
+                               "sd, degrees (0: off)", lo=0.0, hi=60.0)
+    meander_nodes: int = _f(3, "Gauss-Hermite nodes of meander_sd_deg, one simulation each",
+                            lo=1, hi=9)
     direction_nodes: int = _f(7, "rotations averaged for direction_sd_deg, evenly spaced "
                               "over +-2.25 sd", lo=1, hi=31)
     background_error: float = _f(0.25, "model error where the model predicts no gas, on the "

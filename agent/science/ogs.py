@@ -769,7 +769,7 @@ class OneShotGridSearch:
         e, n = np.asarray(east_m, float), np.asarray(north_m, float)
         ce, cn = ((self.cand_east, self.cand_north) if candidates is None else
                   (self.cand_east[candidates], self.cand_north[candidates]))
-        if len(self.angles) == 1:
+        if len(self.angles) == 1 and self.angles[0] == 0.0:
             return self.sim.sample_shifted(e, n, ce, cn, out=out)
         acc = np.zeros((e.size, ce.size)) if out is None else out
         acc[:] = 0.0
