@@ -73,7 +73,8 @@ def _flight_through_meander(seed: int, sd_deg: float, bias_sd_deg: float = 20.0)
     cfg = config_from_dict({"site": {"east_m": [0, 40], "north_m": [0, 30]},
                             "sensor": {"ambient": 0.0},
                             "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0,
-                                      "meander_sd_deg": sd_deg, "meander_nodes": 5},
+                                      "meander_sd_deg": sd_deg, "meander_nodes": 5,
+                                      "meander_always": True},
                             "fence": {"margin_m": 5.0},
                             "flight": {"start_waypoints": [[5, 5]]}})
     ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])

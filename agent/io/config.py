@@ -137,8 +137,11 @@ class ModelCfg:
     meander_sd_deg: float = _f(0.0, "direction bias of a meandering plume, marginalised "
                                "per observation window (agent.science.meander): its normal "
                                "sd, degrees (0: off)", lo=0.0, hi=60.0)
-    meander_nodes: int = _f(3, "Gauss-Hermite nodes of meander_sd_deg, one simulation each",
+    meander_nodes: int = _f(5, "Gauss-Hermite nodes of meander_sd_deg, one simulation each",
                             lo=1, hi=9)
+    meander_always: bool = _f(False, "score with the meander marginalised on every flight, "
+                              "not only where the readings show an intermittent plume "
+                              "(fluctuation_max); the exclusion map always uses it")
     direction_nodes: int = _f(7, "rotations averaged for direction_sd_deg, evenly spaced "
                               "over +-2.25 sd", lo=1, hi=31)
     background_error: float = _f(0.25, "model error where the model predicts no gas, on the "
@@ -148,6 +151,17 @@ class ModelCfg:
     miss_probability: float = _f(0.3, "chance that an observation inside the modelled plume "
                                  "sees none of it (intermittency); such a miss costs a "
                                  "candidate at most -log of this", lo=0.0, hi=0.95)
+    encounter: str = _f("off", "where the leak is from hits and misses "
+                        "(agent.science.encounter) instead of the windows' means: "
+                        "'intermittent' (where the readings show an intermittent plume, "
+                        "fluctuation_max), 'always' or 'off'",
+                        choices=("off", "intermittent", "always"))
+    encounter_level: float = _f(4.0, "a reading this many sensor floors above ambient is a "
+                                "hit (encounter likelihood)", lo=0.5)
+    encounter_time_s: float = _f(2.0, "one independent look per this long of a window "
+                                 "(filaments last a few seconds), s", lo=0.0)
+    encounter_false_rate: float = _f(1e-3, "chance a look hits with no source there (noise, "
+                                     "an ambient estimate off)", lo=1e-9, hi=0.5)
     exclusion_miss: float = _f(0.3, "the exclusion map's chance that a silent hover inside "
                                "a source's modelled plume missed it (at least "
                                "miss_probability): how cautious 'a leak here would have been "

@@ -202,7 +202,11 @@ class MeanderOGS(OneShotGridSearch):
             Ms, pi, obs, rate, cfg, backend))
 
     def _score(self, M: np.ndarray, obs: Observations, weigh: bool = True) -> np.ndarray:
-        if len(self.bias_rad) == 1:
+        """The per-window mixture where the readings show an intermittent plume (or with
+        model.meander_always); else the plain likelihood of the theta = 0 node (a smooth
+        plume the measured wind carries is scored as before, bit for bit)."""
+        if len(self.bias_rad) == 1 or not (self.cfg.model.meander_always
+                                           or for_intermittency(obs, self.cfg)[1]):
             return super()._score(M, obs, weigh)
         return score_windows(self.node_matrices(M), self.bias_w, obs, self.levels, self.cfg,
                              self.backend, weigh)

@@ -809,6 +809,13 @@ class OneShotGridSearch:
         # whether there is one: gas far above the floor is no less there
         plume = plume_summary(obs, self.cfg)
         evidence = self._score(M, obs, weigh=False) if plume["intermittent"] else None
+        enc = self.cfg.model.encounter
+        if enc == "always" or (enc == "intermittent" and plume["intermittent"]):
+            # where the leak is, from the hits and misses (agent.science.encounter);
+            # whether there is one, from the concentrations, as above
+            evidence = evidence if evidence is not None else self._score(M, obs, weigh=False)
+            ll = self._encounter(M, obs, ambient)
+            plume = dict(plume, likelihood="encounter")
         rate, backend = self.min_release_rate, self.backend
 
         def excl() -> np.ndarray:
@@ -820,6 +827,18 @@ class OneShotGridSearch:
                                      min_readings=m.min_readings, exclusion=excl,
                                      n_observations=self.n_observations,
                                      evidence_ja=evidence, extra={"plume": plume})
+
+    def _encounter(self, M: np.ndarray, obs: Observations, ambient: float) -> np.ndarray:
+        """The encounter likelihood's scores (m, L) (`agent.science.encounter`)."""
+        from agent.science.encounter import encounter_scores, window_hits
+
+        m, floor = self.cfg.model, self.cfg.sensor.noise_floor
+        level = m.encounter_level * floor
+        hits = window_hits(self._win.values, self.gas - ambient, level, M.shape[0])
+        return encounter_scores(M, hits, obs.n, obs.duration_s, obs.w, self.levels,
+                                hit_level=level, eps=m.encounter_false_rate,
+                                miss=m.miss_probability, time_s=m.encounter_time_s,
+                                backend=self.backend)
 
     def _score(self, M: np.ndarray, obs: Observations, weigh: bool = True) -> np.ndarray:
         """`score_marginal` over blocks of SCORE_BLOCK candidates (each candidate's score

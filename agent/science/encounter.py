@@ -1,0 +1,71 @@
+"""The encounter likelihood: where a plume is intermittent, hits and misses carry the
+information, not a hover's mean (infotaxis is built on encounter rates, Vergassola et al.
+2007).
+
+A reading is a *hit* when it is `model.encounter_level` sensor floors above ambient. In a
+window of n_o readings over d_o seconds, hits come in filaments a few seconds long, so
+the window holds ne_o = min(n_o, d_o / `model.encounter_time_s`) independent looks, of
+which h_o ne_o / n_o hit. Candidate j at release a makes each look hit with chance
+    p_oj = eps + (1 - eps) (1 - exp(-a M_oj / hit_level)),
+M_oj the model's mean unit-release prediction (the time-mean plume: the more gas on
+average, the more often a filament passes), hit_level the hit threshold in sensor units,
+eps = `model.encounter_false_rate` the chance a look hits without the source (noise, an
+ambient estimate off). Against no source (p = eps) a window's binomial log ratio is r_oj,
+and with a chance `model.miss_probability` the window missed the plume altogether (the
+meander carried it elsewhere for the whole hover), as in the robust model: a silent hover
+costs a candidate at most -log(miss). So
+    log L_j(a) - log L_0 = sum_o w_o log(miss + (1 - miss) exp(r_oj(a))),
+w_o the windows' weights. The magnitude of a hit is not used: a model that is off by a
+factor in the concentration a filament carries (a thin plume far downwind) is not off in
+where filaments pass. The release levels are `OneShotGridSearch.levels`; what they fit is
+the rate of hits, so the location posterior is this likelihood's and p_leak stays the
+concentration model's (`OneShotGridSearch.posterior`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agent.science import encounter_kernels
+
+
+def window_hits(ids: np.ndarray, excess: np.ndarray, level: float, k: int) -> np.ndarray:
+    """Hits per window (k,): readings of window ids (n,) with excess (n,) over `level`."""
+    return np.bincount(np.asarray(ids), weights=(np.asarray(excess, float) > level
+                                                 ).astype(float), minlength=k)[:k]
+
+
+def looks(n: np.ndarray, duration_s: np.ndarray, time_s: float) -> np.ndarray:
+    """Independent looks per window (k,): min(n, duration / time_s), at least 1."""
+    n = np.asarray(n, float)
+    if time_s <= 0:
+        return n
+    return np.maximum(np.minimum(n, np.asarray(duration_s, float) / time_s), 1.0)
+
+
+def encounter_scores(M: np.ndarray, hits: np.ndarray, n: np.ndarray, duration_s: np.ndarray,
+                     w: np.ndarray, levels: np.ndarray, *, hit_level: float, eps: float,
+                     miss: float, time_s: float, backend: str = "numba") -> np.ndarray:
+    """Log-likelihood ratios against no source (m, L) (module docstring). M (k, m); hits,
+    n (readings), duration_s, w (k,); levels (L,) release rates, ascending."""
+    ne = looks(n, duration_s, time_s)
+    h = np.asarray(hits, float) * ne / np.maximum(np.asarray(n, float), 1.0)
+    ll = np.zeros((M.shape[1], len(levels)))
+    if M.shape[0] == 0:
+        return ll
+    f = encounter_kernels.encounter_scores if backend == "numba" else \
+        encounter_scores_reference
+    f(np.ascontiguousarray(M, dtype=float), h, ne, np.asarray(w, float),
+      np.asarray(levels, float), float(hit_level), float(eps), float(miss), ll)
+    return ll
+
+
+def encounter_scores_reference(M, h, ne, w, levels, hit_level, eps, miss, ll) -> None:
+    """Vectorised `encounter_kernels.encounter_scores` (same model and cut-off)."""
+    lam = M[:, :, None] * levels[None, None, :] / hit_level  # (k, m, L)
+    ph = eps + (1.0 - eps) * -np.expm1(-lam)
+    r = h[:, None, None] * (np.log(ph) - np.log(eps)) + (ne - h)[:, None, None] * -lam
+    with np.errstate(divide="ignore"):
+        t = np.logaddexp(np.log(miss), np.log(1.0 - miss) + r)
+    keep = (M * levels[-1] >= 1e-9 * hit_level)[:, :, None]
+    ll[:] = (w[:, None, None] * np.where(keep, t, 0.0)).sum(axis=0)

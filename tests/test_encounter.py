@@ -1,0 +1,107 @@
+"""The encounter likelihood (agent.science.encounter): kernel against its reference, and the
+recovery of a hidden source from hits and misses of a plume of known encounter law."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from agent.io.config import config_from_dict
+from agent.science.encounter import encounter_scores, looks, window_hits
+from agent.science.ogs import OneShotGridSearch
+from agent.science.wind import WindSeries
+
+
+@pytest.mark.parametrize("eps,miss", [(1e-3, 0.3), (1e-2, 0.05)])
+def test_kernel_equals_reference(eps, miss):
+    rng = np.random.default_rng(1)
+    k, m = 6, 40
+    M = rng.exponential(0.02, (k, m)) * (rng.random((k, m)) < 0.6)
+    n = np.full(k, 30.0)
+    hits = rng.integers(0, 12, k).astype(float)
+    dur, w = np.full(k, 15.0), rng.uniform(0.3, 1.0, k)
+    lv = np.geomspace(50.0, 5000.0, 8)
+    kw = dict(hit_level=8.0, eps=eps, miss=miss, time_s=2.0)
+    a = encounter_scores(M, hits, n, dur, w, lv, backend="numba", **kw)
+    b = encounter_scores(M, hits, n, dur, w, lv, backend="reference", **kw)
+    assert np.abs(a - b).max() < 1e-9
+
+
+def test_hits_and_looks():
+    ids = np.array([0, 0, 0, 1, 1, 2])
+    assert window_hits(ids, np.array([9.0, 1, 20, 0, 8.5, 3]), 8.0, 3).tolist() == [2, 1, 0]
+    assert looks(np.array([30.0, 4.0]), np.array([15.0, 15.0]), 2.0).tolist() == [7.5, 4.0]
+
+
+def test_a_silent_window_costs_a_candidate_at_most_minus_log_miss():
+    M = np.array([[1.0, 0.0]])  # candidate 0's plume covers the window, candidate 1's not
+    ll = encounter_scores(M, np.zeros(1), np.full(1, 30.0), np.full(1, 15.0), np.ones(1),
+                          np.array([1e4]), hit_level=8.0, eps=1e-3, miss=0.3, time_s=2.0)
+    assert ll[0, 0] == pytest.approx(math.log(0.3), abs=1e-6) and ll[1, 0] == 0.0
+
+
+def _hits_flight(seed: int, release: float = 400.0):
+    """A hidden source in a 40 m x 30 m site, wind 2 m/s toward east; 20 hovers of 15 s at
+    2 Hz on a lattice. Each 2 s look at a hover hits with the encounter law's chance
+    1 - exp(-release M / level) (M the model's mean plume: the known law); a hit reads a
+    spike of 5-60 units, a miss noise of 2 units: the magnitude says nothing, the hits do."""
+    cfg = config_from_dict({"site": {"east_m": [0, 40], "north_m": [0, 30]},
+                            "sensor": {"ambient": 0.0},
+                            "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0,
+                                      "encounter": "always"},
+                            "fence": {"margin_m": 5.0},
+                            "flight": {"start_waypoints": [[5, 5]]}})
+    ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
+    rng = np.random.default_rng(seed)
+    src = (rng.uniform(6, 20), rng.uniform(8, 22))
+    law = OneShotGridSearch(cfg, 1.0, 2.0)
+    est = OneShotGridSearch(cfg, 1.0, 2.0)
+    j = int(np.argmin(np.hypot(law.cand_east - src[0], law.cand_north - src[1])))
+    level = cfg.model.encounter_level * cfg.sensor.noise_floor
+    pts = [(e, n) for e in (12.0, 20.0, 28.0, 36.0) for n in (5.0, 10.0, 15.0, 20.0, 25.0)]
+    for i, (e, n) in enumerate(pts):
+        t = 1.0 + 20.0 * i + np.arange(0.0, 15.0, 0.5)
+        law.add_readings(t, np.full(t.size, e), np.full(t.size, n), np.zeros(t.size), ws)
+        p = 1.0 - math.exp(-release * law.matrix()[-1, j] / level)
+        hit = np.repeat(rng.random(t.size // 4 + 1) < p, 4)[:t.size]  # 2 s looks
+        gas = np.where(hit, rng.uniform(5.0, 60.0, t.size) + level,
+                       2.0 * rng.standard_normal(t.size))
+        est.add_readings(t, np.full(t.size, e), np.full(t.size, n), gas, ws)
+    return est.posterior(), src
+
+
+def test_hidden_source_recovered_from_hits_and_misses():
+    """Over 6 flights the source's cell lies in the 95% region of at least 5 posteriors
+    and the MAP is within 4 m of it in at least 5."""
+    rows = []
+    for seed in range(6):
+        post, src = _hits_flight(seed)
+        g = post.grid
+        jn, ie = int(np.argmin(abs(g.north - src[1]))), int(np.argmin(abs(g.east - src[0])))
+        rows.append((math.hypot(post.map_east_m - src[0], post.map_north_m - src[1]),
+                     bool(post.credible_mask(0.95)[jn, ie]), post.area95_m2,
+                     post.extra["plume"].get("likelihood")))
+    assert all(r[3] == "encounter" for r in rows)
+    assert sum(r[1] for r in rows) >= 5, rows
+    assert sum(r[0] <= 4.0 for r in rows) >= 5, rows
+
+
+def test_encounter_off_keeps_the_concentration_likelihood():
+    cfg = config_from_dict({"site": {"east_m": [0, 20], "north_m": [0, 20]},
+                            "model": {"cell_m": 2.0, "candidate_spacing_m": 2.0},
+                            "flight": {"start_waypoints": [[5, 5]]}})
+    ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
+    posts = []
+    for enc in ("off", "always"):
+        c = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, encounter=enc))
+        o = OneShotGridSearch(c, 1.0, 2.0)
+        t = 1.0 + np.arange(0.0, 15.0, 0.5)
+        o.add_readings(t, np.full(t.size, 12.0), np.full(t.size, 10.0),
+                       420 + 30 * (np.arange(t.size) % 3 == 0), ws)
+        posts.append(o.posterior())
+    assert "likelihood" not in posts[0].extra["plume"]
+    assert posts[1].extra["plume"]["likelihood"] == "encounter"
+    assert posts[0].p_leak == pytest.approx(posts[1].p_leak)  # p_leak: the concentrations
