@@ -108,3 +108,22 @@ def test_acquire_goes_downwind_and_confirm_goes_to_where_the_estimate_predicts_g
     c = choose_next("confirm", ogs, post, (5.0, 5.0), fence_box(cfg), 40.0)
     d = math.hypot(c.east_m - post.map_east_m, c.north_m - post.map_north_m)
     assert c.rule == "confirm" and d <= 4.0 + 1e-9 and c.east_m > post.map_east_m
+
+
+def test_acquire_casts_instead_of_repeating_a_silent_spot():
+    """Before the plume is met: with flight.cast_spacing_m the next look is not where the
+    search already looked (a cast across the plume's path), and with acquire_miss 0.5 a
+    silent hover rules a candidate out by at most log 2 (a thin plume is easily missed)."""
+    from agent.io.config import fence_box
+
+    looked = [(30.0, 5.0), (30.0, 13.0), (30.0, 21.0)]  # the downwind edge, wind toward east
+    cfg, ogs = _ogs_with_silent_hovers(looked)
+    post = ogs.posterior()
+    obs = ogs.observations()
+    w = no_detection_weights(ogs.matrix(), obs.east, obs.north, 100.0, 8.0,
+                             max_penalty=math.log(2.0))
+    assert w.min() >= 0.5 ** len(looked) - 1e-12  # log 2 per silent hover at most
+    c = choose_next("acquire", ogs, post, looked[-1], fence_box(cfg), 40.0,
+                    acquire_miss=0.5, cast_spacing_m=8.0)
+    d = min(math.hypot(c.east_m - e, c.north_m - n) for e, n in looked)
+    assert c.rule == "acquire" and d >= 6.0, (c, d)  # the old rule: 4.0 m (next door)

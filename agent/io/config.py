@@ -156,13 +156,17 @@ class ModelCfg:
                         "'intermittent' (where the readings show an intermittent plume, "
                         "fluctuation_max), 'always' or 'off'",
                         choices=("off", "intermittent", "always"))
+    encounter_evidence: bool = _f(True, "p_leak (is there a leak?) from the encounter "
+                                  "likelihood's hits and misses rather than the windows' "
+                                  "means: a thin plume's few spikes are strong evidence a "
+                                  "mean dilutes")
     encounter_level: float = _f(4.0, "a reading this many sensor floors above ambient is a "
                                 "hit (encounter likelihood)", lo=0.5)
     encounter_time_s: float = _f(2.0, "one independent look per this long of a window "
                                  "(filaments last a few seconds), s", lo=0.0)
     encounter_false_rate: float = _f(1e-3, "chance a look hits with no source there (noise, "
                                      "an ambient estimate off)", lo=1e-9, hi=0.5)
-    exclusion_miss: float = _f(0.3, "the exclusion map's chance that a silent hover inside "
+    exclusion_miss: float = _f(0.8, "the exclusion map's chance that a silent hover inside "
                                "a source's modelled plume missed it (at least "
                                "miss_probability): how cautious 'a leak here would have been "
                                "seen' is on thin, meandering plumes", lo=0.0, hi=0.95)
@@ -275,11 +279,11 @@ class FlightCfg:
     planner: str = _f("info", "next-waypoint rule: info (entropy) or map (most likely source)",
                       choices=("info", "map"))
     max_leg_m: float = _f(40.0, "longest single leg, m", lo=0.0, lo_open=True)
-    acquire_miss: float = _f(0.05, "before the plume is met: the chance a hover inside a "
+    acquire_miss: float = _f(0.5, "before the plume is met: the chance a hover inside a "
                              "candidate's modelled plume misses it (thin, meandering "
                              "plumes), so a silent hover rules a candidate out by at most "
                              "-log of this", lo=1e-6, hi=0.99)
-    cast_spacing_m: float = _f(0.0, "before the plume is met: points within about this of "
+    cast_spacing_m: float = _f(8.0, "before the plume is met: points within about this of "
                                "an earlier hover are discounted, so the search casts "
                                "across the plume's likely path, m (0: off)", lo=0.0)
     takeoff: bool = _f(True, "take off if on the ground (else the vehicle must be airborne)")

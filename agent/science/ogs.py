@@ -810,6 +810,10 @@ class OneShotGridSearch:
         plume = plume_summary(obs, self.cfg)
         evidence = self._score(M, obs, weigh=False) if plume["intermittent"] else None
         enc = self.cfg.model.encounter
+        if self.cfg.model.encounter_evidence:
+            # whether there is a leak, from the hits: a reading 4 floors over ambient is
+            # near impossible without one, however a thin plume's mean is diluted
+            evidence = self._encounter(M, obs, ambient)
         if enc == "always" or (enc == "intermittent" and plume["intermittent"]):
             # where the leak is, from the hits and misses (agent.science.encounter);
             # whether there is one, from the concentrations, as above
