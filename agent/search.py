@@ -145,6 +145,7 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     intermittent = plume["intermittent"]
     ev_coarse = coarse._score(m_coarse, obs, weigh=False) if intermittent else None
     levels, rate, n_obs = coarse.levels, coarse.min_release_rate, coarse.n_observations
+    t_win = coarse.window_starts()
     del coarse  # its simulation and buffers, before the second
     mask, mass_in, truncated = blocks.region(log_marginal(ll_coarse),
                                              max_fine=cfg.model.coarse_to_fine_candidates)
@@ -158,8 +159,8 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     evidence = (fine._score(m_fine, obs, weigh=False), ev_coarse) if intermittent else None
 
     def exclusion() -> np.ndarray:
-        out = exclusion_probability(m_coarse, obs, rate, cfg, backend)[blocks.parent]
-        out[refined] = exclusion_probability(m_fine, obs, rate, cfg, backend)
+        out = exclusion_probability(m_coarse, obs, rate, cfg, backend, t_s=t_win)[blocks.parent]
+        out[refined] = exclusion_probability(m_fine, obs, rate, cfg, backend, t_s=t_win)
         return out
 
     m = cfg.model

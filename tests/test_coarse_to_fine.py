@@ -57,13 +57,7 @@ def test_two_passes_match_the_exact_posterior_on_a_hidden_source_flight(both):
     ie = int(np.argmin(np.abs(grid.east - SOURCE[0] * 80)))
     assert exact.credible_mask(0.95)[jn, ie] and c2f.credible_mask(0.95)[jn, ie]
     assert c2f.exclusion.shape == exact.exclusion.shape
-    # outside the refined blocks the exclusion is pass 1's (3 m blocks, piecewise
-    # constant), so where the 0.9 contour runs there it is quantised to a block: since the
-    # map counts only the observations that saw nothing (issue 20), that contour lies away
-    # from the gas the refinement follows, and the fractions differ by 0.011 (0.232 exact,
-    # 0.243 coarse-to-fine; the mean |difference| of the map is 0.029). A contour ~150
-    # cells long moved by part of a block is ~1-2% of the 6400 cells: 0.02.
-    assert abs(c2f.excluded_fraction() - exact.excluded_fraction()) < 0.02
+    assert abs(c2f.excluded_fraction() - exact.excluded_fraction()) < 0.01
     # the same readings, so the same plume verdict (the windows are shared by both passes)
     assert c2f.extra["plume"] == exact.extra["plume"]
 

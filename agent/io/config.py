@@ -122,6 +122,10 @@ class ModelCfg:
                                 "the sensor noise; above it (an intermittent plume) the "
                                 "sharp regime is left out and each window weighs "
                                 "(fluctuation_max / intensity)^2", lo=0.0, lo_open=True)
+    fluctuation_spikes: bool = _f(False, "count as 'seen' also the windows whose readings "
+                                  "spread over 2 floors about a small positive mean (a thin "
+                                  "plume's few spikes), when measuring the fluctuation "
+                                  "intensity")
     tail_dof: float = _f(3.0, "degrees of freedom of the Student-t model error (heavy "
                          "tails: a missed or unexpected plume is not impossible)", lo=0.5,
                          hi=1e6)
@@ -170,6 +174,10 @@ class ModelCfg:
                                "a source's modelled plume missed it (at least "
                                "miss_probability): how cautious 'a leak here would have been "
                                "seen' is on thin, meandering plumes", lo=0.0, hi=0.95)
+    exclusion_time_s: float = _f(30.0, "the exclusion map counts the silent observations "
+                                 "of one such block of the flight as one look (a thin "
+                                 "plume's path decorrelates over the meander time), s (0: "
+                                 "each observation its own look)", lo=0.0)
     window_s: float = _f(32.0, "readings of one hover are pooled into observations of at "
                          "most this long, s (a hover at one place is one look at the "
                          "plume there: its readings share the model's error)", lo=0.1)

@@ -113,19 +113,29 @@ def score_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
 
 def exclusion_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
                       rate: float, cfg: Config, backend: str = "numba",
-                      k_sigma: float = 3.0) -> np.ndarray:
+                      k_sigma: float = 3.0, t_s: np.ndarray | None = None) -> np.ndarray:
     """`ogs.exclusion_probability` with the bias marginalised per silent window: P(seen)
-    = 1 - prod_o sum_r pi_r P(window o misses | node r), (m,)."""
+    = 1 - prod_o (sum_r pi_r P(window o misses | node r))^(w_o), the weights w_o shared
+    within a model.exclusion_time_s block as there (windows' start times t_s (k,))."""
     out = np.zeros(Ms[0].shape[1])
     g, n = np.asarray(obs.g, float), np.asarray(obs.n, float)
-    for o in np.flatnonzero(g < k_sigma * cfg.sensor.noise_floor
-                            / np.sqrt(np.maximum(n, 1.0))):
-        one = Observations(g[o:o + 1], n[o:o + 1], np.asarray(obs.w, float)[o:o + 1],
+    silent = np.flatnonzero(g < k_sigma * cfg.sensor.noise_floor
+                            / np.sqrt(np.maximum(n, 1.0)))
+    w = np.asarray(obs.w, float).copy()
+    T = float(cfg.model.exclusion_time_s)
+    if t_s is not None and T > 0 and silent.size:
+        block = np.floor((np.asarray(t_s, float)[silent] - float(np.min(t_s))) / T)
+        _, inv, cnt = np.unique(block, return_inverse=True, return_counts=True)
+        w[silent] = w[silent] / cnt[inv]
+    one_cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model,
+                                                                 exclusion_time_s=0.0))
+    for o in silent:
+        one = Observations(g[o:o + 1], n[o:o + 1], np.ones(1),
                            obs.east[o:o + 1], obs.north[o:o + 1], obs.duration_s[o:o + 1])
         p_miss = sum(pi[b] * (1.0 - exclusion_probability(
-            np.ascontiguousarray(M[o:o + 1]), one, rate, cfg, backend, k_sigma))
+            np.ascontiguousarray(M[o:o + 1]), one, rate, one_cfg, backend, k_sigma))
             for b, M in enumerate(Ms))
-        out += np.log(np.maximum(p_miss, 1e-300))
+        out += w[o] * np.log(np.maximum(p_miss, 1e-300))
     return 1.0 - np.exp(out)
 
 
@@ -198,8 +208,9 @@ class MeanderOGS(OneShotGridSearch):
         obs = self.observations(post.ambient)
         Ms, pi, rate, cfg, backend = (self.node_matrices(), self.bias_w,
                                       self.min_release_rate, self.cfg, self.backend)
+        t_win = self.window_starts()
         return dataclasses.replace(post, exclusion_fn=lambda: exclusion_windows(
-            Ms, pi, obs, rate, cfg, backend))
+            Ms, pi, obs, rate, cfg, backend, t_s=t_win))
 
     def _score(self, M: np.ndarray, obs: Observations, weigh: bool = True) -> np.ndarray:
         """The per-window mixture where the readings show an intermittent plume (or with

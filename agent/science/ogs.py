@@ -221,15 +221,19 @@ class Observations:
     duration_s: np.ndarray
     sd: np.ndarray | None = None
 
-    def fluctuation_intensity(self, floor: float, rho: float) -> float:
+    def fluctuation_intensity(self, floor: float, rho: float, spikes: bool = False
+                              ) -> float:
         """The plume's fluctuation intensity where it was seen: the median, over windows
-        of at least 2 sensor floors mean excess, of the readings' standard deviation less
-        the sensor's noise (floor, fraction rho), over their mean. NaN without such
-        windows or without sd."""
+        of at least 2 sensor floors mean excess (with `spikes`, also those whose readings
+        spread over 2 floors about a positive mean of at least half a floor: a thin plume
+        that came and went), of the readings' standard deviation less the sensor's noise
+        (floor, fraction rho), over their mean. NaN without such windows or without sd."""
         if self.sd is None:
             return math.nan
         g = np.asarray(self.g, float)
         seen = g >= 2.0 * floor
+        if spikes:
+            seen |= (np.asarray(self.sd, float) >= 2.0 * floor) & (g >= 0.5 * floor)
         if not seen.any():
             return math.nan
         var = self.sd[seen] ** 2 - floor**2 - (rho * g[seen]) ** 2
@@ -322,7 +326,8 @@ def for_intermittency(obs: Observations, cfg: Config) -> tuple[Observations, boo
     model.fluctuation_max times their mean (`Observations.fluctuation_intensity` i), the
     error models' window means are i / fluctuation_max times as uncertain as they assume,
     so each window weighs (fluctuation_max / i)^2 (and the sharp regime is left out)."""
-    i = obs.fluctuation_intensity(cfg.sensor.noise_floor, cfg.sensor.noise_fraction)
+    i = obs.fluctuation_intensity(cfg.sensor.noise_floor, cfg.sensor.noise_fraction,
+                                  cfg.model.fluctuation_spikes)
     ref = cfg.model.fluctuation_max
     if not i > ref:  # NaN (no plume seen) included
         return obs, False
@@ -332,7 +337,8 @@ def for_intermittency(obs: Observations, cfg: Config) -> tuple[Observations, boo
 def plume_summary(obs: Observations, cfg: Config) -> dict:
     """The result's `plume` block: the readings' fluctuation intensity where the plume was
     seen (None without such windows) and whether it was treated as intermittent."""
-    i = obs.fluctuation_intensity(cfg.sensor.noise_floor, cfg.sensor.noise_fraction)
+    i = obs.fluctuation_intensity(cfg.sensor.noise_floor, cfg.sensor.noise_fraction,
+                                  cfg.model.fluctuation_spikes)
     return {"fluctuation_intensity": None if math.isnan(i) else i,
             "intermittent": bool(i > cfg.model.fluctuation_max)}
 
@@ -418,7 +424,8 @@ def detect_probability(M: np.ndarray, obs: Observations, rate: float, *, floor: 
 
 
 def exclusion_probability(M: np.ndarray, obs: Observations, rate: float, cfg: Config,
-                          backend: str = "numba", k_sigma: float = 3.0) -> np.ndarray:
+                          backend: str = "numba", k_sigma: float = 3.0,
+                          t_s: np.ndarray | None = None) -> np.ndarray:
     """The exclusion map, (m,): P(a source of `rate` at each candidate would have been
     seen by an observation that saw nothing) under the configured noise model. Only the
     silent observations (mean excess under k_sigma standard errors of the floor) count:
@@ -427,12 +434,22 @@ def exclusion_probability(M: np.ndarray, obs: Observations, rate: float, cfg: Co
     plume is missed by a hover inside its mean footprint far more often than a smooth
     plume is. The background error b excuses gas where the model predicts none; in
     "would this source have been seen" it would only add false alarms (1.4% a window
-    with b 0.25, seen even where the source's plume never reached), so it is left out."""
+    with b 0.25, seen even where the source's plume never reached), so it is left out.
+    `t_s` (k,): the windows' start times (s); silent windows in one `model.exclusion_time_s`
+    block of the flight share their weight (their mean log miss counts once): a thin
+    plume's path decorrelates over the meander time, not over a hover, so looks a few
+    seconds apart are one look."""
     g, n = np.asarray(obs.g, float), np.asarray(obs.n, float)
     silent = g < k_sigma * cfg.sensor.noise_floor / np.sqrt(np.maximum(n, 1.0))
     if not silent.any():
         return np.zeros(M.shape[1])
-    sub = replace(obs, g=g[silent], n=n[silent], w=np.asarray(obs.w, float)[silent])
+    w = np.asarray(obs.w, float)[silent]
+    T = float(cfg.model.exclusion_time_s)
+    if t_s is not None and T > 0:
+        block = np.floor((np.asarray(t_s, float)[silent] - float(np.min(t_s))) / T)
+        _, inv, cnt = np.unique(block, return_inverse=True, return_counts=True)
+        w = w / cnt[inv]
+    sub = replace(obs, g=g[silent], n=n[silent], w=w)
     nm = noise_model(cfg)
     nm["miss"] = max(nm["miss"], float(cfg.model.exclusion_miss))
     return detect_probability(np.ascontiguousarray(M[silent]), sub, rate, backend=backend,
@@ -822,8 +839,10 @@ class OneShotGridSearch:
             plume = dict(plume, likelihood="encounter")
         rate, backend = self.min_release_rate, self.backend
 
+        t_win = self.window_starts()
+
         def excl() -> np.ndarray:
-            return exclusion_probability(M, obs, rate, self.cfg, backend)
+            return exclusion_probability(M, obs, rate, self.cfg, backend, t_s=t_win)
 
         m = self.cfg.model
         return posterior_from_scores(self.grid, ll, self.levels, ambient, self.n,
@@ -831,6 +850,13 @@ class OneShotGridSearch:
                                      min_readings=m.min_readings, exclusion=excl,
                                      n_observations=self.n_observations,
                                      evidence_ja=evidence, extra={"plume": plume})
+
+    def window_starts(self) -> np.ndarray:
+        """The first reading's time (s) of each observation window, (k,)."""
+        k = self.n_observations
+        t0 = np.full(k, np.inf)
+        np.minimum.at(t0, self._win.values, self.t)
+        return t0
 
     def _encounter(self, M: np.ndarray, obs: Observations, ambient: float) -> np.ndarray:
         """The encounter likelihood's scores (m, L) (`agent.science.encounter`)."""

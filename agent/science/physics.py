@@ -122,9 +122,10 @@ class PhysicsEnsemble(OneShotGridSearch):
         self.best = int(np.argmax(w))
         rate, backend = self.min_release_rate, self.backend
         cfgs = [o.cfg for o in self.members]
+        t_win = self.window_starts()
 
         def excl() -> np.ndarray:
-            return np.min([exclusion_probability(M, obs, rate, c, backend)
+            return np.min([exclusion_probability(M, obs, rate, c, backend, t_s=t_win)
                            for M, c in zip(Ms, cfgs, strict=True)], axis=0)
 
         m = self.cfg.model
