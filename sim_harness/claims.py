@@ -93,3 +93,25 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def offline_hits(calib_dir: Path, cache: Path, floors: float = 4.0) -> list[dict]:
+    """Per flight of a `sim-harness calibration` run: readings over `floors` sensor floors
+    above the ambient estimate (sensor.ambient 'auto' of the default config), with the
+    run's detection and error: 'detected where the plume was met >= 20 times' (issue 20).
+    Flights from the run's cache (`--cache`)."""
+    from agent.io.config import Config
+    from agent.science.ogs import ambient_level
+
+    from .calibration import SPEC, flight
+
+    cfg = Config()
+    out = []
+    for r in csv.DictReader(open(calib_dir / "trials.csv")):
+        meas, _ = flight(SPEC, r["truth"], int(r["seed"]), cache)
+        amb = ambient_level(meas.gas, cfg.sensor)
+        hits = int(np.sum(meas.gas - amb > floors * cfg.sensor.noise_floor))
+        out.append({"truth": r["truth"], "seed": int(r["seed"]), "hits": hits,
+                    "detected": r["detected"] in (True, "True"),
+                    "error_m": float(r["error_m"])})
+    return out
