@@ -29,6 +29,7 @@ from agent.science.coarse_to_fine import (
     posterior_refined,
     refine_factor,
 )
+from agent.science.meander import MeanderOGS
 from agent.science.ogs import (
     OneShotGridSearch,
     Posterior,
@@ -37,6 +38,7 @@ from agent.science.ogs import (
     log_marginal,
     plume_summary,
 )
+from agent.science.physics import PhysicsEnsemble, is_ensemble
 from agent.science.planner import Choice, choose_next
 from agent.science.sensor_response import FlightPath
 from agent.science.wind import (
@@ -77,6 +79,12 @@ def start_ogs(cfg: Config, t_first_s: float, wind: WindSeries,
     """The one OGS bootstrap: the simulation starts at the first reading's time with the wind
     of that moment (its speed sets the spin-up). `points`: custom candidates (east, north)."""
     first = wind(float(t_first_s))
+    if points is None and cfg.model.meander_sd_deg > 0 and not is_ensemble(cfg):
+        return MeanderOGS(cfg, float(t_first_s), first_wind_mps=math.hypot(*first),
+                          backend=backend)
+    if points is None and is_ensemble(cfg):
+        return PhysicsEnsemble(cfg, float(t_first_s), first_wind_mps=math.hypot(*first),
+                               backend=backend)
     return OneShotGridSearch(cfg, float(t_first_s), first_wind_mps=math.hypot(*first),
                              backend=backend, points=points)
 
@@ -171,6 +179,7 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     intermittent = plume["intermittent"]
     ev_coarse = coarse._score(m_coarse, obs, weigh=False) if intermittent else None
     levels, rate, n_obs = coarse.levels, coarse.min_release_rate, coarse.n_observations
+    t_win = coarse.window_starts()
     del coarse  # its simulation and buffers, before the second
     mask, mass_in, truncated = blocks.region(log_marginal(ll_coarse),
                                              max_fine=cfg.model.coarse_to_fine_candidates)
@@ -184,8 +193,8 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     evidence = (fine._score(m_fine, obs, weigh=False), ev_coarse) if intermittent else None
 
     def exclusion() -> np.ndarray:
-        out = exclusion_probability(m_coarse, obs, rate, cfg, backend)[blocks.parent]
-        out[refined] = exclusion_probability(m_fine, obs, rate, cfg, backend)
+        out = exclusion_probability(m_coarse, obs, rate, cfg, backend, t_s=t_win)[blocks.parent]
+        out[refined] = exclusion_probability(m_fine, obs, rate, cfg, backend, t_s=t_win)
         return out
 
     m = cfg.model
@@ -536,7 +545,8 @@ class Search:
         visit = f.converge_visit_m if f.converge_visit_m > 0 else 4.0
         return choose_next(rule, self.ogs, self.post, here, fence_box, f.max_leg_m,
                            hover_readings=max(f.hover_s / 5.0, 1.0), seed=iteration,
-                           confirm_radius_m=min(4.0, 0.8 * visit))
+                           confirm_radius_m=min(4.0, 0.8 * visit),
+                           acquire_miss=f.acquire_miss, cast_spacing_m=f.cast_spacing_m)
 
     # ---- from a log -------------------------------------------------------------------
     @classmethod

@@ -142,6 +142,10 @@ class ModelCfg:
                                 "the sensor noise; above it (an intermittent plume) the "
                                 "sharp regime is left out and each window weighs "
                                 "(fluctuation_max / intensity)^2", lo=0.0, lo_open=True)
+    fluctuation_spikes: bool = _f(False, "count as 'seen' also the windows whose readings "
+                                  "spread over 2 floors about a small positive mean (a thin "
+                                  "plume's few spikes), when measuring the fluctuation "
+                                  "intensity")
     tail_dof: float = _f(3.0, "degrees of freedom of the Student-t model error (heavy "
                          "tails: a missed or unexpected plume is not impossible)", lo=0.5,
                          hi=1e6)
@@ -149,6 +153,19 @@ class ModelCfg:
                                  "wind's (meander, wind error), degrees: each prediction is "
                                  "the mean over the field rotated about the source (0: off)",
                                  lo=0.0, hi=60.0)
+    physics_members: list = _f([[1.0, 0.0]], "plume physics marginalised over: [diffusivity "
+                               "factor, direction spread deg] pairs, one simulation each "
+                               "(agent.science.physics); the first is the configured "
+                               "physics, more average the likelihood over a meander-widened "
+                               "or direction-spread plume")
+    meander_sd_deg: float = _f(0.0, "direction bias of a meandering plume, marginalised "
+                               "per observation window (agent.science.meander): its normal "
+                               "sd, degrees (0: off)", lo=0.0, hi=60.0)
+    meander_nodes: int = _f(5, "Gauss-Hermite nodes of meander_sd_deg, one simulation each",
+                            lo=1, hi=9)
+    meander_always: bool = _f(False, "score with the meander marginalised on every flight, "
+                              "not only where the readings show an intermittent plume "
+                              "(fluctuation_max); the exclusion map always uses it")
     direction_nodes: int = _f(7, "rotations averaged for direction_sd_deg, evenly spaced "
                               "over +-2.25 sd", lo=1, hi=31)
     background_error: float = _f(0.25, "model error where the model predicts no gas, on the "
@@ -158,6 +175,29 @@ class ModelCfg:
     miss_probability: float = _f(0.3, "chance that an observation inside the modelled plume "
                                  "sees none of it (intermittency); such a miss costs a "
                                  "candidate at most -log of this", lo=0.0, hi=0.95)
+    encounter: str = _f("off", "where the leak is from hits and misses "
+                        "(agent.science.encounter) instead of the windows' means: "
+                        "'intermittent' (where the readings show an intermittent plume, "
+                        "fluctuation_max), 'always' or 'off'",
+                        choices=("off", "intermittent", "always"))
+    encounter_evidence: bool = _f(True, "p_leak (is there a leak?) from the encounter "
+                                  "likelihood's hits and misses rather than the windows' "
+                                  "means: a thin plume's few spikes are strong evidence a "
+                                  "mean dilutes")
+    encounter_level: float = _f(4.0, "a reading this many sensor floors above ambient is a "
+                                "hit (encounter likelihood)", lo=0.5)
+    encounter_time_s: float = _f(2.0, "one independent look per this long of a window "
+                                 "(filaments last a few seconds), s", lo=0.0)
+    encounter_false_rate: float = _f(1e-3, "chance a look hits with no source there (noise, "
+                                     "an ambient estimate off)", lo=1e-9, hi=0.5)
+    exclusion_miss: float = _f(0.8, "the exclusion map's chance that a silent hover inside "
+                               "a source's modelled plume missed it (at least "
+                               "miss_probability): how cautious 'a leak here would have been "
+                               "seen' is on thin, meandering plumes", lo=0.0, hi=0.95)
+    exclusion_time_s: float = _f(30.0, "the exclusion map counts the silent observations "
+                                 "of one such block of the flight as one look (a thin "
+                                 "plume's path decorrelates over the meander time), s (0: "
+                                 "each observation its own look)", lo=0.0)
     window_s: float = _f(32.0, "readings of one hover are pooled into observations of at "
                          "most this long, s (a hover at one place is one look at the "
                          "plume there: its readings share the model's error)", lo=0.1)
@@ -267,6 +307,13 @@ class FlightCfg:
     planner: str = _f("info", "next-waypoint rule: info (entropy) or map (most likely source)",
                       choices=("info", "map"))
     max_leg_m: float = _f(40.0, "longest single leg, m", lo=0.0, lo_open=True)
+    acquire_miss: float = _f(0.5, "before the plume is met: the chance a hover inside a "
+                             "candidate's modelled plume misses it (thin, meandering "
+                             "plumes), so a silent hover rules a candidate out by at most "
+                             "-log of this", lo=1e-6, hi=0.99)
+    cast_spacing_m: float = _f(8.0, "before the plume is met: points within about this of "
+                               "an earlier hover are discounted, so the search casts "
+                               "across the plume's likely path, m (0: off)", lo=0.0)
     takeoff: bool = _f(True, "take off if on the ground (else the vehicle must be airborne)")
     end_action: str = _f("land", "after the mission (and after a fault): land, rtl or hold",
                          choices=("land", "rtl", "hold"))
@@ -491,6 +538,15 @@ def validate(cfg: Config) -> Config:
         raise ConfigError(f"sensor.max_value: got {cfg.sensor.max_value!r}; must be greater than "
                           f"sensor.min_value ({cfg.sensor.min_value!r})")
     _auto_or_number(cfg.model.dt_s, "model.dt_s")
+    mem = cfg.model.physics_members
+    if not isinstance(mem, list) or not mem:
+        raise ConfigError(f"model.physics_members: got {mem!r}; expected a non-empty list of "
+                          "[diffusivity factor, direction spread deg], e.g. [[1, 0], [4, 0]]")
+    for i, pair in enumerate(mem):
+        f, sd = _number_list(pair, f"model.physics_members[{i}]", 2)
+        if not (0.05 <= f <= 50.0 and 0.0 <= sd <= 60.0):
+            raise ConfigError(f"model.physics_members[{i}]: got {pair!r}; the factor must be "
+                              "0.05-50 and the spread 0-60 degrees")
     if cfg.model.spinup_s != "auto":
         _auto_or_number(cfg.model.spinup_s, "model.spinup_s", -1e-9)
     if cfg.model.min_release_rate != "auto":
