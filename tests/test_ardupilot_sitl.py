@@ -196,7 +196,9 @@ def check_lua_mission(r: dict, out_dir: Path) -> dict:
     assert np.all(np.isfinite(log.gas)) and len(log.t_gas) <= line["sent"]
     t_j = np.array([g["t_s"] for g in gas])
     v_j = np.array([g["value"] for g in gas])
-    span = (log.t_gas >= t_j.min() - 0.01) & (log.t_gas <= end["t_s"])
+    # up to 1 s before the end: a reading still on its way when the agent stops reading
+    # cannot be recorded (one was, 0.x s before the end, in a run on a loaded machine)
+    span = (log.t_gas >= t_j.min() - 0.01) & (log.t_gas <= end["t_s"] - 1.0)
     assert span.sum() > 100
     missing = [(float(t), float(v)) for t, v in zip(log.t_gas[span], log.gas[span],
                                                      strict=True)

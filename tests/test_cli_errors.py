@@ -276,8 +276,8 @@ def test_version_and_help(capsys) -> None:
     from agent.cli import build_parser
 
     (sub,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
-    assert set(sub.choices) == {"localize", "fly", "replay", "plan", "export", "calibrate-wind",
-                                "config"}
+    assert set(sub.choices) == {"localize", "fly", "preflight", "replay", "plan", "export",
+                                "calibrate-wind", "config"}
     for cmd, parser in sub.choices.items():
         for action in parser._actions:  # every option and argument explained
             assert action.help, (cmd, action.option_strings or action.dest)
