@@ -885,3 +885,134 @@ def _default(section: str, key: str):
 for _sec, _key, _unit in (("model", "window_s", " s"), ("model", "release_levels", "")):
     value(f"default:{_sec}.{_key}")(
         lambda r, s=_sec, k=_key, u=_unit: f"{_default(s, k):g}{u}")
+
+
+# ---- RESULTS.md: the sensor's lag (issue 22; docs/results/lag/) ---------------------------
+
+LAG_LABEL = {"ideal": "ideal / response 0", "ignored": "MOX 3/16 s / response 0",
+             "modelled": "MOX 3/16 s / response 3/16 s"}
+
+
+def _signed(x: float, digits: int = 2) -> str:
+    return ("+" if float(x) >= 0 else "-") + num(abs(float(x)), digits)
+
+
+@block("lag_offline", "lag/offline_summary.json")
+def _lag_offline(r: Results) -> str:
+    s = r.json("lag/offline_summary.json")
+    rows = [[t, LAG_LABEL[c], d["trials"], f"{num(d['median_error_m'], 2)} m",
+             f"{num(d['p90_error_m'])} m", f"{_signed(d['median_along_wind_m'])} m",
+             pct(d["in95"]), f"{_signed(d['median_log_score_bits'])} bits",
+             f"{_signed(d['worst_log_score_bits'])} bits", f"{num(d['median_area95_m2'], 0)} m^2"]
+            for t in ("exact", "turbulent") for c in LAG_LABEL for d in [s[t][c]]]
+    return table(["truth", "sensor / model", "trials", "median error", "p90 error",
+                  "median along-wind", "truth in 95%", "median log score", "worst log score",
+                  "median 95% area"], rows)
+
+
+@block("lag_online", *(f"lag/online_{c}_*_trials.csv" for c in LAG_LABEL))
+def _lag_online(r: Results) -> str:
+    rows = []
+    for c, label in LAG_LABEL.items():
+        xs = [x for p in sorted(r.root.glob(f"lag/online_{c}_*_trials.csv"))
+              for x in r.csv(str(p.relative_to(r.root)))]
+        if not xs:
+            raise ReportError(f"{r.root / 'lag'}: no online_{c}_*_trials.csv")
+        seeds, n = sorted(int(x["seed"]) for x in xs), len(xs)
+        rows.append([label, f"{seeds[0]}-{seeds[-1]} ({n})",
+                     f"{sum(float(x['error_m']) < 5.0 for x in xs)}/{n}",
+                     f"{sum(x['converged'] == 'True' for x in xs)}/{n}",
+                     f"{sum(x['in95'] == 'True' for x in xs)}/{n}",
+                     f"{num(statistics.median(float(x['error_m']) for x in xs), 2)} m",
+                     f"{_signed(statistics.median(float(x['along_wind_m']) for x in xs))} m"])
+    return table(["sensor / model", "seeds", "success (< 5 m)", "converged", "truth in 95%",
+                  "median error", "median along-wind error"], rows)
+
+
+# ---- RESULTS.md: pompy and issue 20 (online evaluate, offline calibration) ----------------
+
+def _logs(d: dict) -> str:
+    """Log score median / mean / worst, in bits."""
+    return " / ".join(_signed(d[f"log_score_{k}"], 1) for k in ("median", "mean", "worst"))
+
+
+def _cov3(d: dict, fmt=lambda x: num(x, 2)) -> str:
+    return " / ".join(fmt(d[f"coverage{q}"]) for q in (50, 80, 95))
+
+
+def _claims(r: Results, code: str, t: str) -> str:
+    c = r.json(f"issue20_{code}_evaluate_{t}_claims.json")
+    rep = r.root / f"issue20_{code}_evaluate_{t}_claims_replayed.json"
+    out = c
+    if rep.is_file():
+        out = r.json(rep.name)
+    s = f"{out['claimed']}/{out['missions']}"
+    if out["claimed_undetected"]:
+        s += f" ({out['claimed_undetected']} of them undetected)"
+    if out is not c:
+        s += f" (replayed with the final code; {c['claimed']}/{c['missions']} as flown)"
+    return s
+
+
+@block("issue20_online", *(f"issue20_{c}_evaluate_{t}{x}" for t in ("pompy", "filament")
+                           for c in ("before", "after")
+                           for x in (".json", "_trials.csv", "_claims.json")),
+       "issue20_after_evaluate_pompy_claims_replayed.json")
+def _issue20_online(r: Results) -> str:
+    rows = []
+    for t in ("pompy", "filament"):
+        for code in ("before", "after"):
+            d = _eval(r, f"issue20_{code}_evaluate_{t}.json")
+            xs = _trials(r, f"issue20_{code}_evaluate_{t}_trials.csv")
+            rows.append([f"{t}, {code}", f"{d['detected']}/{d['trials']}",
+                         pct(d["success_rate"]), _fc(d), num(d["coverage95"], 2), _logs(d),
+                         f"{sum(float(x['hits']) > 0 for x in xs)}/{len(xs)}",
+                         _claims(r, code, t)])
+    return table(["online, 10 missions", "detected", "success (< 5 m)", "false convergence",
+                  "coverage95", "log score", "missions that met the plume (a reading over 4 "
+                  "floors)", "missions whose map claims the true source (p >= 0.9)"], rows)
+
+
+def _offline_row(d: dict) -> list[str]:
+    return [f"{count(d['detected'], d['trials'])}/{d['trials']}",
+            f"{num(d['median_error_m'])} m", _cov3(d, lambda x: pct(x).rstrip("%")) + "%",
+            _logs(d)]
+
+
+@block("issue20_offline", "issue20_before_calibration.json", "issue20_after_calibration.json")
+def _issue20_offline(r: Results) -> str:
+    rows = [[f"{t}, {code}", *_offline_row(r.json(f"issue20_{code}_calibration.json")[t])]
+            for t in ("pompy", "intermittent") for code in ("before", "after")]
+    return table(["offline lawnmower, 10 flights", "detected", "median error",
+                  "coverage 50 / 80 / 95", "log score"], rows)
+
+
+@block("pompy_before_online", "evaluate_pompy_before.json", "evaluate_pompy_infotaxis.json",
+       "evaluate_filament_fresh.json")
+def _pompy_before_online(r: Results) -> str:
+    rows = []
+    for label, name, rule in (("agent (info), pompy", "evaluate_pompy_before.json", "info"),
+                              ("infotaxis, pompy", "evaluate_pompy_infotaxis.json",
+                               "infotaxis"),
+                              ("agent (info), filament", "evaluate_filament_fresh.json",
+                               "info")):
+        d = r.json(name)[rule]
+        info = rule == "info"
+        err = f"{num(d['median_error_m'])} m" + (" (the one)" if d["detected"] == 1 else "")
+        rows.append([label, d["trials"], d["detected"] if info else "(always)",
+                     pct(d["success_rate"]), _fc(d) if info else "-", _cov3(d), err, _logs(d)])
+    return table(["online", "missions", "detected", "success (< 5 m)", "false convergences",
+                  "coverage 50 / 80 / 95", "median error", "log score median / mean / worst"],
+                 rows)
+
+
+@block("pompy_before_offline", "calibration_pompy_before.json")
+def _pompy_before_offline(r: Results) -> str:
+    d = r.json("calibration_pompy_before.json")["pompy"]
+    det, err, cov, logs = _offline_row(d)
+    return table(["offline lawnmower", "flights", "detected", "success",
+                  "coverage 50 / 80 / 95", "median 95% area", "median error", "p90 error",
+                  "log score median / mean / worst"],
+                 [["pompy, 1000-1015", d["trials"], det.split("/")[0], pct(d["success"]), cov,
+                   f"{num(d['median_area95_m2'], 0)} m^2", err, f"{num(d['p90_error_m'])} m",
+                   logs]])

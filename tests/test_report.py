@@ -179,8 +179,10 @@ def test_the_design_docs_recipe_for_a_new_block_works(tmp_path, monkeypatch):
     assert check([doc], res) == {}
 
 
-#: Tables in the docs that hold no measured figures (layout, the cost model's terms).
-NOT_FIGURES = ("| module | one job |", "| part | memory | time |")
+#: Tables in the docs that hold no measured figures (layout, the cost model's terms, the
+#: commands and files of a set of runs).
+NOT_FIGURES = ("| module | one job |", "| part | memory | time |",
+               "| run | command | result files |")
 
 
 def loose_tables(text: str) -> list[str]:
