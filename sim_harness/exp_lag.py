@@ -1,4 +1,4 @@
-"""Offline: the sensor's lag, ignored or modelled (issue 22).
+"""Offline: the sensor's lag, ignored or modelled (`sensor.response`).
 
     sim-harness exp-lag --truth exact,turbulent --seeds 1000-1009 --out docs/results/lag-offline
 
