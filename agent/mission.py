@@ -104,6 +104,7 @@ class MissionProgress:
     post: Posterior | None = None
     path: list = field(default_factory=list)  # positions after each leg (local m)
     waypoints: list = field(default_factory=list)  # targets sent (local m)
+    confirm: bool = False  # the last assessment asked the next plan to test the estimate
 
 
 class Mission:
@@ -256,7 +257,9 @@ class Mission:
     def _plan(self) -> tuple[float, float]:
         self._phase("plan")
         cockpit = self.cockpit
-        choice = self.search.next_target(cockpit.here(), self.fence.box, self.progress.iteration)
+        rule, self.progress.confirm = ("confirm" if self.progress.confirm else None), False
+        choice = self.search.next_target(cockpit.here(), self.fence.box, self.progress.iteration,
+                                         rule=rule)
         self.log.append("plan", cockpit.now(), rule=choice.rule, east_m=choice.east_m,
                         north_m=choice.north_m, expected_gain_nats=choice.expected_gain_nats,
                         clipped=choice.clipped, p_see=choice.p_see)
@@ -367,6 +370,7 @@ class Mission:
     def _check_converged(self) -> None:
         f = self.cfg.flight
         v = self.search.verdict(self.progress.iteration)
+        self.progress.confirm = v.confirm
         if v.converged:
             raise MissionEnd("converged", v.reason)
         now = self.cockpit.now()

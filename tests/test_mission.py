@@ -12,6 +12,7 @@ environment (the steady 2-D plume of a hidden point source in a constant wind, a
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import io
 import json
@@ -21,10 +22,12 @@ import re
 import numpy as np
 import pytest
 
-import agent.search as search_mod
 from agent.cli import main as cli_main
 from agent.io.config import fence_box
+from agent.io.flightlog import read_flightlog
+from agent.mission import Mission
 from agent.science.planner import Choice
+from agent.search import Search
 from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
 from tests.conftest import (
     BOUND_M,
@@ -324,7 +327,7 @@ def test_airborne_vehicle_without_takeoff_flies_without_arming(tmp_path) -> None
 # --- geofence and leg length ------------------------------------------------------------------
 
 
-def test_targets_are_clipped_to_fence_and_leg(tmp_path, monkeypatch) -> None:
+def test_targets_are_clipped_to_fence_and_leg(tmp_path) -> None:
     """A start waypoint 62 m from the vehicle and planner targets far outside the fence: every
     goto is inside the fence and at most one leg from where the vehicle was."""
     max_leg = 12.0
@@ -338,10 +341,18 @@ def test_targets_are_clipped_to_fence_and_leg(tmp_path, monkeypatch) -> None:
         asked.append((e, n))
         return Choice(e, n, "map")
 
-    monkeypatch.setattr(search_mod, "choose_next", reckless_planner)
     start = (0.0, 0.0)
     vehicle = make_vehicle(cfg, start=start, cls=RecordingVehicle)
-    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+
+    async def go() -> dict:  # the mission of `fly`, its search asking the reckless planner
+        mission = Mission(cfg, vehicle, tmp_path / "run",
+                          poll_s=0.001 if getattr(vehicle, "lockstep_s", None) else 0.02)
+        mission.search = Search(cfg, planner=reckless_planner)
+        return await mission.run()
+
+    result = asyncio.run(go())
+    records, torn = read_flightlog(tmp_path / "run" / "flight.jsonl")
+    assert torn == 0
     assert result["end_reason"] == "max_iterations"
     (fe0, fe1), (fn0, fn1) = fence_box(cfg)
     targets = gotos(records)

@@ -82,9 +82,8 @@ def restore(mission: Mission) -> None:
 def replay(mission: Mission, records: list[dict]):
     """The search rebuilt from every logged reading and wind window (resume, or a result
     for a run resumed without reaching the vehicle); returns the readings."""
-    mission.search, meas = Search.replay(mission.cfg, records, mission.backend)
     cp = read_checkpoint(mission.run_dir) or {}
-    if "map_history" in cp:
-        mission.search.map_history = [tuple(x) for x in cp["map_history"]]
+    mission.search, meas = Search.replay(mission.cfg, records, mission.backend,
+                                         map_history=cp.get("map_history"))
     mission.progress.post = mission.search.post
     return meas
