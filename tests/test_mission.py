@@ -228,6 +228,14 @@ def test_convergence_far_from_every_reading_is_confirmed_first(tmp_path) -> None
             continue
         assert nxt["rule"] == "confirm"
         assert dist((nxt["east_m"], nxt["north_m"]), c["target"]) <= visit
+    # the assessment is a query: the search rebuilt from the log up to the first confirm
+    # asks for one, asking again changes nothing, and the plan's rule is the one passed
+    s, _ = Search.replay(cfg, records[:records.index(confirms[0])])
+    a = s.verdict(cfg.flight.min_iterations)
+    assert a.confirm and not a.converged and s.verdict(cfg.flight.min_iterations) == a
+    here = (s.ogs.east[-1], s.ogs.north[-1])
+    assert s.next_target(here, fence_box(cfg), 1).rule != "confirm"
+    assert s.next_target(here, fence_box(cfg), 1, rule="confirm").rule == "confirm"
     # converged only with the last hover near the estimate (or, with this 2.5 m visit
     # radius and the 2 m model's near-field error, the checks may keep it searching)
     assert result["end_reason"] in ("converged", "max_iterations")
