@@ -33,9 +33,7 @@ from agent.science.ogs import (
 )
 from agent.science.physics import PhysicsEnsemble, is_ensemble
 from agent.science.sensor_response import FlightPath
-from agent.science.wind import (
-    WindSeries,
-)
+from agent.science.wind import WindSeries
 
 
 def start_ogs(cfg: Config, t_first_s: float, wind: WindSeries,
