@@ -16,8 +16,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from agent.io.args import (
     ArgParser,
     UsageError,
@@ -25,6 +23,7 @@ from agent.io.args import (
     check_out_dir,
     check_out_file,
     progress,
+    refuse_run_results,
     version,
 )
 from agent.io.config import (
@@ -37,12 +36,6 @@ from agent.io.config import (
 )
 
 PLOT_SUFFIXES = (".png", ".pdf", ".svg")
-
-
-def _log_config(records: list[dict]) -> Config | None:
-    """The config a flight log recorded (its first `config` record), or None."""
-    cfgs = [r for r in records if r.get("type") == "config"]
-    return config_from_dict(cfgs[0]["config"]) if cfgs else None
 
 
 def _read_log(path: Path, flag: str) -> list[dict]:
@@ -60,76 +53,14 @@ def _read_log(path: Path, flag: str) -> list[dict]:
     return records
 
 
-def _summary(result: dict, cfg: Config, report=None) -> str:
-    s = result["source"]
-    a = result["credible_area_m2"]
-    units = f"{cfg.sensor.units}*m^2/s"
-    status = result.get("status", "leak_detected")
-    seen = (f"a leak of {result.get('min_release_rate', 0):.3g} {units} or more would have "
-            f"been seen (p >= 0.9) over {result.get('excluded_area_fraction_90', 0):.0%} of "
-            "the search area (map.png, purple)")
-    if status == "too_little_data":
-        lines = [f"too little data   {result['n_readings']} reading(s): not enough to say "
-                 f"whether or where there is a leak (need {cfg.model.min_readings} or more)"]
-    elif status == "no_leak_detected":
-        lines = [f"no leak detected  p_leak {result['p_leak']:.2f} (a leak is declared at "
-                 f">= {result['detect_threshold']:.2f})", f"exclusion         {seen}",
-                 f"ambient           {result['ambient']:.1f} {cfg.sensor.units}   readings "
-                 f"used: {result['n_readings']}"]
-    else:
-        lines = [
-            f"leak detected   p_leak {result['p_leak']:.3f}",
-            f"leak estimate   east {s['east_m']:.1f} m, north {s['north_m']:.1f} m "
-            f"(lat {s['lat']:.6f}, lon {s['lon']:.6f})",
-            f"credible area   50%: {a['50']:.0f} m^2   95%: {a['95']:.0f} m^2"
-            f"  (~ +-{math.sqrt(a['95'] / math.pi):.1f} m)",
-            f"release rate    {result['release_rate']:.3g} {result['release_rate_units']}",
-            f"ambient         {result['ambient']:.1f} {cfg.sensor.units}   "
-            f"readings used: {result['n_readings']}",
-        ]
-    plume = result.get("plume") or {}
-    if plume.get("intermittent"):
-        lines.append(f"plume           intermittent (readings fluctuate "
-                     f"{plume['fluctuation_intensity']:.1f}x their mean where it was seen, "
-                     f"over model.fluctuation_max {cfg.model.fluctuation_max:g}): each hover "
-                     "weighs less and the regions are wider")
-    if report is not None:
-        lines.append(f"rows read {report.rows_read}, used {report.rows_used}, skipped "
-                     f"{len(report.skipped)}")
-        for line, why in report.skipped[:5]:
-            lines.append(f"  skipped line {line}: {why}")
-        if len(report.skipped) > 5:
-            lines.append(f"  ... and {len(report.skipped) - 5} more")
-    return "\n".join(lines)
-
-
-RESULT_FILES = ("result.json", "posterior.npz", "map.png")
-
-
-def _refuse_run_results(out: Path, force: bool) -> None:
-    """A flight's run directory (it holds flight.jsonl) keeps its own results: its
-    result.json has what only the flight knew (iterations, end reason, waypoints, the wind
-    calibration). UsageError unless `force`."""
-    there = [f for f in RESULT_FILES if (out / f).exists()]
-    if force or not there or not (out / "flight.jsonl").exists():
-        return
-    raise UsageError(f"--out {out}: a flight's run directory, whose {', '.join(there)} "
-                     f"would be overwritten (the flight's iterations, end reason, waypoints "
-                     f"and wind calibration lost); give another --out (e.g. {out / 'localize'})"
-                     f" or add --force to overwrite them")
-
-
-def _path_of(records: list[dict]):
-    """The legs a flight log holds (`path` records, sensor.response), or None."""
-    from agent.io.flightlog import path_from_log
-    from agent.science.sensor_response import FlightPath
-
-    p = np.asarray(path_from_log(records), float).reshape(-1, 3)
-    return FlightPath(p[:, 0], p[:, 1], p[:, 2]) if len(p) else None
-
-
 def cmd_localize(args) -> int:
-    from agent.io.flightlog import measurements_from_log, read_flightlog
+    from agent.io.display import result_summary
+    from agent.io.flightlog import (
+        config_from_log,
+        flight_path_from_log,
+        measurements_from_log,
+        read_flightlog,
+    )
     from agent.io.geo import Origin
     from agent.io.measurements import InputError, read_measurements_csv
     from agent.localize import localize, write_outputs
@@ -146,7 +77,7 @@ def cmd_localize(args) -> int:
     check_in_file(path, "--measurements", "a measurement CSV, a flight.jsonl or an "
                   "autopilot log (.bin, .ulg)")
     check_out_dir(args.out)  # before the computation, not after it
-    _refuse_run_results(Path(args.out), args.force)
+    refuse_run_results(Path(args.out), args.force)
     report, wind, fpath = None, None, None
     if is_log:
         records, torn = read_flightlog(path)
@@ -154,7 +85,7 @@ def cmd_localize(args) -> int:
             raise InputError(path, "not an agent flight log (no JSON record with a 'type'); "
                              "give RUN_DIR/flight.jsonl, or a CSV with a .csv name")
         if cfg is None:
-            cfg = _log_config(records)
+            cfg = config_from_log(records)
             if cfg is None:
                 raise InputError(path, "the flight log holds no config record; give --config "
                                  "site.yaml")
@@ -162,7 +93,7 @@ def cmd_localize(args) -> int:
         if len(meas) == 0:
             raise InputError(path, "no 'reading' records in the flight log")
         wind = wind_from_log(records)
-        fpath = _path_of(records)
+        fpath = flight_path_from_log(records)
         if torn:
             print(f"note: {torn} torn/corrupt line(s) in {path} skipped", file=sys.stderr)
     elif is_autopilot:
@@ -173,8 +104,7 @@ def cmd_localize(args) -> int:
     else:
         assert cfg is not None
         # readings in the fence margin are the agent's own (an exported flight reads back)
-        meas, report = read_measurements_csv(path, Origin(cfg.site.origin.lat,
-                                                          cfg.site.origin.lon),
+        meas, report = read_measurements_csv(path, Origin.of(cfg.site.origin),
                                              cfg.east_range, cfg.north_range,
                                              margin_m=cfg.fence.margin_m)
     t0 = time.perf_counter()
@@ -184,7 +114,7 @@ def cmd_localize(args) -> int:
     elapsed = time.perf_counter() - t0
     result = write_outputs(args.out, post, wind, cfg, meas, title=f"localize {path.name}",
                            compute_s=elapsed, input=str(path))
-    print(_summary(result, cfg, report))
+    print(result_summary(result, cfg, report))
     if "coarse_to_fine" in result:
         c = result["coarse_to_fine"]
         print(f"coarse-to-fine    {c['coarse_spacing_m']:g} m blocks first, then "
@@ -201,36 +131,16 @@ def _fly_config(args) -> Config:
         return load_config(args.config)
     if not args.resume:
         raise ConfigError("agent fly: --config is required (or --resume RUN_DIR)")
-    from agent.io.flightlog import read_flightlog
+    from agent.io.flightlog import config_from_log, read_flightlog
 
     log_path = Path(args.resume) / "flight.jsonl"
     if not log_path.exists():
         raise ConfigError(f"{log_path}: not found; --resume needs the run directory of a "
                           "mission")
-    cfgs = [r for r in read_flightlog(log_path)[0] if r.get("type") == "config"]
-    if not cfgs:
+    cfg = config_from_log(read_flightlog(log_path)[0])
+    if cfg is None:
         raise ConfigError(f"{log_path}: no config record; give --config")
-    return config_from_dict(cfgs[0]["config"])
-
-
-_URL_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
-
-
-def _url_problem(url: str) -> str | None:
-    """Why MAVSDK 4 could not open `url`, or None."""
-    if not url.strip():
-        return "empty; give e.g. udpin://127.0.0.1:14540 (PX4 SITL) or tcpout://127.0.0.1:5760"
-    if url.startswith("udp://"):
-        return "udp:// does not connect in MAVSDK 4; use udpin://HOST:PORT to listen"
-    if not url.startswith(_URL_SCHEMES):
-        return f"unknown scheme; use one of {', '.join(_URL_SCHEMES)}"
-    rest = url.split("://", 1)[1]
-    if url.startswith("serial://"):
-        return None if rest.startswith("/") else "give the device path, serial:///dev/ttyACM0:921600"
-    host, _, port = rest.rpartition(":")
-    if not host or not port.isdigit() or not 0 < int(port) < 65536:
-        return "expected HOST:PORT after the scheme, e.g. udpin://127.0.0.1:14540"
-    return None
+    return cfg
 
 
 def _serial_sensor(cfg: Config) -> tuple[str, int] | None:
@@ -240,29 +150,15 @@ def _serial_sensor(cfg: Config) -> tuple[str, int] | None:
     return parse_source(cfg.sensor.source)
 
 
-def _ended(log_path: Path) -> str | None:
-    """How the mission in `log_path` ended ("end reason X"), or None if it did not."""
-    from agent.io.flightlog import read_flightlog
-
-    if not log_path.exists():
-        return None
-    records, _ = read_flightlog(log_path)
-    ends = [r for r in records if r.get("type") == "result"
-            or (r.get("type") == "event" and r.get("kind") == "end")]
-    if not ends:
-        return None
-    last = ends[-1]
-    reason = last.get("reason") or (last.get("result") or {}).get("end_reason")
-    return f"end reason {reason}"
-
-
 def cmd_fly(args) -> int:
     import signal
 
     from agent.io.display import TerminalDisplay
+    from agent.io.flightlog import mission_ended
     from agent.io.signals import StopOnSignal
     from agent.mission import Mission
     from agent.vehicle.mavsdk_link import MavsdkLink
+    from agent.vehicle.urls import url_problem
 
     cfg = _fly_config(args)  # an unsafe config is refused here, before any connection
     from agent.io.config import flight_windows
@@ -272,13 +168,13 @@ def cmd_fly(args) -> int:
     # in flight every candidate of the flight's grid is scored: one pass
     check_cost(online_config(cfg), flight_windows(cfg))
     url = cfg.link.url if args.url is None else args.url
-    problem = _url_problem(url)
+    problem = url_problem(url)
     if problem is not None:
         print(f"agent fly: --url / link.url {url!r}: {problem}", file=sys.stderr)
         return 2
     if args.resume:
         run_dir = Path(args.resume)
-        ended = _ended(run_dir / "flight.jsonl")
+        ended = mission_ended(run_dir / "flight.jsonl")
         if ended is not None:
             print(f"agent fly: --resume {run_dir}: that mission already ended ({ended}); a "
                   "finished mission is not resumed and its result is kept; start a new one "
@@ -369,6 +265,7 @@ def _start_live(args, cfg: Config):
 
 def cmd_replay(args) -> int:
     """Play a finished (or interrupted) flight back through the live map."""
+    from agent.io.flightlog import config_from_log
     from agent.io.live import replay
 
     run = Path(args.run_dir)
@@ -376,7 +273,7 @@ def cmd_replay(args) -> int:
         raise UsageError(f"RUN_DIR {run}: not a directory; give the run directory of "
                          "`agent fly` (it holds flight.jsonl)")
     records = _read_log(run / "flight.jsonl", "RUN_DIR")
-    cfg = load_config(args.config) if args.config else _log_config(records)
+    cfg = load_config(args.config) if args.config else config_from_log(records)
     if cfg is None:
         raise UsageError(f"RUN_DIR {run}: its flight.jsonl holds no config record; give "
                          "--config site.yaml")
@@ -404,10 +301,11 @@ def cmd_preflight(args) -> int:
     """Read the autopilot's parameters and the gas sensor: 0 ready, 2 not ready."""
     from agent.flight.readiness import check
     from agent.vehicle.mavsdk_link import MavsdkLink
+    from agent.vehicle.urls import url_problem
 
     cfg = load_config(args.config)
     url = cfg.link.url if args.url is None else args.url
-    problem = _url_problem(url)
+    problem = url_problem(url)
     if problem is not None:
         print(f"agent preflight: --url / link.url {url!r}: {problem}", file=sys.stderr)
         return 2
@@ -426,7 +324,9 @@ def cmd_plan(args) -> int:
     if args.config:
         cfg = load_config(args.config)
     elif records is not None:
-        cfg = _log_config(records)
+        from agent.io.flightlog import config_from_log
+
+        cfg = config_from_log(records)
         if cfg is None:
             raise UsageError(f"--log {args.log}: the log holds no config record; give "
                              "--config site.yaml")
@@ -464,13 +364,16 @@ def cmd_plan(args) -> int:
           f"{f.max_iterations} more hovers ({n_hovers} in all): ~{t_max:.0f} s "
           f"(budget {f.max_flight_s:.0f} s; take-off, legs, hovers and updates as measured "
           f"on SITL, agent/flight/plan_time.py)")
-    use = f.battery_use_per_min / 60.0
-    print(f"battery: ~{t_est * use:.0%} for the start pattern, ~{t_max * use:.0%} worst case "
+    from agent.safety.rules import battery_used
+
+    b_est = battery_used(t_est, f.battery_use_per_min)
+    b_max = battery_used(t_max, f.battery_use_per_min)
+    print(f"battery: ~{b_est:.0%} for the start pattern, ~{b_max:.0%} worst case "
           f"(at {f.battery_use_per_min:.0%}/min; the mission ends at {f.min_battery:.0%} left)")
     if t_max > f.max_flight_s:
         print("note: the worst case exceeds flight.max_flight_s; the mission would end on the "
               "time budget")
-    if t_max * use > 1.0 - f.min_battery:
+    if b_max > 1.0 - f.min_battery:
         print("note: the worst case would reach flight.min_battery; the mission would end on "
               "the battery reserve")
     if records is not None:
@@ -506,65 +409,10 @@ def _plan_from_log(cfg: Config, path: Path, records: list[dict]) -> None:
           f"{post.area95_m2:.0f} m^2 from {len(meas)} readings")
 
 
-HOVER_COLUMNS = ("roll_rad", "pitch_rad", "yaw_rad", "wind_east_mps", "wind_north_mps")
-
-
-def _read_hovers_csv(path: Path) -> dict[str, np.ndarray]:
-    """The hovers CSV (one row per hover: mean attitude, rad; known wind, m/s toward) as
-    columns; InputError naming the line/column and the fix. A UTF-8 BOM, blank lines and
-    `#` comments are accepted, as in the measurement CSV."""
-    import csv
-
-    from agent.io.measurements import InputError, delimiter_problem
-
-    if not path.is_file():
-        raise InputError(path, "file not found; give a CSV with one row per hover "
-                         f"({','.join(HOVER_COLUMNS)})")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise InputError(path, f"not a UTF-8 text file ({exc.reason}); expected a CSV") from None
-    rows = [(i + 1, ln) for i, ln in enumerate(text.splitlines())
-            if ln.strip() and not ln.lstrip().startswith("#")]
-    if not rows:
-        raise InputError(path, f"file is empty; expected a header line {','.join(HOVER_COLUMNS)} "
-                         "and one row per hover")
-    hline, htext = rows[0]
-    header = [h.strip().lower() for h in next(csv.reader([htext]))]
-    problem = delimiter_problem(header, htext)
-    if problem:
-        raise InputError(path, problem, line=hline)
-    missing = [c for c in HOVER_COLUMNS if c not in header]
-    if missing:
-        raise InputError(path, f"missing column(s) {', '.join(missing)}; need "
-                         f"{','.join(HOVER_COLUMNS)} (one row per hover: mean attitude, known "
-                         f"wind); header is: {','.join(header)}", line=hline)
-    if len(rows) < 2:
-        raise InputError(path, "no data rows after the header; give one row per hover (calm "
-                         "hovers fix the attitude bias, windy ones the law)")
-    cols: dict[str, list[float]] = {c: [] for c in HOVER_COLUMNS}
-    for line, ln in rows[1:]:
-        cells = next(csv.reader([ln]))
-        if len(cells) != len(header):
-            raise InputError(path, f"{len(cells)} cells, the header has {len(header)}; every "
-                             "row needs one cell per column", line=line)
-        for c in HOVER_COLUMNS:
-            cell = cells[header.index(c)].strip()
-            try:
-                v = float(cell)
-            except ValueError:
-                v = math.nan
-            if not math.isfinite(v):
-                raise InputError(path, f"got {cell!r}; every cell must be a finite number",
-                                 line=line, column=c)
-            cols[c].append(v)
-    return {c: np.asarray(v) for c, v in cols.items()}
-
-
 def cmd_calibrate_log(args) -> int:
     """calibrate-wind --log: fit the tilt law from a past flight's steady windows (legs and
     hovers, plus the autopilot's wind) and print the `wind:` block."""
-    from agent.io.flightlog import read_flightlog
+    from agent.io.flightlog import config_from_log, read_flightlog
     from agent.io.measurements import InputError
     from agent.science.wind import WindCalibration
     from agent.science.wind_calibration import fit_wind_calibration, observations_from_log
@@ -573,9 +421,7 @@ def cmd_calibrate_log(args) -> int:
     if not path.is_file():
         raise InputError(path, "file not found; give the flight.jsonl of a run directory")
     records, _ = read_flightlog(path)
-    cfgs = [r for r in records if r.get("type") == "config" and isinstance(r.get("config"),
-                                                                             dict)]
-    cfg = config_from_dict(cfgs[0]["config"]) if cfgs else config_from_dict({})
+    cfg = config_from_log(records) or config_from_dict({})
     segs, ap = observations_from_log(records)
     if not segs:
         raise InputError(path, "no wind windows with attitude segments in this log (logs "
@@ -598,13 +444,14 @@ def cmd_calibrate_log(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
+    from agent.io.hovers import HOVER_COLUMNS, read_hovers_csv
     from agent.io.measurements import InputError
     from agent.science.wind import fit_calibration
 
     if args.log:
         return cmd_calibrate_log(args)
     path = Path(args.hovers)
-    data = _read_hovers_csv(path)
+    data = read_hovers_csv(path)
     need = HOVER_COLUMNS
     try:
         cal = fit_calibration(*(data[c] for c in need))

@@ -163,7 +163,7 @@ def result_dict(post: Posterior, cfg: Config, **extra) -> dict:
     only with a detection; `most_likely_if_leak` whatever the status), credible areas, rate, and
     the exclusion summary (fraction of the area where a leak of `min_release_rate` would have
     been seen with probability >= 0.9)."""
-    origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
+    origin = Origin.of(cfg.site.origin)
     lat, lon = origin.to_wgs84(post.map_east_m, post.map_north_m)
     mlat, mlon = origin.to_wgs84(post.mean_east_m, post.mean_north_m)
     out = {

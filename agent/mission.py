@@ -125,7 +125,7 @@ class Mission:
             raise FileExistsError(f"{log_path} exists: a run directory "
                                   "holds one mission; choose a new --run-dir (or --resume it)")
         self.log = FlightLog(log_path)
-        self.origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
+        self.origin = Origin.of(cfg.site.origin)
         self.display = display
         self.backend = backend
         self.progress = MissionProgress()

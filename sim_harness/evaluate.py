@@ -173,7 +173,7 @@ def one_trial(seed: int, rule: str, config: str, out: str, wind: str = "variable
     sc = _scenario(cfg, seed, wind, truth, pompy)
     src = sc.source
     env = TruthEnvironment(sc, cfg.east_range, cfg.north_range)
-    veh = InProcessVehicle(env, Origin(cfg.site.origin.lat, cfg.site.origin.lon),
+    veh = InProcessVehicle(env, Origin.of(cfg.site.origin),
                            (e0 + 10, n0 + 10), speedup=20, seed=seed,
                            lockstep_s=0.1 if lockstep else None,
                            gas_rise_s=sensor_lag[0], gas_decay_s=sensor_lag[1])

@@ -51,7 +51,7 @@ async def check(cfg, link, url: str, listen_s: float = 10.0) -> Readiness:
     try:
         r.autopilot = link.autopilot
         st = link.state()
-        origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
+        origin = Origin.of(cfg.site.origin)
         where = st.home or st.position
         if where is not None:
             e, n = origin.to_local(where.lat_deg, where.lon_deg)

@@ -179,3 +179,19 @@ def progress_bar(total: int, desc: str = "", unit: str = "step"):
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False,
                 disable=not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty()),
                 dynamic_ncols=True)
+
+
+RESULT_FILES = ("result.json", "posterior.npz", "map.png")
+
+
+def refuse_run_results(out: Path, force: bool) -> None:
+    """A flight's run directory (it holds flight.jsonl) keeps its own results: its
+    result.json has what only the flight knew (iterations, end reason, waypoints, the wind
+    calibration). UsageError unless `force`."""
+    there = [f for f in RESULT_FILES if (out / f).exists()]
+    if force or not there or not (out / "flight.jsonl").exists():
+        return
+    raise UsageError(f"--out {out}: a flight's run directory, whose {', '.join(there)} "
+                     f"would be overwritten (the flight's iterations, end reason, waypoints "
+                     f"and wind calibration lost); give another --out (e.g. {out / 'localize'})"
+                     f" or add --force to overwrite them")

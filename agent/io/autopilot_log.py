@@ -325,7 +325,7 @@ def measurements_from_autopilot_log(path: str | Path, cfg: Config
                          f"{MIN_HOVER_S:g} s or more)")
     idx = np.concatenate([h.idx for h in groups])
     t = log.t_gas[idx]
-    origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
+    origin = Origin.of(cfg.site.origin)
     pe, pn = origin.to_local(log.lat, log.lon)
     # each hover's readings at the place it hovered, as in flight (one point per hover)
     east, north = [], []

@@ -11,9 +11,14 @@ records appended since the last update), so what the crew sees is what was recor
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from agent.io.config import Config
 
 
 def _xy(e, n) -> str:
@@ -155,3 +160,49 @@ class TerminalDisplay:
             self.stream.write("\n")
             self._status_shown = False
         self.events()  # the end and its reason, logged after the last update
+
+
+def result_summary(result: dict, cfg: Config, report=None) -> str:
+    """The terminal summary of a localize result (result.json's dict): the answer (leak,
+    no leak or too little data), its estimate or exclusion, the plume, and with a CSV's
+    read `report` the rows read, used and skipped."""
+    s = result["source"]
+    a = result["credible_area_m2"]
+    units = f"{cfg.sensor.units}*m^2/s"
+    status = result.get("status", "leak_detected")
+    seen = (f"a leak of {result.get('min_release_rate', 0):.3g} {units} or more would have "
+            f"been seen (p >= 0.9) over {result.get('excluded_area_fraction_90', 0):.0%} of "
+            "the search area (map.png, purple)")
+    if status == "too_little_data":
+        lines = [f"too little data   {result['n_readings']} reading(s): not enough to say "
+                 f"whether or where there is a leak (need {cfg.model.min_readings} or more)"]
+    elif status == "no_leak_detected":
+        lines = [f"no leak detected  p_leak {result['p_leak']:.2f} (a leak is declared at "
+                 f">= {result['detect_threshold']:.2f})", f"exclusion         {seen}",
+                 f"ambient           {result['ambient']:.1f} {cfg.sensor.units}   readings "
+                 f"used: {result['n_readings']}"]
+    else:
+        lines = [
+            f"leak detected   p_leak {result['p_leak']:.3f}",
+            f"leak estimate   east {s['east_m']:.1f} m, north {s['north_m']:.1f} m "
+            f"(lat {s['lat']:.6f}, lon {s['lon']:.6f})",
+            f"credible area   50%: {a['50']:.0f} m^2   95%: {a['95']:.0f} m^2"
+            f"  (~ +-{math.sqrt(a['95'] / math.pi):.1f} m)",
+            f"release rate    {result['release_rate']:.3g} {result['release_rate_units']}",
+            f"ambient         {result['ambient']:.1f} {cfg.sensor.units}   "
+            f"readings used: {result['n_readings']}",
+        ]
+    plume = result.get("plume") or {}
+    if plume.get("intermittent"):
+        lines.append(f"plume           intermittent (readings fluctuate "
+                     f"{plume['fluctuation_intensity']:.1f}x their mean where it was seen, "
+                     f"over model.fluctuation_max {cfg.model.fluctuation_max:g}): each hover "
+                     "weighs less and the regions are wider")
+    if report is not None:
+        lines.append(f"rows read {report.rows_read}, used {report.rows_used}, skipped "
+                     f"{len(report.skipped)}")
+        for line, why in report.skipped[:5]:
+            lines.append(f"  skipped line {line}: {why}")
+        if len(report.skipped) > 5:
+            lines.append(f"  ... and {len(report.skipped) - 5} more")
+    return "\n".join(lines)

@@ -56,7 +56,7 @@ class Run:
 def load_run(run_dir: str | Path) -> Run:
     """Read result.json, posterior.npz and flight.jsonl (if any) of a run directory; the
     config from the log, else from result.json's input log. Raises InputError."""
-    from agent.io.flightlog import measurements_from_log, read_flightlog
+    from agent.io.flightlog import logged_config, measurements_from_log, read_flightlog
 
     d = Path(run_dir)
     if not d.is_dir():
@@ -78,12 +78,12 @@ def load_run(run_dir: str | Path) -> Run:
     records: list[dict] = []
     if log.is_file():
         records, _ = read_flightlog(log)
-    cfgs = [r for r in records if r.get("type") == "config"]
-    if not cfgs:
+    data = logged_config(records)
+    if data is None:
         raise InputError(d, "no flight.jsonl with the run's config here; export needs the "
                          "flight log of the run (agent fly's run directory)")
     try:
-        cfg = config_from_dict(cfgs[0]["config"])
+        cfg = config_from_dict(data)
     except ConfigError as exc:
         raise InputError(log, f"the recorded config is not valid: {exc}") from None
     meas = measurements_from_log(records)
@@ -202,7 +202,7 @@ def _lonlat(origin: Origin, pts) -> list[list[float]]:
 
 def estimate_geojson(run: Run) -> dict:
     """The run as an RFC 7946 FeatureCollection (WGS84 [lon, lat]; properties carry units)."""
-    origin = Origin(run.cfg.site.origin.lat, run.cfg.site.origin.lon)
+    origin = Origin.of(run.cfg.site.origin)
     feats = []
     res = run.result
     # without a detection there is no estimate, but GIS users still see where a leak would
@@ -320,7 +320,7 @@ def qgc_plan(cfg: Config, firmware: str = "px4") -> dict:
     NAV_LAND at the last waypoint for flight.end_action land, else RETURN_TO_LAUNCH; the
     planned home at the site origin at site.origin.alt_m (AMSL); the geofence as an
     inclusion polygon."""
-    origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
+    origin = Origin.of(cfg.site.origin)
     alt = float(cfg.flight.altitude_m)
 
     def item(cmd: int, params: list, altitude: float) -> dict:

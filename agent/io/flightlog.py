@@ -45,11 +45,15 @@ import threading
 import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from agent.io.config import Config, config_from_dict
 from agent.io.measurements import Measurements
+
+if TYPE_CHECKING:
+    from agent.science.sensor_response import FlightPath
 
 RESERVED_FIELDS = ("type", "t_s", "wall")
 
@@ -246,5 +250,45 @@ def path_from_log(records: Iterable[Mapping]) -> list[tuple[float, float, float]
     return out
 
 
+def logged_config(records: Iterable[Mapping]) -> dict | None:
+    """The site config a flight log recorded (its first ``"config"`` record's mapping), or
+    None if it holds none."""
+    for rec in records:
+        if rec.get("type") == "config" and isinstance(rec.get("config"), dict):
+            return rec["config"]
+    return None
+
+
+def config_from_log(records: Iterable[Mapping]) -> Config | None:
+    """The validated Config a flight log recorded, or None (ConfigError if it is invalid)."""
+    data = logged_config(records)
+    return None if data is None else config_from_dict(data)
+
+
+def flight_path_from_log(records: Iterable[Mapping]) -> FlightPath | None:
+    """The legs a flight log holds (``"path"`` records, written with sensor.response set) as
+    a FlightPath (vehicle clock s, local east/north m), or None if there are none."""
+    from agent.science.sensor_response import FlightPath
+
+    p = np.asarray(path_from_log(records), float).reshape(-1, 3)
+    return FlightPath(p[:, 0], p[:, 1], p[:, 2]) if len(p) else None
+
+
+def mission_ended(log_path: Path) -> str | None:
+    """How the mission in `log_path` ended ("end reason X"), or None if it did not (or
+    there is no log)."""
+    if not log_path.exists():
+        return None
+    records, _ = read_flightlog(log_path)
+    ends = [r for r in records if r.get("type") == "result"
+            or (r.get("type") == "event" and r.get("kind") == "end")]
+    if not ends:
+        return None
+    last = ends[-1]
+    reason = last.get("reason") or (last.get("result") or {}).get("end_reason")
+    return f"end reason {reason}"
+
+
 __all__ = ["FlightLog", "read_flightlog", "measurements_from_log", "path_from_log",
-           "to_jsonable"]
+           "to_jsonable", "logged_config", "config_from_log", "flight_path_from_log",
+           "mission_ended"]

@@ -19,6 +19,11 @@ class Origin:
     lat_deg: float
     lon_deg: float
 
+    @classmethod
+    def of(cls, origin) -> Origin:
+        """The origin of a site config's `site.origin` (its `lat`, `lon`, WGS84 degrees)."""
+        return cls(origin.lat, origin.lon)
+
     def to_local(self, lat_deg, lon_deg):
         """WGS84 degrees -> (east_m, north_m). Scalars or arrays."""
         lat = np.asarray(lat_deg, dtype=float)

@@ -205,12 +205,17 @@ def return_time_s(dist_home_m: float, alt_m: float, speed_mps: float,
     return dist_home_m / speed_mps + alt_m / descent_mps
 
 
+def battery_used(seconds: float, use_per_min: float) -> float:
+    """The battery fraction `seconds` of flight use at `use_per_min` (fraction per minute)."""
+    return seconds * use_per_min / 60.0
+
+
 def battery_reserve(dist_home_m: float, alt_m: float, *, speed_mps: float,
                     use_per_min: float, min_battery: float, factor: float) -> float:
     """The battery fraction needed to get home and land with `min_battery` left:
     min_battery + factor * (return time) * use_per_min / 60."""
-    return min_battery + factor * return_time_s(dist_home_m, alt_m, speed_mps) \
-        * use_per_min / 60.0
+    return min_battery + battery_used(factor * return_time_s(dist_home_m, alt_m, speed_mps),
+                                      use_per_min)
 
 
 def time_left_s(elapsed_s: float, budget_s: float, dist_home_m: float, alt_m: float,

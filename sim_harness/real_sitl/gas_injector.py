@@ -271,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     env.concentration(0.0, [0.0], [0.0])  # spin the truth plume up to the vehicle's boot
     print("gas injector: truth plume ready", flush=True)
     truth = BackgroundTruth(env)
-    origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
+    origin = Origin.of(cfg.site.origin)
     if a.line_port:
         inj: GasInjector = SerialLineSensor(a.url, truth, origin, cfg.sensor.name,
                                             a.line_port, rate_hz=sc.sensor.rate_hz,

@@ -273,7 +273,7 @@ def ground_main(argv: list[str]) -> int:
     if a.seed is not None:
         sc = sc.replace(seed=a.seed)
     cfg = load_config(a.config)
-    origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
+    origin = Origin.of(cfg.site.origin)
     env = TruthEnvironment(sc, cfg.east_range, cfg.north_range)
     env.concentration(0.0, [0.0], [0.0])  # spin the plume up before the clock matters
     print(GROUND_READY, flush=True)

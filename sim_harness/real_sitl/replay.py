@@ -32,13 +32,12 @@ def replay(records: list[dict], truth_en: tuple[float, float], wind: str = "as-f
            noise_mps: float = 0.0, overrides: dict | None = None) -> dict:
     """The final estimate of the log's readings under the chosen wind history and config."""
     from agent.io.config import config_from_dict
-    from agent.io.flightlog import measurements_from_log
+    from agent.io.flightlog import logged_config, measurements_from_log
     from agent.science.ogs import credible_mask
     from agent.science.wind import WindCalibration, WindSegment, calm_debiased, segment_wind
     from agent.search import _series, _windows_from_log, estimate
 
-    cfgs = [r for r in records if r.get("type") == "config"]
-    data = copy.deepcopy(cfgs[0]["config"]) if cfgs else {}
+    data = copy.deepcopy(logged_config(records) or {})
     for key, value in (overrides or {}).items():
         section, name = key.split(".", 1)
         data.setdefault(section, {})[name] = value

@@ -335,7 +335,7 @@ def run_inside(a) -> dict:
     sc = load_scenario(a.scenario)
     if a.seed is not None:
         sc = sc.replace(seed=a.seed)
-    origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
+    origin = Origin.of(cfg.site.origin)
     home_en = tuple(a.home_en) if a.home_en else (sc.vehicle.east_m, sc.vehicle.north_m)
     lat, lon = origin.to_wgs84(*home_en)
     wind_truth = WindTruth(sc.wind, sc.seed, t0_s=-sc.plume.spinup_s)
