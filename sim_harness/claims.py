@@ -96,14 +96,14 @@ if __name__ == "__main__":
 
 
 def offline_hits(calib_dir: Path, cache: Path, floors: float = 4.0) -> list[dict]:
-    """Per flight of a `sim-harness calibration` run: readings over `floors` sensor floors
+    """Per flight of a `sim-harness reliability` run: readings over `floors` sensor floors
     above the ambient estimate (sensor.ambient 'auto' of the default config), with the
     run's detection and error: 'detected where the plume was met >= 20 times' (issue 20).
     Flights from the run's cache (`--cache`)."""
     from agent.io.config import Config
     from agent.science.ogs import ambient_level
 
-    from .calibration import SPEC, flight
+    from .reliability import SPEC, flight
 
     cfg = Config()
     out = []

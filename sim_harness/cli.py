@@ -10,7 +10,7 @@ usage: sim-harness CMD [options]     (`sim-harness CMD --help` for each command'
   online       experiment 2: online convergence of every method, no/constant/variable wind
   tune         settings grid search of the baselines (Kernel DM+V, TD Kernel DM+V/W, GP)
   evaluate     online missions of the flying agent (in-process vehicle), per waypoint rule
-  calibration  reliability of the credible regions per truth plume (offline flights)
+  reliability  reliability of the credible regions per truth plume (offline flights)
   report       the docs' tables of figures from docs/results/ (--check, --write)
   exp-lag      the sensor's lag offline: ignored vs modelled (sensor.response)
 
@@ -26,7 +26,10 @@ import sys
 _COMMANDS = {"sitl": "sitl", "vehicle": "sitl", "bench": "bench",
              "experiments": "experiments", "online": "exp_online", "tune": "exp_tuning",
              "evaluate": "evaluate", "ardupilot-sitl": "real_sitl.run",
-             "calibration": "calibration", "report": "report", "exp-lag": "exp_lag"}
+             "reliability": "reliability", "report": "report", "exp-lag": "exp_lag",
+             "calibration": "reliability"}
+# old command names that still work, each with its new name (said on stderr when used)
+_RENAMED = {"calibration": "reliability"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,10 +46,14 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__.strip(), file=sys.stderr)
         return 2
     if argv[0] not in _COMMANDS:
+        names = ", ".join(c for c in _COMMANDS if c not in _RENAMED)
         print(f"sim-harness: error: unknown command {argv[0]!r}; choose from "
-              f"{', '.join(_COMMANDS)} (see `sim-harness --help`)", file=sys.stderr)
+              f"{names} (see `sim-harness --help`)", file=sys.stderr)
         return 2
     cmd, rest = argv[0], argv[1:]
+    if cmd in _RENAMED:
+        print(f"sim-harness: `{cmd}` is now `sim-harness {_RENAMED[cmd]}` (the old name still "
+              "works)", file=sys.stderr)
     module = importlib.import_module(f"sim_harness.{_COMMANDS[cmd]}")
     if cmd == "vehicle":
         rest = ["vehicle", *rest]

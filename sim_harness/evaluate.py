@@ -15,7 +15,7 @@ writes
 the anchor the agent's rules are compared with.
 The source is drawn from (seed, truth) (`source_for`): the rules of one seed and truth
 meet the same leak, and different truths meet different ones, so N seeds over two truths
-are 2N sources, not N (before issue 24 every truth reused the seed's source).
+are 2N sources, not N.
 Definitions: success = the mission reported a source (detected) within 5 m of the truth;
 false convergence = declared converged and >= 5 m off (rate over the declared
 convergences); coverage95 = the truth inside the final posterior's 95% credible region
@@ -88,7 +88,7 @@ def _scenario(cfg, seed: int, wind: str, truth: str, pompy: str = "") -> Scenari
 
 def infotaxis_trial(seed: int, config: str, wind: str = "variable",
                     truth: str = "turbulent", pompy: str = "") -> dict:
-    """Rule 'infotaxis', the anchor (issue 20): our infotaxis baseline
+    """Rule 'infotaxis', the anchor: our infotaxis baseline
     (`sim_harness.methods.infotaxis.Infotaxis`, default settings, hover_s the config's)
     flown on the same mission as the agent: the same truth, source, wind, start point
     (10 m inside the site's south-west corner), first look (`flight.start_waypoints`),

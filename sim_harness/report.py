@@ -278,7 +278,7 @@ def _cov(d: dict) -> str:
     return " / ".join(pct(d[f"coverage{q}"]).rstrip("%") for q in (50, 80, 95)) + "%"
 
 
-# ---- RESULTS.md: reliability of the credible regions (sim-harness calibration) -----------
+# ---- RESULTS.md: reliability of the credible regions (sim-harness reliability) -----------
 
 @block("calibration_regimes", "calibration_regimes.json", "calibration_regimes_heldout.json",
        "calibration_weights15.json")

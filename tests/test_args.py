@@ -92,12 +92,30 @@ def test_help_texts_read_whole(capsys) -> None:
         assert d.endswith((".", ")", ":")), (name, d)  # not cut mid-sentence
         assert not re.search(r"\bissue \d+", text), name
     assert "50%/95%" in texts["agent export"]
-    cal = texts["sim-harness calibration"]
+    cal = texts["sim-harness reliability"]
     for opt in ("--out", "--workers", "--cell", "--cache", "--seeds"):
         line = cal.split(opt, 2)[-1].split("\n  -")[0]  # the option's own help block
         assert len(line.split()) > 3, (opt, line)
     ev = texts["sim-harness evaluate"]
     assert "(default: 0-9)" in ev and "(default: 2)" in ev and "(default: lockstep)" in ev
+
+
+def test_old_command_name_runs_the_renamed_command_and_says_its_name(capsys) -> None:
+    """`sim-harness calibration` (the credible regions' reliability, renamed so that
+    "calibration" means the wind's tilt law only) still runs it, and says the new name on
+    stderr; unknown commands list the current names only."""
+    from sim_harness.cli import main as harness_main
+
+    new = _help(harness_main, ["reliability"], capsys)
+    with pytest.raises(SystemExit) as e:
+        harness_main(["calibration", "--help"])
+    assert e.value.code == 0
+    got = capsys.readouterr()
+    assert got.out == new and "usage: sim-harness reliability" in new
+    assert "`calibration` is now `sim-harness reliability`" in got.err
+    assert harness_main(["nope"]) == 2
+    err = capsys.readouterr().err
+    assert "reliability" in err and "calibration" not in err
 
 
 def test_compile_notice_only_until_the_kernels_are_warmed(tmp_path, monkeypatch) -> None:

@@ -71,7 +71,7 @@ class Sim:
         return self.send(GCS.command_long_encode(1, 1, cmd, 0, *p))
 
     def set_mode(self, name: str) -> int | None:
-        from sim_harness.vehicle.modes import APM_MODES, PX4_MODES
+        from sim_harness.vehicle.mode_tables import APM_MODES, PX4_MODES
 
         if self.fc.px4:
             main, sub = PX4_MODES[name]

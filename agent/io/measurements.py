@@ -442,7 +442,7 @@ def _read_clean(path, header_line: int, col_index: dict[str, int], n_cols: int,
     column-wise. Returns (measurements, rows) only for a file the row-by-row reader would
     accept with no row skipped (every cell a number, times sorted, finite positions inside
     the site, every gas and wind usable); None otherwise, and the row-by-row reader then
-    names the first problem. About 20x faster on a million rows, 8 bytes a value."""
+    names the first problem."""
     import warnings
 
     try:

@@ -15,8 +15,8 @@ import math
 from dataclasses import dataclass
 
 # STATUSTEXT.text is char[50]. A text of exactly 50 has no NUL terminator, so MAVLink's
-# chunking (MAVSDK) sends an empty closing chunk after it, a blank second line on the ground
-# (measured on PX4 SITL); 49 keeps one line one message.
+# chunking (MAVSDK) sends an empty closing chunk after it, a blank second line on the ground;
+# 49 keeps one line one message.
 MAX_CHARS = 49
 
 # MAV_SEVERITY

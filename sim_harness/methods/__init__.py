@@ -12,7 +12,7 @@ from .bayesopt import BayesOptMethod, OGSObjective, minimise
 from .gp import GPMethod
 from .infotaxis import Infotaxis
 from .kernel_dmv import KernelDMV, TDKernelDMVW
-from .ogs import OGSMethod
+from .ogs_method import OGSMethod
 
 _FACTORIES: dict[str, Callable[..., SourceMethod]] = {
     "ogs-map": lambda **kw: OGSMethod(rule="map", **kw),

@@ -16,11 +16,11 @@ and seeded Gaussian noise.
 
 from .autopilot import FlightController
 from .battery import Battery, BatterySpec
-from .config import ConstantWindBlobEnv, Environment, TruthState, VehicleConfig
 from .dynamics import Airframe, Limits, PointMassQuad
-from .faults import Fault, FaultSchedule
-from .modes import APM_MODES, PX4_MODES
+from .fault_schedule import Fault, FaultSchedule
+from .mode_tables import APM_MODES, PX4_MODES
 from .protocol import ScriptedVehicle
+from .spec import ConstantWindBlobEnv, Environment, TruthState, VehicleConfig
 from .telemetry import DEFAULT_RATES_HZ, STREAMABLE
 
 __all__ = ["APM_MODES", "DEFAULT_RATES_HZ", "PX4_MODES", "STREAMABLE", "Airframe", "Battery",

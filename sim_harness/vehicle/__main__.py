@@ -7,8 +7,8 @@ import argparse
 import logging
 from collections.abc import Sequence
 
-from .config import ConstantWindBlobEnv, VehicleConfig
 from .protocol import ScriptedVehicle
+from .spec import ConstantWindBlobEnv, VehicleConfig
 
 log = logging.getLogger("sim_harness.vehicle")
 

@@ -26,11 +26,11 @@ from collections import deque
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from . import modes
+from . import mode_tables as modes
 from .battery import Battery
-from .config import VehicleConfig
 from .dynamics import G, PointMassQuad, wrap_pi
-from .faults import FaultSchedule
+from .fault_schedule import FaultSchedule
+from .spec import VehicleConfig
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 DENIED = mavlink.MAV_RESULT_DENIED

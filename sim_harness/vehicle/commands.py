@@ -13,9 +13,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from . import modes
+from . import mode_tables as modes
 from .autopilot import ACCEPTED, DENIED, FlightController
-from .config import VehicleConfig
+from .spec import VehicleConfig
 from .telemetry import MSG, Streams
 
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED

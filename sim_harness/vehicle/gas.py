@@ -7,7 +7,7 @@ import logging
 import math
 from collections.abc import Callable
 
-from .faults import FaultSchedule
+from .fault_schedule import FaultSchedule
 
 log = logging.getLogger(__name__)
 

@@ -7,7 +7,7 @@ import logging
 from typing import Any
 
 from .autopilot import FlightController
-from .config import PX4_OBL_ACTIONS
+from .spec import PX4_OBL_ACTIONS
 
 log = logging.getLogger(__name__)
 

@@ -24,13 +24,13 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from . import modes
+from . import mode_tables as modes
 from .autopilot import DENIED, FlightController
 from .commands import CommandTarget, execute, on_setpoint
-from .config import Environment, TruthState, VehicleConfig
-from .faults import Fault, FaultSchedule
+from .fault_schedule import Fault, FaultSchedule
 from .gas import GasSensor, SensorLag, lagged_reading
 from .params import Params
+from .spec import Environment, TruthState, VehicleConfig
 from .telemetry import MSG, MessageBuilder, Streams, tb_ms
 
 log = logging.getLogger(__name__)

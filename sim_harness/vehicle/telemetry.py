@@ -12,7 +12,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .autopilot import FlightController
-from .config import VehicleConfig
+from .spec import VehicleConfig
 
 log = logging.getLogger(__name__)
 MSG = mavlink

@@ -1,8 +1,8 @@
-"""Reliability of OGS's credible regions on truths the model does not share (issue 11).
+"""Reliability of OGS's credible regions on truths the model does not share.
 
-    sim-harness calibration --truth turbulent,semi_lagrangian,filament,intermittent \\
-        --seeds 0-9 --out runs/calibration [--workers 2] [--cache runs/flight-cache]
-    sim-harness calibration --truth pompy --pompy centre_rel_diff_scale=0.5 ...
+    sim-harness reliability --truth turbulent,semi_lagrangian,filament,intermittent \\
+        --seeds 0-9 --out runs/reliability [--workers 2] [--cache runs/flight-cache]
+    sim-harness reliability --truth pompy --pompy centre_rel_diff_scale=0.5 ...
 
 The flights are experiment 1's (`sim_harness.experiments.make_flight`: a 16-waypoint
 lawnmower over 80 m x 45 m, 32 s hovers at 2 Hz, the paper's variable wind, 10% noise, a
@@ -20,7 +20,7 @@ area (sharpness), median and p90 error, the log score's median, mean and worst.
 centre_rel_diff_scale, puff_spread_rate, noise_gain) to span them.
 
 Flights are cached (`--cache`, one .npz per truth, seed and flight spec) so the likelihood
-can be iterated on without re-simulating the truths (the turbulent ones take ~20 s each).
+can be iterated on without re-simulating the truths.
 
 Outputs in --out: trials.csv, summary.md (the reliability table), summary.json
 ({truth: {"coverage50", "coverage80", "coverage95", "median_area95_m2", "median_error_m",
@@ -231,7 +231,7 @@ def _seeds(text: str) -> list[int]:
 def main(argv: list[str] | None = None) -> int:
     from agent.io.args import ArgParser
 
-    ap = ArgParser(prog="sim-harness calibration", description=(
+    ap = ArgParser(prog="sim-harness reliability", description=(
         "How often the 50/80/95% credible regions hold the true source, on truth plumes the "
         "model does not share: experiment 1's recorded flights (a 16-waypoint lawnmower, one "
         "hidden source per seed) localized offline; writes trials.csv, summary.md, "
@@ -240,8 +240,8 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"comma-separated plume kinds ({', '.join(PLUME_KINDS)})")
     ap.add_argument("--seeds", default="0-9", help="flight seeds (hidden source, wind, "
                     "noise): e.g. 0-9 or 0,3,5")
-    ap.add_argument("--out", default=f"runs/calibration-{time.strftime('%Y%m%d-%H%M%S')}",
-                    help="output directory (default: runs/calibration-<time>)")
+    ap.add_argument("--out", default=f"runs/reliability-{time.strftime('%Y%m%d-%H%M%S')}",
+                    help="output directory (default: runs/reliability-<time>)")
     ap.add_argument("--cache", default="runs/flight-cache",
                     help="directory of cached flights, reused across runs ('' = no cache)")
     ap.add_argument("--workers", type=int, default=1,

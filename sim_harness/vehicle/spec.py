@@ -12,7 +12,7 @@ from agent.io.geo import Origin
 
 from .battery import BatterySpec
 from .dynamics import Airframe, Limits
-from .faults import Fault
+from .fault_schedule import Fault
 
 # Cruise speed of a goto when none was commanded: PX4 MPC_XY_CRUISE 5 m/s, ArduCopter
 # WPNAV_SPEED 10 m/s (both measured on their SITL).

@@ -1,5 +1,5 @@
-"""Calibration of OGS's credible regions on truths the model does not share, against a
-binomial bound (sim_harness.calibration).
+"""Reliability of OGS's credible regions on truths the model does not share, against a
+binomial bound (sim_harness.reliability).
 
 Experiment 1's flights (16-waypoint lawnmower, 80 m x 45 m, 32 s hovers, variable wind)
 through the two filament truths (Farrell-style puffs with meander, and the strongly
@@ -22,7 +22,7 @@ from math import comb
 import numpy as np
 import pytest
 
-from sim_harness.calibration import SPEC, binomial_interval, summarise, trial
+from sim_harness.reliability import SPEC, binomial_interval, summarise, trial
 
 SEEDS = range(200, 210)
 TRUTHS = ("filament", "intermittent")
