@@ -163,3 +163,45 @@ def test_measurements_from_log(tmp_path: Path) -> None:
     np.testing.assert_array_equal(m.yaw_rad, [np.nan, 0.3, np.nan])
     assert len(measurements_from_log([])) == 0
     assert math.isnan(float(measurements_from_log(recs).pitch_rad[0]))
+
+
+def test_the_logged_config_is_the_first_config_record_and_resumes_read_it(tmp_path) -> None:
+    """`agent fly --resume`, `localize`, `plan --log`, `replay`, `export` and
+    `calibrate-wind --log` all read the config a log recorded through `config_from_log`:
+    the first `config` record (a resumed run appends another), None without one, the
+    validation's error for a bad one."""
+    from agent.io.config import ConfigError
+    from agent.io.flightlog import config_from_log, logged_config, mission_ended
+
+    first = {"site": {"origin": {"lat": 47.0, "lon": 8.0}}, "flight": {"hover_s": 12.0}}
+    second = {"site": {"origin": {"lat": 1.0, "lon": 2.0}}}
+    p = tmp_path / "flight.jsonl"
+    with FlightLog(p) as log:
+        log.append("reading", 1.0, east_m=1.0, north_m=2.0, gas=3.0)
+        log.append("config", config=first)
+        log.append("config", config=second)
+    records, _ = read_flightlog(p)
+    assert logged_config(records) == first
+    cfg = config_from_log(records)
+    assert (cfg.site.origin.lat, cfg.site.origin.lon) == (47.0, 8.0)
+    assert cfg.flight.hover_s == 12.0
+    assert config_from_log(records[:1]) is None and logged_config([]) is None
+    with pytest.raises(ConfigError, match="site"):
+        config_from_log([{"type": "config", "config": {"site": {"east_m": "wide"}}}])
+    assert mission_ended(p) is None  # not ended: no result, no end event
+    assert mission_ended(tmp_path / "missing.jsonl") is None
+    with FlightLog(p) as log:
+        log.append("event", 9.0, kind="end", reason="converged")
+    assert mission_ended(p) == "end reason converged"
+
+
+def test_flight_path_from_log_is_the_path_records_in_time_order(tmp_path) -> None:
+    from agent.io.flightlog import flight_path_from_log
+
+    recs = [{"type": "path", "samples_t_s": [3.0, 4.0], "east_m": [1.0, 2.0],
+             "north_m": [5.0, None]},
+            {"type": "path", "samples_t_s": [1.0], "east_m": [0.5], "north_m": [0.25]}]
+    fp = flight_path_from_log(recs)
+    assert list(fp.t_s) == [1.0, 3.0] and list(fp.east_m) == [0.5, 1.0]
+    assert list(fp.north_m) == [0.25, 5.0]  # the sample with a null north dropped
+    assert flight_path_from_log([{"type": "reading"}]) is None

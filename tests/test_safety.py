@@ -240,3 +240,16 @@ def test_battery_reserve_keeps_the_configured_rate_until_a_window_is_measured() 
     for t in range(6, int(BATTERY_WINDOW_S) + 30):
         guards.check(_state(float(t), 0.8 - 0.001 * t / 60.0), None, 10.0)
     assert guards.battery_use_per_min() == pytest.approx(0.05)
+
+
+def test_plan_and_flight_share_one_battery_model() -> None:
+    """`agent plan`'s battery figure and the flight's reserve are one model: the reserve is
+    min_battery plus the battery its (factor x) return time uses."""
+    assert safety.battery_used(60.0, 0.03) == pytest.approx(0.03)
+    assert safety.battery_used(90.0, 0.04) == pytest.approx(0.06)
+    t = safety.return_time_s(120.0, 20.0, 4.0)
+    assert t == pytest.approx(50.0)
+    got = safety.battery_reserve(120.0, 20.0, speed_mps=4.0, use_per_min=0.05,
+                                min_battery=0.2, factor=1.5)
+    assert got == 0.2 + safety.battery_used(1.5 * t, 0.05)
+    assert got == pytest.approx(0.2 + 1.5 * 50.0 * 0.05 / 60.0)
