@@ -31,7 +31,6 @@ from agent.io.config import (
     Config,
     ConfigError,
     config_from_dict,
-    describe_yaml,
     fence_box,
     load_config,
 )
@@ -129,6 +128,7 @@ def _path_of(records: list[dict]):
 
 
 def cmd_localize(args) -> int:
+    from agent.budget import check_budget
     from agent.io.flightlog import measurements_from_log, read_flightlog
     from agent.io.geo import Origin
     from agent.io.measurements import InputError, read_measurements_csv
@@ -143,6 +143,8 @@ def cmd_localize(args) -> int:
         raise UsageError(f"--config is required for {what} (it sets the site's origin and "
                          "bounds); only a flight.jsonl carries its own config")
     cfg = load_config(args.config) if args.config else None
+    if cfg is not None:
+        check_budget(cfg)
     check_in_file(path, "--measurements", "a measurement CSV, a flight.jsonl or an "
                   "autopilot log (.bin, .ulg)")
     check_out_dir(args.out)  # before the computation, not after it
@@ -158,6 +160,7 @@ def cmd_localize(args) -> int:
             if cfg is None:
                 raise InputError(path, "the flight log holds no config record; give --config "
                                  "site.yaml")
+            check_budget(cfg)
         meas = measurements_from_log(records)
         if len(meas) == 0:
             raise InputError(path, "no 'reading' records in the flight log")
@@ -265,12 +268,10 @@ def cmd_fly(args) -> int:
     from agent.vehicle.mavsdk_link import MavsdkLink
 
     cfg = _fly_config(args)  # an unsafe config is refused here, before any connection
-    from agent.io.config import flight_windows
-    from agent.science.coarse_to_fine import online_config
-    from agent.science.cost import check_cost
+    from agent.budget import check_budget
 
-    # in flight every candidate of the flight's grid is scored: one pass
-    check_cost(online_config(cfg), flight_windows(cfg))
+    # ... and one whose estimate would not fit (in flight: every candidate, one pass)
+    check_budget(cfg, online=True)
     url = cfg.link.url if args.url is None else args.url
     problem = _url_problem(url)
     if problem is not None:
@@ -433,6 +434,9 @@ def cmd_plan(args) -> int:
     else:
         raise UsageError("--config site.yaml is required (or --log RUN_DIR/flight.jsonl, "
                          "whose recorded config is used)")
+    from agent.budget import check_budget
+
+    check_budget(cfg)
     f = cfg.flight
     fe, fn = fence_box(cfg)
     wps = [tuple(map(float, w)) for w in f.start_waypoints]
@@ -637,7 +641,9 @@ def cmd_export(args) -> int:
 
 
 def cmd_config(args) -> int:
-    print(describe_yaml(), end="")
+    from agent.io.config_doc import describe_yaml
+
+    print(describe_yaml(every=args.all), end="")
     return 0
 
 
@@ -747,9 +753,13 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--log", metavar="FLIGHT.jsonl", help="a run's flight.jsonl: fit from its "
                      "legs and hovers and the autopilot's wind")
     p.set_defaults(fn=cmd_calibrate)
-    p = sub.add_parser("config", help="print a commented site.yaml with every key's default",
-                       description="Print every config key with its default and meaning as "
-                       "a YAML config: `agent config > site.yaml`, then edit the site.")
+    p = sub.add_parser("config", help="print a commented site.yaml: the keys a crew sets, at "
+                       "their defaults", description="Print the keys a crew sets for a site "
+                       "(site, sensor, flight envelope, fence, link) with their defaults and "
+                       "meaning as a YAML config: `agent config > site.yaml`, then edit the "
+                       "site. Every other key keeps its default; --all lists them too.")
+    p.add_argument("--all", action="store_true", help="every key, each section's tuning "
+                   "keys (the model's parameters) in their own block")
     p.set_defaults(fn=cmd_config)
     return ap
 

@@ -399,7 +399,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.workers < 1:
         ap.error(f"--workers {args.workers}: use 1 or more")
     try:
-        load_config(args.config)
+        from agent.budget import check_budget
+
+        check_budget(load_config(args.config))
     except (OSError, ValueError) as e:
         ap.error(f"--config: {e}")
     ap.out_dir(args.out)

@@ -231,7 +231,9 @@ def _check_inputs(scenario: str, config: str) -> None:
         load_scenario(scenario)
     except (ValueError, yaml.YAMLError) as exc:
         raise UsageError(" ".join(f"--scenario {exc}".split())) from None
-    load_config(config)
+    from agent.budget import check_budget
+
+    check_budget(load_config(config))
 
 
 def main(argv: list[str] | None = None) -> int:

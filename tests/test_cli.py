@@ -413,11 +413,11 @@ def _leaf_keys(cls=Config, prefix: str = "") -> list[str]:
 
 
 def test_config_prints_a_commented_yaml_that_is_a_valid_config(tmp_path, capsys) -> None:
-    """`agent config > site.yaml` starts a config: every leaf key once, each with a comment,
-    and loading the file back gives exactly the defaults."""
+    """`agent config --all > site.yaml` starts a config: every leaf key once, each with a
+    comment, and loading the file back gives exactly the defaults."""
     from agent.io.config import load_config
 
-    assert main(["config"]) == 0
+    assert main(["config", "--all"]) == 0
     text = capsys.readouterr().out
     site = tmp_path / "site.yaml"
     site.write_text(text)

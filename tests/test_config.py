@@ -1,5 +1,6 @@
 """Tests for agent.io.config: defaults, every kind of error (naming key path, bad value and what
-is allowed), the safety cross-checks, file handling, YAML round trip and `describe()`."""
+is allowed), the safety cross-checks, file handling, YAML round trip, `describe()`, the
+user-facing keys `agent config` writes, retired keys and the cost check at the edge."""
 
 from __future__ import annotations
 
@@ -14,10 +15,11 @@ from agent.io.config import (
     Config,
     ConfigError,
     config_from_dict,
-    describe,
     fence_box,
     load_config,
 )
+from agent.io.config_doc import describe
+from agent.io.config_retired import RETIRED, split_retired
 
 
 def _leaf_keys(cls=Config, prefix: str = "") -> list[tuple[str, dataclasses.Field]]:
@@ -287,3 +289,127 @@ def test_describe_lists_every_leaf_key() -> None:
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         assert line.split(" = ", 1)[1].startswith(repr(default)), key
         assert f.metadata["doc"] in line, key
+
+
+# --- the user's file, `agent config` --------------------------------------------------------
+
+
+def _leaves(d: dict, prefix: str = "") -> list[str]:
+    return [k for key, v in d.items() for k in (
+        _leaves(v, f"{prefix}{key}.") if isinstance(v, dict) else [prefix + key])]
+
+
+def test_agent_config_writes_the_user_keys_at_their_defaults(tmp_path: Path, capsys) -> None:
+    """`agent config > site.yaml`: at most 20 keys, exactly those marked user-facing, each
+    with a comment; the file loads to the defaults, and `--all` adds every other key."""
+    from agent.cli import main
+
+    assert main(["config"]) == 0
+    text = capsys.readouterr().out
+    site = tmp_path / "site.yaml"
+    site.write_text(text)
+    assert load_config(site) == Config()
+    keys = _leaves(yaml.safe_load(text))
+    user = [k for k, f in _leaf_keys() if f.metadata["user"]]
+    assert len(keys) <= 20 and sorted(keys) == sorted(user)
+    assert {"site.origin.lat", "site.east_m", "sensor.name", "flight.altitude_m",
+            "fence.margin_m", "link.url"} <= set(keys)
+    assert all("  # " in ln for ln in text.splitlines() if ln.strip() and not ln.startswith(
+        "#"))
+    assert main(["config", "--all"]) == 0
+    every = capsys.readouterr().out
+    assert sorted(_leaves(yaml.safe_load(every))) == sorted(k for k, _ in _leaf_keys())
+    # each section: its user keys first, its tuning keys after the tuning comment
+    lines = every.splitlines()
+    marks = [i for i, ln in enumerate(lines) if "# tuning" in ln]
+    assert marks and lines[marks[0] - 1].strip() != ""
+    assert "model:" not in "\n".join(lines[:marks[-1]])  # all-tuning sections come last
+
+
+def test_the_default_site_is_the_user_keys_and_one_tuning_key() -> None:
+    """configs/site_default.yaml sets the user-facing keys (and max_iterations, marked as
+    tuning): every key it sets is one `agent config --all` documents."""
+    path = Path(__file__).resolve().parents[1] / "configs/site_default.yaml"
+    keys = _leaves(yaml.safe_load(path.read_text()))
+    meta = dict(_leaf_keys())
+    assert set(keys) <= set(meta)
+    assert [k for k in keys if not meta[k].metadata["user"]] == ["flight.max_iterations"]
+    cfg = load_config(path)
+    assert cfg.flight.max_iterations == 15 and cfg.flight.hover_s == 15.0
+
+
+# --- retired keys ---------------------------------------------------------------------------
+
+
+def test_split_retired_drops_retired_keys_without_changing_the_input() -> None:
+    data = {"model": {"cell_m": 2.0, "exact_max_cells": 9, "direction_nodes": 3},
+            "flight": {"hover_s": 5}}
+    before = yaml.safe_dump(data)
+    clean, found = split_retired(data, lambda path: path == "model.cell_m")
+    assert clean == {"model": {"cell_m": 2.0}, "flight": {"hover_s": 5}}
+    assert sorted(found) == ["model.direction_nodes", "model.exact_max_cells"]
+    assert yaml.safe_dump(data) == before  # the caller's mapping is untouched
+    # a key the schema still has is kept; not a mapping: passed through
+    assert split_retired(data, lambda path: True) == (data, [])
+    assert split_retired(None, lambda path: False) == (None, [])
+
+
+def test_a_log_config_record_with_retired_keys_loads() -> None:
+    """An old flight log's config record (every key of its day, retired ones included)
+    reads back as today's Config."""
+    record = Config().to_dict()
+    for path in RETIRED:
+        section, key = path.split(".")
+        record[section].setdefault(key, getattr(getattr(Config(), section), key, 7))
+    assert config_from_dict(record) == Config()
+
+
+@pytest.mark.parametrize("path", sorted(RETIRED))
+def test_a_user_file_naming_a_retired_key_is_refused_naming_the_fix(tmp_path: Path,
+                                                                    path: str) -> None:
+    from agent.io.config import _is_field
+
+    if _is_field(path):
+        pytest.skip(f"{path} is still a field of the schema")
+    section, key = path.split(".")
+    p = tmp_path / "site.yaml"
+    p.write_text(f"{section}:\n  {key}: 1\n")
+    with pytest.raises(ConfigError, match=rf"site\.yaml: {path}: no longer a setting .*"
+                                          "delete it"):
+        load_config(p)
+
+
+# --- the cost check is the commands' ------------------------------------------------------
+
+
+def test_loading_a_config_imports_nothing_of_the_science(tmp_path: Path) -> None:
+    """validate() checks the config alone; the cost model (agent.science.cost) is run by
+    the commands (agent.budget.check_budget), so reading a config loads no science."""
+    import subprocess
+    import sys
+
+    site = tmp_path / "site.yaml"
+    site.write_text("site: {east_m: [0, 90], north_m: [0, 30]}\n")
+    code = ("import sys; from agent.io.config import load_config; load_config(sys.argv[1]); "
+            "print(sorted(m for m in sys.modules if m.startswith('agent.science')))")
+    out = subprocess.run([sys.executable, "-c", code, str(site)], capture_output=True,
+                         text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_an_over_budget_site_loads_and_the_command_refuses_it(tmp_path: Path, capsys) -> None:
+    """A site over model.memory_budget_mb loads (a log of it can be read back); `agent
+    plan` refuses it with the cost model's message, exit 2."""
+    from agent.budget import check_budget
+    from agent.cli import main
+
+    data = {"site": {"east_m": [0, 400], "north_m": [0, 400]},
+            "model": {"cell_m": 0.5, "candidate_spacing_m": 20.0, "memory_budget_mb": 50}}
+    cfg = config_from_dict(data)
+    with pytest.raises(ConfigError, match=r"model\.cell_m: 0\.5 m .* use model\.cell_m: ") as e:
+        check_budget(cfg)
+    site = tmp_path / "site.yaml"
+    site.write_text(yaml.safe_dump(data))
+    assert main(["plan", "--config", str(site)]) == 2
+    err = capsys.readouterr().err
+    assert str(e.value) in err and "Traceback" not in err

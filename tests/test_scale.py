@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agent.budget import check_budget
 from agent.cli import main
 from agent.io import measurements as mm
 from agent.io.config import ConfigError, config_from_dict, flight_windows
@@ -239,9 +240,10 @@ def test_a_site_over_the_memory_budget_is_refused_naming_the_fix():
            "model": {"memory_budget_mb": 2048, "coarse_to_fine": "off"}}
     with pytest.raises(ConfigError, match=r"model\.candidate_spacing_m: 1 m .* use "
                                           r"model\.candidate_spacing_m: ([0-9.]+)") as e:
-        config_from_dict(big)
+        check_budget(config_from_dict(big))
     fix = float(str(e.value).split("use model.candidate_spacing_m: ")[1].split()[0])
     cfg = config_from_dict({**big, "model": {**big["model"], "candidate_spacing_m": fix}})
+    check_budget(cfg)
     assert cost.cost(cfg, flight_windows(cfg)).total_bytes <= 2048 * 2**20
 
 
@@ -255,6 +257,9 @@ def test_a_site_that_fits_only_coarse_to_fine_loads_but_agent_fly_refuses_it(tmp
            "model": {"memory_budget_mb": 2048, "online_candidates": 10**8},
            "fence": {"margin_m": 5}, "flight": {"start_waypoints": [[10, 10]]}}
     cfg = config_from_dict(big)
+    check_budget(cfg)  # fits offline ...
+    with pytest.raises(ConfigError, match=r"model\.candidate_spacing_m: 1 m"):
+        check_budget(cfg, online=True)  # ... not in flight
     assert cost.cost(cfg, 79, refine=True).total_bytes <= 2048 * 2**20 < cost.cost(
         cfg, 79).total_bytes
     site = tmp_path / "site.yaml"
@@ -270,7 +275,7 @@ def test_a_simulation_over_the_budget_names_the_cell_size():
     cfg = {"site": {"east_m": [0, 400], "north_m": [0, 400]},
            "model": {"cell_m": 0.5, "candidate_spacing_m": 20.0, "memory_budget_mb": 50}}
     with pytest.raises(ConfigError, match=r"model\.cell_m: 0\.5 m .* use model\.cell_m: "):
-        config_from_dict(cfg)
+        check_budget(config_from_dict(cfg))
 
 
 def test_a_long_flight_over_the_budget_is_refused_before_work(tmp_path: Path, capsys):
@@ -311,12 +316,13 @@ def test_a_simulation_over_the_time_budget_is_refused_and_the_named_cell_fits():
             "model": {"cell_m": 0.25, "candidate_spacing_m": 5.0, "time_budget_s": 60},
             "flight": {"start_waypoints": [[10, 10]]}}
     with pytest.raises(ConfigError) as info:
-        config_from_dict(site)
+        check_budget(config_from_dict(site))
     err = str(info.value)
     assert err.startswith("model.cell_m: 0.25 m") and "model.time_budget_s (60 s)" in err
     cell = _named_value(err, "model.cell_m")
     assert 0.25 < cell < 2.0
     ok = config_from_dict({**site, "model": {**site["model"], "cell_m": cell}})
+    check_budget(ok)
     c = cost.time_cost(ok, flight_windows(ok), ok.flight.max_flight_s, refine=True)
     assert c.total_s <= 60
 
@@ -330,12 +336,13 @@ def test_too_many_candidates_for_the_time_budget_names_the_spacing_that_fits():
                       "time_budget_s": 250},
             "flight": {"start_waypoints": [[10, 10]]}}
     with pytest.raises(ConfigError) as info:
-        config_from_dict(site)
+        check_budget(config_from_dict(site))
     err = str(info.value)
     assert err.startswith("model.candidate_spacing_m: 1 m") and "4,000,000 candidates" in err
     spacing = _named_value(err, "model.candidate_spacing_m")
     assert spacing > 1.0
-    config_from_dict({**site, "model": {**site["model"], "candidate_spacing_m": spacing}})
+    check_budget(config_from_dict({**site, "model": {**site["model"],
+                                                     "candidate_spacing_m": spacing}}))
 
 
 def test_the_default_site_fits_the_time_budget_with_room():

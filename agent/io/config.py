@@ -1,5 +1,8 @@
 """Site configuration (`site.yaml`): schema, defaults and validation.
 
+Each key is marked user-facing (the ~20 a crew sets for a site: `agent config`) or tuning
+(the model's parameters: `agent config --all`); `agent.io.config_doc` writes both.
+
 Every section is a frozen dataclass; `load_config` checks every key against it and
 raises `ConfigError` naming the key path, the bad value and what is allowed. Unknown
 keys are errors (a typo must not silently fall back to a default).
@@ -22,14 +25,19 @@ from typing import Any
 
 import yaml
 
+from agent.io.config_retired import RETIRED, split_retired
+
 
 class ConfigError(ValueError):
     """A bad site config. The message names the key, the value and the fix."""
 
 
 def _spec(doc: str, *, lo: float | None = None, hi: float | None = None,
-          choices: tuple | None = None, lo_open: bool = False) -> dict:
-    return {"doc": doc, "lo": lo, "hi": hi, "choices": choices, "lo_open": lo_open}
+          choices: tuple | None = None, lo_open: bool = False, user: bool = False) -> dict:
+    """A field's metadata: meaning and unit, bounds, choices; `user`: a key a crew sets for
+    a site (written by `agent config`), else a tuning key (`agent config --all`)."""
+    return {"doc": doc, "lo": lo, "hi": hi, "choices": choices, "lo_open": lo_open,
+            "user": user}
 
 
 def _f(default, doc, **kw):
@@ -42,8 +50,8 @@ def _f(default, doc, **kw):
 
 @dataclass(frozen=True)
 class OriginCfg:
-    lat: float = _f(55.9445, "WGS84 latitude of local (0, 0), degrees", lo=-90, hi=90)
-    lon: float = _f(-3.1892, "WGS84 longitude of local (0, 0), degrees", lo=-180, hi=180)
+    lat: float = _f(55.9445, "WGS84 latitude of local (0, 0), degrees", lo=-90, hi=90, user=True)
+    lon: float = _f(-3.1892, "WGS84 longitude of local (0, 0), degrees", lo=-180, hi=180, user=True)
     alt_m: float = _f(0.0, "ground height of local (0, 0) above mean sea level, m (the "
                       "planned home of `agent plan --qgc`; flight altitudes stay above home)",
                       lo=-500.0, hi=9000.0)
@@ -52,8 +60,8 @@ class OriginCfg:
 @dataclass(frozen=True)
 class SiteCfg:
     origin: OriginCfg = field(default_factory=OriginCfg, metadata=_spec("site origin"))
-    east_m: list = _f([0.0, 80.0], "search area east range [min, max], local metres")
-    north_m: list = _f([0.0, 80.0], "search area north range [min, max], local metres")
+    east_m: list = _f([0.0, 80.0], "search area east range [min, max], local metres", user=True)
+    north_m: list = _f([0.0, 80.0], "search area north range [min, max], local metres", user=True)
 
 
 @dataclass(frozen=True)
@@ -61,26 +69,27 @@ class ResponseCfg:
     """The sensor's own first-order response (agent.science.sensor_response)."""
 
     rise_s: float = _f(0.0, "time constant of the reading rising toward more gas, s (MOX "
-                       "TGS2620 ~3; 0 = instant)", lo=0.0, hi=600.0)
+                       "TGS2620 ~3; 0 = instant)", lo=0.0, hi=600.0, user=True)
     decay_s: float = _f(0.0, "time constant of the reading decaying toward less gas, s "
-                        "(MOX TGS2620 ~16; 0 = instant)", lo=0.0, hi=600.0)
+                        "(MOX TGS2620 ~16; 0 = instant)", lo=0.0, hi=600.0, user=True)
 
 
 @dataclass(frozen=True)
 class SensorCfg:
-    name: str = _f("CO2", "NAMED_VALUE_FLOAT name of the gas reading")
+    name: str = _f("CO2", "NAMED_VALUE_FLOAT name of the gas reading", user=True)
     source: str = _f("mavlink", "where readings come from: mavlink (NAMED_VALUE_FLOAT "
                      "`name` from the vehicle: the autopilot, e.g. contrib/ardupilot/"
                      "gas_sensor.lua, or any of its components) or a serial sensor on this "
-                     "computer, serial:///dev/ttyUSB0:9600 (one ASCII number per line)")
+                     "computer, serial:///dev/ttyUSB0:9600 (one ASCII number per line)", user=True)
     units: str = _f("ppm", "sensor units (display only)")
-    ambient: Any = _f("auto", "ambient background in sensor units, or 'auto' (low quantile)")
+    ambient: Any = _f("auto", "ambient background in sensor units, or 'auto' (low quantile)",
+                      user=True)
     ambient_quantile: float = _f(0.1, "quantile of the readings used as ambient when 'auto'",
                                  lo=0.0, hi=0.5)
     noise_fraction: float = _f(0.1, "multiplicative sensor noise (fraction of the reading)",
                                lo=0.0, hi=2.0)
     noise_floor: float = _f(2.0, "additive sensor noise floor, sensor units (1 sigma)",
-                            lo=0.0, lo_open=True)
+                            lo=0.0, lo_open=True, user=True)
     min_value: float = _f(0.0, "lowest plausible reading, sensor units (a gas reading is "
                           "never negative)")
     max_value: float = _f(1e9, "highest plausible reading, sensor units")
@@ -292,9 +301,9 @@ class WindCfg:
 
 @dataclass(frozen=True)
 class FlightCfg:
-    altitude_m: float = _f(4.0, "flight altitude above home, m", lo=0.5)
-    speed_mps: float = _f(3.0, "cruise speed between waypoints, m/s", lo=0.1, hi=20.0)
-    hover_s: float = _f(20.0, "hover time at each waypoint, s", lo=1.0)
+    altitude_m: float = _f(4.0, "flight altitude above home, m", lo=0.5, user=True)
+    speed_mps: float = _f(3.0, "cruise speed between waypoints, m/s", lo=0.1, hi=20.0, user=True)
+    hover_s: float = _f(20.0, "hover time at each waypoint, s", lo=1.0, user=True)
     min_valid_readings: int = _f(5, "a hover with fewer valid readings is short (see "
                                  "flight.short_hover)", lo=1)
     short_hover: str = _f("repeat", "a short hover is repeated at the same point, or "
@@ -303,7 +312,7 @@ class FlightCfg:
     max_short_hovers: int = _f(2, "this many short hovers in a row = the sensor is dead "
                                "(ends the mission)", lo=1)
     start_waypoints: list = _f([[20.0, 20.0], [60.0, 20.0]],
-                               "first waypoints, [[east_m, north_m], ...] local metres")
+                               "first waypoints, [[east_m, north_m], ...] local metres", user=True)
     planner: str = _f("info", "next-waypoint rule: info (entropy) or map (most likely source)",
                       choices=("info", "map"))
     max_leg_m: float = _f(40.0, "longest single leg, m", lo=0.0, lo_open=True)
@@ -316,7 +325,7 @@ class FlightCfg:
                                "across the plume's likely path, m (0: off)", lo=0.0)
     takeoff: bool = _f(True, "take off if on the ground (else the vehicle must be airborne)")
     end_action: str = _f("land", "after the mission (and after a fault): land, rtl or hold",
-                         choices=("land", "rtl", "hold"))
+                         choices=("land", "rtl", "hold"), user=True)
     reserve_action: str = _f("rtl", "when the battery reserve or the flight-time budget "
                              "runs out: rtl, land or hold", choices=("land", "rtl", "hold"))
     signal_action: str = _f("hold", "on SIGINT/SIGTERM during `agent fly`: hold, land or rtl",
@@ -324,7 +333,7 @@ class FlightCfg:
     max_iterations: int = _f(20, "most hovers after the start waypoints", lo=1)
     min_iterations: int = _f(3, "fewest hovers after the start waypoints before converging",
                              lo=0)
-    max_flight_s: float = _f(900.0, "flight-time budget, s (vehicle clock)", lo=10.0)
+    max_flight_s: float = _f(900.0, "flight-time budget, s (vehicle clock)", lo=10.0, user=True)
     battery_use_per_min: float = _f(0.03, "battery fraction used per minute of flight (the "
                                     "least the reserve assumes; in flight the drain measured "
                                     "over the last 60 s counts when it is faster; `agent "
@@ -366,11 +375,11 @@ class FlightCfg:
 
 @dataclass(frozen=True)
 class FenceCfg:
-    margin_m: float = _f(10.0, "geofence = search area grown by this margin, m", lo=0.0)
+    margin_m: float = _f(10.0, "geofence = search area grown by this margin, m", lo=0.0, user=True)
     polygon: list = _f([], "optional convex fence polygon [[east_m, north_m], ...] (local "
                        "metres; replaces the rectangle of margin_m; must contain the area)")
-    min_alt_m: float = _f(2.0, "lowest flight altitude above home, m", lo=0.0)
-    max_alt_m: float = _f(30.0, "highest flight altitude above home, m", lo=0.5)
+    min_alt_m: float = _f(2.0, "lowest flight altitude above home, m", lo=0.0, user=True)
+    max_alt_m: float = _f(30.0, "highest flight altitude above home, m", lo=0.5, user=True)
     max_speed_mps: float = _f(8.0, "fastest ground speed allowed, m/s (flight.speed_mps must "
                               "be under it; faster in flight = stop and hold)", lo=0.1)
     outside_action: str = _f("return", "vehicle found outside the fence: return (fly to the "
@@ -383,7 +392,7 @@ class FenceCfg:
 @dataclass(frozen=True)
 class LinkCfg:
     url: str = _f("udpin://127.0.0.1:14540", "MAVLink connection URL (udpin://, tcpout://, "
-                  "serial:///dev/ttyUSB0:57600)")
+                  "serial:///dev/ttyUSB0:57600)", user=True)
     connect_timeout_s: float = _f(30.0, "give up connecting after this long, s",
                                   lo=0.0, lo_open=True)
     reconnect_timeout_s: float = _f(10.0, "link lost: wait this long (wall clock) for it to "
@@ -520,7 +529,9 @@ def memory_budget_mb(cfg: Config) -> float:
 
 
 def validate(cfg: Config) -> Config:
-    """Cross-field checks, including the safety ones. Returns cfg or raises ConfigError."""
+    """Cross-field checks, including the safety ones. Returns cfg or raises ConfigError.
+    Whether the site fits the machine (memory, time) is the commands' check,
+    `agent.budget.check_budget`."""
     for key in ("east_m", "north_m"):
         lo, hi = _number_list(getattr(cfg.site, key), f"site.{key}", 2)
         if not hi > lo:
@@ -566,13 +577,6 @@ def validate(cfg: Config) -> Config:
         _auto_or_number(cfg.model.memory_budget_mb, "model.memory_budget_mb", 0.0)
     if cfg.model.time_budget_s != "auto":
         _auto_or_number(cfg.model.time_budget_s, "model.time_budget_s", 0.0)
-    from agent.science.cost import check_cost, check_time
-
-    # the least any command needs: offline localization may refine coarse-to-fine;
-    # `agent fly` scores every candidate and checks that before connecting (flight_windows)
-    check_cost(cfg, flight_windows(cfg), refine=True)
-    # and the time to localize the longest flight (agent localize checks its own readings)
-    check_time(cfg, flight_windows(cfg), cfg.flight.max_flight_s, refine=True)
     tilts, speeds = cfg.wind.table_tilt_deg, cfg.wind.table_speed_mps
     if tilts or speeds:
         t = _number_list(tilts, "wind.table_tilt_deg")
@@ -633,8 +637,25 @@ def fence_box(cfg: Config) -> tuple[tuple[float, float], tuple[float, float]]:
     return fence_from_config(cfg).box
 
 
-def config_from_dict(data: dict | None) -> Config:
-    """Build and validate a Config from a parsed YAML mapping."""
+def _is_field(path: str) -> bool:
+    """Whether the key path (e.g. "model.cell_m") is a field of the schema."""
+    cls = Config
+    for part in path.split("."):
+        if not dataclasses.is_dataclass(cls) or part not in {
+                f.name for f in dataclasses.fields(cls)}:
+            return False
+        cls = _type_of(cls, part)
+    return True
+
+
+def config_from_dict(data: dict | None, *, strict: bool = False) -> Config:
+    """Build and validate a Config from a parsed YAML mapping. A key that is no longer a
+    setting (`config_retired.RETIRED`) is dropped (a flight log's config record), or with
+    `strict` (a user's file) refused, naming the key."""
+    data, retired = split_retired(data, _is_field)
+    if strict and retired:
+        raise ConfigError(f"{retired[0]}: no longer a setting ({RETIRED[retired[0]]}); "
+                          "delete it")
     return validate(_build(Config, data, ""))
 
 
@@ -658,59 +679,7 @@ def load_config(path: str | Path) -> Config:
         raise ConfigError(f"{path}: the config is empty; write one with `agent config > "
                           f"{path.name}` and set site.origin, site.east_m and site.north_m")
     try:
-        return config_from_dict(data)
+        return config_from_dict(data, strict=True)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
 
-
-def describe_yaml() -> str:
-    """Every key with its default, as a commented YAML document that is itself a valid config
-    (`agent config > site.yaml`): one line per key, its meaning and unit as the comment."""
-    out = ["# gasleak-agent site config: every key with its default (`agent config`).",
-           "# Units: metres, seconds, m/s; positions are local east/north metres about",
-           "# site.origin (WGS84); wind vectors point where the air moves TOWARD.",
-           "# Set at least site.origin, site.east_m and site.north_m; delete what you keep",
-           "# at its default."]
-
-    def scalar(value) -> str:
-        return yaml.safe_dump(value, default_flow_style=True, width=10_000).strip().removesuffix(
-            "\n...").strip()
-
-    def walk(cls, indent: int) -> None:
-        for f in dataclasses.fields(cls):
-            typ = _type_of(cls, f.name)
-            pad = "  " * indent
-            doc = f.metadata.get("doc", "")
-            if dataclasses.is_dataclass(typ):
-                if indent == 0:
-                    out.append("")
-                out.append(f"{pad}{f.name}:  # {doc}")
-                walk(typ, indent + 1)
-                continue
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-            extra = ""
-            choices = f.metadata.get("choices")
-            if choices:
-                extra = f" [{' | '.join(map(str, choices))}]"
-            out.append(f"{pad}{f.name}: {scalar(default)}  # {doc}{extra}")
-
-    walk(Config, 0)
-    return "\n".join(out) + "\n"
-
-
-def describe() -> str:
-    """Every key with its default and meaning, for docs and `agent config --help`."""
-    lines = []
-
-    def walk(cls, prefix):
-        for f in dataclasses.fields(cls):
-            typ = _type_of(cls, f.name)
-            key = f"{prefix}{f.name}"
-            if dataclasses.is_dataclass(typ):
-                walk(typ, key + ".")
-                continue
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-            lines.append(f"{key} = {default!r}  # {f.metadata.get('doc', '')}")
-
-    walk(Config, "")
-    return "\n".join(lines)

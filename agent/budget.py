@@ -1,0 +1,25 @@
+"""Whether a site's estimate fits this machine: the cost check each command that
+estimates runs once, after reading its config and before any work or connection.
+
+`agent.io.config.validate` checks the config itself; this adds the cost model's verdict
+(`agent.science.cost`): memory within model.memory_budget_mb and the time to localize
+the longest flight within model.time_budget_s.
+"""
+
+from __future__ import annotations
+
+from agent.io.config import Config, flight_windows
+from agent.science.coarse_to_fine import online_config
+from agent.science.cost import check_cost, check_time
+
+
+def check_budget(cfg: Config, *, online: bool = False) -> None:
+    """Refuse (ConfigError naming the field and the value that fits) a config whose
+    estimate would not fit: offline localization of the longest flight (`flight_windows`,
+    coarse-to-fine where it applies) in memory and time; `online` (`agent fly`): also
+    every candidate of the flight's grid scored in one pass, in memory."""
+    n_windows = flight_windows(cfg)
+    check_cost(cfg, n_windows, refine=True)
+    check_time(cfg, n_windows, cfg.flight.max_flight_s, refine=True)
+    if online:
+        check_cost(online_config(cfg), n_windows)
