@@ -492,3 +492,17 @@ def test_bench_out_checked_before_measuring(tmp_path, capsys, monkeypatch) -> No
     blocker.write_text("")
     _harness_fails(["bench", "--out", str(blocker / "bench.json")], capsys, "--out")
     _harness_fails(["bench", "--out", str(tmp_path / "bench.txt")], capsys, ".json")
+
+
+def test_sitl_and_evaluate_refuse_a_site_over_the_budget(tmp_path, capsys, no_sitl) -> None:
+    """A config that loads but whose estimate would not fit (model.memory_budget_mb) is
+    refused by the harness commands before any process or trial starts, naming the fix."""
+    site = tmp_path / "site.yaml"
+    site.write_text("site: {east_m: [0, 400], north_m: [0, 400]}\n"
+                    "model: {cell_m: 0.5, candidate_spacing_m: 20.0, memory_budget_mb: 50}\n")
+    _harness_fails(["sitl", "--config", str(site)], capsys, "model.cell_m: 0.5 m",
+                   "use model.cell_m: ")
+    assert not no_sitl
+    _harness_fails(["evaluate", "--config", str(site), "--seeds", "0", "--out",
+                    str(tmp_path / "eval")], capsys, "--config", "model.cell_m: 0.5 m")
+    assert not (tmp_path / "eval").exists()
