@@ -21,6 +21,7 @@ import subprocess
 import sys
 import time
 import tracemalloc
+from collections.abc import Callable
 from pathlib import Path
 
 import numba
@@ -446,16 +447,20 @@ class _Tee:
         return getattr(self.stream, name)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, measure_scaling: Callable[..., dict] = scaling,
+         show_scaling: Callable[[dict], None] = print_scaling) -> int:
+    """The command; `measure_scaling` / `show_scaling`: the scaling table's measurement and
+    its printing (`scaling`, `print_scaling` unless given)."""
     tee = _Tee(sys.stdout)
     sys.stdout = tee
     try:
-        return _main(argv, tee)
+        return _main(argv, tee, measure_scaling, show_scaling)
     finally:
         sys.stdout = tee.stream
 
 
-def _main(argv: list[str] | None, tee: _Tee) -> int:
+def _main(argv: list[str] | None, tee: _Tee, scaling: Callable[..., dict],
+          print_scaling: Callable[[dict], None]) -> int:
     import datetime
 
     from agent.io.args import ArgParser

@@ -133,17 +133,17 @@ def test_pct_and_num_round_half_up():
     assert report.num(50.5, 0) == "51" and report.num(0.25) == "0.3"
 
 
-def test_bench_records_machine_and_load(tmp_path, monkeypatch):
+def test_bench_records_machine_and_load(tmp_path):
     """The bench's JSON carries the machine (cores, CPU model, memory) and the load before
     and after with the note; its printed text is saved beside it."""
     import os
 
     import sim_harness.bench as bench
 
-    monkeypatch.setattr(bench, "scaling", lambda *a, **k: {"cells": [], "exponents": {}})
-    monkeypatch.setattr(bench, "print_scaling", lambda sc: print("scaling table here"))
     out = tmp_path / "b" / "bench.json"
-    assert bench.main(["--quick", "--out", str(out), "--note", "shared machine"]) == 0
+    assert bench.main(["--quick", "--out", str(out), "--note", "shared machine"],
+                      measure_scaling=lambda *a, **k: {"cells": [], "exponents": {}},
+                      show_scaling=lambda sc: print("scaling table here")) == 0
     d = json.loads(out.read_text())
     assert d["host"]["cores"] == os.cpu_count()
     assert d["host"]["cpu_model"]
@@ -156,15 +156,19 @@ def test_bench_records_machine_and_load(tmp_path, monkeypatch):
     assert "scaling table here" in txt and "shared machine" in txt and "load before" in txt
 
 
-def test_the_design_docs_recipe_for_a_new_block_works(tmp_path, monkeypatch):
+def test_the_design_docs_recipe_for_a_new_block_works(tmp_path):
     """DESIGN.md's example of adding a block, run as written against a result file of its
     shape: it registers, renders, and --write puts its table between the markers."""
+    import functools
     import re
 
     text = (Path(report.ROOT) / "docs" / "DESIGN.md").read_text()
     code = re.search(r"```python\n(@block\(\"my_table\".*?)```", text, re.S)[1]
-    monkeypatch.setattr(report, "BLOCKS", dict(BLOCKS))
-    exec(code, vars(report).copy())  # the module's names: block, value, table, num, pct
+    blocks = dict(BLOCKS)  # the recipe's blocks go into a registry of this test's own
+    names = vars(report).copy()  # the module's names: block, value, table, num, pct
+    names.update(block=functools.partial(report.block, into=blocks),
+                 value=functools.partial(report.value, into=blocks))
+    exec(code, names)
     (tmp_path / "my_result.json").write_text(json.dumps({"rows": [
         {"lag_s": 0.5, "median_error_m": 1.24, "success": 0.9},
         {"lag_s": 2, "median_error_m": 3.06, "success": 0.75}]}))
@@ -172,11 +176,13 @@ def test_the_design_docs_recipe_for_a_new_block_works(tmp_path, monkeypatch):
     doc.write_text("<!-- report:my_table -->\n<!-- /report -->\nworst "
                    "<!-- report:value:my_worst -->?<!-- /report -->\n")
     res = Results(tmp_path)
-    assert check([doc], res, write=True) == {str(doc): ["my_table", "value:my_worst"]}
+    assert check([doc], res, write=True, blocks=blocks) == {
+        str(doc): ["my_table", "value:my_worst"]}
     out = doc.read_text()
     assert "| 0.5 s | 1.2 m | 90% |" in out and "| 2 s | 3.1 m | 75% |" in out
     assert "worst <!-- report:value:my_worst -->3.1 m<!-- /report -->" in out
-    assert check([doc], res) == {}
+    assert check([doc], res, blocks=blocks) == {}
+    assert "my_table" not in BLOCKS
 
 
 #: Tables in the docs that hold no measured figures (layout, the cost model's terms, the

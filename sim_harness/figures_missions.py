@@ -1,0 +1,407 @@
+"""The blocks of the flying agent's missions (`sim-harness evaluate`: coverage, before and
+after, the misses), speed and memory (`make bench`), the defaults DESIGN.md quotes, the
+sensor's lag and the pompy / issue-20 runs."""
+
+from __future__ import annotations
+
+import math
+import statistics
+
+from sim_harness.doc_blocks import ReportError, Results, block, count, num, pct, table, value
+
+# ---- RESULTS.md: the flying agent's missions (sim-harness evaluate) ----------------------
+
+def _eval(r: Results, name: str) -> dict:
+    """An evaluate summary (rule info): the JSON's flat dict (older runs nest it by rule)."""
+    d = r.json(name)
+    return d.get("info", d)
+
+
+def _trials(r: Results, name: str) -> list[dict[str, str]]:
+    return r.csv(name)
+
+
+def _area95(r: Results, name: str) -> float:
+    return statistics.median(float(x["area95_m2"]) for x in _trials(r, name))
+
+
+def _fc(d: dict) -> str:
+    return f"{d['false_convergences']}/{d['converged']}"
+
+
+def _inrate(r: Results, name: str, q: int) -> float | None:
+    rows = _trials(r, name)
+    if rows and f"in{q}" not in rows[0]:
+        return None
+    return sum(x[f"in{q}"] == "True" for x in rows) / len(rows)
+
+
+@block("evaluate_regimes", "evaluate_turbulent_regimes.json", "evaluate_filament_regimes.json",
+       "evaluate_turbulent_merged.json", "evaluate_filament_merged.json",
+       "evaluate_turbulent_merged_trials.csv", "evaluate_filament_merged_trials.csv")
+def _evaluate_regimes(r: Results) -> str:
+    rows = []
+    for t in ("turbulent", "filament"):
+        d, w = (_eval(r, f"evaluate_{t}_regimes.json"), _eval(r, f"evaluate_{t}_merged.json"))
+        wtr = f"evaluate_{t}_merged_trials.csv"
+        w50, w80 = _inrate(r, wtr, 50), _inrate(r, wtr, 80)
+        wcov = " / ".join("-" if v is None else num(v, 2) for v in (w50, w80)) + \
+            f" / {num(w['coverage95'], 2)}"
+        rows.append([t, f"{pct(d['success_rate'])} (was {pct(w['success_rate'])})",
+                     f"{_fc(d)} ({_fc(w)})",
+                     f"{num(d['coverage50'], 2)} / {num(d['coverage80'], 2)} / "
+                     f"{num(d['coverage95'], 2)} ({wcov})",
+                     f"{num(d['median_error_m'])} m ({num(w['median_error_m'])})",
+                     f"{num(d['p90_error_m'])} m ({num(w['p90_error_m'])})",
+                     f"{d['detected']}/{d['trials']}",
+                     f"{d['median_readings']:g} ({w['median_readings']:g})",
+                     f"{d['median_iterations']:g} ({w['median_iterations']:g})",
+                     f"{num(d['median_area95_m2'], 0)} m^2 ({num(_area95(r, wtr), 0)})"])
+    return table(["truth, seeds 0-49", "success (< 5 m)", "false convergences",
+                  "coverage 50 / 80 / 95", "median error", "p90 error", "detected",
+                  "median readings to converge", "median iterations", "median 95% area"], rows)
+
+
+@value("evaluate_regimes_coverage", "evaluate_turbulent_regimes.json",
+       "evaluate_filament_regimes.json")
+def _evaluate_regimes_coverage(r: Results) -> str:
+    ds = [_eval(r, f"evaluate_{t}_regimes.json") for t in ("turbulent", "filament")]
+    n = sum(d["trials"] for d in ds)
+    return " / ".join(pct(sum(d[f"coverage{q}"] * d["trials"] for d in ds) / n).rstrip("%")
+                      for q in (50, 80, 95)) + f"% of the {n} missions"
+
+
+def _eval_row(r: Results, name: str, csvname: str) -> list[str]:
+    d = _eval(r, name)
+    fc = _fc(d)
+    if d["false_convergences"]:
+        fc += f" ({pct(d['false_convergence_rate'])})"
+    return [pct(d["success_rate"]), fc, num(d["coverage95"], 2),
+            f"{num(d['median_error_m'])} m", f"{num(d['p90_error_m'])} m",
+            f"{d['detected']}/{d['trials']}", f"{d['median_readings']:g}",
+            f"{d['median_iterations']:g}", f"{d['median_flight_s']:.0f} s",
+            f"{num(_area95(r, csvname), 0)} m^2"]
+
+
+_EVAL_HEAD = ["success (< 5 m)", "false convergences", "coverage95", "median error",
+              "p90 error", "detected", "median readings to converge", "median iterations",
+              "median flight", "median 95% area"]
+
+
+@block("evaluate_before_after", "evaluate_turbulent_before.json",
+       "evaluate_turbulent_after.json", "evaluate_filament_before.json",
+       "evaluate_filament_after.json", "evaluate_turbulent_after_trials.csv",
+       "evaluate_filament_after_trials.csv")
+def _evaluate_before_after(r: Results) -> str:
+    rows = []
+    for t in ("turbulent", "filament"):
+        for code in ("before", "after"):
+            d = _eval(r, f"evaluate_{t}_{code}.json")
+            csvname = f"evaluate_{t}_{code}_trials.csv"
+            if (r.root / csvname).is_file():
+                row = _eval_row(r, f"evaluate_{t}_{code}.json", csvname)
+            else:  # the before runs' trials were not committed: no median area
+                row = _eval_row(r, f"evaluate_{t}_{code}.json",
+                                f"evaluate_{t}_after_trials.csv")[:-1] + ["-"]
+            rows.append([f"{t}, 0-{d['trials'] - 1}", code, *row])
+    return table(["truth, seeds", "code", *_EVAL_HEAD], rows)
+
+
+@block("evaluate_merged", "evaluate_turbulent_merged.json", "evaluate_filament_merged.json",
+       "evaluate_turbulent_merged_trials.csv", "evaluate_filament_merged_trials.csv")
+def _evaluate_merged(r: Results) -> str:
+    rows = [[t, *_eval_row(r, f"evaluate_{t}_merged.json", f"evaluate_{t}_merged_trials.csv")]
+            for t in ("turbulent", "filament")]
+    return table(["truth, seeds 0-49", *_EVAL_HEAD], rows)
+
+
+def _misses(r: Results, csvname: str) -> list[str]:
+    out = []
+    for x in _trials(r, csvname):
+        err = float(x["error_m"])
+        if x["detected"] != "True":
+            out.append(f"seed {x['seed']} ended \"no leak detected\" "
+                       f"({float(x['area95_m2']):.0f} m^2, truth "
+                       f"{'inside' if x['in95'] == 'True' else 'outside'})")
+        elif not err < 5.0:
+            how = "converged" if x["converged"] == "True" else "ran to the cap"
+            e = f"{err:.2f}" if err < 10 else f"{err:.1f}"  # 5.07 m is no 5.0 m success
+            out.append(f"seed {x['seed']} {how} {e} m off "
+                       f"({float(x['area95_m2']):.0f} m^2, truth "
+                       f"{'inside' if x['in95'] == 'True' else 'outside'})")
+    return out
+
+
+@value("evaluate_merged_misses", "evaluate_turbulent_merged_trials.csv",
+       "evaluate_filament_merged_trials.csv")
+def _evaluate_merged_misses(r: Results) -> str:
+    return "; ".join(f"{t}: " + (", ".join(m) if m else "none")
+                     for t in ("turbulent", "filament")
+                     for m in [_misses(r, f"evaluate_{t}_merged_trials.csv")])
+
+
+@value("evaluate_regimes_misses", "evaluate_turbulent_regimes_trials.csv",
+       "evaluate_filament_regimes_trials.csv")
+def _evaluate_regimes_misses(r: Results) -> str:
+    return "; ".join(f"{t}: " + (", ".join(m) if m else "none")
+                     for t in ("turbulent", "filament")
+                     for m in [_misses(r, f"evaluate_{t}_regimes_trials.csv")])
+
+
+# ---- DESIGN.md: speed and memory (`make bench`: docs/results/bench.json) -----------------
+
+#: bench.json's figure name -> (the doc's wording, the target); p50 / p95 rows are paired.
+BENCH_ROWS = (
+    ("plume step 160x160, explicit", "plume step 160 x 160, explicit diffusion", ""),
+    ("plume step 160x160, implicit (Jacobi)", "plume step 160 x 160, implicit (Jacobi)", ""),
+    ("OGS read, 480 x 6400", "OGS read, 480 readings x 6400 candidates", ""),
+    ("offline localization, paper scale", "offline localization, paper scale, "
+     "readings to posterior", "< 1 s"),
+    ("online update, map", "online update late in the flight, rule map, p50 / p95 (1 core)",
+     "p95 < 100 ms"),
+    ("online update, info", "online update, rule info, p50 / p95 (1 core)",
+     "p95 < 100 ms, <= 2x map"),
+    ("cold start (first localization)", "cold start: first localization in a fresh process "
+     "(JIT cache warm)", ""),
+    ("JIT compile, empty cache (warm_up)", "JIT compile with an empty cache (`warm_up()`, "
+     "once per install)", ""),
+    ("peak memory, localization", "peak memory of one localization (tracemalloc)", ""),
+)
+
+
+def _g(x: float | None, unit: str) -> str:
+    if x is None:
+        return ""
+    return f"{x:.3g} {unit}" if x < 100 else f"{x:.0f} {unit}"
+
+
+def _bench_machine(b: dict) -> str:
+    h, run = b["host"], b["run"]
+    lb, la = run.get("load_before"), run.get("load_after")
+    load = (f"load averages (1 / 5 / 15 min) {' / '.join(f'{x:g}' for x in lb)} before, "
+            f"{' / '.join(f'{x:g}' for x in la)} after" if lb and la else "load not recorded")
+    argv = list(run["argv"])
+    if "--note" in argv:  # the note is quoted once, at the end
+        i = argv.index("--note")
+        del argv[i:i + 2]
+    return (f"`{' '.join(argv)}` at {run['utc']} on {h['cores']} cores "
+            f"({h['cpu_model']}), {h['memory_total_mb'] / 1024:.1f} GB, Python "
+            f"{h['python']}, numba {h['numba']}; {load}"
+            + (f"; note: {run['note']}" if run.get("note") else "") + ".")
+
+
+@block("bench_speed", "bench.json")
+def _bench_speed(r: Results) -> str:
+    b = r.json("bench.json")
+    f = b["figures"]
+    rows = []
+    for key, label, target in BENCH_ROWS:
+        if key.startswith("online update"):
+            p50, p95 = f[f"{key}, p50 (1 core)"], f[f"{key}, p95 (1 core)"]
+            u = p50["unit"]
+            fast = f"{p50['numba']:.0f} / {p95['numba']:.0f} {u}"
+            ref = f"{p50['reference']:.0f} / {p95['reference']:.0f} {u}"
+            ratio = f"{p95['reference'] / p95['numba']:.1f}x"
+        else:
+            x = f[key]
+            fast, ref = _g(x["numba"], x["unit"]), _g(x["reference"], x["unit"])
+            ratio = f"{x['reference'] / x['numba']:.1f}x" if x["reference"] else ""
+        rows.append([label, fast, ref, ratio, target])
+    rows.append(["TurbulentPlume step (the truth, BFECC), 160 x 160",
+                 _g(b["step"]["turbulent_numba_ms"], "ms"), "", "", ""])
+    return (_bench_machine(b) + "\n\n" +
+            table(["figure", "numba", "numpy reference", "ratio", "target"], rows))
+
+
+@block("bench_scaling", "bench.json")
+def _bench_scaling(r: Results) -> str:
+    b = r.json("bench.json")
+    sc = b["scaling"]
+    rows = []
+    for x in sc["cells"]:
+        if "refused" in x:
+            rows.append([f"{x['side_m']:.0f} m", f"{x['readings']:,}", "refused", "", "", ""])
+            continue
+        rows.append([f"{x['side_m']:.0f} m", f"{x['readings']:,}", _g(x["time_s"], "s"),
+                     _g(x["modelled_s"], "s"), _g(x["peak_mb"], "MB"),
+                     _g(x.get("modelled_mb"), "MB")])
+    e = sc["exponents"]
+    online = "; ".join(f"online update at {k.split('_')[2].removesuffix('m')} m, rule "
+                       f"{k.split('_')[1]} (1 core): "
+                       f"p50 {v['p50_ms']:.0f} / p95 {v['p95_ms']:.0f} ms"
+                       for k, v in sc.items() if k.startswith("online_"))
+    return (table(["site side", "readings", "time", "modelled time", "peak memory (traced)",
+                   "modelled memory"], rows) +
+            f"\n\nGrowth exponents: time ~ area^{e['time_vs_area']:.2f}, memory ~ "
+            f"area^{e['memory_vs_area']:.2f}; time ~ readings^{e['time_vs_readings']:.2f}, "
+            f"memory ~ readings^{e['memory_vs_readings']:.2f}. " + online + ".")
+
+
+def _scaling_cell(r: Results, side: float, readings: int) -> dict:
+    for x in r.json("bench.json")["scaling"]["cells"]:
+        if x["side_m"] == side and x["readings"] == readings and "peak_mb" in x:
+            return x
+    raise ReportError(f"{r.root / 'bench.json'}: no scaling cell {side:g} m x {readings}")
+
+
+@value("memory_model_vs_traced", "bench.json")
+def _memory_model_vs_traced(r: Results) -> str:
+    a, b = _scaling_cell(r, 80.0, 1000), _scaling_cell(r, 160.0, 1000)
+    return (f"{a['modelled_mb']:.1f} / {b['modelled_mb']:.1f} MB modelled for "
+            f"{a['peak_mb']:.1f} / {b['peak_mb']:.1f} MB traced at 80 / 160 m (1,000 readings, "
+            f"`make bench`'s scaling table)")
+
+
+@value("memory_model_exceeded", "bench.json")
+def _memory_model_exceeded(r: Results) -> str:
+    over = [x for x in r.json("bench.json")["scaling"]["cells"]
+            if "peak_mb" in x and x["peak_mb"] > x.get("modelled_mb", math.inf)]
+    if not over:
+        return "every traced peak of the table is under its modelled memory"
+    return "the traced peak exceeds the modelled memory at " + ", ".join(
+        f"{x['side_m']:.0f} m with {x['readings']:,} readings ({x['peak_mb']:.0f} against "
+        f"{x['modelled_mb']:.0f} MB)" for x in over)
+
+
+# ---- DESIGN.md: defaults quoted in the text (agent.io.config) ----------------------------
+
+def _default(section: str, key: str):
+    from agent.io.config import config_from_dict
+
+    return getattr(getattr(config_from_dict({}), section), key)
+
+
+for _sec, _key, _unit in (("model", "window_s", " s"), ("model", "release_levels", "")):
+    value(f"default:{_sec}.{_key}")(
+        lambda r, s=_sec, k=_key, u=_unit: f"{_default(s, k):g}{u}")
+
+
+# ---- RESULTS.md: the sensor's lag (issue 22; docs/results/lag/) ---------------------------
+
+LAG_LABEL = {"ideal": "ideal / response 0", "ignored": "MOX 3/16 s / response 0",
+             "modelled": "MOX 3/16 s / response 3/16 s"}
+
+
+def _signed(x: float, digits: int = 2) -> str:
+    return ("+" if float(x) >= 0 else "-") + num(abs(float(x)), digits)
+
+
+@block("lag_offline", "lag/offline_summary.json")
+def _lag_offline(r: Results) -> str:
+    s = r.json("lag/offline_summary.json")
+    rows = [[t, LAG_LABEL[c], d["trials"], f"{num(d['median_error_m'], 2)} m",
+             f"{num(d['p90_error_m'])} m", f"{_signed(d['median_along_wind_m'])} m",
+             pct(d["in95"]), f"{_signed(d['median_log_score_bits'])} bits",
+             f"{_signed(d['worst_log_score_bits'])} bits", f"{num(d['median_area95_m2'], 0)} m^2"]
+            for t in ("exact", "turbulent") for c in LAG_LABEL for d in [s[t][c]]]
+    return table(["truth", "sensor / model", "trials", "median error", "p90 error",
+                  "median along-wind", "truth in 95%", "median log score", "worst log score",
+                  "median 95% area"], rows)
+
+
+@block("lag_online", *(f"lag/online_{c}_*_trials.csv" for c in LAG_LABEL))
+def _lag_online(r: Results) -> str:
+    rows = []
+    for c, label in LAG_LABEL.items():
+        xs = [x for p in sorted(r.root.glob(f"lag/online_{c}_*_trials.csv"))
+              for x in r.csv(str(p.relative_to(r.root)))]
+        if not xs:
+            raise ReportError(f"{r.root / 'lag'}: no online_{c}_*_trials.csv")
+        seeds, n = sorted(int(x["seed"]) for x in xs), len(xs)
+        rows.append([label, f"{seeds[0]}-{seeds[-1]} ({n})",
+                     f"{sum(float(x['error_m']) < 5.0 for x in xs)}/{n}",
+                     f"{sum(x['converged'] == 'True' for x in xs)}/{n}",
+                     f"{sum(x['in95'] == 'True' for x in xs)}/{n}",
+                     f"{num(statistics.median(float(x['error_m']) for x in xs), 2)} m",
+                     f"{_signed(statistics.median(float(x['along_wind_m']) for x in xs))} m"])
+    return table(["sensor / model", "seeds", "success (< 5 m)", "converged", "truth in 95%",
+                  "median error", "median along-wind error"], rows)
+
+
+# ---- RESULTS.md: pompy and issue 20 (online evaluate, offline calibration) ----------------
+
+def _logs(d: dict) -> str:
+    """Log score median / mean / worst, in bits."""
+    return " / ".join(_signed(d[f"log_score_{k}"], 1) for k in ("median", "mean", "worst"))
+
+
+def _cov3(d: dict, fmt=lambda x: num(x, 2)) -> str:
+    return " / ".join(fmt(d[f"coverage{q}"]) for q in (50, 80, 95))
+
+
+def _claims(r: Results, code: str, t: str) -> str:
+    c = r.json(f"issue20_{code}_evaluate_{t}_claims.json")
+    rep = r.root / f"issue20_{code}_evaluate_{t}_claims_replayed.json"
+    out = c
+    if rep.is_file():
+        out = r.json(rep.name)
+    s = f"{out['claimed']}/{out['missions']}"
+    if out["claimed_undetected"]:
+        s += f" ({out['claimed_undetected']} of them undetected)"
+    if out is not c:
+        s += f" (replayed with the final code; {c['claimed']}/{c['missions']} as flown)"
+    return s
+
+
+@block("issue20_online", *(f"issue20_{c}_evaluate_{t}{x}" for t in ("pompy", "filament")
+                           for c in ("before", "after")
+                           for x in (".json", "_trials.csv", "_claims.json")),
+       "issue20_after_evaluate_pompy_claims_replayed.json")
+def _issue20_online(r: Results) -> str:
+    rows = []
+    for t in ("pompy", "filament"):
+        for code in ("before", "after"):
+            d = _eval(r, f"issue20_{code}_evaluate_{t}.json")
+            xs = _trials(r, f"issue20_{code}_evaluate_{t}_trials.csv")
+            rows.append([f"{t}, {code}", f"{d['detected']}/{d['trials']}",
+                         pct(d["success_rate"]), _fc(d), num(d["coverage95"], 2), _logs(d),
+                         f"{sum(float(x['hits']) > 0 for x in xs)}/{len(xs)}",
+                         _claims(r, code, t)])
+    return table(["online, 10 missions", "detected", "success (< 5 m)", "false convergence",
+                  "coverage95", "log score", "missions that met the plume (a reading over 4 "
+                  "floors)", "missions whose map claims the true source (p >= 0.9)"], rows)
+
+
+def _offline_row(d: dict) -> list[str]:
+    return [f"{count(d['detected'], d['trials'])}/{d['trials']}",
+            f"{num(d['median_error_m'])} m", _cov3(d, lambda x: pct(x).rstrip("%")) + "%",
+            _logs(d)]
+
+
+@block("issue20_offline", "issue20_before_calibration.json", "issue20_after_calibration.json")
+def _issue20_offline(r: Results) -> str:
+    rows = [[f"{t}, {code}", *_offline_row(r.json(f"issue20_{code}_calibration.json")[t])]
+            for t in ("pompy", "intermittent") for code in ("before", "after")]
+    return table(["offline lawnmower, 10 flights", "detected", "median error",
+                  "coverage 50 / 80 / 95", "log score"], rows)
+
+
+@block("pompy_before_online", "evaluate_pompy_before.json", "evaluate_pompy_infotaxis.json",
+       "evaluate_filament_fresh.json")
+def _pompy_before_online(r: Results) -> str:
+    rows = []
+    for label, name, rule in (("agent (info), pompy", "evaluate_pompy_before.json", "info"),
+                              ("infotaxis, pompy", "evaluate_pompy_infotaxis.json",
+                               "infotaxis"),
+                              ("agent (info), filament", "evaluate_filament_fresh.json",
+                               "info")):
+        d = r.json(name)[rule]
+        info = rule == "info"
+        err = f"{num(d['median_error_m'])} m" + (" (the one)" if d["detected"] == 1 else "")
+        rows.append([label, d["trials"], d["detected"] if info else "(always)",
+                     pct(d["success_rate"]), _fc(d) if info else "-", _cov3(d), err, _logs(d)])
+    return table(["online", "missions", "detected", "success (< 5 m)", "false convergences",
+                  "coverage 50 / 80 / 95", "median error", "log score median / mean / worst"],
+                 rows)
+
+
+@block("pompy_before_offline", "calibration_pompy_before.json")
+def _pompy_before_offline(r: Results) -> str:
+    d = r.json("calibration_pompy_before.json")["pompy"]
+    det, err, cov, logs = _offline_row(d)
+    return table(["offline lawnmower", "flights", "detected", "success",
+                  "coverage 50 / 80 / 95", "median 95% area", "median error", "p90 error",
+                  "log score median / mean / worst"],
+                 [["pompy, 1000-1015", d["trials"], det.split("/")[0], pct(d["success"]), cov,
+                   f"{num(d['median_area95_m2'], 0)} m^2", err, f"{num(d['p90_error_m'])} m",
+                   logs]])
