@@ -20,167 +20,30 @@ import argparse
 import json
 import math
 import os
-import select
 import shutil
 import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
-
-import numpy as np
 
 from agent.io.config import load_config
 from agent.io.geo import Origin
 from sim_harness.scenario import WindTruth, load_scenario
 
 from .ardupilot import ROOT, ArduCopterSITL, die_with_parent, missing_reason, sitl_params
+from .mission_report import build_report, end_event, leg_speeds, summary
+from .tap import MavlinkTap, is_control
+
+# the tap's and the report's parts, importable from here as the tests use them
+__all__ = ["MavlinkTap", "is_control", "leg_speeds", "main", "run_mission", "skip_reason",
+           "summary"]
 
 AGENT_PORT = 5760  # the tap; SITL runs as instance 1 (5770-5772) behind it
 INSTANCE = 1
 DEFAULT_SCENARIO = ROOT / "configs" / "scenario_ardupilot.yaml"
 DEFAULT_CONFIG = ROOT / "configs" / "site_default.yaml"
-
-# Messages by which a ground station flies a vehicle. COMMAND_LONG/INT count unless their
-# command only asks for telemetry (below): that is the link's housekeeping, not control.
-CONTROL_TYPES = frozenset({
-    "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_POSITION_TARGET_LOCAL_NED",
-    "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET", "MANUAL_CONTROL",
-    "RC_CHANNELS_OVERRIDE", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_SET_CURRENT",
-    "MISSION_COUNT", "MISSION_CLEAR_ALL", "SET_HOME_POSITION"})
-TELEMETRY_COMMANDS = frozenset({
-    410,  # MAV_CMD_GET_HOME_POSITION
-    511, 512,  # SET_MESSAGE_INTERVAL, REQUEST_MESSAGE
-    519, 520, 521, 522, 525, 526, 527, 528,  # protocol/capabilities/camera/... requests
-})
-CMD_NAMES = {16: "NAV_WAYPOINT", 17: "NAV_LOITER_UNLIM", 20: "NAV_RETURN_TO_LAUNCH",
-             21: "NAV_LAND", 22: "NAV_TAKEOFF", 176: "DO_SET_MODE", 178: "DO_CHANGE_SPEED",
-             192: "DO_REPOSITION", 193: "DO_PAUSE_CONTINUE", 300: "MISSION_START",
-             400: "COMPONENT_ARM_DISARM"}
-CMD_DO_REPOSITION = 192
-
-
-def is_control(msg: dict) -> bool:
-    if msg["type"] not in CONTROL_TYPES:
-        return False
-    return msg.get("command") not in TELEMETRY_COMMANDS
-
-
-# ---- the tap between the agent and the autopilot --------------------------------------
-class MavlinkTap:
-    """TCP relay 127.0.0.1:listen_port -> 127.0.0.1:upstream_port that parses a copy of
-    both directions. `agent_msgs`: what the agent sent (everything but HEARTBEAT), each with
-    `wall` (time.monotonic()) and `t_s` (the vehicle clock last relayed to the agent).
-    `heartbeats`: the autopilot HEARTBEATs relayed to the agent."""
-
-    def __init__(self, listen_port: int, upstream_port: int, vehicle_sysid: int = 1) -> None:
-        from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
-        self._mavlink = mavlink
-        self.listen_port, self.upstream_port = listen_port, upstream_port
-        self.vehicle_sysid = vehicle_sysid
-        self.agent_msgs: list[dict] = []
-        self.heartbeats: list[dict] = []
-        self.connections = 0
-        self.t_s = 0.0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._srv: socket.socket | None = None
-
-    def start(self) -> None:
-        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        srv.bind(("127.0.0.1", self.listen_port))
-        srv.listen(4)
-        self.listen_port = srv.getsockname()[1]  # port 0: the one the system chose
-        self._srv = srv
-        self._thread = threading.Thread(target=self._run, name="mavlink-tap", daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(5.0)
-            self._thread = None
-
-    def _run(self) -> None:
-        pairs: dict[socket.socket, tuple[socket.socket, str, object]] = {}
-        try:
-            while not self._stop.is_set():
-                socks = [self._srv, *pairs]
-                readable, _, _ = select.select(socks, [], [], 0.1)
-                for s in readable:
-                    if s is self._srv:
-                        self._accept(pairs)
-                        continue
-                    if s not in pairs:
-                        continue
-                    other, direction, parser = pairs[s]
-                    try:
-                        data = s.recv(65536)
-                    except OSError:
-                        data = b""
-                    if not data:
-                        for x in (s, other):
-                            pairs.pop(x, None)
-                            x.close()
-                        continue
-                    try:
-                        other.sendall(data)
-                    except OSError:
-                        pass
-                    self._parse(parser, data, direction)
-        finally:
-            for s in list(pairs):
-                s.close()
-            self._srv.close()
-
-    def _accept(self, pairs) -> None:
-        client, _ = self._srv.accept()
-        up = socket.create_connection(("127.0.0.1", self.upstream_port), timeout=5.0)
-        for s in (client, up):
-            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        m = self._mavlink
-        p_agent, p_vehicle = m.MAVLink(None), m.MAVLink(None)
-        p_agent.robust_parsing = p_vehicle.robust_parsing = True
-        pairs[client] = (up, "agent", p_agent)
-        pairs[up] = (client, "vehicle", p_vehicle)
-        self.connections += 1
-
-    def _parse(self, parser, data: bytes, direction: str) -> None:
-        try:
-            msgs = parser.parse_buffer(data) or []
-        except Exception:  # a garbled frame is relayed anyway; only the record misses it
-            return
-        now = time.monotonic()
-        for msg in msgs:
-            kind = msg.get_type()
-            if direction == "vehicle":
-                if msg.get_srcSystem() != self.vehicle_sysid or msg.get_srcComponent() != 1:
-                    continue
-                tb = getattr(msg, "time_boot_ms", None)
-                if tb is not None and kind != "NAMED_VALUE_FLOAT":
-                    self.t_s = max(self.t_s, tb / 1000.0)
-                if kind == "HEARTBEAT":
-                    self.heartbeats.append({"wall": now, "t_s": self.t_s,
-                                            "custom_mode": int(msg.custom_mode),
-                                            "base_mode": int(msg.base_mode)})
-            elif kind not in ("HEARTBEAT", "BAD_DATA"):
-                rec = {"wall": now, "t_s": self.t_s, "type": kind}
-                if kind in CONTROL_TYPES:
-                    rec.update({k: _plain(v) for k, v in msg.to_dict().items()
-                                if k != "mavpackettype"})
-                self.agent_msgs.append(rec)
-
-
-def _plain(v):
-    if isinstance(v, bytes | bytearray):
-        return v.decode(errors="replace").rstrip("\x00")
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
 
 
 LUA_SCRIPT = ROOT / "contrib" / "ardupilot" / "gas_sensor.lua"
@@ -289,20 +152,6 @@ def _wait_port(port: int, proc_ok, timeout_s: float) -> None:
     raise TimeoutError(f"SITL serves nothing on port {port} after {timeout_s:.0f} s")
 
 
-def _end_event(log_path: Path) -> dict | None:
-    """The agent's `end` event from its flight.jsonl (None before it ended)."""
-    try:
-        text = log_path.read_text()
-    except OSError:
-        return None
-    for line in reversed(text.splitlines()):
-        if '"kind":"end"' in line:
-            try:
-                return json.loads(line)
-            except ValueError:
-                return None
-    return None
-
 
 def _wait_line(path: Path, text: str, proc: subprocess.Popen, timeout_s: float) -> None:
     t_end = time.monotonic() + timeout_s
@@ -408,7 +257,7 @@ def run_inside(a) -> dict:
             sw = pilot.switch
             if sw is not None and sw.t_seen_s is not None and not ended \
                     and t_v > sw.t_seen_s + a.after_switch:
-                ended = _end_event(run_dir / "flight.jsonl") is not None
+                ended = end_event(run_dir / "flight.jsonl") is not None
             if sw is not None and sw.t_seen_s is not None and not ended \
                     and t_v > sw.t_seen_s + a.after_switch:
                 # (once the agent has logged its end, its exit may take as long as it takes)
@@ -460,171 +309,6 @@ def _preflight(a, pilot, params: dict[str, float]) -> dict:
                        env=dict(os.environ, PYTHONUNBUFFERED="1"), preexec_fn=die_with_parent)
     return {"set": params, "exit": r.returncode, "stdout": r.stdout, "stderr": r.stderr[-3000:],
             "wall_s": time.monotonic() - t}
-
-
-def build_report(a, cfg, sc, origin: Origin, home_en, pilot, tap: MavlinkTap, injector, rc,
-                 runner_stop: float | None, t_exit_s, wall: dict, notes: list,
-                 preflights: list | None = None) -> dict:
-    run_dir = Path(a.run_dir)
-    res_path = run_dir / "result.json"
-    result = json.loads(res_path.read_text()) if res_path.exists() else None
-    truth = sc.truth()
-    (run_dir / "truth.json").write_text(json.dumps(truth, indent=2))
-    error_m = None
-    if result and result.get("source"):
-        error_m = math.hypot(result["source"]["east_m"] - truth["source_east_m"],
-                             result["source"]["north_m"] - truth["source_north_m"])
-    t_first = tap.agent_msgs[0]["wall"] if tap.agent_msgs else 0.0
-    control = [dict(m, wall=m["wall"] - t_first, name=CMD_NAMES.get(m.get("command")))
-               for m in tap.agent_msgs if is_control(m)]
-    modes = []
-    for hb in pilot.heartbeats:
-        if not modes or modes[-1]["mode"] != hb["mode"] or modes[-1]["armed"] != hb["armed"]:
-            modes.append({"t_s": hb["t_s"], "mode": hb["mode"], "armed": hb["armed"]})
-    report = {
-        "run_dir": str(run_dir), "seed": sc.seed, "scenario": str(a.scenario),
-        "config": str(a.config), "gas": a.gas,
-        "speedup": a.speedup, "home_en": list(home_en), "agent_exit_code": rc,
-        "stopped_by_runner": runner_stop is not None, "notes": notes, "wall_s": wall,
-        "result": result, "truth": truth, "error_m": error_m,
-        "end_reason": (result or {}).get("end_reason"), "modes": modes,
-        "ever_armed": any(h["armed"] for h in pilot.heartbeats),
-        "armed_at_end": bool(pilot.heartbeats and pilot.heartbeats[-1]["armed"]),
-        "agent_exit_t_s": t_exit_s, "agent_connections": tap.connections,
-        "agent_commands": control,
-        "arm_commands": [m for m in control if m.get("command") == 400
-                         and m.get("param1") == 1.0],
-        "injector": _read_json(run_dir / "injector.json"),
-        "statustext": [list(s) for s in pilot.statustext],
-        "agent_msg_types": sorted({m["type"] for m in tap.agent_msgs}),
-        "preflight": preflights or [],
-        "legs": leg_speeds(control, pilot.positions, origin),
-        "commanded_speed_mps": cfg.flight.speed_mps,
-        "max_speed_mps": cfg.fence.max_speed_mps,
-        "max_ground_speed_mps": max((math.hypot(p[4], p[5]) for p in pilot.positions),
-                                    default=None),
-    }
-    end = _end_event(run_dir / "flight.jsonl")
-    report["agent_end_t_s"] = None if end is None else end.get("t_s")
-    report.update(switch_report(pilot, tap, t_first, runner_stop))
-    shown = (report.get("pilot") or {}).get("agent_shown_t_s")
-    if shown is not None and report["agent_end_t_s"] is not None:
-        report["pilot"]["agent_reaction_s"] = report["agent_end_t_s"] - shown
-    report["wind_error"] = wind_errors(run_dir / "flight.jsonl", sc)
-    (run_dir / "sitl_report.json").write_text(json.dumps(report, indent=2))
-    return report
-
-
-def _read_json(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
-def switch_report(pilot, tap: MavlinkTap, t_first: float, runner_stop: float | None) -> dict:
-    """The pilot's switch: when the agent was first shown the new mode (a HEARTBEAT relayed
-    by the tap), every control message the agent sent after that (flagged if sent after the
-    runner had to stop the agent: its signal action), and the modes since."""
-    sw = pilot.switch
-    if sw is None:
-        return {"pilot": None}
-    out = {"pilot": {k: v for k, v in vars(sw).items()}}
-    if sw.t_trigger_s is None:
-        out["pilot"]["note"] = "the trigger never fired"
-        return out
-    shown = next((h for h in tap.heartbeats
-                  if h["t_s"] >= sw.t_trigger_s and h["custom_mode"] == sw.custom_mode), None)
-    out["pilot"]["agent_shown_t_s"] = None if shown is None else shown["t_s"]
-    after = [] if shown is None else [
-        dict(m, wall=m["wall"] - t_first, name=CMD_NAMES.get(m.get("command")),
-             after_runner_stop=runner_stop is not None and m["wall"] >= runner_stop)
-        for m in tap.agent_msgs if m["wall"] > shown["wall"] and is_control(m)]
-    out["commands_after_switch"] = after
-    since = [] if sw.seen_index is None else [h["mode"]
-                                              for h in pilot.heartbeats[sw.seen_index:]]
-    out["modes_after_switch"] = sorted(set(since))
-    out["mode_kept"] = bool(since) and set(since) == {sw.mode}
-    return out
-
-
-STEADY_S = 10.0  # s after a step of the truth's wind before a reading is judged on it
-
-
-def wind_errors(log_path: Path, sc) -> dict | None:
-    """The agent's wind against the truth: per wind record (the window's middle) and per
-    gas reading (the wind it was paired with, at the reading's time). m/s."""
-    if not log_path.exists():
-        return None
-    truth = WindTruth(sc.wind, sc.seed, t0_s=-sc.plume.spinup_s)
-    win, rd, steady = [], [], []
-    for line in log_path.read_text().splitlines():
-        try:
-            r = json.loads(line)
-        except ValueError:
-            continue
-        if r.get("type") == "wind" and r.get("t_start_s") is not None:
-            te, tn = truth(0.5 * (r["t_start_s"] + r["t_end_s"]))
-            win.append(math.hypot(r["east_mps"] - te, r["north_mps"] - tn))
-        elif r.get("type") == "reading" and r.get("wind_east_mps") is not None:
-            te, tn = truth(r["t_s"])
-            rd.append(math.hypot(r["wind_east_mps"] - te, r["wind_north_mps"] - tn))
-            # SITL eases into a new wind over several seconds (SIM_WIND_TC), the truth
-            # steps: a reading within STEADY_S of a step cannot be judged on the step
-            pe, pn = truth(r["t_s"] - STEADY_S)
-            steady.append(math.hypot(te - pe, tn - pn) < 1e-9)
-    if not rd:
-        return None
-    rd_a, st_a = np.asarray(rd), np.asarray(steady, bool)
-    return {"windows": len(win), "window_median_mps": float(np.median(win)) if win else None,
-            "readings": len(rd), "reading_median_mps": float(np.median(rd_a)),
-            "reading_p90_mps": float(np.percentile(rd_a, 90)),
-            "readings_over_1mps": float(np.mean(rd_a > 1.0)),
-            "steady_readings": int(st_a.sum()),
-            "steady_over_1mps": float(np.mean(rd_a[st_a] > 1.0)) if st_a.any() else None}
-
-
-def leg_speeds(control: list[dict], positions: list[tuple], origin: Origin,
-               min_leg_m: float = 15.0) -> list[dict]:
-    """Ground speed on each goto leg (DO_REPOSITION). Steady part: the samples between 25%
-    and 75% of the way along the leg, legs of `min_leg_m` or more only. Speeds in m/s."""
-    if not positions:
-        return []
-    pos = np.asarray(positions, float)  # t, lat, lon, rel_alt, vn, ve
-    e, n = origin.to_local(pos[:, 1], pos[:, 2])
-    speed = np.hypot(pos[:, 4], pos[:, 5])
-    gotos = []
-    for m in control:
-        if m.get("command") != CMD_DO_REPOSITION:
-            continue
-        if m["type"] == "COMMAND_INT":
-            lat, lon = m["x"] / 1e7, m["y"] / 1e7
-        else:
-            lat, lon = m["param5"], m["param6"]
-        gotos.append((m["t_s"], origin.to_local(lat, lon)))
-    if not gotos:
-        return []
-    ends = [g[0] for g in gotos[1:]] + [math.inf]
-    legs = []
-    for (t0, target), t1 in zip(gotos, ends, strict=True):
-        sel = (pos[:, 0] >= t0) & (pos[:, 0] < t1)
-        if sel.sum() < 3:
-            continue
-        i0 = int(np.flatnonzero(sel)[0])
-        start = (float(e[i0]), float(n[i0]))
-        d = np.array([target[0] - start[0], target[1] - start[1]])
-        length = float(np.hypot(*d))
-        leg = {"t_s": float(t0), "start_en": start, "target_en": list(target),
-               "length_m": length, "steady": length >= min_leg_m}
-        if length > 0:
-            along = ((e[sel] - start[0]) * d[0] + (n[sel] - start[1]) * d[1]) / length
-            mid = (along >= 0.25 * length) & (along <= 0.75 * length)
-            leg["max_mps"] = float(speed[sel].max())
-            if mid.sum() >= 3:
-                leg["cruise_median_mps"] = float(np.median(speed[sel][mid]))
-                leg["cruise_samples"] = int(mid.sum())
-        legs.append(leg)
-    return legs
 
 
 # ---- command line ----------------------------------------------------------------------
@@ -703,29 +387,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"report     {run_dir / 'sitl_report.json'}")
     return 0 if "error" not in r else 1
 
-
-def summary(r: dict) -> str:
-    if "error" in r:
-        return f"error: {r['error']}\n{r.get('log', '')}"
-    lines = [f"agent exit {r['agent_exit_code']}  end {r['end_reason']}  "
-             f"error {r['error_m']:.1f} m" if r["error_m"] is not None else
-             f"agent exit {r['agent_exit_code']}  end {r['end_reason']}  no estimate"]
-    lines.append("modes      " + " -> ".join(f"{m['mode']}{'*' if m['armed'] else ''}"
-                                            f"@{m['t_s']:.0f}s" for m in r["modes"]))
-    steady = [g for g in r["legs"] if g["steady"] and "cruise_median_mps" in g]
-    if steady:
-        sp = [g["cruise_median_mps"] for g in steady]
-        lines.append(f"speed      cruise {min(sp):.2f}-{max(sp):.2f} m/s on {len(sp)} legs "
-                     f"(commanded {r['commanded_speed_mps']} m/s); max "
-                     f"{r['max_ground_speed_mps']:.2f} m/s")
-    if r.get("pilot"):
-        p = r["pilot"]
-        lines.append(f"pilot      {p['mode']} at {p.get('t_trigger_s')} s; agent commands "
-                     f"after: {len(r.get('commands_after_switch', []))}; mode kept "
-                     f"{r.get('mode_kept')}")
-    lines.append(f"wall       {r['wall_s'].get('total', 0):.0f} s; notes: "
-                 f"{'; '.join(r['notes']) or 'none'}")
-    return "\n".join(lines)
 
 
 if __name__ == "__main__":
