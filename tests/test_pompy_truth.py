@@ -23,13 +23,8 @@ from sim_harness.scenario import (
     WindSchedule,
     load_scenario,
 )
-from sim_harness.truth.pompy_plume import (
-    POMPY_SCALE,
-    PompyParams,
-    PompyPlume,
-    derive_scale,
-    source_wind_deviation,
-)
+from sim_harness.truth.pompy_plume import POMPY_SCALE, PompyParams, PompyPlume
+from sim_harness.truth.pompy_scale import derive_scale, source_wind_deviation
 
 SITE = ((0.0, 60.0), (0.0, 40.0))
 

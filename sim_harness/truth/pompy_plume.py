@@ -19,7 +19,7 @@ What the wrapper adds to pompy 0.1.1, and why:
     the boundary by advection-diffusion, tens of seconds behind a 90 deg turn).
     The corner noise (pompy's coloured noise, `noise_gain` etc.) is kept: the wind at the
     source differs from the mean wind the vehicle measures by ~0.3-0.7 m/s rms, up to
-    ~3 m/s (`source_wind_deviation` measures it). That difference is part of the test.
+    ~3 m/s (`pompy_scale.source_wind_deviation` measures it). That difference is part of the test.
   * `max_num_puffs` (pompy default 1000, which stalls the release after ~100 s at 10
     puffs/s in our domain) is raised to 100000; `init_num_puffs` = 0, so the mass released
     is the rate times the time (within the Poisson draws of pompy's release).
@@ -30,8 +30,8 @@ What the wrapper adds to pompy 0.1.1, and why:
     m^2/s, as in the other truths); pompy's 3-D Gaussian puff concentration (per m^3) is
     multiplied by `scale` (m) to give sensor units. The default scale is POMPY_SCALE, the
     rule of issue 20 (readings 2-5 m from the source have the filament truth's 99th
-    percentile), derived by `derive_scale` (see its docstring; `tests/test_pompy_truth.py`
-    re-derives it).
+    percentile), derived by `pompy_scale.derive_scale` (see its docstring;
+    `tests/test_pompy_truth.py` re-derives it).
   * Open edges: pompy drops a puff that leaves its region (the site plus `margin_m`);
     `mass_left` counts what left.
 
@@ -56,9 +56,9 @@ from agent.science.fluid import Grid
 
 WindFn = Callable[[float], tuple[float, float]]
 
-#: readings = POMPY_SCALE * pompy's concentration (m): `derive_scale()` with its defaults,
-#: i.e. the 99th percentile of readings 2-5 m from the source equals the filament truth's
-#: there (see `derive_scale`; tests/test_pompy_truth.py::test_scale_rule re-derives it)
+#: readings = POMPY_SCALE * pompy's concentration (m): `pompy_scale.derive_scale()` with its
+#: defaults, i.e. the 99th percentile of readings 2-5 m from the source equals the filament
+#: truth's there (see `derive_scale`; tests/test_pompy_truth.py::test_scale_rule re-derives it)
 POMPY_SCALE = 0.4003485
 
 
@@ -285,81 +285,6 @@ class PompyPlume:
         """pompy's wind (m/s, toward) at a point now (the field the puffs move in)."""
         u, v = self.wind_model.velocity_at_pos(east_m, north_m)
         return float(u), float(v)
-
-
-def source_wind_deviation(params: PompyParams | None = None, seeds: Sequence[int] = (0, 1, 2),
-                          duration_s: float = 600.0, spinup_s: float = 240.0,
-                          site: tuple[tuple[float, float], tuple[float, float]] = (
-                              (0.0, 80.0), (0.0, 80.0)),
-                          speed_mps: float = 2.5) -> tuple[float, float]:
-    """(rms, max) of |pompy's wind at the source - the scenario's mean wind| (m/s), read
-    every second over `duration_s` after `spinup_s`, source at the site's centre, the
-    paper's variable wind (`scenario.WindTruth`) per seed. Only the wind model runs."""
-    from sim_harness.scenario import WindSchedule, WindTruth
-
-    (e0, e1), (n0, n1) = site
-    se, sn = 0.5 * (e0 + e1), 0.5 * (n0 + n1)
-    dev = []
-    for seed in seeds:
-        wind = WindTruth(WindSchedule(kind="variable", speed_mps=speed_mps), seed,
-                         t0_s=-spinup_s)
-        p = dataclasses.replace(params or PompyParams(), puff_release_rate=1e-9)
-        plume = PompyPlume(site[0], site[1], se, sn, 1.0, t0_s=-spinup_s, params=p, seed=seed)
-        plume.advance_to(0.0, wind)
-        for t in np.arange(1.0, duration_s + 0.5, 1.0):
-            plume.advance_to(float(t), wind)
-            u, v = plume.wind_at(se, sn)
-            we, wn = wind(plume.t_s)
-            dev.append(math.hypot(u - we, v - wn))
-    d = np.asarray(dev)
-    return float(np.sqrt(np.mean(d * d))), float(d.max())
-
-
-def annulus_points(east_m: float, north_m: float, radii_m: Sequence[float] = (2, 3, 4, 5),
-                   n_angles: int = 16) -> tuple[np.ndarray, np.ndarray]:
-    """Points on rings of the given radii (m) about a point, n_angles per ring, (k,) each."""
-    a = np.arange(n_angles) * 2 * math.pi / n_angles
-    r = np.repeat(np.asarray(radii_m, float), n_angles)
-    a = np.tile(a, len(radii_m))
-    return east_m + r * np.sin(a), north_m + r * np.cos(a)
-
-
-def near_source_p99(kind: str, seeds: Sequence[int] = (0, 1), spinup_s: float = 60.0,
-                    duration_s: float = 240.0, every_s: float = 0.5,
-                    params: PompyParams | None = None) -> float:
-    """The 99th percentile of noise-free readings 2-5 m from the source (sensor units):
-    `annulus_points` (radii 2, 3, 4, 5 m, 16 directions) read every `every_s` for
-    `duration_s` after `spinup_s`, pooled over seeds; the evaluate scenario (site 80 m x
-    80 m, source at its centre, release 500, the paper's variable wind at 2.5 m/s) with
-    truth `kind` ('pompy' with `params`, or any `scenario.PLUME_KINDS`)."""
-    from sim_harness.scenario import (
-        PlumeTruth,
-        Scenario,
-        SourceCfg,
-        TruthEnvironment,
-        WindSchedule,
-    )
-
-    vals = []
-    for seed in seeds:
-        sc = Scenario(seed=seed, source=SourceCfg(40.0, 40.0, 500.0),
-                      wind=WindSchedule(kind="variable", speed_mps=2.5),
-                      plume=PlumeTruth(kind=kind, spinup_s=spinup_s,
-                                       pompy=params or PompyParams()))
-        env = TruthEnvironment(sc, (0.0, 80.0), (0.0, 80.0))
-        pe, pn = annulus_points(40.0, 40.0)
-        for t in np.arange(0.0, duration_s, every_s):
-            vals.append(env.concentration(float(t), pe, pn))
-    return float(np.percentile(np.concatenate(vals), 99))
-
-
-def derive_scale(seeds: Sequence[int] = (0, 1), params: PompyParams | None = None) -> float:
-    """The rule of issue 20 for `scale` (m): the filament truth's `near_source_p99` over
-    pompy's at scale 1 (the same seeds, points and times), so that readings 2-5 m from
-    the source have the same 99th percentile in both truths. POMPY_SCALE is its value at
-    the defaults (seeds 0, 1; PompyParams())."""
-    p = dataclasses.replace(params or PompyParams(), scale=1.0)
-    return near_source_p99("filament", seeds) / near_source_p99("pompy", seeds, params=p)
 
 
 def params_from_text(text: str, base: PompyParams | None = None) -> PompyParams:
