@@ -549,7 +549,8 @@ def write(rows: Sequence[dict], spec: OnlineSpec, out: Path, wall_s: float) -> l
     return plots
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, quick: OnlineSpec = QUICK) -> int:
+    """The command; `quick`: the spec of --quick (the default run; `QUICK` unless given)."""
     ap = ArgParser(prog="sim-harness online", description=__doc__.split("\n")[0])
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--quick", action="store_true",
@@ -573,7 +574,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="Dask scheduler address (needs dask[distributed]); default: local pool")
     args = ap.parse_args(argv)
     ap.out_dir(args.out)  # before the trials: a bad --out must not cost the run
-    spec = FULL if args.full else QUICK
+    spec = FULL if args.full else quick
     over: dict = {name: getattr(args, name) for name in ("seeds", "methods", "winds", "starts")
                   if getattr(args, name)}
     if args.readings:

@@ -625,7 +625,8 @@ def write(rows: Sequence[dict], spec: OfflineSpec, out: Path, wall_s: float) -> 
         f"Plots: {', '.join(plots) or 'none'}.\n\n{summarise(rows, spec)}\n")
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, quick: OfflineSpec = QUICK) -> int:
+    """The command; `quick`: the spec of --quick (the default run; `QUICK` unless given)."""
     ap = ArgParser(prog="sim-harness experiments", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="CMD", parser_class=ArgParser)
     p = sub.add_parser("offline", help="experiments 1 (all methods), 3 (BO vs OGS), "
@@ -650,7 +651,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="Dask scheduler address (needs dask[distributed]); default: local pool")
     args = ap.parse_args(argv)
     ap.out_dir(args.out)  # before the trials: a bad --out must not cost the run
-    spec = FULL if args.full else QUICK
+    spec = FULL if args.full else quick
     if args.experiments:
         spec = dataclasses.replace(spec, experiments=tuple(int(x) for x in args.experiments))
     if args.seeds:

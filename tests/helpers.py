@@ -1,4 +1,5 @@
-"""Helpers shared by the test modules (import them: `from tests.conftest import ...`).
+"""Helpers shared by the test modules (import them: `from tests.helpers import ...`; pytest
+fixtures shared by several modules go in conftest.py).
 
 - Missions on the in-process vehicle (test_mission, test_mission_faults): a 40 m x 40 m
   site with a coarse model, an analytic plume environment, `make_cfg`, `make_vehicle`
@@ -6,6 +7,7 @@
 - Missions on the scripted MAVLink vehicle in its own process (test_faults, test_resume):
   `FAULTS_SITE` and `FAULTS_SCENARIO`.
 - Hovers for fitting the tilt law (test_wind, test_cli): `calibration_hovers`.
+- A fresh loopback UDP port for a scripted vehicle or a link: `free_port`.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import asyncio
 import contextlib
 import copy
 import math
+import socket
 import time
 from pathlib import Path
 
@@ -230,3 +233,11 @@ def calibration_hovers(true: WindCalibration, n_windy: int, n_calm: int, seed: i
     r = r + math.radians(noise_deg) * rng.standard_normal(r.size)
     p = p + math.radians(noise_deg) * rng.standard_normal(p.size)
     return r, p, yaw, we, wn
+
+
+# ---- network --------------------------------------------------------------------------
+def free_port() -> int:
+    """A free UDP port on 127.0.0.1 (bound and released: the caller binds it next)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

@@ -6,7 +6,6 @@ loopback): exit 2 naming what is missing, and a bad --url refused."""
 from __future__ import annotations
 
 import math
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +14,7 @@ import pytest
 
 from agent.io.config import config_from_dict
 from agent.safety import autopilot_params as ap
+from tests.helpers import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 LIM = ap.SiteLimits(reach_m=120.0, altitude_m=4.0, max_alt_m=30.0, min_battery=0.25)
@@ -191,12 +191,6 @@ def test_gas_values_the_agent_would_reject() -> None:
 # ---- the command, against the scripted vehicle ----------------------------------------
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.e2e
 @pytest.mark.timeout(120)
 def test_preflight_command_on_the_scripted_vehicle() -> None:
@@ -205,7 +199,7 @@ def test_preflight_command_on_the_scripted_vehicle() -> None:
     empty)."""
     from sim_harness.vehicle import ConstantWindBlobEnv, ScriptedVehicle, VehicleConfig
 
-    port = _free_port()
+    port = free_port()
     v = ScriptedVehicle(VehicleConfig(port=port, speedup=5.0, gas_name="CO2"),
                         ConstantWindBlobEnv(wind_en=(1.0, 0.0))).start()
     try:

@@ -31,7 +31,7 @@ from agent.io.config import Config, config_from_dict
 from agent.science.wind import WindCalibration
 from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, WindSchedule
 from sim_harness.synth import lawnmower, synth_flight
-from tests.conftest import calibration_hovers
+from tests.helpers import calibration_hovers
 
 REPO = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -104,7 +104,7 @@ def test_a_mission_over_clean_air_ends_with_no_leak_detected(tmp_path):
     reports `detected: false` with no location; the plans before a detection are 'acquire'."""
     import json
 
-    from tests.test_mission import PlumeEnv, fly, make_cfg, make_vehicle
+    from tests.helpers import PlumeEnv, fly, make_cfg, make_vehicle
 
     cfg = make_cfg(flight={"max_iterations": 3})
     result, records, _ = fly(cfg, make_vehicle(cfg, env=PlumeEnv(rate=0.0)), tmp_path / "r")

@@ -81,7 +81,7 @@ def test_a_real_mission_shows_each_waypoint_update_and_the_end(tmp_path: Path) -
 
     from agent.io.flightlog import read_flightlog
     from agent.mission import Mission
-    from tests.test_mission import make_cfg, make_vehicle
+    from tests.helpers import make_cfg, make_vehicle
 
     cfg = make_cfg(flight={"planner": "map"})
     vehicle = make_vehicle(cfg)

@@ -131,15 +131,14 @@ def test_rerun_gives_the_same_errors_through_another_executor(test_run):
         assert r["errors_m"] == want[(r["wind"], r["start"], r["method"])]
 
 
-def test_cli_over_a_dask_scheduler_address(monkeypatch, test_run, tmp_path, capsys):
+def test_cli_over_a_dask_scheduler_address(test_run, tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
     rows, _ = test_run
-    monkeypatch.setattr(eo, "QUICK", SPEC)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", dashboard_address="127.0.0.1:0") as cluster:
         rc = eo.main(["--quick", "--out", str(tmp_path), "--winds", "constant",
                       "--starts", "down15", "--methods", "ogs-map,infotaxis",
-                      "--scheduler", cluster.scheduler_address])
+                      "--scheduler", cluster.scheduler_address], quick=SPEC)
     assert rc == 0
     assert "| constant | ogs-map | 1 | 0 |" in capsys.readouterr().out
     with open(tmp_path / "trials.csv", newline="") as fh:

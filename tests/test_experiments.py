@@ -132,13 +132,13 @@ def test_dask_local_cluster_on_loopback(small_run, tmp_path):
     assert (tmp_path / "trials.csv").exists() and (tmp_path / "summary.md").exists()
 
 
-def test_cli_over_a_dask_scheduler_address(monkeypatch, tmp_path, capsys):
+def test_cli_over_a_dask_scheduler_address(tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
-    monkeypatch.setattr(ex, "QUICK", dataclasses.replace(SMALL, sensitivity=()))
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", dashboard_address="127.0.0.1:0") as cluster:
         rc = ex.main(["offline", "--quick", "--out", str(tmp_path), "--seeds", "1",
-                      "--methods", "ogs-info", "--scheduler", cluster.scheduler_address])
+                      "--methods", "ogs-info", "--scheduler", cluster.scheduler_address],
+                     quick=dataclasses.replace(SMALL, sensitivity=()))
     assert rc == 0
     assert "| 1 | ogs-info | baseline | 1 | 0 |" in (tmp_path / "summary.md").read_text()
     assert "| 4 | ogs-map | baseline | 1 | 0 |" in capsys.readouterr().out

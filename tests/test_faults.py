@@ -25,7 +25,7 @@ from agent.io.config import load_config
 from agent.io.flightlog import read_flightlog
 from agent.safety.rules import contains, fence_from_config
 from sim_harness.sitl import run_sitl
-from tests.conftest import FAULTS_SCENARIO, FAULTS_SITE
+from tests.helpers import FAULTS_SCENARIO, FAULTS_SITE
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 

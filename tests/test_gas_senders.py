@@ -17,8 +17,7 @@ from agent.safety.sensor_check import SensorCheck
 from agent.vehicle.link import GasReading
 from agent.vehicle.mavsdk_link import MavsdkLink
 from sim_harness.vehicle import ConstantWindBlobEnv, ScriptedVehicle, VehicleConfig
-from tests.conftest import make_cfg
-from tests.test_vehicle_link import free_port
+from tests.helpers import free_port, make_cfg
 
 
 def test_first_sender_is_the_sensor_and_a_second_is_refused() -> None:

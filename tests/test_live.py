@@ -41,7 +41,7 @@ from agent.io.live import (
 from agent.mission import Mission
 from sim_harness.sitl import agent_command
 from sim_harness.sitl import main as sitl_main
-from tests.conftest import fly, make_cfg, make_vehicle, of_type
+from tests.helpers import fly, make_cfg, make_vehicle, of_type
 
 
 def _get(url: str, **headers) -> tuple[int, bytes]:

@@ -1,6 +1,6 @@
 """The live map in a real browser: Debian's headless Chromium, driven through its
 chromedriver by selenium, on the page of a running lockstep mission (the in-process
-vehicle of tests/conftest.py).
+vehicle of tests/helpers.py).
 
 Event-driven, not timed against the machine: the mission publishes each snapshot into a
 holder that, at each estimate update and at the end, holds the mission (its vehicle clock
@@ -40,7 +40,7 @@ from agent.io.live import (
     snapshot_bytes,
 )
 from agent.mission import Mission
-from tests.conftest import make_cfg, make_vehicle, of_type
+from tests.helpers import make_cfg, make_vehicle, of_type
 
 pytestmark = pytest.mark.browser
 

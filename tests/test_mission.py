@@ -26,7 +26,7 @@ from agent.cli import main as cli_main
 from agent.io.config import fence_box
 from agent.science.planner import Choice
 from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
-from tests.conftest import (
+from tests.helpers import (
     BOUND_M,
     HOME,
     PNG_MAGIC,

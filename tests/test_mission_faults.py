@@ -15,7 +15,7 @@ import json
 import pytest
 
 from agent.mission import Mission
-from tests.conftest import (
+from tests.helpers import (
     HOME,
     DeadSensorEnv,
     fly,

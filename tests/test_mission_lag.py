@@ -16,7 +16,7 @@ import pytest
 from agent.cli import main as cli_main
 from agent.io.flightlog import path_from_log
 from agent.search import Search
-from tests.conftest import SOURCE, PlumeEnv, fly, make_cfg, make_vehicle, of_type
+from tests.helpers import SOURCE, PlumeEnv, fly, make_cfg, make_vehicle, of_type
 
 MOX = {"rise_s": 3.0, "decay_s": 16.0}
 

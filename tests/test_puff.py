@@ -12,18 +12,9 @@ from agent.science.fluid import Grid
 from sim_harness.puff import FilamentPlume
 from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
 from sim_harness.truth.turbulent import TurbulentPlume
+from tests.fields import moments
 
 BIG = Grid(240, 240, 0.5, -60.0, -60.0)  # 120 m x 120 m, centred on the source (0, 0)
-
-
-def moments(c: np.ndarray, grid: Grid) -> tuple[float, float, float, float, float]:
-    """(mass, centroid east m, centroid north m, var east m^2, var north m^2) of a field."""
-    e = grid.east_centres()[None, :]
-    n = grid.north_centres()[:, None]
-    m = c.sum()
-    ce, cn = (c * e).sum() / m, (c * n).sum() / m
-    return (m * grid.cell_m**2, ce, cn, (c * (e - ce) ** 2).sum() / m,
-            (c * (n - cn) ** 2).sum() / m)
 
 
 def test_mass_is_q_times_t_while_the_puffs_are_inside():

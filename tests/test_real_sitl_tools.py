@@ -165,7 +165,7 @@ def test_replay_tool_reproduces_the_flight_and_refuses_bad_input(tmp_path, capsy
     import json
 
     from sim_harness.real_sitl import replay
-    from tests.conftest import SOURCE, PlumeEnv, fly, make_cfg, make_vehicle
+    from tests.helpers import SOURCE, PlumeEnv, fly, make_cfg, make_vehicle
 
     cfg = make_cfg(flight={"max_iterations": 3})
     result, _, _ = fly(cfg, make_vehicle(cfg, env=PlumeEnv()), tmp_path / "run")

@@ -31,7 +31,7 @@ from sim_harness.sitl import (
     vehicle_command,
     wait_ready,
 )
-from tests.conftest import FAULTS_SCENARIO, FAULTS_SITE
+from tests.helpers import FAULTS_SCENARIO, FAULTS_SITE
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
 

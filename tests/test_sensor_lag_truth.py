@@ -17,6 +17,7 @@ from agent.io.geo import Origin
 from sim_harness.inprocess import InProcessVehicle
 from sim_harness.vehicle import ScriptedVehicle, VehicleConfig
 from sim_harness.vehicle.gas import SensorLag
+from tests.helpers import free_port
 
 
 def test_sensor_lag_step_rise_and_decay_are_the_exponentials():
@@ -96,12 +97,6 @@ def test_inprocess_lagged_sensor_carries_the_leg_into_the_hover():
     assert np.all(gi[ei > 10.5] == 0.0) and np.all(gi[ei < 9.5] == 100.0)
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class _Puff(_Strip):
     """Gas 100 everywhere until vehicle time 4 s, none after."""
 
@@ -114,7 +109,7 @@ def test_scripted_vehicle_lagged_sensor_decays_with_its_time_constant():
     """Each NAMED_VALUE_FLOAT, at its own vehicle timestamp, is the decay from the moment
     the gas stopped (the lag sampled on a 20 Hz schedule of vehicle time, whatever the
     wall clock does)."""
-    port = _free_port()
+    port = free_port()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", port))
     sock.settimeout(0.1)

@@ -25,7 +25,7 @@ from agent.vehicle.serial_sensor import (
     parse_source,
 )
 from sim_harness.inprocess import InProcessVehicle
-from tests.conftest import fly, make_cfg, make_vehicle, of_type
+from tests.helpers import fly, make_cfg, make_vehicle, of_type
 
 
 def test_line_protocol() -> None:

@@ -11,7 +11,7 @@ import pytest
 
 from agent.io import statustext as st
 from agent.io.statustext import Estimate, end_line, update_line
-from tests.conftest import fly, make_cfg, make_vehicle, of_type
+from tests.helpers import fly, make_cfg, make_vehicle, of_type
 
 LEAK = Estimate("leak_detected", 23.46, 41.04, 3.21, 0.974, None, 120)
 NO_LEAK = Estimate("no_leak_detected", 10.0, 12.0, 30.0, 0.12, 0.623, 80)

@@ -16,18 +16,13 @@ from agent.io.geo import Origin
 from agent.vehicle.link import LinkError, VehicleState
 from agent.vehicle.mavsdk_link import MavsdkLink
 from sim_harness.vehicle import ConstantWindBlobEnv, Fault, ScriptedVehicle, VehicleConfig
+from tests.helpers import free_port
 
 pytestmark = pytest.mark.e2e
 
 SPEEDUP = 20.0
 WIND_EN = (4.0, 0.0)  # toward east: the vehicle must lean west
 GAS = "CO2"
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 VehicleFactory = Callable[..., tuple[ScriptedVehicle, int]]

@@ -25,6 +25,7 @@ from agent.science.wind import WindCalibration, wind_from_attitude
 from sim_harness.inprocess import InProcessVehicle
 from sim_harness.vehicle import ConstantWindBlobEnv, ScriptedVehicle, VehicleConfig
 from sim_harness.vehicle.dynamics import Airframe, G
+from tests.helpers import free_port
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 DENIED = mavlink.MAV_RESULT_DENIED
@@ -33,12 +34,6 @@ TEMP_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 GCS = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
 _RX = mavlink.MAVLink(None)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Clock:

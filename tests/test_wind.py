@@ -23,7 +23,7 @@ from agent.science.wind import (
     thrust_tilt,
     wind_from_attitude,
 )
-from tests.conftest import calibration_hovers
+from tests.helpers import calibration_hovers
 
 DIRECTIONS_DEG = list(range(0, 361, 15))  # includes 0 and 360: the wrap
 YAWS_DEG = [0.0, 37.0, 90.0, 200.0, -135.0]
@@ -438,7 +438,7 @@ def test_calm_air_plume_located_with_a_wind_within_its_noise() -> None:
     from agent.io.measurements import Measurements
     from agent.science.wind import calm_debiased
     from agent.search import estimate
-    from tests.conftest import make_cfg
+    from tests.helpers import make_cfg
 
     cfg = make_cfg(model={"spinup_s": 300.0, "cell_m": 1.0, "candidate_spacing_m": 1.0},
                    sensor={"ambient": 420.0})

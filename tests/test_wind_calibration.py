@@ -228,7 +228,7 @@ def test_mission_calibrates_a_vehicle_that_tilts_twice_as_much(tmp_path, self_ca
     k within 10% before its first readings, flies with it (every reading's wind within
     0.3 m/s of the truth) and flags the configured law; with wind.self_calibrate false it
     only flags it, and the readings keep the 2x error."""
-    from tests.test_mission import PlumeEnv, fly, make_cfg, make_vehicle
+    from tests.helpers import PlumeEnv, fly, make_cfg, make_vehicle
 
     truth = (3.0, 1.0)
     cfg = make_cfg(flight={"max_iterations": 1, "min_iterations": 3},
@@ -310,7 +310,7 @@ def _fly_with_refit(cfg):
     last posterior."""
     from agent.search import Search
     from agent.vehicle.link import Attitude, Velocity
-    from tests.conftest import PlumeEnv
+    from tests.helpers import PlumeEnv
 
     wind = (2.0, -1.5)
     env = PlumeEnv(wind=wind, seed=1)
@@ -347,7 +347,7 @@ def test_history_flown_before_the_first_fit_is_rederived_and_the_estimate_rerun(
     from agent.io.measurements import Measurements
     from agent.science.wind import calm_debiased
     from agent.search import Search, estimate, wind_from_log
-    from tests.conftest import make_cfg
+    from tests.helpers import make_cfg
 
     cfg = make_cfg(wind={"k": 2 * TRUE.K, "p": TRUE.P, "roll_bias_deg": 0.0})
     wind = (2.0, -1.5)
@@ -382,7 +382,7 @@ def test_the_rerun_after_a_refit_keeps_the_flights_coarser_candidates() -> None:
     one (it did: 16 allowed candidates, 4 x 4 before the refit, 20 x 20 after)."""
     from agent.science.coarse_to_fine import online_config
     from agent.science.ogs import SearchGrid
-    from tests.conftest import make_cfg
+    from tests.helpers import make_cfg
 
     cfg = make_cfg(wind={"k": 2 * TRUE.K, "p": TRUE.P, "roll_bias_deg": 0.0},
                    model={"online_candidates": 16})
@@ -415,7 +415,7 @@ def test_an_autopilot_wind_of_exactly_zero_is_no_estimate() -> None:
     a real estimate in the same windows is recorded."""
     from agent.search import Search
     from agent.vehicle.link import Attitude, AutopilotWind, Velocity
-    from tests.conftest import make_cfg
+    from tests.helpers import make_cfg
 
     wind = (2.5, 0.0)
     fl = fly([(35.0, 5.0), (35.0, 35.0)], wind=wind, airframe=TRUE, start=(5.0, 5.0),
