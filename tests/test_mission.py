@@ -4,7 +4,7 @@ the autopilot's wind, the lockstep clock.
 
 Every test flies a real mission: `Mission(cfg, vehicle, run_dir).run()` on an
 `InProcessVehicle` (lockstep clock) over a 40 m x 40 m site with a coarse model (2 m cells
-and candidates) and short hovers (tests/conftest.py), and checks the result dict, the
+and candidates) and short hovers (tests/helpers.py), and checks the result dict, the
 flight.jsonl records and the vehicle's final state. The gas comes from a small analytic
 environment (the steady 2-D plume of a hidden point source in a constant wind, ambient
 420, seeded noise) except for one end-to-end test on the turbulent `TruthEnvironment`.
@@ -29,7 +29,7 @@ from agent.mission import Mission
 from agent.science.planner import Choice
 from agent.search import Search
 from sim_harness.scenario import PlumeTruth, Scenario, SourceCfg, TruthEnvironment, WindSchedule
-from tests.conftest import (
+from tests.helpers import (
     BOUND_M,
     HOME,
     PNG_MAGIC,

@@ -1,5 +1,5 @@
 """Tests for the mission loop (`agent.mission.Mission`) when something goes wrong, on the
-in-process vehicle (tests/conftest.py): a pilot's mode switch, link loss, a dead sensor,
+in-process vehicle (tests/helpers.py): a pilot's mode switch, link loss, a dead sensor,
 pre-flight refusals, a bug mid-flight, an autopilot ignoring the commanded speed, a stop
 request, a resume the agent must refuse, a used run directory.
 
@@ -15,7 +15,7 @@ import json
 import pytest
 
 from agent.mission import Mission
-from tests.conftest import (
+from tests.helpers import (
     HOME,
     DeadSensorEnv,
     fly,
