@@ -22,7 +22,7 @@ MOX = {"rise_s": 3.0, "decay_s": 16.0}
 
 
 class _LagEnv(PlumeEnv):
-    """conftest's analytic plume with the interface of a lagged sensor's truth:
+    """the analytic plume of tests.helpers with the interface of a lagged sensor's truth:
     concentration(t, east[], north[]) and noisy(c) (the same noise as PlumeEnv.gas)."""
 
     def concentration(self, *args):
