@@ -173,11 +173,11 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     ambient = coarse.ambient()
     obs = coarse.observations(ambient)  # the readings' windows: the same in both passes
     m_coarse = coarse.matrix()
-    ll_coarse = coarse._score(m_coarse, obs)
+    ll_coarse = coarse.score(m_coarse, obs)
     # as OneShotGridSearch.posterior: an intermittent plume's p_leak from unweighed scores
     plume = plume_summary(obs, cfg)
     intermittent = plume["intermittent"]
-    ev_coarse = coarse._score(m_coarse, obs, weigh=False) if intermittent else None
+    ev_coarse = coarse.score(m_coarse, obs, weigh=False) if intermittent else None
     levels, rate, n_obs = coarse.levels, coarse.min_release_rate, coarse.n_observations
     t_win = coarse.window_starts()
     del coarse  # its simulation and buffers, before the second
@@ -189,8 +189,8 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     del ee, nn
     _feed(fine, meas, wind, progress, path)
     m_fine = fine.matrix()
-    ll_fine = fine._score(m_fine, obs)
-    evidence = (fine._score(m_fine, obs, weigh=False), ev_coarse) if intermittent else None
+    ll_fine = fine.score(m_fine, obs)
+    evidence = (fine.score(m_fine, obs, weigh=False), ev_coarse) if intermittent else None
 
     def exclusion() -> np.ndarray:
         out = exclusion_probability(m_coarse, obs, rate, cfg, backend, t_s=t_win)[blocks.parent]

@@ -21,7 +21,6 @@ from agent.science.ogs import (
     Observations,
     OneShotGridSearch,
     SearchGrid,
-    correlation_weights,
     credible_mask,
     detect_probability,
     estimate_ambient,
@@ -67,15 +66,13 @@ def test_search_grid_covers_the_site_with_cell_centres():
     assert g.cell_area_m2 == pytest.approx(1.0)
 
 
-def test_ambient_and_weights():
+def test_ambient_is_a_low_quantile_lifted_by_the_floor():
     rng = np.random.default_rng(0)
     gas = 420 + rng.normal(0, 1, 2000)
     gas[:300] += 50  # a few readings in the plume do not move a low quantile much
     assert abs(estimate_ambient(gas, 0.1) - 420) < 2.0
     # the floor-corrected quantile is unbiased for clean air of known noise (1 here)
     assert abs(estimate_ambient(gas[300:], 0.1, noise_floor=1.0) - 420) < 0.15
-    w = correlation_weights(np.array([0.0, 0.5, 1.0, 11.0, 100.0]), 10.0)
-    np.testing.assert_allclose(w, [1.0, 0.05, 0.05, 1.0, 1.0])
 
 
 def test_windows_split_on_move_pause_and_length():

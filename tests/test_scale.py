@@ -121,20 +121,23 @@ def test_merged_reads_equal_one_read_per_reading():
     np.testing.assert_array_equal(o.gas, gas)
 
 
-def test_blocked_scoring_gives_the_same_posterior(monkeypatch):
+def test_blocked_scoring_gives_the_same_scores():
     cfg = config_from_dict(CFG)
     t, e, n, gas, wind = _fast_flight(hz=5.0)
     gas = gas + 40.0 * np.exp(-0.5 * ((n - 15.0) / 3.0) ** 2)
     o = OneShotGridSearch(cfg, float(t[0]))
     o.add_readings(t, e, n, gas, wind)
-    whole = o.posterior()
-    monkeypatch.setattr(ogs, "SCORE_BLOCK", 37)  # 300 candidates in 9 blocks
-    blocked = o.posterior()
-    np.testing.assert_array_equal(blocked.log_likelihood, whole.log_likelihood)
-    assert blocked.p_leak == whole.p_leak
+    M, obs = o.matrix(), o.observations()
+    assert M.shape[1] == 300 and M.max() > 1e-3  # the readings saw the plume
+    whole = o.score(M, obs)
+    blocked = o.score(M, obs, block=37)  # 300 candidates in 9 blocks
+    np.testing.assert_array_equal(blocked, whole)
+    np.testing.assert_array_equal(o.score(M, obs, weigh=False, block=37),
+                                  o.score(M, obs, weigh=False))
 
 
-def _hidden_source_posterior(cells: int, dt_s: float = 0.1) -> ogs.Posterior:
+def _hidden_source_posterior(cells: int, dt_s: float = 0.1, merge_passes: bool = True
+                             ) -> ogs.Posterior:
     """The posterior of a 60 m site's flight (source at (20, 28)) with
     model.exact_max_cells = cells (1000: the footprint and the grid reads are on)."""
     base = {**CFG, "site": {"east_m": [0, 60], "north_m": [0, 60]}}
@@ -152,7 +155,7 @@ def _hidden_source_posterior(cells: int, dt_s: float = 0.1) -> ogs.Posterior:
     wind = WindSeries.from_samples(t, we, wn)
     cfg = config_from_dict({**base, "model": {**base["model"], "exact_max_cells": cells,
                                               "dt_s": dt_s}})
-    o = OneShotGridSearch(cfg, 1.0, 2.0)
+    o = OneShotGridSearch(cfg, 1.0, 2.0, merge_passes=merge_passes)
     assert o.sim._footprint == (cells == 1000)
     assert bool(o._grid_stride) == (cells == 1000)
     o.add_readings(t, e, n, gas, wind)
@@ -163,12 +166,12 @@ def _tv(a: ogs.Posterior, b: ogs.Posterior) -> float:
     return 0.5 * float(np.abs(a.posterior - b.posterior).sum())
 
 
-def test_fast_path_above_exact_max_cells_keeps_the_posterior(monkeypatch):
+def test_fast_path_above_exact_max_cells_keeps_the_posterior():
     """The footprint and the grid reads (on above model.exact_max_cells, passes not
     merged) against the whole grid, same flight: same most likely cell, total variation
     of the posterior under 1e-6."""
-    monkeypatch.setattr(ogs, "MERGE_PASSES", False)
-    exact, fast = _hidden_source_posterior(10**9), _hidden_source_posterior(1000)
+    exact = _hidden_source_posterior(10**9, merge_passes=False)
+    fast = _hidden_source_posterior(1000, merge_passes=False)
     assert "coarse_to_fine" not in fast.extra
     assert np.argmax(exact.posterior) == np.argmax(fast.posterior)
     assert _tv(exact, fast) < 1e-6

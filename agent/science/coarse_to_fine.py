@@ -14,11 +14,9 @@ from agent.io.config import Config
 from agent.science.ogs import (
     Posterior,
     SearchGrid,
-    assemble_posterior,
     credible_mask,
-    leak_probability,
     log_marginal,
-    weighted_quantiles,
+    summarise,
 )
 
 #: Coarse-to-fine (offline, `agent.search.estimate(refine=True)`): the coarse posterior's
@@ -178,11 +176,7 @@ def posterior_refined(blocks: Blocks, refined: np.ndarray, ll_fine: np.ndarray,
         return out
 
     ll = over_fine(ll_fine, ll_coarse)
-    p_leak, log_bf = leak_probability(ll if evidence is None else over_fine(*evidence),
-                                      prior_leak)
     mx = ll.max()
-    post = np.exp(ll - mx)
-    post /= post.sum()
     loglev = np.log(levels)
 
     def geo(ll_ja):
@@ -195,10 +189,7 @@ def posterior_refined(blocks: Blocks, refined: np.ndarray, ll_fine: np.ndarray,
     np.subtract.at(outside, blocks.parent[refined], 1.0)  # fine candidates not refined
     wa = (np.exp(ll_fine - mx).sum(axis=0)
           + (outside[:, None] * np.exp(ll_coarse - mx)).sum(axis=0))
-    q = tuple(float(np.exp(v)) for v in weighted_quantiles(loglev, wa / wa.sum(),
-                                                           (0.05, 0.5, 0.95)))
-    return assemble_posterior(grid, post, ll, a_geo, q, ambient=ambient, n=n, p_leak=p_leak,
-                              log_bf=log_bf, min_release_rate=float(levels[0]),
-                              detect_p=detect_p, min_readings=min_readings,
-                              exclusion=exclusion, n_observations=n_observations,
-                              extra=extra)
+    return summarise(grid, ll, a_geo, wa / wa.sum(), levels, ambient=ambient, n=n,
+                     evidence_ll=None if evidence is None else over_fine(*evidence),
+                     prior_leak=prior_leak, detect_p=detect_p, min_readings=min_readings,
+                     exclusion=exclusion, n_observations=n_observations, extra=extra)

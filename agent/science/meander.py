@@ -24,7 +24,7 @@ passes the hover explains it at full strength) and makes a silent window cheap w
 bias would have carried the plume elsewhere.
 
 Public: `direction_bias_nodes`, `BiasedOGS`, `MeanderOGS` (an `OneShotGridSearch` over the
-theta = 0 node whose `_score` is the per-window mixture), `score_windows` (the mixture,
+theta = 0 node whose `score` is the per-window mixture), `score_windows` (the mixture,
 numba through `ogs.score`) and `score_windows_reference` (the same by brute force over the
 bias combinations: the tests' oracle on small cases).
 """
@@ -212,12 +212,12 @@ class MeanderOGS(OneShotGridSearch):
         return dataclasses.replace(post, exclusion_fn=lambda: exclusion_windows(
             Ms, pi, obs, rate, cfg, backend, t_s=t_win))
 
-    def _score(self, M: np.ndarray, obs: Observations, weigh: bool = True) -> np.ndarray:
+    def score(self, M: np.ndarray, obs: Observations, weigh: bool = True, **kw) -> np.ndarray:
         """The per-window mixture where the readings show an intermittent plume (or with
         model.meander_always); else the plain likelihood of the theta = 0 node (a smooth
         plume the measured wind carries is scored as before, bit for bit)."""
         if len(self.bias_rad) == 1 or not (self.cfg.model.meander_always
                                            or for_intermittency(obs, self.cfg)[1]):
-            return super()._score(M, obs, weigh)
+            return super().score(M, obs, weigh, **kw)
         return score_windows(self.node_matrices(M), self.bias_w, obs, self.levels, self.cfg,
                              self.backend, weigh)

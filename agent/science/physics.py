@@ -113,9 +113,9 @@ class PhysicsEnsemble(OneShotGridSearch):
         obs = self.observations(ambient)
         plume = plume_summary(obs, self.cfg)
         Ms = [self._member_matrix(k) for k in range(len(self.members))]
-        scores = [o._score(M, obs) for o, M in zip(self.members, Ms, strict=True)]
+        scores = [o.score(M, obs) for o, M in zip(self.members, Ms, strict=True)]
         ll = mix_members(scores)
-        evidence = (mix_members([o._score(M, obs, weigh=False)
+        evidence = (mix_members([o.score(M, obs, weigh=False)
                                  for o, M in zip(self.members, Ms, strict=True)])
                     if plume["intermittent"] else None)
         w = member_weights(scores)
