@@ -266,11 +266,11 @@ def cmd_fly(args) -> int:
 
     cfg = _fly_config(args)  # an unsafe config is refused here, before any connection
     from agent.io.config import flight_windows
+    from agent.io.model_params import check_cost, model_params
     from agent.science.coarse_to_fine import online_config
-    from agent.science.cost import check_cost
 
     # in flight every candidate of the flight's grid is scored: one pass
-    check_cost(online_config(cfg), flight_windows(cfg))
+    check_cost(online_config(model_params(cfg)), flight_windows(cfg))
     url = cfg.link.url if args.url is None else args.url
     problem = _url_problem(url)
     if problem is not None:

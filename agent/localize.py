@@ -11,7 +11,8 @@ import numpy as np
 from agent.io.config import Config
 from agent.io.geo import Origin
 from agent.io.measurements import Measurements
-from agent.science.cost import Cost, TimeCost, check_cost, check_time
+from agent.io.model_params import check_cost, check_time, model_params
+from agent.science.cost import Cost, TimeCost
 from agent.science.ogs import OneShotGridSearch, Posterior, window_ids
 from agent.science.wind import WindCalibration, WindSeries, hover_wind
 
@@ -60,7 +61,7 @@ def check_size(meas: Measurements, cfg: Config) -> Cost:
     """Refuse (ConfigError naming the fix) a localization whose memory would exceed
     model.memory_budget_mb, from the readings' own observation windows, before any work."""
     ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, cfg.model.window_s)
-    return check_cost(cfg, int(ids[-1]) + 1 if len(ids) else 0, refine=True)
+    return check_cost(model_params(cfg), int(ids[-1]) + 1 if len(ids) else 0, refine=True)
 
 
 def check_duration(meas: Measurements, cfg: Config, wind: WindSeries) -> TimeCost:
@@ -70,7 +71,7 @@ def check_duration(meas: Measurements, cfg: Config, wind: WindSeries) -> TimeCos
     ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, cfg.model.window_s)
     span = float(meas.t_s[-1] - meas.t_s[0]) if len(meas) else 0.0
     speed = float(np.hypot(*wind(float(meas.t_s[0])))) if len(meas) else 0.5
-    return check_time(cfg, int(ids[-1]) + 1 if len(ids) else 0, span, len(meas),
+    return check_time(model_params(cfg), int(ids[-1]) + 1 if len(ids) else 0, span, len(meas),
                       refine=True, wind_speed_mps=speed)
 
 
@@ -138,14 +139,15 @@ def warm_up() -> float:
     meas = Measurements(t_s=t, east_m=e, north_m=e[::-1].copy(), gas=420.0 + t,
                         wind_east_mps=np.full(16, 1.0), wind_north_mps=np.zeros(16))
     wind = wind_series(meas, cfg)
-    ogs = OneShotGridSearch(cfg, 1.0)
+    ogs = OneShotGridSearch(model_params(cfg), 1.0)
     ogs.add_readings(t[:4], e[:4], e[:4], 420.0 + t[:4], wind)
     ogs.add_readings(t[4:], e[4:], e[4:], 420.0 + t[4:], wind)
     post = ogs.posterior()
     post.excluded_fraction(0.9)  # the exclusion map: the ground station's "cleared" share
     choose_next("info", ogs, post, (6.0, 6.0), fence_box(cfg), 10.0)
     # and the large-site path: the footprint simulation and the grid reads
-    big = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, exact_max_cells=1))
+    p = model_params(cfg)
+    big = dataclasses.replace(p, model=dataclasses.replace(p.model, exact_max_cells=1))
     ogs = OneShotGridSearch(big, 1.0)
     ogs.add_readings(t, e, e, 420.0 + t, wind)
     try:  # compiled and cached now: the next run need not say it compiles

@@ -21,6 +21,7 @@ import numpy as np
 from agent.io.config import Config
 from agent.io.flightlog import measurements_from_log, path_from_log
 from agent.io.measurements import Measurements
+from agent.io.model_params import model_params
 from agent.science import convergence
 from agent.science.coarse_to_fine import (
     Blocks,
@@ -104,10 +105,11 @@ def estimate(cfg: Config, meas: Measurements, wind: WindSeries, backend: str = "
     by the lagged model when sensor.response is set (else unused)."""
     if len(meas) == 0:
         raise ValueError("no readings to localize from")
-    f = refine_factor(cfg) if refine else 0
+    f = refine_factor(model_params(cfg)) if refine else 0
     if f:
         return coarse_to_fine(cfg, meas, wind, f, backend, progress, path)
-    ogs = start_ogs(cfg if refine else online_config(cfg), float(meas.t_s[0]), wind, backend)
+    params = model_params(cfg) if refine else online_config(model_params(cfg))
+    ogs = start_ogs(params, float(meas.t_s[0]), wind, backend)
     _feed(ogs, meas, wind, progress, path)
     return ogs, ogs.posterior()
 
@@ -167,7 +169,7 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     grid = SearchGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
     blocks = Blocks.of(grid, factor)
     t0 = float(meas.t_s[0])
-    coarse = start_ogs(coarse_config(cfg, factor), t0, wind, backend,
+    coarse = start_ogs(coarse_config(model_params(cfg), factor), t0, wind, backend,
                        points=(blocks.east, blocks.north))
     _feed(coarse, meas, wind, progress, path)
     ambient = coarse.ambient()
@@ -175,7 +177,7 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     m_coarse = coarse.matrix()
     ll_coarse = coarse.score(m_coarse, obs)
     # as OneShotGridSearch.posterior: an intermittent plume's p_leak from unweighed scores
-    plume = plume_summary(obs, cfg)
+    plume = plume_summary(obs, model_params(cfg))
     intermittent = plume["intermittent"]
     ev_coarse = coarse.score(m_coarse, obs, weigh=False) if intermittent else None
     levels, rate, n_obs = coarse.levels, coarse.min_release_rate, coarse.n_observations
@@ -185,7 +187,7 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
                                              max_fine=cfg.model.coarse_to_fine_candidates)
     refined = np.flatnonzero(mask[blocks.parent])
     ee, nn = grid.points()
-    fine = start_ogs(cfg, t0, wind, backend, points=(ee[refined], nn[refined]))
+    fine = start_ogs(model_params(cfg), t0, wind, backend, points=(ee[refined], nn[refined]))
     del ee, nn
     _feed(fine, meas, wind, progress, path)
     m_fine = fine.matrix()
@@ -193,13 +195,14 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     evidence = (fine.score(m_fine, obs, weigh=False), ev_coarse) if intermittent else None
 
     def exclusion() -> np.ndarray:
-        out = exclusion_probability(m_coarse, obs, rate, cfg, backend, t_s=t_win)[blocks.parent]
-        out[refined] = exclusion_probability(m_fine, obs, rate, cfg, backend, t_s=t_win)
+        p = model_params(cfg)
+        out = exclusion_probability(m_coarse, obs, rate, p, backend, t_s=t_win)[blocks.parent]
+        out[refined] = exclusion_probability(m_fine, obs, rate, p, backend, t_s=t_win)
         return out
 
     m = cfg.model
     info = {"factor": factor, "coarse_spacing_m": blocks.spacing_m,
-            "coarse_cell_m": coarse_config(cfg, factor).model.cell_m,
+            "coarse_cell_m": coarse_config(model_params(cfg), factor).model.cell_m,
             "coarse_candidates": int(blocks.count.size), "refined_candidates": int(refined.size),
             "refined_fraction": refined.size / blocks.parent.size,
             "coarse_mass_refined": mass_in, "truncated": truncated,
@@ -455,13 +458,14 @@ class Search:
         """Advance the simulation to the latest reading and score every candidate."""
         if self._rerun and self.ogs is not None:  # the same readings in the new history
             old = self.ogs
-            self.ogs = start_ogs(online_config(self.cfg), float(old.t[0]), self.wind,
+            self.ogs = start_ogs(online_config(model_params(self.cfg)), float(old.t[0]), self.wind,
                                  self.backend)
             feed(self.ogs, old.t, old.east, old.north, old.gas, self.wind,
                  self._path_since(0, None).select_before(float(old.t[-1])))
         self._rerun = False
         if self.ogs is None:
-            self.ogs = start_ogs(online_config(self.cfg), float(t_s[0]), self.wind,
+            self.ogs = start_ogs(online_config(model_params(self.cfg)), float(t_s[0]),
+                                 self.wind,
                                  self.backend)
         # the estimate this hover tests, and where its readings and windows start
         self._before = (self.post, self.ogs.n, self.ogs.n_observations)

@@ -28,6 +28,7 @@ import numpy as np
 
 from agent.io.config import config_from_dict
 from agent.io.measurements import Measurements
+from agent.io.model_params import model_params
 from agent.localize import localize, warm_up
 
 from .bench_fluid import bench_step
@@ -129,7 +130,8 @@ def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0,
             cfg.model, candidate_spacing_m=float(spacing_m)))
     wind = WindSeries.from_samples(meas.t_s, meas.wind_east_mps, meas.wind_north_mps)
     # the flight's candidates (agent.search.Search): coarser above model.online_candidates
-    ogs = OneShotGridSearch(online_config(cfg), float(meas.t_s[0]), backend=backend)
+    ogs = OneShotGridSearch(online_config(model_params(cfg)), float(meas.t_s[0]),
+                            backend=backend)
     times = []
     for h in range(16):
         sl = slice(30 * h, 30 * (h + 1))
@@ -158,9 +160,10 @@ def localize_cost(side_m: float, n_readings: int) -> dict:
 
     cfg, meas = scaling_config(side_m), scaling_flight(side_m, n_readings)
     ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, cfg.model.window_s)
-    modelled = time_cost(cfg, int(ids[-1]) + 1, float(meas.t_s[-1] - meas.t_s[0]), len(meas),
+    params = model_params(cfg)
+    modelled = time_cost(params, int(ids[-1]) + 1, float(meas.t_s[-1] - meas.t_s[0]), len(meas),
                          refine=True, wind_speed_mps=2.5).total_s
-    modelled_mb = cost(cfg, int(ids[-1]) + 1, refine=True).total_bytes / 2**20
+    modelled_mb = cost(params, int(ids[-1]) + 1, refine=True).total_bytes / 2**20
     tracemalloc.start()
     try:
         t0 = time.perf_counter()
@@ -237,6 +240,7 @@ def time_model_constants() -> dict:
         out["grid_read_per_candidate_ns"] = best(lambda: fk.add_shifted_grid(
             x, 700.3, 700.2, 1, 500, 500, box, 1.0, acc)) / m * 1e9
         cfg = config_from_dict({})
+        params = model_params(cfg)
         levels = np.geomspace(1.0, 1e5, cfg.model.release_levels)
         e_lv, n_c = cfg.model.model_error_levels, 65536
         per = {}
@@ -245,7 +249,7 @@ def time_model_constants() -> dict:
             obs = Observations(g=rng.random(k) * 10, n=np.full(k, 15.0), w=np.ones(k),
                                east=np.zeros(k), north=np.zeros(k),
                                duration_s=np.full(k, 20.0))
-            per[k] = best(lambda M=M, obs=obs: score_marginal(M, obs, levels, cfg)) / (
+            per[k] = best(lambda M=M, obs=obs: score_marginal(M, obs, levels, params)) / (
                 n_c * len(levels) * e_lv) * 1e9
         out["score_per_window_ns"] = (per[32] - per[4]) / 28
         out["score_fixed_ns"] = per[4] - 4 * out["score_per_window_ns"]

@@ -566,13 +566,13 @@ def validate(cfg: Config) -> Config:
         _auto_or_number(cfg.model.memory_budget_mb, "model.memory_budget_mb", 0.0)
     if cfg.model.time_budget_s != "auto":
         _auto_or_number(cfg.model.time_budget_s, "model.time_budget_s", 0.0)
-    from agent.science.cost import check_cost, check_time
+    from agent.io.model_params import check_cost, check_time, model_params
 
     # the least any command needs: offline localization may refine coarse-to-fine;
     # `agent fly` scores every candidate and checks that before connecting (flight_windows)
-    check_cost(cfg, flight_windows(cfg), refine=True)
+    check_cost(model_params(cfg), flight_windows(cfg), refine=True)
     # and the time to localize the longest flight (agent localize checks its own readings)
-    check_time(cfg, flight_windows(cfg), cfg.flight.max_flight_s, refine=True)
+    check_time(model_params(cfg), flight_windows(cfg), cfg.flight.max_flight_s, refine=True)
     tilts, speeds = cfg.wind.table_tilt_deg, cfg.wind.table_speed_mps
     if tilts or speeds:
         t = _number_list(tilts, "wind.table_tilt_deg")

@@ -492,6 +492,7 @@ def replay_estimates(cfg: Config, records: list[dict], backend: str = "numba"
     `wind_history` record (the history re-derived under a new tilt law) restarts it over
     every reading so far."""
     from agent.io.flightlog import measurements_from_log
+    from agent.io.model_params import model_params
     from agent.science.coarse_to_fine import online_config
     from agent.search import start_ogs, wind_from_log
 
@@ -510,11 +511,12 @@ def replay_estimates(cfg: Config, records: list[dict], backend: str = "numba"
             wind = wind_from_log(records[:i])
             if rerun and ogs is not None:  # as Search.update: the same readings, new wind
                 old = ogs
-                ogs = start_ogs(cfg, float(old.t[0]), wind, backend)
+                ogs = start_ogs(model_params(cfg), float(old.t[0]), wind, backend)
                 ogs.add_readings(old.t, old.east, old.north, old.gas, wind)
             rerun = False
             if ogs is None:
-                ogs = start_ogs(online_config(cfg), float(meas.t_s[0]), wind, backend)
+                ogs = start_ogs(online_config(model_params(cfg)), float(meas.t_s[0]), wind,
+                                backend)
             ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
             yield i, ogs.posterior()
 

@@ -10,7 +10,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.io.config import Config
 from agent.science.ogs import (
     Posterior,
     SearchGrid,
@@ -18,6 +17,7 @@ from agent.science.ogs import (
     log_marginal,
     summarise,
 )
+from agent.science.params import OGSParams
 
 #: Coarse-to-fine (offline, `agent.search.estimate(refine=True)`): the coarse posterior's
 #: smallest set of blocks holding this much mass is refined, dilated by REFINE_DILATE blocks.
@@ -25,7 +25,7 @@ REFINE_MASS = 0.999
 REFINE_DILATE = 2
 
 
-def refine_factor(cfg: Config) -> int:
+def refine_factor(cfg: OGSParams) -> int:
     """Fine candidates per coarse block side for an offline run, 0 for none: with
     model.coarse_to_fine 'auto' and more candidates than model.coarse_to_fine_candidates,
     the smallest integer f whose f x f blocks number at most that many."""
@@ -41,7 +41,7 @@ def refine_factor(cfg: Config) -> int:
     return f
 
 
-def online_factor(cfg: Config) -> int:
+def online_factor(cfg: OGSParams) -> int:
     """The candidate spacing's multiple in flight: 1 up to model.online_candidates
     candidates, else the smallest integer f whose grid at f x model.candidate_spacing_m has
     at most that many."""
@@ -56,7 +56,7 @@ def online_factor(cfg: Config) -> int:
         f += 1
 
 
-def online_config(cfg: Config) -> Config:
+def online_config(cfg: OGSParams) -> OGSParams:
     """The config the flight's search scores with (`agent.search.Search`, `estimate` without
     `refine`): cfg itself up to model.online_candidates candidates, else the candidates
     `online_factor` times further apart on the same simulation (a fine simulation read at
@@ -71,7 +71,7 @@ def online_config(cfg: Config) -> Config:
         m, candidate_spacing_m=m.candidate_spacing_m * f))
 
 
-def coarse_config(cfg: Config, factor: int) -> Config:
+def coarse_config(cfg: OGSParams, factor: int) -> OGSParams:
     """The coarse pass's config: simulation cells s = floor(block spacing / cell) times
     larger (at least 1) and a numeric dt s times longer (same Courant number; explicit
     diffusion only gets more stable), so pass 1 costs ~1/s^3 of pass 2's simulation. Its

@@ -7,15 +7,20 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from agent.io.config import Config
 from agent.science.coarse_to_fine import coarse_config, refine_factor
 from agent.science.fluid import choose_dt, explicit_substeps
 from agent.science.ogs import SCORE_BLOCK, SearchGrid, model_grid, spinup_s
+from agent.science.params import OGSParams
 
 #: Bytes per candidate beyond M's rows: candidate points, the scores and the posterior's
 #: (candidates x release levels) work arrays (4 of them), its maps and the exclusion map.
 _BYTES_PER_CANDIDATE_LEVEL = 4 * 8
 _BYTES_PER_CANDIDATE = 12 * 8
+
+
+class CostError(ValueError):
+    """A run over its memory or time budget: the message names the setting to change and
+    the value that fits."""
 
 
 @dataclass(frozen=True)
@@ -33,7 +38,7 @@ class Cost:
         return self.sim_bytes + self.candidate_bytes
 
 
-def cost(cfg: Config, n_windows: int, refine: bool = False) -> Cost:
+def cost(cfg: OGSParams, n_windows: int, refine: bool = False) -> Cost:
     """The memory model (see docs/DESIGN.md, cost): the simulation's 3 padded fields; per
     candidate, M's rows (a doubling buffer: up to 2x the windows, at least 16) and the
     matrix() copy, 4 arrays of the release levels in scoring and the posterior, a dozen
@@ -63,14 +68,12 @@ def cost(cfg: Config, n_windows: int, refine: bool = False) -> Cost:
                 candidate_bytes=cand + block)
 
 
-def check_cost(cfg: Config, n_windows: int, budget_mb: float | None = None,
+def check_cost(cfg: OGSParams, n_windows: int, budget_mb: float | None = None,
                refine: bool = False) -> Cost:
     """Refuse, before any work, a run whose memory (`cost`) exceeds model.memory_budget_mb:
-    a ConfigError naming the field to change and the value that fits."""
-    from agent.io.config import ConfigError, memory_budget_mb
-
+    a CostError naming the field to change and the value that fits."""
     c = cost(cfg, n_windows, refine)
-    budget = memory_budget_mb(cfg) if budget_mb is None else budget_mb
+    budget = cfg.memory_budget_mb if budget_mb is None else budget_mb
     mb = c.total_bytes / 2**20
     if mb <= budget:
         return c
@@ -82,12 +85,12 @@ def check_cost(cfg: Config, n_windows: int, budget_mb: float | None = None,
     if cand_mb >= sim_mb and room > 0:
         # candidates scale as 1 / spacing^2
         need = cfg.model.candidate_spacing_m * math.sqrt(cand_mb / (0.9 * room))
-        raise ConfigError(f"model.candidate_spacing_m: {cfg.model.candidate_spacing_m:g} m "
+        raise CostError(f"model.candidate_spacing_m: {cfg.model.candidate_spacing_m:g} m "
                           f"on this site: {what}; use model.candidate_spacing_m: "
                           f"{math.ceil(need * 10) / 10:g} or more, a smaller site, or a "
                           "larger model.memory_budget_mb")
     need = cfg.model.cell_m * math.sqrt(sim_mb / (0.5 * max(budget, 1.0)))
-    raise ConfigError(f"model.cell_m: {cfg.model.cell_m:g} m on this site: {what}; use "
+    raise CostError(f"model.cell_m: {cfg.model.cell_m:g} m on this site: {what}; use "
                       f"model.cell_m: {math.ceil(need * 10) / 10:g} or more, a smaller site, "
                       "or a larger model.memory_budget_mb")
 
@@ -130,7 +133,7 @@ class TimeCost:
         return self.sim_s + self.read_s + self.score_s
 
 
-def _pass_time(cfg: Config, steps: int, reads: int, candidates: int, windows: int,
+def _pass_time(cfg: OGSParams, steps: int, reads: int, candidates: int, windows: int,
                grid_reads: bool) -> TimeCost:
     """One OGS pass of `steps` simulation steps, `reads` reads of `candidates`."""
     m = cfg.model
@@ -155,7 +158,7 @@ def _pass_time(cfg: Config, steps: int, reads: int, candidates: int, windows: in
     return TimeCost(sim, read, score, steps, candidates)
 
 
-def time_cost(cfg: Config, n_windows: int, duration_s: float, n_readings: int | None = None,
+def time_cost(cfg: OGSParams, n_windows: int, duration_s: float, n_readings: int | None = None,
               refine: bool = False, wind_speed_mps: float = 0.5) -> TimeCost:
     """The time model (docs/DESIGN.md, cost): simulation steps (the readings' `duration_s`
     plus the spin-up at `wind_speed_mps`; 0.5 m/s, the slowest, gives the longest 'auto'
@@ -188,20 +191,18 @@ def time_cost(cfg: Config, n_windows: int, duration_s: float, n_readings: int | 
                     one.score_s + two.score_s + n * T_POSTERIOR * m.release_levels, steps, n)
 
 
-def time_budget_s(cfg: Config) -> float:
+def time_budget_s(cfg: OGSParams) -> float:
     """model.time_budget_s in s ('auto': flight.max_flight_s, an estimate no longer than
     the flight it explains)."""
     b = cfg.model.time_budget_s
     return float(cfg.flight.max_flight_s if b == "auto" else b)
 
 
-def check_time(cfg: Config, n_windows: int, duration_s: float,
+def check_time(cfg: OGSParams, n_windows: int, duration_s: float,
                n_readings: int | None = None, refine: bool = False,
                wind_speed_mps: float = 0.5) -> TimeCost:
     """Refuse, before any work, a run whose modelled time (`time_cost`) exceeds
-    model.time_budget_s: a ConfigError naming the field to change and the value that fits."""
-    from agent.io.config import ConfigError
-
+    model.time_budget_s: a CostError naming the field to change and the value that fits."""
     c = time_cost(cfg, n_windows, duration_s, n_readings, refine, wind_speed_mps)
     budget = time_budget_s(cfg)
     if c.total_s <= budget:
@@ -217,10 +218,10 @@ def check_time(cfg: Config, n_windows: int, duration_s: float,
         power = 3.0 if m.dt_s == "auto" else 2.0
         room = max(budget - c.read_s - c.score_s, 0.1 * budget)
         need = m.cell_m * (c.sim_s / (0.9 * room)) ** (1.0 / power)
-        raise ConfigError(f"model.cell_m: {m.cell_m:g} m on this site: {what}; use "
+        raise CostError(f"model.cell_m: {m.cell_m:g} m on this site: {what}; use "
                           f"model.cell_m: {math.ceil(need * 10) / 10:g} or more{tail}")
     room = max(budget - c.sim_s, 0.1 * budget)  # candidates ~ 1 / spacing^2
     need = m.candidate_spacing_m * math.sqrt((c.read_s + c.score_s) / (0.9 * room))
-    raise ConfigError(f"model.candidate_spacing_m: {m.candidate_spacing_m:g} m on this "
+    raise CostError(f"model.candidate_spacing_m: {m.candidate_spacing_m:g} m on this "
                       f"site: {what}; use model.candidate_spacing_m: "
                       f"{math.ceil(need * 10) / 10:g} or more{tail}")

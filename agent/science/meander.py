@@ -37,7 +37,6 @@ import math
 
 import numpy as np
 
-from agent.io.config import Config
 from agent.science import ogs_kernels, ogs_reference
 from agent.science.ogs import (
     Observations,
@@ -50,6 +49,7 @@ from agent.science.ogs import (
     noise_model,
     score,
 )
+from agent.science.params import OGSParams
 
 
 def direction_bias_nodes(sd_deg: float, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -65,7 +65,7 @@ class BiasedOGS(OneShotGridSearch):
     """OGS whose model wind history is rotated by `bias_rad` about the source (the read is
     rotated, `OneShotGridSearch.read`'s rotation with one node)."""
 
-    def __init__(self, cfg: Config, t_first_s: float, first_wind_mps: float,
+    def __init__(self, cfg: OGSParams, t_first_s: float, first_wind_mps: float,
                  backend: str, bias_rad: float):
         super().__init__(cfg, t_first_s, first_wind_mps, backend)
         self.angles, self.angle_w = np.array([float(bias_rad)]), np.ones(1)
@@ -73,7 +73,7 @@ class BiasedOGS(OneShotGridSearch):
 
 
 def score_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
-                  levels: np.ndarray, cfg: Config, backend: str = "numba",
+                  levels: np.ndarray, cfg: OGSParams, backend: str = "numba",
                   weigh: bool = True) -> np.ndarray:
     """Log-likelihood ratios against no source (m, L) with the direction bias marginalised
     per window: Ms (R,) of (k, m) predictions of the bias nodes, pi (R,) their weights.
@@ -112,7 +112,7 @@ def score_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
 
 
 def exclusion_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
-                      rate: float, cfg: Config, backend: str = "numba",
+                      rate: float, cfg: OGSParams, backend: str = "numba",
                       k_sigma: float = 3.0, t_s: np.ndarray | None = None) -> np.ndarray:
     """`ogs.exclusion_probability` with the bias marginalised per silent window: P(seen)
     = 1 - prod_o (sum_r pi_r P(window o misses | node r))^(w_o), the weights w_o shared
@@ -140,7 +140,7 @@ def exclusion_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
 
 
 def score_windows_reference(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
-                            levels: np.ndarray, cfg: Config) -> np.ndarray:
+                            levels: np.ndarray, cfg: OGSParams) -> np.ndarray:
     """`score_windows` by brute force: the likelihood of every assignment of a bias node to
     each window, summed with its prior weight (R^k terms: small cases only), per regime
     and discrepancy scale, unweighed windows (w = 1)."""
@@ -176,7 +176,7 @@ class MeanderOGS(OneShotGridSearch):
     theta = 0 node's search (what the planner reads), with one `BiasedOGS` per other node
     fed the same readings."""
 
-    def __init__(self, cfg: Config, t_first_s: float, first_wind_mps: float = 1.0,
+    def __init__(self, cfg: OGSParams, t_first_s: float, first_wind_mps: float = 1.0,
                  backend: str = "numba"):
         super().__init__(cfg, t_first_s, first_wind_mps, backend)
         th, self.bias_w = direction_bias_nodes(cfg.model.meander_sd_deg,

@@ -29,7 +29,6 @@ import dataclasses
 
 import numpy as np
 
-from agent.io.config import Config
 from agent.science.ogs import (
     OneShotGridSearch,
     Posterior,
@@ -37,9 +36,10 @@ from agent.science.ogs import (
     plume_summary,
     posterior_from_scores,
 )
+from agent.science.params import OGSParams
 
 
-def member_config(cfg: Config, member) -> Config:
+def member_config(cfg: OGSParams, member) -> OGSParams:
     """cfg with member (diffusivity factor, direction spread deg) applied."""
     f, sd = float(member[0]), float(member[1])
     m = cfg.model
@@ -48,7 +48,7 @@ def member_config(cfg: Config, member) -> Config:
         physics_members=[[1.0, sd]]))
 
 
-def members_of(cfg: Config) -> list[tuple[float, float]]:
+def members_of(cfg: OGSParams) -> list[tuple[float, float]]:
     """The configured members as (factor, spread) tuples."""
     return [(float(a), float(b)) for a, b in cfg.model.physics_members]
 
@@ -72,7 +72,7 @@ class PhysicsEnsemble(OneShotGridSearch):
     """OGS over several physics members (see the module docstring). Feeds every member the
     same readings; `posterior()` mixes them. Only for grid candidates (no custom points)."""
 
-    def __init__(self, cfg: Config, t_first_s: float, first_wind_mps: float = 1.0,
+    def __init__(self, cfg: OGSParams, t_first_s: float, first_wind_mps: float = 1.0,
                  backend: str = "numba"):
         mem = members_of(cfg)
         super().__init__(member_config(cfg, mem[0]), t_first_s, first_wind_mps, backend)
@@ -141,7 +141,7 @@ class PhysicsEnsemble(OneShotGridSearch):
                                      extra={"plume": plume, "physics": physics})
 
 
-def is_ensemble(cfg: Config) -> bool:
+def is_ensemble(cfg: OGSParams) -> bool:
     """More than one physics member configured."""
     return len(cfg.model.physics_members) > 1
 

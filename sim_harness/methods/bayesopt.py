@@ -39,6 +39,7 @@ from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
 from agent.io.config import Config
 from agent.io.measurements import Measurements
+from agent.io.model_params import model_params
 from agent.localize import wind_series
 from agent.science.fluid import Grid, UniformWindPlume, WindFn, choose_dt
 from agent.science.ogs import (
@@ -135,10 +136,11 @@ class OGSObjective:
         if domain not in ("site", "ogs"):
             raise ValueError(f"domain must be 'site' or 'ogs', not {domain!r}")
         self.cfg, self.domain, self.backend = cfg, domain, backend
+        self.params = model_params(cfg)
         self.meas = meas
         self.wind = wind if wind is not None else wind_series(meas, cfg)
         first = self.wind(float(meas.t_s[0]))
-        self.t0 = float(meas.t_s[0]) - spinup_s(cfg, float(np.hypot(*first)))
+        self.t0 = float(meas.t_s[0]) - spinup_s(self.params, float(np.hypot(*first)))
         m = cfg.model
         self.dt = (choose_dt(m.cell_m, m.diffusivity_m2ps, m.max_wind_mps, courant=m.courant)
                    if m.dt_s == "auto" else float(m.dt_s))
@@ -147,14 +149,14 @@ class OGSObjective:
         self.ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, m.window_s)
         self.obs = Observations.pool(self.ids, meas.t_s, meas.east_m, meas.north_m, self.g,
                                      m.correlation_s)
-        self.levels = release_levels(auto_min_release(cfg, float(np.hypot(*first))),
+        self.levels = release_levels(auto_min_release(self.params, float(np.hypot(*first))),
                                      m.max_release_rate, m.release_levels)
         self.n_simulations = 0
 
     def _grid(self, east: float, north: float) -> Grid:
         cfg, h = self.cfg, self.cfg.model.cell_m
         if self.domain == "ogs":
-            mg = model_grid(cfg)
+            mg = model_grid(self.params)
             return Grid(mg.n_east, mg.n_north, h, mg.west_m + east, mg.south_m + north)
         (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
         pad = cfg.fence.margin_m + 2 * h
@@ -180,7 +182,7 @@ class OGSObjective:
 
     def log_likelihood(self, east: float, north: float) -> float:
         pred = np.bincount(self.ids, weights=self.predicted(east, north)) / self.obs.n
-        ll = score_marginal(pred[:, None], self.obs, self.levels, self.cfg,
+        ll = score_marginal(pred[:, None], self.obs, self.levels, self.params,
                             backend=self.backend)
         return float(log_marginal(ll)[0])
 

@@ -7,7 +7,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from agent.io.config import Config
 from agent.science.fluid import UniformWindPlume, choose_dt
 from agent.science.ogs.grid import SearchGrid, model_grid, spinup_s
 from agent.science.ogs.likelihood import (
@@ -20,6 +19,7 @@ from agent.science.ogs.likelihood import (
 )
 from agent.science.ogs.observations import Observations, ambient_level, window_ids
 from agent.science.ogs.posterior import Posterior, posterior_from_scores
+from agent.science.params import OGSParams
 from agent.science.sensor_response import ResponseFilter, SensorResponse, fill_path
 
 #: Above model.exact_max_cells the footprint's diffusion runs in merged passes
@@ -94,7 +94,7 @@ class OneShotGridSearch:
     unit-release prediction per window, (k, m)), observations(), ambient(), posterior(),
     predict()."""
 
-    def __init__(self, cfg: Config, t_first_s: float, first_wind_mps: float = 1.0,
+    def __init__(self, cfg: OGSParams, t_first_s: float, first_wind_mps: float = 1.0,
                  backend: str = "numba", *,
                  points: tuple[np.ndarray, np.ndarray] | None = None,
                  merge_passes: bool = MERGE_PASSES):

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.io.config import Config
 from agent.science.fluid import Grid
+from agent.science.params import OGSParams
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ class SearchGrid:
         return edges(self.east), edges(self.north)
 
 
-def model_grid(cfg: Config, extra_margin_m: float | None = None) -> Grid:
+def model_grid(cfg: OGSParams, extra_margin_m: float | None = None) -> Grid:
     """The OGS simulation domain: source at (0, 0), half-widths = site size + margin, so that
     every reading minus every candidate lies inside."""
     (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
@@ -63,7 +63,7 @@ def model_grid(cfg: Config, extra_margin_m: float | None = None) -> Grid:
                 south_m=-nn * cell / 2)
 
 
-def spinup_s(cfg: Config, wind_speed_mps: float) -> float:
+def spinup_s(cfg: OGSParams, wind_speed_mps: float) -> float:
     """How long before the first reading the model's leak starts ('auto': long enough for
     the plume to cross the site twice, 60 s to 600 s)."""
     if cfg.model.spinup_s != "auto":

@@ -7,9 +7,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from agent.io.config import Config
 from agent.science import ogs_kernels, ogs_reference
 from agent.science.ogs.observations import Observations
+from agent.science.params import OGSParams
 
 
 def direction_nodes(sd_deg: float, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -22,7 +22,7 @@ def direction_nodes(sd_deg: float, n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.radians(sd_deg) * x, w / w.sum()
 
 
-def noise_model(cfg: Config) -> dict:
+def noise_model(cfg: OGSParams) -> dict:
     """The likelihood's constants from the config (the robust regime; see the module
     docstring)."""
     floor = float(cfg.sensor.noise_floor)
@@ -38,7 +38,7 @@ def _scales(lo: float, hi: float, n: int) -> np.ndarray:
     return np.geomspace(max(lo, 1e-3), hi, n)
 
 
-def error_levels(cfg: Config) -> np.ndarray:
+def error_levels(cfg: OGSParams) -> np.ndarray:
     """The model-discrepancy scales of the robust regime (asinh units), geometric from
     model.model_error to model.model_error_max."""
     m = cfg.model
@@ -56,7 +56,7 @@ class ErrorRegime:
     nu: float
 
 
-def error_regimes(cfg: Config, intermittent: bool = False) -> list[ErrorRegime]:
+def error_regimes(cfg: OGSParams, intermittent: bool = False) -> list[ErrorRegime]:
     """The regimes the likelihood averages over: the robust one and, with prior
     model.sharp_prior > 0 and a plume that is not `intermittent`, the sharp one."""
     m = cfg.model
@@ -70,7 +70,7 @@ def error_regimes(cfg: Config, intermittent: bool = False) -> list[ErrorRegime]:
     return [r for r in (robust, sharp) if r.prior > 0.0]
 
 
-def for_intermittency(obs: Observations, cfg: Config) -> tuple[Observations, bool]:
+def for_intermittency(obs: Observations, cfg: OGSParams) -> tuple[Observations, bool]:
     """(observations, intermittent): where the plume's readings fluctuate more than
     model.fluctuation_max times their mean (`Observations.fluctuation_intensity` i), the
     error models' window means are i / fluctuation_max times as uncertain as they assume,
@@ -83,7 +83,7 @@ def for_intermittency(obs: Observations, cfg: Config) -> tuple[Observations, boo
     return replace(obs, w=np.asarray(obs.w, float) * (ref / i) ** 2), True
 
 
-def plume_summary(obs: Observations, cfg: Config) -> dict:
+def plume_summary(obs: Observations, cfg: OGSParams) -> dict:
     """The result's `plume` block: the readings' fluctuation intensity where the plume was
     seen (None without such windows) and whether it was treated as intermittent."""
     i = obs.fluctuation_intensity(cfg.sensor.noise_floor, cfg.sensor.noise_fraction,
@@ -104,7 +104,7 @@ def log_no_source(obs: Observations, *, floor: float, c: float, b2: float, nu: f
     return float(np.sum(np.asarray(obs.w, float) * (l0 + const)))
 
 
-def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, cfg: Config,
+def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, cfg: OGSParams,
                    backend: str = "numba", weigh: bool = True) -> np.ndarray:
     """`score` averaged in likelihood over the error regimes of `error_regimes` and each
     regime's discrepancy scales, the windows weighed `for_intermittency` (unless not
@@ -172,7 +172,7 @@ def detect_probability(M: np.ndarray, obs: Observations, rate: float, *, floor: 
     return out
 
 
-def exclusion_probability(M: np.ndarray, obs: Observations, rate: float, cfg: Config,
+def exclusion_probability(M: np.ndarray, obs: Observations, rate: float, cfg: OGSParams,
                           backend: str = "numba", k_sigma: float = 3.0,
                           t_s: np.ndarray | None = None) -> np.ndarray:
     """The exclusion map, (m,): P(a source of `rate` at each candidate would have been
@@ -205,7 +205,7 @@ def exclusion_probability(M: np.ndarray, obs: Observations, rate: float, cfg: Co
                               k_sigma=k_sigma, **dict(nm, b2=0.0))
 
 
-def auto_min_release(cfg: Config, wind_speed_mps: float) -> float:
+def auto_min_release(cfg: OGSParams, wind_speed_mps: float) -> float:
     """'auto' smallest release: its steady 2-D plume, c = q / sqrt(4 pi D x U), reads two
     noise floors x = 10 m downwind at U = max(wind, 1 m/s)."""
     if cfg.model.min_release_rate != "auto":
