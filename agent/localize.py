@@ -13,24 +13,21 @@ from agent.io.geo import Origin
 from agent.io.measurements import Measurements
 from agent.io.model_params import check_cost, check_time, model_params
 from agent.science.cost import Cost, TimeCost
-from agent.science.ogs import OneShotGridSearch, Posterior, window_ids
+from agent.science.ogs import (
+    MAX_GAP_S,
+    MAX_MOVE_M,
+    OneShotGridSearch,
+    Posterior,
+    hover_indices,
+    window_ids,
+)
 from agent.science.wind import WindCalibration, WindSeries, hover_wind
 
 
-def hover_groups(meas: Measurements, max_move_m: float = 3.0, max_gap_s: float = 5.0
+def hover_groups(meas: Measurements, max_move_m: float = MAX_MOVE_M, max_gap_s: float = MAX_GAP_S
                  ) -> list[np.ndarray]:
-    """Split readings into hovers: runs of readings that stay within `max_move_m` of the run's
-    first point with gaps under `max_gap_s`. Returns index arrays, in time order."""
-    groups, start = [], 0
-    for i in range(1, len(meas) + 1):
-        if i == len(meas):
-            groups.append(np.arange(start, i))
-            break
-        moved = np.hypot(meas.east_m[i] - meas.east_m[start], meas.north_m[i] - meas.north_m[start])
-        if moved > max_move_m or meas.t_s[i] - meas.t_s[i - 1] > max_gap_s:
-            groups.append(np.arange(start, i))
-            start = i
-    return [g for g in groups if len(g)]
+    """Split readings into hovers (`agent.science.ogs.hover_indices`): index arrays."""
+    return hover_indices(meas.t_s, meas.east_m, meas.north_m, max_move_m, max_gap_s)
 
 
 def wind_series(meas: Measurements, cfg: Config) -> WindSeries:
@@ -124,7 +121,6 @@ def warm_up() -> float:
     """Load (or compile, on a fresh install) every numba kernel of the agent's path by a
     tiny localization and an 'info' plan with the same argument types as a flight's; call
     before take-off so the first update in the air does not pay for it. Returns seconds."""
-    import dataclasses
     import time
 
     from agent.io.config import config_from_dict, fence_box
@@ -146,9 +142,7 @@ def warm_up() -> float:
     post.excluded_fraction(0.9)  # the exclusion map: the ground station's "cleared" share
     choose_next("info", ogs, post, (6.0, 6.0), fence_box(cfg), 10.0)
     # and the large-site path: the footprint simulation and the grid reads
-    p = model_params(cfg)
-    big = dataclasses.replace(p, model=dataclasses.replace(p.model, exact_max_cells=1))
-    ogs = OneShotGridSearch(big, 1.0)
+    ogs = OneShotGridSearch(model_params(cfg), 1.0, exact_max_cells=1)
     ogs.add_readings(t, e, e, 420.0 + t, wind)
     try:  # compiled and cached now: the next run need not say it compiles
         path, sig = _warm_stamp()

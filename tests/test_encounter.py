@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from agent.io.config import config_from_dict
+from agent.io.model_params import model_params
 from agent.science.encounter import encounter_scores, looks, window_hits
 from agent.science.ogs import OneShotGridSearch
 from agent.science.wind import WindSeries
@@ -57,8 +58,8 @@ def _hits_flight(seed: int, release: float = 400.0):
     ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
     rng = np.random.default_rng(seed)
     src = (rng.uniform(6, 20), rng.uniform(8, 22))
-    law = OneShotGridSearch(cfg, 1.0, 2.0)
-    est = OneShotGridSearch(cfg, 1.0, 2.0)
+    law = OneShotGridSearch(model_params(cfg), 1.0, 2.0)
+    est = OneShotGridSearch(model_params(cfg), 1.0, 2.0)
     j = int(np.argmin(np.hypot(law.cand_east - src[0], law.cand_north - src[1])))
     level = cfg.model.encounter_level * cfg.sensor.noise_floor
     pts = [(e, n) for e in (12.0, 20.0, 28.0, 36.0) for n in (5.0, 10.0, 15.0, 20.0, 25.0)]

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from agent.io.config import config_from_dict
+from agent.io.model_params import model_params
 from agent.science.meander import (
     MeanderOGS,
     direction_bias_nodes,
@@ -40,7 +41,7 @@ def test_gauss_hermite_nodes_carry_the_bias_moments():
 def test_per_window_mixture_equals_the_sum_over_every_bias_assignment(backend):
     """sum_o log sum_r pi_r p_r (the per-window mixture) = log of the sum over all R^k
     assignments of nodes to windows (each with its prior), per regime and error scale."""
-    cfg = config_from_dict({"model": {"sharp_prior": 0.5}})
+    cfg = config_from_dict({})  # two error regimes (SHARP.prior 0.5)
     rng = np.random.default_rng(3)
     k, m, R = 3, 5, 3
     Ms = [rng.exponential(0.05, (k, m)) * (rng.random((k, m)) < 0.7) for _ in range(R)]
@@ -73,7 +74,7 @@ def _flight_through_meander(seed: int, sd_deg: float, bias_sd_deg: float = 20.0)
     cfg = config_from_dict({"site": {"east_m": [0, 40], "north_m": [0, 30]},
                             "sensor": {"ambient": 0.0},
                             "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0,
-                                      "meander_sd_deg": sd_deg, "meander_nodes": 5,
+                                      "meander_sd_deg": sd_deg,
                                       "meander_always": True},
                             "fence": {"margin_m": 5.0},
                             "flight": {"start_waypoints": [[5, 5]]}})
@@ -82,7 +83,7 @@ def _flight_through_meander(seed: int, sd_deg: float, bias_sd_deg: float = 20.0)
     src = np.array([12.0 + rng.uniform(0, 4), 13.0 + rng.uniform(0, 4)])
     plain = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, meander_sd_deg=0.0))
     truth = MeanderOGS(plain, 1.0, 2.0)
-    est = MeanderOGS(cfg, 1.0, 2.0)
+    est = MeanderOGS(model_params(cfg), 1.0, 2.0)
     j = int(np.argmin(np.hypot(truth.cand_east - src[0], truth.cand_north - src[1])))
     hovers = [(r, a) for r in (8.0, 16.0) for a in np.radians(np.arange(-45, 46, 15))]
     for i, (r, a) in enumerate(hovers):

@@ -15,6 +15,7 @@ import pytest
 
 from agent.io.config import config_from_dict
 from agent.io.measurements import Measurements
+from agent.io.model_params import model_params
 from agent.localize import localize
 from agent.science.fluid import Grid, UniformWindPlume
 from agent.science.ogs import (
@@ -24,6 +25,7 @@ from agent.science.ogs import (
     credible_mask,
     detect_probability,
     estimate_ambient,
+    hover_indices,
     log_marginal,
     model_grid,
     posterior_from_scores,
@@ -73,6 +75,16 @@ def test_ambient_is_a_low_quantile_lifted_by_the_floor():
     assert abs(estimate_ambient(gas, 0.1) - 420) < 2.0
     # the floor-corrected quantile is unbiased for clean air of known noise (1 here)
     assert abs(estimate_ambient(gas[300:], 0.1, noise_floor=1.0) - 420) < 0.15
+
+
+def test_hovers_split_on_move_and_pause_not_length():
+    """The hovers are the windows' rule without a length limit: a 60 s hover is one."""
+    t = np.concatenate([np.arange(0.0, 60.0, 0.5), [66.0, 66.5], [67.0, 67.5]])
+    e = np.concatenate([np.zeros(120), [0.5, 0.4], [4.0, 4.1]])
+    groups = hover_indices(t, e, np.zeros(len(t)))
+    assert [len(g) for g in groups] == [120, 2, 2]  # a 6 s pause, then a 4 m move
+    np.testing.assert_array_equal(np.concatenate(groups), np.arange(len(t)))
+    assert hover_indices(t[:0], e[:0], e[:0]) == []
 
 
 def test_windows_split_on_move_pause_and_length():
@@ -170,7 +182,7 @@ def _model_readings(cfg, src, wind, times, pts):
     mg = model_grid(cfg)
     grid = Grid(n_east=mg.n_east, n_north=mg.n_north, cell_m=mg.cell_m,
                 west_m=mg.west_m + src[0], south_m=mg.south_m + src[1])
-    ogs = OneShotGridSearch(cfg, float(times[0]))
+    ogs = OneShotGridSearch(model_params(cfg), float(times[0]))
     sim = UniformWindPlume(grid, src[0], src[1], 250.0, cfg.model.diffusivity_m2ps,
                            ogs.sim.dt_s, t0_s=ogs.sim.t_s)
     out = []
@@ -193,7 +205,7 @@ def test_noise_free_readings_of_the_model_recover_source_and_rate_exactly():
     src = (30.5, 20.5)  # a candidate cell centre
     g = _model_readings(cfg, src, wind, times, pts)
     assert (g > 0.05).sum() > 10  # the flight saw the plume
-    ogs = OneShotGridSearch(cfg, float(times[0]))
+    ogs = OneShotGridSearch(model_params(cfg), float(times[0]))
     ogs.add_readings(times, pts[:, 0], pts[:, 1], g, wind)
     post = ogs.posterior()
     assert (post.map_east_m, post.map_north_m) == src
@@ -210,9 +222,9 @@ def test_incremental_updates_equal_one_batch():
     rng = np.random.default_rng(4)
     t = np.sort(rng.uniform(0, 100, 40))
     e, n, g = rng.uniform(0, 50, 40), rng.uniform(0, 50, 40), 420 + rng.exponential(3, 40)
-    a = OneShotGridSearch(cfg, float(t[0]))
+    a = OneShotGridSearch(model_params(cfg), float(t[0]))
     a.add_readings(t, e, n, g, wind)
-    b = OneShotGridSearch(cfg, float(t[0]))
+    b = OneShotGridSearch(model_params(cfg), float(t[0]))
     for k in range(0, 40, 7):
         b.add_readings(t[k:k + 7], e[k:k + 7], n[k:k + 7], g[k:k + 7], wind)
     np.testing.assert_array_equal(a.matrix(), b.matrix())
@@ -266,3 +278,43 @@ def test_no_detection_spreads_the_posterior():
     post, _ = localize(meas, cfg)
     assert post.area95_m2 > 0.5 * 50 * 50
     assert not post.detected and post.p_leak < 0.5
+
+
+def test_the_science_imports_nothing_from_the_edges():
+    """Layering: no module under agent/science imports agent.io (type-only imports
+    included); it takes the parameter objects `agent.io.model_params` builds."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "agent" / "science"
+    bad = []
+    for path in root.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            bad += [f"{path.name}: {n}" for n in names
+                    if n == "agent.io" or n.startswith("agent.io.")]
+    assert not bad, bad
+
+
+def test_model_params_carry_the_configs_values_frozen():
+    import dataclasses
+
+    from agent.io.model_params import model_params
+
+    cfg = config_from_dict({"site": {"east_m": [0, 50], "north_m": [10, 40]},
+                            "model": {"cell_m": 0.5, "physics_members": [[1.0, 0.0],
+                                                                         [2.0, 10.0]]},
+                            "sensor": {"noise_floor": 3.0, "response": {"rise_s": 2.0}},
+                            "fence": {"margin_m": 7.0},
+                            "flight": {"start_waypoints": [[5, 15]]}})
+    p = model_params(cfg)
+    assert p.east_range == (0.0, 50.0) and p.north_range == (10.0, 40.0)
+    assert p.model.cell_m == 0.5 and p.fence.margin_m == 7.0
+    assert p.model.physics_members == ((1.0, 0.0), (2.0, 10.0))
+    assert p.sensor.noise_floor == 3.0 and p.sensor.response.rise_s == 2.0
+    assert p.flight.max_flight_s == cfg.flight.max_flight_s and p.memory_budget_mb > 0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.model.cell_m = 1.0  # type: ignore[misc]
+    # the estimator built from the params and from the same values agrees
+    assert model_grid(p) == model_grid(cfg)

@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from agent.io.config import config_from_dict
+from agent.io.model_params import model_params
 from agent.science.fluid import Grid, UniformWindPlume
 from agent.science.ogs import OneShotGridSearch, model_grid
 from agent.science.wind import WindSeries
@@ -44,7 +45,7 @@ def _lagged_truth(cfg, src, wind, t, e, n, rise, decay):
     mg = model_grid(cfg)
     grid = Grid(n_east=mg.n_east, n_north=mg.n_north, cell_m=mg.cell_m,
                 west_m=mg.west_m + src[0], south_m=mg.south_m + src[1])
-    ogs = OneShotGridSearch(cfg, float(t[0]), first_wind_mps=2.0)
+    ogs = OneShotGridSearch(model_params(cfg), float(t[0]), first_wind_mps=2.0)
     sim = UniformWindPlume(grid, src[0], src[1], 250.0, cfg.model.diffusivity_m2ps,
                            ogs.sim.dt_s, t0_s=ogs.sim.t_s)
     c = np.empty(len(t))
@@ -62,7 +63,7 @@ def _lagged_truth(cfg, src, wind, t, e, n, rise, decay):
 def _fit(cfg, wind, t, e, n, g, hov, rate=2, path=True):
     """OGS over the hover readings at `rate` Hz (every 1/(rate dt)-th hover sample), the
     leg positions at 5 Hz as path samples."""
-    ogs = OneShotGridSearch(cfg, float(t[0]), first_wind_mps=2.0)
+    ogs = OneShotGridSearch(model_params(cfg), float(t[0]), first_wind_mps=2.0)
     idx = np.arange(len(t))
     read = hov & (idx % int(round(1 / (rate * 0.05))) == 0)
     leg = ~hov & (idx % 4 == 0)

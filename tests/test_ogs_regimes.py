@@ -20,6 +20,7 @@ from agent.io.config import config_from_dict
 from agent.science.ogs import (
     Observations,
     SearchGrid,
+    SharpRegime,
     credible_mask,
     error_regimes,
     for_intermittency,
@@ -65,18 +66,20 @@ def test_one_regime_is_the_plain_marginal_and_identical_regimes_change_nothing()
     g = 300.0 * M[:, 7] + rng.normal(0, 2.0, 25)
     obs = _obs(g, np.full(25, 30.0), np.ones(25))
     levels = release_levels(50.0, 1e4, 8)
-    robust = _cfg(sharp_prior=0.0)
+    robust, none = _cfg(), SharpRegime(prior=0.0)
     ll = score(M, obs, levels, **dict(noise_model(robust),
-                                      sm2=error_regimes(robust)[0].sm2))
+                                      sm2=error_regimes(robust, sharp=none)[0].sm2))
     mx = ll.max(axis=0)
     plain = mx + np.log(np.mean(np.exp(ll - mx), axis=0))
-    np.testing.assert_allclose(score_marginal(M, obs, levels, robust), plain, atol=1e-12)
+    np.testing.assert_allclose(score_marginal(M, obs, levels, robust, sharp=none), plain,
+                               atol=1e-12)
     m = robust.model
-    twin = _cfg(sharp_prior=0.3, sharp_model_error=m.model_error,
-                sharp_model_error_max=m.model_error_max,
-                sharp_miss_probability=m.miss_probability, sharp_tail_dof=m.tail_dof)
-    assert len(error_regimes(twin)) == 2
-    np.testing.assert_allclose(score_marginal(M, obs, levels, twin), plain, atol=1e-9)
+    twin = SharpRegime(prior=0.3, model_error=m.model_error,
+                       model_error_max=m.model_error_max,
+                       miss_probability=m.miss_probability, tail_dof=m.tail_dof)
+    assert len(error_regimes(robust, sharp=twin)) == 2
+    np.testing.assert_allclose(score_marginal(M, obs, levels, robust, sharp=twin), plain,
+                               atol=1e-9)
 
 
 def test_regime_mixture_kernel_is_the_log_mean_of_the_weighted_likelihoods():
@@ -98,13 +101,13 @@ def test_regime_mixture_kernel_is_the_log_mean_of_the_weighted_likelihoods():
     np.testing.assert_allclose(ref, want, rtol=0, atol=1e-9)
 
 
-def _draw(rng, M, levels, cfg, n_read, leak: bool = True):
+def _draw(rng, M, levels, cfg, n_read, leak: bool = True, sharp=None):
     """Observations from the model's prior: a candidate, a regime, a discrepancy scale and
     a release level; each window misses the plume with the regime's chance. Without a
     `leak`, every window reads background."""
     nm = noise_model(cfg)
     c, floor, rho, b2 = nm["c"], nm["floor"], nm["rho"], nm["b2"]
-    regimes = error_regimes(cfg)
+    regimes = error_regimes(cfg) if sharp is None else error_regimes(cfg, sharp=sharp)
     j = int(rng.integers(M.shape[1]))
     r = regimes[rng.choice(len(regimes), p=[x.prior for x in regimes])]
     sm2 = float(rng.choice(r.sm2))
@@ -126,7 +129,7 @@ def test_credible_sets_hold_the_truth_as_often_as_their_mass_says():
     little more than their nominal level). Checked for the 50% and 80% sets, within 3.5
     standard errors."""
     rng = np.random.default_rng(11)
-    cfg = _cfg(sharp_prior=0.3, release_levels=6)
+    cfg, sharp = _cfg(release_levels=6), SharpRegime(prior=0.3)
     grid = SearchGrid.over((0, 40), (0, 2), 1.0)  # 2 rows x 40
     x_obs = np.linspace(2, 38, 12)
     # candidate j's plume: downwind (+x) of it, 6 m long on the first row, 3 m on the other
@@ -138,8 +141,8 @@ def test_credible_sets_hold_the_truth_as_often_as_their_mass_says():
     held = {0.5: [], 0.8: []}
     mass = {0.5: [], 0.8: []}
     for _ in range(n_trials):
-        j, obs = _draw(rng, M, levels, cfg, 30.0)
-        ll = score_marginal(M, obs, levels, cfg)
+        j, obs = _draw(rng, M, levels, cfg, 30.0, sharp=sharp)
+        ll = score_marginal(M, obs, levels, cfg, sharp=sharp)
         post = posterior_from_scores(grid, ll, levels, 0.0, 12).posterior.ravel()
         for lv in held:
             s = credible_mask(post.reshape(grid.shape), lv).ravel()
@@ -156,7 +159,7 @@ def test_leak_probability_is_calibrated_under_the_models_own_prior():
     densities are mixed right, i.e. E[leak - p_leak] = 0 and E[(leak - p_leak) p_leak] = 0
     (within 3.5 standard errors), and it separates the two."""
     rng = np.random.default_rng(12)
-    cfg = _cfg(sharp_prior=0.3, release_levels=6)
+    cfg, sharp = _cfg(release_levels=6), SharpRegime(prior=0.3)
     grid = SearchGrid.over((0, 40), (0, 2), 1.0)
     dx = np.linspace(2, 38, 12)[:, None] - grid.east[None, :]
     M = np.hstack([np.where(dx > 0, np.exp(-0.5 * (dx / ln) ** 2) * 0.01, 0.0)
@@ -164,8 +167,8 @@ def test_leak_probability_is_calibrated_under_the_models_own_prior():
     levels = release_levels(100.0, 1000.0, 6)
     leak, p = [], []
     for i in range(400):
-        _, obs = _draw(rng, M, levels, cfg, 30.0, leak=bool(i % 2))
-        ll = score_marginal(M, obs, levels, cfg)
+        _, obs = _draw(rng, M, levels, cfg, 30.0, leak=bool(i % 2), sharp=sharp)
+        ll = score_marginal(M, obs, levels, cfg, sharp=sharp)
         leak.append(i % 2)
         p.append(posterior_from_scores(grid, ll, levels, 0.0, 12, prior_leak=0.5).p_leak)
     leak, p = np.array(leak, float), np.array(p)
@@ -196,7 +199,7 @@ def test_fluctuation_intensity_recovers_the_plumes_and_not_the_sensors():
 
 
 def test_an_intermittent_plume_keeps_the_robust_regime_and_weighs_less():
-    cfg = _cfg(fluctuation_max=1.0, sharp_prior=0.5)
+    cfg = _cfg(fluctuation_max=1.0)  # the sharp regime's prior 0.5 (SHARP)
     calm = _obs([20.0, 0.5], [30, 30], [1.0, 1.0], [8.0, 2.0])
     same, intermittent = for_intermittency(calm, cfg)
     assert not intermittent and same is calm

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from agent.io.config import config_from_dict
+from agent.io.model_params import model_params
 from agent.science.ogs import OneShotGridSearch
 from agent.science.physics import PhysicsEnsemble, member_weights, mix_members
 from agent.science.wind import WindSeries
@@ -36,7 +37,7 @@ def _flight(true_factor: float, seed: int = 0):
     law = dataclasses.replace(cfg, model=dataclasses.replace(
         cfg.model, diffusivity_m2ps=1.5 * true_factor, physics_members=[[1.0, 0.0]]))
     truth = OneShotGridSearch(law, 1.0, 2.0)
-    est = PhysicsEnsemble(cfg, 1.0, 2.0)
+    est = PhysicsEnsemble(model_params(cfg), 1.0, 2.0)
     rng = np.random.default_rng(seed)
     j = int(np.argmin(np.hypot(truth.cand_east - 12.0, truth.cand_north - 15.0)))
     pts = [(e, n) for e in (18.0, 26.0, 34.0) for n in (7.0, 11.0, 15.0, 19.0, 23.0)]

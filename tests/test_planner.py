@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from agent.io.model_params import model_params
 from agent.science.planner import choose_next, constrain, expected_gain, no_detection_weights
 
 
@@ -67,7 +68,7 @@ def _ogs_with_silent_hovers(points, wind=(2.0, 0.0), gas=None):
                             "fence": {"margin_m": 5.0},
                             "flight": {"start_waypoints": [[5, 5]]}})
     ws = WindSeries.from_samples([0.0, 1e4], [wind[0]] * 2, [wind[1]] * 2)
-    ogs = OneShotGridSearch(cfg, 1.0, first_wind_mps=float(np.hypot(*wind)))
+    ogs = OneShotGridSearch(model_params(cfg), 1.0, first_wind_mps=float(np.hypot(*wind)))
     for k, (e, n) in enumerate(points):
         t = 1.0 + 20.0 * k + np.arange(0.0, 15.0, 0.5)
         g = np.full(t.size, 420.0 + (0.0 if gas is None else float(gas[k])))

@@ -16,6 +16,7 @@ from agent.io import measurements as mm
 from agent.io.config import ConfigError, config_from_dict, flight_windows
 from agent.io.geo import Origin
 from agent.io.measurements import Measurements
+from agent.io.model_params import model_params
 from agent.localize import check_size
 from agent.science import cost, fluid_kernels, fluid_reference, ogs
 from agent.science.fluid import FOOTPRINT_TOL, Grid, UniformWindPlume
@@ -104,11 +105,11 @@ def _fast_flight(hz: float = 100.0):
 def test_merged_reads_equal_one_read_per_reading():
     cfg = config_from_dict(CFG)
     t, e, n, gas, wind = _fast_flight()
-    o = OneShotGridSearch(cfg, float(t[0]))
+    o = OneShotGridSearch(model_params(cfg), float(t[0]))
     o.add_readings(t[:1000], e[:1000], n[:1000], gas[:1000], wind)
     o.add_readings(t[1000:], e[1000:], n[1000:], gas[1000:], wind)
     # the plain way: advance to each reading, read it alone, sum per window
-    ref = OneShotGridSearch(cfg, float(t[0]))
+    ref = OneShotGridSearch(model_params(cfg), float(t[0]))
     ids, _ = ogs.window_ids(t, e, n, cfg.model.window_s)
     rows = np.zeros((ids[-1] + 1, ref.cand_east.size))
     for i in range(len(t)):
@@ -125,7 +126,7 @@ def test_blocked_scoring_gives_the_same_scores():
     cfg = config_from_dict(CFG)
     t, e, n, gas, wind = _fast_flight(hz=5.0)
     gas = gas + 40.0 * np.exp(-0.5 * ((n - 15.0) / 3.0) ** 2)
-    o = OneShotGridSearch(cfg, float(t[0]))
+    o = OneShotGridSearch(model_params(cfg), float(t[0]))
     o.add_readings(t, e, n, gas, wind)
     M, obs = o.matrix(), o.observations()
     assert M.shape[1] == 300 and M.max() > 1e-3  # the readings saw the plume
@@ -139,7 +140,7 @@ def test_blocked_scoring_gives_the_same_scores():
 def _hidden_source_posterior(cells: int, dt_s: float = 0.1, merge_passes: bool = True
                              ) -> ogs.Posterior:
     """The posterior of a 60 m site's flight (source at (20, 28)) with
-    model.exact_max_cells = cells (1000: the footprint and the grid reads are on)."""
+    exact_max_cells = cells (1000: the footprint and the grid reads are on)."""
     base = {**CFG, "site": {"east_m": [0, 60], "north_m": [0, 60]}}
     rng = np.random.default_rng(1)
     t = np.linspace(1.0, 240.0, 240)
@@ -153,9 +154,9 @@ def _hidden_source_posterior(cells: int, dt_s: float = 0.1, merge_passes: bool =
     gas = (420.0 + np.where(dx > 0, 300 / (sig * 2.0) * np.exp(-0.5 * (dy / sig) ** 2), 0.0)
            + 2.0 * rng.standard_normal(240))
     wind = WindSeries.from_samples(t, we, wn)
-    cfg = config_from_dict({**base, "model": {**base["model"], "exact_max_cells": cells,
-                                              "dt_s": dt_s}})
-    o = OneShotGridSearch(cfg, 1.0, 2.0, merge_passes=merge_passes)
+    cfg = config_from_dict({**base, "model": {**base["model"], "dt_s": dt_s}})
+    o = OneShotGridSearch(model_params(cfg), 1.0, 2.0, merge_passes=merge_passes,
+                          exact_max_cells=cells)
     assert o.sim._footprint == (cells == 1000)
     assert bool(o._grid_stride) == (cells == 1000)
     o.add_readings(t, e, n, gas, wind)
@@ -167,7 +168,7 @@ def _tv(a: ogs.Posterior, b: ogs.Posterior) -> float:
 
 
 def test_fast_path_above_exact_max_cells_keeps_the_posterior():
-    """The footprint and the grid reads (on above model.exact_max_cells, passes not
+    """The footprint and the grid reads (on above exact_max_cells, passes not
     merged) against the whole grid, same flight: same most likely cell, total variation
     of the posterior under 1e-6."""
     exact = _hidden_source_posterior(10**9, merge_passes=False)
@@ -188,7 +189,7 @@ def test_fast_path_above_exact_max_cells_keeps_the_posterior():
 
 
 def test_merged_passes_move_the_posterior_less_than_halving_dt():
-    """The merged passes (the default above model.exact_max_cells) are an approximation
+    """The merged passes (the default above EXACT_MAX_CELLS) are an approximation
     of the split ones: the posterior they give differs from the exact one by less than the
     exact one's own change when dt doubles (0.1 s -> 0.2 s; measured: total variation
     0.0033 merged, 0.0040 doubled dt, 0.0018 halved), same most likely cell."""
@@ -458,7 +459,7 @@ def test_predict_at_some_candidates_equals_the_columns_of_all(sd_deg):
     the columns of the read of every candidate (with and without direction rotations)."""
     cfg = config_from_dict({**CFG, "model": {**CFG["model"], "direction_sd_deg": sd_deg}})
     t, e, n, gas, wind = _fast_flight(hz=5.0)
-    o = OneShotGridSearch(cfg, float(t[0]))
+    o = OneShotGridSearch(model_params(cfg), float(t[0]))
     o.add_readings(t, e, n, gas, wind)
     post = o.posterior()
     keep = np.argsort(post.posterior.ravel())[::-1][:37]

@@ -121,21 +121,6 @@ class ModelCfg:
                                 hi=10.0)
     model_error_levels: int = _f(3, "discrepancy scales averaged (1: model_error only)",
                                  lo=1, hi=9)
-    sharp_prior: float = _f(0.5, "prior probability of the sharp error regime: the "
-                            "likelihood is averaged over two regimes, the robust one "
-                            "(model_error .. model_error_max, miss_probability, tail_dof) "
-                            "and a sharp one (sharp_model_error .. sharp_model_error_max, "
-                            "sharp_miss_probability, sharp_tail_dof), so a flight the model "
-                            "explains closely gets tight regions and one it does not gets "
-                            "robust ones (0: the robust regime only)", lo=0.0, hi=1.0)
-    sharp_model_error: float = _f(0.15, "smallest model discrepancy of the sharp regime "
-                                  "(asinh scale)", lo=0.0, hi=10.0)
-    sharp_model_error_max: float = _f(0.6, "largest model discrepancy of the sharp regime, "
-                                      "averaged over model_error_levels scales", lo=0.0,
-                                      hi=10.0)
-    sharp_miss_probability: float = _f(0.05, "miss_probability of the sharp regime", lo=0.0,
-                                       hi=0.95)
-    sharp_tail_dof: float = _f(10.0, "tail_dof of the sharp regime", lo=0.5, hi=1e6)
     fluctuation_max: float = _f(1.0, "fluctuation intensity the error models are built "
                                 "for: where the plume was seen (windows 2 sensor floors "
                                 "above ambient), the median std/mean of its readings less "
@@ -161,13 +146,9 @@ class ModelCfg:
     meander_sd_deg: float = _f(0.0, "direction bias of a meandering plume, marginalised "
                                "per observation window (agent.science.meander): its normal "
                                "sd, degrees (0: off)", lo=0.0, hi=60.0)
-    meander_nodes: int = _f(5, "Gauss-Hermite nodes of meander_sd_deg, one simulation each",
-                            lo=1, hi=9)
     meander_always: bool = _f(False, "score with the meander marginalised on every flight, "
                               "not only where the readings show an intermittent plume "
                               "(fluctuation_max); the exclusion map always uses it")
-    direction_nodes: int = _f(7, "rotations averaged for direction_sd_deg, evenly spaced "
-                              "over +-2.25 sd", lo=1, hi=31)
     background_error: float = _f(0.25, "model error where the model predicts no gas, on the "
                                  "asinh scale (units of the sensor floor): how readily gas "
                                  "off the modelled plume is excused", lo=0.0, lo_open=True,
@@ -216,11 +197,6 @@ class ModelCfg:
     memory_budget_mb: Any = _f("auto", "largest memory one estimate may hold, MB, or "
                                "'auto' (half the machine's RAM): a site, grid or flight "
                                "over it is refused before work starts, naming the fix")
-    exact_max_cells: int = _f(150_000, "simulations up to this many cells run on the whole "
-                              "grid; larger ones only on the plume's footprint (cells under "
-                              "1e-9 of a step's emission dropped, merged diffusion passes; "
-                              "the default site has "
-                              "34k cells, at 0.5 m cells 132k)", lo=0)
     coarse_to_fine: str = _f("auto", "offline localization of more candidates than "
                              "model.coarse_to_fine_candidates: 'auto' scores a coarse grid "
                              "first, then the fine one only where the coarse posterior lives "
@@ -237,9 +213,6 @@ class ModelCfg:
     time_budget_s: Any = _f("auto", "longest one estimate (agent localize) may take on this "
                             "machine, s, or 'auto' (600 s): a site, grid or flight over it by "
                             "the cost model is refused before work starts, naming the fix")
-    correlation_s: float = _f(15.0, "an observation of duration d counts min(1, d / this): "
-                              "shorter looks average less of the plume's fluctuation, s",
-                              lo=0.0)
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,8 @@ area) only propose; the proposal is accepted when
   3. the hovers near the estimate pass an out-of-sample posterior-predictive check: what
      the estimate made before each hover predicted for it (at its fitted release, in the
      wind actually flown) was large enough to test it, and together (`combined_check`)
-     they agree with what was seen. In-sample checks (residuals
-     of hovers the fit has already absorbed) passed the false convergences and failed true
-     sources, whose near-field the 2-D model gets wrong by a factor, in trial runs.
+     they agree with what was seen (out of sample: docs/DESIGN.md, "Why the science's
+     settings are what they are").
 """
 
 from __future__ import annotations

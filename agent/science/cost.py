@@ -9,7 +9,15 @@ from dataclasses import dataclass
 
 from agent.science.coarse_to_fine import coarse_config, refine_factor
 from agent.science.fluid import choose_dt, explicit_substeps
-from agent.science.ogs import SCORE_BLOCK, SearchGrid, model_grid, spinup_s
+from agent.science.ogs import (
+    DIRECTION_NODES,
+    EXACT_MAX_CELLS,
+    SCORE_BLOCK,
+    SHARP,
+    SearchGrid,
+    model_grid,
+    spinup_s,
+)
 from agent.science.params import OGSParams
 
 #: Bytes per candidate beyond M's rows: candidate points, the scores and the posterior's
@@ -53,7 +61,7 @@ def cost(cfg: OGSParams, n_windows: int, refine: bool = False) -> Cost:
     lv = cfg.model.release_levels
     per = 8 * rows + _BYTES_PER_CANDIDATE_LEVEL * lv + _BYTES_PER_CANDIDATE
     f = refine_factor(cfg) if refine else 0
-    regimes = 2 if cfg.model.sharp_prior > 0 else 1
+    regimes = 2 if SHARP.prior > 0 else 1
     # each regime's (error scales x block x levels) stack and the regimes' mixture
     block = 8 * min(m, SCORE_BLOCK) * lv * (3 * cfg.model.model_error_levels
                                             + 3 * regimes)
@@ -113,8 +121,8 @@ T_SCORE = 15e-9
 T_SCORE_WINDOW = 0.8e-9
 T_POSTERIOR = 50e-9
 T_FIXED = 0.1
-#: Share of the 2x domain the footprint simulation works on (measured 8-24% on the 500 m
-#: bench site with the wind swinging +-29 deg; a steadier wind is narrower).
+#: Share of the 2x domain the footprint simulation works on (docs/DESIGN.md, "Why the
+#: science's settings are what they are").
 FOOTPRINT_SHARE = 0.25
 
 
@@ -142,17 +150,17 @@ def _pass_time(cfg: OGSParams, steps: int, reads: int, candidates: int, windows:
     dt = (choose_dt(mg.cell_m, m.diffusivity_m2ps, m.max_wind_mps, courant=m.courant)
           if m.dt_s == "auto" else float(m.dt_s))
     a = m.diffusivity_m2ps * dt / mg.cell_m**2
-    big = cells > m.exact_max_cells
+    big = cells > EXACT_MAX_CELLS
     passes = max(1, math.ceil(a / 0.25 - 1e-12)) if big else max(explicit_substeps(a), 1)
     if m.diffusion == "implicit":
         passes = 20  # ~ the Jacobi sweeps of a step at a <= 1 (choose_dt)
     worked = cells * (FOOTPRINT_SHARE if big else 1.0)
     per_cell = T_PASS_CELL if 24 * cells > 4 * 2**20 else T_PASS_CELL_SMALL
     sim = steps * (T_STEP + (passes + big / 8) * worked * per_cell)
-    nodes = max(1, m.direction_nodes) if m.direction_sd_deg > 0 else 1
+    nodes = max(1, DIRECTION_NODES) if m.direction_sd_deg > 0 else 1
     read = reads * (T_READ_CALL + candidates * nodes * (
         T_READ_GRID if grid_reads and nodes == 1 else T_READ))
-    e_lv = max(1, m.model_error_levels) * (2 if m.sharp_prior > 0 else 1)  # both regimes
+    e_lv = max(1, m.model_error_levels) * (2 if SHARP.prior > 0 else 1)  # both regimes
     score = T_FIXED + candidates * m.release_levels * (
         e_lv * (T_SCORE + windows * T_SCORE_WINDOW) + T_POSTERIOR)
     return TimeCost(sim, read, score, steps, candidates)

@@ -9,7 +9,7 @@ changes between hovers, so it is marginalised *per observation window*:
     p(z_o | j, a) = sum_r pi_r p(z_o | a M^r_oj),
 
 where M^r is the unit-release prediction of the model whose wind history is rotated by
-theta_r about the source (`model.meander_sd_deg` sd, `model.meander_nodes` Gauss-Hermite
+theta_r about the source (`model.meander_sd_deg` sd, `MEANDER_NODES` Gauss-Hermite
 nodes and weights pi_r: exact for a normal bias up to degree 2n-1 in theta). Because the
 model is isotropic, a rotated wind history is a rotated read of a simulation, and each
 node is one OGS simulation (`BiasedOGS`), fed the same readings: still one simulation per
@@ -50,6 +50,9 @@ from agent.science.ogs import (
     score,
 )
 from agent.science.params import OGSParams
+
+#: Gauss-Hermite nodes of model.meander_sd_deg, one simulation each.
+MEANDER_NODES = 5
 
 
 def direction_bias_nodes(sd_deg: float, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -180,7 +183,7 @@ class MeanderOGS(OneShotGridSearch):
                  backend: str = "numba"):
         super().__init__(cfg, t_first_s, first_wind_mps, backend)
         th, self.bias_w = direction_bias_nodes(cfg.model.meander_sd_deg,
-                                               cfg.model.meander_nodes)
+                                               MEANDER_NODES)
         self.bias_rad = th
         self.centre = int(np.argmin(np.abs(th)))
         self.biased = {i: BiasedOGS(cfg, t_first_s, first_wind_mps, backend, float(t))

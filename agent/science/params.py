@@ -34,14 +34,14 @@ class SensorParams:
 class ModelParams:
     """The OGS model: simulation (cell_m m, dt_s s or 'auto', diffusivity_m2ps m^2/s,
     courant, diffusion scheme and tolerance, max_wind_mps m/s, spinup_s s or 'auto'),
-    candidates (candidate_spacing_m m), the error models (model_error*, sharp_*, tail_dof,
+    candidates (candidate_spacing_m m), the error models (model_error*, tail_dof,
     background_error, miss_probability in asinh units and probabilities), the plume's
     direction (direction_sd_deg, meander_sd_deg deg; physics_members (diffusivity factor,
     spread deg) pairs), the encounter likelihood, the exclusion map (exclusion_miss,
-    exclusion_time_s s), windows (window_s s, correlation_s s), the release prior
+    exclusion_time_s s), windows (window_s s), the release prior
     (min_release_rate 'auto' or and max_release_rate sensor units * m^2/s, release_levels),
     the decision (prior_leak, detect_p, min_readings), the large-site paths
-    (exact_max_cells, coarse_to_fine, *_candidates) and time_budget_s (s or 'auto')."""
+    (coarse_to_fine, *_candidates) and time_budget_s (s or 'auto')."""
 
     cell_m: float
     candidate_spacing_m: float
@@ -55,20 +55,13 @@ class ModelParams:
     model_error: float
     model_error_max: float
     model_error_levels: int
-    sharp_prior: float
-    sharp_model_error: float
-    sharp_model_error_max: float
-    sharp_miss_probability: float
-    sharp_tail_dof: float
     fluctuation_max: float
     fluctuation_spikes: bool
     tail_dof: float
     direction_sd_deg: float
     physics_members: tuple
     meander_sd_deg: float
-    meander_nodes: int
     meander_always: bool
-    direction_nodes: int
     background_error: float
     miss_probability: float
     encounter: str
@@ -85,12 +78,10 @@ class ModelParams:
     detect_p: float
     min_readings: int
     max_release_rate: float
-    exact_max_cells: int
     coarse_to_fine: str
     coarse_to_fine_candidates: int
     online_candidates: int
     time_budget_s: Any
-    correlation_s: float
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,7 @@ from agent.io.model_params import model_params
 from agent.localize import wind_series
 from agent.science.fluid import Grid, UniformWindPlume, WindFn, choose_dt
 from agent.science.ogs import (
+    CORRELATION_S,
     Observations,
     ambient_level,
     auto_min_release,
@@ -148,7 +149,7 @@ class OGSObjective:
         self.g = meas.gas - self.ambient
         self.ids, _ = window_ids(meas.t_s, meas.east_m, meas.north_m, m.window_s)
         self.obs = Observations.pool(self.ids, meas.t_s, meas.east_m, meas.north_m, self.g,
-                                     m.correlation_s)
+                                     CORRELATION_S)
         self.levels = release_levels(auto_min_release(self.params, float(np.hypot(*first))),
                                      m.max_release_rate, m.release_levels)
         self.n_simulations = 0

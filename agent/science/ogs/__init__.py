@@ -23,7 +23,7 @@ wrong in the small (intermittent, meandering plumes, a biased wind):
                 `model.miss_probability` that the window missed the plume (intermittency),
                 so a hover that missed (or hit) it against the model's mean costs a bounded
                 amount, not the candidate;
-  weights       each observation counts w_o = min(1, duration_o / `model.correlation_s`):
+  weights       each observation counts w_o = min(1, duration_o / `CORRELATION_S`):
                 readings seconds apart share their model error;
   release       marginalised over `model.release_levels` log-spaced rates (log-uniform
                 prior from the smallest detectable release to `model.max_release_rate`);
@@ -41,6 +41,7 @@ simulation (one-shot).
 """
 
 from agent.science.ogs.driver import (
+    EXACT_MAX_CELLS,
     LARGE_SITE_TOL,
     MERGE_PASSES,
     SCORE_BLOCK,
@@ -49,7 +50,10 @@ from agent.science.ogs.driver import (
 )
 from agent.science.ogs.grid import SearchGrid, model_grid, spinup_s
 from agent.science.ogs.likelihood import (
+    DIRECTION_NODES,
+    SHARP,
     ErrorRegime,
+    SharpRegime,
     auto_min_release,
     detect_probability,
     direction_nodes,
@@ -65,9 +69,13 @@ from agent.science.ogs.likelihood import (
     score_marginal,
 )
 from agent.science.ogs.observations import (
+    CORRELATION_S,
+    MAX_GAP_S,
+    MAX_MOVE_M,
     Observations,
     ambient_level,
     estimate_ambient,
+    hover_indices,
     window_ids,
 )
 from agent.science.ogs.posterior import (
@@ -81,11 +89,13 @@ from agent.science.ogs.posterior import (
 )
 
 __all__ = [
-    "LARGE_SITE_TOL", "MERGE_PASSES", "SCORE_BLOCK", "ErrorRegime", "Observations",
-    "OneShotGridSearch", "Posterior", "SearchGrid", "ambient_level",
+    "CORRELATION_S", "DIRECTION_NODES", "EXACT_MAX_CELLS", "SHARP", "SharpRegime",
+    "LARGE_SITE_TOL", "MAX_GAP_S", "MAX_MOVE_M", "MERGE_PASSES", "SCORE_BLOCK", "ErrorRegime",
+    "Observations", "OneShotGridSearch", "Posterior", "SearchGrid", "ambient_level",
     "auto_min_release", "credible_mask", "detect_probability", "direction_nodes",
     "error_levels", "error_regimes", "estimate_ambient", "exclusion_probability",
-    "for_intermittency", "leak_probability", "log_marginal", "log_no_source", "model_grid",
-    "noise_model", "plume_summary", "posterior_from_scores", "release_levels", "score",
-    "score_marginal", "spinup_s", "step_index", "summarise", "weighted_quantiles", "window_ids",
+    "for_intermittency", "hover_indices", "leak_probability", "log_marginal", "log_no_source",
+    "model_grid", "noise_model", "plume_summary", "posterior_from_scores", "release_levels",
+    "score", "score_marginal", "spinup_s", "step_index", "summarise", "weighted_quantiles",
+    "window_ids",
 ]

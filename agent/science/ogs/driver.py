@@ -10,6 +10,9 @@ import numpy as np
 from agent.science.fluid import UniformWindPlume, choose_dt
 from agent.science.ogs.grid import SearchGrid, model_grid, spinup_s
 from agent.science.ogs.likelihood import (
+    DIRECTION_NODES,
+    SHARP,
+    SharpRegime,
     auto_min_release,
     direction_nodes,
     exclusion_probability,
@@ -17,20 +20,27 @@ from agent.science.ogs.likelihood import (
     release_levels,
     score_marginal,
 )
-from agent.science.ogs.observations import Observations, ambient_level, window_ids
+from agent.science.ogs.observations import (
+    CORRELATION_S,
+    Observations,
+    ambient_level,
+    window_ids,
+)
 from agent.science.ogs.posterior import Posterior, posterior_from_scores
 from agent.science.params import OGSParams
 from agent.science.sensor_response import ResponseFilter, SensorResponse, fill_path
 
-#: Above model.exact_max_cells the footprint's diffusion runs in merged passes
+#: Simulations up to this many cells run on the whole grid; larger ones only on the plume's
+#: footprint (LARGE_SITE_TOL, MERGE_PASSES; the default site has 34k cells, at 0.5 m 132k).
+EXACT_MAX_CELLS = 150_000
+#: Above EXACT_MAX_CELLS the footprint's diffusion runs in merged passes
 #: (`UniformWindPlume(merge_passes=True)`: half the passes at the default a = 0.15; an
-#: approximation that moves the posterior less than halving dt does, tests/test_scale.py).
+#: approximation, docs/DESIGN.md "Why the science's settings are what they are").
 MERGE_PASSES = True
-#: The footprint's tolerance above model.exact_max_cells (`UniformWindPlume(footprint_tol)`):
+#: The footprint's tolerance above EXACT_MAX_CELLS (`UniformWindPlume(footprint_tol)`):
 #: a dropped cell holds under 1e-9 of one step's unit emission, so at the largest release
 #: searched (1e5 units m^2/s, dt 0.1 s, 1 m cells) it reads under 1e-5 sensor units, 5e-6
-#: of the default noise floor. 19% faster than FOOTPRINT_TOL (1e-12) at 500 m; the
-#: posterior moves by 2e-8 (total variation, tests/test_scale.py's flight).
+#: of the default noise floor.
 LARGE_SITE_TOL = 1e-9
 
 #: Candidates scored per block (`OneShotGridSearch.score`): 65536 x 16 levels x 3 error
@@ -97,10 +107,13 @@ class OneShotGridSearch:
     def __init__(self, cfg: OGSParams, t_first_s: float, first_wind_mps: float = 1.0,
                  backend: str = "numba", *,
                  points: tuple[np.ndarray, np.ndarray] | None = None,
-                 merge_passes: bool = MERGE_PASSES):
+                 merge_passes: bool = MERGE_PASSES, exact_max_cells: int = EXACT_MAX_CELLS,
+                 sharp: SharpRegime = SHARP):
         """`points`: (east, north) candidates (m,) to score instead of the grid's cell
         centres (the passes of `coarse_to_fine`; `posterior()` then refuses: the caller
-        assembles the answer from `score`). `merge_passes`: see MERGE_PASSES."""
+        assembles the answer from `score`). `merge_passes`, `exact_max_cells`: see
+        MERGE_PASSES, EXACT_MAX_CELLS; `sharp`: the sharp error regime (`error_regimes`)."""
+        self.sharp = sharp
         self.cfg = cfg
         self.grid = SearchGrid.over(cfg.east_range, cfg.north_range,
                                     cfg.model.candidate_spacing_m)
@@ -114,8 +127,8 @@ class OneShotGridSearch:
               if cfg.model.dt_s == "auto" else float(cfg.model.dt_s))
         t0 = t_first_s - spinup_s(cfg, first_wind_mps)
         self.backend = backend
-        # above model.exact_max_cells the simulation tracks only the plume's footprint
-        big = mg.n_east * mg.n_north > cfg.model.exact_max_cells
+        # above exact_max_cells the simulation tracks only the plume's footprint
+        big = mg.n_east * mg.n_north > exact_max_cells
         self.sim = UniformWindPlume(mg, 0.0, 0.0, 1.0, cfg.model.diffusivity_m2ps, dt,
                                     t0_s=t0, backend=backend,
                                     diffusion_tol=cfg.model.diffusion_tol,
@@ -123,7 +136,7 @@ class OneShotGridSearch:
                                     footprint_tol=LARGE_SITE_TOL if big else 0.0,
                                     merge_passes=big and merge_passes)
         self.angles, self.angle_w = direction_nodes(cfg.model.direction_sd_deg,
-                                                    cfg.model.direction_nodes)
+                                                    DIRECTION_NODES)
         # above the threshold, grid candidates a whole number of cells apart are read by
         # `add_shifted_grid` straight into M: only where the footprint is, no (p, m) copy
         stride = self.grid.spacing_m / mg.cell_m
@@ -333,7 +346,7 @@ class OneShotGridSearch:
         amb = self.ambient() if ambient is None else ambient
         return Observations.pool(self._win.values, self.t, self.east,
                                  self.north, self.gas - amb,
-                                 self.cfg.model.correlation_s)
+                                 CORRELATION_S)
 
     def posterior(self) -> Posterior:
         if self.custom_points:
@@ -401,12 +414,13 @@ class OneShotGridSearch:
         a leak (see `posterior`)."""
         m = M.shape[1]
         if m <= block:
-            return score_marginal(M, obs, self.levels, self.cfg, self.backend, weigh)
+            return score_marginal(M, obs, self.levels, self.cfg, self.backend, weigh,
+                                  self.sharp)
         out = np.empty((m, len(self.levels)))
         for lo in range(0, m, block):
             hi = min(lo + block, m)
             out[lo:hi] = score_marginal(np.ascontiguousarray(M[:, lo:hi]), obs, self.levels,
-                                        self.cfg, self.backend, weigh)
+                                        self.cfg, self.backend, weigh, self.sharp)
         return out
 
     def predict(self, east_m: np.ndarray, north_m: np.ndarray, post: Posterior,

@@ -11,6 +11,26 @@ from agent.science import ogs_kernels, ogs_reference
 from agent.science.ogs.observations import Observations
 from agent.science.params import OGSParams
 
+#: Rotations averaged for model.direction_sd_deg (`direction_nodes`).
+DIRECTION_NODES = 7
+
+
+@dataclass(frozen=True)
+class SharpRegime:
+    """The sharp error regime of `error_regimes`: its prior weight (0: the robust regime
+    only), discrepancy range model_error .. model_error_max (asinh units, averaged over
+    model.model_error_levels scales), miss probability and Student-t dof."""
+
+    prior: float = 0.5
+    model_error: float = 0.15
+    model_error_max: float = 0.6
+    miss_probability: float = 0.05
+    tail_dof: float = 10.0
+
+
+#: The sharp regime the likelihood averages with the robust one.
+SHARP = SharpRegime()
+
 
 def direction_nodes(sd_deg: float, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Rotations (rad) and weights (sum 1) averaging a normal spread of the plume direction:
@@ -56,18 +76,19 @@ class ErrorRegime:
     nu: float
 
 
-def error_regimes(cfg: OGSParams, intermittent: bool = False) -> list[ErrorRegime]:
+def error_regimes(cfg: OGSParams, intermittent: bool = False,
+                  sharp: SharpRegime = SHARP) -> list[ErrorRegime]:
     """The regimes the likelihood averages over: the robust one and, with prior
-    model.sharp_prior > 0 and a plume that is not `intermittent`, the sharp one."""
+    sharp.prior > 0 and a plume that is not `intermittent`, the sharp one."""
     m = cfg.model
-    robust = ErrorRegime(1.0 - m.sharp_prior, error_levels(cfg) ** 2,
+    robust = ErrorRegime(1.0 - sharp.prior, error_levels(cfg) ** 2,
                          float(m.miss_probability), float(m.tail_dof))
-    if m.sharp_prior <= 0.0 or intermittent:
+    if sharp.prior <= 0.0 or intermittent:
         return [replace(robust, prior=1.0)]
-    sharp = ErrorRegime(float(m.sharp_prior), _scales(
-        m.sharp_model_error, m.sharp_model_error_max, m.model_error_levels) ** 2,
-        float(m.sharp_miss_probability), float(m.sharp_tail_dof))
-    return [r for r in (robust, sharp) if r.prior > 0.0]
+    regime = ErrorRegime(float(sharp.prior), _scales(
+        sharp.model_error, sharp.model_error_max, m.model_error_levels) ** 2,
+        float(sharp.miss_probability), float(sharp.tail_dof))
+    return [r for r in (robust, regime) if r.prior > 0.0]
 
 
 def for_intermittency(obs: Observations, cfg: OGSParams) -> tuple[Observations, bool]:
@@ -105,7 +126,8 @@ def log_no_source(obs: Observations, *, floor: float, c: float, b2: float, nu: f
 
 
 def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, cfg: OGSParams,
-                   backend: str = "numba", weigh: bool = True) -> np.ndarray:
+                   backend: str = "numba", weigh: bool = True, sharp: SharpRegime = SHARP
+                   ) -> np.ndarray:
     """`score` averaged in likelihood over the error regimes of `error_regimes` and each
     regime's discrepancy scales, the windows weighed `for_intermittency` (unless not
     `weigh`: the evidence for a leak, see `OneShotGridSearch.posterior`): (m, L)
@@ -116,7 +138,7 @@ def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, cfg: OG
     nm = noise_model(cfg)
     weighed, intermittent = for_intermittency(obs, cfg)
     obs = weighed if weigh else obs
-    regimes = error_regimes(cfg, intermittent)
+    regimes = error_regimes(cfg, intermittent, sharp)
     ne = max(len(r.sm2) for r in regimes)
     stack = np.empty((len(regimes), ne, M.shape[1], len(levels)))  # score() zeroes it
     logw = np.empty(len(regimes))
@@ -182,8 +204,8 @@ def exclusion_probability(M: np.ndarray, obs: Observations, rate: float, cfg: OG
     probability max(model.miss_probability, model.exclusion_miss): a thin, meandering
     plume is missed by a hover inside its mean footprint far more often than a smooth
     plume is. The background error b excuses gas where the model predicts none; in
-    "would this source have been seen" it would only add false alarms (1.4% a window
-    with b 0.25, seen even where the source's plume never reached), so it is left out.
+    "would this source have been seen" it would only add false alarms, so it is left
+    out.
     `t_s` (k,): the windows' start times (s); silent windows in one `model.exclusion_time_s`
     block of the flight share their weight (their mean log miss counts once): a thin
     plume's path decorrelates over the meander time, not over a hover, so looks a few

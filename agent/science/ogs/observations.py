@@ -31,8 +31,18 @@ def ambient_level(gas, sensor, floor_corrected: bool = True) -> float:
     return float(sensor.ambient)
 
 
-def window_ids(t_s, east_m, north_m, window_s: float, max_move_m: float = 3.0,
-               max_gap_s: float = 5.0, start: tuple | None = None) -> tuple[np.ndarray, tuple]:
+#: An observation of duration d counts min(1, d / CORRELATION_S) (s): shorter looks
+#: average less of the plume's fluctuation.
+CORRELATION_S = 15.0
+#: A new observation window (and a new hover) when the vehicle moved over MAX_MOVE_M (m)
+#: from the window's first reading or the readings paused over MAX_GAP_S (s).
+MAX_MOVE_M = 3.0
+MAX_GAP_S = 5.0
+
+
+def window_ids(t_s, east_m, north_m, window_s: float, max_move_m: float = MAX_MOVE_M,
+               max_gap_s: float = MAX_GAP_S, start: tuple | None = None
+               ) -> tuple[np.ndarray, tuple]:
     """Observation window of each reading (0-based, non-decreasing): a new window when the
     position moved over max_move_m from the window's first reading, the readings paused
     over max_gap_s, or the window has lasted window_s. `start` = the state returned by the
@@ -101,3 +111,14 @@ class Observations:
         g = mean(excess)
         sd = np.sqrt(np.maximum(mean(np.square(excess)) - g * g, 0.0))
         return cls(g, cnt, w, mean(east_m), mean(north_m), dur, sd)
+
+
+def hover_indices(t_s, east_m, north_m, max_move_m: float = MAX_MOVE_M,
+                  max_gap_s: float = MAX_GAP_S) -> list[np.ndarray]:
+    """The hovers of readings at times t_s (n,) s and positions east_m, north_m (n,) m:
+    `window_ids`' rule without a length limit (runs within max_move_m of the run's first
+    reading, gaps under max_gap_s). Index arrays (int64), in time order."""
+    ids, _ = window_ids(t_s, east_m, north_m, math.inf, max_move_m, max_gap_s)
+    if not len(ids):
+        return []
+    return np.split(np.arange(len(ids)), np.flatnonzero(np.diff(ids)) + 1)
