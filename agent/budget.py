@@ -9,8 +9,8 @@ the longest flight within model.time_budget_s.
 from __future__ import annotations
 
 from agent.io.config import Config, flight_windows
+from agent.io.model_params import check_cost, check_time, model_params
 from agent.science.coarse_to_fine import online_config
-from agent.science.cost import check_cost, check_time
 
 
 def check_budget(cfg: Config, *, online: bool = False) -> None:
@@ -18,8 +18,8 @@ def check_budget(cfg: Config, *, online: bool = False) -> None:
     estimate would not fit: offline localization of the longest flight (`flight_windows`,
     coarse-to-fine where it applies) in memory and time; `online` (`agent fly`): also
     every candidate of the flight's grid scored in one pass, in memory."""
-    n_windows = flight_windows(cfg)
-    check_cost(cfg, n_windows, refine=True)
-    check_time(cfg, n_windows, cfg.flight.max_flight_s, refine=True)
+    n_windows, params = flight_windows(cfg), model_params(cfg)
+    check_cost(params, n_windows, refine=True)
+    check_time(params, n_windows, cfg.flight.max_flight_s, refine=True)
     if online:
-        check_cost(online_config(cfg), n_windows)
+        check_cost(online_config(params), n_windows)

@@ -369,8 +369,7 @@ def test_a_user_file_naming_a_retired_key_is_refused_naming_the_fix(tmp_path: Pa
                                                                     path: str) -> None:
     from agent.io.config import _is_field
 
-    if _is_field(path):
-        pytest.skip(f"{path} is still a field of the schema")
+    assert not _is_field(path), f"{path} is retired but still a field of the schema"
     section, key = path.split(".")
     p = tmp_path / "site.yaml"
     p.write_text(f"{section}:\n  {key}: 1\n")

@@ -17,6 +17,7 @@ from agent.io import measurements as mm
 from agent.io.config import ConfigError, config_from_dict, flight_windows
 from agent.io.geo import Origin
 from agent.io.measurements import Measurements
+from agent.io.model_params import model_params
 from agent.localize import check_size
 from agent.science import cost, fluid_kernels, fluid_reference, ogs
 from agent.science.fluid import FOOTPRINT_TOL, Grid, UniformWindPlume
@@ -105,11 +106,11 @@ def _fast_flight(hz: float = 100.0):
 def test_merged_reads_equal_one_read_per_reading():
     cfg = config_from_dict(CFG)
     t, e, n, gas, wind = _fast_flight()
-    o = OneShotGridSearch(cfg, float(t[0]))
+    o = OneShotGridSearch(model_params(cfg), float(t[0]))
     o.add_readings(t[:1000], e[:1000], n[:1000], gas[:1000], wind)
     o.add_readings(t[1000:], e[1000:], n[1000:], gas[1000:], wind)
     # the plain way: advance to each reading, read it alone, sum per window
-    ref = OneShotGridSearch(cfg, float(t[0]))
+    ref = OneShotGridSearch(model_params(cfg), float(t[0]))
     ids, _ = ogs.window_ids(t, e, n, cfg.model.window_s)
     rows = np.zeros((ids[-1] + 1, ref.cand_east.size))
     for i in range(len(t)):
@@ -122,22 +123,25 @@ def test_merged_reads_equal_one_read_per_reading():
     np.testing.assert_array_equal(o.gas, gas)
 
 
-def test_blocked_scoring_gives_the_same_posterior(monkeypatch):
+def test_blocked_scoring_gives_the_same_scores():
     cfg = config_from_dict(CFG)
     t, e, n, gas, wind = _fast_flight(hz=5.0)
     gas = gas + 40.0 * np.exp(-0.5 * ((n - 15.0) / 3.0) ** 2)
-    o = OneShotGridSearch(cfg, float(t[0]))
+    o = OneShotGridSearch(model_params(cfg), float(t[0]))
     o.add_readings(t, e, n, gas, wind)
-    whole = o.posterior()
-    monkeypatch.setattr(ogs, "SCORE_BLOCK", 37)  # 300 candidates in 9 blocks
-    blocked = o.posterior()
-    np.testing.assert_array_equal(blocked.log_likelihood, whole.log_likelihood)
-    assert blocked.p_leak == whole.p_leak
+    M, obs = o.matrix(), o.observations()
+    assert M.shape[1] == 300 and M.max() > 1e-3  # the readings saw the plume
+    whole = o.score(M, obs)
+    blocked = o.score(M, obs, block=37)  # 300 candidates in 9 blocks
+    np.testing.assert_array_equal(blocked, whole)
+    np.testing.assert_array_equal(o.score(M, obs, weigh=False, block=37),
+                                  o.score(M, obs, weigh=False))
 
 
-def _hidden_source_posterior(cells: int, dt_s: float = 0.1) -> ogs.Posterior:
+def _hidden_source_posterior(cells: int, dt_s: float = 0.1, merge_passes: bool = True
+                             ) -> ogs.Posterior:
     """The posterior of a 60 m site's flight (source at (20, 28)) with
-    model.exact_max_cells = cells (1000: the footprint and the grid reads are on)."""
+    exact_max_cells = cells (1000: the footprint and the grid reads are on)."""
     base = {**CFG, "site": {"east_m": [0, 60], "north_m": [0, 60]}}
     rng = np.random.default_rng(1)
     t = np.linspace(1.0, 240.0, 240)
@@ -151,9 +155,9 @@ def _hidden_source_posterior(cells: int, dt_s: float = 0.1) -> ogs.Posterior:
     gas = (420.0 + np.where(dx > 0, 300 / (sig * 2.0) * np.exp(-0.5 * (dy / sig) ** 2), 0.0)
            + 2.0 * rng.standard_normal(240))
     wind = WindSeries.from_samples(t, we, wn)
-    cfg = config_from_dict({**base, "model": {**base["model"], "exact_max_cells": cells,
-                                              "dt_s": dt_s}})
-    o = OneShotGridSearch(cfg, 1.0, 2.0)
+    cfg = config_from_dict({**base, "model": {**base["model"], "dt_s": dt_s}})
+    o = OneShotGridSearch(model_params(cfg), 1.0, 2.0, merge_passes=merge_passes,
+                          exact_max_cells=cells)
     assert o.sim._footprint == (cells == 1000)
     assert bool(o._grid_stride) == (cells == 1000)
     o.add_readings(t, e, n, gas, wind)
@@ -164,12 +168,12 @@ def _tv(a: ogs.Posterior, b: ogs.Posterior) -> float:
     return 0.5 * float(np.abs(a.posterior - b.posterior).sum())
 
 
-def test_fast_path_above_exact_max_cells_keeps_the_posterior(monkeypatch):
-    """The footprint and the grid reads (on above model.exact_max_cells, passes not
+def test_fast_path_above_exact_max_cells_keeps_the_posterior():
+    """The footprint and the grid reads (on above exact_max_cells, passes not
     merged) against the whole grid, same flight: same most likely cell, total variation
     of the posterior under 1e-6."""
-    monkeypatch.setattr(ogs, "MERGE_PASSES", False)
-    exact, fast = _hidden_source_posterior(10**9), _hidden_source_posterior(1000)
+    exact = _hidden_source_posterior(10**9, merge_passes=False)
+    fast = _hidden_source_posterior(1000, merge_passes=False)
     assert "coarse_to_fine" not in fast.extra
     assert np.argmax(exact.posterior) == np.argmax(fast.posterior)
     assert _tv(exact, fast) < 1e-6
@@ -186,7 +190,7 @@ def test_fast_path_above_exact_max_cells_keeps_the_posterior(monkeypatch):
 
 
 def test_merged_passes_move_the_posterior_less_than_halving_dt():
-    """The merged passes (the default above model.exact_max_cells) are an approximation
+    """The merged passes (the default above EXACT_MAX_CELLS) are an approximation
     of the split ones: the posterior they give differs from the exact one by less than the
     exact one's own change when dt doubles (0.1 s -> 0.2 s; measured: total variation
     0.0033 merged, 0.0040 doubled dt, 0.0018 halved), same most likely cell."""
@@ -462,7 +466,7 @@ def test_predict_at_some_candidates_equals_the_columns_of_all(sd_deg):
     the columns of the read of every candidate (with and without direction rotations)."""
     cfg = config_from_dict({**CFG, "model": {**CFG["model"], "direction_sd_deg": sd_deg}})
     t, e, n, gas, wind = _fast_flight(hz=5.0)
-    o = OneShotGridSearch(cfg, float(t[0]))
+    o = OneShotGridSearch(model_params(cfg), float(t[0]))
     o.add_readings(t, e, n, gas, wind)
     post = o.posterior()
     keep = np.argsort(post.posterior.ravel())[::-1][:37]

@@ -12,8 +12,7 @@ from collections.abc import Callable
 # key path -> why it is no longer a setting
 RETIRED: dict[str, str] = {
     f"model.{key}": "now an internal constant of the estimator"
-    for key in ("exact_max_cells", "online_candidates", "coarse_to_fine_candidates",
-                "sharp_prior", "sharp_model_error", "sharp_model_error_max",
+    for key in ("exact_max_cells", "sharp_prior", "sharp_model_error", "sharp_model_error_max",
                 "sharp_miss_probability", "sharp_tail_dof", "direction_nodes",
                 "meander_nodes", "correlation_s")}
 

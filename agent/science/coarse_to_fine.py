@@ -10,16 +10,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.io.config import Config
 from agent.science.ogs import (
     Posterior,
     SearchGrid,
-    assemble_posterior,
     credible_mask,
-    leak_probability,
     log_marginal,
-    weighted_quantiles,
+    summarise,
 )
+from agent.science.params import OGSParams
 
 #: Coarse-to-fine (offline, `agent.search.estimate(refine=True)`): the coarse posterior's
 #: smallest set of blocks holding this much mass is refined, dilated by REFINE_DILATE blocks.
@@ -27,7 +25,7 @@ REFINE_MASS = 0.999
 REFINE_DILATE = 2
 
 
-def refine_factor(cfg: Config) -> int:
+def refine_factor(cfg: OGSParams) -> int:
     """Fine candidates per coarse block side for an offline run, 0 for none: with
     model.coarse_to_fine 'auto' and more candidates than model.coarse_to_fine_candidates,
     the smallest integer f whose f x f blocks number at most that many."""
@@ -43,7 +41,7 @@ def refine_factor(cfg: Config) -> int:
     return f
 
 
-def online_factor(cfg: Config) -> int:
+def online_factor(cfg: OGSParams) -> int:
     """The candidate spacing's multiple in flight: 1 up to model.online_candidates
     candidates, else the smallest integer f whose grid at f x model.candidate_spacing_m has
     at most that many."""
@@ -58,7 +56,7 @@ def online_factor(cfg: Config) -> int:
         f += 1
 
 
-def online_config(cfg: Config) -> Config:
+def online_config(cfg: OGSParams) -> OGSParams:
     """The config the flight's search scores with (`agent.search.Search`, `estimate` without
     `refine`): cfg itself up to model.online_candidates candidates, else the candidates
     `online_factor` times further apart on the same simulation (a fine simulation read at
@@ -73,7 +71,7 @@ def online_config(cfg: Config) -> Config:
         m, candidate_spacing_m=m.candidate_spacing_m * f))
 
 
-def coarse_config(cfg: Config, factor: int) -> Config:
+def coarse_config(cfg: OGSParams, factor: int) -> OGSParams:
     """The coarse pass's config: simulation cells s = floor(block spacing / cell) times
     larger (at least 1) and a numeric dt s times longer (same Courant number; explicit
     diffusion only gets more stable), so pass 1 costs ~1/s^3 of pass 2's simulation. Its
@@ -178,11 +176,7 @@ def posterior_refined(blocks: Blocks, refined: np.ndarray, ll_fine: np.ndarray,
         return out
 
     ll = over_fine(ll_fine, ll_coarse)
-    p_leak, log_bf = leak_probability(ll if evidence is None else over_fine(*evidence),
-                                      prior_leak)
     mx = ll.max()
-    post = np.exp(ll - mx)
-    post /= post.sum()
     loglev = np.log(levels)
 
     def geo(ll_ja):
@@ -195,10 +189,7 @@ def posterior_refined(blocks: Blocks, refined: np.ndarray, ll_fine: np.ndarray,
     np.subtract.at(outside, blocks.parent[refined], 1.0)  # fine candidates not refined
     wa = (np.exp(ll_fine - mx).sum(axis=0)
           + (outside[:, None] * np.exp(ll_coarse - mx)).sum(axis=0))
-    q = tuple(float(np.exp(v)) for v in weighted_quantiles(loglev, wa / wa.sum(),
-                                                           (0.05, 0.5, 0.95)))
-    return assemble_posterior(grid, post, ll, a_geo, q, ambient=ambient, n=n, p_leak=p_leak,
-                              log_bf=log_bf, min_release_rate=float(levels[0]),
-                              detect_p=detect_p, min_readings=min_readings,
-                              exclusion=exclusion, n_observations=n_observations,
-                              extra=extra)
+    return summarise(grid, ll, a_geo, wa / wa.sum(), levels, ambient=ambient, n=n,
+                     evidence_ll=None if evidence is None else over_fine(*evidence),
+                     prior_leak=prior_leak, detect_p=detect_p, min_readings=min_readings,
+                     exclusion=exclusion, n_observations=n_observations, extra=extra)

@@ -9,7 +9,7 @@ changes between hovers, so it is marginalised *per observation window*:
     p(z_o | j, a) = sum_r pi_r p(z_o | a M^r_oj),
 
 where M^r is the unit-release prediction of the model whose wind history is rotated by
-theta_r about the source (`model.meander_sd_deg` sd, `model.meander_nodes` Gauss-Hermite
+theta_r about the source (`model.meander_sd_deg` sd, `MEANDER_NODES` Gauss-Hermite
 nodes and weights pi_r: exact for a normal bias up to degree 2n-1 in theta). Because the
 model is isotropic, a rotated wind history is a rotated read of a simulation, and each
 node is one OGS simulation (`BiasedOGS`), fed the same readings: still one simulation per
@@ -24,7 +24,7 @@ passes the hover explains it at full strength) and makes a silent window cheap w
 bias would have carried the plume elsewhere.
 
 Public: `direction_bias_nodes`, `BiasedOGS`, `MeanderOGS` (an `OneShotGridSearch` over the
-theta = 0 node whose `_score` is the per-window mixture), `score_windows` (the mixture,
+theta = 0 node whose `score` is the per-window mixture), `score_windows` (the mixture,
 numba through `ogs.score`) and `score_windows_reference` (the same by brute force over the
 bias combinations: the tests' oracle on small cases).
 """
@@ -37,7 +37,6 @@ import math
 
 import numpy as np
 
-from agent.io.config import Config
 from agent.science import ogs_kernels, ogs_reference
 from agent.science.ogs import (
     Observations,
@@ -50,6 +49,10 @@ from agent.science.ogs import (
     noise_model,
     score,
 )
+from agent.science.params import OGSParams
+
+#: Gauss-Hermite nodes of model.meander_sd_deg, one simulation each.
+MEANDER_NODES = 5
 
 
 def direction_bias_nodes(sd_deg: float, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -65,7 +68,7 @@ class BiasedOGS(OneShotGridSearch):
     """OGS whose model wind history is rotated by `bias_rad` about the source (the read is
     rotated, `OneShotGridSearch.read`'s rotation with one node)."""
 
-    def __init__(self, cfg: Config, t_first_s: float, first_wind_mps: float,
+    def __init__(self, cfg: OGSParams, t_first_s: float, first_wind_mps: float,
                  backend: str, bias_rad: float):
         super().__init__(cfg, t_first_s, first_wind_mps, backend)
         self.angles, self.angle_w = np.array([float(bias_rad)]), np.ones(1)
@@ -73,7 +76,7 @@ class BiasedOGS(OneShotGridSearch):
 
 
 def score_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
-                  levels: np.ndarray, cfg: Config, backend: str = "numba",
+                  levels: np.ndarray, cfg: OGSParams, backend: str = "numba",
                   weigh: bool = True) -> np.ndarray:
     """Log-likelihood ratios against no source (m, L) with the direction bias marginalised
     per window: Ms (R,) of (k, m) predictions of the bias nodes, pi (R,) their weights.
@@ -112,7 +115,7 @@ def score_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
 
 
 def exclusion_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
-                      rate: float, cfg: Config, backend: str = "numba",
+                      rate: float, cfg: OGSParams, backend: str = "numba",
                       k_sigma: float = 3.0, t_s: np.ndarray | None = None) -> np.ndarray:
     """`ogs.exclusion_probability` with the bias marginalised per silent window: P(seen)
     = 1 - prod_o (sum_r pi_r P(window o misses | node r))^(w_o), the weights w_o shared
@@ -140,7 +143,7 @@ def exclusion_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
 
 
 def score_windows_reference(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
-                            levels: np.ndarray, cfg: Config) -> np.ndarray:
+                            levels: np.ndarray, cfg: OGSParams) -> np.ndarray:
     """`score_windows` by brute force: the likelihood of every assignment of a bias node to
     each window, summed with its prior weight (R^k terms: small cases only), per regime
     and discrepancy scale, unweighed windows (w = 1)."""
@@ -176,11 +179,11 @@ class MeanderOGS(OneShotGridSearch):
     theta = 0 node's search (what the planner reads), with one `BiasedOGS` per other node
     fed the same readings."""
 
-    def __init__(self, cfg: Config, t_first_s: float, first_wind_mps: float = 1.0,
+    def __init__(self, cfg: OGSParams, t_first_s: float, first_wind_mps: float = 1.0,
                  backend: str = "numba"):
         super().__init__(cfg, t_first_s, first_wind_mps, backend)
         th, self.bias_w = direction_bias_nodes(cfg.model.meander_sd_deg,
-                                               cfg.model.meander_nodes)
+                                               MEANDER_NODES)
         self.bias_rad = th
         self.centre = int(np.argmin(np.abs(th)))
         self.biased = {i: BiasedOGS(cfg, t_first_s, first_wind_mps, backend, float(t))
@@ -212,12 +215,12 @@ class MeanderOGS(OneShotGridSearch):
         return dataclasses.replace(post, exclusion_fn=lambda: exclusion_windows(
             Ms, pi, obs, rate, cfg, backend, t_s=t_win))
 
-    def _score(self, M: np.ndarray, obs: Observations, weigh: bool = True) -> np.ndarray:
+    def score(self, M: np.ndarray, obs: Observations, weigh: bool = True, **kw) -> np.ndarray:
         """The per-window mixture where the readings show an intermittent plume (or with
         model.meander_always); else the plain likelihood of the theta = 0 node (a smooth
         plume the measured wind carries is scored as before, bit for bit)."""
         if len(self.bias_rad) == 1 or not (self.cfg.model.meander_always
                                            or for_intermittency(obs, self.cfg)[1]):
-            return super()._score(M, obs, weigh)
+            return super().score(M, obs, weigh, **kw)
         return score_windows(self.node_matrices(M), self.bias_w, obs, self.levels, self.cfg,
                              self.backend, weigh)

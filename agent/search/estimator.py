@@ -15,6 +15,7 @@ import numpy as np
 from agent.io.config import Config
 from agent.io.flightlog import path_from_log
 from agent.io.measurements import Measurements
+from agent.io.model_params import model_params
 from agent.science import convergence
 from agent.science.coarse_to_fine import online_config
 from agent.science.ogs import OneShotGridSearch, Posterior
@@ -60,7 +61,8 @@ class Estimator:
                path: FlightPath) -> OneShotGridSearch:
         """The one place a search starts a simulation: at the first of these readings (s,
         local m, sensor units; time-sorted) in `wind`, then fed them and `path`."""
-        ogs = start_ogs(online_config(self.cfg), float(t_s[0]), wind, self.backend)
+        ogs = start_ogs(online_config(model_params(self.cfg)), float(t_s[0]), wind,
+                        self.backend)
         feed(ogs, t_s, east_m, north_m, gas, wind, path)
         return ogs
 

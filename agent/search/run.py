@@ -15,6 +15,7 @@ import numpy as np
 
 from agent.io.config import Config
 from agent.io.measurements import Measurements
+from agent.io.model_params import model_params
 from agent.science.coarse_to_fine import (
     Blocks,
     coarse_config,
@@ -31,24 +32,26 @@ from agent.science.ogs import (
     log_marginal,
     plume_summary,
 )
+from agent.science.params import OGSParams
 from agent.science.physics import PhysicsEnsemble, is_ensemble
 from agent.science.sensor_response import FlightPath
 from agent.science.wind import WindSeries
 
 
-def start_ogs(cfg: Config, t_first_s: float, wind: WindSeries,
+def start_ogs(params: OGSParams, t_first_s: float, wind: WindSeries,
               backend: str = "numba", *, points: tuple[np.ndarray, np.ndarray] | None = None
               ) -> OneShotGridSearch:
     """The one OGS bootstrap: the simulation starts at the first reading's time with the wind
-    of that moment (its speed sets the spin-up). `points`: custom candidates (east, north)."""
+    of that moment (its speed sets the spin-up); `params` from `agent.io.model_params`.
+    `points`: custom candidates (east, north)."""
     first = wind(float(t_first_s))
-    if points is None and cfg.model.meander_sd_deg > 0 and not is_ensemble(cfg):
-        return MeanderOGS(cfg, float(t_first_s), first_wind_mps=math.hypot(*first),
+    if points is None and params.model.meander_sd_deg > 0 and not is_ensemble(params):
+        return MeanderOGS(params, float(t_first_s), first_wind_mps=math.hypot(*first),
                           backend=backend)
-    if points is None and is_ensemble(cfg):
-        return PhysicsEnsemble(cfg, float(t_first_s), first_wind_mps=math.hypot(*first),
+    if points is None and is_ensemble(params):
+        return PhysicsEnsemble(params, float(t_first_s), first_wind_mps=math.hypot(*first),
                                backend=backend)
-    return OneShotGridSearch(cfg, float(t_first_s), first_wind_mps=math.hypot(*first),
+    return OneShotGridSearch(params, float(t_first_s), first_wind_mps=math.hypot(*first),
                              backend=backend, points=points)
 
 
@@ -67,10 +70,11 @@ def estimate(cfg: Config, meas: Measurements, wind: WindSeries, backend: str = "
     by the lagged model when sensor.response is set (else unused)."""
     if len(meas) == 0:
         raise ValueError("no readings to localize from")
-    f = refine_factor(cfg) if refine else 0
+    f = refine_factor(model_params(cfg)) if refine else 0
     if f:
         return coarse_to_fine(cfg, meas, wind, f, backend, progress, path)
-    ogs = start_ogs(cfg if refine else online_config(cfg), float(meas.t_s[0]), wind, backend)
+    params = model_params(cfg) if refine else online_config(model_params(cfg))
+    ogs = start_ogs(params, float(meas.t_s[0]), wind, backend)
     _feed(ogs, meas, wind, progress, path)
     return ogs, ogs.posterior()
 
@@ -130,17 +134,17 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     grid = SearchGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
     blocks = Blocks.of(grid, factor)
     t0 = float(meas.t_s[0])
-    coarse = start_ogs(coarse_config(cfg, factor), t0, wind, backend,
+    coarse = start_ogs(coarse_config(model_params(cfg), factor), t0, wind, backend,
                        points=(blocks.east, blocks.north))
     _feed(coarse, meas, wind, progress, path)
     ambient = coarse.ambient()
     obs = coarse.observations(ambient)  # the readings' windows: the same in both passes
     m_coarse = coarse.matrix()
-    ll_coarse = coarse._score(m_coarse, obs)
+    ll_coarse = coarse.score(m_coarse, obs)
     # as OneShotGridSearch.posterior: an intermittent plume's p_leak from unweighed scores
-    plume = plume_summary(obs, cfg)
+    plume = plume_summary(obs, model_params(cfg))
     intermittent = plume["intermittent"]
-    ev_coarse = coarse._score(m_coarse, obs, weigh=False) if intermittent else None
+    ev_coarse = coarse.score(m_coarse, obs, weigh=False) if intermittent else None
     levels, rate, n_obs = coarse.levels, coarse.min_release_rate, coarse.n_observations
     t_win = coarse.window_starts()
     del coarse  # its simulation and buffers, before the second
@@ -148,21 +152,22 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
                                              max_fine=cfg.model.coarse_to_fine_candidates)
     refined = np.flatnonzero(mask[blocks.parent])
     ee, nn = grid.points()
-    fine = start_ogs(cfg, t0, wind, backend, points=(ee[refined], nn[refined]))
+    fine = start_ogs(model_params(cfg), t0, wind, backend, points=(ee[refined], nn[refined]))
     del ee, nn
     _feed(fine, meas, wind, progress, path)
     m_fine = fine.matrix()
-    ll_fine = fine._score(m_fine, obs)
-    evidence = (fine._score(m_fine, obs, weigh=False), ev_coarse) if intermittent else None
+    ll_fine = fine.score(m_fine, obs)
+    evidence = (fine.score(m_fine, obs, weigh=False), ev_coarse) if intermittent else None
 
     def exclusion() -> np.ndarray:
-        out = exclusion_probability(m_coarse, obs, rate, cfg, backend, t_s=t_win)[blocks.parent]
-        out[refined] = exclusion_probability(m_fine, obs, rate, cfg, backend, t_s=t_win)
+        p = model_params(cfg)
+        out = exclusion_probability(m_coarse, obs, rate, p, backend, t_s=t_win)[blocks.parent]
+        out[refined] = exclusion_probability(m_fine, obs, rate, p, backend, t_s=t_win)
         return out
 
     m = cfg.model
     info = {"factor": factor, "coarse_spacing_m": blocks.spacing_m,
-            "coarse_cell_m": coarse_config(cfg, factor).model.cell_m,
+            "coarse_cell_m": coarse_config(model_params(cfg), factor).model.cell_m,
             "coarse_candidates": int(blocks.count.size), "refined_candidates": int(refined.size),
             "refined_fraction": refined.size / blocks.parent.size,
             "coarse_mass_refined": mass_in, "truncated": truncated,
