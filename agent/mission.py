@@ -5,9 +5,11 @@ readings and attitude, estimate the wind, advance the simulation to now (increme
 update the posterior, checkpoint, choose the next waypoint, until converged or out of
 budget; then the end action. Everything is appended to `flight.jsonl` as it happens. The
 search itself is `agent.search.Search`; the vehicle side is `agent.flight`: one state
-snapshot per poll for every check and command (`cockpit`), connecting and the checks
-before arming (`startup`), the wind calibration pattern (`calibration`), link loss and
-position faults (`faults`), checkpoint and resume (`resume`), the end (`ending`).
+snapshot per poll for every check and command, one `poll` for every wait, each poll a
+`Tick` the mission routes (attitude and autopilot wind to the search, the display)
+(`cockpit`), connecting and the checks before arming (`startup`), the wind calibration
+pattern (`calibration`), position faults (`faults`), checkpoint and resume (`resume`), the
+end (`ending`). The mission's state is one `MissionState` (`agent.flight.state`).
 
 Safety rules enforced (the checks themselves are pure functions in `agent.safety`; see
 docs/SAFETY.md):
@@ -35,16 +37,17 @@ import asyncio
 import math
 import traceback
 from collections import Counter
+from contextlib import aclosing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from agent.flight import ending, faults, resume, startup
-from agent.flight.calibration import fly_calibration_pattern
-from agent.flight.cockpit import Cockpit
+from agent.flight import calibration, ending, faults, resume, startup
+from agent.flight.cockpit import Cockpit, Tick
 from agent.flight.groundstation import GroundStatus
 from agent.flight.interrupts import Disturbance, MissionEnd
+from agent.flight.state import MissionState
 from agent.io.config import Config
 from agent.io.flightlog import FlightLog, read_flightlog
 from agent.io.geo import Origin
@@ -92,27 +95,15 @@ class PathTrack:
 PATH_STEP_S = 0.2
 
 
-@dataclass
-class MissionProgress:
-    """What the mission has done so far (shown by the display, written to the result)."""
-
-    phase: str = "connect"
-    iteration: int = 0
-    distance_m: float = 0.0
-    t_takeoff_s: float | None = None
-    last_gas: float | None = None
-    post: Posterior | None = None
-    path: list = field(default_factory=list)  # positions after each leg (local m)
-    waypoints: list = field(default_factory=list)  # targets sent (local m)
-
-
 class Mission:
     """Runs one mission on a VehicleLink. `display` (optional) gets `update(mission)`.
     `resume=True` continues the mission recorded in `run_dir` (flight.jsonl and
-    checkpoint.json) after an agent restart."""
+    checkpoint.json) after an agent restart. `search` (optional) is the estimator to use
+    (default: a new `Search(cfg, backend)`)."""
 
     def __init__(self, cfg: Config, link: VehicleLink, run_dir: str | Path, display=None,
-                 poll_s: float = 0.02, backend: str = "numba", resume: bool = False):
+                 poll_s: float = 0.02, backend: str = "numba", resume: bool = False,
+                 search: Search | None = None):
         self.cfg = cfg
         self.link = link
         self.run_dir = Path(run_dir)
@@ -128,17 +119,18 @@ class Mission:
         self.origin = Origin(cfg.site.origin.lat, cfg.site.origin.lon)
         self.display = display
         self.backend = backend
-        self.progress = MissionProgress()
-        self.search = Search(cfg, backend)
-        self.cockpit = Cockpit(cfg, link, self.log, self.origin, poll_s, self._feed_wind,
-                               self._show)
+        # the counters and the plan, starting with the start waypoints to fly
+        self.state = MissionState(queue=[tuple(map(float, wp))
+                                         for wp in cfg.flight.start_waypoints])
+        self.search = Search(cfg, backend) if search is None else search
+        self.cockpit = Cockpit(cfg, link, self.log, self.origin, poll_s)
         self.fence = self.cockpit.fence
         self.ground = GroundStatus(link, self.log)  # the search's lines on the ground station
-        # the start waypoints still to fly; the target being flown and whether it was planned
-        self.queue: list[tuple[float, float]] = [tuple(map(float, wp))
-                                                 for wp in cfg.flight.start_waypoints]
-        self.pending: tuple[tuple[float, float], bool] | None = None
-        self._short = 0  # short hovers in a row
+
+    @property
+    def progress(self) -> MissionState:
+        """The mission's state, as the display and the result read it."""
+        return self.state
 
     def request_stop(self, why: str) -> None:
         """Ask the mission to end at its next check with `flight.signal_action` (from a
@@ -159,11 +151,11 @@ class Mission:
             self._phase("connect")
             await startup.connect(cockpit)
             if self.resume:
-                resume.restore(self)
+                self.search = resume.restore(self.run_dir, cfg, self.backend, self.state,
+                                             cockpit)
             else:
                 await self._take_off_or_require_airborne()
-                toward = self.queue[0] if self.queue else cockpit.here()
-                await fly_calibration_pattern(cockpit, toward, self._fly_to)
+                await self._calibrate()
             await self._search()
         except MissionEnd as e:
             end = e
@@ -183,7 +175,7 @@ class Mission:
         self._record_gas()  # readings that came while the last update ran: kept too
         self.log.append("event", cockpit.now(), kind="end", reason=end.reason, message=str(end),
                         sensor=cockpit.sensor.counts())
-        self.ground.end(end.reason, self.progress.post, cockpit.now())
+        self.ground.end(end.reason, self.state.post, cockpit.now())
         if end.command_end:
             await ending.end_action(cockpit, end.action or cfg.flight.end_action, self._phase)
         await ending.disarm_if_grounded(cockpit)
@@ -198,33 +190,34 @@ class Mission:
             pass
 
     async def _search(self) -> None:
-        f = self.cfg.flight
+        f, state = self.cfg.flight, self.state
         while True:
-            if self.pending is None:
-                planned = not self.queue  # an iteration = a hover after the start waypoints
-                target = self.queue.pop(0) if self.queue else self._plan()  # plan
-                self.pending = (target, planned)
-                resume.checkpoint(self)
-            target, planned = self.pending
+            if state.pending is None:
+                planned = not state.queue  # an iteration = a hover after the start waypoints
+                target = state.queue.pop(0) if state.queue else self._plan()  # plan
+                state.pending = (target, planned)
+                self._checkpoint()
+            target, planned = state.pending
             try:
                 await self._fly_to(target)                    # fly
                 hover = await self._hover()                   # hover, read
             except Disturbance as d:
-                await faults.recover(self.cockpit, d)
+                await self._recover(d)
                 continue                                      # fly the same target again
-            self.cockpit.disturbed = 0
+            self.cockpit.hover_done()
             self._count_short(hover)
             post = None
             if len(hover.gas):
                 self._record(hover)                           # estimate wind
                 post = self._update(hover)                    # simulate, score
             if planned:
-                self.progress.iteration += 1
-            self.pending = None
-            resume.checkpoint(self)
-            if not self.queue and post is not None:
+                state.iteration += 1
+            state.pending = None
+            self._checkpoint()
+            if not state.queue and post is not None:
                 self._check_converged()
-            elif self.progress.iteration >= f.max_iterations:
+            # the budget holds even when min_iterations >= max_iterations
+            if state.iteration >= f.max_iterations:
                 raise MissionEnd("max_iterations", f"{f.max_iterations} iterations done")
             self._check_budget()
 
@@ -242,21 +235,45 @@ class Mission:
             await startup.preflight(cockpit)
             self._phase("takeoff")
             await cockpit.command("arm", self.link.arm)
-            cockpit.in_charge = True  # from here on a mode we did not command is the pilot's
+            cockpit.take_charge()  # from here on a mode we did not command is the pilot's
             alt = f.altitude_m
             await cockpit.command("takeoff", lambda: self.link.takeoff(alt), alt_m=alt)
-            await cockpit.wait(lambda snap: snap.state.position is not None
-                               and snap.state.position.rel_alt_m >= 0.9 * alt, f.leg_timeout_s,
-                               "takeoff_timeout", "did not reach the takeoff altitude")
-        cockpit.in_charge = True
-        self.progress.t_takeoff_s = cockpit.now()
-        self.progress.path.append(cockpit.here())
-        resume.checkpoint(self)
+            async for tick in cockpit.wait(lambda snap: snap.state.position is not None
+                                           and snap.state.position.rel_alt_m >= 0.9 * alt,
+                                           f.leg_timeout_s, "takeoff_timeout",
+                                           "did not reach the takeoff altitude"):
+                self._route(tick)
+        cockpit.take_charge()
+        self.state.t_takeoff_s = cockpit.now()
+        self.state.path.append(cockpit.here())
+        self._checkpoint()
+
+    async def _calibrate(self) -> None:
+        """The wind calibration pattern (`agent.flight.calibration`), its first leg toward
+        the first waypoint; a disturbance ends the pattern (the search starts)."""
+        cockpit, w = self.cockpit, self.cfg.wind
+        toward = self.state.queue[0] if self.state.queue else cockpit.here()
+        for p in calibration.pattern(cockpit, toward):
+            try:
+                await self._fly_to(p)
+            except Disturbance as d:
+                await self._recover(d)
+                return
+            t_end = cockpit.now() + w.settle_s + w.window_s
+            async for tick in cockpit.poll(cockpit.poll_s, cockpit.clock_reached(t_end),
+                                           sense="skip", guard="before"):
+                self._route(tick, show=False)
+
+    async def _recover(self, d: Disturbance) -> None:
+        """A disturbance: the hover in progress is discarded (`agent.flight.faults`)."""
+        async with aclosing(faults.recover(self.cockpit, d)) as ticks:
+            async for tick in ticks:
+                self._route(tick)
 
     def _plan(self) -> tuple[float, float]:
         self._phase("plan")
         cockpit = self.cockpit
-        choice = self.search.next_target(cockpit.here(), self.fence.box, self.progress.iteration)
+        choice = self.search.next_target(cockpit.here(), self.fence.box, self.state.iteration)
         self.log.append("plan", cockpit.now(), rule=choice.rule, east_m=choice.east_m,
                         north_m=choice.north_m, expected_gain_nats=choice.expected_gain_nats,
                         clipped=choice.clipped, p_see=choice.p_see)
@@ -270,18 +287,20 @@ class Mission:
         if clipped:
             self.log.append("event", cockpit.now(), kind="clipped", asked=list(target), sent=[e, n])
         self._phase("fly")
-        self.progress.waypoints.append((e, n))
+        self.state.waypoints.append((e, n))
         await cockpit.send_goto((e, n), cur)
         track = None if self.search.ogs_response_ideal else PathTrack()
-        await cockpit.arrive((e, n), "leg_timeout", f"waypoint ({e:.1f}, {n:.1f}) not reached",
-                             None if track is None else track.see)
+        async for tick in cockpit.arrive((e, n), "leg_timeout",
+                                         f"waypoint ({e:.1f}, {n:.1f}) not reached",
+                                         None if track is None else track.see):
+            self._route(tick)
         if track is not None and track.t:  # the leg, for the model of the sensor's lag
             self.log.append("path", cockpit.now(), samples_t_s=track.t, east_m=track.e,
                             north_m=track.n)
             self.search.add_path(track.t, track.e, track.n)
         here = cockpit.here()
-        self.progress.distance_m += math.hypot(here[0] - cur[0], here[1] - cur[1])
-        self.progress.path.append(here)
+        self.state.distance_m += math.hypot(here[0] - cur[0], here[1] - cur[1])
+        self.state.path.append(here)
 
     async def _hover(self) -> Hover:
         """Hold for hover_s (vehicle clock) collecting valid gas readings. A short hover
@@ -296,15 +315,15 @@ class Mission:
         attempts = f.max_short_hovers if f.short_hover == "repeat" else 1
         for attempt in range(attempts):
             t_end = cockpit.now() + f.hover_s
-            while cockpit.now() < t_end:
-                await asyncio.sleep(cockpit.poll_s)
-                await cockpit.guard()
-                for r in cockpit.sense():
+            async for tick in cockpit.poll(cockpit.poll_s, cockpit.clock_reached(t_end),
+                                           sense="keep", guard="before"):
+                self._route(tick, show=False)
+                for r in tick.gas:
                     why = cockpit.sensor.check(r.t_s, r.name, r.value, r.source)
                     if why is None:
                         ts.append(r.t_s)
                         gs.append(r.value)
-                        self.progress.last_gas = r.value
+                        self.state.last_gas = r.value
                     else:
                         rejected[why] += 1
                 self._show()
@@ -327,25 +346,28 @@ class Mission:
         """flight.short_hover: skip -- a short hover is skipped; too many in a row = dead."""
         f = self.cfg.flight
         if not hover.short:
-            self._short = 0
+            self.state.short = 0
             return
-        self._short += 1
+        self.state.short += 1
         self.log.append("event", self.cockpit.now(), kind="hover_skipped",
-                        valid=len(hover.gas), in_a_row=self._short)
-        if self._short >= f.max_short_hovers:
-            raise MissionEnd("sensor_dead", f"{self._short} short hovers in a row "
+                        valid=len(hover.gas), in_a_row=self.state.short)
+        if self.state.short >= f.max_short_hovers:
+            raise MissionEnd("sensor_dead", f"{self.state.short} short hovers in a row "
                              f"(under {f.min_valid_readings} valid readings each)")
 
-    def _feed_wind(self, attitude: list, autopilot_wind: list) -> None:
-        """Every attitude sample to the wind tracker; the autopilot's own wind estimates."""
-        self.search.add_attitude(attitude)
-        self.search.add_autopilot_wind(autopilot_wind)
+    def _route(self, tick: Tick, show: bool = True) -> None:
+        """A poll's attitude samples to the wind tracker, the autopilot's own wind estimates
+        to the search; the display refreshed (`show`)."""
+        self.search.add_attitude(tick.attitude)
+        self.search.add_autopilot_wind(tick.autopilot_wind)
+        if show:
+            self._show()
 
     def _record(self, h: Hover) -> None:
         """Close the wind windows up to now into the wind history; log them and the
         readings (each with the wind the model uses at its time)."""
         cockpit = self.cockpit
-        cockpit.sense()  # every attitude sample up to now into the tracker (later gas: unused)
+        self._route(cockpit.read(), show=False)  # every attitude sample up to now (gas: unused)
         for r in (self.search.close_wind(cockpit.now())
                   + self.search.reading_records(h.t_s, h.east_m, h.north_m, h.gas)):
             self.log.append(r.type, r.t_s, **r.fields)
@@ -357,16 +379,15 @@ class Mission:
         self._phase("update")
         n = len(h.t_s)
         post = self.search.update(h.t_s, np.full(n, h.east_m), np.full(n, h.north_m), h.gas)
-        self.progress.post = post
-        self.log.append("posterior", self.cockpit.now(), iteration=self.progress.iteration,
+        self.state.post = post
+        self.log.append("posterior", self.cockpit.now(), iteration=self.state.iteration,
                         **post.summary())
         self.ground.update(post, self.cockpit.now())
         self._show()
         return post
 
     def _check_converged(self) -> None:
-        f = self.cfg.flight
-        v = self.search.verdict(self.progress.iteration)
+        v = self.search.verdict(self.state.iteration)
         if v.converged:
             raise MissionEnd("converged", v.reason)
         now = self.cockpit.now()
@@ -377,17 +398,14 @@ class Mission:
                             target=[post.map_east_m, post.map_north_m])
         elif v.reason:  # proposed, but the check disagrees: search on
             self.log.append("event", now, kind="not_converged", reason=v.reason)
-        # the budget holds even when min_iterations >= max_iterations
-        if self.progress.iteration >= f.max_iterations:
-            raise MissionEnd("max_iterations", f"{f.max_iterations} iterations done")
 
     def _check_budget(self) -> None:
         """The flight-time budget, keeping the time to fly home (after each hover)."""
         f = self.cfg.flight
-        if self.progress.t_takeoff_s is None:
+        if self.state.t_takeoff_s is None:
             return
         snap = self.cockpit.snapshot()
-        elapsed = snap.t_s - self.progress.t_takeoff_s
+        elapsed = snap.t_s - self.state.t_takeoff_s
         left = safety.time_left_s(elapsed, f.max_flight_s, snap.dist_home_m, f.altitude_m,
                                   f.speed_mps, f.reserve_factor)
         if left < 0:
@@ -397,9 +415,10 @@ class Mission:
 
     def _finish(self, end: MissionEnd) -> dict:
         records, _ = read_flightlog(self.run_dir / "flight.jsonl")
-        if self.progress.post is None and self.resume:  # never worse than the log holds
-            resume.replay(self, records)
-        result = ending.write_result(self.run_dir, self.cfg, self.search, self.progress,
+        if self.state.post is None and self.resume:  # never worse than the log holds
+            self.search, _ = resume.replay(self.run_dir, self.cfg, self.backend, records,
+                                           self.state)
+        result = ending.write_result(self.run_dir, self.cfg, self.search, self.state,
                                      records, end, self.cockpit)
         self.log.append("result", self.cockpit.now(), result=result)
         self.log.close()
@@ -407,8 +426,11 @@ class Mission:
         return result
 
     # ---- display -----------------------------------------------------------------------
+    def _checkpoint(self) -> None:
+        resume.checkpoint(self.run_dir, self.state, self.cockpit, self.search)
+
     def _phase(self, phase: str) -> None:
-        self.progress.phase = phase
+        self.state.phase = phase
         self._show()
 
     def _show(self) -> None:

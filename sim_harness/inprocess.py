@@ -26,7 +26,8 @@ included) and a reading is `env.noisy` of the element's value.
 
 Test hooks: `pilot_mode(mode)` (a pilot's mode switch, MAVSDK name), `link_up` (False =
 link lost, True = back), `battery` (set the remaining fraction; None: no battery reported),
-`deny` / `ignore` (command kinds to deny / leave unanswered), `ignore_speed` (fly at
+`deny` / `ignore` (command kinds to deny / leave unanswered), `fail` (command kind ->
+the exception it raises: an autopilot driver's own bug), `ignore_speed` (fly at
 `max_speed_mps` whatever speed the goto asks for, like an autopilot that ignores
 DO_CHANGE_SPEED), `gps_offset` (east, north m added to the reported position; like an
 autopilot trusting a bad GPS, the controller then steers the *reported* position to the
@@ -111,6 +112,7 @@ class InProcessVehicle:
         self.link_up = True
         self.deny: set[str] = set()
         self.ignore: set[str] = set()
+        self.fail: dict[str, Exception] = {}
         self.gps_offset = np.zeros(2)
         self.t = 0.0
         self._wall0: float | None = None
@@ -279,6 +281,8 @@ class InProcessVehicle:
             raise LinkError(f"{kind}: denied by the vehicle")
         if kind in self.ignore:
             raise LinkError(f"{kind}: no answer (command not acknowledged)")
+        if kind in self.fail:
+            raise self.fail[kind]
 
     async def arm(self) -> None:
         self._cmd("arm")

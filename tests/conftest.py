@@ -129,15 +129,17 @@ def make_vehicle(cfg: Config, env=None, start=HOME, cls=InProcessVehicle, **kw):
                start, speedup=SPEEDUP, **kw)
 
 
-def fly(cfg: Config, vehicle, run_dir: Path, trigger=None) -> tuple[dict, list[dict], dict]:
+def fly(cfg: Config, vehicle, run_dir: Path, trigger=None,
+        search=None) -> tuple[dict, list[dict], dict]:
     """Run one mission -> (result, flight.jsonl records, trigger info). `trigger(vehicle)`
     is called once, from a side task, as soon as the log holds a 'reading' record; the info
-    then holds the number of commands the vehicle had received before it."""
+    then holds the number of commands the vehicle had received before it. `search`: the
+    estimator the mission uses (default: a new one)."""
     info: dict = {}
 
     async def go() -> dict:
         # lockstep: the vehicle clock moves only when polled, so the agent need not wait
-        mission = Mission(cfg, vehicle, run_dir,
+        mission = Mission(cfg, vehicle, run_dir, search=search,
                           poll_s=0.001 if getattr(vehicle, "lockstep_s", None) else 0.02)
 
         async def watch() -> None:

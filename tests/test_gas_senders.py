@@ -49,8 +49,7 @@ def test_cockpit_records_every_reading_and_warns_once(tmp_path) -> None:
     readings = [GasReading(1.0 + 0.5 * i, "CO2", 420.0 + i, "1/1" if i % 2 else "1/158")
                 for i in range(6)]
     log = FlightLog(tmp_path / "flight.jsonl")
-    c = Cockpit(cfg, _Link(readings), log, Origin(0.0, 0.0), 0.01, lambda a, b: None,
-                lambda: None)
+    c = Cockpit(cfg, _Link(readings), log, Origin(0.0, 0.0), 0.01)
     assert c.drain_gas() == readings
     recs, _ = read_flightlog(tmp_path / "flight.jsonl")
     gas = [r for r in recs if r["type"] == "gas"]

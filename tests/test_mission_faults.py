@@ -15,6 +15,7 @@ import json
 import pytest
 
 from agent.mission import Mission
+from agent.search import Search
 from tests.conftest import (
     HOME,
     DeadSensorEnv,
@@ -93,23 +94,24 @@ def test_preflight_refusal_never_arms(tmp_path, case) -> None:
     assert json.loads((tmp_path / "run" / "result.json").read_text())["end_reason"] == "preflight"
 
 
-def test_unexpected_error_in_flight_still_lands_and_writes_the_result(tmp_path,
-                                                                      monkeypatch) -> None:
+class _FlakySearch(Search):
+    """A search whose second estimate update raises (a bug in the estimator)."""
+
+    calls = 0
+
+    def update(self, *args, **kwargs):
+        self.calls += 1
+        if self.calls == 2:
+            raise RuntimeError("injected fault")
+        return super().update(*args, **kwargs)
+
+
+def test_unexpected_error_in_flight_still_lands_and_writes_the_result(tmp_path) -> None:
     """The top-level guard: a bug mid-mission (injected into the estimator update) ends the
     flight with the end action, a logged traceback and result.json."""
-    calls = {"n": 0}
-    real = Mission._update
-
-    def flaky(self, hover):
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise RuntimeError("injected fault")
-        return real(self, hover)
-
-    monkeypatch.setattr(Mission, "_update", flaky)
     cfg = make_cfg()
     vehicle = make_vehicle(cfg)
-    result, records, _ = fly(cfg, vehicle, tmp_path / "run")
+    result, records, _ = fly(cfg, vehicle, tmp_path / "run", search=_FlakySearch(cfg, "numba"))
     assert result["end_reason"] == "internal_error" and "injected fault" in result["end_message"]
     assert vehicle.commands[-1] == "land" and result["end_action"] == "land"
     (err,) = [r for r in of_type(records, "event") if r["kind"] == "internal_error"]
@@ -118,18 +120,14 @@ def test_unexpected_error_in_flight_still_lands_and_writes_the_result(tmp_path,
     assert of_type(records, "reading")  # nothing already recorded is lost
 
 
-def test_unexpected_error_on_the_ground_disarms(tmp_path, monkeypatch) -> None:
+def test_unexpected_error_on_the_ground_disarms(tmp_path) -> None:
     """Armed, then a bug before the take-off: the vehicle is disarmed, not left armed."""
     cfg = make_cfg()
     vehicle = make_vehicle(cfg)
-
-    async def broken_takeoff(rel_alt_m):
-        raise ValueError("injected take-off fault")
-
-    monkeypatch.setattr(vehicle, "takeoff", broken_takeoff)
+    vehicle.fail["takeoff"] = ValueError("injected take-off fault")  # not a LinkError
     result, _, _ = fly(cfg, vehicle, tmp_path / "run")
     assert result["end_reason"] == "internal_error"
-    assert vehicle.commands == ["arm", "disarm"] and vehicle.armed is False
+    assert vehicle.commands == ["arm", "takeoff", "disarm"] and vehicle.armed is False
 
 
 def test_vehicle_ignoring_the_commanded_speed_is_stopped(tmp_path) -> None:

@@ -3,25 +3,21 @@ answer (result.json and, with readings, the outputs of `agent.localize.write_out
 
 from __future__ import annotations
 
-import asyncio
 import json
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from agent.flight.cockpit import Cockpit
 from agent.flight.interrupts import LinkDown, MissionEnd
+from agent.flight.state import MissionState
 from agent.io.config import Config
 from agent.io.flightlog import measurements_from_log
 from agent.localize import write_outputs
 from agent.search import Search
 from agent.vehicle.link import LinkError
-
-if TYPE_CHECKING:
-    from agent.mission import MissionProgress
 
 
 async def end_action(cockpit: Cockpit, action: str, announce: Callable[[str], None]) -> None:
@@ -31,7 +27,7 @@ async def end_action(cockpit: Cockpit, action: str, announce: Callable[[str], No
     st = cockpit.link.state()
     if st.in_air is False:
         return
-    cockpit.ending = True
+    cockpit.begin_ending()
     announce(f"end:{action}")
     try:
         if action == "land":
@@ -40,7 +36,7 @@ async def end_action(cockpit: Cockpit, action: str, announce: Callable[[str], No
             await cockpit.command("rtl", cockpit.link.return_to_launch)
         else:
             await cockpit.command("hold", cockpit.link.hold)
-        cockpit.end_action_sent = action
+        cockpit.end_action_done(action)
         await _await_mode(cockpit, cockpit.expect(action), timeout_s=5.0)
     except (LinkError, MissionEnd, LinkDown) as e:
         cockpit.log.append("event", cockpit.now(), kind="end_action_failed", action=action,
@@ -50,11 +46,15 @@ async def end_action(cockpit: Cockpit, action: str, announce: Callable[[str], No
 async def _await_mode(cockpit: Cockpit, modes: frozenset[str], timeout_s: float) -> None:
     """Wait (wall clock, bounded) until the vehicle reports one of `modes`."""
     t_end = time.monotonic() + timeout_s
-    while modes and cockpit.snapshot().mode not in modes:
-        if time.monotonic() > t_end or not cockpit.link.state().connected:
-            return
-        await asyncio.sleep(max(cockpit.poll_s, 0.02))
-        cockpit.link.drain_gas()
+
+    def over() -> bool:
+        if not (modes and cockpit.snapshot().mode not in modes):
+            return True
+        return time.monotonic() > t_end or not cockpit.link.state().connected
+
+    async for _ in cockpit.poll(max(cockpit.poll_s, 0.02), over, sense="discard", guard=None,
+                                wind=False):
+        pass
 
 
 async def disarm_if_grounded(cockpit: Cockpit) -> None:
@@ -69,7 +69,7 @@ async def disarm_if_grounded(cockpit: Cockpit) -> None:
         cockpit.log.append("event", cockpit.now(), kind="disarm_failed", message=str(e))
 
 
-def write_result(run_dir: Path, cfg: Config, search: Search, progress: MissionProgress,
+def write_result(run_dir: Path, cfg: Config, search: Search, progress: MissionState,
                  records: list[dict], end: MissionEnd, cockpit: Cockpit) -> dict:
     """The answer: result.json (and map, exports) from the search's posterior and the
     readings in the flight log `records`; without a posterior, status too_little_data."""

@@ -1,90 +1,73 @@
 """Surviving an agent restart: the checkpoint written after every step of the loop, and
 `--resume`, which continues the mission recorded in a run directory.
 
-The checkpoint (agent.io.checkpoint) holds the counters and the plan; the estimator is
-rebuilt by replaying every logged reading and wind window (`Search.replay`, the same as
-`agent localize` on the log).
+The checkpoint (agent.io.checkpoint) holds the mission's state (`MissionState`: the
+counters and the plan) and the cockpit's (`CockpitState`: home, breaches, the modes the
+agent owns); the estimator is rebuilt by replaying every logged reading and wind window
+(`Search.replay`, the same as `agent localize` on the log).
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from pathlib import Path
 
+from agent.flight.cockpit import Cockpit, CockpitState
 from agent.flight.interrupts import MissionEnd
+from agent.flight.state import MissionState
 from agent.io.checkpoint import read_checkpoint, write_checkpoint
+from agent.io.config import Config
 from agent.io.flightlog import read_flightlog
 from agent.search import Search
 
-if TYPE_CHECKING:
-    from agent.mission import Mission
 
-
-def checkpoint(mission: Mission) -> None:
-    """Write the mission's counters and plan to RUN/checkpoint.json."""
-    progress, cockpit = mission.progress, mission.cockpit
-    write_checkpoint(mission.run_dir, {
-        "iteration": progress.iteration, "distance_m": progress.distance_m,
-        "t_takeoff_s": progress.t_takeoff_s, "path": [list(x) for x in progress.path],
-        "waypoints": [list(x) for x in progress.waypoints],
-        "map_history": [list(map(float, x)) for x in mission.search.map_history],
-        "queue": [list(x) for x in mission.queue],
-        "pending": (None if mission.pending is None
-                    else [list(mission.pending[0]), mission.pending[1]]),
-        "home_abs_alt_m": cockpit.home_abs_alt,
-        "home_en": None if cockpit.home_en is None else list(cockpit.home_en),
-        "breaches": cockpit.breaches,
-        "n_readings": 0 if mission.search.ogs is None else mission.search.ogs.n,
-        "own_modes": sorted(cockpit.owner.own),
+def checkpoint(run_dir: Path, state: MissionState, cockpit: Cockpit, search: Search) -> None:
+    """Write the mission's state, the cockpit's and the search's MAP history to
+    RUN/checkpoint.json."""
+    cp = state.to_checkpoint()
+    write_checkpoint(run_dir, {
+        **cp, "map_history": [list(map(float, x)) for x in search.map_history],
+        **cockpit.saved().to_checkpoint(),
+        "n_readings": 0 if search.ogs is None else search.ogs.n,
     })
 
 
-def restore(mission: Mission) -> None:
+def restore(run_dir: Path, cfg: Config, backend: str, state: MissionState,
+            cockpit: Cockpit) -> Search:
     """Resume: the vehicle must be airborne in the mode the agent itself left it in (as
-    checkpointed); the counters and plan come from the checkpoint, the estimator from
-    replaying every logged reading."""
-    cockpit = mission.cockpit
+    checkpointed); `state` and the cockpit's state come from the checkpoint, the estimator
+    (returned) from replaying every logged reading."""
     snap = cockpit.snapshot()
     if not snap.state.in_air:
         raise MissionEnd("resume_refused", "the vehicle is not airborne; a mission is "
                          "resumed only in the air", command_end=False)
-    cp = read_checkpoint(mission.run_dir) or {}
-    own = frozenset(cp.get("own_modes") or ())
-    search = cockpit.expect("search")
+    cp = read_checkpoint(run_dir) or {}
+    saved = CockpitState.from_checkpoint(cp)
+    search_modes = cockpit.expect("search")
     mode = snap.mode
-    if not own or mode not in own or mode not in search:
+    if not saved.own or mode not in saved.own or mode not in search_modes:
         raise MissionEnd("resume_refused", f"the vehicle is in {mode}, not in the mode the "
-                         f"agent left it in ({'/'.join(sorted(own)) or 'none recorded'}); "
-                         "the pilot or the autopilot has it", command_end=False)
-    cockpit.owner.own, cockpit.owner.active = own, True
-    records, torn = read_flightlog(mission.run_dir / "flight.jsonl")
-    progress = mission.progress
-    progress.iteration = int(cp.get("iteration", 0))
-    progress.distance_m = float(cp.get("distance_m", 0.0))
-    progress.t_takeoff_s = cp.get("t_takeoff_s", cockpit.now())
-    progress.path = [tuple(x) for x in cp.get("path", [])] or [cockpit.here()]
-    progress.waypoints = [tuple(x) for x in cp.get("waypoints", [])]
-    if "queue" in cp:
-        mission.queue = [tuple(x) for x in cp["queue"]]
-    pend = cp.get("pending")
-    mission.pending = None if pend is None else (tuple(pend[0]), bool(pend[1]))
-    if cp.get("home_abs_alt_m") is not None:
-        cockpit.home_abs_alt = float(cp["home_abs_alt_m"])
-        cockpit.home_en = tuple(cp["home_en"])
-    cockpit.breaches = int(cp.get("breaches", 0))
-    meas = replay(mission, records)
-    cockpit.in_charge = True
-    mission.log.append("event", cockpit.now(), kind="resumed", n_readings=len(meas),
-                       torn_lines=torn, iteration=progress.iteration, mode=mode,
-                       pending=None if mission.pending is None else list(mission.pending[0]))
-    checkpoint(mission)
+                         f"agent left it in ({'/'.join(sorted(saved.own)) or 'none recorded'}"
+                         "); the pilot or the autopilot has it", command_end=False)
+    cockpit.restore(saved)
+    records, torn = read_flightlog(run_dir / "flight.jsonl")
+    state.restore(cp, cockpit.now(), cockpit.here)
+    search, meas = replay(run_dir, cfg, backend, records, state)
+    cockpit.take_charge()
+    cockpit.log.append("event", cockpit.now(), kind="resumed", n_readings=len(meas),
+                       torn_lines=torn, iteration=state.iteration, mode=mode,
+                       pending=None if state.pending is None else list(state.pending[0]))
+    checkpoint(run_dir, state, cockpit, search)
+    return search
 
 
-def replay(mission: Mission, records: list[dict]):
+def replay(run_dir: Path, cfg: Config, backend: str, records: list[dict],
+           state: MissionState) -> tuple[Search, list]:
     """The search rebuilt from every logged reading and wind window (resume, or a result
-    for a run resumed without reaching the vehicle); returns the readings."""
-    mission.search, meas = Search.replay(mission.cfg, records, mission.backend)
-    cp = read_checkpoint(mission.run_dir) or {}
+    for a run resumed without reaching the vehicle), its posterior into `state`; returns
+    the search and the readings."""
+    search, meas = Search.replay(cfg, records, backend)
+    cp = read_checkpoint(run_dir) or {}
     if "map_history" in cp:
-        mission.search.map_history = [tuple(x) for x in cp["map_history"]]
-    mission.progress.post = mission.search.post
-    return meas
+        search.map_history = [tuple(x) for x in cp["map_history"]]
+    state.post = search.post
+    return search, meas

@@ -26,7 +26,10 @@ async def connect(cockpit: Cockpit) -> None:
                          "nothing was sent", command_end=False)
     connecting.result()  # LinkError if it failed
     deadline = time.monotonic() + cfg.link.connect_timeout_s
-    while not cockpit.link.state().healthy or cockpit.link.state().position is None:
+
+    def ready() -> bool:
+        if cockpit.link.state().healthy and cockpit.link.state().position is not None:
+            return True
         if cockpit.stop_request is not None:
             raise MissionEnd("signal", f"stopped by {cockpit.stop_request} while waiting for "
                              "the vehicle's health; nothing was sent", command_end=False)
@@ -34,14 +37,14 @@ async def connect(cockpit: Cockpit) -> None:
             raise MissionEnd("not_healthy", "vehicle connected but not healthy (GPS/home/"
                              f"sensors) within {cfg.link.connect_timeout_s} s",
                              command_end=False)
-        await asyncio.sleep(cockpit.poll_s)
+        return False
+
+    async for _ in cockpit.poll(cockpit.poll_s, ready, sense=None, guard=None, wind=False):
+        pass
     snap = cockpit.snapshot()
     st = snap.state
     home = st.home or st.position
-    cockpit.home_abs_alt = home.abs_alt_m - (0.0 if st.home else st.position.rel_alt_m)
-    cockpit.home_en = cockpit.origin.to_local(home.lat_deg, home.lon_deg)
-    cockpit.last_mode = snap.mode
-    cockpit.sensor.restart(snap.t_s)
+    cockpit.take_home(snap)
     cockpit.log.append("event", st.time_s, kind="connected", mode=snap.mode,
                        autopilot=None if st.mode is None else st.mode.autopilot,
                        in_air=st.in_air, home_lat=home.lat_deg, home_lon=home.lon_deg,
@@ -65,11 +68,12 @@ async def preflight(cockpit: Cockpit) -> None:
     if problem is not None:
         raise refuse(*problem)
     t_end = cockpit.now() + cfg.sensor.dead_timeout_s
-    while True:
-        readings = cockpit.drain_gas()
+    readings = cockpit.drain_gas()
+
+    def valid_reading() -> bool:
         if any(cockpit.sensor.check(r.t_s, r.name, r.value, r.source) is None
                for r in readings):
-            break
+            return True
         if cockpit.now() > t_end:
             how = ("MAVLink NAMED_VALUE_FLOAT" if cfg.sensor.source == "mavlink"
                    else f"sensor.source {cfg.sensor.source}")
@@ -80,7 +84,11 @@ async def preflight(cockpit: Cockpit) -> None:
         if cockpit.stop_request is not None:
             raise MissionEnd("signal", f"stopped by {cockpit.stop_request} before take-off",
                              command_end=False)
-        await asyncio.sleep(cockpit.poll_s)
+        return False
+
+    async for tick in cockpit.poll(cockpit.poll_s, valid_reading, sense="gas", guard=None,
+                                   wind=False):
+        readings = tick.gas
     cockpit.sensor.restart(cockpit.now())
     cockpit.log.append("event", cockpit.now(), kind="preflight_ok", east_m=here[0],
                        north_m=here[1], battery=st.battery_remaining)
