@@ -17,7 +17,7 @@ class MissionEnd(Exception):  # noqa: N818 - a control-flow signal, not an error
 
 
 class LinkDown(Exception):  # noqa: N818
-    """The vehicle stopped answering (handled by `faults.await_link`)."""
+    """The vehicle stopped answering (handled by `Cockpit.await_link`)."""
 
 
 class Disturbance(Exception):  # noqa: N818
