@@ -10,12 +10,12 @@ records appended since the last update), so what the crew sees is what was recor
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
-from pathlib import Path
 from typing import TYPE_CHECKING
+
+from agent.io.flightlog import LogTail
 
 if TYPE_CHECKING:
     from agent.io.config import Config
@@ -69,8 +69,7 @@ class TerminalDisplay:
         self.every_s = every_s if every_s is not None else (0.2 if self.tty else 5.0)
         self._last = 0.0
         self._last_phase = None
-        self._log: Path | None = None
-        self._offset = 0
+        self._tail: LogTail | None = None  # the flight log's new records (event lines)
         self._status_shown = False
 
     def line(self, mission) -> str:
@@ -91,34 +90,9 @@ class TerminalDisplay:
         return (f"[{t}] link {link} {st.flight_mode or '?':>8} | {s.phase:<10} | pos {pos} | "
                 f"gas {gas} | est {est} | it {s.iteration} | bat {bat}")
 
-    def _new_records(self) -> list[dict]:
-        """Complete records appended to the flight log since the last call."""
-        if self._log is None:
-            return []
-        try:
-            size = self._log.stat().st_size
-            if size <= self._offset:
-                return []
-            with open(self._log, "rb") as fh:
-                fh.seek(self._offset)
-                data = fh.read(size - self._offset)
-        except OSError:
-            return []
-        end = data.rfind(b"\n") + 1  # a line still being written waits for the next call
-        self._offset += end
-        out = []
-        for raw in data[:end].splitlines():
-            try:
-                rec = json.loads(raw)
-            except ValueError:
-                continue
-            if isinstance(rec, dict):
-                out.append(rec)
-        return out
-
     def events(self) -> None:
         """Print the event lines of the records logged since the last call."""
-        for rec in self._new_records():
+        for rec in ([] if self._tail is None else self._tail.read()):
             text = event_text(rec)
             if text is None:
                 continue
@@ -133,12 +107,9 @@ class TerminalDisplay:
     def update(self, mission) -> None:
         if not self.enabled:
             return
-        if self._log is None and getattr(mission, "log", None) is not None:
-            self._log = Path(mission.log.path)
-            try:  # from now on: a resumed mission's earlier records are not news
-                self._offset = self._log.stat().st_size
-            except OSError:
-                self._offset = 0
+        if self._tail is None and getattr(mission, "log", None) is not None:
+            # from now on: a resumed mission's earlier records are not news
+            self._tail = LogTail(mission.log.path, from_end=True)
         self.events()
         now = time.monotonic()
         changed = mission.progress.phase != self._last_phase

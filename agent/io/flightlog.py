@@ -176,6 +176,42 @@ class FlightLog:
                 pass
 
 
+class LogTail:
+    """The complete records appended to a JSON Lines file (a flight log being written) since
+    the last `read()`; `from_end`: what the file holds already is not news."""
+
+    def __init__(self, path: str | Path, from_end: bool = False) -> None:
+        self.path = Path(path)
+        self.offset = 0
+        if from_end:
+            try:
+                self.offset = self.path.stat().st_size
+            except OSError:
+                self.offset = 0
+
+    def read(self) -> list[dict]:
+        try:
+            size = self.path.stat().st_size
+            if size <= self.offset:
+                return []
+            with open(self.path, "rb") as fh:
+                fh.seek(self.offset)
+                data = fh.read(size - self.offset)
+        except OSError:
+            return []
+        end = data.rfind(b"\n") + 1  # a line still being written waits for the next call
+        self.offset += end
+        out = []
+        for raw in data[:end].splitlines():
+            try:
+                rec = json.loads(raw)
+            except ValueError:
+                continue
+            if isinstance(rec, dict) and isinstance(rec.get("type"), str):
+                out.append(rec)
+        return out
+
+
 def read_flightlog(path: str | os.PathLike) -> tuple[list[dict], int]:
     """Read a flight log -> (records in file order, number of torn/corrupt lines skipped).
 

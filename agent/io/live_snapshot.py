@@ -13,13 +13,12 @@ import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from agent.io.config import Config
 from agent.io.display import event_text
-from agent.io.flightlog import to_jsonable
+from agent.io.flightlog import LogTail, to_jsonable
 from agent.io.geo import Origin
 
 MAX_EVENTS = 40  # event lines kept in a snapshot (newest last)
@@ -304,38 +303,6 @@ def snapshot_bytes(snap: dict) -> bytes:
 
 
 # ---- the mission's side: publish at each change ---------------------------------------------
-class LogTail:
-    """The complete records appended to a JSON Lines file since the last `read()`."""
-
-    def __init__(self, path: str | Path, from_end: bool = False) -> None:
-        self.path = Path(path)
-        self.offset = 0
-        if from_end:
-            try:
-                self.offset = self.path.stat().st_size
-            except OSError:
-                self.offset = 0
-
-    def read(self) -> list[dict]:
-        try:
-            with open(self.path, "rb") as fh:
-                fh.seek(self.offset)
-                data = fh.read()
-        except OSError:
-            return []
-        end = data.rfind(b"\n") + 1  # a line still being written waits for the next call
-        self.offset += end
-        out = []
-        for raw in data[:end].splitlines():
-            try:
-                rec = json.loads(raw)
-            except ValueError:
-                continue
-            if isinstance(rec, dict) and isinstance(rec.get("type"), str):
-                out.append(rec)
-        return out
-
-
 class LiveFeed:
     """The mission's display hook for the live map (`Mission(display=...)`): at a new
     posterior, a phase change, the end, or at most every `position_every_s` (wall) for the
