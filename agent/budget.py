@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from agent.io.config import Config, flight_windows
 from agent.io.model_params import check_cost, check_time, model_params
-from agent.science.coarse_to_fine import online_config
+from agent.science.coarse_to_fine import online_params
 
 
 def check_budget(cfg: Config, *, online: bool = False) -> None:
@@ -22,4 +22,4 @@ def check_budget(cfg: Config, *, online: bool = False) -> None:
     check_cost(params, n_windows, refine=True)
     check_time(params, n_windows, cfg.flight.max_flight_s, refine=True)
     if online:
-        check_cost(online_config(params), n_windows)
+        check_cost(online_params(params), n_windows)

@@ -119,7 +119,7 @@ def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0,
     import dataclasses
 
     from agent.io.config import fence_box
-    from agent.science.coarse_to_fine import online_config
+    from agent.science.coarse_to_fine import online_params
     from agent.science.ogs import OneShotGridSearch
     from agent.science.planner import choose_next
     from agent.science.wind import WindSeries
@@ -131,7 +131,7 @@ def time_online_updates(rule: str, backend: str = "numba", side_m: float = 80.0,
             cfg.model, candidate_spacing_m=float(spacing_m)))
     wind = WindSeries.from_samples(meas.t_s, meas.wind_east_mps, meas.wind_north_mps)
     # the flight's candidates (agent.search.Search): coarser above model.online_candidates
-    ogs = OneShotGridSearch(online_config(model_params(cfg)), float(meas.t_s[0]),
+    ogs = OneShotGridSearch(online_params(model_params(cfg)), float(meas.t_s[0]),
                             backend=backend)
     times = []
     for h in range(16):

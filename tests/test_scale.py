@@ -480,14 +480,14 @@ def test_predict_at_some_candidates_equals_the_columns_of_all(sd_deg):
 def test_online_candidates_coarsen_only_a_large_site():
     """In flight a site over model.online_candidates is scored on a multiple of the
     spacing (the same simulation); the paper-scale site is left alone."""
-    from agent.science.coarse_to_fine import online_config, online_factor
+    from agent.science.coarse_to_fine import online_factor, online_params
 
     small = config_from_dict(CFG)
-    assert online_config(small) is small
+    assert online_params(small) is small
     big = config_from_dict({**CFG, "site": {"east_m": [0, 500], "north_m": [0, 500]},
                             "model": {**CFG["model"], "candidate_spacing_m": 1.0}})
     assert online_factor(big) == 2
-    on = online_config(big)
+    on = online_params(big)
     g = ogs.SearchGrid.over(on.east_range, on.north_range, on.model.candidate_spacing_m)
     assert g.spacing_m == 2.0 and g.east.size * g.north.size == 62_500
     assert on.model.cell_m == big.model.cell_m and on.model.dt_s == big.model.dt_s

@@ -27,7 +27,7 @@ def replay_estimates(cfg: Config, records: list[dict], backend: str = "numba"
     every reading so far."""
     from agent.io.flightlog import measurements_from_log
     from agent.io.model_params import model_params
-    from agent.science.coarse_to_fine import online_config
+    from agent.science.coarse_to_fine import online_params
     from agent.search import start_ogs, wind_from_log
 
     ogs, hover, rerun = None, [], False
@@ -49,7 +49,7 @@ def replay_estimates(cfg: Config, records: list[dict], backend: str = "numba"
                 ogs.add_readings(old.t, old.east, old.north, old.gas, wind)
             rerun = False
             if ogs is None:
-                ogs = start_ogs(online_config(model_params(cfg)), float(meas.t_s[0]), wind,
+                ogs = start_ogs(online_params(model_params(cfg)), float(meas.t_s[0]), wind,
                                 backend)
             ogs.add_readings(meas.t_s, meas.east_m, meas.north_m, meas.gas, wind)
             yield i, ogs.posterior()

@@ -25,12 +25,12 @@ REFINE_MASS = 0.999
 REFINE_DILATE = 2
 
 
-def refine_factor(cfg: OGSParams) -> int:
+def refine_factor(params: OGSParams) -> int:
     """Fine candidates per coarse block side for an offline run, 0 for none: with
     model.coarse_to_fine 'auto' and more candidates than model.coarse_to_fine_candidates,
     the smallest integer f whose f x f blocks number at most that many."""
-    m = cfg.model
-    sg = SearchGrid.over(cfg.east_range, cfg.north_range, m.candidate_spacing_m)
+    m = params.model
+    sg = SearchGrid.over(params.east_range, params.north_range, m.candidate_spacing_m)
     n = sg.east.size * sg.north.size
     if m.coarse_to_fine != "auto" or n <= m.coarse_to_fine_candidates:
         return 0
@@ -41,12 +41,12 @@ def refine_factor(cfg: OGSParams) -> int:
     return f
 
 
-def online_factor(cfg: OGSParams) -> int:
+def online_factor(params: OGSParams) -> int:
     """The candidate spacing's multiple in flight: 1 up to model.online_candidates
     candidates, else the smallest integer f whose grid at f x model.candidate_spacing_m has
     at most that many."""
-    m = cfg.model
-    (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
+    m = params.model
+    (e0, e1), (n0, n1) = params.east_range, params.north_range
     f = 1
     while True:
         sg = SearchGrid.over((e0, e1), (n0, n1), f * m.candidate_spacing_m)
@@ -56,35 +56,35 @@ def online_factor(cfg: OGSParams) -> int:
         f += 1
 
 
-def online_config(cfg: OGSParams) -> OGSParams:
-    """The config the flight's search scores with (`agent.search.Search`, `estimate` without
-    `refine`): cfg itself up to model.online_candidates candidates, else the candidates
+def online_params(params: OGSParams) -> OGSParams:
+    """The parameters the flight's search scores with (`agent.search.Search`, `estimate` without
+    `refine`): params itself up to model.online_candidates candidates, else the candidates
     `online_factor` times further apart on the same simulation (a fine simulation read at
     fewer shifts: each candidate's score is exact, the grid is coarser)."""
     import dataclasses
 
-    f = online_factor(cfg)
+    f = online_factor(params)
     if f == 1:
-        return cfg
-    m = cfg.model
-    return dataclasses.replace(cfg, model=dataclasses.replace(
+        return params
+    m = params.model
+    return dataclasses.replace(params, model=dataclasses.replace(
         m, candidate_spacing_m=m.candidate_spacing_m * f))
 
 
-def coarse_config(cfg: OGSParams, factor: int) -> OGSParams:
-    """The coarse pass's config: simulation cells s = floor(block spacing / cell) times
+def coarse_params(params: OGSParams, factor: int) -> OGSParams:
+    """The coarse pass's parameters: simulation cells s = floor(block spacing / cell) times
     larger (at least 1) and a numeric dt s times longer (same Courant number; explicit
     diffusion only gets more stable), so pass 1 costs ~1/s^3 of pass 2's simulation. Its
     plume is smoother than the fine one (a coarser grid diffuses more): a wider coarse
     posterior, so a wider refined region, not a missed one."""
     import dataclasses
 
-    m = cfg.model
+    m = params.model
     s = max(1, int(math.floor(factor * m.candidate_spacing_m / m.cell_m + 1e-9)))
     if s == 1:
-        return cfg
+        return params
     dt = m.dt_s if m.dt_s == "auto" else min(float(m.dt_s) * s, 1.0)
-    return dataclasses.replace(cfg, model=dataclasses.replace(m, cell_m=m.cell_m * s,
+    return dataclasses.replace(params, model=dataclasses.replace(m, cell_m=m.cell_m * s,
                                                               dt_s=dt))
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from agent.science.coarse_to_fine import coarse_config, refine_factor
+from agent.science.coarse_to_fine import coarse_params, refine_factor
 from agent.science.fluid import choose_dt, explicit_substeps
 from agent.science.ogs import (
     DIRECTION_NODES,
@@ -46,42 +46,42 @@ class Cost:
         return self.sim_bytes + self.candidate_bytes
 
 
-def cost(cfg: OGSParams, n_windows: int, refine: bool = False) -> Cost:
+def cost(params: OGSParams, n_windows: int, refine: bool = False) -> Cost:
     """The memory model (see docs/DESIGN.md, cost): the simulation's 3 padded fields; per
     candidate, M's rows (a doubling buffer: up to 2x the windows, at least 16) and the
     matrix() copy, 4 arrays of the release levels in scoring and the posterior, a dozen
     maps; the scoring's blocks. Checked against tracemalloc peaks of `agent localize`.
     `refine` (offline) with `refine_factor`: the coarse pass's candidates and at most
     model.coarse_to_fine_candidates fine ones are scored, every fine one holds the maps."""
-    mg = model_grid(cfg)
-    sg = SearchGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
+    mg = model_grid(params)
+    sg = SearchGrid.over(params.east_range, params.north_range, params.model.candidate_spacing_m)
     m = sg.east.size * sg.north.size
     k = max(int(n_windows), 1)
     rows = max(16, 2 * k) + k
-    lv = cfg.model.release_levels
+    lv = params.model.release_levels
     per = 8 * rows + _BYTES_PER_CANDIDATE_LEVEL * lv + _BYTES_PER_CANDIDATE
-    f = refine_factor(cfg) if refine else 0
+    f = refine_factor(params) if refine else 0
     regimes = 2 if SHARP.prior > 0 else 1
     # each regime's (error scales x block x levels) stack and the regimes' mixture
-    block = 8 * min(m, SCORE_BLOCK) * lv * (3 * cfg.model.model_error_levels
+    block = 8 * min(m, SCORE_BLOCK) * lv * (3 * params.model.model_error_levels
                                             + 3 * regimes)
     if not f:
         cand = m * per
     else:  # one pass at a time; the coarse pass's M and scores are kept for the answer
         m_c = -(-sg.east.size // f) * -(-sg.north.size // f)
-        cand = (max(m_c, min(m, cfg.model.coarse_to_fine_candidates)) * per
+        cand = (max(m_c, min(m, params.model.coarse_to_fine_candidates)) * per
                 + m_c * 8 * (k + lv) + m * _BYTES_PER_CANDIDATE)
     return Cost(sim_cells=mg.n_east * mg.n_north, candidates=m, windows=k,
                 sim_bytes=3 * 8 * (mg.n_east + 2) * (mg.n_north + 2),
                 candidate_bytes=cand + block)
 
 
-def check_cost(cfg: OGSParams, n_windows: int, budget_mb: float | None = None,
+def check_cost(params: OGSParams, n_windows: int, budget_mb: float | None = None,
                refine: bool = False) -> Cost:
     """Refuse, before any work, a run whose memory (`cost`) exceeds model.memory_budget_mb:
     a CostError naming the field to change and the value that fits."""
-    c = cost(cfg, n_windows, refine)
-    budget = cfg.memory_budget_mb if budget_mb is None else budget_mb
+    c = cost(params, n_windows, refine)
+    budget = params.memory_budget_mb if budget_mb is None else budget_mb
     mb = c.total_bytes / 2**20
     if mb <= budget:
         return c
@@ -92,13 +92,13 @@ def check_cost(cfg: OGSParams, n_windows: int, budget_mb: float | None = None,
             f"{mb:,.0f} MB in all, over model.memory_budget_mb ({budget:,.0f} MB)")
     if cand_mb >= sim_mb and room > 0:
         # candidates scale as 1 / spacing^2
-        need = cfg.model.candidate_spacing_m * math.sqrt(cand_mb / (0.9 * room))
-        raise CostError(f"model.candidate_spacing_m: {cfg.model.candidate_spacing_m:g} m "
+        need = params.model.candidate_spacing_m * math.sqrt(cand_mb / (0.9 * room))
+        raise CostError(f"model.candidate_spacing_m: {params.model.candidate_spacing_m:g} m "
                           f"on this site: {what}; use model.candidate_spacing_m: "
                           f"{math.ceil(need * 10) / 10:g} or more, a smaller site, or a "
                           "larger model.memory_budget_mb")
-    need = cfg.model.cell_m * math.sqrt(sim_mb / (0.5 * max(budget, 1.0)))
-    raise CostError(f"model.cell_m: {cfg.model.cell_m:g} m on this site: {what}; use "
+    need = params.model.cell_m * math.sqrt(sim_mb / (0.5 * max(budget, 1.0)))
+    raise CostError(f"model.cell_m: {params.model.cell_m:g} m on this site: {what}; use "
                       f"model.cell_m: {math.ceil(need * 10) / 10:g} or more, a smaller site, "
                       "or a larger model.memory_budget_mb")
 
@@ -141,11 +141,11 @@ class TimeCost:
         return self.sim_s + self.read_s + self.score_s
 
 
-def _pass_time(cfg: OGSParams, steps: int, reads: int, candidates: int, windows: int,
+def _pass_time(params: OGSParams, steps: int, reads: int, candidates: int, windows: int,
                grid_reads: bool) -> TimeCost:
     """One OGS pass of `steps` simulation steps, `reads` reads of `candidates`."""
-    m = cfg.model
-    mg = model_grid(cfg)
+    m = params.model
+    mg = model_grid(params)
     cells = mg.n_east * mg.n_north
     dt = (choose_dt(mg.cell_m, m.diffusivity_m2ps, m.max_wind_mps, courant=m.courant)
           if m.dt_s == "auto" else float(m.dt_s))
@@ -166,7 +166,7 @@ def _pass_time(cfg: OGSParams, steps: int, reads: int, candidates: int, windows:
     return TimeCost(sim, read, score, steps, candidates)
 
 
-def time_cost(cfg: OGSParams, n_windows: int, duration_s: float, n_readings: int | None = None,
+def time_cost(params: OGSParams, n_windows: int, duration_s: float, n_readings: int | None = None,
               refine: bool = False, wind_speed_mps: float = 0.5) -> TimeCost:
     """The time model (docs/DESIGN.md, cost): simulation steps (the readings' `duration_s`
     plus the spin-up at `wind_speed_mps`; 0.5 m/s, the slowest, gives the longest 'auto'
@@ -174,48 +174,48 @@ def time_cost(cfg: OGSParams, n_windows: int, duration_s: float, n_readings: int
     readings (at most `n_readings`), the scoring of candidates x release levels x error
     scales x windows; `refine` (offline) with `refine_factor`: both coarse-to-fine passes,
     the fine one over at most model.coarse_to_fine_candidates."""
-    m = cfg.model
-    mg = model_grid(cfg)
+    m = params.model
+    mg = model_grid(params)
     dt = (choose_dt(mg.cell_m, m.diffusivity_m2ps, m.max_wind_mps, courant=m.courant)
           if m.dt_s == "auto" else float(m.dt_s))
-    span = max(float(duration_s), 0.0) + spinup_s(cfg, wind_speed_mps)
+    span = max(float(duration_s), 0.0) + spinup_s(params, wind_speed_mps)
     steps = math.ceil(span / dt)
     reads = steps if n_readings is None else min(int(n_readings), steps)
     k = max(int(n_windows), 1)
-    sg = SearchGrid.over(cfg.east_range, cfg.north_range, m.candidate_spacing_m)
+    sg = SearchGrid.over(params.east_range, params.north_range, m.candidate_spacing_m)
     n = sg.east.size * sg.north.size
-    f = refine_factor(cfg) if refine else 0
+    f = refine_factor(params) if refine else 0
     if not f:
-        return _pass_time(cfg, steps, reads, n, k, grid_reads=True)
-    coarse = coarse_config(cfg, f)
+        return _pass_time(params, steps, reads, n, k, grid_reads=True)
+    coarse = coarse_params(params, f)
     c_dt = (choose_dt(coarse.model.cell_m, m.diffusivity_m2ps, m.max_wind_mps,
                       courant=m.courant) if m.dt_s == "auto" else float(coarse.model.dt_s))
     c_steps = math.ceil(span / c_dt)
     n_c = -(-sg.east.size // f) * -(-sg.north.size // f)
     one = _pass_time(coarse, c_steps, min(reads, c_steps), n_c, k, grid_reads=False)
-    two = _pass_time(cfg, steps, reads, min(n, m.coarse_to_fine_candidates), k,
+    two = _pass_time(params, steps, reads, min(n, m.coarse_to_fine_candidates), k,
                      grid_reads=False)
     return TimeCost(one.sim_s + two.sim_s, one.read_s + two.read_s,
                     one.score_s + two.score_s + n * T_POSTERIOR * m.release_levels, steps, n)
 
 
-def time_budget_s(cfg: OGSParams) -> float:
+def time_budget_s(params: OGSParams) -> float:
     """model.time_budget_s in s ('auto': flight.max_flight_s, an estimate no longer than
     the flight it explains)."""
-    b = cfg.model.time_budget_s
-    return float(cfg.flight.max_flight_s if b == "auto" else b)
+    b = params.model.time_budget_s
+    return float(params.flight.max_flight_s if b == "auto" else b)
 
 
-def check_time(cfg: OGSParams, n_windows: int, duration_s: float,
+def check_time(params: OGSParams, n_windows: int, duration_s: float,
                n_readings: int | None = None, refine: bool = False,
                wind_speed_mps: float = 0.5) -> TimeCost:
     """Refuse, before any work, a run whose modelled time (`time_cost`) exceeds
     model.time_budget_s: a CostError naming the field to change and the value that fits."""
-    c = time_cost(cfg, n_windows, duration_s, n_readings, refine, wind_speed_mps)
-    budget = time_budget_s(cfg)
+    c = time_cost(params, n_windows, duration_s, n_readings, refine, wind_speed_mps)
+    budget = time_budget_s(params)
     if c.total_s <= budget:
         return c
-    m = cfg.model
+    m = params.model
     what = (f"{c.steps:,} simulation steps over {duration_s:,.0f} s of readings and the "
             f"spin-up (~{c.sim_s:,.0f} s) and {c.candidates:,} candidates (reads and "
             f"scoring ~{c.read_s + c.score_s:,.0f} s): ~{c.total_s:,.0f} s by the cost "

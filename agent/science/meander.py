@@ -68,23 +68,23 @@ class BiasedOGS(OneShotGridSearch):
     """OGS whose model wind history is rotated by `bias_rad` about the source (the read is
     rotated, `OneShotGridSearch.read`'s rotation with one node)."""
 
-    def __init__(self, cfg: OGSParams, t_first_s: float, first_wind_mps: float,
+    def __init__(self, params: OGSParams, t_first_s: float, first_wind_mps: float,
                  backend: str, bias_rad: float):
-        super().__init__(cfg, t_first_s, first_wind_mps, backend)
+        super().__init__(params, t_first_s, first_wind_mps, backend)
         self.angles, self.angle_w = np.array([float(bias_rad)]), np.ones(1)
         self._grid_stride = 0  # the strided grid read has no rotation
 
 
 def score_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
-                  levels: np.ndarray, cfg: OGSParams, backend: str = "numba",
+                  levels: np.ndarray, params: OGSParams, backend: str = "numba",
                   weigh: bool = True) -> np.ndarray:
     """Log-likelihood ratios against no source (m, L) with the direction bias marginalised
     per window: Ms (R,) of (k, m) predictions of the bias nodes, pi (R,) their weights.
     Regimes and discrepancy scales mixed as `ogs.score_marginal` does."""
-    nm = noise_model(cfg)
-    weighed, intermittent = for_intermittency(obs, cfg)
+    nm = noise_model(params)
+    weighed, intermittent = for_intermittency(obs, params)
     obs = weighed if weigh else obs
-    regimes = error_regimes(cfg, intermittent)
+    regimes = error_regimes(params, intermittent)
     ne = max(len(r.sm2) for r in regimes)
     k, m = Ms[0].shape
     L = len(levels)
@@ -115,22 +115,22 @@ def score_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
 
 
 def exclusion_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
-                      rate: float, cfg: OGSParams, backend: str = "numba",
+                      rate: float, params: OGSParams, backend: str = "numba",
                       k_sigma: float = 3.0, t_s: np.ndarray | None = None) -> np.ndarray:
     """`ogs.exclusion_probability` with the bias marginalised per silent window: P(seen)
     = 1 - prod_o (sum_r pi_r P(window o misses | node r))^(w_o), the weights w_o shared
     within a model.exclusion_time_s block as there (windows' start times t_s (k,))."""
     out = np.zeros(Ms[0].shape[1])
     g, n = np.asarray(obs.g, float), np.asarray(obs.n, float)
-    silent = np.flatnonzero(g < k_sigma * cfg.sensor.noise_floor
+    silent = np.flatnonzero(g < k_sigma * params.sensor.noise_floor
                             / np.sqrt(np.maximum(n, 1.0)))
     w = np.asarray(obs.w, float).copy()
-    T = float(cfg.model.exclusion_time_s)
+    T = float(params.model.exclusion_time_s)
     if t_s is not None and T > 0 and silent.size:
         block = np.floor((np.asarray(t_s, float)[silent] - float(np.min(t_s))) / T)
         _, inv, cnt = np.unique(block, return_inverse=True, return_counts=True)
         w[silent] = w[silent] / cnt[inv]
-    one_cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model,
+    one_cfg = dataclasses.replace(params, model=dataclasses.replace(params.model,
                                                                  exclusion_time_s=0.0))
     for o in silent:
         one = Observations(g[o:o + 1], n[o:o + 1], np.ones(1),
@@ -143,13 +143,13 @@ def exclusion_windows(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
 
 
 def score_windows_reference(Ms: list[np.ndarray], pi: np.ndarray, obs: Observations,
-                            levels: np.ndarray, cfg: OGSParams) -> np.ndarray:
+                            levels: np.ndarray, params: OGSParams) -> np.ndarray:
     """`score_windows` by brute force: the likelihood of every assignment of a bias node to
     each window, summed with its prior weight (R^k terms: small cases only), per regime
     and discrepancy scale, unweighed windows (w = 1)."""
-    nm = noise_model(cfg)
-    _, intermittent = for_intermittency(obs, cfg)
-    regimes = error_regimes(cfg, intermittent)
+    nm = noise_model(params)
+    _, intermittent = for_intermittency(obs, params)
+    regimes = error_regimes(params, intermittent)
     k, m = Ms[0].shape
     L = len(levels)
     g, n = np.asarray(obs.g, float), np.asarray(obs.n, float)
@@ -179,14 +179,14 @@ class MeanderOGS(OneShotGridSearch):
     theta = 0 node's search (what the planner reads), with one `BiasedOGS` per other node
     fed the same readings."""
 
-    def __init__(self, cfg: OGSParams, t_first_s: float, first_wind_mps: float = 1.0,
+    def __init__(self, params: OGSParams, t_first_s: float, first_wind_mps: float = 1.0,
                  backend: str = "numba"):
-        super().__init__(cfg, t_first_s, first_wind_mps, backend)
-        th, self.bias_w = direction_bias_nodes(cfg.model.meander_sd_deg,
+        super().__init__(params, t_first_s, first_wind_mps, backend)
+        th, self.bias_w = direction_bias_nodes(params.model.meander_sd_deg,
                                                MEANDER_NODES)
         self.bias_rad = th
         self.centre = int(np.argmin(np.abs(th)))
-        self.biased = {i: BiasedOGS(cfg, t_first_s, first_wind_mps, backend, float(t))
+        self.biased = {i: BiasedOGS(params, t_first_s, first_wind_mps, backend, float(t))
                        for i, t in enumerate(th) if i != self.centre}
         for o in self.biased.values():  # one release prior for every node
             o.min_release_rate, o.levels = self.min_release_rate, self.levels
@@ -209,18 +209,18 @@ class MeanderOGS(OneShotGridSearch):
         if len(self.bias_rad) == 1:
             return post
         obs = self.observations(post.ambient)
-        Ms, pi, rate, cfg, backend = (self.node_matrices(), self.bias_w,
-                                      self.min_release_rate, self.cfg, self.backend)
+        Ms, pi, rate, params, backend = (self.node_matrices(), self.bias_w,
+                                      self.min_release_rate, self.params, self.backend)
         t_win = self.window_starts()
         return dataclasses.replace(post, exclusion_fn=lambda: exclusion_windows(
-            Ms, pi, obs, rate, cfg, backend, t_s=t_win))
+            Ms, pi, obs, rate, params, backend, t_s=t_win))
 
     def score(self, M: np.ndarray, obs: Observations, weigh: bool = True, **kw) -> np.ndarray:
         """The per-window mixture where the readings show an intermittent plume (or with
         model.meander_always); else the plain likelihood of the theta = 0 node (a smooth
         plume the measured wind carries is scored as before, bit for bit)."""
-        if len(self.bias_rad) == 1 or not (self.cfg.model.meander_always
-                                           or for_intermittency(obs, self.cfg)[1]):
+        if len(self.bias_rad) == 1 or not (self.params.model.meander_always
+                                           or for_intermittency(obs, self.params)[1]):
             return super().score(M, obs, weigh, **kw)
-        return score_windows(self.node_matrices(M), self.bias_w, obs, self.levels, self.cfg,
+        return score_windows(self.node_matrices(M), self.bias_w, obs, self.levels, self.params,
                              self.backend, weigh)

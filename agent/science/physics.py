@@ -39,18 +39,18 @@ from agent.science.ogs import (
 from agent.science.params import OGSParams
 
 
-def member_config(cfg: OGSParams, member) -> OGSParams:
-    """cfg with member (diffusivity factor, direction spread deg) applied."""
+def member_params(params: OGSParams, member) -> OGSParams:
+    """params with member (diffusivity factor, direction spread deg) applied."""
     f, sd = float(member[0]), float(member[1])
-    m = cfg.model
-    return dataclasses.replace(cfg, model=dataclasses.replace(
+    m = params.model
+    return dataclasses.replace(params, model=dataclasses.replace(
         m, diffusivity_m2ps=m.diffusivity_m2ps * f, direction_sd_deg=sd,
         physics_members=[[1.0, sd]]))
 
 
-def members_of(cfg: OGSParams) -> list[tuple[float, float]]:
+def members_of(params: OGSParams) -> list[tuple[float, float]]:
     """The configured members as (factor, spread) tuples."""
-    return [(float(a), float(b)) for a, b in cfg.model.physics_members]
+    return [(float(a), float(b)) for a, b in params.model.physics_members]
 
 
 def mix_members(scores: list[np.ndarray]) -> np.ndarray:
@@ -72,12 +72,12 @@ class PhysicsEnsemble(OneShotGridSearch):
     """OGS over several physics members (see the module docstring). Feeds every member the
     same readings; `posterior()` mixes them. Only for grid candidates (no custom points)."""
 
-    def __init__(self, cfg: OGSParams, t_first_s: float, first_wind_mps: float = 1.0,
+    def __init__(self, params: OGSParams, t_first_s: float, first_wind_mps: float = 1.0,
                  backend: str = "numba"):
-        mem = members_of(cfg)
-        super().__init__(member_config(cfg, mem[0]), t_first_s, first_wind_mps, backend)
-        self.full_cfg = cfg
-        self.others = [OneShotGridSearch(member_config(cfg, m), t_first_s, first_wind_mps,
+        mem = members_of(params)
+        super().__init__(member_params(params, mem[0]), t_first_s, first_wind_mps, backend)
+        self.full_cfg = params
+        self.others = [OneShotGridSearch(member_params(params, m), t_first_s, first_wind_mps,
                                          backend) for m in mem[1:]]
         for o in self.others:  # one release prior for every member
             o.min_release_rate, o.levels = self.min_release_rate, self.levels
@@ -111,7 +111,7 @@ class PhysicsEnsemble(OneShotGridSearch):
     def posterior(self) -> Posterior:
         ambient = self.ambient()
         obs = self.observations(ambient)
-        plume = plume_summary(obs, self.cfg)
+        plume = plume_summary(obs, self.params)
         Ms = [self._member_matrix(k) for k in range(len(self.members))]
         scores = [o.score(M, obs) for o, M in zip(self.members, Ms, strict=True)]
         ll = mix_members(scores)
@@ -121,17 +121,17 @@ class PhysicsEnsemble(OneShotGridSearch):
         w = member_weights(scores)
         self.best = int(np.argmax(w))
         rate, backend = self.min_release_rate, self.backend
-        cfgs = [o.cfg for o in self.members]
+        cfgs = [o.params for o in self.members]
         t_win = self.window_starts()
 
         def excl() -> np.ndarray:
             return np.min([exclusion_probability(M, obs, rate, c, backend, t_s=t_win)
                            for M, c in zip(Ms, cfgs, strict=True)], axis=0)
 
-        m = self.cfg.model
+        m = self.params.model
         physics = {"members": [list(x) for x in self.member_list],
                    "posterior": [float(x) for x in w], "best": self.best,
-                   "diffusivity_m2ps": [float(o.cfg.model.diffusivity_m2ps)
+                   "diffusivity_m2ps": [float(o.params.model.diffusivity_m2ps)
                                         for o in self.members]}
         return posterior_from_scores(self.grid, ll, self.levels, ambient, self.n,
                                      prior_leak=m.prior_leak, detect_p=m.detect_p,
@@ -141,7 +141,7 @@ class PhysicsEnsemble(OneShotGridSearch):
                                      extra={"plume": plume, "physics": physics})
 
 
-def is_ensemble(cfg: OGSParams) -> bool:
+def is_ensemble(params: OGSParams) -> bool:
     """More than one physics member configured."""
-    return len(cfg.model.physics_members) > 1
+    return len(params.model.physics_members) > 1
 

@@ -149,7 +149,7 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
         pts = reachable_points(cur, fence_box, max_leg_m, spacing)
         if not len(pts):
             pts = np.array([cur], dtype=float)
-        thr = detection_level or 4.0 * ogs.cfg.sensor.noise_floor
+        thr = detection_level or 4.0 * ogs.params.sensor.noise_floor
         obs = ogs.observations()  # M has one row per observation window, at these points
         w = no_detection_weights(ogs.matrix(), obs.east, obs.north, acquire_release, thr,
                                  max_penalty=-math.log(max(acquire_miss, 1e-12)))
@@ -179,9 +179,9 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
     keep = order[:max(n_top, 2)]
     prior = flat[keep] / flat[keep].sum()
     pred = ogs.predict(pts[:, 0], pts[:, 1], post, candidates=keep)  # (p, h) excess
-    cfg = ogs.cfg
-    rho2 = cfg.sensor.noise_fraction**2 + cfg.model.model_error**2
-    sigma = np.sqrt(cfg.sensor.noise_floor**2 / hover_readings + rho2 * pred**2)
+    params = ogs.params
+    rho2 = params.sensor.noise_fraction**2 + params.model.model_error**2
+    sigma = np.sqrt(params.sensor.noise_floor**2 / hover_readings + rho2 * pred**2)
     gains = expected_gain(pred, prior, sigma, np.random.default_rng(seed), backend=ogs.backend)
     # prefer the nearer of two equally informative points: 1% of a nat per leg
     dist = np.hypot(pts[:, 0] - cur[0], pts[:, 1] - cur[1])

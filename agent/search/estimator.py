@@ -17,7 +17,7 @@ from agent.io.flightlog import path_from_log
 from agent.io.measurements import Measurements
 from agent.io.model_params import model_params
 from agent.science import convergence
-from agent.science.coarse_to_fine import online_config
+from agent.science.coarse_to_fine import online_params
 from agent.science.ogs import OneShotGridSearch, Posterior
 from agent.science.sensor_response import FlightPath
 from agent.science.wind import WindSeries
@@ -25,7 +25,7 @@ from agent.search.run import feed, start_ogs
 
 
 class Estimator:
-    """The OGS of a search over the flight's candidates (`online_config`), updated hover by
+    """The OGS of a search over the flight's candidates (`online_params`), updated hover by
     hover; `post` the latest posterior, `map_history` its MAP after each update (local m),
     `tests` the out-of-sample hover checks."""
 
@@ -61,7 +61,7 @@ class Estimator:
                path: FlightPath) -> OneShotGridSearch:
         """The one place a search starts a simulation: at the first of these readings (s,
         local m, sensor units; time-sorted) in `wind`, then fed them and `path`."""
-        ogs = start_ogs(online_config(model_params(self.cfg)), float(t_s[0]), wind,
+        ogs = start_ogs(online_params(model_params(self.cfg)), float(t_s[0]), wind,
                         self.backend)
         feed(ogs, t_s, east_m, north_m, gas, wind, path)
         return ogs

@@ -18,8 +18,8 @@ from agent.io.measurements import Measurements
 from agent.io.model_params import model_params
 from agent.science.coarse_to_fine import (
     Blocks,
-    coarse_config,
-    online_config,
+    coarse_params,
+    online_params,
     posterior_refined,
     refine_factor,
 )
@@ -66,14 +66,14 @@ def estimate(cfg: Config, meas: Measurements, wind: WindSeries, backend: str = "
     candidates, two passes (`coarse_to_fine`); the OGS returned is then the fine pass's,
     over the refined candidates only (its posterior() refuses). Without `refine` (what a
     flight computed: replay, plan --log, the harness) the candidates are the flight's,
-    `online_config`. `path`: where the vehicle was between readings (the legs), carried
+    `online_params`. `path`: where the vehicle was between readings (the legs), carried
     by the lagged model when sensor.response is set (else unused)."""
     if len(meas) == 0:
         raise ValueError("no readings to localize from")
     f = refine_factor(model_params(cfg)) if refine else 0
     if f:
         return coarse_to_fine(cfg, meas, wind, f, backend, progress, path)
-    params = model_params(cfg) if refine else online_config(model_params(cfg))
+    params = model_params(cfg) if refine else online_params(model_params(cfg))
     ogs = start_ogs(params, float(meas.t_s[0]), wind, backend)
     _feed(ogs, meas, wind, progress, path)
     return ogs, ogs.posterior()
@@ -125,7 +125,7 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
                    progress: Callable[[list[np.ndarray]], Iterable[np.ndarray]] | None = None,
                    path: FlightPath | None = None) -> tuple[OneShotGridSearch, Posterior]:
     """Two OGS passes over the same readings: pass 1 scores the centroids of `factor` x
-    `factor` blocks of the fine candidates on a coarser simulation (`coarse_config`);
+    `factor` blocks of the fine candidates on a coarser simulation (`coarse_params`);
     pass 2, the full simulation, the fine candidates of the blocks holding REFINE_MASS of
     pass 1's posterior, dilated by REFINE_DILATE blocks (at most
     model.coarse_to_fine_candidates of them). Outside, each fine candidate keeps its
@@ -134,7 +134,7 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     grid = SearchGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
     blocks = Blocks.of(grid, factor)
     t0 = float(meas.t_s[0])
-    coarse = start_ogs(coarse_config(model_params(cfg), factor), t0, wind, backend,
+    coarse = start_ogs(coarse_params(model_params(cfg), factor), t0, wind, backend,
                        points=(blocks.east, blocks.north))
     _feed(coarse, meas, wind, progress, path)
     ambient = coarse.ambient()
@@ -167,7 +167,7 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
 
     m = cfg.model
     info = {"factor": factor, "coarse_spacing_m": blocks.spacing_m,
-            "coarse_cell_m": coarse_config(model_params(cfg), factor).model.cell_m,
+            "coarse_cell_m": coarse_params(model_params(cfg), factor).model.cell_m,
             "coarse_candidates": int(blocks.count.size), "refined_candidates": int(refined.size),
             "refined_fraction": refined.size / blocks.parent.size,
             "coarse_mass_refined": mass_in, "truncated": truncated,

@@ -99,12 +99,12 @@ class OneShotGridSearch:
     east, north, gas, window: 40 bytes), so a flight's cost is bounded by the site and the
     windows, not by the sensor rate.
 
-    Public: cfg, grid, cand_east/cand_north (m,), sim, backend, t/east/north/gas (arrays,
+    Public: params, grid, cand_east/cand_north (m,), sim, backend, t/east/north/gas (arrays,
     one entry per reading), n (readings), n_observations, add_readings, matrix() (mean
     unit-release prediction per window, (k, m)), observations(), ambient(), posterior(),
     predict()."""
 
-    def __init__(self, cfg: OGSParams, t_first_s: float, first_wind_mps: float = 1.0,
+    def __init__(self, params: OGSParams, t_first_s: float, first_wind_mps: float = 1.0,
                  backend: str = "numba", *,
                  points: tuple[np.ndarray, np.ndarray] | None = None,
                  merge_passes: bool = MERGE_PASSES, exact_max_cells: int = EXACT_MAX_CELLS,
@@ -114,28 +114,28 @@ class OneShotGridSearch:
         assembles the answer from `score`). `merge_passes`, `exact_max_cells`: see
         MERGE_PASSES, EXACT_MAX_CELLS; `sharp`: the sharp error regime (`error_regimes`)."""
         self.sharp = sharp
-        self.cfg = cfg
-        self.grid = SearchGrid.over(cfg.east_range, cfg.north_range,
-                                    cfg.model.candidate_spacing_m)
+        self.params = params
+        self.grid = SearchGrid.over(params.east_range, params.north_range,
+                                    params.model.candidate_spacing_m)
         self.custom_points = points is not None
         self.cand_east, self.cand_north = (
             self.grid.points() if points is None else
             (np.ascontiguousarray(points[0], float), np.ascontiguousarray(points[1], float)))
-        mg = model_grid(cfg)
-        dt = (choose_dt(mg.cell_m, cfg.model.diffusivity_m2ps, cfg.model.max_wind_mps,
-                        courant=cfg.model.courant)
-              if cfg.model.dt_s == "auto" else float(cfg.model.dt_s))
-        t0 = t_first_s - spinup_s(cfg, first_wind_mps)
+        mg = model_grid(params)
+        dt = (choose_dt(mg.cell_m, params.model.diffusivity_m2ps, params.model.max_wind_mps,
+                        courant=params.model.courant)
+              if params.model.dt_s == "auto" else float(params.model.dt_s))
+        t0 = t_first_s - spinup_s(params, first_wind_mps)
         self.backend = backend
         # above exact_max_cells the simulation tracks only the plume's footprint
         big = mg.n_east * mg.n_north > exact_max_cells
-        self.sim = UniformWindPlume(mg, 0.0, 0.0, 1.0, cfg.model.diffusivity_m2ps, dt,
+        self.sim = UniformWindPlume(mg, 0.0, 0.0, 1.0, params.model.diffusivity_m2ps, dt,
                                     t0_s=t0, backend=backend,
-                                    diffusion_tol=cfg.model.diffusion_tol,
-                                    diffusion=cfg.model.diffusion,
+                                    diffusion_tol=params.model.diffusion_tol,
+                                    diffusion=params.model.diffusion,
                                     footprint_tol=LARGE_SITE_TOL if big else 0.0,
                                     merge_passes=big and merge_passes)
-        self.angles, self.angle_w = direction_nodes(cfg.model.direction_sd_deg,
+        self.angles, self.angle_w = direction_nodes(params.model.direction_sd_deg,
                                                     DIRECTION_NODES)
         # above the threshold, grid candidates a whole number of cells apart are read by
         # `add_shifted_grid` straight into M: only where the footprint is, no (p, m) copy
@@ -143,9 +143,9 @@ class OneShotGridSearch:
         self._grid_stride = (round(stride) if big and points is None and len(self.angles) == 1
                              and round(stride) >= 1 and abs(stride - round(stride)) < 1e-9
                              else 0)
-        self.min_release_rate = auto_min_release(cfg, first_wind_mps)
-        self.levels = release_levels(self.min_release_rate, cfg.model.max_release_rate,
-                                     cfg.model.release_levels)
+        self.min_release_rate = auto_min_release(params, first_wind_mps)
+        self.levels = release_levels(self.min_release_rate, params.model.max_release_rate,
+                                     params.model.release_levels)
         # sum of the unit-release predictions of each window's readings; grows by doubling
         self._M = np.zeros((0, self.cand_east.size))
         self._cnt = np.zeros(0)  # readings per window
@@ -155,7 +155,7 @@ class OneShotGridSearch:
         self._win = _Column(np.int64)  # window id of each reading
         # sensor.response set: every candidate's prediction passed through the sensor's lag
         # along the path flown (`add_path`, readings, straight lines between)
-        self.response = SensorResponse.from_config(cfg.sensor)
+        self.response = SensorResponse.from_config(params.sensor)
         self._lag = (None if self.response.ideal else
                      ResponseFilter(self.response, self.cand_east.size, backend))
         self._last_point: tuple[float, float, float] | None = None  # (t, east, north)
@@ -194,7 +194,7 @@ class OneShotGridSearch:
                                      for a in (t_s, east_m, north_m, gas))
         if len(t_s) and self.n and t_s[0] < self.t[-1]:
             raise ValueError(f"reading at t={t_s[0]} s is before the last one ({self.t[-1]} s)")
-        ids, self._wstate = window_ids(t_s, east_m, north_m, self.cfg.model.window_s,
+        ids, self._wstate = window_ids(t_s, east_m, north_m, self.params.model.window_s,
                                        start=self._wstate)
         if self._lag is not None:
             self._add_lagged(t_s, east_m, north_m, gas, ids, wind)
@@ -339,7 +339,7 @@ class OneShotGridSearch:
         return self._M[:k] / np.maximum(self._cnt[:k], 1.0)[:, None]
 
     def ambient(self) -> float:
-        return ambient_level(self.gas, self.cfg.sensor)
+        return ambient_level(self.gas, self.params.sensor)
 
     def observations(self, ambient: float | None = None) -> Observations:
         """The readings pooled per window, excess over `ambient` (default: self.ambient())."""
@@ -358,10 +358,10 @@ class OneShotGridSearch:
         ll = self.score(M, obs)
         # an intermittent plume's windows weigh less for where the leak is, not for
         # whether there is one: gas far above the floor is no less there
-        plume = plume_summary(obs, self.cfg)
+        plume = plume_summary(obs, self.params)
         evidence = self.score(M, obs, weigh=False) if plume["intermittent"] else None
-        enc = self.cfg.model.encounter
-        if self.cfg.model.encounter_evidence:
+        enc = self.params.model.encounter
+        if self.params.model.encounter_evidence:
             # whether there is a leak, from the hits: a reading 4 floors over ambient is
             # near impossible without one, however a thin plume's mean is diluted
             evidence = self._encounter(M, obs, ambient)
@@ -376,9 +376,9 @@ class OneShotGridSearch:
         t_win = self.window_starts()
 
         def excl() -> np.ndarray:
-            return exclusion_probability(M, obs, rate, self.cfg, backend, t_s=t_win)
+            return exclusion_probability(M, obs, rate, self.params, backend, t_s=t_win)
 
-        m = self.cfg.model
+        m = self.params.model
         return posterior_from_scores(self.grid, ll, self.levels, ambient, self.n,
                                      prior_leak=m.prior_leak, detect_p=m.detect_p,
                                      min_readings=m.min_readings, exclusion=excl,
@@ -396,7 +396,7 @@ class OneShotGridSearch:
         """The encounter likelihood's scores (m, L) (`agent.science.encounter`)."""
         from agent.science.encounter import encounter_scores, window_hits
 
-        m, floor = self.cfg.model, self.cfg.sensor.noise_floor
+        m, floor = self.params.model, self.params.sensor.noise_floor
         level = m.encounter_level * floor
         hits = window_hits(self._win.values, self.gas - ambient, level, M.shape[0])
         return encounter_scores(M, hits, obs.n, obs.duration_s, obs.w, self.levels,
@@ -414,13 +414,13 @@ class OneShotGridSearch:
         a leak (see `posterior`)."""
         m = M.shape[1]
         if m <= block:
-            return score_marginal(M, obs, self.levels, self.cfg, self.backend, weigh,
+            return score_marginal(M, obs, self.levels, self.params, self.backend, weigh,
                                   self.sharp)
         out = np.empty((m, len(self.levels)))
         for lo in range(0, m, block):
             hi = min(lo + block, m)
             out[lo:hi] = score_marginal(np.ascontiguousarray(M[:, lo:hi]), obs, self.levels,
-                                        self.cfg, self.backend, weigh, self.sharp)
+                                        self.params, self.backend, weigh, self.sharp)
         return out
 
     def predict(self, east_m: np.ndarray, north_m: np.ndarray, post: Posterior,

@@ -51,23 +51,23 @@ class SearchGrid:
         return edges(self.east), edges(self.north)
 
 
-def model_grid(cfg: OGSParams, extra_margin_m: float | None = None) -> Grid:
+def model_grid(params: OGSParams, extra_margin_m: float | None = None) -> Grid:
     """The OGS simulation domain: source at (0, 0), half-widths = site size + margin, so that
     every reading minus every candidate lies inside."""
-    (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
-    cell = cfg.model.cell_m
-    margin = (cfg.fence.margin_m if extra_margin_m is None else extra_margin_m) + 2 * cell
+    (e0, e1), (n0, n1) = params.east_range, params.north_range
+    cell = params.model.cell_m
+    margin = (params.fence.margin_m if extra_margin_m is None else extra_margin_m) + 2 * cell
     half_e, half_n = (e1 - e0) + margin, (n1 - n0) + margin
     ne, nn = 2 * math.ceil(half_e / cell) + 1, 2 * math.ceil(half_n / cell) + 1
     return Grid(n_east=ne, n_north=nn, cell_m=cell, west_m=-ne * cell / 2,
                 south_m=-nn * cell / 2)
 
 
-def spinup_s(cfg: OGSParams, wind_speed_mps: float) -> float:
+def spinup_s(params: OGSParams, wind_speed_mps: float) -> float:
     """How long before the first reading the model's leak starts ('auto': long enough for
     the plume to cross the site twice, 60 s to 600 s)."""
-    if cfg.model.spinup_s != "auto":
-        return float(cfg.model.spinup_s)
-    (e0, e1), (n0, n1) = cfg.east_range, cfg.north_range
+    if params.model.spinup_s != "auto":
+        return float(params.model.spinup_s)
+    (e0, e1), (n0, n1) = params.east_range, params.north_range
     size = math.hypot(e1 - e0, n1 - n0)
     return float(np.clip(2 * size / max(wind_speed_mps, 0.5), 60.0, 600.0))

@@ -42,14 +42,14 @@ def direction_nodes(sd_deg: float, n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.radians(sd_deg) * x, w / w.sum()
 
 
-def noise_model(cfg: OGSParams) -> dict:
+def noise_model(params: OGSParams) -> dict:
     """The likelihood's constants from the config (the robust regime; see the module
     docstring)."""
-    floor = float(cfg.sensor.noise_floor)
-    return {"floor": floor, "rho": float(cfg.sensor.noise_fraction), "c": floor,
-            "sm2": float(cfg.model.model_error) ** 2, "nu": float(cfg.model.tail_dof),
-            "miss": float(cfg.model.miss_probability),
-            "b2": float(cfg.model.background_error) ** 2}
+    floor = float(params.sensor.noise_floor)
+    return {"floor": floor, "rho": float(params.sensor.noise_fraction), "c": floor,
+            "sm2": float(params.model.model_error) ** 2, "nu": float(params.model.tail_dof),
+            "miss": float(params.model.miss_probability),
+            "b2": float(params.model.background_error) ** 2}
 
 
 def _scales(lo: float, hi: float, n: int) -> np.ndarray:
@@ -58,10 +58,10 @@ def _scales(lo: float, hi: float, n: int) -> np.ndarray:
     return np.geomspace(max(lo, 1e-3), hi, n)
 
 
-def error_levels(cfg: OGSParams) -> np.ndarray:
+def error_levels(params: OGSParams) -> np.ndarray:
     """The model-discrepancy scales of the robust regime (asinh units), geometric from
     model.model_error to model.model_error_max."""
-    m = cfg.model
+    m = params.model
     return _scales(m.model_error, m.model_error_max, m.model_error_levels)
 
 
@@ -76,12 +76,12 @@ class ErrorRegime:
     nu: float
 
 
-def error_regimes(cfg: OGSParams, intermittent: bool = False,
+def error_regimes(params: OGSParams, intermittent: bool = False,
                   sharp: SharpRegime = SHARP) -> list[ErrorRegime]:
     """The regimes the likelihood averages over: the robust one and, with prior
     sharp.prior > 0 and a plume that is not `intermittent`, the sharp one."""
-    m = cfg.model
-    robust = ErrorRegime(1.0 - sharp.prior, error_levels(cfg) ** 2,
+    m = params.model
+    robust = ErrorRegime(1.0 - sharp.prior, error_levels(params) ** 2,
                          float(m.miss_probability), float(m.tail_dof))
     if sharp.prior <= 0.0 or intermittent:
         return [replace(robust, prior=1.0)]
@@ -91,26 +91,26 @@ def error_regimes(cfg: OGSParams, intermittent: bool = False,
     return [r for r in (robust, regime) if r.prior > 0.0]
 
 
-def for_intermittency(obs: Observations, cfg: OGSParams) -> tuple[Observations, bool]:
+def for_intermittency(obs: Observations, params: OGSParams) -> tuple[Observations, bool]:
     """(observations, intermittent): where the plume's readings fluctuate more than
     model.fluctuation_max times their mean (`Observations.fluctuation_intensity` i), the
     error models' window means are i / fluctuation_max times as uncertain as they assume,
     so each window weighs (fluctuation_max / i)^2 (and the sharp regime is left out)."""
-    i = obs.fluctuation_intensity(cfg.sensor.noise_floor, cfg.sensor.noise_fraction,
-                                  cfg.model.fluctuation_spikes)
-    ref = cfg.model.fluctuation_max
+    i = obs.fluctuation_intensity(params.sensor.noise_floor, params.sensor.noise_fraction,
+                                  params.model.fluctuation_spikes)
+    ref = params.model.fluctuation_max
     if not i > ref:  # NaN (no plume seen) included
         return obs, False
     return replace(obs, w=np.asarray(obs.w, float) * (ref / i) ** 2), True
 
 
-def plume_summary(obs: Observations, cfg: OGSParams) -> dict:
+def plume_summary(obs: Observations, params: OGSParams) -> dict:
     """The result's `plume` block: the readings' fluctuation intensity where the plume was
     seen (None without such windows) and whether it was treated as intermittent."""
-    i = obs.fluctuation_intensity(cfg.sensor.noise_floor, cfg.sensor.noise_fraction,
-                                  cfg.model.fluctuation_spikes)
+    i = obs.fluctuation_intensity(params.sensor.noise_floor, params.sensor.noise_fraction,
+                                  params.model.fluctuation_spikes)
     return {"fluctuation_intensity": None if math.isnan(i) else i,
-            "intermittent": bool(i > cfg.model.fluctuation_max)}
+            "intermittent": bool(i > params.model.fluctuation_max)}
 
 
 def log_no_source(obs: Observations, *, floor: float, c: float, b2: float, nu: float
@@ -125,7 +125,7 @@ def log_no_source(obs: Observations, *, floor: float, c: float, b2: float, nu: f
     return float(np.sum(np.asarray(obs.w, float) * (l0 + const)))
 
 
-def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, cfg: OGSParams,
+def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, params: OGSParams,
                    backend: str = "numba", weigh: bool = True, sharp: SharpRegime = SHARP
                    ) -> np.ndarray:
     """`score` averaged in likelihood over the error regimes of `error_regimes` and each
@@ -135,10 +135,10 @@ def score_marginal(M: np.ndarray, obs: Observations, levels: np.ndarray, cfg: OG
     ratios are relative to its own no-source likelihood, so they are mixed as absolute
     likelihoods:
     log sum_r pi_r exp(ll_r + H_r) - log sum_r pi_r exp(H_r), H_r = log p(obs | H0, r)."""
-    nm = noise_model(cfg)
-    weighed, intermittent = for_intermittency(obs, cfg)
+    nm = noise_model(params)
+    weighed, intermittent = for_intermittency(obs, params)
     obs = weighed if weigh else obs
-    regimes = error_regimes(cfg, intermittent, sharp)
+    regimes = error_regimes(params, intermittent, sharp)
     ne = max(len(r.sm2) for r in regimes)
     stack = np.empty((len(regimes), ne, M.shape[1], len(levels)))  # score() zeroes it
     logw = np.empty(len(regimes))
@@ -194,7 +194,7 @@ def detect_probability(M: np.ndarray, obs: Observations, rate: float, *, floor: 
     return out
 
 
-def exclusion_probability(M: np.ndarray, obs: Observations, rate: float, cfg: OGSParams,
+def exclusion_probability(M: np.ndarray, obs: Observations, rate: float, params: OGSParams,
                           backend: str = "numba", k_sigma: float = 3.0,
                           t_s: np.ndarray | None = None) -> np.ndarray:
     """The exclusion map, (m,): P(a source of `rate` at each candidate would have been
@@ -211,28 +211,28 @@ def exclusion_probability(M: np.ndarray, obs: Observations, rate: float, cfg: OG
     plume's path decorrelates over the meander time, not over a hover, so looks a few
     seconds apart are one look."""
     g, n = np.asarray(obs.g, float), np.asarray(obs.n, float)
-    silent = g < k_sigma * cfg.sensor.noise_floor / np.sqrt(np.maximum(n, 1.0))
+    silent = g < k_sigma * params.sensor.noise_floor / np.sqrt(np.maximum(n, 1.0))
     if not silent.any():
         return np.zeros(M.shape[1])
     w = np.asarray(obs.w, float)[silent]
-    T = float(cfg.model.exclusion_time_s)
+    T = float(params.model.exclusion_time_s)
     if t_s is not None and T > 0:
         block = np.floor((np.asarray(t_s, float)[silent] - float(np.min(t_s))) / T)
         _, inv, cnt = np.unique(block, return_inverse=True, return_counts=True)
         w = w / cnt[inv]
     sub = replace(obs, g=g[silent], n=n[silent], w=w)
-    nm = noise_model(cfg)
-    nm["miss"] = max(nm["miss"], float(cfg.model.exclusion_miss))
+    nm = noise_model(params)
+    nm["miss"] = max(nm["miss"], float(params.model.exclusion_miss))
     return detect_probability(np.ascontiguousarray(M[silent]), sub, rate, backend=backend,
                               k_sigma=k_sigma, **dict(nm, b2=0.0))
 
 
-def auto_min_release(cfg: OGSParams, wind_speed_mps: float) -> float:
+def auto_min_release(params: OGSParams, wind_speed_mps: float) -> float:
     """'auto' smallest release: its steady 2-D plume, c = q / sqrt(4 pi D x U), reads two
     noise floors x = 10 m downwind at U = max(wind, 1 m/s)."""
-    if cfg.model.min_release_rate != "auto":
-        return float(cfg.model.min_release_rate)
+    if params.model.min_release_rate != "auto":
+        return float(params.model.min_release_rate)
     u = max(float(wind_speed_mps), 1.0)
-    q = 2.0 * cfg.sensor.noise_floor * math.sqrt(4 * math.pi * cfg.model.diffusivity_m2ps
+    q = 2.0 * params.sensor.noise_floor * math.sqrt(4 * math.pi * params.model.diffusivity_m2ps
                                                  * 10.0 * u)
-    return float(min(q, 0.5 * cfg.model.max_release_rate))
+    return float(min(q, 0.5 * params.model.max_release_rate))
