@@ -405,3 +405,32 @@ def _pompy_before_offline(r: Results) -> str:
                  [["pompy, 1000-1015", d["trials"], det.split("/")[0], pct(d["success"]), cov,
                    f"{num(d['median_area95_m2'], 0)} m^2", err, f"{num(d['p90_error_m'])} m",
                    logs]])
+
+
+# ---- RESULTS.md: the redesign's behaviour check (issue 21) ---------------------------------
+
+REDESIGN_TRUTHS = ("turbulent", "filament", "pompy")
+
+
+@block("redesign_same", *(f"redesign/{w}_{t}_trials.csv" for t in REDESIGN_TRUTHS
+                          for w in ("before", "after")))
+def _redesign_same(r: Results) -> str:
+    """Evaluate trials of the code before and after the redesign, compared row by row in
+    every column but wall_s."""
+    rows = []
+    for t in REDESIGN_TRUTHS:
+        key = lambda x: (x["seed"], x["rule"])  # noqa: E731
+        before = {key(x): x for x in r.csv(f"redesign/before_{t}_trials.csv")}
+        after = {key(x): x for x in r.csv(f"redesign/after_{t}_trials.csv")}
+        if before.keys() != after.keys():
+            raise ReportError(f"redesign/*_{t}_trials.csv: not the same trials")
+        same = sum(all(b[c] == after[k].get(c) for c in b if c != "wall_s")
+                   for k, b in before.items())
+        seeds = sorted({int(s) for s, _ in before})
+        wall = [statistics.median(float(x["wall_s"]) for x in d.values())
+                for d in (before, after)]
+        rows.append([t, f"{seeds[0]}-{seeds[-1]}", ", ".join(sorted({u for _, u in before})),
+                     str(len(before)), f"{same}/{len(before)}",
+                     f"{num(wall[0], 0)} s / {num(wall[1], 0)} s"])
+    return table(["truth", "seeds", "rules", "trials", "identical but wall_s",
+                  "median wall before / after"], rows)

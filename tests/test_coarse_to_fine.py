@@ -13,7 +13,7 @@ from agent.io.config import ConfigError, config_from_dict
 from agent.localize import check_size, localize
 from agent.science.coarse_to_fine import Blocks, posterior_refined, refine_factor
 from agent.science.cost import cost
-from agent.science.ogs import SearchGrid, posterior_from_scores
+from agent.science.ogs import CandidateGrid, posterior_from_scores
 from sim_harness.bench import paper_scale_config, paper_scale_flight, scaling_config
 
 #: scaling_flight's hidden source, as a fraction of the site side (east, north)
@@ -81,7 +81,7 @@ def test_refining_every_block_is_the_exact_posterior():
     """posterior_refined with every fine candidate refined has no coarse part left: it
     must be posterior_from_scores of the same scores."""
     rng = np.random.default_rng(3)
-    grid = SearchGrid.over((0, 20), (0, 14), 1.0)
+    grid = CandidateGrid.over((0, 20), (0, 14), 1.0)
     levels = np.geomspace(1.0, 100.0, 5)
     ll = rng.normal(0, 3, (grid.east.size * grid.north.size, len(levels)))
     blocks = Blocks.of(grid, 3)
@@ -101,7 +101,7 @@ def test_refined_p_leak_comes_from_the_evidence_scores_where_given():
     with every candidate refined, posterior_refined with `evidence` must agree with
     posterior_from_scores with evidence_ja, while the location keeps the weighed scores."""
     rng = np.random.default_rng(4)
-    grid = SearchGrid.over((0, 20), (0, 14), 1.0)
+    grid = CandidateGrid.over((0, 20), (0, 14), 1.0)
     levels = np.geomspace(1.0, 100.0, 5)
     m = grid.east.size * grid.north.size
     ll = rng.normal(0, 3, (m, len(levels)))
@@ -119,7 +119,7 @@ def test_refined_p_leak_comes_from_the_evidence_scores_where_given():
 
 
 def test_blocks_partition_the_grid_with_centroids_of_their_cells():
-    grid = SearchGrid.over((0, 10), (0, 7), 1.0)  # 7 x 10: the last blocks are narrower
+    grid = CandidateGrid.over((0, 10), (0, 7), 1.0)  # 7 x 10: the last blocks are narrower
     b = Blocks.of(grid, 3)
     assert b.shape == (3, 4) and b.count.sum() == 70
     assert sorted(set(b.count)) == [1.0, 3.0, 9.0]
@@ -130,7 +130,7 @@ def test_blocks_partition_the_grid_with_centroids_of_their_cells():
 
 
 def test_region_is_the_mass_dilated_and_capped():
-    grid = SearchGrid.over((0, 60), (0, 60), 1.0)
+    grid = CandidateGrid.over((0, 60), (0, 60), 1.0)
     b = Blocks.of(grid, 3)  # 20 x 20 blocks
     ll = np.full(b.count.size, -50.0)
     ll[10 * 20 + 7] = 0.0  # all the mass in one block

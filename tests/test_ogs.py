@@ -19,9 +19,9 @@ from agent.io.model_params import model_params
 from agent.localize import localize
 from agent.science.fluid import Grid, UniformWindPlume
 from agent.science.ogs import (
+    CandidateGrid,
     Observations,
     OneShotGridSearch,
-    SearchGrid,
     credible_mask,
     detect_probability,
     estimate_ambient,
@@ -50,7 +50,7 @@ def test_credible_mask_is_the_smallest_set_holding_the_mass():
 def test_mass_within_a_radius_of_the_map_is_the_gaussians():
     """A round Gaussian posterior (sd 3 m, 0.25 m cells): the mass within r of its peak is
     1 - exp(-r^2 / 2 sd^2)."""
-    g = SearchGrid.over((0, 40), (0, 40), 0.25)
+    g = CandidateGrid.over((0, 40), (0, 40), 0.25)
     e, n = np.meshgrid(g.east, g.north)
     p = np.exp(-((e - 20.125) ** 2 + (n - 20.125) ** 2) / (2 * 3.0**2))
     post = posterior_from_scores(g, np.log(p / p.sum())[..., None].reshape(-1, 1),
@@ -60,7 +60,7 @@ def test_mass_within_a_radius_of_the_map_is_the_gaussians():
 
 
 def test_search_grid_covers_the_site_with_cell_centres():
-    g = SearchGrid.over((0, 80), (0, 45), 1.0)
+    g = CandidateGrid.over((0, 80), (0, 45), 1.0)
     assert g.shape == (45, 80)
     assert g.east[0] == 0.5 and g.east[-1] == 79.5
     e, n = g.points()

@@ -18,8 +18,8 @@ from scipy import stats
 
 from agent.io.config import config_from_dict
 from agent.science.ogs import (
+    CandidateGrid,
     Observations,
-    SearchGrid,
     SharpRegime,
     credible_mask,
     error_regimes,
@@ -130,7 +130,7 @@ def test_credible_sets_hold_the_truth_as_often_as_their_mass_says():
     standard errors."""
     rng = np.random.default_rng(11)
     cfg, sharp = _cfg(release_levels=6), SharpRegime(prior=0.3)
-    grid = SearchGrid.over((0, 40), (0, 2), 1.0)  # 2 rows x 40
+    grid = CandidateGrid.over((0, 40), (0, 2), 1.0)  # 2 rows x 40
     x_obs = np.linspace(2, 38, 12)
     # candidate j's plume: downwind (+x) of it, 6 m long on the first row, 3 m on the other
     dx = x_obs[:, None] - grid.east[None, :]
@@ -160,7 +160,7 @@ def test_leak_probability_is_calibrated_under_the_models_own_prior():
     (within 3.5 standard errors), and it separates the two."""
     rng = np.random.default_rng(12)
     cfg, sharp = _cfg(release_levels=6), SharpRegime(prior=0.3)
-    grid = SearchGrid.over((0, 40), (0, 2), 1.0)
+    grid = CandidateGrid.over((0, 40), (0, 2), 1.0)
     dx = np.linspace(2, 38, 12)[:, None] - grid.east[None, :]
     M = np.hstack([np.where(dx > 0, np.exp(-0.5 * (dx / ln) ** 2) * 0.01, 0.0)
                    for ln in (6.0, 3.0)])
@@ -226,7 +226,7 @@ def test_an_intermittent_plume_is_no_less_a_leak():
     there is one: p_leak comes from the unweighed scores, the location from the weighed."""
     rng = np.random.default_rng(8)
     cfg = _cfg(fluctuation_max=1.0)
-    grid = SearchGrid.over((0, 40), (0, 2), 1.0)
+    grid = CandidateGrid.over((0, 40), (0, 2), 1.0)
     dx = np.linspace(2, 38, 12)[:, None] - grid.east[None, :]
     M = np.hstack([np.where(dx > 0, np.exp(-0.5 * (dx / ln) ** 2) * 0.02, 0.0)
                    for ln in (6.0, 3.0)])

@@ -488,7 +488,7 @@ def test_online_candidates_coarsen_only_a_large_site():
                             "model": {**CFG["model"], "candidate_spacing_m": 1.0}})
     assert online_factor(big) == 2
     on = online_params(big)
-    g = ogs.SearchGrid.over(on.east_range, on.north_range, on.model.candidate_spacing_m)
+    g = ogs.CandidateGrid.over(on.east_range, on.north_range, on.model.candidate_spacing_m)
     assert g.spacing_m == 2.0 and g.east.size * g.north.size == 62_500
     assert on.model.cell_m == big.model.cell_m and on.model.dt_s == big.model.dt_s
 

@@ -96,10 +96,10 @@ def test_square_mass_and_stats_and_the_posterior_adapter():
         "median": 1.0, "mean": 0.0, "worst": -3.0}
     assert score_stats([]) == {"median": None, "mean": None, "worst": None}
 
-    from agent.science.ogs import SearchGrid
+    from agent.science.ogs import CandidateGrid
 
     class Post:
-        grid = SearchGrid.over(*SITE, 1.0)
+        grid = CandidateGrid.over(*SITE, 1.0)
         posterior = np.ones((45, 80)) / 3600.0
         p_leak = 0.25
 

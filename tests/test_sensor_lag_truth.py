@@ -177,10 +177,10 @@ def test_the_exact_truth_is_the_models_own_plume():
 
 
 def test_the_offline_log_score_is_bits_over_a_flat_prior():
-    from agent.science.ogs import SearchGrid, posterior_from_scores
+    from agent.science.ogs import CandidateGrid, posterior_from_scores
     from sim_harness.exp_lag import log_score
 
-    g = SearchGrid.over((0, 30), (0, 20), 1.0)  # 600 cells
+    g = CandidateGrid.over((0, 30), (0, 20), 1.0)  # 600 cells
     flat = posterior_from_scores(g, np.zeros((600, 1)), np.array([1.0]), 0.0, 10)
     assert log_score(flat, (10.5, 10.5)) == pytest.approx(0.0, abs=1e-12)
     ll = np.full((20, 30), -1e3)

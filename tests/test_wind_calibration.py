@@ -381,14 +381,14 @@ def test_the_rerun_after_a_refit_keeps_the_flights_coarser_candidates() -> None:
     (`online_params`); the re-run after a refit must score the same grid, not the full
     one (it did: 16 allowed candidates, 4 x 4 before the refit, 20 x 20 after)."""
     from agent.science.coarse_to_fine import online_params
-    from agent.science.ogs import SearchGrid
+    from agent.science.ogs import CandidateGrid
     from tests.helpers import make_cfg
 
     cfg = make_cfg(wind={"k": 2 * TRUE.K, "p": TRUE.P, "roll_bias_deg": 0.0},
                    model={"online_candidates": 16})
     on = online_params(cfg)
-    full = SearchGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
-    flown = SearchGrid.over(on.east_range, on.north_range, on.model.candidate_spacing_m)
+    full = CandidateGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
+    flown = CandidateGrid.over(on.east_range, on.north_range, on.model.candidate_spacing_m)
     assert flown.east.size * flown.north.size <= 16 < full.east.size * full.north.size
     search, records, _, post = _fly_with_refit(cfg)
     assert any(r["type"] == "wind_history" for r in records)  # the estimate was re-run

@@ -326,8 +326,7 @@ class FlightCfg:
     converge_area95_m2: float = _f(25.0, "or: 95% credible area under this = converged, m^2",
                                    lo=0.0)
     converge_max_area95_m2: float = _f(250.0, "a stable MAP counts only with the 95% area "
-                                       "under this, m^2 (400 let a MAP 7.7 m off converge "
-                                       "on one agreeing hover)", lo=0.0)
+                                       "under this, m^2", lo=0.0)
     converge_visit_m: float = _f(10.0, "convergence counts only once a hover was this close "
                                  "to the estimate; until then the next waypoint is the "
                                  "estimate itself, m (0: off)", lo=0.0)

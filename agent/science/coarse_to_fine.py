@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.science.ogs import (
+    CandidateGrid,
     Posterior,
-    SearchGrid,
     credible_mask,
     log_marginal,
     summarise,
@@ -30,7 +30,7 @@ def refine_factor(params: OGSParams) -> int:
     model.coarse_to_fine 'auto' and more candidates than model.coarse_to_fine_candidates,
     the smallest integer f whose f x f blocks number at most that many."""
     m = params.model
-    sg = SearchGrid.over(params.east_range, params.north_range, m.candidate_spacing_m)
+    sg = CandidateGrid.over(params.east_range, params.north_range, m.candidate_spacing_m)
     n = sg.east.size * sg.north.size
     if m.coarse_to_fine != "auto" or n <= m.coarse_to_fine_candidates:
         return 0
@@ -49,7 +49,7 @@ def online_factor(params: OGSParams) -> int:
     (e0, e1), (n0, n1) = params.east_range, params.north_range
     f = 1
     while True:
-        sg = SearchGrid.over((e0, e1), (n0, n1), f * m.candidate_spacing_m)
+        sg = CandidateGrid.over((e0, e1), (n0, n1), f * m.candidate_spacing_m)
         if sg.east.size * sg.north.size <= m.online_candidates or \
                 min(sg.east.size, sg.north.size) <= 2:
             return f
@@ -95,7 +95,7 @@ class Blocks:
     parent (n_fine,): block index of each fine candidate (flattened row-major, like the grid);
     count (n_blocks,): fine candidates per block; shape: (blocks north, blocks east)."""
 
-    grid: SearchGrid
+    grid: CandidateGrid
     factor: int
     parent: np.ndarray
     east: np.ndarray
@@ -104,7 +104,7 @@ class Blocks:
     shape: tuple[int, int]
 
     @classmethod
-    def of(cls, grid: SearchGrid, factor: int) -> Blocks:
+    def of(cls, grid: CandidateGrid, factor: int) -> Blocks:
         f = int(factor)
         nn, ne = grid.shape
         bn, be = -(-nn // f), -(-ne // f)

@@ -14,7 +14,7 @@ from agent.science.ogs import (
     EXACT_MAX_CELLS,
     SCORE_BLOCK,
     SHARP,
-    SearchGrid,
+    CandidateGrid,
     model_grid,
     spinup_s,
 )
@@ -54,7 +54,7 @@ def cost(params: OGSParams, n_windows: int, refine: bool = False) -> Cost:
     `refine` (offline) with `refine_factor`: the coarse pass's candidates and at most
     model.coarse_to_fine_candidates fine ones are scored, every fine one holds the maps."""
     mg = model_grid(params)
-    sg = SearchGrid.over(params.east_range, params.north_range, params.model.candidate_spacing_m)
+    sg = CandidateGrid.over(params.east_range, params.north_range, params.model.candidate_spacing_m)
     m = sg.east.size * sg.north.size
     k = max(int(n_windows), 1)
     rows = max(16, 2 * k) + k
@@ -182,7 +182,7 @@ def time_cost(params: OGSParams, n_windows: int, duration_s: float, n_readings: 
     steps = math.ceil(span / dt)
     reads = steps if n_readings is None else min(int(n_readings), steps)
     k = max(int(n_windows), 1)
-    sg = SearchGrid.over(params.east_range, params.north_range, m.candidate_spacing_m)
+    sg = CandidateGrid.over(params.east_range, params.north_range, m.candidate_spacing_m)
     n = sg.east.size * sg.north.size
     f = refine_factor(params) if refine else 0
     if not f:

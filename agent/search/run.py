@@ -25,9 +25,9 @@ from agent.science.coarse_to_fine import (
 )
 from agent.science.meander import MeanderOGS
 from agent.science.ogs import (
+    CandidateGrid,
     OneShotGridSearch,
     Posterior,
-    SearchGrid,
     exclusion_probability,
     log_marginal,
     plume_summary,
@@ -131,7 +131,7 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     model.coarse_to_fine_candidates of them). Outside, each fine candidate keeps its
     block's coarse score (`posterior_refined`). Posterior.extra['coarse_to_fine'] says
     what was refined."""
-    grid = SearchGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
+    grid = CandidateGrid.over(cfg.east_range, cfg.north_range, cfg.model.candidate_spacing_m)
     blocks = Blocks.of(grid, factor)
     t0 = float(meas.t_s[0])
     coarse = start_ogs(coarse_params(model_params(cfg), factor), t0, wind, backend,

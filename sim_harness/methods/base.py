@@ -26,7 +26,7 @@ import numpy as np
 from agent.io.config import Config, SiteCfg
 from agent.io.measurements import Measurements
 from agent.localize import wind_series
-from agent.science.ogs import SearchGrid, ambient_level
+from agent.science.ogs import CandidateGrid, ambient_level
 from agent.science.planner import constrain, reachable_points
 
 Box = tuple[tuple[float, float], tuple[float, float]]
@@ -58,7 +58,7 @@ class Site:
 
     def centres(self, cell_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Cell centres covering the site (the same rule as OGS's candidate grid)."""
-        g = SearchGrid.over(self.east_range, self.north_range, cell_m or self.cell_m)
+        g = CandidateGrid.over(self.east_range, self.north_range, cell_m or self.cell_m)
         return g.east, g.north
 
     def contains(self, east_m, north_m, tol_m: float = 1e-9) -> np.ndarray:

@@ -48,7 +48,7 @@ from agent.science.ogs.driver import (
     OneShotGridSearch,
     step_index,
 )
-from agent.science.ogs.grid import SearchGrid, model_grid, spinup_s
+from agent.science.ogs.grid import CandidateGrid, model_grid, spinup_s
 from agent.science.ogs.likelihood import (
     DIRECTION_NODES,
     SHARP,
@@ -91,7 +91,7 @@ from agent.science.ogs.posterior import (
 __all__ = [
     "CORRELATION_S", "DIRECTION_NODES", "EXACT_MAX_CELLS", "SHARP", "SharpRegime",
     "LARGE_SITE_TOL", "MAX_GAP_S", "MAX_MOVE_M", "MERGE_PASSES", "SCORE_BLOCK", "ErrorRegime",
-    "Observations", "OneShotGridSearch", "Posterior", "SearchGrid", "ambient_level",
+    "Observations", "OneShotGridSearch", "Posterior", "CandidateGrid", "ambient_level",
     "auto_min_release", "credible_mask", "detect_probability", "direction_nodes",
     "error_levels", "error_regimes", "estimate_ambient", "exclusion_probability",
     "for_intermittency", "hover_indices", "leak_probability", "log_marginal", "log_no_source",

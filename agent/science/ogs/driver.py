@@ -8,7 +8,7 @@ from collections.abc import Callable
 import numpy as np
 
 from agent.science.fluid import UniformWindPlume, choose_dt
-from agent.science.ogs.grid import SearchGrid, model_grid, spinup_s
+from agent.science.ogs.grid import CandidateGrid, model_grid, spinup_s
 from agent.science.ogs.likelihood import (
     DIRECTION_NODES,
     SHARP,
@@ -115,7 +115,7 @@ class OneShotGridSearch:
         MERGE_PASSES, EXACT_MAX_CELLS; `sharp`: the sharp error regime (`error_regimes`)."""
         self.sharp = sharp
         self.params = params
-        self.grid = SearchGrid.over(params.east_range, params.north_range,
+        self.grid = CandidateGrid.over(params.east_range, params.north_range,
                                     params.model.candidate_spacing_m)
         self.custom_points = points is not None
         self.cand_east, self.cand_north = (

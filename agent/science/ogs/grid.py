@@ -12,7 +12,7 @@ from agent.science.params import OGSParams
 
 
 @dataclass(frozen=True)
-class SearchGrid:
+class CandidateGrid:
     """Candidate source locations: cell centres of a regular grid over the search area.
     Flattened order is row-major over (n_north, n_east)."""
 
@@ -21,7 +21,7 @@ class SearchGrid:
     spacing_m: float
 
     @classmethod
-    def over(cls, east_range, north_range, spacing_m: float) -> SearchGrid:
+    def over(cls, east_range, north_range, spacing_m: float) -> CandidateGrid:
         def centres(lo, hi):
             n = max(2, int(round((hi - lo) / spacing_m)))
             step = (hi - lo) / n

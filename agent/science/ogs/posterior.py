@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.science.ogs.grid import SearchGrid
+from agent.science.ogs.grid import CandidateGrid
 
 
 @dataclass(frozen=True)
@@ -17,7 +17,7 @@ class Posterior:
     """The answer. Positions local east/north metres; posterior (n_north, n_east) sums to 1
     and is conditional on a leak being there; p_leak says how likely that is."""
 
-    grid: SearchGrid
+    grid: CandidateGrid
     posterior: np.ndarray
     log_likelihood: np.ndarray  # (n_north, n_east), log L_j - log L(no source)
     release_scale: np.ndarray  # (n_north, n_east), sensor units * m^2/s (geometric mean)
@@ -115,7 +115,7 @@ def leak_probability(ll: np.ndarray, prior_leak: float) -> tuple[float, float]:
     return (float(1.0 / (1.0 + math.exp(-logit))) if logit > -700 else 0.0), float(log_bf)
 
 
-def summarise(grid: SearchGrid, ll: np.ndarray, release_scale: np.ndarray,
+def summarise(grid: CandidateGrid, ll: np.ndarray, release_scale: np.ndarray,
               level_weights: np.ndarray, levels: np.ndarray, *, ambient: float, n: int,
               evidence_ll: np.ndarray | None = None, prior_leak: float = 0.5,
               detect_p: float = 0.95, min_readings: int = 1,
@@ -155,7 +155,7 @@ def summarise(grid: SearchGrid, ll: np.ndarray, release_scale: np.ndarray,
         detect_p=detect_p, extra=dict(extra or {}))
 
 
-def posterior_from_scores(grid: SearchGrid, ll_ja: np.ndarray, levels: np.ndarray,
+def posterior_from_scores(grid: CandidateGrid, ll_ja: np.ndarray, levels: np.ndarray,
                           ambient: float, n: int, *, prior_leak: float = 0.5,
                           detect_p: float = 0.95, min_readings: int = 1,
                           exclusion: Callable[[], np.ndarray] | None = None,
