@@ -185,3 +185,43 @@ def test_replay_tool_reproduces_the_flight_and_refuses_bad_input(tmp_path, capsy
     assert "east,north" in capsys.readouterr().err
     assert replay.main([log, "--truth", truth, "--set", "spinup_s=60"]) == 2
     assert "SECTION.KEY=VALUE" in capsys.readouterr().err
+
+
+def test_wind_errors_judge_a_reading_only_where_its_window_saw_one_truth(tmp_path):
+    """A reading whose wind came from a window across a step of the truth's wind is not
+    judged (`steady` false); one in a window the truth held for STEADY_S before is, and
+    its error is the distance to the truth at its time."""
+    import dataclasses
+    import json
+    import math
+    from pathlib import Path
+
+    from sim_harness.real_sitl.mission_report import STEADY_S, wind_errors
+    from sim_harness.scenario import WindTruth, load_scenario
+
+    root = Path(__file__).resolve().parents[1]
+    sc = dataclasses.replace(load_scenario(root / "configs" / "scenario_ardupilot.yaml"), seed=1)
+    truth = WindTruth(sc.wind, sc.seed, t0_s=-sc.plume.spinup_s)
+    ts = [0.25 * k for k in range(4 * 400)]
+    # where the truth leaves a value it held for 2 s or more: the start of each redraw's ramp
+    steps = [t for k, t in enumerate(ts[8:], 8)
+             if truth(t) != truth(ts[k - 1]) and truth(ts[k - 1]) == truth(ts[k - 8])]
+    assert len(steps) >= 3, "the variable wind steps"
+    s0, s1 = steps[1], steps[2]
+    settled = s0 + sc.wind.ramp_s  # the ramp done: one wind until s1
+    calm = (settled + STEADY_S + 1.0, settled + STEADY_S + 4.0)  # one truth throughout
+    assert calm[1] < s1
+    across = (s1 - 2.0, s1 + 2.0)  # a window over a step
+    te, tn = truth(calm[0])
+    lines = [dict(type="wind", t_s=b, t_start_s=a, t_end_s=b, east_mps=te, north_mps=tn)
+             for a, b in (calm, across)]
+    lines += [dict(type="reading", t_s=calm[0] + 0.5, wind_east_mps=te + 3.0, wind_north_mps=tn),
+              dict(type="reading", t_s=across[0] + 0.5, wind_east_mps=te + 9.0,
+                   wind_north_mps=tn)]
+    log = tmp_path / "flight.jsonl"
+    log.write_text("".join(json.dumps(x) + "\n" for x in lines))
+    w = wind_errors(log, sc)
+    assert w["readings"] == 2 and w["steady_readings"] == 1
+    assert w["steady_over_1mps"] == 1.0  # the calm reading, 3 m/s off, is judged
+    assert math.isclose(w["reading_median_mps"], 0.5 * (3.0 + math.hypot(
+        te + 9.0 - truth(across[0] + 0.5)[0], tn - truth(across[0] + 0.5)[1])))

@@ -4,6 +4,7 @@ the legs' ground speeds, and its summary in a few lines."""
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 from pathlib import Path
@@ -121,28 +122,44 @@ def switch_report(pilot, tap: MavlinkTap, t_first: float, runner_stop: float | N
 STEADY_S = 10.0  # s after a step of the truth's wind before a reading is judged on it
 
 
+def _truth_constant(truth, t_a: float, t_b: float, step_s: float = 0.25) -> bool:
+    """Whether the truth's wind holds one value over [t_a, t_b] (s), sampled every step_s."""
+    first = truth(t_a)
+    return all(math.hypot(*np.subtract(truth(t), first)) < 1e-9
+               for t in np.append(np.arange(t_a, t_b, step_s), t_b))
+
+
 def wind_errors(log_path: Path, sc) -> dict | None:
     """The agent's wind against the truth: per wind record (the window's middle) and per
-    gas reading (the wind it was paired with, at the reading's time). m/s."""
+    gas reading (the wind it was paired with, at the reading's time). m/s. A reading is
+    `steady` when the truth held one wind from STEADY_S before the start of the wind
+    window its wind came from to that window's end (SITL eases into a new wind over
+    several seconds, SIM_WIND_TC, and a window's mean across a step of the truth mixes two
+    winds: neither can be judged against the truth at one instant)."""
     if not log_path.exists():
         return None
     truth = WindTruth(sc.wind, sc.seed, t0_s=-sc.plume.spinup_s)
-    win, rd, steady = [], [], []
+    records = []
     for line in log_path.read_text().splitlines():
         try:
-            r = json.loads(line)
+            records.append(json.loads(line))
         except ValueError:
             continue
+    windows = sorted((r["t_start_s"], r["t_end_s"]) for r in records
+                     if r.get("type") == "wind" and r.get("t_start_s") is not None)
+    starts = [a for a, _ in windows]
+    win, rd, steady = [], [], []
+    for r in records:
         if r.get("type") == "wind" and r.get("t_start_s") is not None:
             te, tn = truth(0.5 * (r["t_start_s"] + r["t_end_s"]))
             win.append(math.hypot(r["east_mps"] - te, r["north_mps"] - tn))
         elif r.get("type") == "reading" and r.get("wind_east_mps") is not None:
-            te, tn = truth(r["t_s"])
+            t = r["t_s"]
+            te, tn = truth(t)
             rd.append(math.hypot(r["wind_east_mps"] - te, r["wind_north_mps"] - tn))
-            # SITL eases into a new wind over several seconds (SIM_WIND_TC), the truth
-            # steps: a reading within STEADY_S of a step cannot be judged on the step
-            pe, pn = truth(r["t_s"] - STEADY_S)
-            steady.append(math.hypot(te - pe, tn - pn) < 1e-9)
+            i = bisect.bisect_right(starts, t) - 1  # the window holding the reading
+            a, b = windows[i] if i >= 0 and t <= windows[i][1] else (t, t)
+            steady.append(_truth_constant(truth, a - STEADY_S, max(b, t)))
     if not rd:
         return None
     rd_a, st_a = np.asarray(rd), np.asarray(steady, bool)
