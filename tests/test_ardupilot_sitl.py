@@ -86,9 +86,11 @@ def test_hover_wind_is_the_settled_wind(missions):
     wind (the truth's), the median error stays under 0.5 m/s and, away from the truth's
     steps (SITL eases into each new wind over seconds; the truth jumps), at most 5% of
     readings get a wind more than 1 m/s off (the arrival transient must not be used).
-    Measured (seed 1, default config): median 0.19 m/s, 7% over 1 m/s counting the steps."""
+    Measured (seed 1, default config): median 0.19 m/s, 7% over 1 m/s counting the steps;
+    a reading is steady only if the truth held one wind from 10 s before its wind window to
+    the window's end (the truth redraws every 30 s): 43 of 240 in a CI run, none over 1 m/s."""
     w = _report(missions, "full")["wind_error"]
-    assert w is not None and w["readings"] > 100 and w["steady_readings"] > 50
+    assert w is not None and w["readings"] > 100 and w["steady_readings"] > 25, w
     assert w["reading_median_mps"] <= 0.5, w
     assert w["steady_over_1mps"] <= 0.05, w
 

@@ -99,6 +99,24 @@ def test_zero_wind_one_speed_holds_p_and_meets_the_px4_targets() -> None:
                if w.kind == "transit") > 2.0
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_one_group_holds_p_and_two_recover_it(seed) -> None:
+    """One leg between two hovers is one group: its wind trades off against p (on PX4 SIH
+    one such group gave p 0.34 +- 0.07, the whole flight about 0.7), so p is held at the
+    prior and k still fitted within 10%. With a second group p is fitted within 0.05."""
+    prior = WindCalibration(k=2 * TRUE.K, p=0.73)
+    fits = []
+    for legs in (LEGS[:2], LEGS[:3]):
+        _, wins = _windows(prior, legs=legs, seed=seed)
+        fits.append(fit_wind_calibration([w.segment for *_, w in wins if w.segment], (), prior))
+    one, two = fits
+    assert one.n_groups == 1 and one.usable and one.p_fixed and one.p == prior.p
+    assert "p held at the prior" in one.reason
+    assert one.k == pytest.approx(TRUE.K, rel=0.10)
+    assert two.n_groups == 2 and not two.p_fixed
+    assert two.p == pytest.approx(TRUE.P, abs=0.05)
+
+
 def test_autopilot_wind_calibrates_from_hovers_alone() -> None:
     """Hovers only (slow legs under the settle speed give no transit window): without the
     autopilot's wind k cannot be told from the wind (no fit); with it (0.36 m/s off, like

@@ -14,8 +14,9 @@ the slow windows right before and after it whose winds agree (`_brackets`; at mo
 hovers add air speed = wind; the autopilot's own wind (ArduPilot WIND, PX4 WIND_COV),
 where there is one, observes W_g directly. Weighted least squares (Levenberg-Marquardt) with
 a weak prior on the bias; the uncertainty is (J^T J)^-1 scaled by the reduced chi-square.
-When p is not determined (every window at about one air speed) it is held at the prior's
-value and only k is fitted.
+When p is not determined (every window at about one air speed, or a single group: there the
+group's own wind trades off against p, and the covariance of a fit with two or three degrees
+of freedom understates it) it is held at the prior's value and only k is fitted.
 """
 
 from __future__ import annotations
@@ -271,7 +272,8 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
                          bias_sigma_deg: float = 0.5, max_p_std: float = 0.1,
                          max_k_rel_std: float = 0.15, mismatch_ratio: float = 1.25,
                          max_chi2_dof: float = 6.0, min_samples: int = 3,
-                         _group_law: WindCalibration | None = None) -> CalibrationFit | None:
+                         min_groups_p: int = 2, _group_law: WindCalibration | None = None
+                         ) -> CalibrationFit | None:
     """Fit k, p and the attitude bias from steady windows and the autopilot's wind.
 
     segments: the tracker's windows (hover and transit). autopilot: (t_s, east, north) m/s
@@ -283,7 +285,9 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
     to the window's own noise. Windows of fewer than `min_samples` samples are left out.
     The fit is `usable` (adopted by SelfCalibrator) only if it converged, k's relative sigma
     is at most max_k_rel_std and the windows agree with it (chi2 per degree of freedom at
-    most max_chi2_dof). Returns None when there is nothing to fit.
+    most max_chi2_dof). p is fitted only from at least `min_groups_p` groups (PX4 SIH: one
+    group of two legs and a hover gave p 0.34 +- 0.07 against about 0.7 from the whole
+    flight). Returns None when there is nothing to fit.
     """
     prior = prior or WindCalibration()
     segments, autopilot = list(segments), list(autopilot)
@@ -292,14 +296,15 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
             segments, autopilot, prior, group_s=group_s, sigma_model_mps=sigma_model_mps,
             sigma_autopilot_mps=sigma_autopilot_mps, bias_sigma_deg=bias_sigma_deg,
             max_p_std=max_p_std, max_k_rel_std=max_k_rel_std, mismatch_ratio=mismatch_ratio,
-            max_chi2_dof=max_chi2_dof, min_samples=min_samples, _group_law=prior)
+            max_chi2_dof=max_chi2_dof, min_samples=min_samples, min_groups_p=min_groups_p,
+            _group_law=prior)
         if first is None or not first.usable:
             return first
         second = fit_wind_calibration(
             segments, autopilot, prior, group_s=group_s, sigma_model_mps=sigma_model_mps,
             sigma_autopilot_mps=sigma_autopilot_mps, bias_sigma_deg=bias_sigma_deg,
             max_p_std=max_p_std, max_k_rel_std=max_k_rel_std, mismatch_ratio=mismatch_ratio,
-            max_chi2_dof=max_chi2_dof, min_samples=min_samples,
+            max_chi2_dof=max_chi2_dof, min_samples=min_samples, min_groups_p=min_groups_p,
             _group_law=first.calibration(prior))
         return second if second is not None else replace(
             first, usable=False, reason="no group's end windows agree under the first fit")
@@ -366,8 +371,8 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
         return x, cov, chi2, ok
 
     x, cov, chi2, ok = solve(None)
-    p_fixed = (not ok or not np.isfinite(cov[1, 1]) or not 0.1 < x[1] < 3.0
-               or math.sqrt(max(cov[1, 1], 0)) > max_p_std)
+    p_fixed = (d.n_groups < min_groups_p or not ok or not np.isfinite(cov[1, 1])
+               or not 0.1 < x[1] < 3.0 or math.sqrt(max(cov[1, 1], 0)) > max_p_std)
     if p_fixed:
         x, cov, chi2, ok = solve(prior.p)
         x = np.insert(x, 1, prior.p)
