@@ -73,6 +73,29 @@ class Hover:
     gas: np.ndarray
     rejected: dict
     short: bool = False
+    leg: Leg | None = None
+
+    def readings(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every reading to score, time-sorted: the leg's (flight.transit_readings), then
+        the hover's; times s, east and north local m, gas sensor units."""
+        n = len(self.t_s)
+        hover = (self.t_s, np.full(n, self.east_m), np.full(n, self.north_m), self.gas)
+        if self.leg is None or not len(self.leg.t_s):
+            return hover
+        leg = (self.leg.t_s, self.leg.east_m, self.leg.north_m, self.leg.gas)
+        return tuple(np.concatenate([a, b]) for a, b in zip(leg, hover, strict=True))
+
+
+@dataclass(frozen=True)
+class Leg:
+    """The valid gas readings taken on one leg: times `t_s` (s, vehicle clock, sorted),
+    values `gas`, each where the vehicle was at its time (`east_m`, `north_m`, local m,
+    interpolated on the leg's track)."""
+
+    t_s: np.ndarray
+    east_m: np.ndarray
+    north_m: np.ndarray
+    gas: np.ndarray
 
 
 @dataclass
@@ -199,8 +222,8 @@ class Mission:
                 self._checkpoint()
             target, planned = state.pending
             try:
-                await self._fly_to(target)                    # fly
-                hover = await self._hover()                   # hover, read
+                leg = await self._fly_to(target)              # fly (reading on the leg)
+                hover = await self._hover(leg)                # hover, read
             except Disturbance as d:
                 await self._recover(d)
                 continue                                      # fly the same target again
@@ -281,8 +304,11 @@ class Mission:
                         clipped=choice.clipped, p_see=choice.p_see)
         return (choice.east_m, choice.north_m)
 
-    async def _fly_to(self, target: tuple[float, float]) -> None:
+    async def _fly_to(self, target: tuple[float, float]) -> Leg | None:
+        """Fly to `target` (clipped to the fence); the leg's valid gas readings when
+        flight.transit_readings (else None)."""
         cockpit = self.cockpit
+        keep = self.cfg.flight.transit_readings
         cur = cockpit.here()
         (e, n), clipped = safety.constrain_target(self.fence, cur, target,
                                                   same_m=self.cfg.flight.arrive_tol_m)
@@ -291,21 +317,39 @@ class Mission:
         self._phase("fly")
         self.state.waypoints.append((e, n))
         await cockpit.send_goto((e, n), cur)
-        track = None if self.search.ogs_response_ideal else PathTrack()
+        lagged = not self.search.ogs_response_ideal
+        track = PathTrack() if lagged or keep else None
+        ts, gs = [], []
         async for tick in cockpit.arrive((e, n), "leg_timeout",
                                          f"waypoint ({e:.1f}, {n:.1f}) not reached",
-                                         None if track is None else track.see):
+                                         None if track is None else track.see,
+                                         sense="keep" if keep else "skip"):
             self._route(tick)
-        if track is not None and track.t:  # the leg, for the model of the sensor's lag
+            for r in tick.gas:
+                if cockpit.sensor.check(r.t_s, r.name, r.value, r.source) is None:
+                    ts.append(r.t_s)
+                    gs.append(r.value)
+        if lagged and track.t:  # the leg, for the model of the sensor's lag
             self.log.append("path", cockpit.now(), samples_t_s=track.t, east_m=track.e,
                             north_m=track.n)
             self.search.add_path(track.t, track.e, track.n)
         here = cockpit.here()
         self.state.distance_m += math.hypot(here[0] - cur[0], here[1] - cur[1])
         self.state.path.append(here)
+        if not keep:
+            return None
+        if track.t:  # positions on the leg's track, else where it ended
+            track_t = np.asarray(track.t)
+            pos = (np.interp(ts, track_t, track.e), np.interp(ts, track_t, track.n))
+        else:
+            pos = (np.full(len(ts), here[0]), np.full(len(ts), here[1]))
+        order = np.argsort(ts, kind="stable")
+        return Leg(np.asarray(ts, float)[order], pos[0][order], pos[1][order],
+                   np.asarray(gs, float)[order])
 
-    async def _hover(self) -> Hover:
-        """Hold for hover_s (vehicle clock) collecting valid gas readings. A short hover
+    async def _hover(self, leg: Leg | None = None) -> Hover:
+        """Hold for hover_s (vehicle clock) collecting valid gas readings (`leg`: the
+        readings of the leg flown to it, kept with them). A short hover
         (under min_valid_readings) is extended by the same time up to max_short_hovers
         times (flight.short_hover: repeat; then the sensor is dead) or returned marked
         short (skip)."""
@@ -342,7 +386,7 @@ class Mission:
         here = cockpit.here()
         order = np.argsort(ts, kind="stable")
         return Hover(t0, cockpit.now(), here[0], here[1], np.asarray(ts, float)[order],
-                     np.asarray(gs, float)[order], dict(rejected), short)
+                     np.asarray(gs, float)[order], dict(rejected), short, leg)
 
     def _count_short(self, hover: Hover) -> None:
         """flight.short_hover: skip -- a short hover is skipped; too many in a row = dead."""
@@ -370,7 +414,9 @@ class Mission:
         readings (each with the wind the model uses at its time)."""
         cockpit = self.cockpit
         self._route(cockpit.read(), show=False)  # every attitude sample up to now (gas: unused)
-        for r in (self.search.close_wind(cockpit.now())
+        leg = [] if h.leg is None else self.search.reading_records(
+            h.leg.t_s, h.leg.east_m, h.leg.north_m, h.leg.gas, transit=True)
+        for r in (self.search.close_wind(cockpit.now()) + leg
                   + self.search.reading_records(h.t_s, h.east_m, h.north_m, h.gas)):
             self.log.append(r.type, r.t_s, **r.fields)
         if h.rejected:
@@ -379,8 +425,7 @@ class Mission:
 
     def _update(self, h: Hover) -> Posterior:
         self._phase("update")
-        n = len(h.t_s)
-        post = self.search.update(h.t_s, np.full(n, h.east_m), np.full(n, h.north_m), h.gas)
+        post = self.search.update(*h.readings())
         self.state.post = post
         self.log.append("posterior", self.cockpit.now(), iteration=self.state.iteration,
                         **post.summary())

@@ -420,10 +420,10 @@ class Cockpit:
                          f"(last: {err}); the mission ends")
 
     async def wait(self, cond: Callable[[Snapshot], bool], timeout_s: float, reason: str,
-                   message: str, watch: Callable[[Snapshot], None] | None = None
-                   ) -> AsyncIterator[Tick]:
+                   message: str, watch: Callable[[Snapshot], None] | None = None,
+                   sense: str = "skip") -> AsyncIterator[Tick]:
         """Wait on the vehicle clock for cond(snapshot), checking safety meanwhile, a tick
-        each poll; `watch` sees every snapshot taken."""
+        each poll; `watch` sees every snapshot taken; `sense` as in `poll`."""
         t_end = self.now() + timeout_s
 
         def done() -> bool:
@@ -433,7 +433,7 @@ class Cockpit:
                 raise MissionEnd(reason, f"{message} within {timeout_s:.0f} s")
             return False
 
-        async for tick in self.poll(self.poll_s, done, sense="skip", guard="after"):
+        async for tick in self.poll(self.poll_s, done, sense=sense, guard="after"):
             yield tick
 
     def _met(self, cond: Callable[[Snapshot], bool],
@@ -444,13 +444,14 @@ class Cockpit:
         return cond(snap)
 
     async def arrive(self, target: tuple[float, float], reason: str, message: str,
-                     watch: Callable[[Snapshot], None] | None = None) -> AsyncIterator[Tick]:
+                     watch: Callable[[Snapshot], None] | None = None,
+                     sense: str = "skip") -> AsyncIterator[Tick]:
         """Wait until within flight.arrive_tol_m of `target` (flight.leg_timeout_s), a tick
-        each poll; `watch` sees every snapshot of the leg."""
+        each poll; `watch` sees every snapshot of the leg; `sense` as in `poll`."""
         f = self.cfg.flight
         e, n = target
         async for tick in self.wait(lambda snap: self.dist_to(snap, e, n) <= f.arrive_tol_m,
-                                    f.leg_timeout_s, reason, message, watch):
+                                    f.leg_timeout_s, reason, message, watch, sense):
             yield tick
 
     async def send_goto(self, target: tuple[float, float], cur: tuple[float, float],

@@ -284,6 +284,9 @@ class FlightCfg:
                           choices=("repeat", "skip"))
     max_short_hovers: int = _f(2, "this many short hovers in a row = the sensor is dead "
                                "(ends the mission)", lo=1)
+    transit_readings: bool = _f(False, "keep the valid gas readings taken on the legs "
+                                "between hovers, each at its place on the leg, and score them "
+                                "with the next hover's (false: hover readings only)")
     start_waypoints: list = _f([[20.0, 20.0], [60.0, 20.0]],
                                "first waypoints, [[east_m, north_m], ...] local metres", user=True)
     planner: str = _f("info", "next-waypoint rule: info (entropy) or map (most likely source)",

@@ -103,11 +103,12 @@ class Search:
         """The tilt-law fit for result.json (None before any fit)."""
         return self.winds.calibration_summary()
 
-    def reading_records(self, t_s: np.ndarray, east_m: float, north_m: float,
-                        gas: np.ndarray) -> list[Record]:
-        """One `reading` record per reading of a hover, each with the wind the model uses at
-        its time (so a replay of the log reproduces the flight)."""
-        return self.winds.reading_records(t_s, east_m, north_m, gas, self.cfg.flight.altitude_m)
+    def reading_records(self, t_s: np.ndarray, east_m, north_m, gas: np.ndarray,
+                        transit: bool = False) -> list[Record]:
+        """One `reading` record per reading (of a hover, or of a leg: `transit`), each with
+        the wind the model uses at its time (so a replay of the log reproduces the flight)."""
+        return self.winds.reading_records(t_s, east_m, north_m, gas, self.cfg.flight.altitude_m,
+                                          transit)
 
     # ---- simulate and score -----------------------------------------------------------
     @property

@@ -236,14 +236,17 @@ class WindHistory:
             return None
         return dict(fit.summary(), applied=self.calib.apply and self.calib.best is fit)
 
-    def reading_records(self, t_s: np.ndarray, east_m: float, north_m: float,
-                        gas: np.ndarray, alt_m: float) -> list[Record]:
-        """One `reading` record per reading of a hover (s, local m, alt_m m), each with the
-        wind the model uses at its time (so a replay of the log reproduces the flight)."""
+    def reading_records(self, t_s: np.ndarray, east_m, north_m, gas: np.ndarray,
+                        alt_m: float, transit: bool = False) -> list[Record]:
+        """One `reading` record per reading (s; east_m, north_m local m, one place for a
+        hover or one per reading; alt_m m), each with the wind the model uses at its time
+        (so a replay of the log reproduces the flight); `transit`: read on a leg."""
         out = []
-        for t, g in zip(t_s, gas, strict=True):
+        e, n = (np.broadcast_to(np.asarray(x, float), np.shape(t_s)) for x in (east_m, north_m))
+        extra = {"transit": True} if transit else {}
+        for t, g, ei, ni in zip(t_s, gas, e, n, strict=True):
             we, wn = self.wind(float(t))
             out.append(Record("reading", float(t), dict(
-                east_m=east_m, north_m=north_m, alt_m=alt_m, gas=float(g), wind_east_mps=we,
-                wind_north_mps=wn)))
+                east_m=float(ei), north_m=float(ni), alt_m=alt_m, gas=float(g),
+                wind_east_mps=we, wind_north_mps=wn, **extra)))
         return out
