@@ -100,6 +100,22 @@ class PlumeEnv:
                 + 2.0 * self.rng.standard_normal())
 
 
+class LagPlumeEnv(PlumeEnv):
+    """The analytic plume with the interface of a lagged sensor's truth (SensorLag):
+    concentration(t, east[], north[]) and noisy(c) (the same noise as PlumeEnv.gas)."""
+
+    def concentration(self, *args):
+        if len(args) == 2:  # PlumeEnv's own (east, north)
+            return super().concentration(*args)
+        _, e, n = args
+        return np.array([super(LagPlumeEnv, self).concentration(float(a), float(b))
+                         for a, b in zip(e, n, strict=True)])
+
+    def noisy(self, c: float) -> float:
+        return (420.0 + c * (1.0 + 0.1 * self.rng.standard_normal())
+                + 2.0 * self.rng.standard_normal())
+
+
 class DeadSensorEnv(PlumeEnv):
     """The sensor reads NaN from `dies_s` of vehicle time on (from the start by default)."""
 

@@ -16,31 +16,15 @@ import pytest
 from agent.cli import main as cli_main
 from agent.io.flightlog import path_from_log
 from agent.search import Search
-from tests.helpers import SOURCE, PlumeEnv, fly, make_cfg, make_vehicle, of_type
+from tests.helpers import SOURCE, LagPlumeEnv, fly, make_cfg, make_vehicle, of_type
 
 MOX = {"rise_s": 3.0, "decay_s": 16.0}
-
-
-class _LagEnv(PlumeEnv):
-    """the analytic plume of tests.helpers with the interface of a lagged sensor's truth:
-    concentration(t, east[], north[]) and noisy(c) (the same noise as PlumeEnv.gas)."""
-
-    def concentration(self, *args):
-        if len(args) == 2:  # PlumeEnv's own (east, north)
-            return super().concentration(*args)
-        _, e, n = args
-        return np.array([super(_LagEnv, self).concentration(float(a), float(b))
-                         for a, b in zip(e, n, strict=True)])
-
-    def noisy(self, c: float) -> float:
-        return (420.0 + c * (1.0 + 0.1 * self.rng.standard_normal())
-                + 2.0 * self.rng.standard_normal())
 
 
 @pytest.fixture(scope="module")
 def lag_run(tmp_path_factory) -> dict:
     cfg = make_cfg(sensor={"response": MOX})
-    vehicle = make_vehicle(cfg, env=_LagEnv(), gas_rise_s=3.0, gas_decay_s=16.0)
+    vehicle = make_vehicle(cfg, env=LagPlumeEnv(), gas_rise_s=3.0, gas_decay_s=16.0)
     run_dir = tmp_path_factory.mktemp("run_lag")
     result, records, _ = fly(cfg, vehicle, run_dir)
     return {"cfg": cfg, "dir": run_dir, "result": result, "records": records}

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from agent.cli import main as cli_main
-from tests.helpers import PlumeEnv, fly, gotos, make_cfg, make_vehicle, of_type
+from agent.io.flightlog import path_from_log
+from agent.search import Search
+from tests.helpers import LagPlumeEnv, PlumeEnv, fly, gotos, make_cfg, make_vehicle, of_type
 
 
 @pytest.fixture(scope="module")
@@ -92,3 +94,21 @@ def test_the_estimate_scores_the_leg_readings_and_localize_reproduces_it(
     offline = json.loads((out / "result.json").read_text())
     assert offline["source"] == transit_run["result"]["source"]
     assert transit_run["result"]["source"] is not None
+
+
+def test_with_a_lagged_sensor_the_leg_readings_and_path_replay_alike(tmp_path) -> None:
+    """sensor.response set and readings on the legs: the path samples interleave with the
+    leg's readings in time; the flight's posterior equals the replay of its log (one run
+    over every path sample and reading), which it would not if the flight dropped the path
+    after a leg's first reading."""
+    cfg = make_cfg(sensor={"response": {"rise_s": 3.0, "decay_s": 16.0}},
+                   flight={"transit_readings": True, "max_iterations": 4})
+    vehicle = make_vehicle(cfg, env=LagPlumeEnv(), gas_rise_s=3.0, gas_decay_s=16.0)
+    result, records, _ = fly(cfg, vehicle, tmp_path)
+    leg = [r for r in of_type(records, "reading") if r.get("transit")]
+    path_t = np.asarray(path_from_log(records))[:, 0]
+    assert leg and np.any((path_t > leg[0]["t_s"]) & (path_t < leg[-1]["t_s"]))
+    s, _ = Search.replay(cfg, records)
+    with np.load(tmp_path / "posterior.npz") as a:
+        np.testing.assert_allclose(a["posterior"], s.post.posterior, rtol=1e-9, atol=1e-12)
+    assert result["source"] is not None

@@ -102,7 +102,8 @@ class Estimator:
         before = (self.post, 0, 0) if self.ogs is None else (
             self.post, self.ogs.n, self.ogs.n_observations)
         last = float(self.ogs.t[-1]) if self.ogs is not None and self.ogs.n else None
-        path = self._path_since(self._path_fed, last).select_before(float(t_s[0]))
+        # the path up to these readings' last (readings on a leg interleave with its samples)
+        path = self._path_since(self._path_fed, last).select_before(float(t_s[-1]))
         self._path_fed = len(self.path)
         if self.ogs is None:
             self.ogs = self._start(wind, t_s, east_m, north_m, gas, path)
