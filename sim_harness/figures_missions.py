@@ -434,3 +434,32 @@ def _redesign_same(r: Results) -> str:
                      f"{num(wall[0], 0)} s / {num(wall[1], 0)} s"])
     return table(["truth", "seeds", "rules", "trials", "identical but wall_s",
                   "median wall before / after"], rows)
+
+
+# ---- RESULTS.md: readings on the legs (flight.transit_readings, issue 20) -----------------
+
+TRANSIT_RUNS = ("pompy_off_0-9", "pompy_on_0-9", "pompy_off_1010-1019", "pompy_on_1010-1019",
+                "turbulent_off_1000-1009", "turbulent_on_1000-1009")
+
+
+@block("transit_online", *(f"transit/{n}_trials.csv" for n in TRANSIT_RUNS))
+def _transit_online(r: Results) -> str:
+    rows = []
+    for name in TRANSIT_RUNS:
+        truth, mode, seeds = name.split("_")
+        xs = r.csv(f"transit/{name}_trials.csv")
+        n = len(xs)
+        err = [float(x["error_m"]) for x in xs]  # nan when nothing was detected
+        logs = sorted(float(x["log_score"]) for x in xs)
+        conv = [x for x in xs if x["converged"] == "True"]
+        rows.append([truth, mode, seeds + (" (tuning)" if seeds == "0-9" else " (fresh)"),
+                     f"{sum(e < 5.0 for e in err)}/{n}",
+                     f"{sum(x['detected'] == 'True' for x in xs)}/{n}",
+                     f"{sum(float(x['error_m']) >= 5.0 for x in conv)}/{len(conv)}",
+                     f"{sum(x['in95'] == 'True' for x in xs)}/{n}",
+                     f"{sum(float(x['hits']) > 0 for x in xs)}/{n}",
+                     " / ".join(_signed(v, 1) for v in (statistics.median(logs),
+                                                        statistics.fmean(logs), logs[0]))])
+    return table(["truth", "readings on the legs", "seeds", "success (< 5 m)", "detected",
+                  "false convergence", "truth in 95%", "met the plume (a reading over 4 floors)",
+                  "log score median / mean / worst (bits)"], rows)
