@@ -148,38 +148,3 @@ def test_brief_silent_looks_exclude_in_proportion_to_their_duration():
     assert math.log(full[0] / full.max()) < -5.0
     ratio = math.log(brief[0] / brief.max())
     assert -10 * 0.06 * pen - 1e-9 <= ratio <= -0.3
-
-
-class _Field:
-    """A stand-in for the OGS's `read`: the unit-release prediction f(east, north) for each
-    of two candidates (the second reads half the first)."""
-
-    cand_east = np.zeros(2)
-
-    def __init__(self, f):
-        self.f = f
-
-    def read(self, east, north):
-        v = self.f(np.asarray(east, float), np.asarray(north, float))
-        return np.stack([v, 0.5 * v], axis=1)
-
-
-def test_a_legs_exposure_is_the_line_integral_of_the_prediction_over_its_flight_time():
-    """leg_exposure = (1 / (speed CORRELATION_S)) times the integral of the prediction along
-    the leg (m): a uniform field c gives c d / (speed CORRELATION_S); a band 2 m wide across
-    the leg gives 2 m's worth whatever the leg's length, and nothing for a leg along the band's
-    side; half the speed, twice the exposure."""
-    from agent.science.ogs.observations import CORRELATION_S
-    from agent.science.planner import leg_exposure
-
-    pts = np.array([[0.0, 20.0], [30.0, 40.0], [15.0, 0.0]])
-    uni = leg_exposure(_Field(lambda e, n: np.full_like(e, 3.0)), (0.0, 0.0), pts, 4.0)
-    d = np.hypot(pts[:, 0], pts[:, 1])
-    np.testing.assert_allclose(uni[:, 0], 3.0 * d / (4.0 * CORRELATION_S))
-    np.testing.assert_allclose(uni[:, 1], 0.5 * uni[:, 0])
-    band = _Field(lambda e, n: (np.abs(n - 10.0) < 1.0).astype(float))
-    x = leg_exposure(band, (0.0, 0.0), pts, 4.0, step_m=0.05)[:, 0] * 4.0 * CORRELATION_S
-    along = 2.0 * math.hypot(30.0, 40.0) / 40.0  # the second leg crosses the band obliquely
-    np.testing.assert_allclose(x, [2.0, along, 0.0], atol=0.06)
-    slow = leg_exposure(band, (0.0, 0.0), pts, 2.0, step_m=0.05)[:, 0]
-    np.testing.assert_allclose(slow, 2 * x / (4.0 * CORRELATION_S))

@@ -29,7 +29,6 @@ import numpy as np
 from agent.science import planner_kernels, planner_reference
 from agent.science.fluid import kernel_module
 from agent.science.ogs import OneShotGridSearch, Posterior
-from agent.science.ogs.observations import CORRELATION_S
 
 
 @dataclass(frozen=True)
@@ -125,41 +124,21 @@ def detection_probability(cols: np.ndarray, release: float, threshold: float) ->
     return 1.0 - np.exp(-release * np.maximum(cols, 0.0) / threshold)
 
 
-def leg_exposure(ogs: OneShotGridSearch, cur: tuple[float, float], pts: np.ndarray,
-                 speed_mps: float, step_m: float = 4.0) -> np.ndarray:
-    """What the legs from `cur` to each of `pts` (p, 2) would read, in hovers' worth: (p, m),
-    the sum over samples along each leg (one per ~step_m of the longest, midpoints) of the
-    unit-release prediction there now times the sample's look weight (its share of the
-    leg's flight time, leg / speed_mps s, over CORRELATION_S, as the windows it would make
-    are weighted). Added to a hover's prediction at the point before
-    `detection_probability`."""
-    d = np.hypot(pts[:, 0] - cur[0], pts[:, 1] - cur[1])
-    n = max(1, int(math.ceil(float(d.max(initial=0.0)) / step_m)))
-    w = d / n / speed_mps / CORRELATION_S  # (p,): each sample's look weight
-    out = np.zeros((len(pts), ogs.cand_east.size))
-    for s in (np.arange(n) + 0.5) / n:
-        at = np.asarray(cur, float) + s * (pts - np.asarray(cur, float))
-        out += w[:, None] * np.maximum(ogs.read(at[:, 0], at[:, 1]), 0.0)
-    return out
-
-
 def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[float, float],
                 fence_box, max_leg_m: float, *, hover_readings: float = 3.0,
                 lattice_m: float | None = None, top_mass: float = 0.999,
                 max_hypotheses: int = 600, seed: int = 0, acquire_release: float = 100.0,
                 detection_level: float | None = None, confirm_radius_m: float = 4.0,
                 acquire_miss: float = 0.05, cast_spacing_m: float = 0.0,
-                transit_speed_mps: float = 0.0) -> Choice:
+                weigh_looks: bool = False) -> Choice:
     """The next waypoint under `rule` ('map', 'info', 'acquire' or 'confirm'), constrained
     to fence and leg. `detection_level` (sensor units above ambient) for 'acquire': default 4 noise
     floors. `acquire_miss`: the chance a hover inside a candidate's modelled plume misses
     it (a thin, meandering plume), so a silent hover costs a candidate at most -log of it;
     `cast_spacing_m` > 0: a point within about this of an earlier hover is discounted by
     1 - exp(-(d / spacing)^2), so silent looks spread across the plume's likely path (a
-    cast) instead of repeating one spot. `transit_speed_mps` > 0: readings are taken on the
-    legs, flown at this speed: a silent look excludes in proportion to its duration
-    (`no_detection_weights`' look_w) and a point's chance to see the plume counts the leg
-    to it (`leg_exposure`)."""
+    cast) instead of repeating one spot; `weigh_looks` (readings on the legs): a silent look
+    excludes in proportion to its duration (`no_detection_weights`' look_w)."""
     map_pt = (post.map_east_m, post.map_north_m)
     if rule == "confirm":
         ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
@@ -180,10 +159,8 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
         obs = ogs.observations()  # M has one row per observation window, at these points
         w = no_detection_weights(ogs.matrix(), obs.east, obs.north, acquire_release, thr,
                                  max_penalty=-math.log(max(acquire_miss, 1e-12)),
-                                 look_w=obs.w if transit_speed_mps > 0 else None)
+                                 look_w=obs.w if weigh_looks else None)
         cols = ogs.read(pts[:, 0], pts[:, 1])
-        if transit_speed_mps > 0:
-            cols = np.maximum(cols, 0.0) + leg_exposure(ogs, cur, pts, transit_speed_mps)
         p_see = detection_probability(cols, acquire_release, thr) @ w / max(w.sum(), 1e-300)
         if cast_spacing_m > 0 and len(obs.east):
             d = np.hypot(pts[:, None, 0] - obs.east[None, :], pts[:, None, 1] - obs.north[None, :])

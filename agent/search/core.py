@@ -181,7 +181,7 @@ class Search:
                             hover_readings=max(f.hover_s / 5.0, 1.0), seed=iteration,
                             confirm_radius_m=min(4.0, 0.8 * visit),
                             acquire_miss=f.acquire_miss, cast_spacing_m=f.cast_spacing_m,
-                            transit_speed_mps=f.speed_mps if f.transit_readings else 0.0)
+                            weigh_looks=f.transit_readings)
 
     # ---- from a log -------------------------------------------------------------------
     @classmethod
