@@ -128,23 +128,3 @@ def test_acquire_casts_instead_of_repeating_a_silent_spot():
                     acquire_miss=0.5, cast_spacing_m=8.0)
     d = min(math.hypot(c.east_m - e, c.north_m - n) for e, n in looked)
     assert c.rule == "acquire" and d >= 6.0, (c, d)  # the old rule: 4.0 m (next door)
-
-
-def test_brief_silent_looks_exclude_in_proportion_to_their_duration():
-    """Readings on the legs: ten one-reading looks (weights 0.06 each, at ten points of one
-    candidate's plume) rule it out as much as one look of their summed weight (0.6) at the
-    plume's mean there, not ten hovers' worth; hovers (weight 1) keep the full penalty."""
-    rng = np.random.default_rng(3)
-    M = rng.uniform(0.0, 0.005, size=(10, 4))  # the others: barely covered
-    M[:, 0] = 1.0  # candidate 0's modelled plume covers every look
-    e, n = np.arange(10.0), np.zeros(10)  # ten places: ten looks
-    pen = math.log(2.0)
-    full = no_detection_weights(M, e, n, 100.0, 8.0, max_penalty=pen)
-    brief = no_detection_weights(M, e, n, 100.0, 8.0, max_penalty=pen,
-                                 look_w=np.full(10, 0.06))
-    hovers = no_detection_weights(M, e, n, 100.0, 8.0, max_penalty=pen, look_w=np.ones(10))
-    np.testing.assert_allclose(hovers, full)
-    # candidate 0 against the one least covered (weights are relative: max 1)
-    assert math.log(full[0] / full.max()) < -5.0
-    ratio = math.log(brief[0] / brief.max())
-    assert -10 * 0.06 * pen - 1e-9 <= ratio <= -0.3

@@ -98,22 +98,17 @@ def reachable_points(cur, fence_box, max_leg_m: float, spacing_m: float) -> np.n
 
 
 def no_detection_weights(M: np.ndarray, east_m, north_m, release: float, threshold: float,
-                         max_penalty: float = 3.0, look_w: np.ndarray | None = None
-                         ) -> np.ndarray:
-    """Weights (m,) of the candidates given looks that saw nothing: M (k, m) unit-release
-    predictions of the observations, east_m/north_m (k,) their positions (a look = a run of
-    observations at one point: a hover, or a window on a leg); release in sensor units *
-    m^2/s, threshold in sensor units. `look_w` (k,): the observations' weights (duration
-    over the correlation time); a look's penalty is then scaled by min(1, their sum), so a
-    leg's brief looks exclude what a hover of their summed duration would."""
+                         max_penalty: float = 3.0) -> np.ndarray:
+    """Weights (m,) of the candidates given hovers that saw nothing: M (k, m) unit-release
+    predictions of the observations, east_m/north_m (k,) their positions (a hover = a run of
+    observations at one point); release in sensor units * m^2/s, threshold in sensor units."""
     e, n = np.asarray(east_m, float), np.asarray(north_m, float)
     logw = np.zeros(M.shape[1])
     start = 0
     for i in range(1, len(e) + 1):
         if i == len(e) or e[i] != e[start] or n[i] != n[start]:
             mbar = M[start:i].mean(axis=0)
-            scale = 1.0 if look_w is None else min(1.0, float(np.sum(look_w[start:i])))
-            logw -= scale * np.minimum(release * mbar / threshold, max_penalty)
+            logw -= np.minimum(release * mbar / threshold, max_penalty)
             start = i
     w = np.exp(logw - logw.max()) if len(logw) else logw
     return w
@@ -129,16 +124,15 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
                 lattice_m: float | None = None, top_mass: float = 0.999,
                 max_hypotheses: int = 600, seed: int = 0, acquire_release: float = 100.0,
                 detection_level: float | None = None, confirm_radius_m: float = 4.0,
-                acquire_miss: float = 0.05, cast_spacing_m: float = 0.0,
-                weigh_looks: bool = False) -> Choice:
+                acquire_miss: float = 0.05, cast_spacing_m: float = 0.0
+                ) -> Choice:
     """The next waypoint under `rule` ('map', 'info', 'acquire' or 'confirm'), constrained
     to fence and leg. `detection_level` (sensor units above ambient) for 'acquire': default 4 noise
     floors. `acquire_miss`: the chance a hover inside a candidate's modelled plume misses
     it (a thin, meandering plume), so a silent hover costs a candidate at most -log of it;
     `cast_spacing_m` > 0: a point within about this of an earlier hover is discounted by
     1 - exp(-(d / spacing)^2), so silent looks spread across the plume's likely path (a
-    cast) instead of repeating one spot; `weigh_looks` (readings on the legs): a silent look
-    excludes in proportion to its duration (`no_detection_weights`' look_w)."""
+    cast) instead of repeating one spot."""
     map_pt = (post.map_east_m, post.map_north_m)
     if rule == "confirm":
         ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
@@ -158,8 +152,7 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
         thr = detection_level or 4.0 * ogs.params.sensor.noise_floor
         obs = ogs.observations()  # M has one row per observation window, at these points
         w = no_detection_weights(ogs.matrix(), obs.east, obs.north, acquire_release, thr,
-                                 max_penalty=-math.log(max(acquire_miss, 1e-12)),
-                                 look_w=obs.w if weigh_looks else None)
+                                 max_penalty=-math.log(max(acquire_miss, 1e-12)))
         cols = ogs.read(pts[:, 0], pts[:, 1])
         p_see = detection_probability(cols, acquire_release, thr) @ w / max(w.sum(), 1e-300)
         if cast_spacing_m > 0 and len(obs.east):

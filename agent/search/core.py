@@ -180,8 +180,7 @@ class Search:
         return self.planner(rule, self.ogs, self.post, here, fence_box, f.max_leg_m,
                             hover_readings=max(f.hover_s / 5.0, 1.0), seed=iteration,
                             confirm_radius_m=min(4.0, 0.8 * visit),
-                            acquire_miss=f.acquire_miss, cast_spacing_m=f.cast_spacing_m,
-                            weigh_looks=f.transit_readings)
+                            acquire_miss=f.acquire_miss, cast_spacing_m=f.cast_spacing_m)
 
     # ---- from a log -------------------------------------------------------------------
     @classmethod
