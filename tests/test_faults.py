@@ -130,7 +130,10 @@ def test_denied_goto_is_retried_then_the_mission_ends_with_the_end_action(tmp_pa
     # backoff: the retries are spread out, not a busy loop (vehicle clock, 20x wall)
     gaps = [b["t_s"] - a["t_s"] for a, b in zip(failed, failed[1:], strict=False)]
     assert all(g >= 0.5 * 0.2 * 20 for g in gaps), gaps
-    assert [x for x in r["records"] if x["type"] == "command"][-1]["kind"] == "land"
+    # the end action is the last command, or the disarm after it when the vehicle is down
+    # before the agent ends (ending.disarm_if_grounded: a loaded machine's timing)
+    kinds = [x["kind"] for x in r["records"] if x["type"] == "command"]
+    assert kinds[-1] == "land" or kinds[-2:] == ["land", "disarm"], kinds[-3:]
 
 
 def test_ignored_goto_is_retried_and_the_mission_goes_on(tmp_path) -> None:
