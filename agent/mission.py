@@ -325,10 +325,9 @@ class Mission:
                                          None if track is None else track.see,
                                          sense="keep" if keep else "skip"):
             self._route(tick)
-            for r in tick.gas:
-                if cockpit.sensor.check(r.t_s, r.name, r.value, r.source) is None:
-                    ts.append(r.t_s)
-                    gs.append(r.value)
+            for r in self._valid(tick.gas, Counter()):
+                ts.append(r.t_s)
+                gs.append(r.value)
         if lagged and track.t:  # the leg, for the model of the sensor's lag
             self.log.append("path", cockpit.now(), samples_t_s=track.t, east_m=track.e,
                             north_m=track.n)
@@ -364,14 +363,10 @@ class Mission:
             async for tick in cockpit.poll(cockpit.poll_s, cockpit.clock_reached(t_end),
                                            sense="keep", guard="before"):
                 self._route(tick, show=False)
-                for r in tick.gas:
-                    why = cockpit.sensor.check(r.t_s, r.name, r.value, r.source)
-                    if why is None:
-                        ts.append(r.t_s)
-                        gs.append(r.value)
-                        self.state.last_gas = r.value
-                    else:
-                        rejected[why] += 1
+                for r in self._valid(tick.gas, rejected):
+                    ts.append(r.t_s)
+                    gs.append(r.value)
+                    self.state.last_gas = r.value
                 self._show()
             if len(gs) >= f.min_valid_readings:
                 break
@@ -387,6 +382,18 @@ class Mission:
         order = np.argsort(ts, kind="stable")
         return Hover(t0, cockpit.now(), here[0], here[1], np.asarray(ts, float)[order],
                      np.asarray(gs, float)[order], dict(rejected), short, leg)
+
+    def _valid(self, gas: list, rejected: Counter) -> list:
+        """The readings of `gas` the sensor check passes; the others counted in `rejected`
+        by reason."""
+        keep = []
+        for r in gas:
+            why = self.cockpit.sensor.check(r.t_s, r.name, r.value, r.source)
+            if why is None:
+                keep.append(r)
+            else:
+                rejected[why] += 1
+        return keep
 
     def _count_short(self, hover: Hover) -> None:
         """flight.short_hover: skip -- a short hover is skipped; too many in a row = dead."""
