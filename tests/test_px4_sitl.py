@@ -200,7 +200,9 @@ def test_wind_law_calibrates_itself_on_the_sih_airframe(runs) -> None:
     transit = sorted(math.hypot(e["east_mps"], e["north_mps"]) for e in log
                      if e["type"] == "wind" and e.get("kind") == "transit"
                      and e["n_samples"] > 0 and e["t_start_s"] >= t_fit)
-    assert len(readings) > 20 and len(transit) >= 5, (len(readings), len(transit))
+    # with p held until two groups, a first group the prior's p does not fit waits for the
+    # second (one run: adopted at 164 s, 16 readings and 5 transit windows after it)
+    assert len(readings) >= 10 and len(transit) >= 5, (len(readings), len(transit))
     assert statistics.median(readings) <= 0.5, readings
     assert statistics.median(transit) <= 0.3, transit
     assert transit[int(0.9 * len(transit))] <= 1.0, transit
@@ -228,8 +230,14 @@ def test_pilot_switch_ends_the_agents_control(runs, mode: str) -> None:
     late = [(g["t_s"], g["type"], g["command"]) for g in r["ground"]
             if g["kind"] == "agent_sent" and g["type"] in CONTROL and g["t_s"] > t_end + AFTER_S]
     assert late == []
-    after = [m for t, m in _modes(r, armed_only=True) if t is not None and t >= t_sw]
-    assert after and set(after) == {mode}, after  # kept while flying, the agent long gone
+    # kept while flying, the agent long gone, until PX4's own failsafe (a CI run: SIH's
+    # battery warning 3 s after the agent's end, "Failsafe activated: entering Hold for 5
+    # seconds", then RTL again) takes the vehicle: that mode is PX4's, not the agent's
+    fs = [g["t_s"] for g in r["ground"] if g["kind"] == "statustext" and g["t_s"] is not None
+          and g["t_s"] > t_end and "Failsafe activated" in g["text"]]
+    after = [m for t, m in _modes(r, armed_only=True) if t is not None and t >= t_sw
+             and (not fs or t < fs[0])]
+    assert after and set(after) == {mode}, (after, fs)
 
 
 def test_preflight_names_the_unsafe_parameter_then_passes(runs) -> None:
