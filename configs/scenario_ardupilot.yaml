@@ -1,10 +1,11 @@
 # Scenario of the real ArduCopter SITL tier (sim_harness.real_sitl): the default leak and
 # the paper's variable wind (2.5 m/s, direction redrawn within +-90 deg of west every 30 s);
 # SITL's SIM_WIND follows the same wind (SIM_WIND_DIR set as it changes), so the vehicle's
-# tilt and the truth plume agree. The vehicle takes off at (10, 10).
+# tilt and the truth plume agree. The vehicle takes off at (10, 10). The leak sits off the
+# corners of the model's 1 m cells, so the truth has one cell (is it in the 95% region?).
 name: ardupilot
 seed: 1
-source: {east_m: 57.0, north_m: 38.0, release_rate: 500.0}   # release: ppm * m^2/s
+source: {east_m: 57.3, north_m: 38.6, release_rate: 500.0}   # release: ppm * m^2/s
 wind:
   kind: variable          # none | constant | variable
   speed_mps: 2.5

@@ -25,6 +25,10 @@ pytestmark = [pytest.mark.sitl, pytest.mark.timeout(1800)]
 
 PILOT_MODES = ("LOITER", "POSHOLD", "ALT_HOLD", "BRAKE", "LAND", "RTL")
 SPEEDUP = 5.0
+#: The Lua-sensor mission's leak and seed: a second localization (the full mission's is the
+#: scenario's, seed 1), off the model's 1 m cell corners like it.
+LUA_SOURCE = (63.7, 27.4)
+LUA_SEED = 2
 HOME_OUTSIDE = (10.0, -25.0)  # the fence is the 80 m x 80 m area grown by 10 m: 15 m out
 # `agent preflight` in the fence mission (it never flies): FS_GCS_ENABLE 0 (copter.parm's
 # default), then what copter.parm lacks by the preflight rules (docs/SAFETY.md): the fence
@@ -52,13 +56,40 @@ def missions(tmp_path_factory):
                                 timeout_s=900)}
     jobs["fence"] = pool.submit(run_mission, base / "fence", home_en=HOME_OUTSIDE,
                                 speedup=SPEEDUP, timeout_s=300, preflight=PREFLIGHT)
-    jobs["lua"] = pool.submit(run_mission, base / "lua", seed=1, speedup=SPEEDUP,
-                              timeout_s=900, gas="lua")
+    jobs["lua"] = pool.submit(run_mission, base / "lua", seed=LUA_SEED, speedup=SPEEDUP,
+                              timeout_s=900, gas="lua", scenario=_moved(base, LUA_SOURCE))
     for mode in PILOT_MODES:
         jobs[mode] = pool.submit(run_mission, base / mode.lower(), seed=1, pilot=mode,
                                  pilot_leg=2, speedup=SPEEDUP, timeout_s=600)
     yield jobs
     pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _moved(base: Path, source: tuple[float, float]) -> Path:
+    """The tier's scenario with the leak at `source` (local east, north m)."""
+    import yaml
+
+    from sim_harness.real_sitl.run import DEFAULT_SCENARIO
+
+    sc = yaml.safe_load(DEFAULT_SCENARIO.read_text())
+    sc["source"].update(east_m=source[0], north_m=source[1])
+    path = base / "scenario_lua.yaml"
+    path.write_text(yaml.safe_dump(sc))
+    return path
+
+
+def assert_localized(r: dict) -> None:
+    """The mission's answer: within 5 m of the hidden leak (so no convergence 5 m or more
+    off), the leak's cell inside the final 95% credible region, that region under a tenth of
+    the site."""
+    from sim_harness.real_sitl.px4 import truth_in_region
+
+    t, res = r["truth"], r["result"]
+    assert r["error_m"] is not None and r["error_m"] <= 5.0, (r["error_m"], res["source"])
+    inside = truth_in_region(Path(r["run_dir"]) / "posterior.npz", t["source_east_m"],
+                             t["source_north_m"])
+    assert inside, (t, res["source"], res.get("credible_area_m2"))
+    assert res["credible_area_m2"]["95"] < 0.1 * 80 * 80, res["credible_area_m2"]
 
 
 def _report(missions, key: str) -> dict:
@@ -69,15 +100,16 @@ def _report(missions, key: str) -> dict:
 
 
 def test_full_mission_ends_normally_near_the_hidden_leak(missions):
-    """Seed 1, the paper's variable wind, SITL's wind following the truth's. Bound: the
-    mission ends normally with an estimate within 15 m (as the scripted-vehicle tier)."""
+    """Seed 1, the paper's variable wind, SITL's wind following the truth's: the mission
+    ends normally and localizes the leak (`assert_localized`). Measured (seeds 1-4 at the
+    scenario's old leak (57, 38), and this one): 0.2-1.6 m off, 95% regions 2-47 m^2."""
     r = _report(missions, "full")
     res = r["result"]
     assert r["agent_exit_code"] == 0, (r["end_reason"], res.get("end_message"))
     assert r["end_reason"] in ("converged", "max_iterations")
     assert r["injector"]["sent"] > 100 and r["injector"]["errors"] == 0
     assert res["n_readings"] > 100 and res["iterations"] >= 1
-    assert r["error_m"] is not None and r["error_m"] <= 15.0, r["error_m"]
+    assert_localized(r)
     assert r["modes"][-1]["mode"] == "LAND" and not r["armed_at_end"]  # the end action
 
 
@@ -186,7 +218,7 @@ def check_lua_mission(r: dict, out_dir: Path) -> dict:
     res = r["result"]
     assert r["agent_exit_code"] == 0, (r["end_reason"], res.get("end_message"))
     assert r["end_reason"] in ("converged", "max_iterations")
-    assert r["error_m"] is not None and r["error_m"] <= 5.0, r["error_m"]
+    assert_localized(r)
     line = r["injector"]  # the serial sensor: lines written, a garbage line every 20th
     assert line["sent"] > 100 and line["errors"] == 0 and line["garbage_lines"] > 0
     run = Path(r["run_dir"])
@@ -222,9 +254,11 @@ def test_lua_sensor_mission_and_its_dataflash_log(missions, tmp_path):
     """Gas only through contrib/ardupilot/gas_sensor.lua: a sensor process writes the truth
     plume's reading at the vehicle's position as text lines to SITL's SERIAL5 (with a garbage
     line now and then), the script sends NAMED_VALUE_FLOAT and logs GAS to DataFlash. The
-    mission completes within 5 m of the leak; every reading the script sent while the agent
+    mission (its own leak, LUA_SOURCE, and seed) completes and localizes the leak
+    (`assert_localized`); every reading the script sent while the agent
     was connected is in flight.jsonl; `agent localize` on SITL's own DataFlash log gives the
-    estimate it gives on flight.jsonl within 1 m. Measured (seed 1): converged 1.6 m off,
-    899 of 899 readings, both estimates (55.5, 38.5) m."""
+    estimate it gives on flight.jsonl within 1 m. Measured (at the old leak, seed 1):
+    converged 1.6 m off, 899 of 899 readings, both estimates (55.5, 38.5) m; at LUA_SOURCE,
+    seeds 2 and 3: 0.2 and 1.2 m off, 95% regions 11 and 16 m^2."""
     r = _report(missions, "lua")
     check_lua_mission(r, tmp_path)
