@@ -468,3 +468,21 @@ def test_lockstep_clock_makes_a_mission_reproducible(tmp_path) -> None:
     assert len(of_type(records, "posterior")) == len(START_WPS) + 2
     with pytest.raises(ValueError, match="lockstep_s"):
         make_vehicle(cfg, lockstep_s=0.01)
+
+
+def test_the_plan_gets_the_surge_and_the_wind_it_is_upwind_of(tmp_path) -> None:
+    """flight.surge_m reaches the planner with the model's wind at the last reading (east,
+    north m/s, toward: the analytic plume's 2 m/s toward east, as the tilt measured it)."""
+    cfg = make_cfg(flight={"surge_m": 6.0, "max_iterations": 1})
+    result, records, _ = fly(cfg, make_vehicle(cfg), tmp_path / "run")
+    s, _ = Search.replay(cfg, records)
+    seen: dict = {}
+
+    def spy(rule, ogs, post, here, box, max_leg_m, **kw) -> Choice:
+        seen.update(kw, rule=rule)
+        return Choice(here[0], here[1], rule)
+
+    s.planner = spy
+    s.next_target((s.ogs.east[-1], s.ogs.north[-1]), fence_box(cfg), 1)
+    assert seen["surge_m"] == 6.0
+    assert seen["wind_mps"] == pytest.approx(WIND, abs=0.3), seen["wind_mps"]

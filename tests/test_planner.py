@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from agent.io.model_params import model_params
-from agent.science.planner import choose_next, constrain, expected_gain, no_detection_weights
+from agent.science.planner import acquire_weights, choose_next, constrain, expected_gain
 
 
 def _gain(pred, prior, sigma, backend="numba", n=400):
@@ -85,7 +85,7 @@ def test_no_detection_excludes_the_sources_upwind_of_a_silent_hover():
     downwind = (np.abs(n - 15.0) < 2) & (e > 24)
     # a bigger leak would have been seen further: excluded harder (clipped at e^-3)
     for release, most in ((100.0, 0.5), (500.0, 0.051)):
-        w = no_detection_weights(ogs.matrix(), ogs.east, ogs.north, release, 8.0)
+        w = acquire_weights(ogs.matrix(), ogs.east, ogs.north, release, 8.0)
         assert w[upwind].max() < most and w[downwind].min() > 0.9
         assert w.max() == pytest.approx(1.0)
 
@@ -121,10 +121,39 @@ def test_acquire_casts_instead_of_repeating_a_silent_spot():
     cfg, ogs = _ogs_with_silent_hovers(looked)
     post = ogs.posterior()
     obs = ogs.observations()
-    w = no_detection_weights(ogs.matrix(), obs.east, obs.north, 100.0, 8.0,
+    w = acquire_weights(ogs.matrix(), obs.east, obs.north, 100.0, 8.0,
                              max_penalty=math.log(2.0))
     assert w.min() >= 0.5 ** len(looked) - 1e-12  # log 2 per silent hover at most
     c = choose_next("acquire", ogs, post, looked[-1], fence_box(cfg), 40.0,
                     acquire_miss=0.5, cast_spacing_m=8.0)
     d = min(math.hypot(c.east_m - e, c.north_m - n) for e, n in looked)
     assert c.rule == "acquire" and d >= 6.0, (c, d)  # the old rule: 4.0 m (next door)
+
+
+def test_acquire_surges_toward_the_sources_a_hit_points_to():
+    """Before detection, a hover that met the plume (readings over the detection level)
+    makes likely the sources whose plume covers it (upwind of it) instead of ruling them
+    out as a silent hover would; with flight.surge_m the next look goes upwind of the hit,
+    toward them. Wind toward east; silent hovers on the downwind edge, the hit at (22, 15)."""
+    from agent.io.config import fence_box
+
+    looked = [(28.0, 5.0), (28.0, 25.0), (22.0, 15.0)]
+    cfg, ogs = _ogs_with_silent_hovers(looked, gas=[0.0, 0.0, 12.0])
+    post = ogs.posterior()
+    obs = ogs.observations()
+    hits = ogs.hits(8.0)
+    assert hits[:2].sum() == 0 and hits[2:].sum() > 0
+    e, n = ogs.cand_east, ogs.cand_north
+    upwind = (np.abs(n - 15.0) < 2) & (e > 12) & (e < 19)
+    aside = (np.abs(n - 15.0) > 8) & (e > 12) & (e < 19)
+    w = acquire_weights(ogs.matrix(), obs.east, obs.north, 100.0, 8.0, hits=hits)
+    silent = acquire_weights(ogs.matrix(), obs.east, obs.north, 100.0, 8.0)
+    assert w[upwind].mean() > 5.0 * w[aside].mean()  # the hit points upwind of itself
+    assert silent[upwind].mean() < silent[aside].mean()  # as a silent hover it ruled them out
+    # with flight.surge_m: 8 m upwind of the hover that met it; not after a silent hover
+    kw = dict(acquire_miss=0.5, cast_spacing_m=8.0, surge_m=8.0, wind_mps=(2.0, 0.0))
+    c = choose_next("acquire", ogs, post, looked[-1], fence_box(cfg), 40.0, **kw)
+    assert c.rule == "surge" and (c.east_m, c.north_m) == pytest.approx((14.0, 15.0)), c
+    cfg, ogs = _ogs_with_silent_hovers(looked)
+    c = choose_next("acquire", ogs, ogs.posterior(), looked[-1], fence_box(cfg), 40.0, **kw)
+    assert c.rule == "acquire", c

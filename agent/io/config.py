@@ -299,6 +299,9 @@ class FlightCfg:
     cast_spacing_m: float = _f(8.0, "before the plume is met: points within about this of "
                                "an earlier hover are discounted, so the search casts "
                                "across the plume's likely path, m (0: off)", lo=0.0)
+    surge_m: float = _f(0.0, "before the plume is detected: after a hover that met it (a "
+                        "reading over 4 noise floors), the next hover this far upwind of it "
+                        "(a moth's surge), m (0: off)", lo=0.0)
     takeoff: bool = _f(True, "take off if on the ground (else the vehicle must be airborne)")
     end_action: str = _f("land", "after the mission (and after a fault): land, rtl or hold",
                          choices=("land", "rtl", "hold"), user=True)

@@ -35,8 +35,9 @@ GOOD_ENDS = frozenset({"converged", "max_iterations", "flight_time"})
 RULE_WHY = {
     "map": "the most likely leak position (rule map)",
     "info": "the hover expected to teach the most (rule info)",
-    "acquire": "the point most likely to see the plume: no gas seen yet (rule acquire)",
+    "acquire": "the point most likely to see the plume: not detected yet (rule acquire)",
     "confirm": "a test of the estimate, just downwind of it (rule confirm)",
+    "surge": "upwind of the last hover, which met the plume (rule surge)",
 }
 
 

@@ -5,10 +5,11 @@
   entropy the most, with predicted readings taken from the same OGS model (every
   hypothesis's predicted reading there, now, at its fitted release rate).
 - `acquire` (before the first detection, whatever the rule): fly to the reachable point
-  most likely to see the plume. Every candidate source gets a weight from an honest
-  no-detection likelihood at a nominal release `acquire_release` (a hover that saw nothing
-  where candidate j's plume would have been above the detection level makes j unlikely:
-  log w_j -= min(q Mbar_hj / threshold, 3), Mbar the hover's mean unit-release prediction),
+  most likely to see the plume. Every candidate source gets a weight from the hovers at a
+  nominal release `acquire_release` (a hover that saw nothing where candidate j's plume
+  would have been above the detection level makes j unlikely: log w_j -= min(q Mbar_hj /
+  threshold, 3), Mbar the hover's mean unit-release prediction; a hover with a reading
+  over it makes the candidates whose plume covers it likely, `acquire_weights`),
   and a point's score is the weighted probability that a hover there sees the plume now,
   sum_j w_j (1 - exp(-q M_pj / threshold)) / sum_j w_j. The fitted release rate cannot do
   this: with no gas seen it fits 0 for every candidate, so nothing is excluded.
@@ -29,6 +30,7 @@ import numpy as np
 from agent.science import planner_kernels, planner_reference
 from agent.science.fluid import kernel_module
 from agent.science.ogs import OneShotGridSearch, Posterior
+from agent.science.ogs.observations import MAX_MOVE_M
 
 
 @dataclass(frozen=True)
@@ -97,21 +99,61 @@ def reachable_points(cur, fence_box, max_leg_m: float, spacing_m: float) -> np.n
     return pts[d <= max_leg_m]
 
 
-def no_detection_weights(M: np.ndarray, east_m, north_m, release: float, threshold: float,
-                         max_penalty: float = 3.0) -> np.ndarray:
-    """Weights (m,) of the candidates given hovers that saw nothing: M (k, m) unit-release
-    predictions of the observations, east_m/north_m (k,) their positions (a hover = a run of
-    observations at one point); release in sensor units * m^2/s, threshold in sensor units."""
+#: 'acquire': the chance a hover reads a hit (a reading over the detection level) from a
+#: source whose modelled plume does not reach it: noise, an ambient estimate off, a
+#: meandering plume wider than the model's mean.
+FALSE_HIT = 0.05
+
+
+def acquire_weights(M: np.ndarray, east_m, north_m, release: float, threshold: float,
+                    max_penalty: float = 3.0, hits: np.ndarray | None = None,
+                    false_hit: float = FALSE_HIT) -> np.ndarray:
+    """Weights (m,) of the candidates from the hovers so far, before the plume is detected:
+    M (k, m) unit-release predictions of the observations, east_m/north_m (k,) their
+    positions (a hover = a run of observations at one point); release in sensor units *
+    m^2/s, threshold in sensor units. A hover that saw nothing costs candidate j
+    min(q Mbar_j / threshold, max_penalty) in log weight, Mbar its mean prediction there.
+    `hits` (k,): readings over the threshold per observation; a hover with any met the
+    plume, and j then weighs false_hit + (1 - false_hit) P_j, P_j = 1 - exp(-q Mbar_j /
+    threshold) the chance its plume makes a hover see it (`detection_probability`): the
+    sources upwind of a hit gain, so the next look goes toward them (a surge), not away."""
     e, n = np.asarray(east_m, float), np.asarray(north_m, float)
+    h = np.zeros(len(e)) if hits is None else np.asarray(hits, float)
     logw = np.zeros(M.shape[1])
     start = 0
     for i in range(1, len(e) + 1):
         if i == len(e) or e[i] != e[start] or n[i] != n[start]:
             mbar = M[start:i].mean(axis=0)
-            logw -= np.minimum(release * mbar / threshold, max_penalty)
+            if h[start:i].sum() > 0:
+                p = detection_probability(mbar, release, threshold)
+                logw += np.log(false_hit + (1.0 - false_hit) * p)
+            else:
+                logw -= np.minimum(release * mbar / threshold, max_penalty)
             start = i
     w = np.exp(logw - logw.max()) if len(logw) else logw
     return w
+
+
+#: 'surge' needs this much wind (m/s) to know which way is upwind.
+SURGE_MIN_WIND_MPS = 0.5
+
+
+def surge_target(cur, east_m, north_m, hits, wind_mps: tuple[float, float], surge_m: float
+                 ) -> tuple[float, float] | None:
+    """surge_m (m) upwind of `cur` (local east, north m) if the hover there (the last run of
+    observations east_m/north_m (k,) within MAX_MOVE_M of it) has hits (k,) > 0 and the
+    wind (east, north m/s, toward) is at least SURGE_MIN_WIND_MPS; else None."""
+    e, n, h = (np.asarray(x, float) for x in (east_m, north_m, hits))
+    speed = math.hypot(*wind_mps)
+    if not len(e) or speed < SURGE_MIN_WIND_MPS:
+        return None
+    near = np.hypot(e - cur[0], n - cur[1]) <= MAX_MOVE_M
+    last = len(e)
+    while last > 0 and near[last - 1]:
+        last -= 1
+    if last == len(e) or h[last:].sum() <= 0:
+        return None
+    return (cur[0] - surge_m * wind_mps[0] / speed, cur[1] - surge_m * wind_mps[1] / speed)
 
 
 def detection_probability(cols: np.ndarray, release: float, threshold: float) -> np.ndarray:
@@ -124,7 +166,8 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
                 lattice_m: float | None = None, top_mass: float = 0.999,
                 max_hypotheses: int = 600, seed: int = 0, acquire_release: float = 100.0,
                 detection_level: float | None = None, confirm_radius_m: float = 4.0,
-                acquire_miss: float = 0.05, cast_spacing_m: float = 0.0
+                acquire_miss: float = 0.05, cast_spacing_m: float = 0.0,
+                surge_m: float = 0.0, wind_mps: tuple[float, float] | None = None
                 ) -> Choice:
     """The next waypoint under `rule` ('map', 'info', 'acquire' or 'confirm'), constrained
     to fence and leg. `detection_level` (sensor units above ambient) for 'acquire': default 4 noise
@@ -132,7 +175,11 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
     it (a thin, meandering plume), so a silent hover costs a candidate at most -log of it;
     `cast_spacing_m` > 0: a point within about this of an earlier hover is discounted by
     1 - exp(-(d / spacing)^2), so silent looks spread across the plume's likely path (a
-    cast) instead of repeating one spot."""
+    cast) instead of repeating one spot. `surge_m` > 0 with `wind_mps` (east, north, toward;
+    at least SURGE_MIN_WIND_MPS): if the hover at `cur` met the plume, 'acquire' flies
+    surge_m upwind of it instead (rule 'surge'), and the cast's weights count the hovers
+    that met it as such (`acquire_weights` with hits; with surge_m 0 every hover counts as
+    silent, the rule measured before)."""
     map_pt = (post.map_east_m, post.map_north_m)
     if rule == "confirm":
         ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
@@ -151,8 +198,16 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
             pts = np.array([cur], dtype=float)
         thr = detection_level or 4.0 * ogs.params.sensor.noise_floor
         obs = ogs.observations()  # M has one row per observation window, at these points
-        w = no_detection_weights(ogs.matrix(), obs.east, obs.north, acquire_release, thr,
-                                 max_penalty=-math.log(max(acquire_miss, 1e-12)))
+        hits = ogs.hits(thr)
+        if surge_m > 0 and wind_mps is not None:
+            s = surge_target(cur, obs.east, obs.north, hits, wind_mps, surge_m)
+            if s is not None:
+                t, clipped = constrain(cur, s, fence_box, max_leg_m)
+                if math.hypot(t[0] - cur[0], t[1] - cur[1]) >= 0.5 * surge_m:
+                    return Choice(t[0], t[1], "surge", None, clipped)
+        w = acquire_weights(ogs.matrix(), obs.east, obs.north, acquire_release, thr,
+                            max_penalty=-math.log(max(acquire_miss, 1e-12)),
+                            hits=hits if surge_m > 0 else None)
         cols = ogs.read(pts[:, 0], pts[:, 1])
         p_see = detection_probability(cols, acquire_release, thr) @ w / max(w.sum(), 1e-300)
         if cast_spacing_m > 0 and len(obs.east):

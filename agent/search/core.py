@@ -180,7 +180,16 @@ class Search:
         return self.planner(rule, self.ogs, self.post, here, fence_box, f.max_leg_m,
                             hover_readings=max(f.hover_s / 5.0, 1.0), seed=iteration,
                             confirm_radius_m=min(4.0, 0.8 * visit),
-                            acquire_miss=f.acquire_miss, cast_spacing_m=f.cast_spacing_m)
+                            acquire_miss=f.acquire_miss, cast_spacing_m=f.cast_spacing_m,
+                            surge_m=f.surge_m, wind_mps=self._wind_now())
+
+    def _wind_now(self) -> tuple[float, float] | None:
+        """The model's wind (east, north m/s, toward) at the last reading; None before one."""
+        o = self.ogs
+        if o is None or not len(o.t):
+            return None
+        we, wn = self.wind(float(o.t[-1]))
+        return float(we), float(wn)
 
     # ---- from a log -------------------------------------------------------------------
     @classmethod

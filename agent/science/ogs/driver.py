@@ -101,8 +101,8 @@ class OneShotGridSearch:
 
     Public: params, grid, cand_east/cand_north (m,), sim, backend, t/east/north/gas (arrays,
     one entry per reading), n (readings), n_observations, add_readings, matrix() (mean
-    unit-release prediction per window, (k, m)), observations(), ambient(), posterior(),
-    predict()."""
+    unit-release prediction per window, (k, m)), observations(), hits() (readings over a
+    level per window), ambient(), posterior(), predict()."""
 
     def __init__(self, params: OGSParams, t_first_s: float, first_wind_mps: float = 1.0,
                  backend: str = "numba", *,
@@ -392,13 +392,21 @@ class OneShotGridSearch:
         np.minimum.at(t0, self._win.values, self.t)
         return t0
 
+    def hits(self, level: float, ambient: float | None = None) -> np.ndarray:
+        """Readings over `level` (sensor units above `ambient`, default self.ambient()) per
+        observation window, (k,)."""
+        from agent.science.encounter import window_hits
+
+        amb = self.ambient() if ambient is None else ambient
+        return window_hits(self._win.values, self.gas - amb, level, self.n_observations)
+
     def _encounter(self, M: np.ndarray, obs: Observations, ambient: float) -> np.ndarray:
         """The encounter likelihood's scores (m, L) (`agent.science.encounter`)."""
-        from agent.science.encounter import encounter_scores, window_hits
+        from agent.science.encounter import encounter_scores
 
         m, floor = self.params.model, self.params.sensor.noise_floor
         level = m.encounter_level * floor
-        hits = window_hits(self._win.values, self.gas - ambient, level, M.shape[0])
+        hits = self.hits(level, ambient)
         return encounter_scores(M, hits, obs.n, obs.duration_s, obs.w, self.levels,
                                 hit_level=level, eps=m.encounter_false_rate,
                                 miss=m.miss_probability, time_s=m.encounter_time_s,
