@@ -14,6 +14,7 @@ from agent.science.convergence import (
     decide,
     detect,
     predictive_check,
+    upwind_check,
 )
 
 
@@ -115,3 +116,51 @@ def test_a_mission_over_clean_air_ends_with_no_leak_detected(tmp_path):
     assert json.loads((tmp_path / "r" / "result.json").read_text())["detected"] is False
     plans = [r for r in records if r["type"] == "plan"]
     assert plans and {p["rule"] for p in plans} == {"acquire"}
+
+
+def test_upwind_check_finds_hovers_upwind_under_their_own_wind_and_judges_the_air():
+    """A hover counts as upwind of the estimate (10, 10) when it lay against the wind it
+    was flown in, u/2 .. 2u back and at most u across, predicted by the same estimate; it
+    is clean under the level. decide() then asks for such a hover (confirm), refuses on gas
+    upwind, and accepts on clean air."""
+    kw = dict(noise_floor=2.0, rel_sigma=0.3, n=30, informative_level=8.0, from_en=(10, 10))
+
+    def hover(at, wind, observed, from_en=(10, 10)):
+        return predictive_check(observed, 0.0, **dict(kw, from_en=from_en), at_en=at,
+                                wind_en=wind)
+
+    east = (2.0, 0.0)  # toward east: upwind is west
+    est, u = (10.0, 10.0), 3.0
+    cases = {  # hover position and wind -> found?
+        "3 m west, wind east": ((7.0, 10.0), east, True),
+        "3 m east (downwind)": ((13.0, 10.0), east, False),
+        "3 m north (across)": ((10.0, 13.0), east, False),
+        "1 m west (too close)": ((9.0, 10.0), east, False),
+        "3 m north, wind south": ((10.0, 13.0), (0.0, -2.0), True),
+        "calm": ((7.0, 10.0), (0.0, 0.0), False),
+    }
+    for name, (at, wind, found) in cases.items():
+        c = upwind_check([hover(at, wind, 0.5)], est, upwind_m=u, same_m=3.0,
+                         clean_level=4.0)
+        assert c.found is found, name
+    other = hover((7.0, 10.0), east, 0.5, from_en=(20.0, 10.0))  # another estimate's
+    assert not upwind_check([other], est, upwind_m=u, same_m=3.0, clean_level=4.0).found
+    clean = upwind_check([hover((7.0, 10.0), east, 0.5)], est, upwind_m=u, same_m=3.0,
+                         clean_level=4.0)
+    dirty = upwind_check([hover((7.0, 10.0), east, 0.5), hover((6.0, 11.0), east, 25.0)],
+                         est, upwind_m=u, same_m=3.0, clean_level=4.0)
+    assert clean.clean and not dirty.clean and dirty.observed == 25.0
+    assert dirty.distance_m == pytest.approx(4.0)
+    # gas the estimate itself predicts there (a lagged sensor's tail) is not against it
+    tail = predictive_check(25.0, 20.0, **kw, at_en=(6.0, 11.0), wind_en=east)
+    assert upwind_check([tail], est, upwind_m=u, same_m=3.0, clean_level=4.0).clean
+    # decide: the estimate's own check passed, the upwind look decides
+    det = detect(np.r_[np.zeros(10), 30.0, 30.0], 0.0, 2.0)
+    ok = predictive_check(50.0, 50.0, **kw)
+    none = upwind_check([], est, upwind_m=u, same_m=3.0, clean_level=4.0)
+    assert decide("stable", det, ok, 1.0, 10.0).converged  # not asked: as before
+    v = decide("stable", det, ok, 1.0, 10.0, upwind=none)
+    assert not v.converged and v.confirm
+    v = decide("stable", det, ok, 1.0, 10.0, upwind=dirty)
+    assert not v.converged and not v.confirm and "further up" in v.reason
+    assert decide("stable", det, ok, 1.0, 10.0, upwind=clean).converged

@@ -486,3 +486,29 @@ def test_the_plan_gets_the_surge_and_the_wind_it_is_upwind_of(tmp_path) -> None:
     s.next_target((s.ogs.east[-1], s.ogs.north[-1]), fence_box(cfg), 1)
     assert seen["surge_m"] == 6.0
     assert seen["wind_mps"] == pytest.approx(WIND, abs=0.3), seen["wind_mps"]
+
+
+def test_convergence_waits_for_clean_air_upwind_of_the_estimate(tmp_path) -> None:
+    """flight.converge_upwind_m: a converging estimate whose hovers agree is accepted only
+    after a hover about that far upwind of it saw clean air. With the map rule (which
+    hovers at the estimate itself, never upwind) the mission flies 'confirm_upwind' 3 m
+    against the wind from the MAP, reads clean air there and then converges near the
+    leak; without the setting it never flies there."""
+    flight = {"planner": "map", "max_iterations": 20}
+    cfg = make_cfg(flight=dict(flight, converge_upwind_m=3.0))
+    result, records, _ = fly(cfg, make_vehicle(cfg), tmp_path / "up")
+    plans, posts = of_type(records, "plan"), of_type(records, "posterior")
+    ups = [p for p in plans if p["rule"] == "confirm_upwind"]
+    assert ups and result["end_reason"] == "converged"
+    up = ups[-1]
+    before = [p for p in posts if p["t_s"] <= up["t_s"]][-1]
+    assert (up["east_m"], up["north_m"]) == pytest.approx(
+        (before["map_east_m"] - 3.0, before["map_north_m"]), abs=0.3)  # wind toward east
+    there = [r["gas"] - 420.0 for r in of_type(records, "reading")
+             if r["t_s"] > up["t_s"] and dist((r["east_m"], r["north_m"]),
+                                              (up["east_m"], up["north_m"])) < 1.5]
+    assert there and np.mean(there) < 4.0  # clean air: 2 noise floors
+    assert dist((result["source"]["east_m"], result["source"]["north_m"]), SOURCE) <= BOUND_M
+    cfg0 = make_cfg(flight=flight)
+    _, records0, _ = fly(cfg0, make_vehicle(cfg0), tmp_path / "plain")
+    assert not [p for p in of_type(records0, "plan") if p["rule"] == "confirm_upwind"]

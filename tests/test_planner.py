@@ -157,3 +157,21 @@ def test_acquire_surges_toward_the_sources_a_hit_points_to():
     cfg, ogs = _ogs_with_silent_hovers(looked)
     c = choose_next("acquire", ogs, ogs.posterior(), looked[-1], fence_box(cfg), 40.0, **kw)
     assert c.rule == "acquire", c
+
+
+def test_confirm_upwind_looks_upwind_of_the_estimate():
+    """'confirm_upwind' flies upwind_m against the wind from the MAP (where the estimate
+    predicts clean air); without upwind_m or wind it is the plain 'confirm'."""
+    from agent.io.config import fence_box
+
+    cfg, ogs = _ogs_with_silent_hovers([(18.0, 15.0), (5.0, 5.0)], gas=[60.0, 0.0])
+    post = ogs.posterior()
+    for wind, step in (((2.0, 0.0), (-3.0, 0.0)), ((0.0, -1.5), (0.0, 3.0))):
+        c = choose_next("confirm_upwind", ogs, post, (5.0, 5.0), fence_box(cfg), 40.0,
+                        wind_mps=wind, upwind_m=3.0)
+        assert c.rule == "confirm_upwind"
+        assert (c.east_m, c.north_m) == pytest.approx((post.map_east_m + step[0],
+                                                       post.map_north_m + step[1]))
+    for kw in (dict(wind_mps=(2.0, 0.0)), dict(wind_mps=(0.1, 0.0), upwind_m=3.0)):
+        c = choose_next("confirm_upwind", ogs, post, (5.0, 5.0), fence_box(cfg), 40.0, **kw)
+        assert c.rule == "confirm"

@@ -336,6 +336,9 @@ class FlightCfg:
     converge_visit_m: float = _f(10.0, "convergence counts only once a hover was this close "
                                  "to the estimate; until then the next waypoint is the "
                                  "estimate itself, m (0: off)", lo=0.0)
+    converge_upwind_m: float = _f(0.0, "convergence counts only once a hover about this far "
+                                  "upwind of the estimate saw clean air (the search flies "
+                                  "there to look), m (0: off)", lo=0.0)
     arrive_tol_m: float = _f(1.5, "a waypoint is reached within this distance, m", lo=0.1)
     leg_timeout_s: float = _f(120.0, "a leg not reached in this time ends the mission, s",
                               lo=1.0)

@@ -38,6 +38,8 @@ RULE_WHY = {
     "acquire": "the point most likely to see the plume: not detected yet (rule acquire)",
     "confirm": "a test of the estimate, just downwind of it (rule confirm)",
     "surge": "upwind of the last hover, which met the plume (rule surge)",
+    "confirm_upwind": "upwind of the estimate, where it predicts clean air (rule "
+                      "confirm_upwind)",
 }
 
 

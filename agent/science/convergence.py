@@ -20,6 +20,10 @@ area) only propose; the proposal is accepted when
      wind actually flown) was large enough to test it, and together (`combined_check`)
      they agree with what was seen (out of sample: docs/DESIGN.md, "Why the science's
      settings are what they are").
+  4. with an upwind distance u (`flight.converge_upwind_m` > 0), a hover upwind of the
+     estimate saw clean air (`upwind_check`): the hovers near an estimate are mostly
+     downwind of it, where a source a few metres further upwind explains them as well;
+     upwind of the estimate only the true source, if it is further up, puts gas.
 """
 
 from __future__ import annotations
@@ -79,12 +83,15 @@ class PredictiveCheck:
     north_m: float = math.nan
     from_east_m: float = math.nan  # the estimate that made the prediction (local m)
     from_north_m: float = math.nan
+    wind_east_mps: float = math.nan  # the model's mean wind over the hover (toward, m/s)
+    wind_north_mps: float = math.nan
 
 
 def predictive_check(observed: float, predicted: float, *, noise_floor: float,
                      rel_sigma: float, n: int, informative_level: float,
                      alpha: float = 0.05, at_en: tuple[float, float] = (math.nan, math.nan),
-                     from_en: tuple[float, float] = (math.nan, math.nan)) -> PredictiveCheck:
+                     from_en: tuple[float, float] = (math.nan, math.nan),
+                     wind_en: tuple[float, float] = (math.nan, math.nan)) -> PredictiveCheck:
     """Out-of-sample posterior-predictive test of one hover near the estimate.
 
     `predicted` is the hover's mean excess (sensor units) under the estimate made BEFORE
@@ -103,7 +110,46 @@ def predictive_check(observed: float, predicted: float, *, noise_floor: float,
     return PredictiveCheck(bool(informative and p >= alpha), bool(informative),
                            float(observed), float(predicted), float(z), float(p),
                            float(at_en[0]), float(at_en[1]), float(from_en[0]),
-                           float(from_en[1]))
+                           float(from_en[1]), float(wind_en[0]), float(wind_en[1]))
+
+
+#: `upwind_check`: gas the estimate predicts upwind of itself (a lagged sensor's tail from
+#: the leg, the plume's diffusion) is allowed this much relative model error.
+UPWIND_REL_ERROR = 0.5
+
+
+@dataclass(frozen=True)
+class UpwindCheck:
+    found: bool  # a hover upwind of the estimate, predicted by it
+    clean: bool  # every such hover saw no more gas than the estimate predicted there
+    observed: float  # the largest such hover's unexplained excess, sensor units (0 if none)
+    distance_m: float  # how far upwind that hover was (nan if none)
+
+
+def upwind_check(checks: list[PredictiveCheck], est_en: tuple[float, float], *,
+                 upwind_m: float, same_m: float, clean_level: float) -> UpwindCheck:
+    """The hovers upwind of the estimate `est_en` (local m) under the wind each was flown
+    in: between upwind_m / 2 and 2 upwind_m (m) against the wind from it and at most
+    upwind_m across, predicted by an estimate within `same_m` of it. Clean if each one's
+    mean excess over (1 + UPWIND_REL_ERROR) times its prediction (the estimate's own gas
+    there: ~0 for an ideal sensor, the leg's tail for a lagged one whose response the
+    model knows) is under `clean_level` (sensor units)."""
+    seen = []
+    for c in checks:
+        speed = math.hypot(c.wind_east_mps, c.wind_north_mps)
+        if not speed > 0 or math.hypot(c.from_east_m - est_en[0],
+                                       c.from_north_m - est_en[1]) > same_m:
+            continue
+        de, dn = c.east_m - est_en[0], c.north_m - est_en[1]
+        along = (de * c.wind_east_mps + dn * c.wind_north_mps) / speed
+        across = abs(dn * c.wind_east_mps - de * c.wind_north_mps) / speed
+        if 0.5 * upwind_m <= -along <= 2.0 * upwind_m and across <= upwind_m:
+            seen.append((c.observed - (1.0 + UPWIND_REL_ERROR) * max(c.predicted, 0.0),
+                         -along))
+    if not seen:
+        return UpwindCheck(False, False, 0.0, math.nan)
+    obs, dist = max(seen)
+    return UpwindCheck(True, obs < clean_level, float(obs), float(dist))
 
 
 def combined_check(checks: list[PredictiveCheck], est_en: tuple[float, float], *,
@@ -141,12 +187,14 @@ class Verdict:
 
 def decide(proposal: str | None, detection: Detection, check: PredictiveCheck,
            nearest_reading_m: float, visit_m: float, *, p_leak: float = 1.0,
-           detect_p: float = 0.0) -> Verdict:
+           detect_p: float = 0.0, upwind: UpwindCheck | None = None) -> Verdict:
     """Accept a convergence `proposal` (the credible-region rule's reason, or None) only
     with a detection (`detection`, and the estimator's `p_leak` >= `detect_p`: the answer
     a converged mission reports must say "leak detected"), the last hover within `visit_m`
     (m) of the estimate (`nearest_reading_m`) and a passed check. `confirm` asks for a
-    hover that can test it."""
+    hover that can test it. `upwind` (`upwind_check`; None: not asked): a passed check
+    is accepted only once a hover upwind of the estimate saw clean air; without such a
+    hover it asks for one (`confirm`)."""
     if proposal is None:
         return Verdict(False, "no proposal")
     if not detection.detected:
@@ -166,6 +214,13 @@ def decide(proposal: str | None, detection: Detection, check: PredictiveCheck,
         return Verdict(False, f"{proposal}, but the hovers near the estimate disagree with "
                        f"it (last saw {check.observed:.1f}, predicted "
                        f"{check.predicted:.1f}; p {check.p_value:.3f})")
+    if upwind is not None and not upwind.found:
+        return Verdict(False, f"{proposal}; the hovers near the estimate agree, but none "
+                       "upwind of it has looked for clean air", confirm=True)
+    if upwind is not None and not upwind.clean:
+        return Verdict(False, f"{proposal}, but a hover {upwind.distance_m:.1f} m upwind of "
+                       f"the estimate saw gas ({upwind.observed:.1f}): the leak is further "
+                       "up")
     return Verdict(True, f"{proposal}; the hovers near the estimate agree (last saw "
                    f"{check.observed:.1f} where {check.predicted:.1f} was predicted; p "
                    f"{check.p_value:.2f})")

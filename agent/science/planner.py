@@ -167,8 +167,8 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
                 max_hypotheses: int = 600, seed: int = 0, acquire_release: float = 100.0,
                 detection_level: float | None = None, confirm_radius_m: float = 4.0,
                 acquire_miss: float = 0.05, cast_spacing_m: float = 0.0,
-                surge_m: float = 0.0, wind_mps: tuple[float, float] | None = None
-                ) -> Choice:
+                surge_m: float = 0.0, wind_mps: tuple[float, float] | None = None,
+                upwind_m: float = 0.0) -> Choice:
     """The next waypoint under `rule` ('map', 'info', 'acquire' or 'confirm'), constrained
     to fence and leg. `detection_level` (sensor units above ambient) for 'acquire': default 4 noise
     floors. `acquire_miss`: the chance a hover inside a candidate's modelled plume misses
@@ -179,8 +179,18 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
     at least SURGE_MIN_WIND_MPS): if the hover at `cur` met the plume, 'acquire' flies
     surge_m upwind of it instead (rule 'surge'), and the cast's weights count the hovers
     that met it as such (`acquire_weights` with hits; with surge_m 0 every hover counts as
-    silent, the rule measured before)."""
+    silent, the rule measured before). 'confirm_upwind': `upwind_m` (m) upwind of the MAP
+    under `wind_mps`, where the MAP predicts clean air and a leak further up would not
+    ('confirm' under SURGE_MIN_WIND_MPS of wind or without upwind_m)."""
     map_pt = (post.map_east_m, post.map_north_m)
+    if rule == "confirm_upwind":
+        speed = math.hypot(*wind_mps) if wind_mps is not None else 0.0
+        if upwind_m > 0 and speed >= SURGE_MIN_WIND_MPS:
+            t, clipped = constrain(cur, (map_pt[0] - upwind_m * wind_mps[0] / speed,
+                                         map_pt[1] - upwind_m * wind_mps[1] / speed),
+                                   fence_box, max_leg_m)
+            return Choice(t[0], t[1], "confirm_upwind", None, clipped)
+        rule = "confirm"
     if rule == "confirm":
         ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
         pts = np.array([map_pt] + [(map_pt[0] + r * np.cos(a), map_pt[1] + r * np.sin(a))

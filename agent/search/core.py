@@ -31,6 +31,11 @@ from agent.search.record import Record
 from agent.search.wind_history import WindHistory
 from agent.vehicle.link import Attitude, AutopilotWind, Velocity
 
+#: flight.converge_upwind_m: an upwind hover saw clean air if its mean excess beyond the
+#: estimate's prediction there is under this many sensor noise floors (a hover 2 m
+#: downwind of a 500 ppm*m^2/s leak reads tens).
+UPWIND_CLEAN_FLOORS = 2.0
+
 #: The planner `Search.next_target` asks: `agent.science.planner.choose_next`'s signature.
 Planner = Callable[..., Choice]
 
@@ -162,9 +167,22 @@ class Search:
                                            radius_m=f.converge_visit_m,
                                            same_m=max(f.converge_tol_m, 1.0))
         v = convergence.decide(why, self.detection(), check, last, f.converge_visit_m,
-                               p_leak=post.p_leak, detect_p=self.cfg.model.detect_p)
+                               p_leak=post.p_leak, detect_p=self.cfg.model.detect_p,
+                               upwind=self._upwind_check())
         return Assessment(converged=v.converged, confirm=v.confirm, reason=v.reason,
                           nearest_reading_m=near)
+
+    def _upwind_check(self) -> convergence.UpwindCheck | None:
+        """flight.converge_upwind_m's check of the current estimate (None when off)."""
+        f, post = self.cfg.flight, self.post
+        if f.converge_upwind_m <= 0 or post is None:
+            return None
+        return convergence.upwind_check(self.estimator.tests,
+                                        (post.map_east_m, post.map_north_m),
+                                        upwind_m=f.converge_upwind_m,
+                                        same_m=max(f.converge_tol_m, 1.0),
+                                        clean_level=UPWIND_CLEAN_FLOORS
+                                        * self.cfg.sensor.noise_floor)
 
     # ---- plan -------------------------------------------------------------------------
     def next_target(self, here: tuple[float, float], fence_box, iteration: int,
@@ -176,12 +194,25 @@ class Search:
         rule = rule or f.planner
         if not self.detection().detected:  # no plume seen yet: go where it likely is
             rule = "acquire"
+        up = self._upwind_check() if rule == "confirm" else None
+        if up is not None and not up.found and self._downwind_agrees():
+            rule = "confirm_upwind"  # the estimate's own test passed: look upwind of it
         visit = f.converge_visit_m if f.converge_visit_m > 0 else 4.0
         return self.planner(rule, self.ogs, self.post, here, fence_box, f.max_leg_m,
                             hover_readings=max(f.hover_s / 5.0, 1.0), seed=iteration,
                             confirm_radius_m=min(4.0, 0.8 * visit),
                             acquire_miss=f.acquire_miss, cast_spacing_m=f.cast_spacing_m,
-                            surge_m=f.surge_m, wind_mps=self._wind_now())
+                            surge_m=f.surge_m, wind_mps=self._wind_now(),
+                            upwind_m=f.converge_upwind_m)
+
+    def _downwind_agrees(self) -> bool:
+        """The hovers near the estimate test it and agree (`convergence.combined_check`)."""
+        f, post = self.cfg.flight, self.post
+        c = convergence.combined_check(self.estimator.tests,
+                                       (post.map_east_m, post.map_north_m),
+                                       radius_m=f.converge_visit_m,
+                                       same_m=max(f.converge_tol_m, 1.0))
+        return c.informative and c.passed
 
     def _wind_now(self) -> tuple[float, float] | None:
         """The model's wind (east, north m/s, toward) at the last reading; None before one."""

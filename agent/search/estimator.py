@@ -111,7 +111,7 @@ class Estimator:
             feed(self.ogs, t_s, east_m, north_m, gas, wind, path)
         self.post = self.ogs.posterior()
         self.map_history.append((self.post.map_east_m, self.post.map_north_m))
-        self._test_last_hover(before)
+        self._test_last_hover(before, wind)
         return self.post
 
     def detection(self) -> convergence.Detection:
@@ -120,10 +120,11 @@ class Estimator:
         amb = self.post.ambient if self.post is not None else 0.0
         return convergence.detect(gas, amb, self.cfg.sensor.noise_floor)
 
-    def _test_last_hover(self, before: tuple[Posterior | None, int, int]) -> None:
+    def _test_last_hover(self, before: tuple[Posterior | None, int, int],
+                         wind: WindSeries) -> None:
         """Out-of-sample check of the last hover: what the estimate `before` it (posterior,
         readings, windows) predicted there (its fitted release, the wind actually flown)
-        against what it saw."""
+        against what it saw; with the model's mean wind (m/s) over its readings."""
         o, post, (prev, k0, w0) = self.ogs, self.post, before
         if prev is None or o.n <= k0 or o.n_observations <= w0:
             return
@@ -135,4 +136,5 @@ class Estimator:
             obs, pred, noise_floor=floor, n=o.n - k0, at_en=(o.east[-1], o.north[-1]),
             from_en=(prev.map_east_m, prev.map_north_m),
             rel_sigma=math.hypot(self.cfg.sensor.noise_fraction, self.cfg.model.model_error),
-            informative_level=4.0 * floor))
+            informative_level=4.0 * floor,
+            wind_en=tuple(np.mean([wind(float(t)) for t in o.t[k0:]], axis=0))))
