@@ -208,16 +208,15 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
             pts = np.array([cur], dtype=float)
         thr = detection_level or 4.0 * ogs.params.sensor.noise_floor
         obs = ogs.observations()  # M has one row per observation window, at these points
-        hits = ogs.hits(thr)
-        if surge_m > 0 and wind_mps is not None:
+        hits = ogs.hits(thr) if surge_m > 0 else None  # counted only with the surge
+        if hits is not None and wind_mps is not None:
             s = surge_target(cur, obs.east, obs.north, hits, wind_mps, surge_m)
             if s is not None:
                 t, clipped = constrain(cur, s, fence_box, max_leg_m)
                 if math.hypot(t[0] - cur[0], t[1] - cur[1]) >= 0.5 * surge_m:
                     return Choice(t[0], t[1], "surge", None, clipped)
         w = acquire_weights(ogs.matrix(), obs.east, obs.north, acquire_release, thr,
-                            max_penalty=-math.log(max(acquire_miss, 1e-12)),
-                            hits=hits if surge_m > 0 else None)
+                            max_penalty=-math.log(max(acquire_miss, 1e-12)), hits=hits)
         cols = ogs.read(pts[:, 0], pts[:, 1])
         p_see = detection_probability(cols, acquire_release, thr) @ w / max(w.sum(), 1e-300)
         if cast_spacing_m > 0 and len(obs.east):

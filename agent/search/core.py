@@ -162,15 +162,21 @@ class Search:
         near = float(np.hypot(np.asarray(o.east) - post.map_east_m,
                               np.asarray(o.north) - post.map_north_m).min())
         last = math.hypot(o.east[-1] - post.map_east_m, o.north[-1] - post.map_north_m)
-        check = convergence.combined_check(self.estimator.tests,
-                                           (post.map_east_m, post.map_north_m),
-                                           radius_m=f.converge_visit_m,
-                                           same_m=max(f.converge_tol_m, 1.0))
+        check = self._near_check()
         v = convergence.decide(why, self.detection(), check, last, f.converge_visit_m,
                                p_leak=post.p_leak, detect_p=self.cfg.model.detect_p,
                                upwind=self._upwind_check())
         return Assessment(converged=v.converged, confirm=v.confirm, reason=v.reason,
                           nearest_reading_m=near)
+
+    def _near_check(self) -> convergence.PredictiveCheck:
+        """The out-of-sample checks of the hovers near the current estimate, together
+        (`convergence.combined_check`)."""
+        f, post = self.cfg.flight, self.post
+        return convergence.combined_check(self.estimator.tests,
+                                          (post.map_east_m, post.map_north_m),
+                                          radius_m=f.converge_visit_m,
+                                          same_m=max(f.converge_tol_m, 1.0))
 
     def _upwind_check(self) -> convergence.UpwindCheck | None:
         """flight.converge_upwind_m's check of the current estimate (None when off)."""
@@ -206,12 +212,8 @@ class Search:
                             upwind_m=f.converge_upwind_m)
 
     def _downwind_agrees(self) -> bool:
-        """The hovers near the estimate test it and agree (`convergence.combined_check`)."""
-        f, post = self.cfg.flight, self.post
-        c = convergence.combined_check(self.estimator.tests,
-                                       (post.map_east_m, post.map_north_m),
-                                       radius_m=f.converge_visit_m,
-                                       same_m=max(f.converge_tol_m, 1.0))
+        """The hovers near the estimate test it and agree (`_near_check`)."""
+        c = self._near_check()
         return c.informative and c.passed
 
     def _wind_now(self) -> tuple[float, float] | None:
