@@ -245,15 +245,21 @@ def check_lua_mission(r: dict, out_dir: Path) -> dict:
                                                      strict=True)
                if not np.any((np.abs(t_j - t) < 0.05) & (np.abs(v_j - v) < 1e-3))]
     assert missing == [], f"{len(missing)} readings the script sent are not in flight.jsonl"
-    est = {}
+    est, post = {}, {}
     for name in ("flight.jsonl", "flight.bin"):
         out = out_dir / name.replace(".", "_")
         assert main(["localize", "--config", r["config"], "--measurements",
                      str(run / name), "--out", str(out)]) == 0
-        est[name] = json.loads((out / "result.json").read_text())["source"]
-    d = np.hypot(est["flight.bin"]["east_m"] - est["flight.jsonl"]["east_m"],
-                 est["flight.bin"]["north_m"] - est["flight.jsonl"]["north_m"])
-    assert d <= 1.0, est
+        res = json.loads((out / "result.json").read_text())
+        est[name] = {k: res[k] for k in ("source", "posterior_mean")}
+        post[name] = np.load(out / "posterior.npz")["posterior"]
+    a, b = (est[n]["posterior_mean"] for n in ("flight.jsonl", "flight.bin"))
+    d = np.hypot(a["east_m"] - b["east_m"], a["north_m"] - b["north_m"])
+    # the same answer: the posterior mean within 1 m and the posteriors alike (total
+    # variation); the MAP cell alone flips between near-tied neighbours (1-1.4 m on 3 of 7
+    # recorded logs, posterior means 0.03-0.14 m apart, TV 0.03-0.10)
+    tv = 0.5 * float(np.abs(post["flight.jsonl"] - post["flight.bin"]).sum())
+    assert d <= 1.0 and tv <= 0.25, (d, tv, est)
     return est
 
 
@@ -264,7 +270,8 @@ def test_lua_sensor_mission_and_its_dataflash_log(missions, tmp_path):
     mission (its own leak, LUA_SOURCE, and seed) completes and localizes the leak
     (`assert_localized`); every reading the script sent while the agent
     was connected is in flight.jsonl; `agent localize` on SITL's own DataFlash log gives the
-    estimate it gives on flight.jsonl within 1 m. Measured (at the old leak, seed 1):
+    estimate it gives on flight.jsonl: posterior means within 1 m, the posteriors' total
+    variation distance 0.25 or less. Measured (at the old leak, seed 1):
     converged 1.6 m off, 899 of 899 readings, both estimates (55.5, 38.5) m; at LUA_SOURCE,
     seeds 2 and 3: 0.2 and 1.2 m off, 95% regions 11 and 16 m^2."""
     r = _report(missions, "lua")

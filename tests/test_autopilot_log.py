@@ -15,8 +15,10 @@ import pytest
 
 from agent.cli import main
 from agent.io.autopilot_log import (
+    HOVER_SPEED_MPS,
     SMOOTH_S,
     measurements_from_autopilot_log,
+    moves,
     read_autopilot_log,
 )
 from agent.io.config import config_from_dict
@@ -64,13 +66,14 @@ N_SAMPLES = int(round(END_S * 10))
 WIND = (-2.0, 1.0)  # toward west-north-west, m/s
 
 
-def flight_samples():
-    """A flight at 10 Hz: take-off at (10, 10), two 15 s hovers at 4 m in a steady wind (the
-    tilt the configured law gives for it), legs between, a descent after. Yields
+def flight_samples(hovers=HOVERS):
+    """A flight at 10 Hz: take-off at (10, 10), `hovers` (two 15 s hovers) at 4 m in a
+    steady wind (the tilt the configured law gives for it), legs between, a descent after.
+    Yields
     (t_s, east, north, rel_alt, vn, ve, vd, roll, pitch, gas or None): gas at 2 Hz all along,
     a value that encodes where it was taken."""
     cal = WindCalibration.from_config(config_from_dict(SITE).wind)
-    way = [(0.0, (10.0, 10.0))] + [p for (en, t0, t1) in HOVERS for p in ((t0, en), (t1, en))]
+    way = [(0.0, (10.0, 10.0))] + [p for (en, t0, t1) in hovers for p in ((t0, en), (t1, en))]
     for i in range(0, N_SAMPLES):
         t = 0.1 * i
         k = max(j for j, (tj, _) in enumerate(way) if tj <= t)
@@ -105,12 +108,12 @@ def expected_readings(t_from: float, t_to: float) -> int:
     return sum(1 for i in range(0, N_SAMPLES, 5) if t_from - 0.01 <= 0.1 * i <= t_to + 0.01)
 
 
-def flight_log(kinds=tuple(FORMATS)) -> DataFlash:
+def flight_log(kinds=tuple(FORMATS), hovers=HOVERS) -> DataFlash:
     """`flight_samples` as ArduPilot logs them (XKF1 of core 1 too, which is not read)."""
     origin = Origin(*ORIGIN)
     df = DataFlash(kinds)
     n = 0
-    for t, e, nn, alt, vn, ve, vd, roll, pitch, gas in flight_samples():
+    for t, e, nn, alt, vn, ve, vd, roll, pitch, gas in flight_samples(hovers):
         us = int(t * 1e6) + 1
         lat, lon = origin.to_wgs84(e, nn)
         if "ATT" in kinds:
@@ -272,3 +275,39 @@ def test_a_hover_is_read_for_flight_hover_s_from_the_arrival(tmp_path) -> None:
     got = [int(((meas.t_s >= ta - 0.01) & (meas.t_s <= ta + 6.01)).sum()) for ta in arrivals(1.0)]
     assert got == [expected_readings(ta, ta + 6.0) for ta in arrivals(1.0)]
     assert sum(got) == len(meas)
+
+
+def test_two_hovers_a_slow_metre_apart_are_two_hovers(tmp_path) -> None:
+    """A goto of 1 m (the agent's hovers near its estimate) at 0.5 m/s never reaches
+    HOVER_SPEED_MPS: the vehicle is still from the first hover to the descent. Each hover is
+    read at its own place, the second from the goto (the target is within
+    flight.arrive_tol_m, so in flight its readings start there) for flight.hover_s. Read as
+    one still run, the second hover's readings were lost and both were placed at their
+    mean (a DataFlash log of the ArduCopter tier: 60 readings lost, the estimate 3.6 m
+    from its flight.jsonl's)."""
+    legs = [((30.0, 20.0), 10.0, 25.0), ((31.0, 20.0), 27.0, 42.0)]
+    assert 1.0 / (27.0 - 25.0) < HOVER_SPEED_MPS
+    cfg = config_from_dict(SITE)
+    meas, _ = measurements_from_autopilot_log(flight_log(hovers=legs).write(
+        tmp_path / "f.bin"), cfg)
+    second = meas.east_m > 30.5
+    assert np.allclose(meas.east_m[~second], 30.0, atol=0.05)
+    assert np.allclose(meas.east_m[second], 31.0, atol=0.05)
+    assert np.allclose(meas.north_m, 20.0, atol=0.05)
+    t2 = meas.t_s[second]
+    # from the goto, to a reading (2 Hz): the move is found once 0.3 m of it is flown
+    assert abs(t2[0] - 25.0) <= 0.6 and abs(t2[-1] - (t2[0] + cfg.flight.hover_s)) <= 0.5
+    assert second.sum() == expected_readings(t2[0], t2[0] + cfg.flight.hover_s)
+    first = arrivals(cfg.flight.arrive_tol_m)[0]
+    assert (~second).sum() == expected_readings(first, 25.0)
+
+
+def test_a_hovers_wobble_is_not_a_move() -> None:
+    """`moves` on a 10 Hz track: a 0.3 m, 0.5 Hz wobble all along and a 1 m move over 2 s
+    at 20 s: one move, found where it starts; the wobble alone: none."""
+    t = np.arange(0.0, 40.0, 0.1)
+    wob = 0.3 * np.sin(2 * np.pi * 0.5 * t)
+    step = np.clip((t - 20.0) / 2.0, 0.0, 1.0)
+    (found,) = moves(t, 5.0 + step + wob, 7.0 + wob[::-1])
+    assert 19.5 <= found[0] <= 20.5 and 20.0 <= found[1] <= 22.0
+    assert moves(t, 5.0 + wob, 7.0 + wob[::-1]) == []

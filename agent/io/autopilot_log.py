@@ -18,7 +18,9 @@ gas            GAS Val (contrib/ardupilot/gas_sensor.lua)   debug_key_value key 
 The readings used are those of each hover as the agent reads one in flight: the vehicle
 still (in the air, over half the log's top height above home, the mean velocity over
 +-`SMOOTH_S` under `HOVER_SPEED_MPS`, for `MIN_HOVER_S` or more), from its arrival (within
-`flight.arrive_tol_m` of where it stayed) for `flight.hover_s`.
+`flight.arrive_tol_m` of where it stayed) for `flight.hover_s`. A still run whose place moves
+`MOVE_M` or more is split there (`moves`): a goto of a metre or two, near the estimate, may
+never reach `HOVER_SPEED_MPS`, and each such hover is its own in flight.
 Positions become local east/north metres about the site origin (`agent.io.geo.Origin`); the
 wind is estimated from the tilt by the flight's own estimator (`agent.search.Search`: every
 attitude sample in the air with the ground velocity nearest in time, a window history closed
@@ -43,6 +45,8 @@ HOVER_SPEED_MPS = 1.0  # a reading counts as hovering under this ground speed (3
 MIN_HOVER_S = 5.0  # the shortest hover, s
 MAX_GAP_S = 2.0  # a gap in the readings this long splits a hover, s
 SMOOTH_S = 0.5  # the speed is that of the mean velocity over +-this, s
+MOVE_M = 0.5  # a still run whose place moves this far is two hovers, m
+MOVE_WINDOW_S = 2.0  # the place before / after a moment: its mean over this long, s
 SUFFIXES = (".bin", ".ulg")
 
 
@@ -243,21 +247,68 @@ def hovers(log: AutopilotLog, *, hover_s: float = math.inf, arrive_tol_m: float 
     o = Origin(float(log.lat[0]), float(log.lon[0]))
     pe, pn = o.to_local(log.lat, log.lon)
     out = []
-    for r in runs:
-        t0, t1 = float(t[r[0]]), float(t[r[-1]])
-        if t1 - t0 < min_s:
-            continue
-        inside = (log.t_pos >= t0) & (log.t_pos <= t1)
-        ae, an = (float(np.mean(x[inside])) if inside.any() else
-                  float(np.interp(t0, log.t_pos, x)) for x in (pe, pn))
-        k = int(np.searchsorted(log.t_pos, t0))  # back to where it came within reach
-        while k > 0 and math.hypot(pe[k - 1] - ae, pn[k - 1] - an) <= arrive_tol_m \
-                and log.t_pos[k - 1] > t0 - 60.0:
+    for run in runs:
+        for r, t_from, t_settle in _split_at_moves(np.asarray(run), t, log.t_pos, pe, pn):
+            t0, t1 = float(t[r[0]]), float(t[r[-1]])
+            if t1 - t0 < min_s:
+                continue
+            inside = (log.t_pos >= t_settle) & (log.t_pos <= t1)
+            ae, an = (float(np.mean(x[inside])) if inside.any() else
+                      float(np.interp(t0, log.t_pos, x)) for x in (pe, pn))
+            k = int(np.searchsorted(log.t_pos, t0))  # back to where it came within reach
+            while k > 0 and math.hypot(pe[k - 1] - ae, pn[k - 1] - an) <= arrive_tol_m \
+                    and log.t_pos[k - 1] > max(t0 - 60.0, t_from):
+                k -= 1
+            start = min(t0, float(log.t_pos[min(k, len(log.t_pos) - 1)]))
+            sel = np.flatnonzero((t >= start) & (t <= min(t1, start + hover_s)))
+            if len(sel):
+                out.append(Hover(sel, t_settle, t1))
+    return out
+
+
+def moves(t: np.ndarray, e: np.ndarray, n: np.ndarray, min_m: float = MOVE_M,
+          window_s: float = MOVE_WINDOW_S) -> list[tuple[float, float]]:
+    """The moves of `min_m` or more in a track (times s, sorted; east/north m): (start, peak)
+    times, s. At the peak the mean place over the `window_s` after differs most (a local
+    maximum over +-`window_s`) from the mean over the `window_s` before; the move starts at
+    the last sample before the peak within a quarter of that distance of the place before.
+    A hover's wobble has no net displacement and is not a move."""
+    if len(t) < 3:
+        return []
+    ce, cn = (np.concatenate([[0.0], np.cumsum(x)]) for x in (e, n))
+    i = np.arange(len(t))
+    lo = np.searchsorted(t, t - window_s)
+    hi = np.searchsorted(t, t + window_s, side="right")
+    full = (t - window_s >= t[0]) & (t + window_s <= t[-1]) & (i > lo) & (hi > i)
+    nb, na = np.maximum(i - lo, 1), np.maximum(hi - i, 1)
+    be, bn = (ce[i] - ce[lo]) / nb, (cn[i] - cn[lo]) / nb
+    d = np.where(full, np.hypot((ce[hi] - ce[i]) / na - be, (cn[hi] - cn[i]) / na - bn), 0.0)
+    out = []
+    for j in np.flatnonzero(d >= min_m):
+        if d[j] < np.max(d[lo[j]:hi[j]]) or np.any(d[lo[j]:j] == d[j]):
+            continue  # not the peak over +-window_s (on a tie, the first)
+        k = j
+        while k > lo[j] and math.hypot(e[k] - be[j], n[k] - bn[j]) > 0.25 * d[j]:
             k -= 1
-        start = min(t0, float(log.t_pos[min(k, len(log.t_pos) - 1)]))
-        sel = np.flatnonzero((t >= start) & (t <= min(t1, start + hover_s)))
-        if len(sel):
-            out.append(Hover(sel, t0, t1))
+        out.append((float(t[k]), float(t[j])))
+    return out
+
+
+def _split_at_moves(run: np.ndarray, t: np.ndarray, t_pos: np.ndarray, pe: np.ndarray,
+                    pn: np.ndarray) -> list[tuple[np.ndarray, float, float]]:
+    """A still run (indices into the gas times `t`) cut at its `moves`: (indices, the
+    earliest its arrival may be, s, when it settled: its place is the mean from then, s)."""
+    t0, t1 = float(t[run[0]]), float(t[run[-1]])
+    span = (t_pos >= t0) & (t_pos <= t1)
+    cuts = moves(t_pos[span], pe[span], pn[span])
+    out, lo, t_from, t_settle = [], 0, -math.inf, t0
+    for start, peak in cuts:
+        k = int(np.searchsorted(t[run], start))
+        if k > lo:
+            out.append((run[lo:k], t_from, t_settle))
+        lo, t_from, t_settle = k, start, peak
+    if lo < len(run):
+        out.append((run[lo:], t_from, t_settle))
     return out
 
 
