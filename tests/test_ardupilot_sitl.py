@@ -241,9 +241,12 @@ def check_lua_mission(r: dict, out_dir: Path) -> dict:
     # cannot be recorded (one was, 0.x s before the end, in a run on a loaded machine)
     span = (log.t_gas >= t_j.min() - 0.01) & (log.t_gas <= end["t_s"] - 1.0)
     assert span.sum() > 100
+    # the same value within a quarter of the 2 Hz period: the script's GAS record and its
+    # NAMED_VALUE_FLOAT's time_boot_ms are stamped by two calls, 0-2 ms apart, but 63 ms
+    # once in a run on a loaded machine
     missing = [(float(t), float(v)) for t, v in zip(log.t_gas[span], log.gas[span],
                                                      strict=True)
-               if not np.any((np.abs(t_j - t) < 0.05) & (np.abs(v_j - v) < 1e-3))]
+               if not np.any((np.abs(t_j - t) < 0.125) & (np.abs(v_j - v) < 1e-3))]
     assert missing == [], f"{len(missing)} readings the script sent are not in flight.jsonl"
     est, post = {}, {}
     for name in ("flight.jsonl", "flight.bin"):
