@@ -33,7 +33,8 @@ from sim_harness.inprocess import InProcessVehicle
 
 ORIGIN = (47.3977, 8.5456)
 SITE = (0.0, 40.0)
-SOURCE = (12.0, 22.0)  # the hidden leak of the analytic plume, local metres
+SOURCE = (12.6, 21.3)  # the hidden leak of the analytic plume, local metres; off the
+# corners of the 2 m candidate lattice (at a corner four candidates tie: DESIGN.md)
 WIND = (2.0, 0.0)  # toward east, m/s
 HOME = (20.0, 5.0)  # vehicle start (home), local metres
 START_WPS = [[30.0, 14.0], [30.0, 28.0]]  # 18 m downwind of the source, either side

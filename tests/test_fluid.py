@@ -299,3 +299,68 @@ def test_backends_agree_kernels():
         outs[name] = (s, x)
     for a, b in zip(outs["n"], outs["r"], strict=True):
         assert rel_error(a, b) < 1e-12
+
+
+def _steady_plume(smoothing_age: bool, speed: float = 3.0, toward_deg: float = 37.0):
+    """A unit leak at (0, 0) after 80 s of a steady wind, D 1.5 m^2/s, 1 m cells, dt 0.1 s
+    (the agent's model settings); returns the plume and the wind's unit vector."""
+    ux, uy = math.cos(math.radians(toward_deg)), math.sin(math.radians(toward_deg))
+    g = Grid(161, 161, 1.0, -80.5, -80.5)
+    sim = UniformWindPlume(g, 0.0, 0.0, 1.0, 1.5, 0.1, smoothing_age=smoothing_age)
+    sim.advance_to(80.0, lambda t: (speed * ux, speed * uy))
+    return sim, ux, uy
+
+
+def _steady_analytic(along: np.ndarray, cross: np.ndarray, speed: float, d: float = 1.5):
+    """Free-space steady plume of a unit point source (along-wind diffusion included):
+    c = exp(U x / 2D) K0(U r / 2D) / (2 pi D)."""
+    from scipy.special import k0
+    r = np.hypot(along, cross)
+    return np.exp(speed * along / (2 * d)) * k0(speed * r / (2 * d)) / (2 * math.pi * d)
+
+
+@pytest.mark.parametrize("toward_deg", [37.0, 0.0])
+def test_smoothing_age_cancels_the_grids_own_widening(toward_deg):
+    """The bilinear splat and read widen a parcel across the wind: the read by cell^2/6 on
+    average, the splat by its own sub-cell fractions (cell^2/6 on average in an oblique
+    wind, 0 in a wind along a grid axis from a source on a cell centre). That looks like
+    extra age. Cross-wind variance 10 m downwind against the analytic plume's: observed
+    +0.30 m^2 (37 deg) and +0.16 (0 deg) without `smoothing_age`, -0.02 and -0.00 with it.
+    Required: over 0.12 without, within 0.08 with."""
+    from agent.science.fluid import smoothing_age_s
+
+    cross = np.linspace(-12.0, 12.0, 2401) + 0.37  # reads at every sub-cell fraction
+    excess = []
+    for on in (False, True):
+        sim, ux, uy = _steady_plume(on, toward_deg=toward_deg)
+        m = sim.sample(10.0 * ux - cross * uy, 10.0 * uy + cross * ux)
+        a = _steady_analytic(np.full_like(cross, 10.0), cross, 3.0)
+        mean = np.sum(m * cross) / m.sum()
+        excess.append(np.sum(m * (cross - mean) ** 2) / m.sum()
+                      - np.sum(a * cross**2) / a.sum())
+    assert smoothing_age_s(1.0, 1.5, 1.0 / 6.0) == pytest.approx(1.0 / 9.0)
+    assert excess[0] > 0.12, excess
+    assert abs(excess[1]) < 0.08, excess
+
+
+def test_smoothing_age_removes_the_fitted_sources_lean():
+    """The consequence: a source fitted (least squares, 10% noise + a floor) to the model's
+    plume read 2-35 m downwind sits upwind of the model's own source without the offset
+    (observed -0.26 m at 3 m/s: a true leak is placed that much downwind of itself), and
+    a quarter of that with it (+0.06 m). Required: under -0.15 m without, under a half of it
+    in size with."""
+    from scipy.optimize import minimize_scalar
+
+    rng = np.random.default_rng(0)
+    s, c = rng.uniform(2.0, 35.0, 400), rng.uniform(-6.0, 6.0, 400)
+    fitted = []
+    for on in (False, True):
+        sim, ux, uy = _steady_plume(on)
+        m = sim.sample(s * ux - c * uy, s * uy + c * ux)
+        w = 1.0 / (0.1 * _steady_analytic(s, c, 3.0) + 0.01) ** 2
+        res = minimize_scalar(lambda d, m=m, w=w: np.sum(
+            w * (m - _steady_analytic(s - d, c, 3.0)) ** 2), bounds=(-2.0, 2.0),
+            method="bounded")
+        fitted.append(res.x)
+    assert fitted[0] < -0.15, fitted
+    assert abs(fitted[1]) < 0.5 * abs(fitted[0]), fitted

@@ -156,6 +156,17 @@ def explicit_substeps(a: float) -> int:
     return 2 * max(1, math.ceil(a / (2 * EXPLICIT_MAX_A) - 1e-12)) if a > 0 else 0
 
 
+def smoothing_age_s(cell_m: float, diffusivity_m2ps: float, splat_var_m2: float) -> float:
+    """The age (s) the grid's own smoothing adds to a parcel of `UniformWindPlume` across
+    the wind: its bilinear splat's variance there (`splat_var_m2`, m^2) and the bilinear
+    read's, f(1-f) cell^2 per axis over a uniform sub-cell fraction f, cell^2/6 on
+    average; the variance diffusion gives in (splat_var + cell^2/6) / (2 D) s (0 without
+    diffusion). tests/test_fluid.py measures the excess and the lean it causes."""
+    if diffusivity_m2ps <= 0:
+        return 0.0
+    return (splat_var_m2 + cell_m**2 / 6.0) / (2.0 * diffusivity_m2ps)
+
+
 def kernel_module(backend: str, numba: ModuleType = fluid_kernels,
                   reference: ModuleType = fluid_reference) -> ModuleType:
     """The kernels of `backend`: 'numba' (compiled, `numba`) or 'reference' (plain numpy, the
@@ -251,7 +262,8 @@ class UniformWindPlume(Plume):
       1. advect: r += w*dt; k = round(r/cell); shift the stored field by k cells (exact copy,
          clean air flows in, gas shifted off the grid is lost); r -= k*cell;
       2. emit: add q*dt bilinearly at the centroid of the parcel released during the step,
-         source + w*dt/2 (ground frame), i.e. at source + w*dt/2 - r in the stored frame;
+         source + w*dt/2 (ground frame), i.e. minus r in the stored frame; with
+         `smoothing_age` a further w * `smoothing_age_s` downwind;
       3. diffuse, a = D*dt/cell^2: `diffusion='explicit'` (default) applies the kernel
          [a', 1-2a', a'] along each axis in n = `explicit_substeps(a)` passes of a' = a/n,
          half of them before the emission, so the parcel (mean age dt/2 at the step's end)
@@ -261,7 +273,11 @@ class UniformWindPlume(Plume):
          partly hides near the source). Both grow a puff's variance by exactly 2*D*dt per
          axis and keep its centroid and mass (away from the edges).
     Reads are bilinear at x - r. The only smoothing is one bilinear splat per parcel and one
-    bilinear read (which adds f(1-f) cell^2 < cell^2/4 of variance, f the sub-cell fraction).
+    bilinear read (each adds f(1-f) cell^2 < cell^2/4 of variance per axis, f the sub-cell
+    fraction; cell^2/6 on average). That excess makes every parcel look older than it is,
+    so a source fitted to a true plume sits downwind of it; `smoothing_age` places each
+    parcel where a parcel of the age its cross-wind variance says would be (the splat's
+    own, from its sub-cell fractions this step, plus the read's mean).
     The stored domain (where gas can exist) is the grid displaced by r (< half a cell).
 
     Footprint (`footprint_tol` > 0, explicit diffusion only): after each step, cells under
@@ -278,7 +294,7 @@ class UniformWindPlume(Plume):
         self, grid: Grid, source_east_m: float, source_north_m: float, release_rate: float,
         diffusivity_m2ps: float, dt_s: float, t0_s: float = 0.0, backend: str = "numba",
         diffusion_tol: float = DIFFUSION_TOL, diffusion: str = "explicit",
-        footprint_tol: float = 0.0, merge_passes: bool = False,
+        footprint_tol: float = 0.0, merge_passes: bool = False, smoothing_age: bool = False,
     ) -> None:
         if diffusion not in DIFFUSION_SCHEMES:
             raise ValueError(f"diffusion must be one of {DIFFUSION_SCHEMES}, not {diffusion!r}")
@@ -287,6 +303,8 @@ class UniformWindPlume(Plume):
         super().__init__(grid, source_east_m, source_north_m, release_rate, diffusivity_m2ps,
                          dt_s, t0_s, backend, diffusion_tol)
         self.diffusion = diffusion
+        #: emit each parcel a further w * smoothing_age_s downwind (see the class docstring)
+        self.smoothing_age = bool(smoothing_age)
         self.n_substeps = explicit_substeps(self.diffusion_number)
         self._r_e = 0.0  # stored-frame offset r (m)
         self._r_n = 0.0
@@ -331,9 +349,7 @@ class UniformWindPlume(Plume):
         if before:
             self._k.diffuse_explicit_spans(self._c, self._tmp, a, before, self._box, self._lo,
                                            self._hi, 0.0)
-        dt = self.dt_s
-        fe = self.source_east_m + 0.5 * wind_east_mps * dt - self._r_e
-        fn = self.source_north_m + 0.5 * wind_north_mps * dt - self._r_n
+        fe, fn = self._emission_point(wind_east_mps, wind_north_mps)
         self._deposit(fe, fn)
         if self.release_rate != 0.0:  # the splat's 2 x 2 cells join the box
             fx, fy = self.grid.to_index(fe, fn)
@@ -359,6 +375,20 @@ class UniformWindPlume(Plume):
                                            self._hi, trim)
         self.n_steps += 1
 
+    def _emission_point(self, wind_east_mps: float, wind_north_mps: float
+                        ) -> tuple[float, float]:
+        """Where this step's parcel is added, in the stored frame (m)."""
+        e = self.source_east_m + 0.5 * self.dt_s * wind_east_mps - self._r_e
+        n = self.source_north_m + 0.5 * self.dt_s * wind_north_mps - self._r_n
+        s2 = wind_east_mps**2 + wind_north_mps**2
+        if not self.smoothing_age or s2 == 0.0:
+            return e, n
+        fx, fy = (float(v) % 1.0 for v in self.grid.to_index(e, n))
+        h2 = self.grid.cell_m**2
+        cross = (wind_north_mps**2 * fx * (1 - fx) + wind_east_mps**2 * fy * (1 - fy)) / s2
+        age = smoothing_age_s(self.grid.cell_m, self.diffusivity_m2ps, cross * h2)
+        return e + age * wind_east_mps, n + age * wind_north_mps
+
     @property
     def offset_m(self) -> tuple[float, float]:
         """Stored-frame offset r = (east, north) (m): c_ground(x) = c_store(x - r)."""
@@ -383,8 +413,7 @@ class UniformWindPlume(Plume):
         explicit = self.diffusion == "explicit" and self.n_substeps > 0
         if explicit:
             self._explicit_passes(self.n_substeps // 2)
-        self._deposit(self.source_east_m + 0.5 * wind_east_mps * dt - self._r_e,
-                      self.source_north_m + 0.5 * wind_north_mps * dt - self._r_n)
+        self._deposit(*self._emission_point(wind_east_mps, wind_north_mps))
         if explicit:
             self._explicit_passes(self.n_substeps // 2)
         elif self.diffusion == "implicit":

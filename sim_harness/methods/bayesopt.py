@@ -169,7 +169,8 @@ class OGSObjective:
         m = self.cfg.model
         sim = UniformWindPlume(self._grid(east, north), east, north, 1.0, m.diffusivity_m2ps,
                                self.dt, t0_s=self.t0, backend=self.backend,
-                               diffusion_tol=m.diffusion_tol, diffusion=m.diffusion)
+                               diffusion_tol=m.diffusion_tol, diffusion=m.diffusion,
+                               smoothing_age=True)  # as OGS's model
         t, e, n = self.meas.t_s, self.meas.east_m, self.meas.north_m
         out = np.empty(len(t))
         start = 0

@@ -134,7 +134,7 @@ class OneShotGridSearch:
                                     diffusion_tol=params.model.diffusion_tol,
                                     diffusion=params.model.diffusion,
                                     footprint_tol=LARGE_SITE_TOL if big else 0.0,
-                                    merge_passes=big and merge_passes)
+                                    merge_passes=big and merge_passes, smoothing_age=True)
         self.angles, self.angle_w = direction_nodes(params.model.direction_sd_deg,
                                                     DIRECTION_NODES)
         # above the threshold, grid candidates a whole number of cells apart are read by
