@@ -299,23 +299,45 @@ def _lag_offline(r: Results) -> str:
                   "median 95% area"], rows)
 
 
-@block("lag_online", *(f"lag/online_{c}_*_trials.csv" for c in LAG_LABEL))
-def _lag_online(r: Results) -> str:
+def _lag_online_rows(r: Results, folder: str, labels: dict, prefix: str = "") -> list:
     rows = []
-    for c, label in LAG_LABEL.items():
-        xs = [x for p in sorted(r.root.glob(f"lag/online_{c}_*_trials.csv"))
+    for c, label in labels.items():
+        xs = [x for p in sorted(r.root.glob(f"{folder}/online_{c}_*_trials.csv"))
               for x in r.csv(str(p.relative_to(r.root)))]
         if not xs:
-            raise ReportError(f"{r.root / 'lag'}: no online_{c}_*_trials.csv")
+            raise ReportError(f"{r.root / folder}: no online_{c}_*_trials.csv")
         seeds, n = sorted(int(x["seed"]) for x in xs), len(xs)
-        rows.append([label, f"{seeds[0]}-{seeds[-1]} ({n})",
+        rows.append([prefix + label, f"{seeds[0]}-{seeds[-1]} ({n})",
                      f"{sum(float(x['error_m']) < 5.0 for x in xs)}/{n}",
                      f"{sum(x['converged'] == 'True' for x in xs)}/{n}",
                      f"{sum(x['in95'] == 'True' for x in xs)}/{n}",
                      f"{num(statistics.median(float(x['error_m']) for x in xs), 2)} m",
                      f"{_signed(statistics.median(float(x['along_wind_m']) for x in xs))} m"])
-    return table(["sensor / model", "seeds", "success (< 5 m)", "converged", "truth in 95%",
-                  "median error", "median along-wind error"], rows)
+    return rows
+
+
+LAG_HEADER = ["sensor / model", "seeds", "success (< 5 m)", "converged", "truth in 95%",
+              "median error", "median along-wind error"]
+
+
+@block("lag_online", *(f"lag/online_{c}_*_trials.csv" for c in LAG_LABEL))
+def _lag_online(r: Results) -> str:
+    return table(LAG_HEADER, _lag_online_rows(r, "lag", LAG_LABEL))
+
+
+SMOOTHING_LABEL = {c: LAG_LABEL[c] for c in ("ideal", "modelled")}
+
+
+SMOOTHING_DIRS = ("", "smoothing/", "smoothing/variant_constant/")
+
+
+@block("lag_online_smoothing",
+       *(f"lag/{d}online_{c}_*_trials.csv" for d in SMOOTHING_DIRS for c in SMOOTHING_LABEL))
+def _lag_online_smoothing(r: Results) -> str:
+    return table(LAG_HEADER, _lag_online_rows(r, "lag", SMOOTHING_LABEL, "before: ")
+                 + _lag_online_rows(r, "lag/smoothing", SMOOTHING_LABEL, "after: ")
+                 + _lag_online_rows(r, "lag/smoothing/variant_constant", SMOOTHING_LABEL,
+                                    "constant-offset variant: "))
 
 
 # ---- RESULTS.md: pompy and issue 20 (online evaluate, offline calibration) ----------------
