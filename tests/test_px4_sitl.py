@@ -70,7 +70,9 @@ def runs(tmp_path_factory) -> dict[str, dict]:
         pytest.skip(why)
     base = tmp_path_factory.mktemp("px4")
     px4_dir = px4.unpack(base / "dist")
-    site = str(_site(base, hover_s=8, max_iterations=2))
+    # 4 iterations: the calibration test needs >= 5 transit windows after the fit, and with
+    # 2 that depended on where the planner happened to send the vehicle (one run: a 5 m leg)
+    site = str(_site(base, hover_s=8, max_iterations=4))
     jobs = {"mission": None, **{m: m for m in PILOT_MODES}}
     gate = threading.Semaphore(1)  # one take-off at a time (see run_mission)
 
