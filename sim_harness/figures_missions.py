@@ -299,20 +299,31 @@ def _lag_offline(r: Results) -> str:
                   "median 95% area"], rows)
 
 
-def _lag_online_rows(r: Results, folder: str, labels: dict, prefix: str = "") -> list:
+def _lag_row(label: str, xs: list[dict]) -> list:
+    seeds, n = sorted(int(x["seed"]) for x in xs), len(xs)
+    return [label, f"{seeds[0]}-{seeds[-1]} ({n})",
+            f"{sum(float(x['error_m']) < 5.0 for x in xs)}/{n}",
+            f"{sum(x['converged'] == 'True' for x in xs)}/{n}",
+            f"{sum(x['in95'] == 'True' for x in xs)}/{n}",
+            f"{num(statistics.median(float(x['error_m']) for x in xs), 2)} m",
+            f"{_signed(statistics.median(float(x['along_wind_m']) for x in xs))} m"]
+
+
+def _lag_online_rows(r: Results, folder: str, labels: dict, prefix: str = "",
+                     per_file: bool = False) -> list:
+    """One row per sensor label: its trials files pooled; `per_file`: a row per file
+    first (each a block of seeds), then the pooled row where there are several."""
     rows = []
     for c, label in labels.items():
-        xs = [x for p in sorted(r.root.glob(f"{folder}/online_{c}_*_trials.csv"))
-              for x in r.csv(str(p.relative_to(r.root)))]
-        if not xs:
+        files = sorted(r.root.glob(f"{folder}/online_{c}_*_trials.csv"))
+        if not files:
             raise ReportError(f"{r.root / folder}: no online_{c}_*_trials.csv")
-        seeds, n = sorted(int(x["seed"]) for x in xs), len(xs)
-        rows.append([prefix + label, f"{seeds[0]}-{seeds[-1]} ({n})",
-                     f"{sum(float(x['error_m']) < 5.0 for x in xs)}/{n}",
-                     f"{sum(x['converged'] == 'True' for x in xs)}/{n}",
-                     f"{sum(x['in95'] == 'True' for x in xs)}/{n}",
-                     f"{num(statistics.median(float(x['error_m']) for x in xs), 2)} m",
-                     f"{_signed(statistics.median(float(x['along_wind_m']) for x in xs))} m"])
+        each = [r.csv(str(p.relative_to(r.root))) for p in files]
+        if per_file and len(each) > 1:
+            rows += [_lag_row(prefix + label, xs) for xs in each]
+            rows.append(_lag_row(prefix + label + ", all seeds", [x for xs in each for x in xs]))
+        else:
+            rows.append(_lag_row(prefix + label, [x for xs in each for x in xs]))
     return rows
 
 
@@ -335,7 +346,8 @@ SMOOTHING_DIRS = ("", "smoothing/", "smoothing/variant_constant/")
        *(f"lag/{d}online_{c}_*_trials.csv" for d in SMOOTHING_DIRS for c in SMOOTHING_LABEL))
 def _lag_online_smoothing(r: Results) -> str:
     return table(LAG_HEADER, _lag_online_rows(r, "lag", SMOOTHING_LABEL, "before: ")
-                 + _lag_online_rows(r, "lag/smoothing", SMOOTHING_LABEL, "after: ")
+                 + _lag_online_rows(r, "lag/smoothing", SMOOTHING_LABEL, "after: ",
+                                    per_file=True)
                  + _lag_online_rows(r, "lag/smoothing/variant_constant", SMOOTHING_LABEL,
                                     "constant-offset variant: "))
 
