@@ -472,6 +472,51 @@ def _redesign_same(r: Results) -> str:
 
 # ---- RESULTS.md: readings on the legs (flight.transit_readings, issue 20) -----------------
 
+#: issue 20, "a filament passing is one look": (code, truth, seeds, tuning?) per run
+HIT_LOOKS_OFFLINE = (("before", "pompy", "0-9", True), ("after", "pompy", "0-9", True),
+                     ("before", "pompy", "1000-1015", False),
+                     ("after", "pompy", "1000-1015", False),
+                     ("before", "intermittent", "1000-1009", False),
+                     ("after", "intermittent", "1000-1009", False))
+HIT_LOOKS_ONLINE = (("before", "pompy", "1020-1029"), ("after", "pompy", "1020-1029"),
+                    ("before", "turbulent", "1000-1009"), ("after", "turbulent", "1000-1009"))
+
+
+@block("hit_looks_offline", *(f"hit_looks/offline_{c}_{t}_{s}.json"
+                              for c, t, s, _ in HIT_LOOKS_OFFLINE))
+def _hit_looks_offline(r: Results) -> str:
+    rows = []
+    for code, truth, seeds, tuning in HIT_LOOKS_OFFLINE:
+        d = r.json(f"hit_looks/offline_{code}_{truth}_{seeds}.json")[truth]
+        rows.append([truth, code, f"{seeds} ({'tuning' if tuning else 'fresh'})",
+                     *_offline_row(d), f"{num(d['median_area95_m2'])} m^2"])
+    return table(["offline lawnmower", "code", "seeds", "detected", "median error",
+                  "coverage 50 / 80 / 95", "log score median / mean / worst (bits)",
+                  "median 95% area"], rows)
+
+
+@block("hit_looks_online", *(f"hit_looks/online_{c}_{t}_{s}_trials.csv"
+                             for c, t, s in HIT_LOOKS_ONLINE))
+def _hit_looks_online(r: Results) -> str:
+    rows = []
+    for code, truth, seeds in HIT_LOOKS_ONLINE:
+        xs = r.csv(f"hit_looks/online_{code}_{truth}_{seeds}_trials.csv")
+        n = len(xs)
+        logs = sorted(float(x["log_score"]) for x in xs)
+        conv = [x for x in xs if x["converged"] == "True"]
+        rows.append([truth, code, f"{seeds} (fresh)",
+                     f"{sum(float(x['error_m']) < 5.0 for x in xs)}/{n}",
+                     f"{sum(x['detected'] == 'True' for x in xs)}/{n}",
+                     f"{sum(float(x['error_m']) >= 5.0 for x in conv)}/{len(conv)}",
+                     f"{sum(x['in95'] == 'True' for x in xs)}/{n}",
+                     f"{sum(float(x['hits']) > 0 for x in xs)}/{n}",
+                     " / ".join(_signed(v, 1) for v in (statistics.median(logs),
+                                                        statistics.fmean(logs), logs[0]))])
+    return table(["truth", "code", "seeds", "success (< 5 m)", "detected",
+                  "false convergence", "truth in 95%", "met the plume (a reading over 4 floors)",
+                  "log score median / mean / worst (bits)"], rows)
+
+
 TRANSIT_RUNS = ("pompy_off_0-9", "pompy_on_0-9", "pompy_off_1010-1019", "pompy_on_1010-1019",
                 "turbulent_off_1000-1009", "turbulent_on_1000-1009")
 

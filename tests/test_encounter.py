@@ -11,7 +11,7 @@ import pytest
 
 from agent.io.config import config_from_dict
 from agent.io.model_params import model_params
-from agent.science.encounter import encounter_scores, looks, window_hits
+from agent.science.encounter import encounter_scores, hit_looks, looks, window_hits
 from agent.science.ogs import OneShotGridSearch
 from agent.science.wind import WindSeries
 
@@ -22,12 +22,13 @@ def test_kernel_equals_reference(eps, miss):
     k, m = 6, 40
     M = rng.exponential(0.02, (k, m)) * (rng.random((k, m)) < 0.6)
     n = np.full(k, 30.0)
-    hits = rng.integers(0, 12, k).astype(float)
-    dur, w = np.full(k, 15.0), rng.uniform(0.3, 1.0, k)
+    ne = looks(n, np.full(k, 15.0), 2.0)
+    h = np.minimum(rng.integers(0, 12, k).astype(float), ne)
+    w = rng.uniform(0.3, 1.0, k)
     lv = np.geomspace(50.0, 5000.0, 8)
-    kw = dict(hit_level=8.0, eps=eps, miss=miss, time_s=2.0)
-    a = encounter_scores(M, hits, n, dur, w, lv, backend="numba", **kw)
-    b = encounter_scores(M, hits, n, dur, w, lv, backend="reference", **kw)
+    kw = dict(hit_level=8.0, eps=eps, miss=miss)
+    a = encounter_scores(M, h, ne, w, lv, backend="numba", **kw)
+    b = encounter_scores(M, h, ne, w, lv, backend="reference", **kw)
     assert np.abs(a - b).max() < 1e-9
 
 
@@ -37,22 +38,42 @@ def test_hits_and_looks():
     assert looks(np.array([30.0, 4.0]), np.array([15.0, 15.0]), 2.0).tolist() == [7.5, 4.0]
 
 
+def test_a_lone_spike_is_one_look_that_hit():
+    """30 readings in 7.5 looks (2 Hz, 15 s, 2 s looks): one lone reading over the level
+    is one look that hit (a thin plume's filament passing), not 7.5/30 of one; a run of
+    8 consecutive hits is 2 looks; two runs in a window add; a window holds at most its
+    looks, and runs do not join across windows."""
+    ne, n = np.array([7.5, 7.5, 7.5, 2.0]), np.array([30.0, 30.0, 30.0, 4.0])
+    ids = np.repeat(np.arange(4), [30, 30, 30, 4])
+    ex = np.zeros(94)
+    ex[5] = 20.0  # window 0: a lone spike
+    ex[30 + 3:30 + 11] = 12.0  # window 1: a run of 8
+    ex[30 + 20] = 9.0  # and a lone spike
+    ex[60:90] = 30.0  # window 2: every reading
+    ex[90:94] = 30.0  # window 3: every reading, right after window 2's
+    assert hit_looks(ids, ex, 8.0, ne, n).tolist() == [1.0, 3.0, 7.5, 2.0]
+    assert hit_looks(ids, np.zeros(94), 8.0, ne, n).tolist() == [0.0] * 4
+
+
 def test_a_silent_window_costs_a_candidate_at_most_minus_log_miss():
     M = np.array([[1.0, 0.0]])  # candidate 0's plume covers the window, candidate 1's not
-    ll = encounter_scores(M, np.zeros(1), np.full(1, 30.0), np.full(1, 15.0), np.ones(1),
-                          np.array([1e4]), hit_level=8.0, eps=1e-3, miss=0.3, time_s=2.0)
+    ll = encounter_scores(M, np.zeros(1), np.full(1, 7.5), np.ones(1), np.array([1e4]),
+                          hit_level=8.0, eps=1e-3, miss=0.3)
     assert ll[0, 0] == pytest.approx(math.log(0.3), abs=1e-6) and ll[1, 0] == 0.0
 
 
-def _hits_flight(seed: int, release: float = 400.0):
+def _hits_flight(seed: int, release: float = 400.0, miss: float = 0.0):
     """A hidden source in a 40 m x 30 m site, wind 2 m/s toward east; 20 hovers of 15 s at
     2 Hz on a lattice. Each 2 s look at a hover hits with the encounter law's chance
-    1 - exp(-release M / level) (M the model's mean plume: the known law); a hit reads a
-    spike of 5-60 units, a miss noise of 2 units: the magnitude says nothing, the hits do."""
+    1 - exp(-release M / level) (M the model's mean plume: the known law), and with chance
+    `miss` the whole hover meets no filament (the estimator's model.encounter_miss is set to
+    it); a hit reads a spike of 5-60 units, a miss noise of 2 units: the magnitude says
+    nothing, the hits do."""
     cfg = config_from_dict({"site": {"east_m": [0, 40], "north_m": [0, 30]},
                             "sensor": {"ambient": 0.0},
                             "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0,
-                                      "encounter": "always"},
+                                      "encounter": "always",
+                                      "encounter_miss": max(miss, 0.3)},
                             "fence": {"margin_m": 5.0},
                             "flight": {"start_waypoints": [[5, 5]]}})
     ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
@@ -68,6 +89,7 @@ def _hits_flight(seed: int, release: float = 400.0):
         law.add_readings(t, np.full(t.size, e), np.full(t.size, n), np.zeros(t.size), ws)
         p = 1.0 - math.exp(-release * law.matrix()[-1, j] / level)
         hit = np.repeat(rng.random(t.size // 4 + 1) < p, 4)[:t.size]  # 2 s looks
+        hit &= rng.random() >= miss  # the meander kept the filaments off the whole hover
         gas = np.where(hit, rng.uniform(5.0, 60.0, t.size) + level,
                        2.0 * rng.standard_normal(t.size))
         est.add_readings(t, np.full(t.size, e), np.full(t.size, n), gas, ws)
@@ -88,6 +110,44 @@ def test_hidden_source_recovered_from_hits_and_misses():
     assert all(r[3] == "encounter" for r in rows)
     assert sum(r[1] for r in rows) >= 5, rows
     assert sum(r[0] <= 4.0 for r in rows) >= 5, rows
+
+
+def test_hidden_source_recovered_where_whole_hovers_miss_the_plume():
+    """The same law, but 6 in 10 hovers meet no filament at all (pompy's 16 s hovers within
+    10 m of its source hit 4-6 times in 10), and model.encounter_miss 0.6: over 6 flights
+    the source's cell lies in the 95% region of at least 5 posteriors and the MAP is
+    within 5 m of it in at least 4."""
+    rows = []
+    for seed in range(6):
+        post, src = _hits_flight(seed, release=800.0, miss=0.6)
+        g = post.grid
+        jn, ie = int(np.argmin(abs(g.north - src[1]))), int(np.argmin(abs(g.east - src[0])))
+        rows.append((math.hypot(post.map_east_m - src[0], post.map_north_m - src[1]),
+                     bool(post.credible_mask(0.95)[jn, ie]), post.area95_m2))
+    assert sum(r[1] for r in rows) >= 5, rows
+    assert sum(r[0] <= 5.0 for r in rows) >= 4, rows
+
+
+@pytest.mark.parametrize("miss", [0.3, 0.6])
+def test_a_silent_hover_costs_minus_log_encounter_miss(miss):
+    """In the OGS: a silent hover 4 m downwind of a candidate (its plume there at the top
+    release level: a hit all but certain) costs it log(model.encounter_miss); a candidate
+    whose plume barely reaches the hover (downwind of it) pays a twentieth of that or less."""
+    cfg = config_from_dict({"site": {"east_m": [0, 20], "north_m": [0, 20]},
+                            "sensor": {"ambient": 0.0},
+                            "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0,
+                                      "encounter": "always", "encounter_miss": miss},
+                            "flight": {"start_waypoints": [[5, 5]]}})
+    ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
+    o = OneShotGridSearch(model_params(cfg), 1.0, 2.0)
+    t = 30.0 + np.arange(0.0, 15.0, 0.5)
+    o.add_readings(t, np.full(t.size, 12.0), np.full(t.size, 10.0), np.zeros(t.size), ws)
+    M = o.matrix()
+    ll = o._encounter(M, o.observations(0.0), 0.0)
+    up = int(np.argmin(np.hypot(o.cand_east - 8.5, o.cand_north - 10.5)))
+    assert ll[up, -1] == pytest.approx(math.log(miss), abs=1e-3)
+    far = int(np.argmin(M[0]))  # downwind of the hover
+    assert o.cand_east[far] > 12.0 and ll[far, -1] > 0.05 * math.log(miss)
 
 
 def test_encounter_off_keeps_the_concentration_likelihood():

@@ -180,6 +180,10 @@ class ModelCfg:
                                  "(filaments last a few seconds), s", lo=0.0)
     encounter_false_rate: float = _f(1e-3, "chance a look hits with no source there (noise, "
                                      "an ambient estimate off)", lo=1e-9, hi=0.5)
+    encounter_miss: float = _f(0.6, "the encounter likelihood's chance that a window inside "
+                               "a source's modelled plume met none of its filaments (the "
+                               "meander carried them elsewhere for the whole hover)",
+                               lo=0.0, hi=0.95)
     exclusion_miss: float = _f(0.8, "the exclusion map's chance that a silent hover inside "
                                "a source's modelled plume missed it (at least "
                                "miss_probability): how cautious 'a leak here would have been "

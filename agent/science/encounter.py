@@ -5,7 +5,10 @@ information, not a hover's mean (infotaxis is built on encounter rates, Vergasso
 A reading is a *hit* when it is `model.encounter_level` sensor floors above ambient. In a
 window of n_o readings over d_o seconds, hits come in filaments a few seconds long, so
 the window holds ne_o = min(n_o, d_o / `model.encounter_time_s`) independent looks, of
-which h_o ne_o / n_o hit. Candidate j at release a makes each look hit with chance
+which h_o hit: each run of consecutive readings over the level (one filament passing)
+counts its share of the looks, len ne_o / n_o, and at least one (`hit_looks`), so a
+lone spike of a thin plume is one look that hit, not a quarter of one. Candidate j at
+release a makes each look hit with chance
     p_oj = eps + (1 - eps) (1 - exp(-a M_oj / hit_level)),
 M_oj the model's mean unit-release prediction (the time-mean plume: the more gas on
 average, the more often a filament passes), hit_level the hit threshold in sensor units,
@@ -35,6 +38,28 @@ def window_hits(ids: np.ndarray, excess: np.ndarray, level: float, k: int) -> np
                                                  ).astype(float), minlength=k)[:k]
 
 
+def hit_looks(ids: np.ndarray, excess: np.ndarray, level: float, ne: np.ndarray,
+              n: np.ndarray) -> np.ndarray:
+    """Looks that hit per window (k,): readings of window ids (n_readings,) in time order
+    with excess over `level`; a run of consecutive hits in a window counts
+    max(1, len ne_o / n_o) looks, and a window at most ne_o (ne, n: (k,) looks and
+    readings per window)."""
+    ids = np.asarray(ids)
+    hit = np.asarray(excess, float) > level
+    k = len(ne)
+    if not hit.any():
+        return np.zeros(k)
+    start = hit.copy()
+    start[1:] &= ~(hit[:-1] & (ids[1:] == ids[:-1]))
+    run = np.cumsum(start)[hit] - 1  # run index of every hit reading
+    length = np.bincount(run).astype(float)
+    owner = ids[hit][np.flatnonzero(np.diff(np.append(-1, run)))]  # window of each run
+    ne, n = np.asarray(ne, float), np.maximum(np.asarray(n, float), 1.0)
+    h = np.bincount(owner, weights=np.maximum(1.0, length * ne[owner] / n[owner]),
+                    minlength=k)[:k]
+    return np.minimum(h, ne)
+
+
 def looks(n: np.ndarray, duration_s: np.ndarray, time_s: float) -> np.ndarray:
     """Independent looks per window (k,): min(n, duration / time_s), at least 1."""
     n = np.asarray(n, float)
@@ -43,13 +68,13 @@ def looks(n: np.ndarray, duration_s: np.ndarray, time_s: float) -> np.ndarray:
     return np.maximum(np.minimum(n, np.asarray(duration_s, float) / time_s), 1.0)
 
 
-def encounter_scores(M: np.ndarray, hits: np.ndarray, n: np.ndarray, duration_s: np.ndarray,
-                     w: np.ndarray, levels: np.ndarray, *, hit_level: float, eps: float,
-                     miss: float, time_s: float, backend: str = "numba") -> np.ndarray:
-    """Log-likelihood ratios against no source (m, L) (module docstring). M (k, m); hits,
-    n (readings), duration_s, w (k,); levels (L,) release rates, ascending."""
-    ne = looks(n, duration_s, time_s)
-    h = np.asarray(hits, float) * ne / np.maximum(np.asarray(n, float), 1.0)
+def encounter_scores(M: np.ndarray, h: np.ndarray, ne: np.ndarray, w: np.ndarray,
+                     levels: np.ndarray, *, hit_level: float, eps: float, miss: float,
+                     backend: str = "numba") -> np.ndarray:
+    """Log-likelihood ratios against no source (m, L) (module docstring). M (k, m); h
+    (looks that hit, `hit_looks`), ne (looks, `looks`), w (k,); levels (L,) release
+    rates, ascending."""
+    h, ne = np.asarray(h, float), np.asarray(ne, float)
     ll = np.zeros((M.shape[1], len(levels)))
     if M.shape[0] == 0:
         return ll

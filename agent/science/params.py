@@ -69,6 +69,7 @@ class ModelParams:
     encounter_level: float
     encounter_time_s: float
     encounter_false_rate: float
+    encounter_miss: float
     exclusion_miss: float
     exclusion_time_s: float
     window_s: float

@@ -402,14 +402,14 @@ class OneShotGridSearch:
 
     def _encounter(self, M: np.ndarray, obs: Observations, ambient: float) -> np.ndarray:
         """The encounter likelihood's scores (m, L) (`agent.science.encounter`)."""
-        from agent.science.encounter import encounter_scores
+        from agent.science.encounter import encounter_scores, hit_looks, looks
 
         m, floor = self.params.model, self.params.sensor.noise_floor
         level = m.encounter_level * floor
-        hits = self.hits(level, ambient)
-        return encounter_scores(M, hits, obs.n, obs.duration_s, obs.w, self.levels,
-                                hit_level=level, eps=m.encounter_false_rate,
-                                miss=m.miss_probability, time_s=m.encounter_time_s,
+        ne = looks(obs.n, obs.duration_s, m.encounter_time_s)
+        h = hit_looks(self._win.values, self.gas - ambient, level, ne, obs.n)
+        return encounter_scores(M, h, ne, obs.w, self.levels, hit_level=level,
+                                eps=m.encounter_false_rate, miss=m.encounter_miss,
                                 backend=self.backend)
 
     def score(self, M: np.ndarray, obs: Observations, weigh: bool = True, *,
