@@ -472,6 +472,22 @@ def _redesign_same(r: Results) -> str:
 
 # ---- RESULTS.md: readings on the legs (flight.transit_readings, issue 20) -----------------
 
+def _mission_cells(xs: list[dict]) -> list[str]:
+    """An online run's trials as the cells success, detected, false convergence, truth in
+    95%, met the plume, log score median / mean / worst (error_m is nan when nothing was
+    detected)."""
+    n = len(xs)
+    logs = sorted(float(x["log_score"]) for x in xs)
+    conv = [x for x in xs if x["converged"] == "True"]
+    return [f"{sum(float(x['error_m']) < 5.0 for x in xs)}/{n}",
+            f"{sum(x['detected'] == 'True' for x in xs)}/{n}",
+            f"{sum(float(x['error_m']) >= 5.0 for x in conv)}/{len(conv)}",
+            f"{sum(x['in95'] == 'True' for x in xs)}/{n}",
+            f"{sum(float(x['hits']) > 0 for x in xs)}/{n}",
+            " / ".join(_signed(v, 1) for v in (statistics.median(logs),
+                                               statistics.fmean(logs), logs[0]))]
+
+
 #: issue 20, "a filament passing is one look": (code, truth, seeds, tuning?) per run
 HIT_LOOKS_OFFLINE = (("before", "pompy", "0-9", True), ("after", "pompy", "0-9", True),
                      ("before", "pompy", "1000-1015", False),
@@ -501,17 +517,7 @@ def _hit_looks_online(r: Results) -> str:
     rows = []
     for code, truth, seeds in HIT_LOOKS_ONLINE:
         xs = r.csv(f"hit_looks/online_{code}_{truth}_{seeds}_trials.csv")
-        n = len(xs)
-        logs = sorted(float(x["log_score"]) for x in xs)
-        conv = [x for x in xs if x["converged"] == "True"]
-        rows.append([truth, code, f"{seeds} (fresh)",
-                     f"{sum(float(x['error_m']) < 5.0 for x in xs)}/{n}",
-                     f"{sum(x['detected'] == 'True' for x in xs)}/{n}",
-                     f"{sum(float(x['error_m']) >= 5.0 for x in conv)}/{len(conv)}",
-                     f"{sum(x['in95'] == 'True' for x in xs)}/{n}",
-                     f"{sum(float(x['hits']) > 0 for x in xs)}/{n}",
-                     " / ".join(_signed(v, 1) for v in (statistics.median(logs),
-                                                        statistics.fmean(logs), logs[0]))])
+        rows.append([truth, code, f"{seeds} (fresh)", *_mission_cells(xs)])
     return table(["truth", "code", "seeds", "success (< 5 m)", "detected",
                   "false convergence", "truth in 95%", "met the plume (a reading over 4 floors)",
                   "log score median / mean / worst (bits)"], rows)
@@ -527,18 +533,8 @@ def _transit_online(r: Results) -> str:
     for name in TRANSIT_RUNS:
         truth, mode, seeds = name.split("_")
         xs = r.csv(f"transit/{name}_trials.csv")
-        n = len(xs)
-        err = [float(x["error_m"]) for x in xs]  # nan when nothing was detected
-        logs = sorted(float(x["log_score"]) for x in xs)
-        conv = [x for x in xs if x["converged"] == "True"]
         rows.append([truth, mode, seeds + (" (tuning)" if seeds == "0-9" else " (fresh)"),
-                     f"{sum(e < 5.0 for e in err)}/{n}",
-                     f"{sum(x['detected'] == 'True' for x in xs)}/{n}",
-                     f"{sum(float(x['error_m']) >= 5.0 for x in conv)}/{len(conv)}",
-                     f"{sum(x['in95'] == 'True' for x in xs)}/{n}",
-                     f"{sum(float(x['hits']) > 0 for x in xs)}/{n}",
-                     " / ".join(_signed(v, 1) for v in (statistics.median(logs),
-                                                        statistics.fmean(logs), logs[0]))])
+                     *_mission_cells(xs)])
     return table(["truth", "readings on the legs", "seeds", "success (< 5 m)", "detected",
                   "false convergence", "truth in 95%", "met the plume (a reading over 4 floors)",
                   "log score median / mean / worst (bits)"], rows)
