@@ -14,9 +14,9 @@ M_oj the model's mean unit-release prediction (the time-mean plume: the more gas
 average, the more often a filament passes), hit_level the hit threshold in sensor units,
 eps = `model.encounter_false_rate` the chance a look hits without the source (noise, an
 ambient estimate off). Against no source (p = eps) a window's binomial log ratio is r_oj,
-and with a chance `model.miss_probability` the window missed the plume altogether (the
-meander carried it elsewhere for the whole hover), as in the robust model: a silent hover
-costs a candidate at most -log(miss). So
+and with a chance miss = `model.encounter_miss` the window missed the plume altogether
+(the meander carried it elsewhere for the whole hover), as in the robust model: a silent
+hover costs a candidate at most -log(miss). So
     log L_j(a) - log L_0 = sum_o w_o log(miss + (1 - miss) exp(r_oj(a))),
 w_o the windows' weights. The magnitude of a hit is not used: a model that is off by a
 factor in the concentration a filament carries (a thin plume far downwind) is not off in
