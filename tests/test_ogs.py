@@ -59,6 +59,19 @@ def test_mass_within_a_radius_of_the_map_is_the_gaussians():
         assert post.mass_within(r) == pytest.approx(1 - np.exp(-r * r / 18.0), abs=0.01)
 
 
+def test_release_scale_is_finite_where_the_likelihood_underflows():
+    """A candidate 2000 nats below the best still gets its own release scale (the level
+    its likelihood favours), not 0/0: the levels' weights are normalised per candidate."""
+    g = CandidateGrid.over((0, 2), (0, 2), 1.0)
+    levels = np.array([10.0, 100.0, 1000.0])
+    ll = np.array([[0.0, 5.0, 0.0], [-2000.0, -2000.0, -1990.0]] * 2)
+    post = posterior_from_scores(g, ll, levels, 0.0, 10)
+    scale = post.release_scale.ravel()
+    assert np.all(np.isfinite(scale))
+    assert 90.0 < scale[0] < 110.0 and 950.0 < scale[1] <= 1000.0
+    assert post.posterior.ravel()[1] == 0.0
+
+
 def test_search_grid_covers_the_site_with_cell_centres():
     g = CandidateGrid.over((0, 80), (0, 45), 1.0)
     assert g.shape == (45, 80)

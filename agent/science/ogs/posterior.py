@@ -166,7 +166,8 @@ def posterior_from_scores(grid: CandidateGrid, ll_ja: np.ndarray, levels: np.nda
     `evidence_ja` (m, L) where given (the unweighed scores of an intermittent plume)."""
     ll = log_marginal(ll_ja)
     joint = np.exp(ll_ja - ll.max())
-    cond = joint / joint.sum(axis=1, keepdims=True)  # P(level | candidate)
+    cond = np.exp(ll_ja - ll_ja.max(axis=1, keepdims=True))  # P(level | candidate), each
+    cond /= cond.sum(axis=1, keepdims=True)  # row scaled by its own peak: no 0/0 far out
     a_geo = np.exp(cond @ np.log(levels))
     wa = (joint / joint.sum()).sum(axis=0)  # marginal over the levels
     return summarise(grid, ll, a_geo, wa, levels, ambient=ambient, n=n,
