@@ -498,12 +498,12 @@ HIT_LOOKS_ONLINE = (("before", "pompy", "1020-1029"), ("after", "pompy", "1020-1
                     ("before", "turbulent", "1000-1009"), ("after", "turbulent", "1000-1009"))
 
 
-@block("hit_looks_offline", *(f"hit_looks/offline_{c}_{t}_{s}.json"
-                              for c, t, s, _ in HIT_LOOKS_OFFLINE))
-def _hit_looks_offline(r: Results) -> str:
+def _offline_runs(r: Results, folder: str, runs) -> str:
+    """A table of offline reliability summaries folder/offline_{code}_{truth}_{seeds}.json,
+    one row per (code, truth, seeds, tuning?) run."""
     rows = []
-    for code, truth, seeds, tuning in HIT_LOOKS_OFFLINE:
-        d = r.json(f"hit_looks/offline_{code}_{truth}_{seeds}.json")[truth]
+    for code, truth, seeds, tuning in runs:
+        d = r.json(f"{folder}/offline_{code}_{truth}_{seeds}.json")[truth]
         rows.append([truth, code, f"{seeds} ({'tuning' if tuning else 'fresh'})",
                      *_offline_row(d), f"{num(d['median_area95_m2'])} m^2"])
     return table(["offline lawnmower", "code", "seeds", "detected", "median error",
@@ -511,16 +511,52 @@ def _hit_looks_offline(r: Results) -> str:
                   "median 95% area"], rows)
 
 
-@block("hit_looks_online", *(f"hit_looks/online_{c}_{t}_{s}_trials.csv"
-                             for c, t, s in HIT_LOOKS_ONLINE))
-def _hit_looks_online(r: Results) -> str:
+def _online_runs(r: Results, folder: str, runs) -> str:
+    """A table of online runs folder/online_{code}_{truth}_{seeds}_trials.csv, one row per
+    (code, truth, seeds) run (fresh seeds)."""
     rows = []
-    for code, truth, seeds in HIT_LOOKS_ONLINE:
-        xs = r.csv(f"hit_looks/online_{code}_{truth}_{seeds}_trials.csv")
+    for code, truth, seeds in runs:
+        xs = r.csv(f"{folder}/online_{code}_{truth}_{seeds}_trials.csv")
         rows.append([truth, code, f"{seeds} (fresh)", *_mission_cells(xs)])
     return table(["truth", "code", "seeds", "success (< 5 m)", "detected",
                   "false convergence", "truth in 95%", "met the plume (a reading over 4 floors)",
                   "log score median / mean / worst (bits)"], rows)
+
+
+@block("hit_looks_offline", *(f"hit_looks/offline_{c}_{t}_{s}.json"
+                              for c, t, s, _ in HIT_LOOKS_OFFLINE))
+def _hit_looks_offline(r: Results) -> str:
+    return _offline_runs(r, "hit_looks", HIT_LOOKS_OFFLINE)
+
+
+@block("hit_looks_online", *(f"hit_looks/online_{c}_{t}_{s}_trials.csv"
+                             for c, t, s in HIT_LOOKS_ONLINE))
+def _hit_looks_online(r: Results) -> str:
+    return _online_runs(r, "hit_looks", HIT_LOOKS_ONLINE)
+
+
+#: issue 20, "filaments: the hits place the leak": (code, truth, seeds, tuning?) per run
+#: (filament and turbulent 1000-1009 chose model.meander_always: tuning seeds here)
+FILAMENTS_OFFLINE = tuple((c, t, s, tuning) for t, s, tuning in (
+    ("pompy", "1000-1015", False), ("intermittent", "1000-1009", False),
+    ("filament", "1000-1009", True), ("turbulent", "1000-1009", True),
+    ("filament", "1010-1019", False), ("turbulent", "1010-1019", False))
+    for c in ("before", "after"))
+FILAMENTS_ONLINE = tuple((c, t, s) for t, s in (("pompy", "1020-1049"),
+                                                 ("turbulent", "1000-1009"))
+                         for c in ("before", "after"))
+
+
+@block("filaments_offline", *(f"filaments/offline_{c}_{t}_{s}.json"
+                              for c, t, s, _ in FILAMENTS_OFFLINE))
+def _filaments_offline(r: Results) -> str:
+    return _offline_runs(r, "filaments", FILAMENTS_OFFLINE)
+
+
+@block("filaments_online", *(f"filaments/online_{c}_{t}_{s}_trials.csv"
+                             for c, t, s in FILAMENTS_ONLINE))
+def _filaments_online(r: Results) -> str:
+    return _online_runs(r, "filaments", FILAMENTS_ONLINE)
 
 
 TRANSIT_RUNS = ("pompy_off_0-9", "pompy_on_0-9", "pompy_off_1010-1019", "pompy_on_1010-1019",

@@ -11,7 +11,13 @@ import pytest
 
 from agent.io.config import config_from_dict
 from agent.io.model_params import model_params
-from agent.science.encounter import encounter_scores, hit_looks, looks, window_hits
+from agent.science.encounter import (
+    encounter_scores,
+    filament_s,
+    hit_looks,
+    looks,
+    window_hits,
+)
 from agent.science.ogs import OneShotGridSearch
 from agent.science.wind import WindSeries
 
@@ -72,7 +78,7 @@ def _hits_flight(seed: int, release: float = 400.0, miss: float = 0.0):
     cfg = config_from_dict({"site": {"east_m": [0, 40], "north_m": [0, 30]},
                             "sensor": {"ambient": 0.0},
                             "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0,
-                                      "encounter": "always",
+                                      "encounter": "always", "encounter_time_s": 2.0,
                                       "encounter_miss": max(miss, 0.3)},
                             "fence": {"margin_m": 5.0},
                             "flight": {"start_waypoints": [[5, 5]]}})
@@ -166,3 +172,131 @@ def test_encounter_off_keeps_the_concentration_likelihood():
     assert "likelihood" not in posts[0].extra["plume"]
     assert posts[1].extra["plume"]["likelihood"] == "encounter"
     assert posts[0].p_leak == pytest.approx(posts[1].p_leak)  # p_leak: the concentrations
+
+
+@pytest.mark.parametrize("R", [1, 3])
+def test_meander_kernel_equals_reference(R):
+    rng = np.random.default_rng(2)
+    k, m = 5, 30
+    M = rng.exponential(0.02, (R, k, m)) * (rng.random((R, k, m)) < 0.6)
+    lpi = np.log(rng.dirichlet(np.ones(R)))
+    ne = np.full(k, 7.5)
+    h = np.minimum(rng.integers(0, 6, k).astype(float), ne)
+    w = rng.uniform(0.3, 1.0, k)
+    lv = np.geomspace(50.0, 5000.0, 6)
+    a, b = np.zeros((m, 6)), np.zeros((m, 6))
+    from agent.science import encounter_kernels
+    from agent.science.encounter import encounter_scores_reference
+    encounter_kernels.encounter_scores(M, lpi, h, ne, w, lv, 8.0, 1e-3, 0.6, a)
+    encounter_scores_reference(M, lpi, h, ne, w, lv, 8.0, 1e-3, 0.6, b)
+    assert np.abs(a - b).max() < 1e-9
+
+
+def test_meander_mixture_is_per_window():
+    """Two windows, two bias nodes of weight 1/2: window 0's hits only node 0's plume
+    explains, window 1's only node 1's. Per window the mixture keeps half of each window's
+    evidence (log 1/2 each); one bias for the whole flight would explain one window only.
+    Identical nodes give the plain likelihood."""
+    M0 = np.array([[1.0], [0.0]])
+    M1 = np.array([[0.0], [1.0]])
+    h, ne, w, lv = np.array([4.0, 4.0]), np.array([7.5, 7.5]), np.ones(2), np.array([40.0])
+    kw = dict(hit_level=8.0, eps=1e-3, miss=0.3)
+    one = encounter_scores(M0[:1], h[:1], ne[:1], w[:1], lv, **kw)[0, 0]  # a window, hit
+    mixed = encounter_scores(M0, h, ne, w, lv, nodes=[M0, M1], node_w=np.array([0.5, 0.5]),
+                             **kw)[0, 0]
+    r = math.log((math.exp(one) - 0.3) / 0.7)  # the hit window's binomial ratio
+    # per window: the node that carries the plume there (ratio r), or the other (ratio 0)
+    assert mixed == pytest.approx(2 * math.log(0.3 + 0.7 * (0.5 * math.exp(r) + 0.5)),
+                                  abs=1e-9)
+    flight_wide = encounter_scores(M0, h, ne, w, lv, **kw)[0, 0]  # node 0 throughout
+    assert mixed > flight_wide + 5.0
+    same = encounter_scores(M0, h, ne, w, lv, nodes=[M0, M0], node_w=np.array([0.3, 0.7]),
+                            **kw)
+    assert same == pytest.approx(flight_wide, abs=1e-9)
+
+
+def test_filament_duration():
+    """Runs of 1 and 3 readings 0.5 s apart: a hit reading is on average in a run of
+    (1 + 9) / 4 readings, 1.25 s; runs do not join across windows; NaN without hits."""
+    ids = np.array([0] * 8 + [1] * 4)
+    t = 0.5 * np.arange(12)
+    ex = np.zeros(12)
+    ex[1] = 9.0
+    ex[4:7] = 10.0
+    assert filament_s(ids, t, ex, 8.0) == pytest.approx(1.25)
+    ex2 = np.zeros(12)
+    ex2[6:10] = 10.0  # 2 readings at the end of window 0, 2 at the start of window 1
+    assert filament_s(ids, t, ex2, 8.0) == pytest.approx(1.0)
+    assert math.isnan(filament_s(ids, t, np.zeros(12), 8.0))
+
+
+def _filaments_through_meander(seed: int, sd_deg: float, bias_sd_deg: float = 20.0):
+    """A hidden source whose plume comes as filaments: each 2 s look (the estimator's
+    model.encounter_time_s) at a hover meets one with the encounter law's chance
+    1 - exp(-release M / level), M the model's mean plume carried, during each 15 s hover,
+    by a direction bias drawn anew N(0, bias_sd_deg) off the measured wind (2 m/s toward
+    east); a look that met one reads a single spike of 5-60 units over the level, every
+    other reading 2-unit noise. Hovers on arcs 8 and 16 m downwind. Returns the posterior
+    of a MeanderOGS with `sd_deg` (0: no meander) and the source (m)."""
+    from agent.science.meander import MeanderOGS
+
+    cfg = config_from_dict({"site": {"east_m": [0, 40], "north_m": [0, 30]},
+                            "sensor": {"ambient": 0.0},
+                            "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0,
+                                      "meander_sd_deg": sd_deg, "encounter_time_s": 2.0},
+                            "fence": {"margin_m": 5.0},
+                            "flight": {"start_waypoints": [[5, 5]]}})
+    ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
+    rng = np.random.default_rng(seed)
+    src = np.array([12.0 + rng.uniform(0, 4), 13.0 + rng.uniform(0, 4)])
+    plain = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, meander_sd_deg=0.0))
+    law = OneShotGridSearch(model_params(plain), 1.0, 2.0)
+    est = MeanderOGS(model_params(cfg), 1.0, 2.0)
+    j = int(np.argmin(np.hypot(law.cand_east - src[0], law.cand_north - src[1])))
+    level = cfg.model.encounter_level * cfg.sensor.noise_floor
+    per_look = max(1, round(cfg.model.encounter_time_s / 0.5))
+    hovers = [(r, a) for r in (8.0, 16.0) for a in np.radians(np.arange(-45, 46, 15))]
+    for i, (r, a) in enumerate(hovers):
+        e, n = src[0] + r * math.cos(a), src[1] + r * math.sin(a)
+        t = 1.0 + 20.0 * i + np.arange(0.0, 15.0, 0.5)
+        rot = math.radians(rng.normal(0.0, bias_sd_deg))
+        de, dn = e - src[0], n - src[1]  # the plume rotated by rot = the hover rotated back
+        re, rn = (src[0] + math.cos(rot) * de + math.sin(rot) * dn,
+                  src[1] - math.sin(rot) * de + math.cos(rot) * dn)
+        law.add_readings(t, np.full(t.size, re), np.full(t.size, rn), np.zeros(t.size), ws)
+        p = 1.0 - math.exp(-400.0 * law.matrix()[-1, j] / level)
+        gas = 2.0 * rng.standard_normal(t.size)
+        for lo in range(0, t.size, per_look):
+            if rng.random() < p:
+                gas[lo + rng.integers(0, min(per_look, t.size - lo))] = (
+                    level + rng.uniform(5.0, 60.0))
+        est.add_readings(t, np.full(t.size, e), np.full(t.size, n), gas, ws)
+    return est.posterior(), src
+
+
+def test_filaments_in_a_meander_are_traced_back_with_honest_regions():
+    """Physics: a plume of lone spikes (filaments), carried during each hover by its own
+    direction bias (sd 20 deg). The plume is read as filaments, so the encounter likelihood
+    places the leak; with the bias marginalised per window (sd 20 deg) the source's cell is
+    inside the 95% region of every flight and the log score (bits over a flat prior in
+    its 3 x 3 cells) is positive in every flight; without the meander the same flights'
+    regions miss it at least once."""
+    rows, plain = [], []  # measured: 6/6, +2.8 to +5.4 bits; without the meander 2/6
+    for seed in range(6):
+        post, src = _filaments_through_meander(seed, 20.0)
+        p0, _ = _filaments_through_meander(seed, 0.0)
+        assert post.extra["plume"]["filaments"] and post.extra["plume"]["likelihood"] == \
+            "encounter"
+        g = post.grid
+        jn, ie = int(np.argmin(abs(g.north - src[1]))), int(np.argmin(abs(g.east - src[0])))
+        p = post.posterior
+        mass = p[max(jn - 1, 0):jn + 2, max(ie - 1, 0):ie + 2].sum()
+        rows.append((round(math.hypot(post.map_east_m - src[0], post.map_north_m - src[1]),
+                           1), bool(post.credible_mask(0.95)[jn, ie]),
+                     round(math.log2(mass / (9 / p.size)), 2)))
+        m0 = p0.posterior[max(jn - 1, 0):jn + 2, max(ie - 1, 0):ie + 2].sum()
+        plain.append((bool(p0.credible_mask(0.95)[jn, ie]),
+                      round(math.log2(m0 / (9 / p.size)), 2)))
+    assert all(r[1] for r in rows), rows
+    assert min(r[2] for r in rows) > 0.0, rows
+    assert not all(x[0] for x in plain), plain

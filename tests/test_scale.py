@@ -519,3 +519,25 @@ def test_row_spans_diffuse_like_the_bounding_box(n_sub, trim):
     # the spans are narrower than the box: the point of them
     assert (hi - lo + 1)[lo <= hi].sum() < 0.5 * (box_b[1] - box_b[0] + 1) * (
         box_b[3] - box_b[2] + 1)
+
+
+def test_the_cost_models_count_the_meanders_simulations():
+    """With model.meander_sd_deg the online search runs one simulation per bias node
+    (`start_ogs`); the memory and time models count each (sim fields, M rows, steps, reads),
+    and the coarse-to-fine path, which runs without the meander, counts one."""
+    from agent.search.run import start_ogs
+
+    on = model_params(config_from_dict({"model": {"meander_sd_deg": 20.0}}))
+    off = model_params(config_from_dict({"model": {"meander_sd_deg": 0.0}}))
+    ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
+    o = start_ogs(on, 0.0, ws)
+    sims = {id(o.sim)} | {id(b.sim) for b in getattr(o, "biased", {}).values()}
+    assert len(sims) == cost.meander_runs(on) > 1 and cost.meander_runs(off) == 1
+    a, b = cost.cost(on, 40), cost.cost(off, 40)
+    assert a.sim_bytes == len(sims) * b.sim_bytes and a.total_bytes > b.total_bytes
+    ta, tb = cost.time_cost(on, 40, 600.0), cost.time_cost(off, 40, 600.0)
+    assert ta.sim_s == pytest.approx(len(sims) * tb.sim_s)
+    assert ta.read_s == pytest.approx(len(sims) * tb.read_s)
+    big = {"site": {"east_m": [0, 1200], "north_m": [0, 1200]}}
+    c2f = model_params(config_from_dict({**big, "model": {"meander_sd_deg": 20.0}}))
+    assert cost.refine_factor(c2f) and cost.meander_runs(c2f, refine=True) == 1

@@ -152,12 +152,13 @@ class ModelCfg:
                                "(agent.science.physics); the first is the configured "
                                "physics, more average the likelihood over a meander-widened "
                                "or direction-spread plume")
-    meander_sd_deg: float = _f(0.0, "direction bias of a meandering plume, marginalised "
+    meander_sd_deg: float = _f(20.0, "direction bias of a meandering plume, marginalised "
                                "per observation window (agent.science.meander): its normal "
-                               "sd, degrees (0: off)", lo=0.0, hi=60.0)
-    meander_always: bool = _f(False, "score with the meander marginalised on every flight, "
-                              "not only where the readings show an intermittent plume "
-                              "(fluctuation_max); the exclusion map always uses it")
+                               "sd, degrees (0: off; else one simulation per bias node)",
+                               lo=0.0, hi=60.0)
+    meander_always: bool = _f(False, "score the windows' means with the meander "
+                              "marginalised too (the hits of a plume of filaments and the "
+                              "exclusion map always use it)")
     background_error: float = _f(0.25, "model error where the model predicts no gas, on the "
                                  "asinh scale (units of the sensor floor): how readily gas "
                                  "off the modelled plume is excused", lo=0.0, lo_open=True,
@@ -165,19 +166,24 @@ class ModelCfg:
     miss_probability: float = _f(0.3, "chance that an observation inside the modelled plume "
                                  "sees none of it (intermittency); such a miss costs a "
                                  "candidate at most -log of this", lo=0.0, hi=0.95)
-    encounter: str = _f("off", "where the leak is from hits and misses "
+    encounter: str = _f("filaments", "where the leak is from hits and misses "
                         "(agent.science.encounter) instead of the windows' means: "
-                        "'intermittent' (where the readings show an intermittent plume, "
-                        "fluctuation_max), 'always' or 'off'",
-                        choices=("off", "intermittent", "always"))
+                        "'filaments' (where the plume came as filaments, "
+                        "filament_max_s), 'intermittent' (that, or where the readings "
+                        "show an intermittent plume, fluctuation_max), 'always' or 'off'",
+                        choices=("off", "filaments", "intermittent", "always"))
+    filament_max_s: float = _f(2.0, "a plume whose hits (encounter_level) last less than "
+                               "this on average came as filaments (a thin plume's passing "
+                               "spikes), s (0: never)", lo=0.0)
     encounter_evidence: bool = _f(True, "p_leak (is there a leak?) from the encounter "
                                   "likelihood's hits and misses rather than the windows' "
                                   "means: a thin plume's few spikes are strong evidence a "
                                   "mean dilutes")
     encounter_level: float = _f(4.0, "a reading this many sensor floors above ambient is a "
                                 "hit (encounter likelihood)", lo=0.5)
-    encounter_time_s: float = _f(2.0, "one independent look per this long of a window "
-                                 "(filaments last a few seconds), s", lo=0.0)
+    encounter_time_s: float = _f(10.0, "one independent look per this long of a window "
+                                 "(hits cluster over the seconds the meander takes to move "
+                                 "the plume across the sensor), s", lo=0.0)
     encounter_false_rate: float = _f(1e-3, "chance a look hits with no source there (noise, "
                                      "an ambient estimate off)", lo=1e-9, hi=0.5)
     encounter_miss: float = _f(0.6, "the encounter likelihood's chance that a window inside "

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 from agent.science.coarse_to_fine import coarse_params, refine_factor
 from agent.science.fluid import choose_dt, explicit_substeps
+from agent.science.meander import MEANDER_NODES
 from agent.science.ogs import (
     DIRECTION_NODES,
     EXACT_MAX_CELLS,
@@ -24,6 +25,16 @@ from agent.science.params import OGSParams
 #: (candidates x release levels) work arrays (4 of them), its maps and the exclusion map.
 _BYTES_PER_CANDIDATE_LEVEL = 4 * 8
 _BYTES_PER_CANDIDATE = 12 * 8
+
+
+def meander_runs(params: OGSParams, refine: bool = False) -> int:
+    """Simulations one pass runs: MEANDER_NODES with model.meander_sd_deg (one per bias
+    node, `agent.search.run.start_ogs`), else 1; the coarse-to-fine and physics
+    ensemble paths run without the meander."""
+    m = params.model
+    if m.meander_sd_deg <= 0 or len(m.physics_members) > 1 or (refine and refine_factor(params)):
+        return 1
+    return MEANDER_NODES
 
 
 class CostError(ValueError):
@@ -59,7 +70,8 @@ def cost(params: OGSParams, n_windows: int, refine: bool = False) -> Cost:
     k = max(int(n_windows), 1)
     rows = max(16, 2 * k) + k
     lv = params.model.release_levels
-    per = 8 * rows + _BYTES_PER_CANDIDATE_LEVEL * lv + _BYTES_PER_CANDIDATE
+    runs = meander_runs(params, refine)
+    per = 8 * rows * runs + _BYTES_PER_CANDIDATE_LEVEL * lv + _BYTES_PER_CANDIDATE
     f = refine_factor(params) if refine else 0
     regimes = 2 if SHARP.prior > 0 else 1
     # each regime's (error scales x block x levels) stack and the regimes' mixture
@@ -72,7 +84,7 @@ def cost(params: OGSParams, n_windows: int, refine: bool = False) -> Cost:
         cand = (max(m_c, min(m, params.model.coarse_to_fine_candidates)) * per
                 + m_c * 8 * (k + lv) + m * _BYTES_PER_CANDIDATE)
     return Cost(sim_cells=mg.n_east * mg.n_north, candidates=m, windows=k,
-                sim_bytes=3 * 8 * (mg.n_east + 2) * (mg.n_north + 2),
+                sim_bytes=3 * 8 * (mg.n_east + 2) * (mg.n_north + 2) * runs,
                 candidate_bytes=cand + block)
 
 
@@ -163,7 +175,8 @@ def _pass_time(params: OGSParams, steps: int, reads: int, candidates: int, windo
     e_lv = max(1, m.model_error_levels) * (2 if SHARP.prior > 0 else 1)  # both regimes
     score = T_FIXED + candidates * m.release_levels * (
         e_lv * (T_SCORE + windows * T_SCORE_WINDOW) + T_POSTERIOR)
-    return TimeCost(sim, read, score, steps, candidates)
+    runs = meander_runs(params) if grid_reads else 1  # (the refined passes: no meander)
+    return TimeCost(sim * runs, read * runs, score, steps, candidates)
 
 
 def time_cost(params: OGSParams, n_windows: int, duration_s: float, n_readings: int | None = None,

@@ -21,11 +21,22 @@ hover costs a candidate at most -log(miss). So
 w_o the windows' weights. The magnitude of a hit is not used: a model that is off by a
 factor in the concentration a filament carries (a thin plume far downwind) is not off in
 where filaments pass. The release levels are `OneShotGridSearch.levels`; what they fit is
-the rate of hits, so the location posterior is this likelihood's and p_leak stays the
-concentration model's (`OneShotGridSearch.posterior`).
+the rate of hits.
+
+With the meander marginalised (`agent.science.meander`, R direction-bias nodes of weights
+pi_r, predictions M^r), a window's hits are explained by whichever bias carried the plume
+during it: the term is log(miss + (1 - miss) sum_r pi_r exp(r^r_oj(a))).
+
+Which likelihood places the leak (`model.encounter`): this one where the plume came as
+*filaments*, its hits in runs shorter than `model.filament_max_s` on average
+(`filament_s`: a thin plume's passing spikes, whose window means the concentration model
+cannot explain), and the windows' means elsewhere (a plume the measured wind sweeps over a
+hover rises and falls over many readings).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -60,6 +71,23 @@ def hit_looks(ids: np.ndarray, excess: np.ndarray, level: float, ne: np.ndarray,
     return np.minimum(h, ne)
 
 
+def filament_s(ids: np.ndarray, t_s: np.ndarray, excess: np.ndarray, level: float
+               ) -> float:
+    """How long the plume's hits last, s: the mean duration of the runs of consecutive
+    readings over `level` within a window (ids (n,), times t_s (n,) s, time order), each
+    run weighted by its length (the run a hit reading is in, on average), a run of L
+    readings lasting L median reading intervals. NaN without hits."""
+    ids, t = np.asarray(ids), np.asarray(t_s, float)
+    hit = np.asarray(excess, float) > level
+    if not hit.any():
+        return math.nan
+    start = hit.copy()
+    start[1:] &= ~(hit[:-1] & (ids[1:] == ids[:-1]))
+    length = np.bincount(np.cumsum(start)[hit] - 1).astype(float)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    return float(np.sum(length**2) / np.sum(length) * dt)
+
+
 def looks(n: np.ndarray, duration_s: np.ndarray, time_s: float) -> np.ndarray:
     """Independent looks per window (k,): min(n, duration / time_s), at least 1."""
     n = np.asarray(n, float)
@@ -70,27 +98,43 @@ def looks(n: np.ndarray, duration_s: np.ndarray, time_s: float) -> np.ndarray:
 
 def encounter_scores(M: np.ndarray, h: np.ndarray, ne: np.ndarray, w: np.ndarray,
                      levels: np.ndarray, *, hit_level: float, eps: float, miss: float,
-                     backend: str = "numba") -> np.ndarray:
+                     backend: str = "numba", nodes: list[np.ndarray] | None = None,
+                     node_w: np.ndarray | None = None) -> np.ndarray:
     """Log-likelihood ratios against no source (m, L) (module docstring). M (k, m); h
     (looks that hit, `hit_looks`), ne (looks, `looks`), w (k,); levels (L,) release
-    rates, ascending."""
+    rates, ascending. `nodes` (R of (k, m), M among them) with weights `node_w` (R,): the
+    meander's direction-bias nodes, mixed per window."""
     h, ne = np.asarray(h, float), np.asarray(ne, float)
+    w = np.asarray(w, float)
+    levels = np.asarray(levels, float)
     ll = np.zeros((M.shape[1], len(levels)))
     if M.shape[0] == 0:
         return ll
     f = encounter_kernels.encounter_scores if backend == "numba" else \
         encounter_scores_reference
-    f(np.ascontiguousarray(M, dtype=float), h, ne, np.asarray(w, float),
-      np.asarray(levels, float), float(hit_level), float(eps), float(miss), ll)
+    args = (float(hit_level), float(eps), float(miss))
+    if nodes is None or len(nodes) == 1:
+        f(np.ascontiguousarray(M, dtype=float)[None], np.zeros(1), h, ne, w, levels, *args,
+          ll)
+        return ll
+    lpi = np.log(np.asarray(node_w, float))
+    part = np.zeros_like(ll)
+    for o in range(M.shape[0]):  # one window at a time: R x m, not R x k x m, in memory
+        Mo = np.stack([np.asarray(N[o], float) for N in nodes])[:, None, :]
+        f(Mo, lpi, h[o:o + 1], ne[o:o + 1], w[o:o + 1], levels, *args, part)
+        ll += part
     return ll
 
 
-def encounter_scores_reference(M, h, ne, w, levels, hit_level, eps, miss, ll) -> None:
+def encounter_scores_reference(M, lpi, h, ne, w, levels, hit_level, eps, miss, ll) -> None:
     """Vectorised `encounter_kernels.encounter_scores` (same model and cut-off)."""
-    lam = M[:, :, None] * levels[None, None, :] / hit_level  # (k, m, L)
+    lam = M[:, :, :, None] * levels[None, None, None, :] / hit_level  # (R, k, m, L)
     ph = eps + (1.0 - eps) * -np.expm1(-lam)
-    r = h[:, None, None] * (np.log(ph) - np.log(eps)) + (ne - h)[:, None, None] * -lam
+    r = (h[None, :, None, None] * (np.log(ph) - np.log(eps))
+         + (ne - h)[None, :, None, None] * -lam) + lpi[:, None, None, None]
+    mx = r.max(axis=0)
+    lse = mx + np.log(np.exp(r - mx).sum(axis=0))
     with np.errstate(divide="ignore"):
-        t = np.logaddexp(np.log(miss), np.log(1.0 - miss) + r)
-    keep = (M * levels[-1] >= 1e-9 * hit_level)[:, :, None]
+        t = np.logaddexp(np.log(miss), np.log(1.0 - miss) + lse)
+    keep = (M.max(axis=0) * levels[-1] >= 1e-9 * hit_level)[:, :, None]
     ll[:] = (w[:, None, None] * np.where(keep, t, 0.0)).sum(axis=0)

@@ -215,12 +215,18 @@ class MeanderOGS(OneShotGridSearch):
         return dataclasses.replace(post, exclusion_fn=lambda: exclusion_windows(
             Ms, pi, obs, rate, params, backend, t_s=t_win))
 
+    def encounter_nodes(self, M: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """The encounter likelihood mixes the bias per window too (`agent.science.encounter`):
+        every node's M (the centre's is M) and the nodes' weights."""
+        return self.node_matrices(M), self.bias_w
+
     def score(self, M: np.ndarray, obs: Observations, weigh: bool = True, **kw) -> np.ndarray:
-        """The per-window mixture where the readings show an intermittent plume (or with
-        model.meander_always); else the plain likelihood of the theta = 0 node (a smooth
-        plume the measured wind carries is scored as before, bit for bit)."""
-        if len(self.bias_rad) == 1 or not (self.params.model.meander_always
-                                           or for_intermittency(obs, self.params)[1]):
+        """The windows' means with the per-window mixture under model.meander_always; else
+        the plain likelihood of the theta = 0 node, bit for bit (the meander then enters
+        through the hits, `encounter_nodes`, and the exclusion map). Mixed where the
+        fluctuation switch fired, the means moved smooth plumes' answers (offline turbulent
+        and filament fresh flights 1000-1009: median error 1.8 -> 4.0 m, 3.4 -> 3.8 m)."""
+        if len(self.bias_rad) == 1 or not self.params.model.meander_always:
             return super().score(M, obs, weigh, **kw)
         return score_windows(self.node_matrices(M), self.bias_w, obs, self.levels, self.params,
                              self.backend, weigh)

@@ -70,6 +70,7 @@ class ModelParams:
     encounter_time_s: float
     encounter_false_rate: float
     encounter_miss: float
+    filament_max_s: float
     exclusion_miss: float
     exclusion_time_s: float
     window_s: float

@@ -111,7 +111,7 @@ class PhysicsEnsemble(OneShotGridSearch):
     def posterior(self) -> Posterior:
         ambient = self.ambient()
         obs = self.observations(ambient)
-        plume = plume_summary(obs, self.params)
+        plume = plume_summary(obs, self.params, self.filament_s(ambient))
         Ms = [self._member_matrix(k) for k in range(len(self.members))]
         scores = [o.score(M, obs) for o, M in zip(self.members, Ms, strict=True)]
         ll = mix_members(scores)

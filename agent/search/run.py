@@ -142,7 +142,7 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
     m_coarse = coarse.matrix()
     ll_coarse = coarse.score(m_coarse, obs)
     # as OneShotGridSearch.posterior: an intermittent plume's p_leak from unweighed scores
-    plume = plume_summary(obs, model_params(cfg))
+    plume = plume_summary(obs, model_params(cfg), coarse.filament_s(ambient))
     intermittent = plume["intermittent"]
     ev_coarse = coarse.score(m_coarse, obs, weigh=False) if intermittent else None
     levels, rate, n_obs = coarse.levels, coarse.min_release_rate, coarse.n_observations

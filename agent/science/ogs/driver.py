@@ -15,6 +15,7 @@ from agent.science.ogs.likelihood import (
     SharpRegime,
     auto_min_release,
     direction_nodes,
+    encounter_locates,
     exclusion_probability,
     plume_summary,
     release_levels,
@@ -358,14 +359,13 @@ class OneShotGridSearch:
         ll = self.score(M, obs)
         # an intermittent plume's windows weigh less for where the leak is, not for
         # whether there is one: gas far above the floor is no less there
-        plume = plume_summary(obs, self.params)
+        plume = plume_summary(obs, self.params, self.filament_s(ambient))
         evidence = self.score(M, obs, weigh=False) if plume["intermittent"] else None
-        enc = self.params.model.encounter
         if self.params.model.encounter_evidence:
             # whether there is a leak, from the hits: a reading 4 floors over ambient is
             # near impossible without one, however a thin plume's mean is diluted
             evidence = self._encounter(M, obs, ambient)
-        if enc == "always" or (enc == "intermittent" and plume["intermittent"]):
+        if encounter_locates(self.params.model.encounter, plume):
             # where the leak is, from the hits and misses (agent.science.encounter);
             # whether there is one, from the concentrations, as above
             evidence = evidence if evidence is not None else self.score(M, obs, weigh=False)
@@ -400,6 +400,21 @@ class OneShotGridSearch:
         amb = self.ambient() if ambient is None else ambient
         return window_hits(self._win.values, self.gas - amb, level, self.n_observations)
 
+    def filament_s(self, ambient: float | None = None) -> float:
+        """How long the plume's hits (model.encounter_level floors over `ambient`) last,
+        s (`encounter.filament_s`; NaN without hits)."""
+        from agent.science.encounter import filament_s
+
+        amb = self.ambient() if ambient is None else ambient
+        level = self.params.model.encounter_level * self.params.sensor.noise_floor
+        return filament_s(self._win.values, self.t, self.gas - amb, level)
+
+    def encounter_nodes(self, M: np.ndarray) -> tuple[list[np.ndarray] | None,
+                                                       np.ndarray | None]:
+        """The direction-bias nodes the encounter likelihood mixes per window, and their
+        weights: none here (`meander.MeanderOGS` has them)."""
+        return None, None
+
     def _encounter(self, M: np.ndarray, obs: Observations, ambient: float) -> np.ndarray:
         """The encounter likelihood's scores (m, L) (`agent.science.encounter`)."""
         from agent.science.encounter import encounter_scores, hit_looks, looks
@@ -408,9 +423,10 @@ class OneShotGridSearch:
         level = m.encounter_level * floor
         ne = looks(obs.n, obs.duration_s, m.encounter_time_s)
         h = hit_looks(self._win.values, self.gas - ambient, level, ne, obs.n)
+        nodes, node_w = self.encounter_nodes(M)
         return encounter_scores(M, h, ne, obs.w, self.levels, hit_level=level,
                                 eps=m.encounter_false_rate, miss=m.encounter_miss,
-                                backend=self.backend)
+                                backend=self.backend, nodes=nodes, node_w=node_w)
 
     def score(self, M: np.ndarray, obs: Observations, weigh: bool = True, *,
               block: int = SCORE_BLOCK) -> np.ndarray:

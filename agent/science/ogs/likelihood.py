@@ -104,13 +104,26 @@ def for_intermittency(obs: Observations, params: OGSParams) -> tuple[Observation
     return replace(obs, w=np.asarray(obs.w, float) * (ref / i) ** 2), True
 
 
-def plume_summary(obs: Observations, params: OGSParams) -> dict:
+def plume_summary(obs: Observations, params: OGSParams, filament_s: float = math.nan
+                  ) -> dict:
     """The result's `plume` block: the readings' fluctuation intensity where the plume was
-    seen (None without such windows) and whether it was treated as intermittent."""
+    seen (None without such windows) and whether it was treated as intermittent; how long
+    its hits lasted (`encounter.filament_s`, s; None without hits) and whether that makes
+    it a plume of filaments (under model.filament_max_s)."""
     i = obs.fluctuation_intensity(params.sensor.noise_floor, params.sensor.noise_fraction,
                                   params.model.fluctuation_spikes)
+    f = float(filament_s)
     return {"fluctuation_intensity": None if math.isnan(i) else i,
-            "intermittent": bool(i > params.model.fluctuation_max)}
+            "intermittent": bool(i > params.model.fluctuation_max),
+            "filament_s": None if math.isnan(f) else f,
+            "filaments": bool(f < params.model.filament_max_s)}
+
+
+def encounter_locates(rule: str, plume: dict) -> bool:
+    """Whether the encounter likelihood places the leak under model.encounter `rule`
+    ('off', 'filaments', 'intermittent', 'always') for the `plume_summary` `plume`."""
+    return (rule == "always" or (rule == "filaments" and plume["filaments"])
+            or (rule == "intermittent" and (plume["intermittent"] or plume["filaments"])))
 
 
 def log_no_source(obs: Observations, *, floor: float, c: float, b2: float, nu: float
