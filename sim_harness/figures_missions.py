@@ -523,17 +523,18 @@ def _online_runs(r: Results, folder: str, runs) -> str:
                   "log score median / mean / worst (bits)"], rows)
 
 
-@block("hit_looks_offline", *(f"hit_looks/offline_{c}_{t}_{s}.json"
-                              for c, t, s, _ in HIT_LOOKS_OFFLINE))
-def _hit_looks_offline(r: Results) -> str:
-    return _offline_runs(r, "hit_looks", HIT_LOOKS_OFFLINE)
+def _run_blocks(folder: str, offline, online) -> None:
+    """Register the blocks {folder}_offline and {folder}_online: the tables of those
+    offline and online runs' result files in results/{folder}/."""
+    block(f"{folder}_offline", *(f"{folder}/offline_{c}_{t}_{s}.json"
+                                 for c, t, s, _ in offline))(
+        lambda r: _offline_runs(r, folder, offline))
+    block(f"{folder}_online", *(f"{folder}/online_{c}_{t}_{s}_trials.csv"
+                                for c, t, s in online))(
+        lambda r: _online_runs(r, folder, online))
 
 
-@block("hit_looks_online", *(f"hit_looks/online_{c}_{t}_{s}_trials.csv"
-                             for c, t, s in HIT_LOOKS_ONLINE))
-def _hit_looks_online(r: Results) -> str:
-    return _online_runs(r, "hit_looks", HIT_LOOKS_ONLINE)
-
+_run_blocks("hit_looks", HIT_LOOKS_OFFLINE, HIT_LOOKS_ONLINE)
 
 #: issue 20, "filaments: the hits place the leak": (code, truth, seeds, tuning?) per run
 #: (filament and turbulent 1000-1009 chose model.meander_always: tuning seeds here)
@@ -546,17 +547,7 @@ FILAMENTS_ONLINE = tuple((c, t, s) for t, s in (("pompy", "1020-1049"),
                                                  ("turbulent", "1000-1009"))
                          for c in ("before", "after"))
 
-
-@block("filaments_offline", *(f"filaments/offline_{c}_{t}_{s}.json"
-                              for c, t, s, _ in FILAMENTS_OFFLINE))
-def _filaments_offline(r: Results) -> str:
-    return _offline_runs(r, "filaments", FILAMENTS_OFFLINE)
-
-
-@block("filaments_online", *(f"filaments/online_{c}_{t}_{s}_trials.csv"
-                             for c, t, s in FILAMENTS_ONLINE))
-def _filaments_online(r: Results) -> str:
-    return _online_runs(r, "filaments", FILAMENTS_ONLINE)
+_run_blocks("filaments", FILAMENTS_OFFLINE, FILAMENTS_ONLINE)
 
 
 TRANSIT_RUNS = ("pompy_off_0-9", "pompy_on_0-9", "pompy_off_1010-1019", "pompy_on_1010-1019",

@@ -8,6 +8,8 @@ fixtures shared by several modules go in conftest.py).
   `FAULTS_SITE` and `FAULTS_SCENARIO`.
 - Hovers for fitting the tilt law (test_wind, test_cli): `calibration_hovers`.
 - A fresh loopback UDP port for a scripted vehicle or a link: `free_port`.
+- The 40 m x 30 m site of the hidden-source likelihood tests (test_encounter,
+  test_meander, test_physics): `hidden_source_cfg`.
 """
 
 from __future__ import annotations
@@ -260,3 +262,13 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def hidden_source_cfg(**model) -> Config:
+    """A 40 m x 30 m site, ambient 0, a 1 m model (candidates every 1 m), fence margin
+    5 m: the hidden-source likelihood tests' config, with `model` keys on top."""
+    return config_from_dict({"site": {"east_m": [0, 40], "north_m": [0, 30]},
+                             "sensor": {"ambient": 0.0},
+                             "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0, **model},
+                             "fence": {"margin_m": 5.0},
+                             "flight": {"start_waypoints": [[5, 5]]}})

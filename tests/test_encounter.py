@@ -20,6 +20,7 @@ from agent.science.encounter import (
 )
 from agent.science.ogs import OneShotGridSearch
 from agent.science.wind import WindSeries
+from tests.helpers import hidden_source_cfg
 
 
 @pytest.mark.parametrize("eps,miss", [(1e-3, 0.3), (1e-2, 0.05)])
@@ -75,13 +76,8 @@ def _hits_flight(seed: int, release: float = 400.0, miss: float = 0.0):
     `miss` the whole hover meets no filament (the estimator's model.encounter_miss is set to
     it); a hit reads a spike of 5-60 units, a miss noise of 2 units: the magnitude says
     nothing, the hits do."""
-    cfg = config_from_dict({"site": {"east_m": [0, 40], "north_m": [0, 30]},
-                            "sensor": {"ambient": 0.0},
-                            "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0,
-                                      "encounter": "always", "encounter_time_s": 2.0,
-                                      "encounter_miss": max(miss, 0.3)},
-                            "fence": {"margin_m": 5.0},
-                            "flight": {"start_waypoints": [[5, 5]]}})
+    cfg = hidden_source_cfg(encounter="always", encounter_time_s=2.0,
+                            encounter_miss=max(miss, 0.3))
     ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
     rng = np.random.default_rng(seed)
     src = (rng.uniform(6, 20), rng.uniform(8, 22))
@@ -240,12 +236,7 @@ def _filaments_through_meander(seed: int, sd_deg: float, bias_sd_deg: float = 20
     of a MeanderOGS with `sd_deg` (0: no meander) and the source (m)."""
     from agent.science.meander import MeanderOGS
 
-    cfg = config_from_dict({"site": {"east_m": [0, 40], "north_m": [0, 30]},
-                            "sensor": {"ambient": 0.0},
-                            "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0,
-                                      "meander_sd_deg": sd_deg, "encounter_time_s": 2.0},
-                            "fence": {"margin_m": 5.0},
-                            "flight": {"start_waypoints": [[5, 5]]}})
+    cfg = hidden_source_cfg(meander_sd_deg=sd_deg, encounter_time_s=2.0)
     ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
     rng = np.random.default_rng(seed)
     src = np.array([12.0 + rng.uniform(0, 4), 13.0 + rng.uniform(0, 4)])

@@ -20,6 +20,7 @@ from agent.science.meander import (
 )
 from agent.science.ogs import Observations, score_marginal
 from agent.science.wind import WindSeries
+from tests.helpers import hidden_source_cfg
 
 
 def _obs(g, n=30.0):
@@ -71,13 +72,7 @@ def _flight_through_meander(seed: int, sd_deg: float, bias_sd_deg: float = 20.0)
     16 m downwind. The readings are the rotated plume's mean plus 10% and 2-unit noise, so
     a hover the bias put off the plume reads nothing. Returns the posterior of a
     MeanderOGS with `sd_deg` (0: the plain likelihood) and the source (m)."""
-    cfg = config_from_dict({"site": {"east_m": [0, 40], "north_m": [0, 30]},
-                            "sensor": {"ambient": 0.0},
-                            "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0,
-                                      "meander_sd_deg": sd_deg,
-                                      "meander_always": True},
-                            "fence": {"margin_m": 5.0},
-                            "flight": {"start_waypoints": [[5, 5]]}})
+    cfg = hidden_source_cfg(meander_sd_deg=sd_deg, meander_always=True)
     ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
     rng = np.random.default_rng(seed)
     src = np.array([12.0 + rng.uniform(0, 4), 13.0 + rng.uniform(0, 4)])

@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from agent.io.config import config_from_dict
 from agent.io.model_params import model_params
 from agent.science.ogs import OneShotGridSearch
 from agent.science.physics import PhysicsEnsemble, member_weights, mix_members
 from agent.science.wind import WindSeries
+from tests.helpers import hidden_source_cfg
 
 
 def test_mixture_is_the_mean_likelihood_and_weights_sum_to_one():
@@ -27,12 +27,7 @@ def _flight(true_factor: float, seed: int = 0):
     """A hidden source at (12, 15), its plume the model's own law with diffusivity
     true_factor x 1.5 m^2/s (uniform 2 m/s wind toward east), 15 s hovers on a lattice
     downwind, 10% + 2-unit noise; scored by an ensemble of factors 1 and 4."""
-    cfg = config_from_dict({"site": {"east_m": [0, 40], "north_m": [0, 30]},
-                            "sensor": {"ambient": 0.0},
-                            "model": {"cell_m": 1.0, "candidate_spacing_m": 1.0,
-                                      "physics_members": [[1.0, 0.0], [4.0, 0.0]]},
-                            "fence": {"margin_m": 5.0},
-                            "flight": {"start_waypoints": [[5, 5]]}})
+    cfg = hidden_source_cfg(physics_members=[[1.0, 0.0], [4.0, 0.0]])
     ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
     law = dataclasses.replace(cfg, model=dataclasses.replace(
         cfg.model, diffusivity_m2ps=1.5 * true_factor, physics_members=[[1.0, 0.0]]))

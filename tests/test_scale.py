@@ -240,8 +240,12 @@ def test_grid_reads_equal_the_generic_read(backend, stride):
 
 
 def test_a_site_over_the_memory_budget_is_refused_naming_the_fix():
-    big = {"site": {"east_m": [0, 2000], "north_m": [0, 2000]},
-           "model": {"memory_budget_mb": 2048, "coarse_to_fine": "off"}}
+    meander = {"site": {"east_m": [0, 2000], "north_m": [0, 2000]},
+               "model": {"memory_budget_mb": 2048, "coarse_to_fine": "off"}}
+    with pytest.raises(ConfigError, match=r"the 5 [0-9,]+-cell simulations .* "
+                                          r"model\.meander_sd_deg: 0 \(one simulation\)"):
+        check_budget(config_from_dict(meander))
+    big = {**meander, "model": {**meander["model"], "meander_sd_deg": 0.0}}
     with pytest.raises(ConfigError, match=r"model\.candidate_spacing_m: 1 m .* use "
                                           r"model\.candidate_spacing_m: ([0-9.]+)") as e:
         check_budget(config_from_dict(big))
@@ -332,12 +336,12 @@ def test_a_simulation_over_the_time_budget_is_refused_and_the_named_cell_fits():
 
 
 def test_too_many_candidates_for_the_time_budget_names_the_spacing_that_fits():
-    """2000 m at 1 m candidates in one pass (coarse_to_fine off, memory no object): the
-    reads and the scoring dominate; the refusal names model.candidate_spacing_m, and the
-    value it names fits."""
+    """2000 m at 1 m candidates in one pass (coarse_to_fine off, one simulation, memory no
+    object): the reads and the scoring dominate; the refusal names
+    model.candidate_spacing_m, and the value it names fits."""
     site = {"site": {"east_m": [0, 2000], "north_m": [0, 2000]},
             "model": {"coarse_to_fine": "off", "memory_budget_mb": 10**7,
-                      "time_budget_s": 250},
+                      "time_budget_s": 250, "meander_sd_deg": 0.0},
             "flight": {"start_waypoints": [[10, 10]]}}
     with pytest.raises(ConfigError) as info:
         check_budget(config_from_dict(site))

@@ -99,20 +99,30 @@ def check_cost(params: OGSParams, n_windows: int, budget_mb: float | None = None
         return c
     sim_mb, cand_mb = c.sim_bytes / 2**20, c.candidate_bytes / 2**20
     room = budget - sim_mb
+    sims, alt = _simulations(params, c.sim_cells, refine)
     what = (f"{c.candidates:,} candidates and {c.windows} observation windows need "
-            f"~{cand_mb:,.0f} MB, the {c.sim_cells:,}-cell simulation ~{sim_mb:,.0f} MB: "
+            f"~{cand_mb:,.0f} MB, {sims} ~{sim_mb:,.0f} MB: "
             f"{mb:,.0f} MB in all, over model.memory_budget_mb ({budget:,.0f} MB)")
     if cand_mb >= sim_mb and room > 0:
         # candidates scale as 1 / spacing^2
         need = params.model.candidate_spacing_m * math.sqrt(cand_mb / (0.9 * room))
         raise CostError(f"model.candidate_spacing_m: {params.model.candidate_spacing_m:g} m "
                           f"on this site: {what}; use model.candidate_spacing_m: "
-                          f"{math.ceil(need * 10) / 10:g} or more, a smaller site, or a "
+                          f"{math.ceil(need * 10) / 10:g} or more, a smaller site{alt}, or a "
                           "larger model.memory_budget_mb")
     need = params.model.cell_m * math.sqrt(sim_mb / (0.5 * max(budget, 1.0)))
     raise CostError(f"model.cell_m: {params.model.cell_m:g} m on this site: {what}; use "
-                      f"model.cell_m: {math.ceil(need * 10) / 10:g} or more, a smaller site, "
-                      "or a larger model.memory_budget_mb")
+                      f"model.cell_m: {math.ceil(need * 10) / 10:g} or more, a smaller "
+                      f"site{alt}, or a larger model.memory_budget_mb")
+
+
+def _simulations(params: OGSParams, cells: int, refine: bool = False) -> tuple[str, str]:
+    """The simulation(s) of a refusal's message, and the meander's alternative fix."""
+    runs = meander_runs(params, refine)
+    if runs == 1:
+        return f"the {cells:,}-cell simulation", ""
+    return (f"the {runs} {cells:,}-cell simulations (model.meander_sd_deg: one per bias "
+            "node)", ", model.meander_sd_deg: 0 (one simulation)")
 
 
 #: The time model's constants (s), measured with `sim_harness.bench.time_model_constants`
@@ -229,11 +239,14 @@ def check_time(params: OGSParams, n_windows: int, duration_s: float,
     if c.total_s <= budget:
         return c
     m = params.model
+    runs = meander_runs(params, refine)
+    each = f" in each of {runs} simulations (model.meander_sd_deg)" if runs > 1 else ""
     what = (f"{c.steps:,} simulation steps over {duration_s:,.0f} s of readings and the "
-            f"spin-up (~{c.sim_s:,.0f} s) and {c.candidates:,} candidates (reads and "
+            f"spin-up{each} (~{c.sim_s:,.0f} s) and {c.candidates:,} candidates (reads and "
             f"scoring ~{c.read_s + c.score_s:,.0f} s): ~{c.total_s:,.0f} s by the cost "
             f"model, over model.time_budget_s ({budget:,.0f} s)")
-    tail = ", a shorter flight, or a larger model.time_budget_s"
+    alt = _simulations(params, 0, refine)[1]
+    tail = f", a shorter flight{alt}, or a larger model.time_budget_s"
     if c.sim_s > 0.5 * budget or c.sim_s >= c.read_s + c.score_s:
         # cells ~ 1/cell^2, steps ~ 1/cell with 'auto' dt (fixed dt: only the cells)
         power = 3.0 if m.dt_s == "auto" else 2.0
