@@ -3,8 +3,9 @@ information, not a hover's mean (infotaxis is built on encounter rates, Vergasso
 2007).
 
 A reading is a *hit* when it is `model.encounter_level` sensor floors above ambient. In a
-window of n_o readings over d_o seconds, hits come in filaments a few seconds long, so
-the window holds ne_o = min(n_o, d_o / `model.encounter_time_s`) independent looks, of
+window of n_o readings over d_o seconds, hits cluster over the seconds the meander takes
+to move the plume across the sensor (10 s by default), so the window holds
+ne_o = min(n_o, d_o / `model.encounter_time_s`) independent looks, of
 which h_o hit: each run of consecutive readings over the level (one filament passing)
 counts its share of the looks, len ne_o / n_o, and at least one (`hit_looks`), so a
 lone spike of a thin plume is one look that hit, not a quarter of one. Candidate j at
