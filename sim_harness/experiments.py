@@ -203,18 +203,19 @@ def setup_for(spec: OfflineSpec, experiment: int, condition: str, factor: float,
 
 
 def model_config(spec: OfflineSpec, diffusivity_factor: float = 1.0, cell_m: float | None = None,
-                 max_release_rate: float | None = None) -> Config:
+                 max_release_rate: float | None = None, model: dict | None = None) -> Config:
     """The agent's config for the spec's site, with the model cell (= candidate spacing, m),
-    diffusivity factor and release-rate bound (sensor units * m^2/s) of a trial."""
+    diffusivity factor and release-rate bound (sensor units * m^2/s) of a trial, and any
+    further `model` keys."""
     base = Config().model
     cell = spec.cell_m if cell_m is None else cell_m
-    model = {"cell_m": cell, "candidate_spacing_m": cell,
-             "diffusivity_m2ps": base.diffusivity_m2ps * diffusivity_factor}
+    keys = {"cell_m": cell, "candidate_spacing_m": cell,
+            "diffusivity_m2ps": base.diffusivity_m2ps * diffusivity_factor}
     if max_release_rate is not None:
-        model["max_release_rate"] = max_release_rate
+        keys["max_release_rate"] = max_release_rate
     return config_from_dict({
         "site": {"east_m": list(spec.east_range), "north_m": list(spec.north_range)},
-        "model": model,
+        "model": {**keys, **(model or {})},
         "flight": {"start_waypoints": [[spec.east_range[0] + spec.edge_m,
                                         spec.north_range[0] + spec.edge_m]]}})
 

@@ -85,12 +85,32 @@ def flight(spec: OfflineSpec, truth: str, seed: int, cache: Path | None = None
     return meas, src
 
 
-def trial(spec: OfflineSpec, truth: str, seed: int, cache: Path | None = None) -> dict:
-    """Localize one flight; the row of trials.csv."""
+def model_keys(text: str) -> dict:
+    """`--model` text 'key=value,...' -> {key: YAML value}, each key checked against the
+    config's model section (a ValueError naming a bad one and the keys there are)."""
+    import yaml
+
+    from agent.io.config import ModelCfg
+
+    names = {f.name for f in dataclasses.fields(ModelCfg)}
+    out = {}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        key, eq, value = part.partition("=")
+        if not eq or key.strip() not in names:
+            raise ValueError(f"--model: {part!r} is not key=value with a model key "
+                             f"({', '.join(sorted(names))})")
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def trial(spec: OfflineSpec, truth: str, seed: int, cache: Path | None = None,
+          model: dict | None = None) -> dict:
+    """Localize one flight; the row of trials.csv. `model`: config model keys set on top
+    of the spec's (`--model`)."""
     from agent.localize import localize
 
     meas, src = flight(spec, truth, seed, cache)
-    cfg = model_config(spec)
+    cfg = model_config(spec, model=model)
     t0 = time.perf_counter()
     post, _ = localize(meas, cfg)
     fit_s = time.perf_counter() - t0
@@ -189,17 +209,17 @@ def plot(summary: dict, path: Path, title: str = "") -> None:
 
 def run(truths: Sequence[str], seeds: Sequence[int], out: Path | None,
         cache: Path | None, workers: int = 1, spec: OfflineSpec = SPEC,
-        log=print) -> tuple[list[dict], dict]:
+        log=print, model: dict | None = None) -> tuple[list[dict], dict]:
     t0 = time.perf_counter()
     jobs = [(t, s) for t in truths for s in seeds]
     if workers > 1:
         with process_pool(workers) as ex:
-            rows = list(ex.map(trial, *zip(*[(spec, t, s, cache) for t, s in jobs],
+            rows = list(ex.map(trial, *zip(*[(spec, t, s, cache, model) for t, s in jobs],
                                            strict=True)))
     else:
         rows = []
         for i, (t, s) in enumerate(jobs):
-            rows.append(trial(spec, t, s, cache))
+            rows.append(trial(spec, t, s, cache, model))
             r = rows[-1]
             log(f"[{i + 1}/{len(jobs)}] {t} seed {s}: error {r['error_m']:.1f} m, "
                 f"in95 {r['in95']}, area95 {r['area95_m2']:.0f} m^2, p_leak "
@@ -251,9 +271,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pompy", default="",
                     help="the pompy truth's parameters (PompyParams), e.g. "
                     "centre_rel_diff_scale=0.5,noise_gain=1 (default: its defaults)")
+    ap.add_argument("--model", default="",
+                    help="config model keys on top of the defaults, e.g. "
+                    "encounter=filaments,meander_sd_deg=20 (YAML values)")
     args = ap.parse_args(argv)
     try:
         pompy = params_from_text(args.pompy)
+        model = model_keys(args.model)
     except ValueError as e:
         ap.error(str(e))
     truths = [t for t in args.truth.split(",") if t]
@@ -267,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
     spec = dataclasses.replace(SPEC, cell_m=args.cell,
                                plume=dataclasses.replace(SPEC.plume, pompy=pompy))
     run(truths, seeds, Path(args.out), Path(args.cache) if args.cache else None,
-        workers=max(1, min(args.workers, os.cpu_count() or 1)), spec=spec)
+        workers=max(1, min(args.workers, os.cpu_count() or 1)), spec=spec, model=model)
     print(f"wrote {Path(args.out) / 'summary.md'}, reliability.png")
     return 0
 

@@ -236,7 +236,8 @@ def _filaments_through_meander(seed: int, sd_deg: float, bias_sd_deg: float = 20
     of a MeanderOGS with `sd_deg` (0: no meander) and the source (m)."""
     from agent.science.meander import MeanderOGS
 
-    cfg = hidden_source_cfg(meander_sd_deg=sd_deg, encounter_time_s=2.0)
+    cfg = hidden_source_cfg(meander_sd_deg=sd_deg, encounter_time_s=2.0,
+                            encounter="filaments")
     ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
     rng = np.random.default_rng(seed)
     src = np.array([12.0 + rng.uniform(0, 4), 13.0 + rng.uniform(0, 4)])

@@ -74,3 +74,22 @@ def test_credible_regions_hold_the_truth_at_their_nominal_rate():
     for t in TRUTHS:
         score = float(np.median([r["log_score"] for r in rows if r["truth"] == t]))
         assert score >= floor[t], (t, score)
+
+
+def test_model_keys_set_the_config_and_a_bad_key_is_named():
+    """`sim-harness reliability --model`: YAML values onto the config's model section (what
+    a trial localizes with); an unknown key or a part without '=' is refused by name."""
+    from sim_harness.experiments import model_config
+    from sim_harness.reliability import main, model_keys
+
+    keys = model_keys("encounter=filaments, meander_sd_deg=20,encounter_time_s=10")
+    assert keys == {"encounter": "filaments", "meander_sd_deg": 20, "encounter_time_s": 10}
+    cfg = model_config(SPEC, model=keys)
+    assert (cfg.model.encounter, cfg.model.meander_sd_deg) == ("filaments", 20.0)
+    assert cfg.model.cell_m == SPEC.cell_m  # the spec's keys stay
+    for bad in ("meander=20", "encounter"):
+        with pytest.raises(ValueError, match=rf"--model: '{bad}'.*meander_sd_deg"):
+            model_keys(bad)
+    with pytest.raises(SystemExit) as e:
+        main(["--model", "nonsense=1", "--seeds", "0"])
+    assert e.value.code == 2

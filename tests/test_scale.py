@@ -241,7 +241,8 @@ def test_grid_reads_equal_the_generic_read(backend, stride):
 
 def test_a_site_over_the_memory_budget_is_refused_naming_the_fix():
     meander = {"site": {"east_m": [0, 2000], "north_m": [0, 2000]},
-               "model": {"memory_budget_mb": 2048, "coarse_to_fine": "off"}}
+               "model": {"memory_budget_mb": 2048, "coarse_to_fine": "off",
+                         "meander_sd_deg": 20.0}}
     with pytest.raises(ConfigError, match=r"the 5 [0-9,]+-cell simulations .* "
                                           r"model\.meander_sd_deg: 0 \(one simulation\)"):
         check_budget(config_from_dict(meander))

@@ -152,7 +152,7 @@ class ModelCfg:
                                "(agent.science.physics); the first is the configured "
                                "physics, more average the likelihood over a meander-widened "
                                "or direction-spread plume")
-    meander_sd_deg: float = _f(20.0, "direction bias of a meandering plume, marginalised "
+    meander_sd_deg: float = _f(0.0, "direction bias of a meandering plume, marginalised "
                                "per observation window (agent.science.meander): its normal "
                                "sd, degrees (0: off; else one simulation per bias node)",
                                lo=0.0, hi=60.0)
@@ -166,7 +166,7 @@ class ModelCfg:
     miss_probability: float = _f(0.3, "chance that an observation inside the modelled plume "
                                  "sees none of it (intermittency); such a miss costs a "
                                  "candidate at most -log of this", lo=0.0, hi=0.95)
-    encounter: str = _f("filaments", "where the leak is from hits and misses "
+    encounter: str = _f("off", "where the leak is from hits and misses "
                         "(agent.science.encounter) instead of the windows' means: "
                         "'filaments' (where the plume came as filaments, "
                         "filament_max_s), 'intermittent' (that, or where the readings "
@@ -181,9 +181,10 @@ class ModelCfg:
                                   "mean dilutes")
     encounter_level: float = _f(4.0, "a reading this many sensor floors above ambient is a "
                                 "hit (encounter likelihood)", lo=0.5)
-    encounter_time_s: float = _f(10.0, "one independent look per this long of a window "
-                                 "(hits cluster over the seconds the meander takes to move "
-                                 "the plume across the sensor), s", lo=0.0)
+    encounter_time_s: float = _f(2.0, "one independent look per this long of a window "
+                                 "(filaments last a few seconds; 10 s with encounter "
+                                 "'filaments': hits cluster over the seconds the meander "
+                                 "takes to move the plume across the sensor), s", lo=0.0)
     encounter_false_rate: float = _f(1e-3, "chance a look hits with no source there (noise, "
                                      "an ambient estimate off)", lo=1e-9, hi=0.5)
     encounter_miss: float = _f(0.6, "the encounter likelihood's chance that a window inside "

@@ -1,0 +1,36 @@
+# The default site with the filament model on (issue 20; docs/DESIGN.md, "Where the plume
+# comes as filaments"): where the plume's hits come in runs under 2 s, the hits and misses
+# place the leak, the meander's direction bias marginalised per window (five
+# simulations instead of one), looks of 10 s.
+# Otherwise configs/site_default.yaml: an 80 m x 80 m search area. Every key is optional:
+# `agent config` writes the keys a crew sets for a site, `agent config --all` every key
+# with its default and meaning. Positions: local east/north metres about site.origin.
+site:
+  origin: {lat: 55.9445, lon: -3.1892}   # WGS84 degrees of local (0, 0)
+  east_m: [0, 80]                         # search area [min, max], local metres
+  north_m: [0, 80]
+sensor:
+  name: CO2            # NAMED_VALUE_FLOAT name of the gas reading
+  source: mavlink      # or serial:///dev/ttyUSB0:9600 (a sensor on this computer)
+  ambient: auto        # background, sensor units, or auto (a low quantile of the readings)
+  noise_floor: 2.0     # additive noise, sensor units (1 sigma)
+  response: {rise_s: 0, decay_s: 0}   # the sensor's lag, s (0: an ideal sensor)
+flight:
+  altitude_m: 4.0      # above home, m (inside fence.min_alt_m .. max_alt_m)
+  speed_mps: 4.0       # cruise, m/s
+  hover_s: 15          # at each waypoint, s
+  start_waypoints: [[20, 20], [60, 20], [60, 60], [20, 60]]   # a first look, local metres
+  max_flight_s: 900    # flight-time budget, s (vehicle clock)
+  end_action: land     # land, rtl or hold
+  # tuning (agent config --all)
+  max_iterations: 15   # most hovers after the start waypoints
+fence:
+  margin_m: 10         # geofence = search area grown by this, m
+  min_alt_m: 2         # altitude band above home, m
+  max_alt_m: 30
+link:
+  url: udpin://127.0.0.1:14540   # MAVLink: udpin://HOST:PORT, tcpout://HOST:PORT, serial://DEV:BAUD
+model:
+  encounter: filaments
+  meander_sd_deg: 20.0
+  encounter_time_s: 10.0
