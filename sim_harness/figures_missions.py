@@ -565,3 +565,25 @@ def _transit_online(r: Results) -> str:
     return table(["truth", "readings on the legs", "seeds", "success (< 5 m)", "detected",
                   "false convergence", "truth in 95%", "met the plume (a reading over 4 floors)",
                   "log score median / mean / worst (bits)"], rows)
+
+
+#: issue 20, "a cast that reaches the plume": (model settings, flight.acquire_reach_m,
+#: truth, seeds, tuning?) per online run, files reach/online_{model}_{reach}_{truth}_{seeds}
+REACH_ONLINE = tuple((m, rch, t, s, tuning) for m, t, s, tuning in (
+    ("filaments", "pompy", "0-9", True), ("filaments", "pompy", "1020-1049", False),
+    ("filaments", "turbulent", "1000-1009", False), ("default", "pompy", "1020-1049", False),
+    ("default", "turbulent", "1000-1009", False)) for rch in ("0", "10"))
+
+
+@block("reach_online", *(f"reach/online_{m}_{rch}_{t}_{s}_trials.csv"
+                         for m, rch, t, s, _ in REACH_ONLINE))
+def _reach_online(r: Results) -> str:
+    rows = []
+    for m, rch, t, s, tuning in REACH_ONLINE:
+        xs = r.csv(f"reach/online_{m}_{rch}_{t}_{s}_trials.csv")
+        rows.append([t, m, f"{rch} m" if rch != "0" else "off",
+                     f"{s} ({'tuning' if tuning else 'fresh'})", *_mission_cells(xs)])
+    return table(["truth", "model", "acquire reach", "seeds", "success (< 5 m)", "detected",
+                  "false convergence", "truth in 95%",
+                  "met the plume (a reading over 4 floors)",
+                  "log score median / mean / worst (bits)"], rows)

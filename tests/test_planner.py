@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from agent.io.model_params import model_params
-from agent.science.planner import acquire_weights, choose_next, constrain, expected_gain
+from agent.science.planner import (
+    acquire_weights,
+    choose_next,
+    constrain,
+    expected_gain,
+    filament_reach,
+)
 
 
 def _gain(pred, prior, sigma, backend="numba", n=400):
@@ -55,14 +61,14 @@ def test_constrain_keeps_targets_in_the_fence_and_within_a_leg():
     assert constrain((10.0, 10.0), (12.0, 11.0), box, 20.0) == ((12.0, 11.0), False)
 
 
-def _ogs_with_silent_hovers(points, wind=(2.0, 0.0), gas=None):
-    """OGS over a 30 m x 30 m site (2 m cells), constant wind (east, north m/s toward),
+def _ogs_with_silent_hovers(points, wind=(2.0, 0.0), gas=None, east_m=30.0):
+    """OGS over a east_m x 30 m site (2 m cells), constant wind (east, north m/s toward),
     15 s hovers at `points` reading ambient (420) unless `gas` (per hover) is given."""
     from agent.io.config import config_from_dict
     from agent.science.ogs import OneShotGridSearch
     from agent.science.wind import WindSeries
 
-    cfg = config_from_dict({"site": {"east_m": [0, 30], "north_m": [0, 30]},
+    cfg = config_from_dict({"site": {"east_m": [0, east_m], "north_m": [0, 30]},
                             "sensor": {"ambient": 420.0},
                             "model": {"cell_m": 2.0, "candidate_spacing_m": 2.0},
                             "fence": {"margin_m": 5.0},
@@ -109,6 +115,41 @@ def test_acquire_goes_downwind_and_confirm_goes_to_where_the_estimate_predicts_g
     c = choose_next("confirm", ogs, post, (5.0, 5.0), fence_box(cfg), 40.0)
     d = math.hypot(c.east_m - post.map_east_m, c.north_m - post.map_north_m)
     assert c.rule == "confirm" and d <= 4.0 + 1e-9 and c.east_m > post.map_east_m
+
+
+def test_with_a_reach_the_cast_looks_near_the_sources_not_at_the_downwind_fence():
+    """flight.acquire_reach_m: a filament far downwind is too dilute to read as a hit, so
+    a candidate's plume is met near it. An 80 m site, wind toward east, one silent hover
+    near the upwind edge: the mean plume alone sends the next look to the downwind fence
+    (every candidate's plume passes there); with a 10 m reach it stays among the
+    candidates, and the silent hover rules out the candidates just upwind of it, not
+    those 30 m upwind of a point."""
+    from agent.io.config import fence_box
+
+    looked = [(10.0, 15.0)]
+    cfg, ogs = _ogs_with_silent_hovers(looked, east_m=80.0)
+    post, box = ogs.posterior(), fence_box(cfg)
+    kw = dict(acquire_miss=0.5, cast_spacing_m=8.0)
+    far = choose_next("acquire", ogs, post, looked[0], box, 100.0, **kw)
+    near = choose_next("acquire", ogs, post, looked[0], box, 100.0, reach_m=10.0, **kw)
+    assert far.east_m > 80.0 and 15.0 < near.east_m < 65.0, (far, near)
+    cfg, ogs = _ogs_with_silent_hovers([(40.0, 15.0)], east_m=80.0)
+    e, n = ogs.cand_east, ogs.cand_north
+    close = (np.abs(n - 15.0) < 2) & (e > 33) & (e < 38)  # 2-7 m upwind
+    away = (np.abs(n - 15.0) < 2) & (e > 8) & (e < 12)  # ~30 m upwind
+    reach = filament_reach(ogs.east, ogs.north, e, n, 10.0)
+    w0 = acquire_weights(ogs.matrix(), ogs.east, ogs.north, 100.0, 8.0, math.log(2.0))
+    w = acquire_weights(ogs.matrix(), ogs.east, ogs.north, 100.0, 8.0, math.log(2.0),
+                        reach=reach)
+    assert w0[away].max() < 0.75 and w[away].min() > 0.95  # the mean plume's exclusion gone
+    assert w[close].max() < 0.6 and w0[close].max() < 0.6
+
+
+def test_filament_reach_is_an_exponential_in_the_distance_and_off_at_zero():
+    d = filament_reach([0.0, 3.0], [0.0, 4.0], np.array([0.0, 3.0]), np.array([0.0, 0.0]),
+                       10.0)
+    assert d == pytest.approx(np.exp(-np.array([[0.0, 3.0], [5.0, 4.0]]) / 10.0))
+    assert np.all(filament_reach([1.0], [2.0], np.zeros(3), np.zeros(3), 0.0) == 1.0)
 
 
 def test_acquire_casts_instead_of_repeating_a_silent_spot():

@@ -310,6 +310,10 @@ class FlightCfg:
     cast_spacing_m: float = _f(8.0, "before the plume is met: points within about this of "
                                "an earlier hover are discounted, so the search casts "
                                "across the plume's likely path, m (0: off)", lo=0.0)
+    acquire_reach_m: float = _f(10.0, "before the plume is met: a candidate's plume is "
+                                "looked for near it, its mean plume's hit rate d m away "
+                                "scaled by exp(-d / this) (a filament far downwind is too "
+                                "dilute to read as a hit), m (0: the mean plume's)", lo=0.0)
     surge_m: float = _f(0.0, "before the plume is detected: after a hover that met it (a "
                         "reading over 4 noise floors), the next hover this far upwind of it "
                         "(a moth's surge), m (0: off)", lo=0.0)

@@ -105,9 +105,25 @@ def reachable_points(cur, fence_box, max_leg_m: float, spacing_m: float) -> np.n
 FALSE_HIT = 0.05
 
 
+def filament_reach(east_m, north_m, cand_east, cand_north, reach_m: float) -> np.ndarray:
+    """(p, m): exp(-d / reach_m), d the distance (m) from candidate j (cand_east/north
+    (m,)) to point i (east_m/north_m (p,)); ones with reach_m 0. The share of a
+    candidate's mean plume at a point that comes as filaments dense enough to read as a
+    hit: one far from its source has grown too dilute, however much gas it adds to the
+    mean (pompy, tuning seed 0: hits in 0.6 of the mean plume's chance 5 m from the
+    source, 0.06 at 20 m, 0.04 at 35 m)."""
+    e, n = np.atleast_1d(np.asarray(east_m, float)), np.atleast_1d(np.asarray(north_m, float))
+    if reach_m <= 0:
+        return np.ones((e.size, np.size(cand_east)))
+    d = np.hypot(e[:, None] - np.asarray(cand_east)[None, :],
+                 n[:, None] - np.asarray(cand_north)[None, :])
+    return np.exp(-d / reach_m)
+
+
 def acquire_weights(M: np.ndarray, east_m, north_m, release: float, threshold: float,
                     max_penalty: float = 3.0, hits: np.ndarray | None = None,
-                    false_hit: float = FALSE_HIT) -> np.ndarray:
+                    false_hit: float = FALSE_HIT, reach: np.ndarray | None = None
+                    ) -> np.ndarray:
     """Weights (m,) of the candidates from the hovers so far, before the plume is detected:
     M (k, m) unit-release predictions of the observations, east_m/north_m (k,) their
     positions (a hover = a run of observations at one point); release in sensor units *
@@ -116,7 +132,9 @@ def acquire_weights(M: np.ndarray, east_m, north_m, release: float, threshold: f
     `hits` (k,): readings over the threshold per observation; a hover with any met the
     plume, and j then weighs false_hit + (1 - false_hit) P_j, P_j = 1 - exp(-q Mbar_j /
     threshold) the chance its plume makes a hover see it (`detection_probability`): the
-    sources upwind of a hit gain, so the next look goes toward them (a surge), not away."""
+    sources upwind of a hit gain, so the next look goes toward them (a surge), not away.
+    `reach` (k, m): `filament_reach` of each observation's point, the share of
+    Mbar that comes as hits (M is scaled by it)."""
     e, n = np.asarray(east_m, float), np.asarray(north_m, float)
     h = np.zeros(len(e)) if hits is None else np.asarray(hits, float)
     logw = np.zeros(M.shape[1])
@@ -124,6 +142,8 @@ def acquire_weights(M: np.ndarray, east_m, north_m, release: float, threshold: f
     for i in range(1, len(e) + 1):
         if i == len(e) or e[i] != e[start] or n[i] != n[start]:
             mbar = M[start:i].mean(axis=0)
+            if reach is not None:
+                mbar = mbar * reach[start]
             if h[start:i].sum() > 0:
                 p = detection_probability(mbar, release, threshold)
                 logw += np.log(false_hit + (1.0 - false_hit) * p)
@@ -168,7 +188,7 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
                 detection_level: float | None = None, confirm_radius_m: float = 4.0,
                 acquire_miss: float = 0.05, cast_spacing_m: float = 0.0,
                 surge_m: float = 0.0, wind_mps: tuple[float, float] | None = None,
-                upwind_m: float = 0.0) -> Choice:
+                upwind_m: float = 0.0, reach_m: float = 0.0) -> Choice:
     """The next waypoint under `rule` ('map', 'info', 'acquire' or 'confirm'), constrained
     to fence and leg. `detection_level` (sensor units above ambient) for 'acquire': default 4 noise
     floors. `acquire_miss`: the chance a hover inside a candidate's modelled plume misses
@@ -179,7 +199,9 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
     at least SURGE_MIN_WIND_MPS): if the hover at `cur` met the plume, 'acquire' flies
     surge_m upwind of it instead (rule 'surge'), and the cast's weights count the hovers
     that met it as such (`acquire_weights` with hits; with surge_m 0 every hover counts as
-    silent, the rule measured before). 'confirm_upwind': `upwind_m` (m) upwind of the MAP
+    silent, the rule measured before). `reach_m` > 0: a candidate's plume is met only
+    near it (its mean scaled by `filament_reach`), in the weights and the
+    points' scores. 'confirm_upwind': `upwind_m` (m) upwind of the MAP
     under `wind_mps`, where the MAP predicts clean air and a leak further up would not
     ('confirm' under SURGE_MIN_WIND_MPS of wind or without upwind_m)."""
     map_pt = (post.map_east_m, post.map_north_m)
@@ -215,9 +237,15 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
                 t, clipped = constrain(cur, s, fence_box, max_leg_m)
                 if math.hypot(t[0] - cur[0], t[1] - cur[1]) >= 0.5 * surge_m:
                     return Choice(t[0], t[1], "surge", None, clipped)
+        ce, cn = ogs.cand_east, ogs.cand_north
+        reach = (filament_reach(obs.east, obs.north, ce, cn, reach_m) if reach_m > 0
+                 else None)
         w = acquire_weights(ogs.matrix(), obs.east, obs.north, acquire_release, thr,
-                            max_penalty=-math.log(max(acquire_miss, 1e-12)), hits=hits)
+                            max_penalty=-math.log(max(acquire_miss, 1e-12)), hits=hits,
+                            reach=reach)
         cols = ogs.read(pts[:, 0], pts[:, 1])
+        if reach_m > 0:
+            cols = cols * filament_reach(pts[:, 0], pts[:, 1], ce, cn, reach_m)
         p_see = detection_probability(cols, acquire_release, thr) @ w / max(w.sum(), 1e-300)
         if cast_spacing_m > 0 and len(obs.east):
             d = np.hypot(pts[:, None, 0] - obs.east[None, :], pts[:, None, 1] - obs.north[None, :])

@@ -209,7 +209,7 @@ class Search:
                             confirm_radius_m=min(4.0, 0.8 * visit),
                             acquire_miss=f.acquire_miss, cast_spacing_m=f.cast_spacing_m,
                             surge_m=f.surge_m, wind_mps=self._wind_now(),
-                            upwind_m=f.converge_upwind_m)
+                            upwind_m=f.converge_upwind_m, reach_m=f.acquire_reach_m)
 
     def _downwind_agrees(self) -> bool:
         """The hovers near the estimate test it and agree (`_near_check`)."""
