@@ -11,8 +11,10 @@
   threshold, 3), Mbar the hover's mean unit-release prediction; a hover with a reading
   over it makes the candidates whose plume covers it likely, `acquire_weights`),
   and a point's score is the weighted probability that a hover there sees the plume now,
-  sum_j w_j (1 - exp(-q M_pj / threshold)) / sum_j w_j. The fitted release rate cannot do
-  this: with no gas seen it fits 0 for every candidate, so nothing is excluded.
+  sum_j w_j (1 - exp(-q M_pj / threshold)) / sum_j w_j. With a reach (`filament_reach`)
+  M_pj is scaled by exp(-d_pj / reach), d_pj the point's distance from candidate j: a
+  filament far downwind is too dilute to read as a hit. The fitted release rate cannot
+  do this: with no gas seen it fits 0 for every candidate, so nothing is excluded.
 - `confirm` (convergence proposed but not yet tested): the point within `confirm_radius_m`
   (4 m) of the MAP where the MAP hypothesis now predicts the most gas (just downwind of it), so
   the next hover is a sharp out-of-sample test of the estimate.
