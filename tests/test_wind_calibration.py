@@ -70,17 +70,22 @@ def test_recovers_hidden_coefficients_from_a_law_2x_off(k0) -> None:
 
 def test_gusty_wind_still_recovers_k_and_its_sigma_covers_the_truth() -> None:
     """0.3 m/s gusts (correlated over 2 s) on each component: k within 10% in each of four
-    flights, the truth within 3 sigma; the sigma larger than in steady air."""
+    flights, the truth within 3 sigma; the sigma larger than in steady air. The fit is
+    adopted where two or more groups agree on it (three flights); in the fourth the gusts
+    left one group, a single leg, and a law 2x off the prior from one leg waits."""
     prior = WindCalibration(k=2 * TRUE.K, p=0.73)
     calm = fit_wind_calibration([w.segment for _, _, w in _windows(prior)[1] if w.segment],
                                 (), prior)
+    adopted = 0
     for seed in range(4):
         _, wins = _windows(prior, seed=seed, gust_mps=0.3)
         fit = fit_wind_calibration([w.segment for _, _, w in wins if w.segment], (), prior)
-        assert fit.usable
+        assert fit.usable == (fit.n_groups >= 2), (fit.n_groups, fit.reason)
+        adopted += fit.usable
         assert fit.k == pytest.approx(TRUE.K, rel=0.10)
         assert abs(fit.k - TRUE.K) <= 3 * fit.k_std
         assert fit.k_std > calm.k_std
+    assert adopted >= 3
 
 
 def test_zero_wind_one_speed_holds_p_and_meets_the_px4_targets() -> None:
@@ -103,17 +108,20 @@ def test_zero_wind_one_speed_holds_p_and_meets_the_px4_targets() -> None:
 def test_one_group_holds_p_and_two_recover_it(seed) -> None:
     """One leg between two hovers is one group: its wind trades off against p (on PX4 SIH
     one such group gave p 0.34 +- 0.07, the whole flight about 0.7), so p is held at the
-    prior and k still fitted within 10%. With a second group p is fitted within 0.05."""
+    prior and k still fitted within 10%; but a law 2x off the prior from one leg is not
+    adopted (ArduCopter SITL, whose law is the prior: one leg said k 20.7 +- 1.1 for 15.3).
+    With a second group p is fitted within 0.05 and the fit adopted, flagged."""
     prior = WindCalibration(k=2 * TRUE.K, p=0.73)
     fits = []
     for legs in (LEGS[:2], LEGS[:3]):
         _, wins = _windows(prior, legs=legs, seed=seed)
         fits.append(fit_wind_calibration([w.segment for *_, w in wins if w.segment], (), prior))
     one, two = fits
-    assert one.n_groups == 1 and one.usable and one.p_fixed and one.p == prior.p
-    assert "p held at the prior" in one.reason
+    assert one.n_groups == 1 and one.p_fixed and one.p == prior.p
+    assert not one.usable and not one.mismatch
+    assert "from one group with legs in one direction" in one.reason
     assert one.k == pytest.approx(TRUE.K, rel=0.10)
-    assert two.n_groups == 2 and not two.p_fixed
+    assert two.n_groups == 2 and not two.p_fixed and two.usable and two.mismatch
     assert two.p == pytest.approx(TRUE.P, abs=0.05)
 
 

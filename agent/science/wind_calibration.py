@@ -209,6 +209,16 @@ def _group(segments: Sequence[WindSegment], autopilot: Sequence[tuple[float, flo
     return data, segs, span
 
 
+def _heading_spread_deg(segments: Sequence[WindSegment], fast_mps: float = 1.0) -> float:
+    """The largest angle between the ground-velocity headings of the transit windows faster
+    than fast_mps, degrees (0 for fewer than two)."""
+    heads = [math.atan2(s.ground_east_mps, s.ground_north_mps) for s in segments
+             if s.kind == "transit" and math.hypot(s.ground_east_mps, s.ground_north_mps)
+             > fast_mps]
+    return max((math.degrees(abs(math.remainder(a - b, 2 * math.pi)))
+                for i, a in enumerate(heads) for b in heads[:i]), default=0.0)
+
+
 def _model(d: _Data, k: float, p: float, bf: float, br: float):
     """Air velocity (east, north) m/s of every window for a law and bias; and |tan|."""
     be, bn = bf * d.sy + br * d.cy, bf * d.cy - br * d.sy
@@ -272,7 +282,9 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
                          bias_sigma_deg: float = 0.5, max_p_std: float = 0.1,
                          max_k_rel_std: float = 0.15, mismatch_ratio: float = 1.25,
                          max_chi2_dof: float = 6.0, min_samples: int = 3,
-                         min_groups_p: int = 2, _group_law: WindCalibration | None = None
+                         min_groups_p: int = 2, min_groups_mismatch: int = 2,
+                         min_spread_deg: float = 45.0,
+                         _group_law: WindCalibration | None = None
                          ) -> CalibrationFit | None:
     """Fit k, p and the attitude bias from steady windows and the autopilot's wind.
 
@@ -287,7 +299,12 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
     is at most max_k_rel_std and the windows agree with it (chi2 per degree of freedom at
     most max_chi2_dof). p is fitted only from at least `min_groups_p` groups (PX4 SIH: one
     group of two legs and a hover gave p 0.34 +- 0.07 against about 0.7 from the whole
-    flight). Returns None when there is nothing to fit.
+    flight). A fit that contradicts the prior (`mismatch`) is usable only from at least
+    `min_groups_mismatch` groups, or from legs whose headings differ by `min_spread_deg`
+    (the calibration pattern's triangle): one leg between two hovers can put k far off with
+    a small sigma (ArduCopter SITL, whose law is the prior: one leg north between two
+    hovers gave k 20.7 +- 1.1 against 15.3, adopted, and that mission ended 14.7 m off).
+    Returns None when there is nothing to fit.
     """
     prior = prior or WindCalibration()
     segments, autopilot = list(segments), list(autopilot)
@@ -297,6 +314,7 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
             sigma_autopilot_mps=sigma_autopilot_mps, bias_sigma_deg=bias_sigma_deg,
             max_p_std=max_p_std, max_k_rel_std=max_k_rel_std, mismatch_ratio=mismatch_ratio,
             max_chi2_dof=max_chi2_dof, min_samples=min_samples, min_groups_p=min_groups_p,
+            min_groups_mismatch=min_groups_mismatch, min_spread_deg=min_spread_deg,
             _group_law=prior)
         if first is None or not first.usable:
             return first
@@ -305,6 +323,7 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
             sigma_autopilot_mps=sigma_autopilot_mps, bias_sigma_deg=bias_sigma_deg,
             max_p_std=max_p_std, max_k_rel_std=max_k_rel_std, mismatch_ratio=mismatch_ratio,
             max_chi2_dof=max_chi2_dof, min_samples=min_samples, min_groups_p=min_groups_p,
+            min_groups_mismatch=min_groups_mismatch, min_spread_deg=min_spread_deg,
             _group_law=first.calibration(prior))
         return second if second is not None else replace(
             first, usable=False, reason="no group's end windows agree under the first fit")
@@ -402,6 +421,10 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
     k_rel = sd[0]  # sigma of log k = relative sigma of k
     usable = bool(ok and np.isfinite(k_rel) and k_rel <= max_k_rel_std
                   and chi2 <= max_chi2_dof)
+    contradicts = bool(abs(math.log(ratio)) > math.log(mismatch_ratio)
+                       and abs(math.log(ratio)) > 3 * math.sqrt(max(var_log, 0.0)))
+    lone = (usable and contradicts and d.n_groups < min_groups_mismatch
+            and _heading_spread_deg(segs) < min_spread_deg)
     if not ok:
         reason = "the fit did not converge"
     elif chi2 > max_chi2_dof:
@@ -410,10 +433,14 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
     elif not usable:
         reason = (f"k not determined yet (relative sigma {k_rel:.2f} > {max_k_rel_std}): "
                   "legs in more directions or the autopilot's wind needed")
+    elif lone:
+        usable = False
+        reason = (f"contradicts the configured law (air speed x{ratio:.2f}) from one group "
+                  f"with legs in one direction: waits for {min_groups_mismatch} groups or "
+                  f"legs {min_spread_deg:.0f} deg apart")
     else:
         reason = "ok" + (" (p held at the prior)" if p_fixed else "")
-    mismatch = bool(usable and abs(math.log(ratio)) > math.log(mismatch_ratio)
-                    and abs(math.log(ratio)) > 3 * math.sqrt(max(var_log, 0.0)))
+    mismatch = usable and contradicts
     winds = tuple((a, b, float(e), float(n)) for (a, b), (e, n) in zip(spans, W, strict=True))
     return CalibrationFit(
         k=k, p=p, roll_bias_rad=math.atan(br), pitch_bias_rad=-math.atan(bf),
