@@ -1,7 +1,8 @@
 # The default site with the filament model on (issue 20; docs/DESIGN.md, "Where the plume
 # comes as filaments"): where the plume's hits come in runs under 2 s, the hits and misses
 # place the leak, the meander's direction bias marginalised per window (five
-# simulations instead of one), looks of 10 s.
+# simulations instead of one), looks of 10 s, and a look's chance to meet a candidate's
+# filaments scaled by a ring about it (docs/DESIGN.md, "Where a thin plume is met").
 # Otherwise configs/site_default.yaml: an 80 m x 80 m search area. Every key is optional:
 # `agent config` writes the keys a crew sets for a site, `agent config --all` every key
 # with its default and meaning. Positions: local east/north metres about site.origin.
@@ -34,3 +35,5 @@ model:
   encounter: filaments
   meander_sd_deg: 20.0
   encounter_time_s: 10.0
+  encounter_near_m: 15.0   # rarely met within ~15 m of its source (a thin line there)
+  encounter_far_m: 20.0    # and too dilute to read far downwind

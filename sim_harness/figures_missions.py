@@ -587,3 +587,30 @@ def _reach_online(r: Results) -> str:
                   "false convergence", "truth in 95%",
                   "met the plume (a reading over 4 floors)",
                   "log score median / mean / worst (bits)"], rows)
+
+
+#: issue 20, "where the plume is met: a ring around the source": offline (code, truth,
+#: seeds, tuning?) and online (code, truth, seeds, tuning?) runs, files
+#: near/offline_{code}_{truth}_{seeds}.json and near/online_{code}_{truth}_{seeds}_trials.csv
+NEAR_OFFLINE = tuple((c, t, s, tuning) for t, s, tuning in (
+    ("pompy", "0-19", True), ("pompy", "1000-1015", False),
+    ("intermittent", "1000-1009", False), ("filament", "1010-1019", False),
+    ("turbulent", "1010-1019", False)) for c in ("before", "after"))
+NEAR_ONLINE = tuple((c, t, s, tuning) for t, s, tuning in (
+    ("pompy", "0-9", True), ("pompy", "1050-1079", False), ("turbulent", "1000-1009", False))
+    for c in ("before", "after"))
+
+block("near_offline", *(f"near/offline_{c}_{t}_{s}.json" for c, t, s, _ in NEAR_OFFLINE))(
+    lambda r: _offline_runs(r, "near", NEAR_OFFLINE))
+
+
+@block("near_online", *(f"near/online_{c}_{t}_{s}_trials.csv" for c, t, s, _ in NEAR_ONLINE))
+def _near_online(r: Results) -> str:
+    rows = []
+    for c, t, s, tuning in NEAR_ONLINE:
+        xs = r.csv(f"near/online_{c}_{t}_{s}_trials.csv")
+        rows.append([t, c, f"{s} ({'tuning' if tuning else 'fresh'})", *_mission_cells(xs)])
+    return table(["truth", "code", "seeds", "success (< 5 m)", "detected",
+                  "false convergence", "truth in 95%",
+                  "met the plume (a reading over 4 floors)",
+                  "log score median / mean / worst (bits)"], rows)

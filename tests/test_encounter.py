@@ -16,6 +16,7 @@ from agent.science.encounter import (
     filament_s,
     hit_looks,
     looks,
+    near_field,
     window_hits,
 )
 from agent.science.ogs import OneShotGridSearch
@@ -69,15 +70,17 @@ def test_a_silent_window_costs_a_candidate_at_most_minus_log_miss():
     assert ll[0, 0] == pytest.approx(math.log(0.3), abs=1e-6) and ll[1, 0] == 0.0
 
 
-def _hits_flight(seed: int, release: float = 400.0, miss: float = 0.0):
+def _hits_flight(seed: int, release: float = 400.0, miss: float = 0.0, near_m: float = 0.0,
+                 est_near_m: float = 0.0):
     """A hidden source in a 40 m x 30 m site, wind 2 m/s toward east; 20 hovers of 15 s at
     2 Hz on a lattice. Each 2 s look at a hover hits with the encounter law's chance
     1 - exp(-release M / level) (M the model's mean plume: the known law), and with chance
     `miss` the whole hover meets no filament (the estimator's model.encounter_miss is set to
     it); a hit reads a spike of 5-60 units, a miss noise of 2 units: the magnitude says
-    nothing, the hits do."""
+    nothing, the hits do. `near_m`: the law's chance times `near_field` at that scale (a
+    look near the source rarely meets its thin plume); `est_near_m`: the estimator's."""
     cfg = hidden_source_cfg(encounter="always", encounter_time_s=2.0,
-                            encounter_miss=max(miss, 0.3))
+                            encounter_miss=max(miss, 0.3), encounter_near_m=est_near_m)
     ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
     rng = np.random.default_rng(seed)
     src = (rng.uniform(6, 20), rng.uniform(8, 22))
@@ -89,7 +92,9 @@ def _hits_flight(seed: int, release: float = 400.0, miss: float = 0.0):
     for i, (e, n) in enumerate(pts):
         t = 1.0 + 20.0 * i + np.arange(0.0, 15.0, 0.5)
         law.add_readings(t, np.full(t.size, e), np.full(t.size, n), np.zeros(t.size), ws)
-        p = 1.0 - math.exp(-release * law.matrix()[-1, j] / level)
+        g = near_field(np.array([e]), np.array([n]), np.array([src[0]]), np.array([src[1]]),
+                       near_m)[0, 0]
+        p = 1.0 - math.exp(-release * g * law.matrix()[-1, j] / level)
         hit = np.repeat(rng.random(t.size // 4 + 1) < p, 4)[:t.size]  # 2 s looks
         hit &= rng.random() >= miss  # the meander kept the filaments off the whole hover
         gas = np.where(hit, rng.uniform(5.0, 60.0, t.size) + level,
@@ -128,6 +133,40 @@ def test_hidden_source_recovered_where_whole_hovers_miss_the_plume():
                      bool(post.credible_mask(0.95)[jn, ie]), post.area95_m2))
     assert sum(r[1] for r in rows) >= 5, rows
     assert sum(r[0] <= 5.0 for r in rows) >= 4, rows
+
+
+def test_near_field_is_zero_at_the_source_and_rises_to_one_or_a_far_decay():
+    d = np.array([0.0, 5.0, 10.0, 40.0])
+    g = near_field(d, np.zeros(4), np.zeros(1), np.zeros(1), 10.0)[:, 0]
+    assert g[0] == 0.0 and g[2] == pytest.approx(1.0 - math.exp(-1.0))
+    assert np.all(np.diff(g) > 0) and g[-1] == pytest.approx(1.0, abs=1e-6)
+    assert np.all(near_field(d, np.zeros(4), np.zeros(2), np.ones(2), 0.0) == 1.0)
+    far = near_field(d, np.zeros(4), np.zeros(1), np.zeros(1), 10.0, far_m=20.0)[:, 0]
+    assert far == pytest.approx(g * np.exp(-d / 20.0))  # a ring: rises, then dilutes
+    assert far.argmax() in (1, 2) and far[-1] < far[2]
+
+
+def _along_errors(near_m: float, est_near_m: float) -> list[tuple[float, float]]:
+    out = []
+    for seed in range(6):
+        post, src = _hits_flight(seed, release=2000.0, near_m=near_m, est_near_m=est_near_m)
+        out.append((post.map_east_m - src[0], math.hypot(post.map_east_m - src[0],
+                                                         post.map_north_m - src[1])))
+    return out
+
+
+def test_a_plume_that_is_rarely_met_near_its_source_needs_the_near_field():
+    """The law's looks near the source rarely hit (`near_field` at 12 m: pompy's thin plume
+    is met mostly 5-20 m downwind). Without the near field the estimate is drawn downwind
+    onto the hits (wind toward east; measured: east errors +2.3 to +7.2 m, mean +4.1, every
+    flight over 2 m off); with the law's near field the source is recovered (measured: east
+    errors -0.7 to +1.2 m, every flight within 1.7 m)."""
+    plain = _along_errors(12.0, 0.0)
+    near = _along_errors(12.0, 12.0)
+    assert np.mean([a for a, _ in plain]) > 2.5, plain
+    assert sum(d > 2.0 for _, d in plain) >= 5, plain
+    assert abs(np.mean([a for a, _ in near])) < 1.0, near
+    assert all(d <= 2.5 for _, d in near), near
 
 
 @pytest.mark.parametrize("miss", [0.3, 0.6])

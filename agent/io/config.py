@@ -191,6 +191,13 @@ class ModelCfg:
                                "a source's modelled plume met none of its filaments (the "
                                "meander carried them elsewhere for the whole hover)",
                                lo=0.0, hi=0.95)
+    encounter_near_m: float = _f(0.0, "the encounter likelihood takes a look d m from a "
+                                 "candidate source to meet its filaments with the mean "
+                                 "plume's chance times 1 - exp(-(d / this)^2): near a source "
+                                 "the real plume is a thin meandering line a hover rarely "
+                                 "meets, m (0: off)", lo=0.0)
+    encounter_far_m: float = _f(0.0, "and times exp(-d / this): far downwind the filaments "
+                                "are too dilute to read as hits, m (0: off)", lo=0.0)
     exclusion_miss: float = _f(0.8, "the exclusion map's chance that a silent hover inside "
                                "a source's modelled plume missed it (at least "
                                "miss_probability): how cautious 'a leak here would have been "

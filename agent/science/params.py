@@ -70,6 +70,8 @@ class ModelParams:
     encounter_time_s: float
     encounter_false_rate: float
     encounter_miss: float
+    encounter_near_m: float
+    encounter_far_m: float
     filament_max_s: float
     exclusion_miss: float
     exclusion_time_s: float

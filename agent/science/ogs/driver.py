@@ -417,13 +417,18 @@ class OneShotGridSearch:
 
     def _encounter(self, M: np.ndarray, obs: Observations, ambient: float) -> np.ndarray:
         """The encounter likelihood's scores (m, L) (`agent.science.encounter`)."""
-        from agent.science.encounter import encounter_scores, hit_looks, looks
+        from agent.science.encounter import encounter_scores, hit_looks, looks, near_field
 
         m, floor = self.params.model, self.params.sensor.noise_floor
         level = m.encounter_level * floor
         ne = looks(obs.n, obs.duration_s, m.encounter_time_s)
         h = hit_looks(self._win.values, self.gas - ambient, level, ne, obs.n)
         nodes, node_w = self.encounter_nodes(M)
+        if m.encounter_near_m > 0 or m.encounter_far_m > 0:
+            g = near_field(obs.east, obs.north, self.cand_east, self.cand_north,
+                           m.encounter_near_m, m.encounter_far_m)
+            M = M * g
+            nodes = None if nodes is None else [N * g for N in nodes]
         return encounter_scores(M, h, ne, obs.w, self.levels, hit_level=level,
                                 eps=m.encounter_false_rate, miss=m.encounter_miss,
                                 backend=self.backend, nodes=nodes, node_w=node_w)
