@@ -159,6 +159,28 @@ def test_a_right_law_is_not_flagged_and_one_leg_is_not_enough() -> None:
     assert _one_leg() and fit_wind_calibration(_one_leg(), (), WindCalibration()) is None
 
 
+def test_a_fit_that_ran_away_to_k_zero_is_not_usable_and_does_not_raise(monkeypatch) -> None:
+    """A scripted-vehicle mission in CI ended 'internal_error: math domain error': a refit
+    whose k had run to 0 (air-speed ratio 0) was asked whether it contradicts the law."""
+    import agent.science.wind_calibration as wcal
+
+    real = wcal._lm
+
+    def runaway(fun, x0, iters=200):
+        x, J, _ = real(fun, x0, iters)
+        if x.size > 3:  # the law's fit, not the prior's winds: log k far out, not converged
+            x = x.copy()
+            x[0] = -1000.0
+        return x, J, False
+
+    monkeypatch.setattr(wcal, "_lm", runaway)
+    prior = WindCalibration(k=2 * TRUE.K, p=0.73)
+    _, wins = _windows(prior)
+    fit = fit_wind_calibration([w.segment for _, _, w in wins if w.segment], (), prior)
+    assert fit is not None and not fit.usable and not fit.mismatch
+    assert fit.speed_ratio == 0.0 and "did not converge" in fit.reason
+
+
 def test_self_calibrator_applies_only_a_usable_fit_and_only_when_asked() -> None:
     prior = WindCalibration(k=2 * TRUE.K, p=0.73)
     _, wins = _windows(prior)

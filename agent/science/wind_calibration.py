@@ -421,7 +421,8 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
     k_rel = sd[0]  # sigma of log k = relative sigma of k
     usable = bool(ok and np.isfinite(k_rel) and k_rel <= max_k_rel_std
                   and chi2 <= max_chi2_dof)
-    contradicts = bool(abs(math.log(ratio)) > math.log(mismatch_ratio)
+    # only a usable fit can contradict: an unconverged one may have k = 0 (ratio 0)
+    contradicts = bool(usable and ratio > 0 and abs(math.log(ratio)) > math.log(mismatch_ratio)
                        and abs(math.log(ratio)) > 3 * math.sqrt(max(var_log, 0.0)))
     lone = (usable and contradicts and d.n_groups < min_groups_mismatch
             and _heading_spread_deg(segs) < min_spread_deg)
