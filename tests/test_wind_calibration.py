@@ -200,6 +200,31 @@ def test_self_calibrator_applies_only_a_usable_fit_and_only_when_asked() -> None
             assert sc.calibration() is prior
 
 
+def test_a_refit_that_raises_keeps_the_law_in_force(monkeypatch) -> None:
+    """A refit that fails numerically does not end the mission: the law fitted before stays
+    in force, the error is kept to be logged, and the next refit that works clears it."""
+    import agent.science.wind_calibration as wcal
+
+    prior = WindCalibration(k=2 * TRUE.K, p=0.73)
+    _, wins = _windows(prior)
+    sc = SelfCalibrator(prior)
+    fit, _ = sc.update(wins)
+    assert fit.usable and sc.error is None
+    law = sc.calibration()
+    real = wcal.fit_wind_calibration
+
+    def broken(*a, **k):
+        raise ValueError("math domain error")
+
+    monkeypatch.setattr(wcal, "fit_wind_calibration", broken)
+    fit2, _ = sc.update([])
+    assert fit2 is None and sc.error == "ValueError: math domain error"
+    assert sc.calibration() == law and sc.fit is fit  # the last fit and the law are kept
+    monkeypatch.setattr(wcal, "fit_wind_calibration", real)
+    fit3, _ = sc.update([])
+    assert fit3 is not None and fit3.usable and sc.error is None
+
+
 def test_calibration_pattern_stays_inside_the_fence() -> None:
     box = ((-5.0, 45.0), (-5.0, 45.0))
     pts = calibration_pattern((20.0, 5.0), (30.0, 14.0), box, 25.0)

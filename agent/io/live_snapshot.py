@@ -28,7 +28,7 @@ FAULT_KINDS = frozenset({
     "link_lost", "sensor_stale", "fence_return", "fence_breach", "position_jump",
     "command_failed", "end_action_failed", "pilot_override", "internal_error",
     "hover_skipped", "wind_disagrees", "disarm_failed", "preflight_refused",
-    "readings_rejected", "wind_calibration_mismatch"})
+    "readings_rejected", "wind_calibration_mismatch", "wind_calibration_error"})
 # end reasons that are an answer, not a fault
 GOOD_ENDS = frozenset({"converged", "max_iterations", "flight_time"})
 # why the planner chose a waypoint, per rule (agent.science.planner)

@@ -46,12 +46,15 @@ from agent.science import encounter_kernels
 
 def near_field(east: np.ndarray, north: np.ndarray, cand_east: np.ndarray,
                cand_north: np.ndarray, near_m: float, far_m: float = 0.0) -> np.ndarray:
-    """(k, m): 1 - exp(-(d / near_m)^2), d the distance (m) from each window (east, north
-    (k,)) to each candidate (cand_east, cand_north (m,)); ones where near_m is 0. The share
-    of a candidate's mean-plume hit chance a look that close meets: near the source the
-    plume is a thin line that the meander swings, so a hover there rarely meets it."""
-    d2 = ((np.asarray(east, float)[:, None] - np.asarray(cand_east, float)[None, :]) ** 2
-          + (np.asarray(north, float)[:, None] - np.asarray(cand_north, float)[None, :]) ** 2)
+    """(k, m): (1 - exp(-(d / near_m)^2)) exp(-d / far_m), d the distance (m) from each
+    point (east, north (k,)) to each candidate (cand_east, cand_north (m,)); a factor is one
+    where its length is 0. The share of a candidate's mean-plume hit chance a look d m from
+    it meets: near the source the plume is a thin line that the meander swings, so a hover
+    there rarely meets it; far from it the filaments have grown too dilute to read as hits
+    (the planner's `filament_reach` is the far factor alone)."""
+    e, n = np.atleast_1d(np.asarray(east, float)), np.atleast_1d(np.asarray(north, float))
+    d2 = ((e[:, None] - np.asarray(cand_east, float)[None, :]) ** 2
+          + (n[:, None] - np.asarray(cand_north, float)[None, :]) ** 2)
     g = -np.expm1(-d2 / near_m**2) if near_m > 0 else np.ones_like(d2)
     if far_m > 0:
         g *= np.exp(-np.sqrt(d2) / far_m)

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.science import planner_kernels, planner_reference
+from agent.science.encounter import near_field
 from agent.science.fluid import kernel_module
 from agent.science.ogs import OneShotGridSearch, Posterior
 from agent.science.ogs.observations import MAX_MOVE_M
@@ -114,12 +115,7 @@ def filament_reach(east_m, north_m, cand_east, cand_north, reach_m: float) -> np
     hit: one far from its source has grown too dilute, however much gas it adds to the
     mean (pompy, tuning seed 0: hits in 0.6 of the mean plume's chance 5 m from the
     source, 0.06 at 20 m, 0.04 at 35 m)."""
-    e, n = np.atleast_1d(np.asarray(east_m, float)), np.atleast_1d(np.asarray(north_m, float))
-    if reach_m <= 0:
-        return np.ones((e.size, np.size(cand_east)))
-    d = np.hypot(e[:, None] - np.asarray(cand_east)[None, :],
-                 n[:, None] - np.asarray(cand_north)[None, :])
-    return np.exp(-d / reach_m)
+    return near_field(east_m, north_m, cand_east, cand_north, 0.0, max(reach_m, 0.0))
 
 
 def acquire_weights(M: np.ndarray, east_m, north_m, release: float, threshold: float,

@@ -424,7 +424,7 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
     # only a usable fit can contradict: an unconverged one may have k = 0 (ratio 0)
     contradicts = bool(usable and ratio > 0 and abs(math.log(ratio)) > math.log(mismatch_ratio)
                        and abs(math.log(ratio)) > 3 * math.sqrt(max(var_log, 0.0)))
-    lone = (usable and contradicts and d.n_groups < min_groups_mismatch
+    lone = (contradicts and d.n_groups < min_groups_mismatch
             and _heading_spread_deg(segs) < min_spread_deg)
     if not ok:
         reason = "the fit did not converge"
@@ -465,6 +465,7 @@ class SelfCalibrator:
         self.autopilot: list[tuple[float, float, float]] = []
         self.fit: CalibrationFit | None = None  # the latest fit, usable or not
         self.best: CalibrationFit | None = None  # the latest usable one
+        self.error: str | None = None  # why the latest refit failed, None if it did not
 
     def add(self, segments: Iterable[WindSegment | None],
             autopilot: Iterable[tuple[float, float, float]] = ()) -> None:
@@ -474,8 +475,16 @@ class SelfCalibrator:
         del self.autopilot[:-20 * self.max_segments]
 
     def refit(self) -> CalibrationFit | None:
-        fit = fit_wind_calibration(self.segments, self.autopilot, self.prior,
-                                   group_s=self.group_s)
+        """Fit the law to the windows so far. A fit that fails numerically (an error of
+        arithmetic or linear algebra) leaves the law in force and says why in `error`: the
+        mission flies on with the law it had, not ends."""
+        try:
+            fit = fit_wind_calibration(self.segments, self.autopilot, self.prior,
+                                       group_s=self.group_s)
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+            self.error = f"{type(exc).__name__}: {exc}"
+            return None
+        self.error = None
         self.fit = fit
         if fit is not None and fit.usable:
             self.best = fit

@@ -213,6 +213,11 @@ class WindHistory:
             self.tracker.close(t_now_s, partial=True),
             [(x.t_s, x.east_mps, x.north_mps) for x in self._autopilot_wind if x.t_s < t_now_s])
         self.tracker.cal = self.calib.calibration()
+        if self.calib.error is not None:
+            return [Record("event", t_now_s, dict(
+                kind="wind_calibration_error", message=(
+                    f"the tilt-law refit failed ({self.calib.error}); the law in force is "
+                    "kept")))]
         if fit is None:
             return []
         out = [Record("wind_calibration", t_now_s, dict(
