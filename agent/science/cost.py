@@ -60,9 +60,10 @@ class Cost:
 def cost(params: OGSParams, n_windows: int, refine: bool = False) -> Cost:
     """The memory model (see docs/DESIGN.md, cost): the simulation's 3 padded fields; per
     candidate, M's rows (a doubling buffer: up to 2x the windows, at least 16) and the
-    matrix() copy, 4 arrays of the release levels in scoring and the posterior, a dozen
-    maps; the scoring's blocks. Checked against tracemalloc peaks of `agent localize`.
-    `refine` (offline) with `refine_factor`: the coarse pass's candidates and at most
+    matrix() copy, with the encounter ring its factor and scaled copies, 4 arrays of the
+    release levels in scoring and the posterior, a dozen maps; the scoring's blocks.
+    Checked against tracemalloc peaks of `agent localize`. `refine` (offline) with
+    `refine_factor`: the coarse pass's candidates and at most
     model.coarse_to_fine_candidates fine ones are scored, every fine one holds the maps."""
     mg = model_grid(params)
     sg = CandidateGrid.over(params.east_range, params.north_range, params.model.candidate_spacing_m)
@@ -71,7 +72,11 @@ def cost(params: OGSParams, n_windows: int, refine: bool = False) -> Cost:
     rows = max(16, 2 * k) + k
     lv = params.model.release_levels
     runs = meander_runs(params, refine)
-    per = 8 * rows * runs + _BYTES_PER_CANDIDATE_LEVEL * lv + _BYTES_PER_CANDIDATE
+    # the encounter likelihood's ring (model.encounter_near_m / _far_m): its (k, m) factor
+    # and the scaled copies of M and of each meander node's matrix
+    ring = (8 * k * (runs + 2) if params.model.encounter_near_m > 0
+            or params.model.encounter_far_m > 0 else 0)
+    per = 8 * rows * runs + ring + _BYTES_PER_CANDIDATE_LEVEL * lv + _BYTES_PER_CANDIDATE
     f = refine_factor(params) if refine else 0
     regimes = 2 if SHARP.prior > 0 else 1
     # each regime's (error scales x block x levels) stack and the regimes' mixture
