@@ -2,7 +2,10 @@
 # comes as filaments"): where the plume's hits come in runs under 2 s, the hits and misses
 # place the leak, the meander's direction bias marginalised per window (five
 # simulations instead of one), looks of 10 s, and a look's chance to meet a candidate's
-# filaments scaled by a ring about it (docs/DESIGN.md, "Where a thin plume is met").
+# filaments scaled by a ring about it (docs/DESIGN.md, "Where a thin plume is met"). In
+# flight, before the detection: the readings on the legs are scored, the cast counts the
+# looks that met the plume as met, and a hover that met it sends the next hover 8 m upwind
+# (docs/DESIGN.md, "Legs and a surge").
 # Otherwise configs/site_default.yaml: an 80 m x 80 m search area. Every key is optional:
 # `agent config` writes the keys a crew sets for a site, `agent config --all` every key
 # with its default and meaning. Positions: local east/north metres about site.origin.
@@ -25,6 +28,8 @@ flight:
   end_action: land     # land, rtl or hold
   # tuning (agent config --all)
   max_iterations: 15   # most hovers after the start waypoints
+  transit_readings: true   # score the readings taken on the legs too
+  surge_m: 8.0         # a hover that met the plume: the next this far upwind, m
 fence:
   margin_m: 10         # geofence = search area grown by this, m
   min_alt_m: 2         # altitude band above home, m

@@ -604,13 +604,47 @@ block("near_offline", *(f"near/offline_{c}_{t}_{s}.json" for c, t, s, _ in NEAR_
     lambda r: _offline_runs(r, "near", NEAR_OFFLINE))
 
 
-@block("near_online", *(f"near/online_{c}_{t}_{s}_trials.csv" for c, t, s, _ in NEAR_ONLINE))
-def _near_online(r: Results) -> str:
+def _online_by_code(r: Results, folder: str, runs, labels: dict | None = None) -> str:
+    """A table of online runs folder/online_{code}_{truth}_{seeds}_trials.csv, one row per
+    (code, truth, seeds, tuning?) run; `labels`: the code column's text per code."""
     rows = []
-    for c, t, s, tuning in NEAR_ONLINE:
-        xs = r.csv(f"near/online_{c}_{t}_{s}_trials.csv")
-        rows.append([t, c, f"{s} ({'tuning' if tuning else 'fresh'})", *_mission_cells(xs)])
+    for c, t, s, tuning in runs:
+        xs = r.csv(f"{folder}/online_{c}_{t}_{s}_trials.csv")
+        rows.append([t, (labels or {}).get(c, c), f"{s} ({'tuning' if tuning else 'fresh'})",
+                     *_mission_cells(xs)])
     return table(["truth", "code", "seeds", "success (< 5 m)", "detected",
                   "false convergence", "truth in 95%",
                   "met the plume (a reading over 4 floors)",
                   "log score median / mean / worst (bits)"], rows)
+
+
+block("near_online", *(f"near/online_{c}_{t}_{s}_trials.csv" for c, t, s, _ in NEAR_ONLINE))(
+    lambda r: _online_by_code(r, "near", NEAR_ONLINE))
+
+#: issue 20, "legs and a surge": (code, truth, seeds, tuning?) per online run, files
+#: legs/online_{code}_{truth}_{seeds}_trials.csv; before = the filament settings without
+#: flight.transit_readings and flight.surge_m, after = with both
+LEGS_ONLINE = (("before", "pompy", "0-9", True), ("legs", "pompy", "0-9", True),
+               ("surge", "pompy", "0-9", True), ("after", "pompy", "0-9", True),
+               ("gain", "pompy", "0-9", True), ("before", "pompy", "1050-1099", False),
+               ("after", "pompy", "1050-1099", False),
+               ("before", "turbulent", "1000-1009", False),
+               ("after", "turbulent", "1000-1009", False))
+LEGS_LABELS = {"before": "before", "legs": "legs only", "surge": "surge only",
+               "after": "after: legs + surge",
+               "gain": "after + the encounter gain (not kept)"}
+
+block("legs_online", *(f"legs/online_{c}_{t}_{s}_trials.csv" for c, t, s, _ in LEGS_ONLINE))(
+    lambda r: _online_by_code(r, "legs", LEGS_ONLINE, LEGS_LABELS))
+
+
+@block("legs_claims", *(f"legs/claims_{c}_pompy_1050-1099.json" for c in ("before", "after")))
+def _legs_claims(r: Results) -> str:
+    """The exclusion claims at the truth of the fresh pompy rows (`sim_harness.claims`)."""
+    rows = []
+    for c in ("before", "after"):
+        d = r.json(f"legs/claims_{c}_pompy_1050-1099.json")
+        rows.append(["pompy", c, "1050-1099 (fresh)", f"{d['claimed']}/{d['missions']}",
+                     str(d["claimed_undetected"]), num(d["median_exclusion_at_truth"], 2)])
+    return table(["truth", "code", "seeds", "missions whose map claims the true source "
+                  "(p >= 0.9)", "of them undetected", "median exclusion at the truth"], rows)
