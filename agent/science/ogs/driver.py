@@ -361,16 +361,16 @@ class OneShotGridSearch:
         # whether there is one: gas far above the floor is no less there
         plume = plume_summary(obs, self.params, self.filament_s(ambient))
         evidence = self.score(M, obs, weigh=False) if plume["intermittent"] else None
-        hits = None  # the encounter likelihood's scores, computed once if needed
+        enc = None  # the encounter likelihood's scores (m, L), computed once if needed
         if self.params.model.encounter_evidence:
             # whether there is a leak, from the hits: a reading 4 floors over ambient is
             # near impossible without one, however a thin plume's mean is diluted
-            evidence = hits = self._encounter(M, obs, ambient)
+            evidence = enc = self._encounter(M, obs, ambient)
         if encounter_locates(self.params.model.encounter, plume):
             # where the leak is, from the hits and misses (agent.science.encounter);
             # whether there is one, from the concentrations, as above
             evidence = evidence if evidence is not None else self.score(M, obs, weigh=False)
-            ll = hits if hits is not None else self._encounter(M, obs, ambient)
+            ll = enc if enc is not None else self._encounter(M, obs, ambient)
             plume = dict(plume, likelihood="encounter")
         rate, backend = self.min_release_rate, self.backend
 
