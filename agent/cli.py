@@ -444,6 +444,9 @@ def cmd_calibrate_log(args) -> int:
     if fit.mismatch:
         print(f"# the configured law read air speed {1 / fit.speed_ratio:.2f}x the ground "
               "speeds' value: replace it with the block above")
+    elif not fit.prior_rejected:
+        print(f"# the configured law explains this flight as well (likelihood-ratio gain "
+              f"{fit.prior_gain:.1f}): keeping it is as good; a mission would fly with it")
     return 0
 
 

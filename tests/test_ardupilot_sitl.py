@@ -127,7 +127,9 @@ def test_hover_wind_is_the_settled_wind(missions):
     readings get a wind more than 1 m/s off (the arrival transient must not be used).
     Measured (seed 1, default config): median 0.19 m/s, 7% over 1 m/s counting the steps;
     a reading is steady only if the truth held one wind from 10 s before its wind window to
-    the window's end (the truth redraws every 30 s): 43 of 240 in a CI run, none over 1 m/s."""
+    the window's end (the truth redraws every 30 s): 43 of 240 in a CI run, none over 1 m/s.
+    A fit of the law flown although the configured law (SITL's) explained the windows put
+    the median at 0.51 m/s (k 18.4, p 0.88); with the likelihood-ratio rule 0.17."""
     w = _report(missions, "full")["wind_error"]
     assert w is not None and w["readings"] > 100 and w["steady_readings"] > 25, w
     assert w["reading_median_mps"] <= 0.5, w

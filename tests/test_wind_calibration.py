@@ -159,6 +159,53 @@ def test_a_right_law_is_not_flagged_and_one_leg_is_not_enough() -> None:
     assert _one_leg() and fit_wind_calibration(_one_leg(), (), WindCalibration()) is None
 
 
+def _flown_with(K: float, seed: int):
+    """One gusty flight of 3-6 legs in a random wind by an airframe of law K tan^0.73, the
+    agent configured with the default law (k 15.3, p 0.73): (the fit, hover wind errors
+    with the law a SelfCalibrator flies with, with the fit itself)."""
+    prior = WindCalibration()
+    rng = np.random.default_rng(seed)
+    wind = tuple(rng.uniform(-3.0, 3.0, 2))
+    flight = fly(LEGS[:3 + seed % 4], wind=wind, airframe=Airframe(K=K, P=prior.p),
+                 att_noise_deg=0.2, seed=seed, gust_mps=0.3)
+    wins = run_tracker(flight, WindTracker(prior))
+    sc = SelfCalibrator(prior)
+    sc.add([w.segment for *_, w in wins])
+    fit = sc.refit()
+    return fit, (_hover_errors(wins, sc.calibration(), wind),
+                 _hover_errors(wins, fit.calibration(prior), wind))
+
+
+def test_the_configured_law_is_flown_unless_the_windows_reject_it() -> None:
+    """A likelihood-ratio test guards the law: a fit is flown with only if the configured
+    law, its winds refitted, explains the windows worse by more than the chi-square 0.999
+    quantile. When the configured law is the airframe's, a free fit of k, p and the bias
+    only follows the noise (ArduCopter SITL: k 18.4, p 0.88 from two groups, and the
+    readings' wind 0.5 m/s off): it is rejected in at most 3 of 30 gusty flights (measured
+    1) and the hover winds flown are closer to the truth than the fit's (mean of the
+    flights' medians 0.306 against 0.311 m/s: 0.3 m/s gusts dominate). A law 30% off is
+    rejected in at least 24 of 30 (measured 27), and then flown with."""
+    kept_err, fit_err, wrong = [], [], 0
+    for seed in range(30):
+        fit, (flown, free) = _flown_with(15.3, seed)
+        assert fit is not None and fit.usable, fit
+        wrong += fit.prior_rejected
+        kept_err.append(np.median(flown))
+        fit_err.append(np.median(free))
+    assert wrong <= 3
+    assert np.mean(kept_err) < np.mean(fit_err)
+    rejected = 0
+    for seed in range(30):
+        fit, (flown, free) = _flown_with(1.3 * 15.3, seed)
+        if fit is not None and fit.usable and fit.prior_rejected:
+            rejected += 1
+            assert np.array_equal(flown, free)  # the fit is the law flown
+            assert "kept" not in fit.reason
+        else:
+            assert fit is None or "kept" in fit.reason or not fit.usable, fit.reason
+    assert rejected >= 24
+
+
 def test_a_fit_that_ran_away_to_k_zero_is_not_usable_and_does_not_raise(monkeypatch) -> None:
     """A scripted-vehicle mission in CI ended 'internal_error: math domain error': a refit
     whose k had run to 0 (air-speed ratio 0) was asked whether it contradicts the law."""

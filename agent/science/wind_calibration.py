@@ -35,6 +35,10 @@ class CalibrationFit:
     """A fitted tilt law with its 1-sigma uncertainty and what it was fitted from.
 
     `usable`: determined well enough to fly with (k's relative sigma <= the limit).
+    `prior_gain`: how much better the fit explains the windows than the configured law with
+    the winds refitted (the likelihood-ratio statistic, chi-square units); `prior_rejected`:
+    that gain is past the chi-square quantile for the fit's free coefficients, i.e. the
+    configured law does not explain the windows (only such a fit is flown with).
     `speed_ratio`: air speed by this law / by the prior law at the data's median tilt;
     `mismatch`: that ratio is off 1 by more than `mismatch_ratio` and significantly, i.e.
     the configured law contradicts what the ground velocities say.
@@ -61,6 +65,8 @@ class CalibrationFit:
     prior_rms_mps: float
     speed_ratio: float
     mismatch: bool
+    prior_gain: float = 0.0
+    prior_rejected: bool = False
     winds: tuple = field(default=(), repr=False)  # ((t_start, t_end, east, north), ...)
 
     def calibration(self, base: WindCalibration | None = None) -> WindCalibration:
@@ -82,7 +88,8 @@ class CalibrationFit:
                 "n_groups": self.n_groups, "n_autopilot": self.n_autopilot,
                 "rms_mps": self.rms_mps, "chi2_dof": self.chi2_dof,
                 "prior_rms_mps": self.prior_rms_mps, "speed_ratio": self.speed_ratio,
-                "mismatch": self.mismatch}
+                "mismatch": self.mismatch, "prior_gain": self.prior_gain,
+                "prior_rejected": self.prior_rejected}
 
     def wind_block(self) -> str:
         """The `wind:` block of site.yaml, with the 1-sigma uncertainties as comments."""
@@ -95,6 +102,11 @@ class CalibrationFit:
             f"{math.degrees(self.roll_bias_std_rad):.2g}",
             f"  pitch_bias_deg: {math.degrees(self.pitch_bias_rad):.3f}  # +- "
             f"{math.degrees(self.pitch_bias_std_rad):.2g}"])
+
+
+#: chi-square 0.999 quantiles by degrees of freedom: the likelihood-ratio gain past which the
+#: windows reject the configured law (a law that is right passes 999 times in 1000).
+CHI2_999 = {3: 16.27, 4: 18.47}
 
 
 @dataclass
@@ -295,15 +307,19 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
     tolerances under the prior, then with tight ones under that first fit.
     sigma_model_mps: per-window model error (gusts, unmodelled drag), m/s, added in quadrature
     to the window's own noise. Windows of fewer than `min_samples` samples are left out.
-    The fit is `usable` (adopted by SelfCalibrator) only if it converged, k's relative sigma
-    is at most max_k_rel_std and the windows agree with it (chi2 per degree of freedom at
-    most max_chi2_dof). p is fitted only from at least `min_groups_p` groups (PX4 SIH: one
-    group of two legs and a hover gave p 0.34 +- 0.07 against about 0.7 from the whole
-    flight). A fit that contradicts the prior (`mismatch`) is usable only from at least
-    `min_groups_mismatch` groups, or from legs whose headings differ by `min_spread_deg`
-    (the calibration pattern's triangle): one leg between two hovers can put k far off with
-    a small sigma (ArduCopter SITL, whose law is the prior: one leg north between two
-    hovers gave k 20.7 +- 1.1 against 15.3, adopted, and that mission ended 14.7 m off).
+    The fit is `usable` only if it converged, k's relative sigma is at most max_k_rel_std
+    and the windows agree with it (chi2 per degree of freedom at most max_chi2_dof);
+    SelfCalibrator flies with it only if it also rejects the configured law
+    (`prior_rejected`): on ArduCopter SITL, whose law is the prior, two groups fitted k 18.4,
+    p 0.88 (air speed x0.84, gain 7.3), and the readings' wind was 0.5 m/s off the truth's
+    instead of 0.2-0.3; PX4 SIH's gains were 111-3100. p is fitted only from at least
+    `min_groups_p` groups (PX4 SIH: one group of two legs and a hover gave p 0.34 +- 0.07
+    against about 0.7 from the whole flight). A fit that contradicts the prior
+    (`mismatch`) is usable only from at least `min_groups_mismatch` groups, or from legs
+    whose headings differ by `min_spread_deg` (the calibration pattern's triangle): one
+    leg between two hovers can put k far off with a small sigma (ArduCopter SITL, whose law
+    is the prior: one leg north between two hovers gave k 20.7 +- 1.1 against 15.3,
+    adopted, and that mission ended 14.7 m off).
     Returns None when there is nothing to fit.
     """
     prior = prior or WindCalibration()
@@ -382,18 +398,19 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
         n_par = x.size - 2  # the bias rows are a prior, not data
         dof = max(n_obs - n_par, 1)
         chi2 = float(np.sum(r[:n_obs] ** 2)) / dof
+        total = float(np.sum(r[:n_obs + 2] ** 2))
         J = J[:n_obs + 2]  # data and bias prior; not the bound on p
         try:
             cov = np.linalg.inv(J.T @ J) * max(1.0, chi2)
         except np.linalg.LinAlgError:
             cov = np.full((x.size, x.size), np.inf)
-        return x, cov, chi2, ok
+        return x, cov, chi2, ok, total
 
-    x, cov, chi2, ok = solve(None)
+    x, cov, chi2, ok, total = solve(None)
     p_fixed = (d.n_groups < min_groups_p or not ok or not np.isfinite(cov[1, 1])
                or not 0.1 < x[1] < 3.0 or math.sqrt(max(cov[1, 1], 0)) > max_p_std)
     if p_fixed:
-        x, cov, chi2, ok = solve(prior.p)
+        x, cov, chi2, ok, total = solve(prior.p)
         x = np.insert(x, 1, prior.p)
         cov = np.insert(np.insert(cov, 1, 0.0, axis=0), 1, 0.0, axis=1)
     sd = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
@@ -406,6 +423,7 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
     # the prior law, winds refitted: does it explain the ground velocities?
     xw, _, _ = _lm(lambda w: residuals(w, None, True), w0.ravel())
     Wp = xw.reshape(-1, 2)
+    gain = (float(np.sum(residuals(xw, None, True) ** 2)) - total) / max(1.0, chi2)
     if prior.table_tan_tilt:
         ue, un, tp = _model(d, 1.0, 1.0, *b0)
         sp = prior.speed(tp)
@@ -442,6 +460,10 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
     else:
         reason = "ok" + (" (p held at the prior)" if p_fixed else "")
     mismatch = usable and contradicts
+    rejected = bool(usable and gain > CHI2_999[4 - int(p_fixed)])  # k, biases (and p)
+    if usable and not rejected:
+        reason = (f"the configured law explains the windows as well (gain {gain:.1f} <= "
+                  f"{CHI2_999[4 - int(p_fixed)]}): it is kept")
     winds = tuple((a, b, float(e), float(n)) for (a, b), (e, n) in zip(spans, W, strict=True))
     return CalibrationFit(
         k=k, p=p, roll_bias_rad=math.atan(br), pitch_bias_rad=-math.atan(bf),
@@ -449,13 +471,14 @@ def fit_wind_calibration(segments: Iterable[WindSegment],
         roll_bias_std_rad=float(sd[3]), pitch_bias_std_rad=float(sd[2]), p_fixed=bool(p_fixed),
         usable=usable, reason=reason, n_transit=n_tr, n_hover=n_ho, n_groups=d.n_groups,
         n_autopilot=len(d.ap_group), rms_mps=rms, chi2_dof=chi2, prior_rms_mps=prior_rms,
-        speed_ratio=ratio, mismatch=mismatch, winds=winds)
+        speed_ratio=ratio, mismatch=mismatch, prior_gain=gain, prior_rejected=rejected,
+        winds=winds)
 
 
 class SelfCalibrator:
     """Collects the tracker's windows and the autopilot's wind during a mission and refits
-    the law on demand. `calibration()` is the law to fly with: the latest usable fit when
-    `apply`, else the prior."""
+    the law on demand. `calibration()` is the law to fly with: the latest usable fit that
+    rejects the prior when `apply`, else the prior."""
 
     def __init__(self, prior: WindCalibration, *, apply: bool = True, group_s: float = 90.0,
                  max_segments: int = 2000):
@@ -464,7 +487,7 @@ class SelfCalibrator:
         self.segments: list[WindSegment] = []
         self.autopilot: list[tuple[float, float, float]] = []
         self.fit: CalibrationFit | None = None  # the latest fit, usable or not
-        self.best: CalibrationFit | None = None  # the latest usable one
+        self.best: CalibrationFit | None = None  # the latest adopted one
         self.error: str | None = None  # why the latest refit failed, None if it did not
 
     def add(self, segments: Iterable[WindSegment | None],
@@ -486,7 +509,7 @@ class SelfCalibrator:
             return None
         self.error = None
         self.fit = fit
-        if fit is not None and fit.usable:
+        if fit is not None and fit.usable and fit.prior_rejected:
             self.best = fit
         return fit
 
