@@ -42,3 +42,4 @@ model:
   encounter_time_s: 10.0
   encounter_near_m: 15.0   # rarely met within ~15 m of its source (a thin line there)
   encounter_far_m: 20.0    # and too dilute to read far downwind
+  encounter_weigh_windows: false   # a window counts its looks alone (a leg's hit: one look)

@@ -638,13 +638,34 @@ block("legs_online", *(f"legs/online_{c}_{t}_{s}_trials.csv" for c, t, s, _ in L
     lambda r: _online_by_code(r, "legs", LEGS_ONLINE, LEGS_LABELS))
 
 
-@block("legs_claims", *(f"legs/claims_{c}_pompy_1050-1099.json" for c in ("before", "after")))
-def _legs_claims(r: Results) -> str:
-    """The exclusion claims at the truth of the fresh pompy rows (`sim_harness.claims`)."""
+def _claims_by_code(r: Results, folder: str, labels: dict | None = None) -> str:
+    """The exclusion claims at the truth of the fresh pompy rows (`sim_harness.claims`),
+    files folder/claims_{before,after}_pompy_1050-1099.json."""
     rows = []
     for c in ("before", "after"):
-        d = r.json(f"legs/claims_{c}_pompy_1050-1099.json")
-        rows.append(["pompy", c, "1050-1099 (fresh)", f"{d['claimed']}/{d['missions']}",
-                     str(d["claimed_undetected"]), num(d["median_exclusion_at_truth"], 2)])
+        d = r.json(f"{folder}/claims_{c}_pompy_1050-1099.json")
+        rows.append(["pompy", (labels or {}).get(c, c), "1050-1099 (fresh)",
+                     f"{d['claimed']}/{d['missions']}", str(d["claimed_undetected"]),
+                     num(d["median_exclusion_at_truth"], 2)])
     return table(["truth", "code", "seeds", "missions whose map claims the true source "
                   "(p >= 0.9)", "of them undetected", "median exclusion at the truth"], rows)
+
+
+block("legs_claims", *(f"legs/claims_{c}_pompy_1050-1099.json" for c in ("before", "after")))(
+    lambda r: _claims_by_code(r, "legs"))
+
+
+#: issue 20, "a leg's hit is a look": (code, truth, seeds, tuning?) per online run, files
+#: looks/online_{code}_{truth}_{seeds}_trials.csv; before = the filament settings with each
+#: window weighed in the encounter likelihood, after = model.encounter_weigh_windows false
+LOOKS_ONLINE = tuple((c, t, s, tuning) for t, s, tuning in (
+    ("pompy", "10-29", True), ("pompy", "1050-1099", False),
+    ("turbulent", "1000-1009", False)) for c in ("before", "after"))
+LOOKS_LABELS = {"before": "before: windows weighed", "after": "after: looks alone"}
+
+block("looks_online", *(f"looks/online_{c}_{t}_{s}_trials.csv" for c, t, s, _ in LOOKS_ONLINE))(
+    lambda r: _online_by_code(r, "looks", LOOKS_ONLINE, LOOKS_LABELS))
+
+
+block("looks_claims", *(f"looks/claims_{c}_pompy_1050-1099.json" for c in ("before", "after")))(
+    lambda r: _claims_by_code(r, "looks", LOOKS_LABELS))

@@ -331,3 +331,56 @@ def test_filaments_in_a_meander_are_traced_back_with_honest_regions():
     assert all(r[1] for r in rows), rows
     assert min(r[2] for r in rows) > 0.0, rows
     assert not all(x[0] for x in plain), plain
+
+
+def _legs_flight(seed: int, weigh: bool, release: float):
+    """A hidden source in the 40 m x 30 m site, wind 2 m/s toward east; five north-south
+    legs at 4 m/s with readings at 2 Hz, so a new window every two readings (3 m: a leg's
+    sub-second windows, as `flight.transit_readings` scores them). Each window is one look
+    of the encounter law: it hits with chance 1 - exp(-release M / level), M the model's
+    mean plume there (release 0: no source). `weigh`: model.encounter_weigh_windows."""
+    cfg = hidden_source_cfg(encounter="always", encounter_time_s=10.0,
+                            encounter_weigh_windows=weigh)
+    ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
+    rng = np.random.default_rng(seed)
+    src = (rng.uniform(6, 20), rng.uniform(8, 22))
+    law = OneShotGridSearch(model_params(cfg), 1.0, 2.0)
+    est = OneShotGridSearch(model_params(cfg), 1.0, 2.0)
+    j = int(np.argmin(np.hypot(law.cand_east - src[0], law.cand_north - src[1])))
+    level = cfg.model.encounter_level * cfg.sensor.noise_floor
+    t0 = 1.0
+    for i, e in enumerate((12.0, 18.0, 24.0, 30.0, 36.0)):
+        n = np.arange(2.0, 28.01, 2.0)[::1 if i % 2 == 0 else -1]
+        t = t0 + 0.5 * np.arange(n.size)
+        t0 = t[-1] + 1.0
+        law.add_readings(t, np.full(t.size, e), n, np.zeros(t.size), ws)
+    p = 1.0 - np.exp(-release * law.matrix()[:, j] / level)
+    hit = rng.random(p.size) < p  # per window
+    ids = np.concatenate([np.full(c, o) for o, c in enumerate(law.observations().n.astype(int))])
+    gas = np.where(hit[ids], rng.uniform(5.0, 60.0, ids.size) + level,
+                   2.0 * rng.standard_normal(ids.size))
+    est.add_readings(law.t, law.east, law.north, gas, ws)
+    post = est.posterior()
+    g = post.grid
+    e, n = np.meshgrid(g.east, g.north)
+    cells = (abs(e - src[0]) <= 1.5) & (abs(n - src[1]) <= 1.5)
+    log_score = math.log2(post.posterior[cells].sum() / (cells.sum() / cells.size))
+    jn, ie = int(np.argmin(abs(g.north - src[1]))), int(np.argmin(abs(g.east - src[0])))
+    return post.p_leak, bool(post.credible_mask(0.95)[jn, ie]), log_score, int(hit.sum())
+
+
+def test_a_hit_on_a_leg_is_a_look_that_hit():
+    """Hits read on legs, drawn from the encounter law one look per sub-second window: when
+    a window counts its looks alone (encounter_weigh_windows false) 10 flights with 4-12
+    such hits detect the leak (p_leak >= 0.95: measured 10 of 10), hold it in the 95%
+    region (10) and score a median +3.2 bits; weighed by min(1, duration / 15 s) each hit
+    counted 1/30 of a look: detected in 1, +1.0 bits, honest but vague. With no source
+    (no hits) neither claims a leak (p_leak 0.10 counting looks, 0.41 weighed)."""
+    for weigh, det_ok, ls_ok in ((False, lambda d: d >= 9, lambda s: s >= 2.5),
+                                 (True, lambda d: d <= 3, lambda s: s <= 1.5)):
+        rows = [_legs_flight(seed, weigh, 150.0) for seed in range(10)]
+        assert all(r[3] >= 1 for r in rows), rows
+        assert det_ok(sum(r[0] >= 0.95 for r in rows)), rows
+        assert sum(r[1] for r in rows) >= 9, rows
+        assert ls_ok(float(np.median([r[2] for r in rows]))), rows
+        assert all(_legs_flight(seed, weigh, 0.0)[0] < 0.5 for seed in range(3))

@@ -198,6 +198,11 @@ class ModelCfg:
                                  "meets, m (0: off)", lo=0.0)
     encounter_far_m: float = _f(0.0, "and times exp(-d / this): far downwind the filaments "
                                 "are too dilute to read as hits, m (0: off)", lo=0.0)
+    encounter_weigh_windows: bool = _f(True, "the encounter likelihood also weighs each "
+                                       "window by min(1, its duration / 15 s), as the "
+                                       "concentration likelihood does (false: its looks "
+                                       "alone count, so a hit in a leg's sub-second window "
+                                       "is one look that hit)")
     exclusion_miss: float = _f(0.8, "the exclusion map's chance that a silent hover inside "
                                "a source's modelled plume missed it (at least "
                                "miss_probability): how cautious 'a leak here would have been "

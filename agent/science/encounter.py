@@ -19,10 +19,12 @@ and with a chance miss = `model.encounter_miss` the window missed the plume alto
 (the meander carried it elsewhere for the whole hover), as in the robust model: a silent
 hover costs a candidate at most -log(miss). So
     log L_j(a) - log L_0 = sum_o w_o log(miss + (1 - miss) exp(r_oj(a))),
-w_o the windows' weights. The magnitude of a hit is not used: a model that is off by a
-factor in the concentration a filament carries (a thin plume far downwind) is not off in
-where filaments pass. The release levels are `OneShotGridSearch.levels`; what they fit is
-the rate of hits.
+w_o the windows' weights (min(1, duration / 15 s), the concentration model's; 1 with
+`model.encounter_weigh_windows` false, where the looks alone count: a leg's sub-second
+window is one look, and weighed it was 1/30 of one). The magnitude of a hit is not used:
+a model that is off by a factor in the concentration a filament carries (a thin plume far
+downwind) is not off in where filaments pass. The release levels are
+`OneShotGridSearch.levels`; what they fit is the rate of hits.
 
 With the meander marginalised (`agent.science.meander`, R direction-bias nodes of weights
 pi_r, predictions M^r), a window's hits are explained by whichever bias carried the plume

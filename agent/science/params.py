@@ -72,6 +72,7 @@ class ModelParams:
     encounter_miss: float
     encounter_near_m: float
     encounter_far_m: float
+    encounter_weigh_windows: bool
     filament_max_s: float
     exclusion_miss: float
     exclusion_time_s: float

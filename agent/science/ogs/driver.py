@@ -430,7 +430,10 @@ class OneShotGridSearch:
                            m.encounter_near_m, m.encounter_far_m)
             M = M * g
             nodes = None if nodes is None else [N * g for N in nodes]
-        return encounter_scores(M, h, ne, obs.w, self.levels, hit_level=level,
+        # the looks are the encounter model's independent units; a window's weight on top
+        # makes a leg's sub-second window 1/15 of a look, its hit almost nothing
+        w = obs.w if m.encounter_weigh_windows else np.ones_like(obs.w)
+        return encounter_scores(M, h, ne, w, self.levels, hit_level=level,
                                 eps=m.encounter_false_rate, miss=m.encounter_miss,
                                 backend=self.backend, nodes=nodes, node_w=node_w)
 
