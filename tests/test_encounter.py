@@ -70,6 +70,21 @@ def test_a_silent_window_costs_a_candidate_at_most_minus_log_miss():
     assert ll[0, 0] == pytest.approx(math.log(0.3), abs=1e-6) and ll[1, 0] == 0.0
 
 
+def _hidden_source(seed: int, **cfg_kw):
+    """The hidden-source site (40 m x 30 m, wind 2 m/s toward east, a source drawn at
+    east 6-20, north 8-22 m; `cfg_kw` to `hidden_source_cfg`): (wind, rng, source, law,
+    estimator, the source's candidate, the hit level in sensor units); `law` gives the
+    model's plume at the readings, from which the hits are drawn."""
+    cfg = hidden_source_cfg(encounter="always", **cfg_kw)
+    ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
+    rng = np.random.default_rng(seed)
+    src = (rng.uniform(6, 20), rng.uniform(8, 22))
+    law = OneShotGridSearch(model_params(cfg), 1.0, 2.0)
+    est = OneShotGridSearch(model_params(cfg), 1.0, 2.0)
+    j = int(np.argmin(np.hypot(law.cand_east - src[0], law.cand_north - src[1])))
+    return ws, rng, src, law, est, j, cfg.model.encounter_level * cfg.sensor.noise_floor
+
+
 def _hits_flight(seed: int, release: float = 400.0, miss: float = 0.0, near_m: float = 0.0,
                  est_near_m: float = 0.0):
     """A hidden source in a 40 m x 30 m site, wind 2 m/s toward east; 20 hovers of 15 s at
@@ -79,15 +94,8 @@ def _hits_flight(seed: int, release: float = 400.0, miss: float = 0.0, near_m: f
     it); a hit reads a spike of 5-60 units, a miss noise of 2 units: the magnitude says
     nothing, the hits do. `near_m`: the law's chance times `near_field` at that scale (a
     look near the source rarely meets its thin plume); `est_near_m`: the estimator's."""
-    cfg = hidden_source_cfg(encounter="always", encounter_time_s=2.0,
-                            encounter_miss=max(miss, 0.3), encounter_near_m=est_near_m)
-    ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
-    rng = np.random.default_rng(seed)
-    src = (rng.uniform(6, 20), rng.uniform(8, 22))
-    law = OneShotGridSearch(model_params(cfg), 1.0, 2.0)
-    est = OneShotGridSearch(model_params(cfg), 1.0, 2.0)
-    j = int(np.argmin(np.hypot(law.cand_east - src[0], law.cand_north - src[1])))
-    level = cfg.model.encounter_level * cfg.sensor.noise_floor
+    ws, rng, src, law, est, j, level = _hidden_source(
+        seed, encounter_time_s=2.0, encounter_miss=max(miss, 0.3), encounter_near_m=est_near_m)
     pts = [(e, n) for e in (12.0, 20.0, 28.0, 36.0) for n in (5.0, 10.0, 15.0, 20.0, 25.0)]
     for i, (e, n) in enumerate(pts):
         t = 1.0 + 20.0 * i + np.arange(0.0, 15.0, 0.5)
@@ -339,15 +347,8 @@ def _legs_flight(seed: int, weigh: bool, release: float):
     sub-second windows, as `flight.transit_readings` scores them). Each window is one look
     of the encounter law: it hits with chance 1 - exp(-release M / level), M the model's
     mean plume there (release 0: no source). `weigh`: model.encounter_weigh_windows."""
-    cfg = hidden_source_cfg(encounter="always", encounter_time_s=10.0,
-                            encounter_weigh_windows=weigh)
-    ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
-    rng = np.random.default_rng(seed)
-    src = (rng.uniform(6, 20), rng.uniform(8, 22))
-    law = OneShotGridSearch(model_params(cfg), 1.0, 2.0)
-    est = OneShotGridSearch(model_params(cfg), 1.0, 2.0)
-    j = int(np.argmin(np.hypot(law.cand_east - src[0], law.cand_north - src[1])))
-    level = cfg.model.encounter_level * cfg.sensor.noise_floor
+    ws, rng, src, law, est, j, level = _hidden_source(
+        seed, encounter_time_s=10.0, encounter_weigh_windows=weigh)
     t0 = 1.0
     for i, e in enumerate((12.0, 18.0, 24.0, 30.0, 36.0)):
         n = np.arange(2.0, 28.01, 2.0)[::1 if i % 2 == 0 else -1]
