@@ -659,7 +659,8 @@ block("legs_claims", *(f"legs/claims_{c}_pompy_1050-1099.json" for c in ("before
 #: looks/online_{code}_{truth}_{seeds}_trials.csv; before = the filament settings with each
 #: window weighed in the encounter likelihood, after = model.encounter_weigh_windows false
 LOOKS_ONLINE = tuple((c, t, s, tuning) for t, s, tuning in (
-    ("pompy", "1050-1099", False), ("turbulent", "1000-1009", False))
+    ("pompy", "10-29", True), ("pompy", "1050-1099", False),
+    ("turbulent", "1000-1009", False))
     for c in ("before", "after"))
 LOOKS_LABELS = {"before": "before: windows weighed", "after": "after: looks alone"}
 
