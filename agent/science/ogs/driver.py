@@ -431,7 +431,7 @@ class OneShotGridSearch:
             M = M * g
             nodes = None if nodes is None else [N * g for N in nodes]
         # the looks are the encounter model's independent units; a window's weight on top
-        # makes a leg's sub-second window 1/15 of a look, its hit almost nothing
+        # makes a leg's sub-second window (0.5 s: 1/30) a fraction of a look, its hit near nothing
         w = obs.w if m.encounter_weigh_windows else np.ones_like(obs.w)
         return encounter_scores(M, h, ne, w, self.levels, hit_level=level,
                                 eps=m.encounter_false_rate, miss=m.encounter_miss,
