@@ -180,7 +180,8 @@ def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:
 def test_wind_law_calibrates_itself_on_the_sih_airframe(runs) -> None:
     """SIH has no wind (truth 0) and its quad tilts ~2x ArduCopter SITL's, for which the default
     law was fitted. With the default config the in-flight fit is adopted, the mismatch flagged,
-    and from then on the readings' wind has its median <= 0.5 m/s (the ArduCopter tier's bound)
+    and under it the flight's windows (re-derived: the wind the estimate uses) and the
+    readings taken after it have their median <= 0.5 m/s (the ArduCopter tier's bound)
     and the transit windows theirs <= 0.5 m/s (issue 15's target), 90th percentile <= 1.0 (with
     the default law: 0.98, 3.67, 4.35). Measured on five PX4 missions: readings' median
     0.15-0.34, transit median 0.19-0.24, p90 0.38-0.56; on four later ones (the calm-wind
@@ -207,13 +208,28 @@ def test_wind_law_calibrates_itself_on_the_sih_airframe(runs) -> None:
     transit = sorted(math.hypot(e["east_mps"], e["north_mps"]) for e in log
                      if e["type"] == "wind" and e.get("kind") == "transit"
                      and e["n_samples"] > 0 and e["t_start_s"] >= t_fit)
-    # with p held until two groups, a first group the prior's p does not fit waits for the
-    # second (one run: adopted at 164 s, 16 readings and 5 transit windows after it; a CI run
-    # with 4 iterations: 32 readings, 4 transit windows, median 0.00, max 0.12)
-    assert len(readings) >= 10 and len(transit) >= 4, (len(readings), len(transit))
-    assert statistics.median(readings) <= 0.5, readings
-    assert statistics.median(transit) <= 0.5, transit
-    assert transit[int(0.9 * len(transit))] <= 1.0, transit
+    # the adopted law re-derives the whole flight's windows (the wind_history record), which
+    # is the wind the estimate was built from, however late the adoption came
+    history = [e for e in log if e["type"] == "wind_history" and e["t_s"] >= t_fit]
+    assert history, "the adopted law (air speed x0.5) moved no past window"
+    kind = {round(e["t_start_s"], 3): e.get("kind") for e in log
+            if e["type"] == "wind" and e["n_samples"] > 0}
+    past = {k: sorted(math.hypot(e, n) for a, _, e, n in history[-1]["windows"]
+                      if kind.get(round(a, 3)) == k) for k in ("hover", "transit")}
+    assert len(past["transit"]) >= 4 and past["hover"], past
+    assert statistics.median(past["hover"]) <= 0.5, past
+    assert statistics.median(past["transit"]) <= 0.5, past
+    assert past["transit"][int(0.9 * len(past["transit"]))] <= 1.0, past
+    # and the windows flown after it. With p held until two groups, a first group the prior's
+    # p does not fit waits for the second (one run: adopted at 164 s, 16 readings and 5
+    # transit windows after it); when the windows' ends disagree for several brackets it can
+    # come at the mission's end (a CI run: adopted at 227 s, the leak named at 230 s, no
+    # reading after it; its re-derived flight: hover median 0.25, transit 0.10, p90 0.51)
+    if len(readings) >= 10:
+        assert statistics.median(readings) <= 0.5, readings
+    if len(transit) >= 4:
+        assert statistics.median(transit) <= 0.5, transit
+        assert transit[int(0.9 * len(transit))] <= 1.0, transit
 
 
 @pytest.mark.parametrize("mode", PILOT_MODES)
