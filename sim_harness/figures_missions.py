@@ -660,8 +660,7 @@ block("legs_claims", *(f"legs/claims_{c}_pompy_1050-1099.json" for c in ("before
 #: window weighed in the encounter likelihood, after = model.encounter_weigh_windows false
 LOOKS_ONLINE = tuple((c, t, s, tuning) for t, s, tuning in (
     ("pompy", "10-29", True), ("pompy", "1050-1099", False),
-    ("turbulent", "1000-1009", False))
-    for c in ("before", "after"))
+    ("turbulent", "1000-1009", False)) for c in ("before", "after"))
 LOOKS_LABELS = {"before": "before: windows weighed", "after": "after: looks alone"}
 
 block("looks_online", *(f"looks/online_{c}_{t}_{s}_trials.csv" for c, t, s, _ in LOOKS_ONLINE))(

@@ -177,6 +177,16 @@ def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:
     assert sorted(cruise)[int(0.95 * len(cruise))] <= 1.20 * v_cmd
 
 
+def _settled(still: list[float], transit: list[float]) -> None:
+    """Wind speeds, m/s (SIH's truth 0): the hovers' or readings' median <= 0.5, the
+    transit windows' (sorted) median <= 0.5 and 90th percentile <= 1.0; empty: unchecked."""
+    if still:
+        assert statistics.median(still) <= 0.5, still
+    if transit:
+        assert statistics.median(transit) <= 0.5, transit
+        assert transit[int(0.9 * len(transit))] <= 1.0, transit
+
+
 def test_wind_law_calibrates_itself_on_the_sih_airframe(runs) -> None:
     """SIH has no wind (truth 0) and its quad tilts ~2x ArduCopter SITL's, for which the default
     law was fitted. With the default config the in-flight fit is adopted, the mismatch flagged,
@@ -217,19 +227,14 @@ def test_wind_law_calibrates_itself_on_the_sih_airframe(runs) -> None:
     past = {k: sorted(math.hypot(e, n) for a, _, e, n in history[-1]["windows"]
                       if kind.get(round(a, 3)) == k) for k in ("hover", "transit")}
     assert len(past["transit"]) >= 4 and past["hover"], past
-    assert statistics.median(past["hover"]) <= 0.5, past
-    assert statistics.median(past["transit"]) <= 0.5, past
-    assert past["transit"][int(0.9 * len(past["transit"]))] <= 1.0, past
+    _settled(past["hover"], past["transit"])
     # and the windows flown after it. With p held until two groups, a first group the prior's
     # p does not fit waits for the second (one run: adopted at 164 s, 16 readings and 5
     # transit windows after it); when the windows' ends disagree for several brackets it can
     # come at the mission's end (a CI run: adopted at 227 s, the leak named at 230 s, no
     # reading after it; its re-derived flight: hover median 0.25, transit 0.10, p90 0.51)
-    if len(readings) >= 10:
-        assert statistics.median(readings) <= 0.5, readings
-    if len(transit) >= 4:
-        assert statistics.median(transit) <= 0.5, transit
-        assert transit[int(0.9 * len(transit))] <= 1.0, transit
+    _settled(readings if len(readings) >= 10 else [],
+             transit if len(transit) >= 4 else [])
 
 
 @pytest.mark.parametrize("mode", PILOT_MODES)
