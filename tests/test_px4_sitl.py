@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from agent.search import _windows_from_log
 from sim_harness.real_sitl import px4
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,10 +54,11 @@ CHANGES = {"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_CLEAR_A
            "PARAM_EXT_SET", "SET_HOME_POSITION"}
 
 
-def _site(tmp: Path, **flight) -> Path:
+def _site(tmp: Path, name: str = "site.yaml", wind: dict | None = None, **flight) -> Path:
     cfg = yaml.safe_load(SITE.read_text())
     cfg["flight"].update(flight)
-    path = tmp / "site.yaml"
+    cfg.setdefault("wind", {}).update(wind or {})
+    path = tmp / name
     path.write_text(yaml.safe_dump(cfg))
     return path
 
@@ -74,12 +76,19 @@ def runs(tmp_path_factory) -> dict[str, dict]:
     # 2 that depended on where the planner happened to send the vehicle (one run: a 5 m leg);
     # with 4, a fit confirmed by a second bracket left 4 in one CI run
     site = str(_site(base, hover_s=8, max_iterations=5))
+    # the mission flies the calibration triangle (wind.calibration_pattern, the opt-in for an
+    # airframe the configured law was not fitted on): without it the fit waits for a second
+    # bracket of legs with agreeing ends, which SIH's settling windows may never give (a CI
+    # run: one group of eastbound legs, the fit held back all flight, the law 2x off)
+    site_mission = str(_site(base, "site_mission.yaml", wind={"calibration_pattern": True},
+                             hover_s=8, max_iterations=5))
     jobs = {"mission": None, **{m: m for m in PILOT_MODES}}
     gate = threading.Semaphore(1)  # one take-off at a time (see run_mission)
 
     def run(i_name: tuple[int, str]) -> dict:
         i, name = i_name
-        return px4.run_mission(px4_dir, base / name, i, str(SCENARIO), site,
+        return px4.run_mission(px4_dir, base / name, i, str(SCENARIO),
+                               site_mission if name == "mission" else site,
                                pilot_mode=jobs[name], pilot_after_s=15.0, timeout_s=900.0,
                                takeoff_gate=gate,
                                preflight=PREFLIGHT if name == PREFLIGHT_RUN else None)
@@ -189,9 +198,11 @@ def _settled(still: list[float], transit: list[float]) -> None:
 
 def test_wind_law_calibrates_itself_on_the_sih_airframe(runs) -> None:
     """SIH has no wind (truth 0) and its quad tilts ~2x ArduCopter SITL's, for which the default
-    law was fitted. With the default config the in-flight fit is adopted, the mismatch flagged,
-    and under it the flight's windows (re-derived: the wind the estimate uses) and the
-    readings taken after it have their median <= 0.5 m/s (the ArduCopter tier's bound)
+    law was fitted. With the calibration triangle after take-off (wind.calibration_pattern; the
+    default config's in-flight fit came at 69-242 s in runs that had one, and in one CI run
+    never; with the triangle, one tier run: at 162 s) the fit is adopted, the mismatch
+    flagged, and under it the flight's windows (re-derived: the wind the estimate uses) and
+    the readings taken after it have their median <= 0.5 m/s (the ArduCopter tier's bound)
     and the transit windows theirs <= 0.5 m/s (issue 15's target), 90th percentile <= 1.0 (with
     the default law: 0.98, 3.67, 4.35). Measured on five PX4 missions: readings' median
     0.15-0.34, transit median 0.19-0.24, p90 0.38-0.56; on four later ones (the calm-wind
@@ -218,14 +229,15 @@ def test_wind_law_calibrates_itself_on_the_sih_airframe(runs) -> None:
     transit = sorted(math.hypot(e["east_mps"], e["north_mps"]) for e in log
                      if e["type"] == "wind" and e.get("kind") == "transit"
                      and e["n_samples"] > 0 and e["t_start_s"] >= t_fit)
-    # the adopted law re-derives the whole flight's windows (the wind_history record), which
-    # is the wind the estimate was built from, however late the adoption came
-    history = [e for e in log if e["type"] == "wind_history" and e["t_s"] >= t_fit]
-    assert history, "the adopted law (air speed x0.5) moved no past window"
-    kind = {round(e["t_start_s"], 3): e.get("kind") for e in log
-            if e["type"] == "wind" and e["n_samples"] > 0}
-    past = {k: sorted(math.hypot(e, n) for a, _, e, n in history[-1]["windows"]
-                      if kind.get(round(a, 3)) == k) for k in ("hover", "transit")}
+    # the wind the estimate was built from: the history in force at the log's end (the
+    # windows before the adoption re-derived under its law, a `wind_history` record, and
+    # those flown after it), however late or early the adoption came (a CI run's early
+    # adoption re-derived 5 transit windows and no hover: the record alone is not the flight)
+    assert any(e["type"] == "wind_history" and e["t_s"] >= t_fit for e in log), \
+        "the adopted law (air speed x0.5) moved no past window"
+    past = {k: sorted(math.hypot(e, n) for _, _, e, n, w in _windows_from_log(log)
+                      if w is not None and w.get("kind") == k and w["n_samples"] > 0)
+            for k in ("hover", "transit")}
     assert len(past["transit"]) >= 4 and past["hover"], past
     _settled(past["hover"], past["transit"])
     # and the windows flown after it. With p held until two groups, a first group the prior's
