@@ -5,7 +5,8 @@
 # filaments scaled by a ring about it (docs/DESIGN.md, "Where a thin plume is met"). In
 # flight, before the detection: the readings on the legs are scored, the cast counts the
 # looks that met the plume as met, and a hover that met it sends the next hover 8 m upwind
-# (docs/DESIGN.md, "Legs and a surge").
+# (docs/DESIGN.md, "Legs and a surge"). Up to 30 hovers after the start waypoints: a
+# thin plume is met late (docs/DESIGN.md, "Hovers to meet a thin plume").
 # Otherwise configs/site_default.yaml: an 80 m x 80 m search area. Every key is optional:
 # `agent config` writes the keys a crew sets for a site, `agent config --all` every key
 # with its default and meaning. Positions: local east/north metres about site.origin.
@@ -27,7 +28,7 @@ flight:
   max_flight_s: 900    # flight-time budget, s (vehicle clock)
   end_action: land     # land, rtl or hold
   # tuning (agent config --all)
-  max_iterations: 15   # most hovers after the start waypoints
+  max_iterations: 30   # most hovers after the start waypoints (~11 of the 15 min budget)
   transit_readings: true   # score the readings taken on the legs too
   surge_m: 8.0         # a hover that met the plume: the next this far upwind, m
 fence:

@@ -604,12 +604,22 @@ block("near_offline", *(f"near/offline_{c}_{t}_{s}.json" for c, t, s, _ in NEAR_
     lambda r: _offline_runs(r, "near", NEAR_OFFLINE))
 
 
-def _online_by_code(r: Results, folder: str, runs, labels: dict | None = None) -> str:
+def _online_file(folder: str, code: str, truth: str, seeds: str,
+                 folders: dict | None = None) -> str:
+    """folder/online_{code}_{truth}_{seeds}_trials.csv, or `folders`' (folder, code) for a
+    run measured for another section."""
+    f, c = (folders or {}).get(code, (folder, code))
+    return f"{f}/online_{c}_{truth}_{seeds}_trials.csv"
+
+
+def _online_by_code(r: Results, folder: str, runs, labels: dict | None = None,
+                    folders: dict | None = None) -> str:
     """A table of online runs folder/online_{code}_{truth}_{seeds}_trials.csv, one row per
-    (code, truth, seeds, tuning?) run; `labels`: the code column's text per code."""
+    (code, truth, seeds, tuning?) run; `labels`: the code column's text per code;
+    `folders`: (folder, code) of a run measured for another section, per code."""
     rows = []
     for c, t, s, tuning in runs:
-        xs = r.csv(f"{folder}/online_{c}_{t}_{s}_trials.csv")
+        xs = r.csv(_online_file(folder, c, t, s, folders))
         rows.append([t, (labels or {}).get(c, c), f"{s} ({'tuning' if tuning else 'fresh'})",
                      *_mission_cells(xs)])
     return table(["truth", "code", "seeds", "success (< 5 m)", "detected",
@@ -620,52 +630,3 @@ def _online_by_code(r: Results, folder: str, runs, labels: dict | None = None) -
 
 block("near_online", *(f"near/online_{c}_{t}_{s}_trials.csv" for c, t, s, _ in NEAR_ONLINE))(
     lambda r: _online_by_code(r, "near", NEAR_ONLINE))
-
-#: issue 20, "legs and a surge": (code, truth, seeds, tuning?) per online run, files
-#: legs/online_{code}_{truth}_{seeds}_trials.csv; before = the filament settings without
-#: flight.transit_readings and flight.surge_m, after = with both
-LEGS_ONLINE = (("before", "pompy", "0-9", True), ("legs", "pompy", "0-9", True),
-               ("surge", "pompy", "0-9", True), ("after", "pompy", "0-9", True),
-               ("gain", "pompy", "0-9", True), ("before", "pompy", "1050-1099", False),
-               ("after", "pompy", "1050-1099", False),
-               ("before", "turbulent", "1000-1009", False),
-               ("after", "turbulent", "1000-1009", False))
-LEGS_LABELS = {"before": "before", "legs": "legs only", "surge": "surge only",
-               "after": "after: legs + surge",
-               "gain": "after + the encounter gain (not kept)"}
-
-block("legs_online", *(f"legs/online_{c}_{t}_{s}_trials.csv" for c, t, s, _ in LEGS_ONLINE))(
-    lambda r: _online_by_code(r, "legs", LEGS_ONLINE, LEGS_LABELS))
-
-
-def _claims_by_code(r: Results, folder: str, labels: dict | None = None) -> str:
-    """The exclusion claims at the truth of the fresh pompy rows (`sim_harness.claims`),
-    files folder/claims_{before,after}_pompy_1050-1099.json."""
-    rows = []
-    for c in ("before", "after"):
-        d = r.json(f"{folder}/claims_{c}_pompy_1050-1099.json")
-        rows.append(["pompy", (labels or {}).get(c, c), "1050-1099 (fresh)",
-                     f"{d['claimed']}/{d['missions']}", str(d["claimed_undetected"]),
-                     num(d["median_exclusion_at_truth"], 2)])
-    return table(["truth", "code", "seeds", "missions whose map claims the true source "
-                  "(p >= 0.9)", "of them undetected", "median exclusion at the truth"], rows)
-
-
-block("legs_claims", *(f"legs/claims_{c}_pompy_1050-1099.json" for c in ("before", "after")))(
-    lambda r: _claims_by_code(r, "legs"))
-
-
-#: issue 20, "a leg's hit is a look": (code, truth, seeds, tuning?) per online run, files
-#: looks/online_{code}_{truth}_{seeds}_trials.csv; before = the filament settings with each
-#: window weighed in the encounter likelihood, after = model.encounter_weigh_windows false
-LOOKS_ONLINE = tuple((c, t, s, tuning) for t, s, tuning in (
-    ("pompy", "10-29", True), ("pompy", "1050-1099", False),
-    ("turbulent", "1000-1009", False)) for c in ("before", "after"))
-LOOKS_LABELS = {"before": "before: windows weighed", "after": "after: looks alone"}
-
-block("looks_online", *(f"looks/online_{c}_{t}_{s}_trials.csv" for c, t, s, _ in LOOKS_ONLINE))(
-    lambda r: _online_by_code(r, "looks", LOOKS_ONLINE, LOOKS_LABELS))
-
-
-block("looks_claims", *(f"looks/claims_{c}_pompy_1050-1099.json" for c in ("before", "after")))(
-    lambda r: _claims_by_code(r, "looks", LOOKS_LABELS))
