@@ -214,6 +214,14 @@ def test_ground_station_sees_the_search(missions):
     assert not CHANGES & set(r["agent_msg_types"]), r["agent_msg_types"]
 
 
+def _w1(x, p, q) -> float:
+    """Wasserstein-1 distance (units of x) between weights p and q on the sorted points x."""
+    import numpy as np
+
+    cp, cq = np.cumsum(p) / np.sum(p), np.cumsum(q) / np.sum(q)
+    return float(np.sum(np.abs(cp - cq)[:-1] * np.diff(x)))
+
+
 def check_lua_mission(r: dict, out_dir: Path) -> dict:
     """The Lua-sensor mission's checks (see the test below); returns the two estimates."""
     import json
@@ -257,14 +265,18 @@ def check_lua_mission(r: dict, out_dir: Path) -> dict:
                      str(run / name), "--out", str(out)]) == 0
         res = json.loads((out / "result.json").read_text())
         est[name] = {k: res[k] for k in ("source", "posterior_mean")}
-        post[name] = np.load(out / "posterior.npz")["posterior"]
+        z = np.load(out / "posterior.npz")
+        post[name], grid = z["posterior"], (z["east"], z["north"])
     a, b = (est[n]["posterior_mean"] for n in ("flight.jsonl", "flight.bin"))
     d = np.hypot(a["east_m"] - b["east_m"], a["north_m"] - b["north_m"])
-    # the same answer: the posterior mean within 1 m and the posteriors alike (total
-    # variation); the MAP cell alone flips between near-tied neighbours (1-1.4 m on 3 of 7
-    # recorded logs, posterior means 0.03-0.14 m apart, TV 0.03-0.10)
-    tv = 0.5 * float(np.abs(post["flight.jsonl"] - post["flight.bin"]).sum())
-    assert d <= 1.0 and tv <= 0.25, (d, tv, est)
+    # the same answer: the posterior mean within 1 m and the posteriors alike, each
+    # marginal's mass moved by at most a cell (1 m) on average (Wasserstein-1); the MAP cell
+    # alone flips between near-tied neighbours (1-1.4 m on 3 of 7 recorded logs, posterior
+    # means 0.03-0.14 m apart). Not total variation: a CI run's posteriors, 45% and 25% in
+    # one cell, moved a fifth of the mass one cell over, TV 0.38, W1 0.56 / 0.48 m
+    pj, pb = post["flight.jsonl"], post["flight.bin"]
+    w1 = [_w1(x, pj.sum(axis=ax), pb.sum(axis=ax)) for x, ax in ((grid[0], 0), (grid[1], 1))]
+    assert d <= 1.0 and max(w1) <= 1.0, (d, w1, est)
     return est
 
 
@@ -275,8 +287,8 @@ def test_lua_sensor_mission_and_its_dataflash_log(missions, tmp_path):
     mission (its own leak, LUA_SOURCE, and seed) completes and localizes the leak
     (`assert_localized`); every reading the script sent while the agent
     was connected is in flight.jsonl; `agent localize` on SITL's own DataFlash log gives the
-    estimate it gives on flight.jsonl: posterior means within 1 m, the posteriors' total
-    variation distance 0.25 or less. Measured (at the old leak, seed 1):
+    estimate it gives on flight.jsonl: posterior means within 1 m, each marginal's
+    Wasserstein-1 distance 1 m (a cell) or less. Measured (at the old leak, seed 1):
     converged 1.6 m off, 899 of 899 readings, both estimates (55.5, 38.5) m; at LUA_SOURCE,
     seeds 2 and 3: 0.2 and 1.2 m off, 95% regions 11 and 16 m^2."""
     r = _report(missions, "lua")
