@@ -604,12 +604,18 @@ block("near_offline", *(f"near/offline_{c}_{t}_{s}.json" for c, t, s, _ in NEAR_
     lambda r: _offline_runs(r, "near", NEAR_OFFLINE))
 
 
+def _run_file(folder: str, kind: str, code: str, rest: str,
+              folders: dict | None = None) -> str:
+    """folder/{kind}_{code}_{rest}, or in `folders`' (folder, code) for a run measured for
+    another section."""
+    f, c = (folders or {}).get(code, (folder, code))
+    return f"{f}/{kind}_{c}_{rest}"
+
+
 def _online_file(folder: str, code: str, truth: str, seeds: str,
                  folders: dict | None = None) -> str:
-    """folder/online_{code}_{truth}_{seeds}_trials.csv, or `folders`' (folder, code) for a
-    run measured for another section."""
-    f, c = (folders or {}).get(code, (folder, code))
-    return f"{f}/online_{c}_{truth}_{seeds}_trials.csv"
+    """folder/online_{code}_{truth}_{seeds}_trials.csv (`_run_file`)."""
+    return _run_file(folder, "online", code, f"{truth}_{seeds}_trials.csv", folders)
 
 
 def _online_by_code(r: Results, folder: str, runs, labels: dict | None = None,

@@ -5,7 +5,7 @@ claims."""
 from __future__ import annotations
 
 from sim_harness.doc_blocks import Results, block, num, table
-from sim_harness.figures_missions import _online_by_code, _online_file
+from sim_harness.figures_missions import _online_by_code, _online_file, _run_file
 
 #: issue 20, "legs and a surge": (code, truth, seeds, tuning?) per online run, files
 #: legs/online_{code}_{truth}_{seeds}_trials.csv; before = the filament settings without
@@ -31,8 +31,7 @@ def _claims_by_code(r: Results, folder: str, labels: dict | None = None,
     a run measured for another section, per code."""
     rows = []
     for c in ("before", "after"):
-        f, fc = (folders or {}).get(c, (folder, c))
-        d = r.json(f"{f}/claims_{fc}_pompy_1050-1099.json")
+        d = r.json(_run_file(folder, "claims", c, "pompy_1050-1099.json", folders))
         rows.append(["pompy", (labels or {}).get(c, c), "1050-1099 (fresh)",
                      f"{d['claimed']}/{d['missions']}", str(d["claimed_undetected"]),
                      num(d["median_exclusion_at_truth"], 2)])
