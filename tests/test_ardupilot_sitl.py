@@ -280,7 +280,9 @@ def check_lua_mission(r: dict, out_dir: Path) -> dict:
     # marginal's mass moved by at most a cell (1 m) on average (Wasserstein-1); the MAP cell
     # alone flips between near-tied neighbours (1-1.4 m on 3 of 7 recorded logs, posterior
     # means 0.03-0.14 m apart). Not total variation: a CI run's posteriors, 45% and 25% in
-    # one cell, moved a fifth of the mass one cell over, TV 0.38, W1 0.56 / 0.48 m
+    # one cell, moved a fifth of the mass one cell over, TV 0.38, W1 0.56 / 0.48 m. Another
+    # CI run's means were 1.07 m apart: the DataFlash reader had merged two hovers at one
+    # place (no move between them) and lost the second; cut at its goto (GUIP), 0.09 m
     pj, pb = post["flight.jsonl"], post["flight.bin"]
     w1 = [_w1(x, pj.sum(axis=ax), pb.sum(axis=ax)) for x, ax in ((grid[0], 0), (grid[1], 1))]
     assert d <= 1.0 and max(w1) <= 1.0, (d, w1, est)

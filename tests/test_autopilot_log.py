@@ -33,7 +33,8 @@ SITE = {"site": {"origin": {"lat": ORIGIN[0], "lon": ORIGIN[1]}, "east_m": [0, 8
 FORMATS = {"ATT": (129, "Qfff", "TimeUS,Roll,Pitch,Yaw"),
            "POS": (130, "QLLf", "TimeUS,Lat,Lng,RelHomeAlt"),
            "XKF1": (131, "QBfff", "TimeUS,C,VN,VE,VD"),
-           "GAS": (132, "QfI", "TimeUS,Val,N")}
+           "GAS": (132, "QfI", "TimeUS,Val,N"),
+           "GUIP": (133, "Qfff", "TimeUS,pX,pY,pZ")}
 _STRUCT = {"Q": "Q", "f": "f", "L": "i", "B": "B", "I": "I"}
 
 
@@ -108,13 +109,17 @@ def expected_readings(t_from: float, t_to: float) -> int:
     return sum(1 for i in range(0, N_SAMPLES, 5) if t_from - 0.01 <= 0.1 * i <= t_to + 0.01)
 
 
-def flight_log(kinds=tuple(FORMATS), hovers=HOVERS) -> DataFlash:
-    """`flight_samples` as ArduPilot logs them (XKF1 of core 1 too, which is not read)."""
+def flight_log(kinds=tuple(FORMATS), hovers=HOVERS, gotos=()) -> DataFlash:
+    """`flight_samples` as ArduPilot logs them (XKF1 of core 1 too, which is not read), with
+    a GUIP (a guided target set) at each of `gotos` (s)."""
     origin = Origin(*ORIGIN)
     df = DataFlash(kinds)
     n = 0
+    todo = sorted(gotos)
     for t, e, nn, alt, vn, ve, vd, roll, pitch, gas in flight_samples(hovers):
         us = int(t * 1e6) + 1
+        while todo and todo[0] <= t:
+            df.add("GUIP", int(todo.pop(0) * 1e6), 0.0, 0.0, -4.0)
         lat, lon = origin.to_wgs84(e, nn)
         if "ATT" in kinds:
             df.add("ATT", us, math.degrees(roll), math.degrees(pitch), 0.0)
@@ -300,6 +305,25 @@ def test_two_hovers_a_slow_metre_apart_are_two_hovers(tmp_path) -> None:
     assert second.sum() == expected_readings(t2[0], t2[0] + cfg.flight.hover_s)
     first = arrivals(cfg.flight.arrive_tol_m)[0]
     assert (~second).sum() == expected_readings(first, 25.0)
+
+
+def test_a_hover_where_the_vehicle_already_was_starts_with_its_goto(tmp_path) -> None:
+    """Two hovers at one place, the agent computing 8 s between them (the vehicle never
+    moves): the still run is cut at the second goto (DataFlash GUIP), whose hover is read
+    from it for flight.hover_s. Read as one still run, the second hover was lost (a CI run
+    of the ArduCopter tier: 30 readings at the estimate, the posterior means of flight.bin
+    and flight.jsonl 1.07 m apart; with the cut 0.09 m)."""
+    legs = [((30.0, 20.0), 10.0, 25.0), ((30.0, 20.0), 33.0, 48.0)]
+    cfg = config_from_dict({**SITE, "flight": {"hover_s": 10.0}})
+    hover_s, first = cfg.flight.hover_s, arrivals(cfg.flight.arrive_tol_m)[0]
+    for gotos, want in (((0.5, 32.9), [(first, first + hover_s), (32.9, 32.9 + hover_s)]),
+                        ((0.5,), [(first, first + hover_s)])):
+        meas, _ = measurements_from_autopilot_log(
+            flight_log(hovers=legs, gotos=gotos).write(tmp_path / "f.bin"), cfg)
+        t = meas.t_s
+        assert len(t) == sum(expected_readings(a, b) for a, b in want), (gotos, t)
+        for a, b in want:
+            assert ((t >= a - 0.01) & (t <= b + 0.01)).sum() == expected_readings(a, b)
 
 
 def test_a_hovers_wobble_is_not_a_move() -> None:

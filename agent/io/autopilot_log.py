@@ -13,6 +13,8 @@ position       POS Lat, Lng (WGS84 deg), RelHomeAlt (m)     vehicle_global_posit
 velocity       XKF1 (core 0) VN, VE, VD (m/s)               vehicle_local_position vx,vy,vz
 gas            GAS Val (contrib/ardupilot/gas_sensor.lua)   debug_key_value key == name
                                                             (a NAMED_VALUE_FLOAT PX4 got)
+goto           GUIP (each guided position target set)       (not read: offboard setpoints
+                                                            stream)
 =============  ===========================================  ===============================
 
 The readings used are those of each hover as the agent reads one in flight: the vehicle
@@ -20,7 +22,9 @@ still (in the air, over half the log's top height above home, the mean velocity 
 +-`SMOOTH_S` under `HOVER_SPEED_MPS`, for `MIN_HOVER_S` or more), from its arrival (within
 `flight.arrive_tol_m` of where it stayed) for `flight.hover_s`. A still run whose place moves
 `MOVE_M` or more is split there (`moves`): a goto of a metre or two, near the estimate, may
-never reach `HOVER_SPEED_MPS`, and each such hover is its own in flight.
+never reach `HOVER_SPEED_MPS`, and each such hover is its own in flight. A still run is cut
+at each new goto (DataFlash GUIP) too: a hover at the place the vehicle already holds (the
+estimate's, again) never moves it, and its readings start with the goto.
 Positions become local east/north metres about the site origin (`agent.io.geo.Origin`); the
 wind is estimated from the tilt by the flight's own estimator (`agent.search.Search`: every
 attitude sample in the air with the ground velocity nearest in time, a window history closed
@@ -31,7 +35,7 @@ A log that lacks any of these is an `InputError` naming what is missing.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +77,7 @@ class AutopilotLog:
     t_gas: np.ndarray
     gas: np.ndarray
     gas_from: str  # what the gas values came from, e.g. "GAS.Val"
+    t_goto: np.ndarray = field(default_factory=lambda: np.zeros(0))  # new targets, s
 
 
 def _sorted(t, *cols):
@@ -106,7 +111,8 @@ def read_dataflash(path: str | Path, gas_name: str) -> AutopilotLog:
     pos: list[tuple] = []
     vel: list[tuple] = []
     gas: list[tuple] = []
-    types = ["ATT", "POS", "XKF1", "GAS"]
+    goto: list[float] = []
+    types = ["ATT", "POS", "XKF1", "GAS", "GUIP"]
     try:
         while True:
             m = reader.recv_match(type=types)
@@ -123,6 +129,8 @@ def read_dataflash(path: str | Path, gas_name: str) -> AutopilotLog:
                 vel.append((t, m.VN, m.VE, m.VD))
             elif k == "GAS":
                 gas.append((t, m.Val))
+            elif k == "GUIP":
+                goto.append(t)
     except Exception as e:  # noqa: BLE001 - a torn log: keep what was read
         if not (att or pos or gas):
             raise InputError(path, f"not a readable DataFlash log ({type(e).__name__}: "
@@ -134,7 +142,7 @@ def read_dataflash(path: str | Path, gas_name: str) -> AutopilotLog:
              "ATTITUDE_MED or _FAST): the wind comes from the tilt")
     _require(path, "position (no POS message)", len(pos), "log the position (LOG_BITMASK "
              "GPS/POS) with a GPS fix")
-    return _assemble(path, "dataflash", att, pos, vel, gas, "GAS.Val")
+    return _assemble(path, "dataflash", att, pos, vel, gas, "GAS.Val", goto)
 
 
 def read_ulog(path: str | Path, gas_name: str) -> AutopilotLog:
@@ -186,7 +194,7 @@ def read_ulog(path: str | Path, gas_name: str) -> AutopilotLog:
     return _assemble(path, "ulog", att, pos, vel, gas, f"debug_key_value[{gas_name}]")
 
 
-def _assemble(path, kind, att, pos, vel, gas, gas_from) -> AutopilotLog:
+def _assemble(path, kind, att, pos, vel, gas, gas_from, goto=()) -> AutopilotLog:
     ta, r, p, y = _sorted(*zip(*att, strict=True))
     tp, lat, lon, alt = _sorted(*zip(*pos, strict=True))
     if vel:
@@ -198,7 +206,7 @@ def _assemble(path, kind, att, pos, vel, gas, gas_from) -> AutopilotLog:
         vd = -np.gradient(alt) / dt
     tg, gv = _sorted(*zip(*gas, strict=True))
     return AutopilotLog(str(path), kind, ta, r, p, y, tp, lat, lon, alt, tv, vn, ve, vd, tg,
-                        gv, gas_from)
+                        gv, gas_from, np.sort(np.asarray(goto, float)))
 
 
 def read_autopilot_log(path: str | Path, gas_name: str) -> AutopilotLog:
@@ -247,22 +255,42 @@ def hovers(log: AutopilotLog, *, hover_s: float = math.inf, arrive_tol_m: float 
     o = Origin(float(log.lat[0]), float(log.lon[0]))
     pe, pn = o.to_local(log.lat, log.lon)
     out = []
-    for run in runs:
-        for r, t_from, t_settle in _split_at_moves(np.asarray(run), t, log.t_pos, pe, pn):
-            t0, t1 = float(t[r[0]]), float(t[r[-1]])
-            if t1 - t0 < min_s:
-                continue
-            inside = (log.t_pos >= t_settle) & (log.t_pos <= t1)
-            ae, an = (float(np.mean(x[inside])) if inside.any() else
-                      float(np.interp(t0, log.t_pos, x)) for x in (pe, pn))
-            k = int(np.searchsorted(log.t_pos, t0))  # back to where it came within reach
-            while k > 0 and math.hypot(pe[k - 1] - ae, pn[k - 1] - an) <= arrive_tol_m \
-                    and log.t_pos[k - 1] > max(t0 - 60.0, t_from):
-                k -= 1
-            start = min(t0, float(log.t_pos[min(k, len(log.t_pos) - 1)]))
-            sel = np.flatnonzero((t >= start) & (t <= min(t1, start + hover_s)))
-            if len(sel):
-                out.append(Hover(sel, t_settle, t1))
+    pieces = [(r2, t_from, t_settle if t_go is None else t_go, t_go)
+              for run in runs
+              for r, t_from, t_settle in _split_at_moves(np.asarray(run), t, log.t_pos, pe, pn)
+              for r2, t_go in _split_at_gotos(r, t, log.t_goto)]
+    for r, t_from, t_settle, t_go in pieces:
+        t0, t1 = float(t[r[0]]), float(t[r[-1]])
+        if t1 - t0 < min_s:
+            continue
+        inside = (log.t_pos >= t_settle) & (log.t_pos <= t1)
+        ae, an = (float(np.mean(x[inside])) if inside.any() else
+                  float(np.interp(t0, log.t_pos, x)) for x in (pe, pn))
+        k = int(np.searchsorted(log.t_pos, t0))  # back to where it came within reach
+        while k > 0 and math.hypot(pe[k - 1] - ae, pn[k - 1] - an) <= arrive_tol_m \
+                and log.t_pos[k - 1] > max(t0 - 60.0, t_from):
+            k -= 1
+        start = min(t0, float(log.t_pos[min(k, len(log.t_pos) - 1)])) if t_go is None \
+            else t_go  # a goto to where it already was: the hover starts with it
+        sel = np.flatnonzero((t >= start) & (t <= min(t1, start + hover_s)))
+        if len(sel):
+            out.append(Hover(sel, t_settle, t1))
+    return out
+
+
+def _split_at_gotos(run: np.ndarray, t: np.ndarray, t_goto: np.ndarray
+                    ) -> list[tuple[np.ndarray, float | None]]:
+    """A still run (indices into the gas times `t`) cut at the gotos `t_goto` (s) inside
+    it: (indices, the goto that starts them, s, or None for the first piece)."""
+    cuts = t_goto[(t_goto > t[run[0]]) & (t_goto <= t[run[-1]])]
+    out, lo, t_go = [], 0, None
+    for tg in cuts:
+        k = int(np.searchsorted(t[run], tg))
+        if k > lo:
+            out.append((run[lo:k], t_go))
+        lo, t_go = k, float(tg)
+    if lo < len(run):
+        out.append((run[lo:], t_go))
     return out
 
 
