@@ -171,6 +171,27 @@ def test_acquire_casts_instead_of_repeating_a_silent_spot():
     assert c.rule == "acquire" and d >= 6.0, (c, d)  # the old rule: 4.0 m (next door)
 
 
+def test_acquire_prefers_nearer_points_relative_to_the_chance_not_absolutely():
+    """Before the plume is met, a thin plume's chance to be seen is ~0.01 at every point
+    (pompy, acquire_miss 0.5). The preference for nearer points is 1% of that chance per
+    leg, so the point chosen does not depend on the chance's scale (here the detection
+    level: p_see ~ q M / level while it is small), and the cast leaves a spot it looked at:
+    an absolute 0.01 per leg outweighed chances that small, and a fresh-seed mission hovered
+    at one silent spot six times (its discounted chance 0, the distance's cost 0)."""
+    from agent.io.config import fence_box
+
+    looked = [(30.0, 5.0), (30.0, 13.0), (30.0, 21.0)]
+    cfg, ogs = _ogs_with_silent_hovers(looked)
+    post, box = ogs.posterior(), fence_box(cfg)
+    kw = dict(acquire_miss=0.5, cast_spacing_m=8.0)
+    picks = [choose_next("acquire", ogs, post, looked[-1], box, 40.0, detection_level=lv,
+                         **kw) for lv in (8e3, 8e4, 8e5)]
+    assert all(0 < c.p_see for c in picks) and picks[0].p_see < 2e-3, picks
+    assert len({(c.east_m, c.north_m) for c in picks}) == 1, picks
+    d = min(math.hypot(picks[2].east_m - e, picks[2].north_m - n) for e, n in looked)
+    assert d >= 6.0, (picks[2], d)
+
+
 def test_acquire_surges_toward_the_sources_a_hit_points_to():
     """Before detection, a hover that met the plume (readings over the detection level)
     makes likely the sources whose plume covers it (upwind of it) instead of ruling them

@@ -249,9 +249,11 @@ def choose_next(rule: str, ogs: OneShotGridSearch, post: Posterior, cur: tuple[f
             d = np.hypot(pts[:, None, 0] - obs.east[None, :], pts[:, None, 1] - obs.north[None, :])
             p_see = p_see * (1.0 - np.exp(-(d.min(axis=1) / cast_spacing_m) ** 2))
         # a point hovered at already has told its story under this wind: the plume there
-        # now is what the weights say, so no extra rule; prefer nearer among equals
+        # now is what the weights say, so no extra rule; prefer nearer among equals, by 1%
+        # of the chance per leg (relative: an absolute margin outweighs chances of ~0.01,
+        # and the cast then crawls to the next point along the fence)
         dist = np.hypot(pts[:, 0] - cur[0], pts[:, 1] - cur[1])
-        best = int(np.argmax(p_see - 0.01 * dist / max_leg_m))
+        best = int(np.argmax(p_see * (1.0 - 0.01 * dist / max_leg_m)))
         t, clipped = constrain(cur, (pts[best, 0], pts[best, 1]), fence_box, max_leg_m)
         return Choice(t[0], t[1], "acquire", None, clipped, float(p_see[best]))
     if rule == "map":
