@@ -132,7 +132,10 @@ def test_with_a_reach_the_cast_looks_near_the_sources_not_at_the_downwind_fence(
     kw = dict(acquire_miss=0.5, cast_spacing_m=8.0)
     far = choose_next("acquire", ogs, post, looked[0], box, 100.0, **kw)
     near = choose_next("acquire", ogs, post, looked[0], box, 100.0, reach_m=10.0, **kw)
-    assert far.east_m > 80.0 and 15.0 < near.east_m < 65.0, (far, near)
+    # inside the search area (candidates to 80 m), not on the fence beyond it (82.5 m): the
+    # reach's chance is flat from 30 m to 70 m (0.020-0.022, the fence 0.017), so where in
+    # that span is the nearness preference's choice, not the reach's
+    assert far.east_m > 80.0 and 15.0 < near.east_m < 80.0, (far, near)
     cfg, ogs = _ogs_with_silent_hovers([(40.0, 15.0)], east_m=80.0)
     e, n = ogs.cand_east, ogs.cand_north
     close = (np.abs(n - 15.0) < 2) & (e > 33) & (e < 38)  # 2-7 m upwind
