@@ -1,8 +1,10 @@
 """The blocks of issue 20's in-flight search sections (RESULTS.md): legs and a surge, a
-leg's hit is a look, hovers to meet a thin plume; online runs per code and their exclusion
-claims."""
+leg's hit is a look, hovers to meet a thin plume, a cast that leaves its spot; online runs
+per code and their exclusion claims."""
 
 from __future__ import annotations
+
+import statistics
 
 from sim_harness.doc_blocks import Results, block, num, table
 from sim_harness.figures_missions import _online_by_code, _online_file, _run_file
@@ -25,14 +27,16 @@ block("legs_online", *(f"legs/online_{c}_{t}_{s}_trials.csv" for c, t, s, _ in L
 
 
 def _claims_by_code(r: Results, folder: str, labels: dict | None = None,
-                    folders: dict | None = None) -> str:
+                    folders: dict | None = None, seeds: dict | None = None) -> str:
     """The exclusion claims at the truth of the fresh pompy rows (`sim_harness.claims`),
-    files folder/claims_{before,after}_pompy_1050-1099.json; `folders`: (folder, code) of
-    a run measured for another section, per code."""
+    files folder/claims_{before,after}_pompy_{seeds}.json (seeds 1050-1099 unless `seeds`
+    gives them per code); `folders`: (folder, code) of a run measured for another section,
+    per code."""
     rows = []
     for c in ("before", "after"):
-        d = r.json(_run_file(folder, "claims", c, "pompy_1050-1099.json", folders))
-        rows.append(["pompy", (labels or {}).get(c, c), "1050-1099 (fresh)",
+        s = (seeds or {}).get(c, "1050-1099")
+        d = r.json(_run_file(folder, "claims", c, f"pompy_{s}.json", folders))
+        rows.append(["pompy", (labels or {}).get(c, c), f"{s} (fresh)",
                      f"{d['claimed']}/{d['missions']}", str(d["claimed_undetected"]),
                      num(d["median_exclusion_at_truth"], 2)])
     return table(["truth", "code", "seeds", "missions whose map claims the true source "
@@ -98,3 +102,39 @@ def _iterations_sweep_tried(r: Results) -> str:
         rows.append(cells)
     return table(["seed", "cast: error, first detected at", "sweep: error, first detected at",
                   "sweep legs flown"], rows)
+
+
+#: issue 20, "a cast that leaves its spot": (code, truth, seeds, tuning?) per online run,
+#: files cast/online_{code}_{truth}_{seeds}_trials.csv; before = the filament settings of
+#: "hovers to meet a thin plume" (its "after" files: the fresh pompy row's seeds differ),
+#: after = the acquire rule's preference for nearer points relative to the chance
+CAST_ONLINE = (("before", "pompy", "10-29", True), ("after", "pompy", "10-29", True),
+               ("before", "pompy", "1050-1099", False), ("after", "pompy", "1100-1149", False),
+               ("before", "turbulent", "1000-1009", False),
+               ("after", "turbulent", "1000-1009", False))
+CAST_LABELS = {"before": "before: 0.01 per leg", "after": "after: 1% of the chance per leg"}
+CAST_FROM = {"before": ("iterations", "after")}
+CAST_SEEDS = {"before": "1050-1099", "after": "1100-1149"}
+
+block("cast_online", *(_online_file("cast", c, t, s, CAST_FROM) for c, t, s, _ in CAST_ONLINE))(
+    lambda r: _online_by_code(r, "cast", CAST_ONLINE, CAST_LABELS, CAST_FROM))
+
+block("cast_claims", "iterations/claims_after_pompy_1050-1099.json",
+      "cast/claims_after_pompy_1100-1149.json")(
+    lambda r: _claims_by_code(r, "cast", CAST_LABELS, CAST_FROM, CAST_SEEDS))
+
+
+@block("cast_flights", *(_online_file("cast", c, t, s, CAST_FROM) for c, t, s, _ in CAST_ONLINE))
+def _cast_flights(r: Results) -> str:
+    """How far and how long the online runs flew: median / max distance (m) and flight
+    time (s) per run."""
+    rows = []
+    for c, t, s, tuning in CAST_ONLINE:
+        xs = r.csv(_online_file("cast", c, t, s, CAST_FROM))
+        dist = sorted(float(x["distance_m"]) for x in xs)
+        fly = sorted(float(x["flight_s"]) for x in xs)
+        rows.append([t, CAST_LABELS[c], f"{s} ({'tuning' if tuning else 'fresh'})",
+                     f"{num(statistics.median(dist), 0)} / {num(dist[-1], 0)} m",
+                     f"{num(statistics.median(fly), 0)} / {num(fly[-1], 0)} s"])
+    return table(["truth", "code", "seeds", "distance flown, median / max",
+                  "flight time, median / max"], rows)
