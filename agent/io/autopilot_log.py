@@ -283,15 +283,7 @@ def _split_at_gotos(run: np.ndarray, t: np.ndarray, t_goto: np.ndarray
     """A still run (indices into the gas times `t`) cut at the gotos `t_goto` (s) inside
     it: (indices, the goto that starts them, s, or None for the first piece)."""
     cuts = t_goto[(t_goto > t[run[0]]) & (t_goto <= t[run[-1]])]
-    out, lo, t_go = [], 0, None
-    for tg in cuts:
-        k = int(np.searchsorted(t[run], tg))
-        if k > lo:
-            out.append((run[lo:k], t_go))
-        lo, t_go = k, float(tg)
-    if lo < len(run):
-        out.append((run[lo:], t_go))
-    return out
+    return [(r, None if i is None else float(cuts[i])) for r, i in _cut(run, t, cuts)]
 
 
 def moves(t: np.ndarray, e: np.ndarray, n: np.ndarray, min_m: float = MOVE_M,
@@ -329,14 +321,22 @@ def _split_at_moves(run: np.ndarray, t: np.ndarray, t_pos: np.ndarray, pe: np.nd
     t0, t1 = float(t[run[0]]), float(t[run[-1]])
     span = (t_pos >= t0) & (t_pos <= t1)
     cuts = moves(t_pos[span], pe[span], pn[span])
-    out, lo, t_from, t_settle = [], 0, -math.inf, t0
-    for start, peak in cuts:
-        k = int(np.searchsorted(t[run], start))
+    return [(r, -math.inf, t0) if i is None else (r, *cuts[i])
+            for r, i in _cut(run, t, [start for start, _ in cuts])]
+
+
+def _cut(run: np.ndarray, t: np.ndarray, times) -> list[tuple[np.ndarray, int | None]]:
+    """A run (indices into the times `t`) cut at `times` (s, sorted): (indices, the index
+    in `times` of the cut that starts them, None for the first piece), empty pieces left
+    out."""
+    out, lo, at = [], 0, None
+    for i, tc in enumerate(times):
+        k = int(np.searchsorted(t[run], tc))
         if k > lo:
-            out.append((run[lo:k], t_from, t_settle))
-        lo, t_from, t_settle = k, start, peak
+            out.append((run[lo:k], at))
+        lo, at = k, i
     if lo < len(run):
-        out.append((run[lo:], t_from, t_settle))
+        out.append((run[lo:], at))
     return out
 
 
