@@ -1,6 +1,6 @@
 """The blocks of the flying agent's missions (`sim-harness evaluate`: coverage, before and
 after, the misses), speed and memory (`make bench`), the defaults DESIGN.md quotes, the
-sensor's lag and the pompy / issue-20 runs."""
+sensor's lag, the pompy / issue-20 runs and real PX4 SITL in calm air."""
 
 from __future__ import annotations
 
@@ -636,3 +636,21 @@ def _online_by_code(r: Results, folder: str, runs, labels: dict | None = None,
 
 block("near_online", *(f"near/online_{c}_{t}_{s}_trials.csv" for c, t, s, _ in NEAR_ONLINE))(
     lambda r: _online_by_code(r, "near", NEAR_ONLINE))
+
+
+# ---- RESULTS.md: real PX4 SITL (SIH) in calm air -------------------------------------------
+
+@block("px4_calm", "px4/calm_missions.csv")
+def _px4_calm(r: Results) -> str:
+    """PX4 SIH missions (zero wind): the place named as flown and replayed in calm air
+    (`sim_harness.real_sitl.replay --wind zero`), one row per mission."""
+    rows = [[x["mission"], x["flown"], f"({x['source_east_m']}, {x['source_north_m']})",
+             x["seed"], x["noise_mps"], f"{num(x['error_m'])} m",
+             "yes" if x["in95"] == "True" else "no",
+             f"{num(x['area50_m2'], 0)} / {num(x['area95_m2'], 0)} m^2",
+             f"{num(x['calm_error_m'])} m", "yes" if x["calm_in95"] == "True" else "no"]
+            for x in r.csv("px4/calm_missions.csv")]
+    return table(["mission", "flown", "leak (east, north m)", "seed", "wind.noise_mps",
+                  "error as flown", "truth in 95%", "50 / 95% area",
+                  "error, the wind replaced by calm", "calm: truth in 95%"], rows)
+

@@ -2,10 +2,10 @@
 namespaces, gas from the project's truth plume (zero wind: SIH has none), and a pilot.
 
 All missions of the tier run side by side (distinct PX4 instance numbers), started once per
-module: one full mission, and one mission per pilot switch (POSCTL, ALTCTL, Hold =
-AUTO.LOITER, RTL, LAND) made after 15 s of vehicle time in the agent's OFFBOARD. What the
-agent sends is recorded by the ground process (it shares the vehicle's system id on the
-agent's port, so MAVSDK sends it everything); times are PX4's boot clock.
+module: two full missions (two leaks and seeds), and one mission per pilot switch (POSCTL,
+ALTCTL, Hold = AUTO.LOITER, RTL, LAND) made after 15 s of vehicle time in the agent's
+OFFBOARD. What the agent sends is recorded by the ground process (it shares the vehicle's
+system id on the agent's port, so MAVSDK sends it everything); times are PX4's boot clock.
 """
 
 from __future__ import annotations
@@ -28,6 +28,10 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "configs" / "scenario_px4_sitl.yaml"
 SITE = ROOT / "configs" / "site_default.yaml"
 PILOT_MODES = ("POSCTL", "ALTCTL", "AUTO.LOITER", "AUTO.RTL", "AUTO.LAND")
+#: The second localizing mission's leak (local east/north m) and seed; the first's are the
+#: scenario's, (52, 44) and seed 1. Both off the model's 1 m cell corners.
+SOURCE2 = (27.3, 58.6)
+SEED2 = 2
 # What an agent sends that moves the vehicle or changes its mode (PING, HEARTBEAT are not).
 CONTROL = {"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_POSITION_TARGET_GLOBAL_INT",
            "SET_POSITION_TARGET_LOCAL_NED", "MISSION_ITEM_INT", "PARAM_SET"}
@@ -72,23 +76,29 @@ def runs(tmp_path_factory) -> dict[str, dict]:
         pytest.skip(why)
     base = tmp_path_factory.mktemp("px4")
     px4_dir = px4.unpack(base / "dist")
-    # 5 iterations: the calibration test needs >= 4 transit windows after the fit, and with
-    # 2 that depended on where the planner happened to send the vehicle (one run: a 5 m leg);
-    # with 4, a fit confirmed by a second bracket left 4 in one CI run
+    # the pilot missions end at the switch; 5 iterations bound them if a switch never came
     site = str(_site(base, hover_s=8, max_iterations=5))
-    # the mission flies the calibration triangle (wind.calibration_pattern, the opt-in for an
-    # airframe the configured law was not fitted on): without it the fit waits for a second
-    # bracket of legs with agreeing ends, which SIH's settling windows may never give (a CI
-    # run: one group of eastbound legs, the fit held back all flight, the law 2x off)
+    # The two missions that localize fly the calibration triangle (wind.calibration_pattern,
+    # the opt-in for an airframe the configured law was not fitted on): without it the fit
+    # waits for a second bracket of legs with agreeing ends, which SIH's settling windows may
+    # never give (a CI run: one group of eastbound legs, the fit held back all flight, the
+    # law 2x off). 15 iterations of 8 s hovers: in SIH's calm air the plume gives no
+    # direction, and the place named settles over ~10 hovers near the source.
     site_mission = str(_site(base, "site_mission.yaml", wind={"calibration_pattern": True},
-                             hover_s=8, max_iterations=5))
-    jobs = {"mission": None, **{m: m for m in PILOT_MODES}}
+                             hover_s=8, max_iterations=15))
+    scenario2 = base / "scenario2.yaml"
+    sc = yaml.safe_load(SCENARIO.read_text())
+    sc["source"].update(east_m=SOURCE2[0], north_m=SOURCE2[1])
+    scenario2.write_text(yaml.safe_dump(sc))
+    scenarios = {"mission": (str(SCENARIO), None), "mission2": (str(scenario2), SEED2)}
+    jobs = {"mission": None, "mission2": None, **{m: m for m in PILOT_MODES}}
     gate = threading.Semaphore(1)  # one take-off at a time (see run_mission)
 
     def run(i_name: tuple[int, str]) -> dict:
         i, name = i_name
-        return px4.run_mission(px4_dir, base / name, i, str(SCENARIO),
-                               site_mission if name == "mission" else site,
+        scenario, seed = scenarios.get(name, (str(SCENARIO), None))
+        return px4.run_mission(px4_dir, base / name, i, scenario,
+                               site_mission if name in scenarios else site, seed=seed,
                                pilot_mode=jobs[name], pilot_after_s=15.0, timeout_s=900.0,
                                takeoff_gate=gate,
                                preflight=PREFLIGHT if name == PREFLIGHT_RUN else None)
@@ -126,12 +136,6 @@ def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
     # an answer from the readings: a source, or "no leak detected" with the most likely cell
     assert r["iterations"] >= 1 and r.get("most_likely_if_leak") is not None
     assert r.get("status") in ("leak_detected", "no_leak_detected")
-    # the estimate: the hidden source's cell inside the final 95% credible region, and that
-    # region smaller than the site (the readings ruled some of it out). Not the MAP's
-    # distance: 6 hovers of 8 s in SIH's zero wind (no plume direction to read) only bound
-    # the source (measured: area95 5418 of 6400 m^2, MAP 24.9 m off, p_leak 0.99); the
-    # 15-iteration missions of DESIGN.md erred 5-23 m.
-    _assert_truth_in_95(r)
     modes = [m for _, m in _modes(r, armed_only=True)]
     # take-off in PX4's own modes (a 1 Hz HEARTBEAT may miss the short AUTO.LOITER between
     # take-off and OFFBOARD), the search in OFFBOARD only, then the land end action
@@ -145,18 +149,28 @@ def test_full_mission_flies_in_offboard_and_lands(runs) -> None:
     assert len(sent) > 100
 
 
-def _assert_truth_in_95(r: dict) -> None:
-    import numpy as np
+@pytest.mark.parametrize("name", ["mission", "mission2"])
+def test_missions_localize_the_hidden_leak(runs, name: str) -> None:
+    """Two missions, two leaks and seeds, each 15 hovers of 8 s: the leak is detected, its
+    cell is inside the final 95% credible region, that region is smaller than the site
+    (the readings ruled some of it out), and a mission that converged is within 5 m (no
+    false convergence). The place named is printed, not bounded: in SIH's calm air the
+    tilt wind's error (0.1-0.2 m/s, persistent over minutes) carries the modelled plume
+    metres, and 2 of 10 such missions named a place 7.1 and 7.4 m off (the others 0.7-4.8
+    m; docs/RESULTS.md, "PX4 SIH in calm air")."""
+    r = runs[name]
+    _vehicle_sound(r)
+    print(f"{name}: {r['error_m']:.1f} m off, 95% region {r['credible_area_m2']}")
+    assert r["agent_exit_code"] == 0, (r.get("end_reason"), r.get("end_message"))
+    assert r["end_reason"] in ("converged", "max_iterations")
+    assert r.get("status") == "leak_detected", r.get("status")
+    assert r["in95"], (r["error_m"], r.get("source"), r.get("credible_area_m2"))
+    site = yaml.safe_load(SITE.read_text())["site"]
+    area = ((site["east_m"][1] - site["east_m"][0]) * (site["north_m"][1] - site["north_m"][0]))
+    assert r["credible_area_m2"]["95"] < area, (r.get("credible_area_m2"), area)
+    if r["end_reason"] == "converged":
+        assert r["error_m"] <= 5.0, (r["error_m"], r.get("source"))
 
-    from agent.science.ogs import credible_mask
-
-    z = np.load(Path(r["run_dir"]) / "agent" / "posterior.npz")
-    src = yaml.safe_load(SCENARIO.read_text())["source"]
-    mask = credible_mask(z["posterior"], 0.95)
-    j = int(np.argmin(abs(z["north"] - src["north_m"])))
-    i = int(np.argmin(abs(z["east"] - src["east_m"])))
-    assert mask[j, i], (src, r.get("source"), r.get("credible_area_m2"))
-    assert mask.mean() < 1.0, r.get("credible_area_m2")
 
 def test_ground_speed_within_15_percent_of_flight_speed(runs) -> None:
     """In OFFBOARD, the speed SIH really flew (its ground truth, HIL_STATE_QUATERNION; the
