@@ -537,7 +537,7 @@ def test_the_cost_models_count_the_meanders_simulations():
     ws = WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0])
     o = start_ogs(on, 0.0, ws)
     sims = {id(o.sim)} | {id(b.sim) for b in getattr(o, "biased", {}).values()}
-    assert len(sims) == cost.meander_runs(on) > 1 and cost.meander_runs(off) == 1
+    assert len(sims) == cost.simulation_runs(on) > 1 and cost.simulation_runs(off) == 1
     a, b = cost.cost(on, 40), cost.cost(off, 40)
     assert a.sim_bytes == len(sims) * b.sim_bytes and a.total_bytes > b.total_bytes
     ta, tb = cost.time_cost(on, 40, 600.0), cost.time_cost(off, 40, 600.0)
@@ -545,7 +545,25 @@ def test_the_cost_models_count_the_meanders_simulations():
     assert ta.read_s == pytest.approx(len(sims) * tb.read_s)
     big = {"site": {"east_m": [0, 1200], "north_m": [0, 1200]}}
     c2f = model_params(config_from_dict({**big, "model": {"meander_sd_deg": 20.0}}))
-    assert cost.refine_factor(c2f) and cost.meander_runs(c2f, refine=True) == 1
+    assert cost.refine_factor(c2f) and cost.simulation_runs(c2f, refine=True) == 1
+
+
+def test_the_cost_models_count_a_physics_ensembles_simulations():
+    """With several model.physics_members the search runs one simulation per member
+    (`PhysicsEnsemble`, whatever model.meander_sd_deg says: the ensemble runs without the
+    meander); the memory and time models count each. They counted one."""
+    from agent.search.run import start_ogs
+
+    members = [[1.0, 0.0], [2.0, 0.0], [4.0, 10.0]]
+    ens = model_params(config_from_dict({"model": {"physics_members": members,
+                                                   "meander_sd_deg": 20.0}}))
+    one = model_params(config_from_dict({}))
+    o = start_ogs(ens, 0.0, WindSeries.from_samples([0.0, 1e4], [2.0, 2.0], [0.0, 0.0]))
+    sims = {id(m.sim) for m in o.members}
+    assert len(sims) == cost.simulation_runs(ens) == len(members)
+    assert cost.cost(ens, 40).sim_bytes == len(sims) * cost.cost(one, 40).sim_bytes
+    assert cost.time_cost(ens, 40, 600.0).sim_s == pytest.approx(
+        len(sims) * cost.time_cost(one, 40, 600.0).sim_s)
 
 
 def test_the_memory_model_bounds_what_the_encounter_ring_allocates():

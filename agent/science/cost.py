@@ -27,14 +27,18 @@ _BYTES_PER_CANDIDATE_LEVEL = 4 * 8
 _BYTES_PER_CANDIDATE = 12 * 8
 
 
-def meander_runs(params: OGSParams, refine: bool = False) -> int:
-    """Simulations one pass runs: MEANDER_NODES with model.meander_sd_deg (one per bias
-    node, `agent.search.run.start_ogs`), else 1; the coarse-to-fine and physics
-    ensemble paths run without the meander."""
+def simulation_runs(params: OGSParams, refine: bool = False) -> int:
+    """Simulations one pass over the candidate grid runs (`agent.search.run.start_ogs`):
+    one per physics member with several model.physics_members (`PhysicsEnsemble`, no
+    meander), else MEANDER_NODES with model.meander_sd_deg (one per bias node), else 1;
+    the coarse-to-fine path runs one (its passes score custom points: no ensemble, no
+    meander)."""
     m = params.model
-    if m.meander_sd_deg <= 0 or len(m.physics_members) > 1 or (refine and refine_factor(params)):
+    if refine and refine_factor(params):
         return 1
-    return MEANDER_NODES
+    if len(m.physics_members) > 1:
+        return len(m.physics_members)
+    return MEANDER_NODES if m.meander_sd_deg > 0 else 1
 
 
 class CostError(ValueError):
@@ -71,7 +75,7 @@ def cost(params: OGSParams, n_windows: int, refine: bool = False) -> Cost:
     k = max(int(n_windows), 1)
     rows = max(16, 2 * k) + k
     lv = params.model.release_levels
-    runs = meander_runs(params, refine)
+    runs = simulation_runs(params, refine)
     # the encounter likelihood's ring (model.encounter_near_m / _far_m): its (k, m) factor
     # and the scaled copies of M and of each meander node's matrix
     ring = (8 * k * (runs + 2) if params.model.encounter_near_m > 0
@@ -123,7 +127,7 @@ def check_cost(params: OGSParams, n_windows: int, budget_mb: float | None = None
 
 def _simulations(params: OGSParams, cells: int, refine: bool = False) -> tuple[str, str]:
     """The simulation(s) of a refusal's message, and the meander's alternative fix."""
-    runs = meander_runs(params, refine)
+    runs = simulation_runs(params, refine)
     if runs == 1:
         return f"the {cells:,}-cell simulation", ""
     return (f"the {runs} {cells:,}-cell simulations (model.meander_sd_deg: one per bias "
@@ -190,7 +194,7 @@ def _pass_time(params: OGSParams, steps: int, reads: int, candidates: int, windo
     e_lv = max(1, m.model_error_levels) * (2 if SHARP.prior > 0 else 1)  # both regimes
     score = T_FIXED + candidates * m.release_levels * (
         e_lv * (T_SCORE + windows * T_SCORE_WINDOW) + T_POSTERIOR)
-    runs = meander_runs(params) if grid_reads else 1  # (the refined passes: no meander)
+    runs = simulation_runs(params) if grid_reads else 1  # (the refined passes: one)
     return TimeCost(sim * runs, read * runs, score, steps, candidates)
 
 
@@ -244,7 +248,7 @@ def check_time(params: OGSParams, n_windows: int, duration_s: float,
     if c.total_s <= budget:
         return c
     m = params.model
-    runs = meander_runs(params, refine)
+    runs = simulation_runs(params, refine)
     each = f" in each of {runs} simulations (model.meander_sd_deg)" if runs > 1 else ""
     what = (f"{c.steps:,} simulation steps over {duration_s:,.0f} s of readings and the "
             f"spin-up{each} (~{c.sim_s:,.0f} s) and {c.candidates:,} candidates (reads and "
