@@ -654,3 +654,13 @@ def _px4_calm(r: Results) -> str:
                   "error as flown", "truth in 95%", "50 / 95% area",
                   "error, the wind replaced by calm", "calm: truth in 95%"], rows)
 
+
+
+#: our own truths on fresh seeds with the defaults (configs/site_default.yaml), issue 20's
+#: "online, our turbulent and filament truths" row: (code, truth, seeds, tuning?) per run
+DEFAULTS_ONLINE = (("main", "turbulent", "1200-1249", False),
+                   ("main", "filament", "1200-1249", False))
+block("defaults_online", *(f"defaults/online_{c}_{t}_{s}_trials.csv"
+                           for c, t, s, _ in DEFAULTS_ONLINE))(
+    lambda r: _online_by_code(r, "defaults", DEFAULTS_ONLINE,
+                              {"main": "defaults (d67df43)"}))
