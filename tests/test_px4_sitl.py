@@ -156,8 +156,8 @@ def test_missions_localize_the_hidden_leak(runs, name: str) -> None:
     (the readings ruled some of it out), and a mission that converged is within 5 m (no
     false convergence). The place named is printed, not bounded: in SIH's calm air the
     tilt wind's error (0.1-0.2 m/s, persistent over minutes) carries the modelled plume
-    metres, and 2 of 10 such missions named a place 7.1 and 7.4 m off (the others 0.7-4.8
-    m; docs/RESULTS.md, "PX4 SIH in calm air")."""
+    metres, and 3 of 12 such missions named a place 7.0-7.4 m off (the others 0.7-4.9 m;
+    docs/RESULTS.md, "PX4 SIH in calm air")."""
     r = runs[name]
     _vehicle_sound(r)
     print(f"{name}: {r['error_m']:.1f} m off, 95% region {r['credible_area_m2']}")
