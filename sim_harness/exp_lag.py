@@ -6,7 +6,8 @@ Experiment 1's lawnmower flights (`experiments.FULL`: 16 waypoints over 80 m x 4
 hovers at 2 Hz, 3 m/s legs, the paper's variable wind 2.5 m/s, 10% noise, release 500, a
 hidden source per seed), flown by `synth.synth_flight_lagged`: the sensor's element meets
 the true concentration along the whole path (legs included, 10 Hz) through a first-order
-response (`vehicle.gas.SensorLag`), the readings at the hovers. Per (truth, seed), three
+response (`vehicle.gas.SensorLag`), the readings at the hovers (`--leg-readings`: on the
+legs too, at the sensor's rate). Per (truth, seed), three
 trials, each localized offline (`agent.localize.localize`, the default config at the spec's
 1 m cell) with the true wind sampled at 1 Hz and the legs' positions (5 Hz) as the path:
   ideal    an ideal sensor (no lag), the model with sensor.response 0;
@@ -64,8 +65,9 @@ def log_score(post, src: tuple[float, float]) -> float:
     return math.log2(max(mass, 1e-300) / flat)
 
 
-def trial(truth: str, seed: int, spec=SPEC) -> list[dict]:
-    """The three conditions of one (truth, seed): rows of trials.csv."""
+def trial(truth: str, seed: int, spec=SPEC, leg_readings: bool = False) -> list[dict]:
+    """The three conditions of one (truth, seed): rows of trials.csv. `leg_readings`: the
+    sensor also read on the legs (`synth_flight_lagged`), not only in the hovers."""
     from agent.localize import localize
 
     src = hidden_source(spec, seed)
@@ -83,7 +85,7 @@ def trial(truth: str, seed: int, spec=SPEC) -> list[dict]:
             meas, path, env = synth_flight_lagged(sc, spec.east_range, spec.north_range, wps,
                                                   hover_s=spec.hover_s,
                                                   speed_mps=spec.speed_mps, rise_s=rise,
-                                                  decay_s=decay)
+                                                  decay_s=decay, leg_readings=leg_readings)
             tw = np.arange(meas.t_s[0] - 700.0, meas.t_s[-1] + 1.0, 1.0)
             w = np.array([env.wind(float(x)) for x in tw])
             flights[(rise, decay)] = (meas, path, WindSeries.from_samples(tw, w[:, 0],
@@ -193,6 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="1000-1009", help="e.g. 1000-1009 or 3,5")
     ap.add_argument("--out", default=f"runs/exp-lag-{time.strftime('%Y%m%d-%H%M%S')}")
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--leg-readings", action="store_true",
+                    help="the sensor also read on the legs (at its rate), not only in the "
+                         "hovers")
     ap.add_argument("--summarise", nargs="+", metavar="TRIALS_CSV",
                     help="only merge these trials.csv files into --out's summary")
     args = ap.parse_args(argv)
@@ -215,9 +220,10 @@ def main(argv: list[str] | None = None) -> int:
         fh = stack.enter_context(open(out / "trials.csv", "w", newline=""))  # as they end
         w = csv.DictWriter(fh, fieldnames=FIELDS)
         w.writeheader()
+        legs = [args.leg_readings] * len(jobs)
         results = (stack.enter_context(process_pool(args.workers)).map(
-            trial, *zip(*jobs, strict=True)) if args.workers > 1 else
-            (trial(t, s) for t, s in jobs))
+            trial, *zip(*jobs, strict=True), [SPEC] * len(jobs), legs) if args.workers > 1
+            else (trial(t, s, SPEC, args.leg_readings) for t, s in jobs))
         for i, ((t, s), rr) in enumerate(zip(jobs, results, strict=True)):
             rows += rr
             w.writerows(rr)

@@ -664,3 +664,27 @@ block("defaults_online", *(f"defaults/online_{c}_{t}_{s}_trials.csv"
                            for c, t, s, _ in DEFAULTS_ONLINE))(
     lambda r: _online_by_code(r, "defaults", DEFAULTS_ONLINE,
                               {"main": "defaults (d67df43)"}))
+
+
+# ---- RESULTS.md: the offline lawnmower with the legs read (exact truth) --------------------
+
+EXACT_LEGS = (("hovers", "hovers only"), ("legs", "hovers and legs"))
+
+
+@block("exact_legs", *(f"exact_legs/offline_{k}_exact_1000-1009_summary.json"
+                       for k, _ in EXACT_LEGS))
+def _exact_legs(r: Results) -> str:
+    """`sim-harness exp-lag --truth exact [--leg-readings]`: each condition's summary, the
+    readings in the hovers only and on the legs too."""
+    rows = []
+    for k, label in EXACT_LEGS:
+        s = r.json(f"exact_legs/offline_{k}_exact_1000-1009_summary.json")["exact"]
+        rows += [[label, LAG_LABEL[c], d["trials"], f"{num(d['median_error_m'], 2)} m",
+                  f"{num(d['p90_error_m'])} m", pct(d["in95"]),
+                  f"{_signed(d['median_log_score_bits'])} bits",
+                  f"{_signed(d['worst_log_score_bits'])} bits",
+                  f"{num(d['median_area95_m2'], 0)} m^2"]
+                 for c in LAG_LABEL for d in [s[c]]]
+    return table(["readings", "sensor / model", "trials", "median error", "p90 error",
+                  "truth in 95%", "median log score", "worst log score", "median 95% area"],
+                 rows)

@@ -95,14 +95,16 @@ def synth_flight_lagged(sc: Scenario, east_range, north_range, waypoints: np.nda
                         hover_s: float = 15.0, speed_mps: float = 3.0, t_start_s: float = 0.0,
                         rise_s: float = 3.0, decay_s: float = 16.0, track_hz: float = 10.0,
                         path_hz: float = 5.0, attitude_noise_deg: float = 0.3,
-                        env: TruthEnvironment | None = None
+                        env: TruthEnvironment | None = None, leg_readings: bool = False
                         ) -> tuple[Measurements, FlightPath, TruthEnvironment]:
     """`synth_flight`'s pattern flown through a lagged sensor (`vehicle.gas.SensorLag`,
     rise_s / decay_s s) whose element meets the true concentration along the whole path at
     track_hz: the straight legs at speed_mps too, not only the hovers. Readings (the
     element's value plus the scenario's noise and ambient) at sensor.rate_hz while
-    hovering, as `synth_flight`; the legs' positions at path_hz are returned as the
-    FlightPath a flight log holds. The wind columns are the true wind."""
+    hovering, as `synth_flight`, and with `leg_readings` on the legs too (where the vehicle
+    was, its attitude that of cruising through the wind); the legs' positions at path_hz
+    are returned as the FlightPath a flight log holds. The wind columns are the true
+    wind."""
     env = env or TruthEnvironment(sc, east_range, north_range)
     rng = np.random.default_rng(sc.seed + 31337)
     lag = SensorLag(rise_s, decay_s, track_hz)
@@ -115,9 +117,19 @@ def synth_flight_lagged(sc: Scenario, east_range, north_range, waypoints: np.nda
     def meet(t_s: float, p: np.ndarray) -> None:
         lag.track(t_s, float(env.concentration(t_s, p[:1], p[1:])[0]))
 
+    def read(t_s: float, p: np.ndarray, v_en: tuple[float, float]) -> None:
+        we, wn = env.wind(t_s)
+        r, p_ = hover_attitude(we - v_en[0], wn - v_en[1], 0.0)  # the air it moves through
+        r += np.radians(attitude_noise_deg) * rng.standard_normal()
+        p_ += np.radians(attitude_noise_deg) * rng.standard_normal()
+        rows.append((t_s, p[0], p[1], env.noisy(lag.at(t_s)), we, wn, float(r), float(p_),
+                     0.0))
+
     meet(t, pos)
     for wp in np.asarray(waypoints, dtype=float):
         leg_s = float(np.hypot(*(wp - pos))) / speed_mps
+        v = tuple((wp - pos) / leg_s) if leg_s > 0 else (0.0, 0.0)
+        n_track = int(round(dt_read / dt_track))
         for k in range(1, int(np.ceil(leg_s / dt_track - 1e-9)) + 1):
             f = min(k * dt_track / leg_s, 1.0)
             p = pos + f * (wp - pos)
@@ -125,19 +137,15 @@ def synth_flight_lagged(sc: Scenario, east_range, north_range, waypoints: np.nda
             if t + f * leg_s >= next_path:
                 path.append((t + f * leg_s, p[0], p[1]))
                 next_path = t + f * leg_s + 1.0 / path_hz
+            if leg_readings and k % n_track == 0 and f < 1.0:
+                read(t + f * leg_s, p, v)
         t += leg_s
         pos = wp
-        n_track = int(round(dt_read / dt_track))
         for _ in range(int(round(hover_s * sc.sensor.rate_hz))):
             for _ in range(n_track):
                 t += dt_track
                 meet(t, pos)
-            we, wn = env.wind(t)
-            g = env.noisy(lag.at(t))
-            r, p_ = hover_attitude(we, wn, 0.0)
-            r += np.radians(attitude_noise_deg) * rng.standard_normal()
-            p_ += np.radians(attitude_noise_deg) * rng.standard_normal()
-            rows.append((t, pos[0], pos[1], g, we, wn, float(r), float(p_), 0.0))
+            read(t, pos, (0.0, 0.0))
     a = np.array(rows)
     meas = Measurements(t_s=a[:, 0], east_m=a[:, 1], north_m=a[:, 2], gas=a[:, 3],
                         wind_east_mps=a[:, 4], wind_north_mps=a[:, 5], roll_rad=a[:, 6],

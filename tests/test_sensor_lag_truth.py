@@ -188,3 +188,39 @@ def test_the_offline_log_score_is_bits_over_a_flat_prior():
     sharp = posterior_from_scores(g, ll.reshape(-1, 1), np.array([1.0]), 0.0, 10)
     assert log_score(sharp, (10.5, 10.5)) == pytest.approx(math.log2(600 / 9), abs=1e-9)
     assert log_score(sharp, (25.5, 5.5)) < -100  # an over-confident miss
+
+
+def test_a_synthetic_flight_reads_its_legs_only_when_asked():
+    """`synth_flight_lagged(leg_readings=True)`: the hovers' readings are those of the flight
+    without (same times, places and values), and the extra readings lie on the legs
+    between their waypoints at the sensor's rate, each the truth's concentration where
+    and when the vehicle was one track step (0.1 s) before (an ideal, noiseless sensor
+    holds its element's last sample)."""
+    from sim_harness.scenario import PlumeTruth, Scenario, SensorTruth, SourceCfg, WindSchedule
+    from sim_harness.synth import synth_flight_lagged
+
+    sc = Scenario(seed=3, source=SourceCfg(20.0, 40.0, 100.0),
+                  wind=WindSchedule(kind="constant", speed_mps=2.0, toward_deg=90.0),
+                  sensor=SensorTruth(noise_fraction=0.0, noise_floor=0.0, ambient=0.0),
+                  plume=PlumeTruth(kind="exact", spinup_s=60.0, margin_m=10.0))
+    wps = np.array([[30.0, 35.0], [50.0, 35.0], [50.0, 45.0]])
+    kw = dict(hover_s=4.0, speed_mps=2.0, rise_s=0.0, decay_s=0.0)
+    hov, _, _ = synth_flight_lagged(sc, (0, 80), (0, 80), wps, **kw)
+    both, _, env = synth_flight_lagged(sc, (0, 80), (0, 80), wps, leg_readings=True, **kw)
+    at_wp = np.zeros(len(both), bool)
+    for e, n in wps:
+        at_wp |= (both.east_m == e) & (both.north_m == n)
+    np.testing.assert_array_equal(both.t_s[at_wp], hov.t_s)
+    np.testing.assert_array_equal(both.gas[at_wp], hov.gas)
+    legs = ~at_wp
+    # legs of 20 m and 10 m at 2 m/s, read at 2 Hz, the ends excluded: 19 + 9
+    assert legs.sum() == 28 and np.all(np.diff(both.t_s) > 0)
+    on_first = (np.abs(both.north_m - 35.0) < 1e-9) & (both.east_m > 30) & (both.east_m < 50)
+    on_second = (np.abs(both.east_m - 50.0) < 1e-9) & (both.north_m > 35) & (both.north_m < 45)
+    assert np.all(on_first[legs] | on_second[legs])
+    back = np.where(on_first[legs], 0.2, 0.0), np.where(on_second[legs], 0.2, 0.0)  # 2 m/s
+    truth = [env.concentration(float(t) - 0.1, np.array([e]), np.array([n]))[0]
+             for t, e, n in zip(both.t_s[legs], both.east_m[legs] - back[0],
+                                both.north_m[legs] - back[1], strict=True)]
+    np.testing.assert_allclose(both.gas[legs], truth, rtol=1e-9, atol=1e-12)
+    assert max(truth) > 1.0  # the legs cross the plume
