@@ -30,6 +30,7 @@ import argparse
 import contextlib
 import csv
 import dataclasses
+import functools
 import json
 import math
 import time
@@ -220,10 +221,10 @@ def main(argv: list[str] | None = None) -> int:
         fh = stack.enter_context(open(out / "trials.csv", "w", newline=""))  # as they end
         w = csv.DictWriter(fh, fieldnames=FIELDS)
         w.writeheader()
-        legs = [args.leg_readings] * len(jobs)
+        run = functools.partial(trial, spec=SPEC, leg_readings=args.leg_readings)
         results = (stack.enter_context(process_pool(args.workers)).map(
-            trial, *zip(*jobs, strict=True), [SPEC] * len(jobs), legs) if args.workers > 1
-            else (trial(t, s, SPEC, args.leg_readings) for t, s in jobs))
+            run, *zip(*jobs, strict=True)) if args.workers > 1 else
+            (run(t, s) for t, s in jobs))
         for i, ((t, s), rr) in enumerate(zip(jobs, results, strict=True)):
             rows += rr
             w.writerows(rr)

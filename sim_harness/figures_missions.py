@@ -289,14 +289,20 @@ def _signed(x: float, digits: int = 2) -> str:
 @block("lag_offline", "lag/offline_summary.json")
 def _lag_offline(r: Results) -> str:
     s = r.json("lag/offline_summary.json")
-    rows = [[t, LAG_LABEL[c], d["trials"], f"{num(d['median_error_m'], 2)} m",
-             f"{num(d['p90_error_m'])} m", f"{_signed(d['median_along_wind_m'])} m",
-             pct(d["in95"]), f"{_signed(d['median_log_score_bits'])} bits",
-             f"{_signed(d['worst_log_score_bits'])} bits", f"{num(d['median_area95_m2'], 0)} m^2"]
-            for t in ("exact", "turbulent") for c in LAG_LABEL for d in [s[t][c]]]
-    return table(["truth", "sensor / model", "trials", "median error", "p90 error",
-                  "median along-wind", "truth in 95%", "median log score", "worst log score",
-                  "median 95% area"], rows)
+    rows = [[t, *_lag_cells(c, s[t][c])] for t in ("exact", "turbulent") for c in LAG_LABEL]
+    return table(["truth", *LAG_HEAD], rows)
+
+
+LAG_HEAD = ["sensor / model", "trials", "median error", "p90 error", "median along-wind",
+            "truth in 95%", "median log score", "worst log score", "median 95% area"]
+
+
+def _lag_cells(cond: str, d: dict) -> list:
+    """One `sim-harness exp-lag` condition's summary d as the LAG_HEAD cells."""
+    return [LAG_LABEL[cond], d["trials"], f"{num(d['median_error_m'], 2)} m",
+            f"{num(d['p90_error_m'])} m", f"{_signed(d['median_along_wind_m'])} m",
+            pct(d["in95"]), f"{_signed(d['median_log_score_bits'])} bits",
+            f"{_signed(d['worst_log_score_bits'])} bits", f"{num(d['median_area95_m2'], 0)} m^2"]
 
 
 def _lag_row(label: str, xs: list[dict]) -> list:
@@ -655,7 +661,6 @@ def _px4_calm(r: Results) -> str:
                   "error, the wind replaced by calm", "calm: truth in 95%"], rows)
 
 
-
 #: our own truths on fresh seeds with the defaults (configs/site_default.yaml), issue 20's
 #: "online, our turbulent and filament truths" row: (code, truth, seeds, tuning?) per run
 DEFAULTS_ONLINE = (("main", "turbulent", "1200-1249", False),
@@ -679,12 +684,5 @@ def _exact_legs(r: Results) -> str:
     rows = []
     for k, label in EXACT_LEGS:
         s = r.json(f"exact_legs/offline_{k}_exact_1000-1009_summary.json")["exact"]
-        rows += [[label, LAG_LABEL[c], d["trials"], f"{num(d['median_error_m'], 2)} m",
-                  f"{num(d['p90_error_m'])} m", pct(d["in95"]),
-                  f"{_signed(d['median_log_score_bits'])} bits",
-                  f"{_signed(d['worst_log_score_bits'])} bits",
-                  f"{num(d['median_area95_m2'], 0)} m^2"]
-                 for c in LAG_LABEL for d in [s[c]]]
-    return table(["readings", "sensor / model", "trials", "median error", "p90 error",
-                  "truth in 95%", "median log score", "worst log score", "median 95% area"],
-                 rows)
+        rows += [[label, *_lag_cells(c, s[c])] for c in LAG_LABEL]
+    return table(["readings", *LAG_HEAD], rows)
