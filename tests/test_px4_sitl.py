@@ -21,7 +21,10 @@ from pathlib import Path
 import pytest
 import yaml
 
+from agent.io.config import load_config
+from agent.science.wind import WindCalibration, WindSegment, segment_wind
 from agent.search import _windows_from_log
+from agent.search.wind_history import calm_debiased
 from sim_harness.real_sitl import px4
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -246,9 +249,24 @@ def test_wind_law_calibrates_itself_on_the_sih_airframe(runs) -> None:
     # the wind the estimate was built from: the history in force at the log's end (the
     # windows before the adoption re-derived under its law, a `wind_history` record, and
     # those flown after it), however late or early the adoption came (a CI run's early
-    # adoption re-derived 5 transit windows and no hover: the record alone is not the flight)
-    assert any(e["type"] == "wind_history" and e["t_s"] >= t_fit for e in log), \
-        "the adopted law (air speed x0.5) moved no past window"
+    # adoption re-derived 5 transit windows and no hover: the record alone is not the flight).
+    # A window logged before the adoption that its law moves by over wind.rederive_mps must
+    # be re-derived; where the first windows closed with the fit itself (a CI run: the
+    # tracker's windows from 84 s were closed at the adoption, 156 s, already under its law)
+    # there is nothing to re-derive.
+    i_fit = next(i for i, e in enumerate(log)
+                 if e["type"] == "wind_calibration" and e["applied"])
+    law = WindCalibration(k=log[i_fit]["k"], p=log[i_fit]["p"],
+                          roll_bias_rad=math.radians(log[i_fit]["roll_bias_deg"]),
+                          pitch_bias_rad=math.radians(log[i_fit]["pitch_bias_deg"]))
+    wc = load_config(Path(r["run_dir"]).parent / "site_mission.yaml").wind
+    moved = [math.hypot(*(a - b for a, b in zip(calm_debiased(*segment_wind(
+        WindSegment.from_dict(e["segment"]), law), wc.noise_mps),
+        (e["east_mps"], e["north_mps"]), strict=True)))
+        for e in log[:i_fit] if e["type"] == "wind" and e["segment"] is not None]
+    if any(m > wc.rederive_mps for m in moved):
+        assert any(e["type"] == "wind_history" for e in log[i_fit:]), \
+            f"the adopted law moved past windows by up to {max(moved):.2f} m/s, none re-derived"
     past = {k: sorted(math.hypot(e, n) for _, _, e, n, w in _windows_from_log(log)
                       if w is not None and w.get("kind") == k and w["n_samples"] > 0)
             for k in ("hover", "transit")}
