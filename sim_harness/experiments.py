@@ -86,7 +86,7 @@ from .scenario import (
     SourceCfg,
     WindSchedule,
 )
-from .synth import lawnmower, synth_flight
+from .synth import lawnmower, synth_flight, synth_flight_lagged
 
 FIELDS = ("experiment", "condition", "factor", "seed", "method", "truth", "cell_m",
           "src_east_m", "src_north_m", "est_east_m", "est_north_m", "error_m", "n_readings",
@@ -120,6 +120,7 @@ class OfflineSpec:
     wind_kind: str = "variable"
     wind_speed_mps: float = 2.5
     noise_fraction: float = 0.1
+    leg_readings: bool = False  # the sensor read on the legs too, not only in the hovers
     plume: PlumeTruth = field(default_factory=PlumeTruth)  # the truth of experiments 1, 3, 4
     cell_m: float = 2.0  # model cell, candidate spacing and map cell of every method
     bo_budget: int = 10
@@ -230,7 +231,10 @@ def make_flight(spec: OfflineSpec, seed: int, truth: str | None = None,
                 release_factor: float = 1.0
                 ) -> tuple[Measurements, tuple[float, float], float]:
     """One recorded flight: (measurements, true source, wall seconds). `truth`: the plume
-    kind (default the spec's); the true release is spec.release_rate * release_factor."""
+    kind (default the spec's); the true release is spec.release_rate * release_factor.
+    With spec.leg_readings the ideal sensor also reads on the legs at its rate, where and
+    when the vehicle was (`synth_flight_lagged` without lag; its own attitude noise draws,
+    so the hovers' readings differ from `synth_flight`'s by the noise)."""
     t0 = time.perf_counter()
     src = hidden_source(spec, seed)
     plume = spec.plume if truth is None else dataclasses.replace(spec.plume, kind=truth)
@@ -239,8 +243,13 @@ def make_flight(spec: OfflineSpec, seed: int, truth: str | None = None,
                   wind=WindSchedule(kind=spec.wind_kind, speed_mps=spec.wind_speed_mps),
                   sensor=SensorTruth(noise_fraction=spec.noise_fraction), plume=plume)
     wps = lawnmower(spec.east_range, spec.north_range, spec.n_east, spec.n_north)
-    meas, _ = synth_flight(sc, spec.east_range, spec.north_range, wps, hover_s=spec.hover_s,
-                           speed_mps=spec.speed_mps)
+    if spec.leg_readings:
+        meas, _, _ = synth_flight_lagged(sc, spec.east_range, spec.north_range, wps,
+                                         hover_s=spec.hover_s, speed_mps=spec.speed_mps,
+                                         rise_s=0.0, decay_s=0.0, leg_readings=True)
+    else:
+        meas, _ = synth_flight(sc, spec.east_range, spec.north_range, wps,
+                               hover_s=spec.hover_s, speed_mps=spec.speed_mps)
     return meas, src, time.perf_counter() - t0
 
 

@@ -686,3 +686,32 @@ def _exact_legs(r: Results) -> str:
         s = r.json(f"exact_legs/offline_{k}_exact_1000-1009_summary.json")["exact"]
         rows += [[label, *_lag_cells(c, s[c])] for c in LAG_LABEL]
     return table(["readings", *LAG_HEAD], rows)
+
+
+# ---- RESULTS.md: the offline pompy lawnmower with the legs read ------------------------
+
+#: (code, label, seeds, tuning?) per `sim-harness reliability --truth pompy` run, files
+#: pompy_legs/offline_{code}_pompy_{seeds}.json (summary.json) and _trials.csv
+POMPY_LEGS = tuple((c, lab, s, tuning) for s, tuning, codes in (
+    ("0-19", True, ("hovers", "legs-weighed", "legs")), ("20-39", True, ("hovers", "legs")),
+    ("1000-1023", False, ("hovers", "legs"))) for c, lab in (
+    ("hovers", "hovers only"), ("legs-weighed", "legs, a window weighed by its length"),
+    ("legs", "legs, a window's looks alone")) if c in codes)
+MET_HITS = 20  # issue 20: "detected where the plume was met >= 20 times"
+
+
+@block("pompy_legs", *(f"pompy_legs/offline_{c}_pompy_{s}{x}" for c, _, s, _ in POMPY_LEGS
+                       for x in (".json", "_trials.csv")))
+def _pompy_legs(r: Results) -> str:
+    rows = []
+    for c, label, s, tuning in POMPY_LEGS:
+        d = r.json(f"pompy_legs/offline_{c}_pompy_{s}.json")["pompy"]
+        xs = r.csv(f"pompy_legs/offline_{c}_pompy_{s}_trials.csv")
+        met = [x for x in xs if float(x["hits"]) >= MET_HITS]
+        rows.append([label, f"{s} ({'tuning' if tuning else 'fresh'})", *_offline_row(d)[:1],
+                     f"{sum(x['detected'] == 'True' for x in met)}/{len(met)}",
+                     *_offline_row(d)[1:], f"{num(d['median_area95_m2'])} m^2"])
+    return table(["offline lawnmower, pompy", "seeds", "detected",
+                  f"detected where met >= {MET_HITS} times", "median error",
+                  "coverage 50 / 80 / 95", "log score median / mean / worst (bits)",
+                  "median 95% area"], rows)

@@ -3,10 +3,12 @@
     sim-harness reliability --truth turbulent,semi_lagrangian,filament,intermittent \\
         --seeds 0-9 --out runs/reliability [--workers 2] [--cache runs/flight-cache]
     sim-harness reliability --truth pompy --pompy centre_rel_diff_scale=0.5 ...
+    sim-harness reliability --truth pompy --leg-readings --model encounter=filaments,...
 
 The flights are experiment 1's (`sim_harness.experiments.make_flight`: a 16-waypoint
 lawnmower over 80 m x 45 m, 32 s hovers at 2 Hz, the paper's variable wind, 10% noise, a
-hidden source per seed, true release 500), one per (truth, seed); each is localized offline
+hidden source per seed, true release 500; with `--leg-readings` the sensor reads on the legs
+too), one per (truth, seed); each is localized offline
 (`agent.localize.localize`, the default config with the spec's model cell). Per trial: the
 MAP error, whether the true source's cell lies in the nominal 50/80/95% credible regions,
 the 95% area, p_leak, the detection flag, the plume encounters (`hits`: readings over
@@ -64,6 +66,8 @@ def _key(spec: OfflineSpec, truth: str, seed: int) -> str:
     fl = (spec.east_range, spec.north_range, spec.n_east, spec.n_north, spec.hover_s,
           spec.speed_mps, spec.edge_m, spec.release_rate, spec.wind_kind, spec.wind_speed_mps,
           spec.noise_fraction, dataclasses.astuple(spec.plume))
+    if spec.leg_readings:  # appended only when set: the hover-only flights keep their keys
+        fl += ("legs",)
     return f"{truth}-{seed}-{hashlib.sha1(repr(fl).encode()).hexdigest()[:10]}"
 
 
@@ -236,7 +240,8 @@ def run(truths: Sequence[str], seeds: Sequence[int], out: Path | None,
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
         (out / "summary.md").write_text(
             f"# Reliability of the credible regions\n\nSeeds {list(seeds)}, experiment 1's "
-            f"flights, model cell {spec.cell_m:g} m."
+            f"flights, model cell {spec.cell_m:g} m"
+            + (", the sensor read on the legs too." if spec.leg_readings else ".")
             + (f" pompy truth: {spec.plume.pompy}." if "pompy" in truths else "")
             + f"\n\n{table(summary)}\n")
         plot(summary, out / "reliability.png")
@@ -271,6 +276,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pompy", default="",
                     help="the pompy truth's parameters (PompyParams), e.g. "
                     "centre_rel_diff_scale=0.5,noise_gain=1 (default: its defaults)")
+    ap.add_argument("--leg-readings", action="store_true",
+                    help="the sensor read on the legs between hovers too, at its rate "
+                    "(default: in the hovers only)")
     ap.add_argument("--model", default="",
                     help="config model keys on top of the defaults, e.g. "
                     "encounter=filaments,meander_sd_deg=20 (YAML values)")
@@ -288,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
         seeds = _seeds(args.seeds)
     except ValueError:
         ap.error(f"--seeds: got {args.seeds!r}; expected e.g. 0-9 or 0,3,5")
-    spec = dataclasses.replace(SPEC, cell_m=args.cell,
+    spec = dataclasses.replace(SPEC, cell_m=args.cell, leg_readings=args.leg_readings,
                                plume=dataclasses.replace(SPEC.plume, pompy=pompy))
     run(truths, seeds, Path(args.out), Path(args.cache) if args.cache else None,
         workers=max(1, min(args.workers, os.cpu_count() or 1)), spec=spec, model=model)

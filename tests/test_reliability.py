@@ -93,3 +93,42 @@ def test_model_keys_set_the_config_and_a_bad_key_is_named():
     with pytest.raises(SystemExit) as e:
         main(["--model", "nonsense=1", "--seeds", "0"])
     assert e.value.code == 2
+
+
+def test_a_flight_reads_its_legs_only_when_asked_and_is_cached_apart(tmp_path):
+    """`--leg-readings` (OfflineSpec.leg_readings): the hovers read as before (the same
+    count at the same waypoints) and the legs add readings strictly between consecutive
+    waypoints, on the straight line joining them; the cache keeps the two flights apart."""
+    from sim_harness.experiments import make_flight
+    from sim_harness.reliability import _key, flight
+    from sim_harness.scenario import PlumeTruth, SensorTruth
+    from sim_harness.synth import lawnmower
+
+    spec = dataclasses.replace(SPEC, east_range=(0.0, 30.0), north_range=(0.0, 20.0),
+                               n_east=3, n_north=2, hover_s=6.0, edge_m=5.0,
+                               plume=PlumeTruth(margin_m=10.0, spinup_s=60.0))
+    legs = dataclasses.replace(spec, leg_readings=True)
+    assert _key(spec, "exact", 0) != _key(legs, "exact", 0)
+    wps = lawnmower(spec.east_range, spec.north_range, spec.n_east, spec.n_north)
+    hov, _, _ = make_flight(spec, 0, "exact")
+    both, _, _ = make_flight(legs, 0, "exact")
+    at = lambda m: np.min(np.hypot(m.east_m[:, None] - wps[None, :, 0],  # noqa: E731
+                                   m.north_m[:, None] - wps[None, :, 1]), axis=1) < 1e-9
+    assert at(hov).all() and at(both).sum() == len(hov)
+    off = ~at(both)
+    assert off.sum() >= len(wps) - 1  # every leg read at least once
+    i = np.flatnonzero(off)
+    per_hover = round(spec.hover_s * SensorTruth().rate_hz)
+    seg = np.searchsorted(np.flatnonzero(at(both)), i) // per_hover
+    a, b = wps[seg - 1], wps[seg]  # the leg from the waypoint before to the one after
+    d = np.stack([both.east_m[i], both.north_m[i]], axis=1) - a
+    ab = b - a
+    cross = d[:, 0] * ab[:, 1] - d[:, 1] * ab[:, 0]
+    f = (d * ab).sum(axis=1) / (ab * ab).sum(axis=1)
+    np.testing.assert_allclose(cross, 0.0, atol=1e-9)
+    assert ((f > 0) & (f < 1)).all()
+    assert np.all(np.diff(both.t_s) > 0)
+    m1, _ = flight(legs, "exact", 0, tmp_path)
+    m2, _ = flight(legs, "exact", 0, tmp_path)  # from the cache
+    np.testing.assert_array_equal(m1.gas, m2.gas)
+    assert len(list(tmp_path.glob("*.npz"))) == 1 and len(m1) == len(both)
