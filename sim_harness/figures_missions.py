@@ -690,13 +690,19 @@ def _exact_legs(r: Results) -> str:
 
 # ---- RESULTS.md: the offline pompy lawnmower with the legs read ------------------------
 
-#: (code, label, seeds, tuning?) per `sim-harness reliability --truth pompy` run, files
+#: (code, label, seeds, role) per `sim-harness reliability --truth pompy` run, files
 #: pompy_legs/offline_{code}_pompy_{seeds}.json (summary.json) and _trials.csv
-POMPY_LEGS = tuple((c, lab, s, tuning) for s, tuning, codes in (
-    ("0-19", True, ("hovers", "legs-weighed", "legs")), ("20-39", True, ("hovers", "legs")),
-    ("1000-1023", False, ("hovers", "legs"))) for c, lab in (
-    ("hovers", "hovers only"), ("legs-weighed", "legs, a window weighed by its length"),
-    ("legs", "legs, a window's looks alone")) if c in codes)
+POMPY_LEGS_CODES = (("hovers", "hovers only"),
+                    ("legs-weighed", "legs, a window weighed by its length"),
+                    ("legs", "legs, a window's looks alone"),
+                    ("missed", "legs, looks alone, plume_missed 0.1"))
+POMPY_LEGS = tuple((c, lab, s, role) for s, codes, role in (
+    ("0-19", ("hovers", "legs-weighed", "legs", "missed"), "tuning"),
+    ("20-39", ("hovers", "legs", "missed"), "tuning"),
+    ("1000-1023", ("hovers", "legs"), "fresh"),
+    ("1000-1023", ("missed",), "seen before plume_missed"),
+    ("1024-1047", ("hovers", "legs", "missed"), "fresh"))
+    for c, lab in POMPY_LEGS_CODES if c in codes)
 MET_HITS = 20  # issue 20: "detected where the plume was met >= 20 times"
 
 
@@ -704,14 +710,32 @@ MET_HITS = 20  # issue 20: "detected where the plume was met >= 20 times"
                        for x in (".json", "_trials.csv")))
 def _pompy_legs(r: Results) -> str:
     rows = []
-    for c, label, s, tuning in POMPY_LEGS:
+    for c, label, s, role in POMPY_LEGS:
         d = r.json(f"pompy_legs/offline_{c}_pompy_{s}.json")["pompy"]
         xs = r.csv(f"pompy_legs/offline_{c}_pompy_{s}_trials.csv")
         met = [x for x in xs if float(x["hits"]) >= MET_HITS]
-        rows.append([label, f"{s} ({'tuning' if tuning else 'fresh'})", *_offline_row(d)[:1],
+        rows.append([label, f"{s} ({role})", *_offline_row(d)[:1],
                      f"{sum(x['detected'] == 'True' for x in met)}/{len(met)}",
                      *_offline_row(d)[1:], f"{num(d['median_area95_m2'])} m^2"])
-    return table(["offline lawnmower, pompy", "seeds", "detected",
-                  f"detected where met >= {MET_HITS} times", "median error",
-                  "coverage 50 / 80 / 95", "log score median / mean / worst (bits)",
-                  "median 95% area"], rows)
+    pooled = []
+    for c, label in POMPY_LEGS_CODES:
+        xs = [x for cc, _, s, role in POMPY_LEGS if cc == c and s.startswith("10")
+              for x in r.csv(f"pompy_legs/offline_{c}_pompy_{s}_trials.csv")]
+        if not xs:
+            continue
+        met = [x for x in xs if float(x["hits"]) >= MET_HITS]
+        ls = [float(x["log_score"]) for x in xs]
+        pooled.append([label, f"{len(xs)}",
+                       f"{sum(x['detected'] == 'True' for x in met)}/{len(met)}",
+                       f"{num(statistics.median(float(x['error_m']) for x in xs))} m",
+                       f"{sum(x['in95'] == 'True' for x in xs)}/{len(xs)}",
+                       f"{statistics.median(ls):+.1f} / {statistics.mean(ls):+.1f} / "
+                       f"{min(ls):+.1f}"])
+    return (table(["offline lawnmower, pompy", "seeds", "detected",
+                   f"detected where met >= {MET_HITS} times", "median error",
+                   "coverage 50 / 80 / 95", "log score median / mean / worst (bits)",
+                   "median 95% area"], rows)
+            + "\n\nThe seeds 1000-1047 pooled:\n\n"
+            + table(["offline lawnmower, pompy", "flights",
+                     f"detected where met >= {MET_HITS} times", "median error",
+                     "truth in 95%", "log score median / mean / worst (bits)"], pooled))

@@ -243,3 +243,40 @@ def test_an_intermittent_plume_is_no_less_a_leak():
     assert weighed_only.log_bayes_factor < 0.0
     assert post.area95_m2 == weighed_only.area95_m2  # the location is the weighed one's
     assert post.area95_m2 > posterior_from_scores(grid, ev, levels, 0.0, 12).area95_m2
+
+
+def test_a_plume_missed_by_the_whole_flight_leaves_the_credible_sets_calibrated():
+    """As above, but in a fifth of the data sets the plume reached none of the windows (a
+    thin plume the meander kept off every hover): they read as with no source, the source
+    still there. With model.plume_missed 0.2 (the floor of `missed_floor`) the 50% and
+    80% sets hold the truth as often as their mass says; without it the truths of the
+    missed flights are ruled out where the flight passed: the 80% set holds them in under
+    half of those flights (measured 0.38 of 69, against 0.64 with the floor)."""
+    rng = np.random.default_rng(13)
+    pm = 0.2
+    cfg, sharp = _cfg(release_levels=6, plume_missed=pm), SharpRegime(prior=0.3)
+    assert cfg.model.plume_missed == pm
+    grid = CandidateGrid.over((0, 40), (0, 2), 1.0)
+    dx = np.linspace(2, 38, 12)[:, None] - grid.east[None, :]
+    M = np.hstack([np.where(dx > 0, np.exp(-0.5 * (dx / ln) ** 2) * 0.02, 0.0)
+                   for ln in (6.0, 3.0)])
+    levels = release_levels(200.0, 2000.0, 6)
+    held = {p: {0.5: [], 0.8: []} for p in (pm, 0.0)}
+    mass = {p: {0.5: [], 0.8: []} for p in (pm, 0.0)}
+    missed = []
+    for _ in range(400):
+        missed.append(bool(rng.random() < pm))
+        j, obs = _draw(rng, M, levels, cfg, 30.0, leak=not missed[-1], sharp=sharp)
+        ll = score_marginal(M, obs, levels, cfg, sharp=sharp)
+        for p in held:
+            post = posterior_from_scores(grid, ll, levels, 0.0, 12, plume_missed=p).posterior
+            for lv in held[p]:
+                s = credible_mask(post, lv).ravel()
+                held[p][lv].append(bool(s[j]))
+                mass[p][lv].append(float(post.ravel()[s].sum()))
+    for lv in (0.5, 0.8):
+        m, h = float(np.mean(mass[pm][lv])), float(np.mean(held[pm][lv]))
+        assert abs(h - m) < 3.5 * math.sqrt(m * (1 - m) / 400), (lv, h, m)
+    missed = np.array(missed)
+    h80 = {p: float(np.mean(np.array(held[p][0.8])[missed])) for p in held}
+    assert h80[0.0] < 0.5 < h80[pm], (h80, int(missed.sum()))

@@ -221,6 +221,11 @@ class ModelCfg:
                              "min_release_rate to max_release_rate", lo=2, hi=256)
     prior_leak: float = _f(0.5, "prior probability that a leak above min_release_rate is "
                            "in the search area", lo=0.0, lo_open=True, hi=0.999)
+    plume_missed: float = _f(0.0, "chance that the plume met none of the readings wherever "
+                             "the leak is (a thin plume the meander kept off every hover "
+                             "and leg): each candidate's likelihood is at least this times "
+                             "no source's, so readings that met nothing rule no place out "
+                             "by more than -log of it (0: off)", lo=0.0, hi=0.5)
     detect_p: float = _f(0.95, "posterior leak probability at which a leak is declared "
                          "detected", lo=0.5, hi=0.999999)
     min_readings: int = _f(5, "fewer readings than this: too little data to answer", lo=1)

@@ -158,7 +158,7 @@ def posterior_refined(blocks: Blocks, refined: np.ndarray, ll_fine: np.ndarray,
                       exclusion: Callable[[], np.ndarray] | None = None,
                       n_observations: int = 0,
                       evidence: tuple[np.ndarray, np.ndarray] | None = None,
-                      extra: dict | None = None) -> Posterior:
+                      extra: dict | None = None, plume_missed: float = 0.0) -> Posterior:
     """The coarse-to-fine answer on the full fine grid: each fine candidate of the refined
     blocks (flat indices `refined` (r,), scores ll_fine (r, L)) has its own score, every
     other one its block's coarse score ll_coarse (n_blocks, L) held over the block
@@ -191,5 +191,6 @@ def posterior_refined(blocks: Blocks, refined: np.ndarray, ll_fine: np.ndarray,
           + (outside[:, None] * np.exp(ll_coarse - mx)).sum(axis=0))
     return summarise(grid, ll, a_geo, wa / wa.sum(), levels, ambient=ambient, n=n,
                      evidence_ll=None if evidence is None else over_fine(*evidence),
-                     prior_leak=prior_leak, detect_p=detect_p, min_readings=min_readings,
-                     exclusion=exclusion, n_observations=n_observations, extra=extra)
+                     prior_leak=prior_leak, plume_missed=plume_missed, detect_p=detect_p,
+                     min_readings=min_readings, exclusion=exclusion,
+                     n_observations=n_observations, extra=extra)

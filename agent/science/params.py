@@ -40,7 +40,7 @@ class ModelParams:
     spread deg) pairs), the encounter likelihood, the exclusion map (exclusion_miss,
     exclusion_time_s s), windows (window_s s), the release prior
     (min_release_rate 'auto' or and max_release_rate sensor units * m^2/s, release_levels),
-    the decision (prior_leak, detect_p, min_readings), the large-site paths
+    the decision (prior_leak, plume_missed, detect_p, min_readings), the large-site paths
     (coarse_to_fine, *_candidates) and time_budget_s (s or 'auto')."""
 
     cell_m: float
@@ -80,6 +80,7 @@ class ModelParams:
     min_release_rate: Any
     release_levels: int
     prior_leak: float
+    plume_missed: float
     detect_p: float
     min_readings: int
     max_release_rate: float

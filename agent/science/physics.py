@@ -134,7 +134,8 @@ class PhysicsEnsemble(OneShotGridSearch):
                    "diffusivity_m2ps": [float(o.params.model.diffusivity_m2ps)
                                         for o in self.members]}
         return posterior_from_scores(self.grid, ll, self.levels, ambient, self.n,
-                                     prior_leak=m.prior_leak, detect_p=m.detect_p,
+                                     prior_leak=m.prior_leak, plume_missed=m.plume_missed,
+                                     detect_p=m.detect_p,
                                      min_readings=m.min_readings, exclusion=excl,
                                      n_observations=self.n_observations,
                                      evidence_ja=evidence,

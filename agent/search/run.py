@@ -173,7 +173,8 @@ def coarse_to_fine(cfg: Config, meas: Measurements, wind: WindSeries, factor: in
             "coarse_mass_refined": mass_in, "truncated": truncated,
             "outside": "each fine candidate holds its coarse block's score"}
     return fine, posterior_refined(blocks, refined, ll_fine, ll_coarse, levels, ambient,
-                                   len(meas), prior_leak=m.prior_leak, detect_p=m.detect_p,
+                                   len(meas), prior_leak=m.prior_leak,
+                                   plume_missed=m.plume_missed, detect_p=m.detect_p,
                                    min_readings=m.min_readings, exclusion=exclusion,
                                    n_observations=n_obs, evidence=evidence,
                                    extra={"coarse_to_fine": info, "plume": plume})

@@ -115,9 +115,19 @@ def leak_probability(ll: np.ndarray, prior_leak: float) -> tuple[float, float]:
     return (float(1.0 / (1.0 + math.exp(-logit))) if logit > -700 else 0.0), float(log_bf)
 
 
+def missed_floor(ll: np.ndarray, p: float) -> np.ndarray:
+    """log((1 - p) L + p), L = exp(ll): log-likelihood ratios against no source (any
+    shape) under a chance p that the plume reached none of the readings, which then read
+    as with no source (`model.plume_missed`). Unchanged for p = 0."""
+    if p <= 0.0:
+        return ll
+    return np.logaddexp(math.log1p(-p) + np.asarray(ll, float), math.log(p))
+
+
 def summarise(grid: CandidateGrid, ll: np.ndarray, release_scale: np.ndarray,
               level_weights: np.ndarray, levels: np.ndarray, *, ambient: float, n: int,
               evidence_ll: np.ndarray | None = None, prior_leak: float = 0.5,
+              plume_missed: float = 0.0,
               detect_p: float = 0.95, min_readings: int = 1,
               exclusion: Callable[[], np.ndarray] | None = None, n_observations: int = 0,
               extra: dict | None = None) -> Posterior:
@@ -125,7 +135,12 @@ def summarise(grid: CandidateGrid, ll: np.ndarray, release_scale: np.ndarray,
     against no source (uniform prior over the candidates), release scale (m,) (sensor
     units * m^2/s) and the posterior weights of the release levels level_weights (L,) of
     `levels` (L,): the normalised posterior, p_leak (from `evidence_ll` (m,) where given),
-    MAP, mean, credible areas (m^2), release quantiles (5%, 50%, 95%) and the status."""
+    MAP, mean, credible areas (m^2), release quantiles (5%, 50%, 95%) and the status.
+    `plume_missed` > 0 floors ll and evidence_ll first (`missed_floor`; the release
+    levels' prior is normalised, so flooring each level's ratio and then averaging them is
+    flooring their average)."""
+    ll = missed_floor(ll, plume_missed)
+    evidence_ll = None if evidence_ll is None else missed_floor(evidence_ll, plume_missed)
     p_leak, log_bf = leak_probability(ll if evidence_ll is None else evidence_ll, prior_leak)
     post = np.exp(ll - ll.max())
     post /= post.sum()
@@ -160,7 +175,7 @@ def posterior_from_scores(grid: CandidateGrid, ll_ja: np.ndarray, levels: np.nda
                           detect_p: float = 0.95, min_readings: int = 1,
                           exclusion: Callable[[], np.ndarray] | None = None,
                           n_observations: int = 0, evidence_ja: np.ndarray | None = None,
-                          extra: dict | None = None) -> Posterior:
+                          extra: dict | None = None, plume_missed: float = 0.0) -> Posterior:
     """Summarise the log-likelihood ratios ll_ja (m, L) (candidate x release level, against
     no source): uniform prior over candidates, log-uniform over the levels. p_leak from
     `evidence_ja` (m, L) where given (the unweighed scores of an intermittent plume)."""
@@ -172,5 +187,6 @@ def posterior_from_scores(grid: CandidateGrid, ll_ja: np.ndarray, levels: np.nda
     wa = (joint / joint.sum()).sum(axis=0)  # marginal over the levels
     return summarise(grid, ll, a_geo, wa, levels, ambient=ambient, n=n,
                      evidence_ll=None if evidence_ja is None else log_marginal(evidence_ja),
-                     prior_leak=prior_leak, detect_p=detect_p, min_readings=min_readings,
-                     exclusion=exclusion, n_observations=n_observations, extra=extra)
+                     prior_leak=prior_leak, plume_missed=plume_missed, detect_p=detect_p,
+                     min_readings=min_readings, exclusion=exclusion,
+                     n_observations=n_observations, extra=extra)
