@@ -28,6 +28,7 @@ from pathlib import Path
 # the blocks register themselves on import: the paper's experiments' first, then the missions'
 import sim_harness.figures_experiments  # noqa: F401
 import sim_harness.figures_missions  # noqa: F401
+import sim_harness.figures_offline  # noqa: F401
 import sim_harness.figures_search  # noqa: F401
 from sim_harness.doc_blocks import (
     BLOCKS,
