@@ -52,12 +52,13 @@ def _pompy_legs(r: Results) -> str:
         d = r.json(f"pompy_legs/offline_{c}_pompy_{s}.json")["pompy"]
         xs = r.csv(f"pompy_legs/offline_{c}_pompy_{s}_trials.csv")
         met = [x for x in xs if float(x["hits"]) >= MET_HITS]
-        rows.append([label, f"{s} ({role})", *_offline_row(d)[:1],
+        detected, *rest = _offline_row(d)
+        rows.append([label, f"{s} ({role})", detected,
                      f"{sum(x['detected'] == 'True' for x in met)}/{len(met)}",
-                     *_offline_row(d)[1:], f"{num(d['median_area95_m2'])} m^2"])
-    pooled = []
+                     *rest, f"{num(d['median_area95_m2'])} m^2"])
+    pooled = []  # every run not on tuning seeds (1000-1047), per code
     for c, label in POMPY_LEGS_CODES:
-        xs = [x for cc, _, s, role in POMPY_LEGS if cc == c and s.startswith("10")
+        xs = [x for cc, _, s, role in POMPY_LEGS if cc == c and role != "tuning"
               for x in r.csv(f"pompy_legs/offline_{c}_pompy_{s}_trials.csv")]
         if not xs:
             continue
